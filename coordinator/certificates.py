@@ -1,0 +1,305 @@
+"""Exact (non-linearized) certificates, initial-state validation and gain rules.
+
+The certificates (DESIGN.md sections 1.3, 1.4):
+- proximity: lambda_2(G_P) >= N - 1 over N = n + m robots and obstacles. It implies every
+  robot-robot and robot-obstacle pair is at least max(p_i, p_j) apart;
+- network: lambda_2(G_N) >= eps_N over robots; with eps_N > n f_N(range) (the gain rule)
+  it implies the true range graph (edge iff d_ij <= min(b_i, b_j)) is connected;
+- coverage: lambda_2(G_D) >= eps_D over robots and targets; with the coverage gain rule it
+  implies every target lies in some robot's cone.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .graphs import (
+    LinearGraph,
+    directional_graph,
+    fiedler,
+    network_graph,
+    proximity_graph,
+    sigmoid,
+    wrap_angle,
+)
+from .model import ControllerParams, RobotSpec
+from sdpteam.errors import InvalidInput
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """One certificate's exact value at a state. ``linearized`` is the value the solver's
+    first-order model predicted for the same state (None where no solve took place)."""
+
+    name: str
+    value: float
+    threshold: float
+    linearized: float | None = None
+
+    @property
+    def margin(self) -> float:
+        return self.value - self.threshold
+
+    @property
+    def passed(self) -> bool:
+        return self.value >= self.threshold
+
+    def to_dict(self) -> dict:
+        return {
+            "value": _num(self.value), "threshold": _num(self.threshold),
+            "margin": _num(self.margin), "linearized": _num(self.linearized),
+            "passed": self.passed,
+        }
+
+
+def _num(v):
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+@dataclass(frozen=True)
+class Violation:
+    """A reason a configuration or parameter set is refused. ``subject`` names the field,
+    robot, pair or target ('r1', 'r1-o2', 'network_epsilon')."""
+
+    kind: str
+    subject: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"{self.kind} [{self.subject}]: {self.message}"
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    violations: tuple[Violation, ...]
+    certificates: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return not self.violations
+
+    def raise_if_invalid(self) -> None:
+        if self.violations:
+            raise InvalidInput("configuration refused:\n  " + "\n  ".join(map(str, self.violations)))
+
+    def __str__(self) -> str:
+        if self.ok:
+            return "configuration valid: " + ", ".join(
+                f"{c.name} lambda2={c.value:.4g} >= {c.threshold:.4g}" for c in self.certificates.values()
+            )
+        return "\n".join(map(str, self.violations))
+
+
+class TeamArrays:
+    """Per-robot parameters as arrays, built once from the RobotSpecs."""
+
+    def __init__(self, robots: tuple[RobotSpec, ...]) -> None:
+        self.ids = tuple(r.id for r in robots)
+        if len(set(self.ids)) != len(self.ids):
+            dup = next(i for i in self.ids if self.ids.count(i) > 1)
+            raise InvalidInput(f"robot id {dup!r} appears twice")
+        self.n = len(robots)
+        self.proximity = np.array([r.proximity for r in robots])
+        self.comm_range = np.array([r.comm_range for r in robots])
+        self.max_speed = np.array([r.max_speed for r in robots])
+        self.max_turn = np.array([r.max_turn_rate for r in robots])
+        self.fov = np.array(
+            [[r.fov.range, r.fov.theta_min, r.fov.theta_max] if r.fov else [np.nan] * 3
+             for r in robots]
+        ).reshape(self.n, 3)
+        self.directional = bool(np.isfinite(self.fov[:, 0]).any())
+
+
+def build_graphs(
+    team: TeamArrays,
+    params: ControllerParams,
+    positions: np.ndarray,
+    headings: np.ndarray | None,
+    obstacles: np.ndarray,
+    obstacle_prox: np.ndarray,
+    targets: np.ndarray,
+) -> dict[str, LinearGraph]:
+    """The state-dependent graphs at a state (obstacles and targets as given: pass their
+    predicted positions). Keys: 'proximity' (if n + m >= 2), 'network' (if n >= 2),
+    'coverage' (if there are targets)."""
+    n = positions.shape[0]
+    nvar = 3 * n if headings is not None else 2 * n
+    out = {}
+    if n + obstacles.shape[0] >= 2:
+        out["proximity"] = proximity_graph(
+            positions, team.proximity, obstacles, obstacle_prox, params.proximity_gain, nvar
+        )
+    if n >= 2:
+        out["network"] = network_graph(
+            positions, team.comm_range, params.network_gain, params.network_offset, nvar
+        )
+    if targets.shape[0]:
+        out["coverage"] = directional_graph(
+            positions, headings, team.fov, targets, params.coverage_gain,
+            params.coverage_offset_range, params.coverage_offset_angle, nvar,
+        )
+    return out
+
+
+def thresholds(params: ControllerParams, graphs: dict[str, LinearGraph]) -> dict[str, float]:
+    out = {}
+    if "proximity" in graphs:
+        out["proximity"] = graphs["proximity"].n_nodes - 1.0
+    if "network" in graphs:
+        out["network"] = params.network_epsilon
+    if "coverage" in graphs:
+        out["coverage"] = params.coverage_epsilon
+    return out
+
+
+def exact_certificates(
+    graphs: dict[str, LinearGraph], thr: dict[str, float]
+) -> dict[str, Certificate]:
+    return {k: Certificate(k, fiedler(g.laplacian()), thr[k]) for k, g in graphs.items()}
+
+
+def check_gain_rules(team: TeamArrays, params: ControllerParams, n_targets: int,
+                     shape_norm: float | None) -> list[Violation]:
+    """Rules without which a passing certificate would not mean what it says."""
+    out = []
+    n = team.n
+    if n >= 2:
+        f_at_range = float(sigmoid(np.array(-params.network_gain * params.network_offset)))
+        bound = n * f_at_range
+        if params.network_epsilon <= bound:
+            out.append(Violation(
+                "gain_rule", "network_epsilon",
+                f"network_epsilon={params.network_epsilon:g} <= n*f_N(range) = {n}*"
+                f"{f_at_range:.4g} = {bound:.4g}: lambda2(G_N) could pass with the radio "
+                f"graph disconnected. Raise network_epsilon above {bound:.4g}, or raise "
+                f"network_gain*network_offset (now {params.network_gain * params.network_offset:g})",
+            ))
+    if n_targets:
+        if not team.directional:
+            out.append(Violation("coverage", "robots", "targets given but no robot has a fov"))
+        off = min(params.coverage_offset_range, params.coverage_offset_angle)
+        f_out = float(sigmoid(np.array(-params.coverage_gain * off)))
+        N = n + n_targets
+        bound = N * n * f_out / (N - 1)
+        if params.coverage_epsilon <= bound:
+            out.append(Violation(
+                "gain_rule", "coverage_epsilon",
+                f"coverage_epsilon={params.coverage_epsilon:g} <= N n f_D(out)/(N-1) = "
+                f"{bound:.4g}: lambda2(G_D) could pass with a target outside every cone. "
+                f"Raise coverage_epsilon above {bound:.4g}, or raise coverage_gain*"
+                f"min(coverage_offset_range, coverage_offset_angle) (now {params.coverage_gain * off:g})",
+            ))
+    if params.objective == "max_scale":
+        if params.orientation == "free":
+            out.append(Violation("objective", "objective",
+                                 "max_scale needs a fixed orientation (toward_goal or an angle)"))
+        elif shape_norm is not None and not math.isfinite(params.max_scale) \
+                and params.shape_gain * shape_norm <= params.scale_gain:
+            out.append(Violation(
+                "gain_rule", "scale_gain",
+                f"scale_gain={params.scale_gain:g} >= shape_gain*|shape| = "
+                f"{params.shape_gain * shape_norm:.4g}: the scale would grow without bound; "
+                "lower scale_gain or set max_scale",
+            ))
+    if params.objective == "max_coverage" and not n_targets:
+        out.append(Violation("objective", "objective", "max_coverage needs at least one target"))
+    return out
+
+
+def _components(adj: np.ndarray) -> list[list[int]]:
+    n = adj.shape[0]
+    seen = np.zeros(n, bool)
+    comps = []
+    for s in range(n):
+        if seen[s]:
+            continue
+        stack, comp = [s], []
+        seen[s] = True
+        while stack:
+            v = stack.pop()
+            comp.append(v)
+            for u in np.flatnonzero(adj[v] & ~seen):
+                seen[u] = True
+                stack.append(int(u))
+        comps.append(sorted(comp))
+    return comps
+
+
+def configuration_violations(
+    team: TeamArrays,
+    params: ControllerParams,
+    positions: np.ndarray,
+    headings: np.ndarray | None,
+    obstacle_ids: tuple[str, ...],
+    obstacles: np.ndarray,
+    obstacle_prox: np.ndarray,
+    target_ids: tuple[str, ...],
+    targets: np.ndarray,
+    graphs: dict[str, LinearGraph],
+    certs: dict[str, Certificate],
+) -> list[Violation]:
+    """Name every pair, robot and target at which a state fails a certificate."""
+    out: list[Violation] = []
+    ids = team.ids
+    n = len(ids)
+    # pairwise distances, computed directly (not through the graphs)
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = float(np.linalg.norm(positions[i] - positions[j]))
+            p = max(team.proximity[i], team.proximity[j])
+            if d < p:
+                out.append(Violation("proximity", f"{ids[i]}-{ids[j]}",
+                                     f"robots {d:.3f} m apart, below tolerance {p:.3f} m"))
+        for k, oid in enumerate(obstacle_ids):
+            d = float(np.linalg.norm(positions[i] - obstacles[k]))
+            p = max(team.proximity[i], obstacle_prox[k])
+            if d < p:
+                out.append(Violation("proximity", f"{ids[i]}-{oid}",
+                                     f"robot and obstacle {d:.3f} m apart, below tolerance {p:.3f} m"))
+    c = certs.get("proximity")
+    if c is not None and not c.passed and not any(v.kind == "proximity" for v in out):
+        g = graphs["proximity"]
+        deficit = g.laplacian(1.0 - g.weight)
+        vals, vecs = np.linalg.eigh(deficit)
+        node = int(np.argmax(np.abs(vecs[:, -1])))
+        names = ids + obstacle_ids
+        out.append(Violation(
+            "proximity", names[node],
+            f"crowded: lambda2(G_P)={c.value:.4f} < N-1={c.threshold:g} though every pair is "
+            f"apart; the neighbours' deficits around {names[node]} sum to "
+            f"{deficit[node, node]:.3f} (lambda_max of the deficit Laplacian {vals[-1]:.3f} > 1). "
+            "Spread the team or raise proximity_gain",
+        ))
+    c = certs.get("network")
+    if c is not None:
+        d = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
+        b = np.minimum(team.comm_range[:, None], team.comm_range[None])
+        comps = _components(d <= b)
+        if len(comps) > 1:
+            groups = "; ".join("{" + ", ".join(ids[v] for v in comp) + "}" for comp in comps)
+            out.append(Violation("network", "robots",
+                                 f"radio range graph is disconnected into {len(comps)} groups: {groups}"))
+        elif not c.passed:
+            out.append(Violation("network", "robots",
+                                 f"lambda2(G_N)={c.value:.4g} < network_epsilon={c.threshold:g}; "
+                                 "bring robots closer or lower network_epsilon (mind the gain rule)"))
+    c = certs.get("coverage")
+    if c is not None:
+        for k, tid in enumerate(target_ids):
+            rel = targets[k] - positions
+            dist = np.linalg.norm(rel, axis=1)
+            bearing = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - headings)
+            inside = (dist <= team.fov[:, 0]) & (bearing >= team.fov[:, 1]) & (bearing <= team.fov[:, 2])
+            if not inside.any():
+                out.append(Violation("coverage", tid, "target lies in no robot's sensing cone"))
+        if not c.passed and not any(v.kind == "coverage" for v in out):
+            out.append(Violation("coverage", "targets",
+                                 f"lambda2(G_D)={c.value:.4g} < coverage_epsilon={c.threshold:g}: "
+                                 "targets sit too near the cone edges; aim the sensors"))
+    return out

@@ -1,0 +1,154 @@
+"""The reference formulation: the paper's programs in cvxpy with dense projected LMIs.
+
+For each LMI, with J an orthonormal basis of the complement of the ones vector,
+J^T L(k+1) J - threshold I is PSD, where L(k+1) = L(k) + sum_e (grad_e . x) u_e u_e^T is the
+first-order Laplacian (u_e = e_i - e_j). Solved with Clarabel through cvxpy.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from functools import lru_cache
+
+import cvxpy as cp
+import numpy as np
+import scipy.linalg
+
+from ..program import DecisionVariables, EpochProgram, LMI, Solution
+
+log = logging.getLogger(__name__)
+
+# cvxpy status -> ours (one table, as cvxpy's STATUS_MAP)
+STATUS_MAP = {
+    cp.OPTIMAL: "optimal",
+    cp.OPTIMAL_INACCURATE: "inaccurate",
+    cp.INFEASIBLE: "infeasible",
+    cp.INFEASIBLE_INACCURATE: "infeasible",
+    cp.UNBOUNDED: "unbounded",
+    cp.UNBOUNDED_INACCURATE: "unbounded",
+}
+
+
+@lru_cache(maxsize=64)
+def projection_basis(n_nodes: int) -> np.ndarray:
+    """J (N, N-1) with orthonormal columns spanning the complement of the ones vector."""
+    J = scipy.linalg.null_space(np.ones((1, n_nodes)))
+    J.setflags(write=False)
+    return J
+
+
+def projected_affine(lmi: LMI, nvar: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """(c0, A, K): vec(J^T L(k+1) J) = c0 + A x, column-major, K = N - 1."""
+    g = lmi.graph
+    J = projection_basis(g.n_nodes)
+    K = g.n_nodes - 1
+    L0 = g.laplacian()
+    c0 = (J.T @ L0 @ J).reshape(-1, order="F")
+    U = J[g.edges[:, 0]] - J[g.edges[:, 1]]  # (E, K)
+    # vec(u u^T) for every edge, (E, K*K)
+    UU = (U[:, :, None] * U[:, None, :]).reshape(len(U), K * K)
+    A = (g.grad.T @ UU).T  # (K*K, nvar)
+    return c0, np.asarray(A), K
+
+
+class CvxpyDense:
+    """The paper's form, rebuilt each epoch (the coefficients multiply the variables, so
+    cvxpy's DPP would not help: DESIGN.md section 1.7)."""
+
+    name = "cvxpy_dense"
+
+    def __init__(self, solver: str = "CLARABEL", **solver_options) -> None:
+        self.solver = solver
+        self.solver_options = solver_options
+
+    def __call__(self, prog: EpochProgram) -> Solution:
+        t0 = time.perf_counter()
+        n, nvar = prog.n, prog.nvar
+        x = cp.Variable(nvar, name="x")
+        q_next = prog.positions.reshape(-1) + x[: 2 * n]
+        cons = []
+        steps = cp.reshape(x[: 2 * n], (n, 2), order="C")
+        cons.append(cp.norm(steps, 2, axis=1) <= prog.step_radius)
+        th_next = None
+        if prog.headings is not None:
+            dth = x[2 * n:]
+            cons.append(cp.abs(dth) <= prog.turn_radius)
+            th_next = prog.headings + dth
+        terms = {}
+        obj = 0
+        alpha = None
+        if prog.shape is not None and prog.shape_gain > 0:
+            z_s = cp.Variable(name="z_s")
+            if prog.shape.free:
+                if prog.shape.A.shape[0]:
+                    cons.append(cp.norm(prog.shape.A @ q_next) <= z_s)
+                else:
+                    cons.append(z_s >= 0)
+            else:
+                alpha = cp.Variable(name="alpha", nonneg=True)
+                cons.append(cp.norm(prog.shape.C @ q_next - alpha * prog.shape.c) <= z_s)
+                if np.isfinite(prog.shape.max_scale):
+                    cons.append(alpha <= prog.shape.max_scale)
+            obj = obj + prog.shape_gain * z_s
+            terms["shape"] = z_s
+        if prog.goal is not None and prog.goal_gain > 0:
+            z_g = cp.Variable(name="z_g")
+            leader = cp.reshape(q_next, (n, 2), order="C").T @ prog.goal_weights
+            cons.append(cp.norm(leader - prog.goal) <= z_g)
+            obj = obj + prog.goal_gain * z_g
+            terms["goal"] = z_g
+        t_cov = None
+        for lmi in prog.lmis:
+            c0, A, K = projected_affine(lmi, nvar)
+            M = cp.reshape(c0 + A @ x, (K, K), order="F")
+            if lmi.variable:
+                t_cov = cp.Variable(name="t_coverage")
+                cons += [M - t_cov * np.eye(K) >> 0, t_cov >= lmi.threshold]
+            else:
+                cons.append(M - lmi.threshold * np.eye(K) >> 0)
+        gamma = 0
+        if prog.objective == "max_scale":
+            if alpha is None:
+                alpha = cp.Variable(name="alpha", nonneg=True)  # unreachable via Controller
+            gamma = -prog.scale_gain * alpha
+        elif prog.objective == "max_coverage":
+            if t_cov is not None:
+                gamma = -prog.coverage_objective_gain * t_cov
+        elif callable(prog.objective):
+            dv = DecisionVariables(
+                positions=cp.reshape(q_next, (n, 2), order="C"), headings=th_next,
+                alpha=alpha, coverage=t_cov, step=x,
+            )
+            gamma = prog.objective(dv)
+        if not isinstance(gamma, (int, float)):
+            terms["gamma"] = gamma
+        problem = cp.Problem(cp.Minimize(obj + gamma), cons)
+        build_ms = (time.perf_counter() - t0) * 1e3
+        opts = dict(self.solver_options)
+        opts.update(prog.solver_options)
+        try:
+            problem.solve(solver=self.solver, **opts)
+        except cp.error.SolverError as exc:
+            log.warning("solver error: %s", exc)
+            return Solution("error", None, build_ms=build_ms, message=str(exc),
+                            solve_ms=(time.perf_counter() - t0) * 1e3 - build_ms)
+        total_ms = (time.perf_counter() - t0) * 1e3
+        stats = problem.solver_stats
+        solver_ms = (stats.solve_time or 0.0) * 1e3
+        build_ms = total_ms - solver_ms
+        status = STATUS_MAP.get(problem.status, "error")
+        if status == "inaccurate":
+            log.warning("solver returned %s", problem.status)
+        ok = status in ("optimal", "inaccurate") and x.value is not None
+        return Solution(
+            status=status,
+            x=np.array(x.value) if ok else None,
+            alpha=float(alpha.value) if ok and alpha is not None else None,
+            coverage_t=float(t_cov.value) if ok and t_cov is not None else None,
+            terms={k: float(v.value) for k, v in terms.items()} if ok else {},
+            iterations=getattr(stats, "num_iters", None),
+            build_ms=build_ms,
+            solve_ms=solver_ms,
+            message=str(problem.status),
+        )

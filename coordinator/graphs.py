@@ -1,0 +1,235 @@
+"""State-dependent graphs: sigmoid edge weights, their true gradients, and Laplacians.
+
+Edge weights (DESIGN.md section 1.2), sigma(x) = 1 / (1 + exp(-x)):
+- proximity (6), (15): f_P = sigma(gamma_P (d_ij - p_ij)), p_ij = max(p_i, p_j);
+  obstacle-obstacle weight 1 (14);
+- network (11): f_N = sigma(gamma_N (c_ij - d_ij)), c_ij = min(b_i, b_j) - offset (the
+  sigmoid centred inside the range, section 1.4);
+- directional (25): f_D = sigma(-gamma_D D1) sigma(-gamma_D D2) sigma(-gamma_D D3) with
+  D1 = d - (range - off_r), D2 = theta_ij - (theta_max - off_a),
+  D3 = (theta_min + off_a) - theta_ij; robot-robot weight 1, target-target 0 (23).
+
+Each builder returns a :class:`LinearGraph`: the weights at the linearization point and
+their gradient with respect to the decision vector x = (dq_1x, dq_1y, ..., dq_nx, dq_ny,
+[dtheta_1, ..., dtheta_n]). Obstacles and targets enter at their *predicted* positions
+(current + velocity * dt), so their known motion is exact and only the robots' own step is
+linearized. Gradients are the true derivatives (eq. 8 as printed divides by d^2; it should
+divide by d once).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+
+def sigmoid(x: np.ndarray) -> np.ndarray:
+    """Numerically stable logistic function."""
+    x = np.asarray(x, dtype=float)
+    out = np.empty_like(x)
+    pos = x >= 0
+    out[pos] = 1.0 / (1.0 + np.exp(-x[pos]))
+    ex = np.exp(x[~pos])
+    out[~pos] = ex / (1.0 + ex)
+    return out
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap radians to [-pi, pi)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+@dataclass(frozen=True)
+class LinearGraph:
+    """A weighted graph on ``n_nodes`` nodes with a first-order model of its weights.
+
+    edges (E, 2) int node pairs; weight (E,) at the linearization point; grad (E, nvar)
+    sparse, d weight / d x. Node order: robots first, then obstacles or targets.
+    """
+
+    n_nodes: int
+    edges: np.ndarray
+    weight: np.ndarray
+    grad: sp.csr_matrix
+
+    def weights_at(self, x: np.ndarray) -> np.ndarray:
+        """The linearized weights after step x."""
+        return self.weight + self.grad @ x
+
+    def laplacian(self, weights: np.ndarray | None = None) -> np.ndarray:
+        """Dense Laplacian (N, N) for the given (default: current) edge weights."""
+        w = self.weight if weights is None else weights
+        return laplacian(self.n_nodes, self.edges, w)
+
+
+def laplacian(n_nodes: int, edges: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """L = diag(W 1) - W for an undirected weighted edge list."""
+    L = np.zeros((n_nodes, n_nodes))
+    if len(edges):
+        i, j = edges[:, 0], edges[:, 1]
+        np.add.at(L, (i, j), -weights)
+        np.add.at(L, (j, i), -weights)
+        np.add.at(L, (i, i), weights)
+        np.add.at(L, (j, j), weights)
+    return L
+
+
+def fiedler(L: np.ndarray) -> float:
+    """lambda_2 of a Laplacian; +inf for graphs of fewer than two nodes (nothing to connect)."""
+    if L.shape[0] < 2:
+        return float("inf")
+    return float(np.linalg.eigvalsh(L)[1])
+
+
+def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    i, j = np.triu_indices(n, k=1)
+    return i, j
+
+
+def _grad_matrix(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape) -> sp.csr_matrix:
+    return sp.csr_matrix((vals, (rows, cols)), shape=shape)
+
+
+def n_vars(n: int, headings: bool) -> int:
+    return 3 * n if headings else 2 * n
+
+
+def proximity_graph(
+    robots: np.ndarray,
+    robot_prox: np.ndarray,
+    obstacles: np.ndarray,
+    obstacle_prox: np.ndarray,
+    gamma: float,
+    nvar: int,
+) -> LinearGraph:
+    """G_P over robots (n, 2) and obstacles (m, 2) at their predicted positions."""
+    n, m = robots.shape[0], obstacles.shape[0]
+    pts = np.vstack([robots, obstacles]) if m else robots
+    prox = np.concatenate([robot_prox, obstacle_prox]) if m else np.asarray(robot_prox)
+    i, j = _pairs(n + m)
+    keep_rr_ro = i < n  # pairs with at least one robot (i < j, robots first)
+    oo = ~keep_rr_ro
+    ia, ja = i[keep_rr_ro], j[keep_rr_ro]
+    diff = pts[ia] - pts[ja]
+    d = np.linalg.norm(diff, axis=1)
+    p = np.maximum(prox[ia], prox[ja])
+    w = sigmoid(gamma * (d - p))
+    dw_dd = gamma * w * (1 - w)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        unit = np.where(d[:, None] > 0, diff / d[:, None], 0.0)
+    g = dw_dd[:, None] * unit  # d w / d q_i ; d w / d q_j = -g
+    e = np.arange(len(ia))
+    rows = [e, e]
+    cols = [2 * ia, 2 * ia + 1]
+    vals = [g[:, 0], g[:, 1]]
+    rob_j = ja < n
+    rows += [e[rob_j], e[rob_j]]
+    cols += [2 * ja[rob_j], 2 * ja[rob_j] + 1]
+    vals += [-g[rob_j, 0], -g[rob_j, 1]]
+    n_e = len(ia) + int(oo.sum())
+    grad = _grad_matrix(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals),
+                        (n_e, nvar))
+    edges = np.column_stack([np.concatenate([ia, i[oo]]), np.concatenate([ja, j[oo]])])
+    weight = np.concatenate([w, np.ones(int(oo.sum()))])
+    return LinearGraph(n + m, edges.astype(int), weight, grad)
+
+
+def network_graph(
+    robots: np.ndarray, comm_range: np.ndarray, gamma: float, offset: float, nvar: int
+) -> LinearGraph:
+    """G_N over robots (n, 2); weight sigma(gamma (min(b_i, b_j) - offset - d))."""
+    n = robots.shape[0]
+    i, j = _pairs(n)
+    diff = robots[i] - robots[j]
+    d = np.linalg.norm(diff, axis=1)
+    c = np.minimum(comm_range[i], comm_range[j]) - offset
+    w = sigmoid(gamma * (c - d))
+    dw_dd = -gamma * w * (1 - w)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        unit = np.where(d[:, None] > 0, diff / d[:, None], 0.0)
+    g = dw_dd[:, None] * unit
+    e = np.arange(len(i))
+    grad = _grad_matrix(
+        np.concatenate([e, e, e, e]),
+        np.concatenate([2 * i, 2 * i + 1, 2 * j, 2 * j + 1]),
+        np.concatenate([g[:, 0], g[:, 1], -g[:, 0], -g[:, 1]]),
+        (len(i), nvar),
+    )
+    return LinearGraph(n, np.column_stack([i, j]).astype(int), w, grad)
+
+
+def directional_weights(
+    robots: np.ndarray,
+    headings: np.ndarray,
+    fov: np.ndarray,
+    targets: np.ndarray,
+    gamma: float,
+    off_r: float,
+    off_a: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """f_D for every robot-target pair and its gradient.
+
+    fov (n, 3): (range, theta_min, theta_max) per robot, NaN rows for robots without a
+    directional sensor (their weight is 0). Returns (w, dw/dx_i, dw/dy_i, dw/dtheta_i), each
+    (n, u).
+    """
+    rel = targets[None, :, :] - robots[:, None, :]  # (n, u, 2)
+    d = np.linalg.norm(rel, axis=2)
+    bearing = wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - headings[:, None])
+    rng, tmin, tmax = fov[:, 0:1], fov[:, 1:2], fov[:, 2:3]
+    has = np.isfinite(rng)
+    rng = np.where(has, rng, 0.0)
+    tmin = np.where(has, tmin, 0.0)
+    tmax = np.where(has, tmax, 0.0)
+    D1 = d - (rng - off_r)
+    D2 = bearing - (tmax - off_a)
+    D3 = (tmin + off_a) - bearing
+    s1, s2, s3 = sigmoid(-gamma * D1), sigmoid(-gamma * D2), sigmoid(-gamma * D3)
+    w = s1 * s2 * s3
+    # d log s_k / d D_k = -gamma (1 - s_k)
+    a1, a2, a3 = -gamma * (1 - s1), -gamma * (1 - s2), -gamma * (1 - s3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dd_dq = np.where(d[..., None] > 0, -rel / d[..., None], 0.0)  # d d / d q_i
+        d2 = np.where(d > 0, d * d, np.inf)
+    # bearing = atan2(ty - y, tx - x) - theta: d/dx = rel_y / d^2, d/dy = -rel_x / d^2
+    db_dx = rel[..., 1] / d2
+    db_dy = -rel[..., 0] / d2
+    # D2 = bearing - c, D3 = c - bearing
+    a_b = a2 - a3
+    gx = w * (a1 * dd_dq[..., 0] + a_b * db_dx)
+    gy = w * (a1 * dd_dq[..., 1] + a_b * db_dy)
+    gth = w * (a_b * -1.0)
+    zero = ~has
+    zero = np.broadcast_to(zero, w.shape)
+    w, gx, gy, gth = (np.where(zero, 0.0, a) for a in (w, gx, gy, gth))
+    return w, gx, gy, gth
+
+
+def directional_graph(
+    robots: np.ndarray,
+    headings: np.ndarray,
+    fov: np.ndarray,
+    targets: np.ndarray,
+    gamma: float,
+    off_r: float,
+    off_a: float,
+    nvar: int,
+) -> LinearGraph:
+    """G_D over robots then targets (at predicted positions). x must include headings."""
+    n, u = robots.shape[0], targets.shape[0]
+    w, gx, gy, gth = directional_weights(robots, headings, fov, targets, gamma, off_r, off_a)
+    ri, rj = _pairs(n)
+    ti, tj = np.meshgrid(np.arange(n), np.arange(u), indexing="ij")
+    ti, tj = ti.ravel(), tj.ravel()
+    e = np.arange(len(ti)) + len(ri)
+    grad = _grad_matrix(
+        np.concatenate([e, e, e]),
+        np.concatenate([2 * ti, 2 * ti + 1, 2 * n + ti]),
+        np.concatenate([gx.ravel(), gy.ravel(), gth.ravel()]),
+        (len(ri) + len(ti), nvar),
+    )
+    edges = np.column_stack([np.concatenate([ri, ti]), np.concatenate([rj, n + tj])])
+    weight = np.concatenate([np.ones(len(ri)), w.ravel()])
+    return LinearGraph(n + u, edges.astype(int), weight, grad)

@@ -1,0 +1,258 @@
+"""Inputs of the controller core: robots, environment, goal and gains.
+
+Conventions (as python-control writes them down):
+- positions are metres in the world frame, arrays of shape (n, 2) for n robots;
+- headings are radians, shape (n,), wrapped to (-pi, pi];
+- velocities are metres per second, shape (m, 2);
+- ``dt`` is seconds; speeds m/s; turn rates rad/s.
+
+All dataclasses are frozen; array fields are converted to read-only float arrays and
+validated on construction, so a bad value is refused where it enters, with its name.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Literal, Sequence
+
+import numpy as np
+
+from sdpteam.errors import InvalidInput
+
+Objective = Literal["none", "max_scale", "max_coverage"]
+
+
+def as_array(value, shape: tuple[int | None, ...], name: str) -> np.ndarray:
+    """Return ``value`` as a read-only float64 array of ``shape`` (None: any), finite.
+
+    Raises InvalidInput naming ``name`` if the shape is wrong or any entry is NaN/inf.
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidInput(f"{name}: not numeric ({exc})") from None
+    if arr.ndim == 1 and len(shape) == 2 and arr.size == 0:
+        arr = arr.reshape(0, shape[1] if shape[1] is not None else 0)
+    if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
+        want = "x".join("*" if s is None else str(s) for s in shape)
+        raise InvalidInput(f"{name}: expected shape {want}, got {'x'.join(map(str, arr.shape))}")
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        idx = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise InvalidInput(f"{name}: entry {idx} is {arr[idx]} (must be finite)")
+    arr.setflags(write=False)
+    return arr
+
+
+def _positive(value: float, name: str, *, allow_zero: bool = False) -> float:
+    v = float(value)
+    if math.isnan(v) or v < 0 or (v == 0 and not allow_zero):
+        raise InvalidInput(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value}")
+    return v
+
+
+@dataclass(frozen=True)
+class FieldOfView:
+    """A directional sensing cone (A7): range ``range`` (m), bearing in [theta_min, theta_max]
+    (rad, relative to the robot's heading)."""
+
+    range: float
+    theta_min: float
+    theta_max: float
+
+    def __post_init__(self) -> None:
+        _positive(self.range, "fov.range")
+        if not (-math.pi <= self.theta_min < self.theta_max <= math.pi):
+            raise InvalidInput(
+                f"fov: need -pi <= theta_min < theta_max <= pi, got "
+                f"[{self.theta_min}, {self.theta_max}]"
+            )
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One robot's identity and limits.
+
+    proximity: p_i (m), the distance no other body may come within.
+    comm_range: b_i (m), the radio range.
+    max_speed: v_i (m/s); max_turn_rate: omega_i (rad/s), used only with headings.
+    fov: the directional sensor, or None.
+    """
+
+    id: str
+    max_speed: float
+    proximity: float
+    comm_range: float
+    max_turn_rate: float = math.inf
+    fov: FieldOfView | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.id, str) or not self.id:
+            raise InvalidInput(f"robot id must be a non-empty string, got {self.id!r}")
+        _positive(self.max_speed, f"robot {self.id}: max_speed", allow_zero=True)
+        _positive(self.proximity, f"robot {self.id}: proximity")
+        _positive(self.comm_range, f"robot {self.id}: comm_range")
+        if not self.max_turn_rate >= 0:
+            raise InvalidInput(f"robot {self.id}: max_turn_rate must be >= 0")
+        if self.proximity >= self.comm_range:
+            raise InvalidInput(
+                f"robot {self.id}: proximity {self.proximity} must be below comm_range "
+                f"{self.comm_range} (assumption A3)"
+            )
+
+
+@dataclass(frozen=True)
+class Obstacles:
+    """Sensed obstacles: ids, positions (m, 2) m, estimated velocities (m, 2) m/s, and
+    proximity tolerances p_j (m,) m."""
+
+    ids: tuple[str, ...] = ()
+    positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    velocities: np.ndarray | None = None
+    proximity: np.ndarray | Sequence[float] = ()
+
+    def __post_init__(self) -> None:
+        m = len(self.ids)
+        object.__setattr__(self, "ids", tuple(self.ids))
+        object.__setattr__(self, "positions", as_array(self.positions, (m, 2), "obstacles.positions"))
+        vel = np.zeros((m, 2)) if self.velocities is None else self.velocities
+        object.__setattr__(self, "velocities", as_array(vel, (m, 2), "obstacles.velocities"))
+        prox = as_array(self.proximity, (m,), "obstacles.proximity")
+        for oid, p in zip(self.ids, prox):
+            if p <= 0:
+                raise InvalidInput(f"obstacle {oid}: proximity must be > 0, got {p}")
+        object.__setattr__(self, "proximity", prox)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def predicted(self, dt: float) -> np.ndarray:
+        """Positions after ``dt`` seconds at the estimated velocities, (m, 2)."""
+        return self.positions + dt * self.velocities
+
+
+@dataclass(frozen=True)
+class Targets:
+    """Sensed targets to keep covered: ids, positions (u, 2), estimated velocities (u, 2)."""
+
+    ids: tuple[str, ...] = ()
+    positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    velocities: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        u = len(self.ids)
+        object.__setattr__(self, "ids", tuple(self.ids))
+        object.__setattr__(self, "positions", as_array(self.positions, (u, 2), "targets.positions"))
+        vel = np.zeros((u, 2)) if self.velocities is None else self.velocities
+        object.__setattr__(self, "velocities", as_array(vel, (u, 2), "targets.velocities"))
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def predicted(self, dt: float) -> np.ndarray:
+        return self.positions + dt * self.velocities
+
+
+@dataclass(frozen=True)
+class TeamState:
+    """Robot positions (n, 2) m and, where directional sensing is used, headings (n,) rad."""
+
+    positions: np.ndarray
+    headings: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        pos = as_array(self.positions, (None, 2), "state.positions")
+        object.__setattr__(self, "positions", pos)
+        if self.headings is not None:
+            object.__setattr__(
+                self, "headings", as_array(self.headings, (pos.shape[0],), "state.headings")
+            )
+
+    @property
+    def n(self) -> int:
+        return self.positions.shape[0]
+
+
+@dataclass(frozen=True)
+class Goal:
+    """A waypoint for the virtual leader q_mu = w.q / (1.w) (eq. 20), in metres.
+
+    weights: w (n,), default uniform (the centroid).
+    """
+
+    waypoint: np.ndarray
+    weights: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "waypoint", as_array(self.waypoint, (2,), "goal.waypoint"))
+        if self.weights is not None:
+            w = as_array(self.weights, (None,), "goal.weights")
+            if (w < 0).any() or w.sum() <= 0:
+                raise InvalidInput("goal.weights must be >= 0 with a positive sum")
+            object.__setattr__(self, "weights", w)
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Gains and thresholds of the per-epoch program. Units in brackets.
+
+    Sigmoid gains [1/m] (directional: [1/m] and [1/rad]) set how sharp the edge weights are.
+    The network sigmoid is centred ``network_offset`` metres inside each pair's range and the
+    coverage sigmoid ``coverage_offset_range`` metres / ``coverage_offset_angle`` radians
+    inside the cone, so that their certificates mean real connectivity / coverage
+    (DESIGN.md section 1.4); ``check_gain_rules`` states the rule.
+
+    objective: Gamma, one of "none", "max_scale" (needs a fixed orientation), "max_coverage"
+    (needs targets), or a callable ``f(v: DecisionVariables) -> cvxpy expression``.
+    orientation: "free" (shape up to any rotation, Thm 4.1), "toward_goal" (fixed each epoch
+    toward the waypoint, paper section VII), or a fixed angle in radians.
+    """
+
+    shape_gain: float = 1.0
+    goal_gain: float = 1.0
+    scale_gain: float = 0.1
+    coverage_objective_gain: float = 1.0
+    objective: Objective | Callable = "none"
+    orientation: str | float = "free"
+    proximity_gain: float = 10.0
+    network_gain: float = 6.0
+    network_offset: float = 1.0
+    network_epsilon: float = 0.1
+    coverage_gain: float = 10.0
+    coverage_offset_range: float = 0.5
+    coverage_offset_angle: float = 0.05
+    coverage_epsilon: float = 0.05
+    max_scale: float = math.inf
+    # certified-step ladder: step scale factors tried in order, and the LMI margin added
+    # on every retry (in units of the certificate's threshold)
+    step_scales: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1)
+    retry_margin: float = 0.02
+    solver_options: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "shape_gain", "goal_gain", "scale_gain", "coverage_objective_gain",
+            "network_offset", "coverage_offset_range", "coverage_offset_angle", "retry_margin",
+        ):
+            _positive(getattr(self, name), f"controller.{name}", allow_zero=True)
+        for name in ("proximity_gain", "network_gain", "network_epsilon", "coverage_gain",
+                     "coverage_epsilon", "max_scale"):
+            _positive(getattr(self, name), f"controller.{name}")
+        if not callable(self.objective) and self.objective not in ("none", "max_scale", "max_coverage"):
+            raise InvalidInput(
+                f"controller.objective: unknown {self.objective!r}; use none, max_scale, "
+                "max_coverage or a callable"
+            )
+        if isinstance(self.orientation, str):
+            if self.orientation not in ("free", "toward_goal"):
+                raise InvalidInput(
+                    f"controller.orientation: unknown {self.orientation!r}; use free, "
+                    "toward_goal or an angle in radians"
+                )
+        elif not math.isfinite(float(self.orientation)):
+            raise InvalidInput("controller.orientation: angle must be finite")
+        scales = tuple(float(s) for s in self.step_scales)
+        if not scales or any(not 0 < s <= 1 for s in scales):
+            raise InvalidInput("controller.step_scales: need a non-empty list of values in (0, 1]")
+        object.__setattr__(self, "step_scales", scales)

@@ -1,0 +1,108 @@
+"""One epoch's program as plain data, independent of how it is solved.
+
+:class:`EpochProgram` holds everything the SDP of Thm 4.2 / Thm 5.1 / Cor 6.1 / Cor 6.2 needs
+after linearization: the current state, the per-robot step and turn radii, the shape term,
+the goal term, the objective and the linear matrix inequalities as :class:`LinearGraph`
+models with their thresholds. A formulation (see ``coordinator.formulations``) turns it into
+a solver call; the reference one writes it in cvxpy as the paper does.
+
+Decision vector x = (dq_1x, dq_1y, ..., dq_nx, dq_ny, [dtheta_1..dtheta_n]).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from .graphs import LinearGraph
+
+
+@dataclass(frozen=True)
+class LMI:
+    """lambda_2(L(k+1)) >= threshold for the linearized Laplacian of ``graph``.
+
+    ``variable`` marks the coverage LMI when lambda_2(G_D) is maximized: the threshold is
+    then a decision variable t >= threshold.
+    """
+
+    name: str
+    graph: LinearGraph
+    threshold: float
+    variable: bool = False
+
+
+@dataclass(frozen=True)
+class ShapeTerm:
+    """Free orientation: disparity A q (A from Thm 4.1). Fixed orientation: C q - alpha c."""
+
+    free: bool
+    A: np.ndarray | None = None
+    C: np.ndarray | None = None
+    c: np.ndarray | None = None
+    theta: float | None = None
+    max_scale: float = np.inf
+
+
+@dataclass(frozen=True)
+class EpochProgram:
+    """The linearized program of one epoch (all arrays read as described in the module)."""
+
+    name: str
+    positions: np.ndarray  # (n, 2) current
+    headings: np.ndarray | None  # (n,) current or None
+    step_radius: np.ndarray  # (n,) metres: max ||dq_i||
+    turn_radius: np.ndarray | None  # (n,) radians: max |dtheta_i|
+    shape: ShapeTerm | None
+    shape_gain: float
+    goal_weights: np.ndarray | None  # (n,) normalized to sum 1
+    goal: np.ndarray | None  # (2,)
+    goal_gain: float
+    objective: str | Callable
+    scale_gain: float
+    coverage_objective_gain: float
+    lmis: tuple[LMI, ...]
+    solver_options: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return self.positions.shape[0]
+
+    @property
+    def nvar(self) -> int:
+        return 3 * self.n if self.headings is not None else 2 * self.n
+
+
+@dataclass(frozen=True)
+class Solution:
+    """What a formulation returns. ``x`` is None unless status is 'optimal' or 'inaccurate'.
+
+    status: 'optimal', 'inaccurate' (solved to reduced accuracy), 'infeasible', 'unbounded',
+    'error'. Terms: the objective's parts at the solution.
+    """
+
+    status: str
+    x: np.ndarray | None
+    alpha: float | None = None
+    coverage_t: float | None = None
+    terms: dict = field(default_factory=dict)
+    iterations: int | None = None
+    build_ms: float = 0.0
+    solve_ms: float = 0.0
+    message: str = ""
+
+
+@dataclass
+class DecisionVariables:
+    """Handed to a user-supplied objective: cvxpy expressions of the next state.
+
+    positions: (n, 2) expression of q(k+1); headings: (n,) or None; alpha: the formation
+    scale (fixed orientation) or None; coverage: t (when maximizing lambda_2(G_D)) or None.
+    """
+
+    positions: object
+    headings: object | None
+    alpha: object | None
+    coverage: object | None
+    step: object
