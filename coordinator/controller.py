@@ -24,7 +24,7 @@ import numpy as np
 from . import certificates as cert
 from .certificates import Certificate, TeamArrays, ValidationReport, Violation
 from .graphs import wrap_angle
-from .model import ControllerParams, Goal, Obstacles, RobotSpec, Targets, TeamState
+from .model import ControllerParams, Goal, Obstacles, RobotSpec, Targets, TeamState, as_array
 from .program import LMI, EpochProgram, ShapeTerm, Solution
 from .shape import fixed_orientation_operator, shape_operator, validate_shape
 from sdpteam.errors import InvalidInput
@@ -147,6 +147,7 @@ class Controller:
             from .formulations import CvxpyDense
             formulation = CvxpyDense()
         self.formulation = formulation
+        self._theta: float | None = None  # last toward-goal orientation (held near the goal)
 
     # ------------------------------------------------------------------ inputs
     def _check(self, state: TeamState, obstacles: Obstacles | None, targets: Targets | None):
@@ -165,17 +166,24 @@ class Controller:
         w = self.goal.weights if self.goal is not None and self.goal.weights is not None else np.ones(n)
         return w / w.sum()
 
-    def orientation_at(self, positions: np.ndarray) -> float | None:
+    def _waypoint(self, waypoint) -> np.ndarray | None:
+        if waypoint is not None:
+            if self.goal is None:
+                raise InvalidInput("a waypoint override needs a controller built with a goal")
+            return as_array(waypoint, (2,), "waypoint")
+        return None if self.goal is None else self.goal.waypoint
+
+    def orientation_at(self, positions: np.ndarray, waypoint=None) -> float | None:
         """The fixed shape orientation this epoch (rad), or None for a free orientation."""
         o = self.params.orientation
         if o == "free":
             return None
         if o == "toward_goal":
             leader = self._weights() @ positions
-            delta = self.goal.waypoint - leader
-            if np.linalg.norm(delta) < 1e-9:
-                return 0.0
-            return float(math.atan2(delta[1], delta[0]))
+            delta = self._waypoint(waypoint) - leader
+            if np.linalg.norm(delta) > self.params.orientation_hold_radius or self._theta is None:
+                self._theta = float(math.atan2(delta[1], delta[0]))
+            return self._theta
         return float(o)
 
     def _shape_norm(self) -> float | None:
@@ -205,13 +213,13 @@ class Controller:
     # ------------------------------------------------------------------ one epoch
     def program(self, state: TeamState, obstacles: Obstacles | None = None,
                 targets: Targets | None = None, step_scale: float = 1.0,
-                margin: float = 0.0) -> EpochProgram:
+                margin: float = 0.0, waypoint=None) -> EpochProgram:
         """Linearize at the current state (obstacles/targets at predicted positions) and
         return the epoch's program. margin raises every LMI threshold by margin*threshold."""
         obstacles, targets = self._check(state, obstacles, targets)
-        return self._program(state, obstacles, targets, step_scale, margin)[0]
+        return self._program(state, obstacles, targets, step_scale, margin, waypoint)[0]
 
-    def _program(self, state, obstacles, targets, step_scale, margin):
+    def _program(self, state, obstacles, targets, step_scale, margin, waypoint=None):
         p, team, dt = self.params, self.team, self.dt
         obs_pred = obstacles.predicted(dt)
         tgt_pred = targets.predicted(dt)
@@ -223,7 +231,7 @@ class Controller:
                 variable=(k == "coverage" and p.objective == "max_coverage"))
             for k, g in graphs.items()
         )
-        theta = self.orientation_at(state.positions)
+        theta = self.orientation_at(state.positions, waypoint)
         shape_term = None
         if self.shape is not None and team.n >= 2:
             if theta is None:
@@ -231,7 +239,7 @@ class Controller:
             else:
                 C, c = fixed_orientation_operator(self.shape, theta)
                 shape_term = ShapeTerm(free=False, C=C, c=c, theta=theta, max_scale=p.max_scale)
-        goal = self.goal.waypoint if self.goal is not None else None
+        goal = self._waypoint(waypoint)
         if len(targets):
             name = "cor6.2"
         elif goal is not None:
@@ -266,8 +274,10 @@ class Controller:
         return cert.exact_certificates(graphs, thr)
 
     def step(self, state: TeamState, obstacles: Obstacles | None = None,
-             targets: Targets | None = None) -> EpochResult:
-        """Solve one epoch and return a certified next state (or the declared fallback)."""
+             targets: Targets | None = None, waypoint=None) -> EpochResult:
+        """Solve one epoch and return a certified next state (or the declared fallback).
+
+        waypoint (2,) m overrides the goal for this epoch (e.g. a followed target)."""
         t_start = time.perf_counter()
         obstacles, targets = self._check(state, obstacles, targets)
         p, n = self.params, self.team.n
@@ -280,7 +290,7 @@ class Controller:
             margin = p.retry_margin * k
             t0 = time.perf_counter()
             prog, graphs, thr, obs_pred, tgt_pred, theta = self._program(
-                state, obstacles, targets, scale, margin)
+                state, obstacles, targets, scale, margin, waypoint)
             lin_ms = (time.perf_counter() - t0) * 1e3
             sol = self.formulation(prog)
             build_ms += lin_ms + sol.build_ms
@@ -316,7 +326,8 @@ class Controller:
                                 tight, (), attempts, last_solver, iterations, build_ms,
                                 solve_ms, t_start, sol.alpha, theta, "")
         # fallback: hold
-        _, graphs, thr, obs_pred, tgt_pred, theta = self._program(state, obstacles, targets, 1.0, 0.0)
+        _, graphs, thr, obs_pred, tgt_pred, theta = self._program(
+            state, obstacles, targets, 1.0, 0.0, waypoint)
         certs = self._exact(state.positions, state.headings, obstacles, obs_pred, tgt_pred, thr)
         failed = tuple(k2 for k2, c in certs.items() if not c.passed)
         reason = ", ".join(f"{a.solver_status}{'/' + '+'.join(a.failed) if a.failed else ''}"

@@ -206,7 +206,9 @@ class ControllerParams:
     objective: Gamma, one of "none", "max_scale" (needs a fixed orientation), "max_coverage"
     (needs targets), or a callable ``f(v: DecisionVariables) -> cvxpy expression``.
     orientation: "free" (shape up to any rotation, Thm 4.1), "toward_goal" (fixed each epoch
-    toward the waypoint, paper section VII), or a fixed angle in radians.
+    toward the waypoint, paper section VII), or a fixed angle in radians. Within
+    ``orientation_hold_radius`` metres of the waypoint the toward-goal orientation is held
+    at its last value (the direction to the goal is undefined at the goal).
     """
 
     shape_gain: float = 1.0
@@ -215,6 +217,7 @@ class ControllerParams:
     coverage_objective_gain: float = 1.0
     objective: Objective | Callable = "none"
     orientation: str | float = "free"
+    orientation_hold_radius: float = 1.0
     proximity_gain: float = 10.0
     network_gain: float = 6.0
     network_offset: float = 1.0
@@ -233,7 +236,7 @@ class ControllerParams:
     def __post_init__(self) -> None:
         for name in (
             "shape_gain", "goal_gain", "scale_gain", "coverage_objective_gain",
-            "network_offset", "coverage_offset_range", "coverage_offset_angle", "retry_margin",
+            "network_offset", "coverage_offset_range", "orientation_hold_radius", "coverage_offset_angle", "retry_margin",
         ):
             _positive(getattr(self, name), f"controller.{name}", allow_zero=True)
         for name in ("proximity_gain", "network_gain", "network_epsilon", "coverage_gain",

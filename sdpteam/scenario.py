@@ -1,0 +1,424 @@
+"""Scenario files (TOML): frozen, validated dataclasses loaded at the edge.
+
+Unknown keys are rejected and every error names the file and the field. The format is
+documented in README.md ("Scenario format"); in short::
+
+    [scenario]   name, dt (s), epochs, seed, goal_tolerance (m)
+    [controller] any field of coordinator.ControllerParams
+    [world]      substeps, mode ("lockstep" | "realtime"), audit_margin (m)
+    [agent]      watchdog (s)
+    [shape]      points = [[x, y], ...]     (one per robot, shape frame)
+    [goal]       waypoint = [x, y] | follow = "target id", weights = [...]
+    [robot_defaults] any robot field, applied to every [[robots]] entry
+    [[robots]]   id, position, heading, max_speed, max_turn_rate, proximity, comm_range,
+                 sensing_radius, fov = {range, theta_min, theta_max}
+    [[obstacles]] id, position, proximity, motion, velocity, path, speed, loop
+    [[targets]]  id, position, motion, velocity, path, speed, loop
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import InvalidInput, ScenarioError
+
+MOTIONS = ("static", "constant", "waypoints", "adversarial")
+
+
+def _pt(value: Any, where: str) -> tuple[float, float]:
+    if (not isinstance(value, (list, tuple)) or len(value) != 2
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
+        raise ScenarioError(f"{where}: expected [x, y], got {value!r}")
+    x, y = float(value[0]), float(value[1])
+    if not (math.isfinite(x) and math.isfinite(y)):
+        raise ScenarioError(f"{where}: must be finite, got {value!r}")
+    return (x, y)
+
+
+def _num(value: Any, where: str, *, positive: bool = False, nonneg: bool = False,
+         allow_inf: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ScenarioError(f"{where}: expected a number, got {value!r}")
+    v = float(value)
+    if math.isnan(v) or (math.isinf(v) and not allow_inf):
+        raise ScenarioError(f"{where}: must be finite, got {value!r}")
+    if positive and v <= 0:
+        raise ScenarioError(f"{where}: must be > 0, got {value!r}")
+    if nonneg and v < 0:
+        raise ScenarioError(f"{where}: must be >= 0, got {value!r}")
+    return v
+
+
+def _keys(table: dict, allowed: set[str], where: str, required: tuple[str, ...] = ()) -> None:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where}: expected a table")
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise ScenarioError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: "
+                            f"{', '.join(sorted(allowed))}")
+    for r in required:
+        if r not in table:
+            raise ScenarioError(f"{where}: missing required key {r!r}")
+
+
+@dataclass(frozen=True)
+class Fov:
+    range: float
+    theta_min: float
+    theta_max: float
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """A robot: initial pose, limits (m, m/s, rad/s) and sensors."""
+
+    id: str
+    position: tuple[float, float]
+    heading: float = 0.0
+    max_speed: float = 1.0
+    max_turn_rate: float = math.inf
+    proximity: float = 0.3
+    comm_range: float = 5.0
+    sensing_radius: float = 10.0
+    fov: Fov | None = None
+
+
+@dataclass(frozen=True)
+class MoverConfig:
+    """An obstacle or a target and how the world moves it.
+
+    motion: 'static'; 'constant' (``velocity`` m/s); 'waypoints' (along ``path`` at ``speed``
+    m/s, looping if ``loop``); 'adversarial' (toward the nearest robot at ``speed``).
+    proximity: p_j (m), obstacles only.
+    """
+
+    id: str
+    position: tuple[float, float]
+    motion: str = "static"
+    velocity: tuple[float, float] = (0.0, 0.0)
+    path: tuple[tuple[float, float], ...] = ()
+    speed: float = 0.0
+    loop: bool = False
+    proximity: float = 0.0
+
+
+@dataclass(frozen=True)
+class GoalConfig:
+    waypoint: tuple[float, float] | None = None
+    follow: str | None = None
+    weights: tuple[float, ...] | None = None
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """substeps: integration steps per epoch; mode: lockstep or realtime; audit_margin: FCL
+    spheres are the proximity tolerances shrunk by this much (m), so touching exactly at the
+    tolerance does not count as contact."""
+
+    substeps: int = 5
+    mode: str = "lockstep"
+    audit_margin: float = 1e-6
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    watchdog: float = 0.5  # seconds without a fresh command before the robot stops
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    dt: float
+    epochs: int
+    seed: int
+    goal_tolerance: float
+    robots: tuple[RobotConfig, ...]
+    obstacles: tuple[MoverConfig, ...]
+    targets: tuple[MoverConfig, ...]
+    shape: tuple[tuple[float, float], ...] | None
+    goal: GoalConfig | None
+    controller: dict
+    world: WorldConfig = field(default_factory=WorldConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    source: str = "<string>"
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def directional(self) -> bool:
+        """True when robots carry headings (some robot has a directional sensor)."""
+        return any(r.fov is not None for r in self.robots)
+
+    @property
+    def robot_ids(self) -> tuple[str, ...]:
+        return tuple(r.id for r in self.robots)
+
+    def robot(self, rid: str) -> RobotConfig:
+        for r in self.robots:
+            if r.id == rid:
+                return r
+        raise InvalidInput(f"unknown robot id {rid!r}; scenario {self.name} has "
+                           f"{', '.join(self.robot_ids)}")
+
+    def robot_specs(self):
+        from coordinator.model import FieldOfView, RobotSpec
+        return tuple(
+            RobotSpec(id=r.id, max_speed=r.max_speed, proximity=r.proximity,
+                      comm_range=r.comm_range, max_turn_rate=r.max_turn_rate,
+                      fov=FieldOfView(r.fov.range, r.fov.theta_min, r.fov.theta_max) if r.fov else None)
+            for r in self.robots
+        )
+
+    def controller_params(self):
+        from coordinator.model import ControllerParams
+        return ControllerParams(**self.controller)
+
+    def make_controller(self, formulation=None):
+        """The coordinator's Controller for this scenario."""
+        from coordinator.controller import Controller
+        from coordinator.model import Goal
+        goal = None
+        if self.goal is not None:
+            wp = self.goal.waypoint
+            if wp is None:  # follow a target: the waypoint is updated every epoch
+                t = next(t for t in self.targets if t.id == self.goal.follow)
+                wp = t.position
+            goal = Goal(np.array(wp), None if self.goal.weights is None else np.array(self.goal.weights))
+        return Controller(self.robot_specs(), None if self.shape is None else np.array(self.shape),
+                          self.controller_params(), self.dt, goal=goal, formulation=formulation)
+
+    def initial_state(self):
+        from coordinator.model import TeamState
+        pos = np.array([r.position for r in self.robots], float)
+        head = np.array([r.heading for r in self.robots], float) if self.directional else None
+        return TeamState(pos, head)
+
+    def obstacle_proximity(self) -> dict[str, float]:
+        return {o.id: o.proximity for o in self.obstacles}
+
+    def header(self) -> dict:
+        """The run directory's header record (README: "Run directory")."""
+        return {
+            "scenario": self.name, "source": self.source, "dt": self.dt, "epochs": self.epochs,
+            "seed": self.seed,
+            "robots": [
+                {"id": r.id, "proximity": r.proximity, "comm_range": r.comm_range,
+                 "max_speed": r.max_speed,
+                 "max_turn_rate": None if math.isinf(r.max_turn_rate) else r.max_turn_rate,
+                 "sensing_radius": r.sensing_radius,
+                 "fov": None if r.fov is None else dataclasses.asdict(r.fov)}
+                for r in self.robots
+            ],
+            "obstacles": [{"id": o.id, "proximity": o.proximity, "motion": o.motion}
+                          for o in self.obstacles],
+            "targets": [{"id": t.id, "motion": t.motion} for t in self.targets],
+            "shape": None if self.shape is None else [list(p) for p in self.shape],
+            "goal": (list(self.goal.waypoint) if self.goal and self.goal.waypoint else None),
+            "follow": self.goal.follow if self.goal else None,
+            "goal_tolerance": self.goal_tolerance,
+            "controller": {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
+                           for k, v in self.controller.items() if k != "solver_options"},
+        }
+
+    def validate(self):
+        """Build the controller and check the initial state against every certificate.
+
+        Returns the coordinator's ValidationReport (obstacles and targets at their initial
+        positions and velocities)."""
+        from coordinator.model import Obstacles, Targets
+        ctrl = self.make_controller()
+        obs = Obstacles(tuple(o.id for o in self.obstacles),
+                        np.array([o.position for o in self.obstacles], float).reshape(-1, 2),
+                        None, [o.proximity for o in self.obstacles])
+        tg = Targets(tuple(t.id for t in self.targets),
+                     np.array([t.position for t in self.targets], float).reshape(-1, 2))
+        return ctrl.validate(self.initial_state(), obs, tg)
+
+
+_ROBOT_KEYS = {f.name for f in dataclasses.fields(RobotConfig)}
+_MOVER_KEYS = {f.name for f in dataclasses.fields(MoverConfig)}
+
+
+def _robot(table: dict, defaults: dict, where: str) -> RobotConfig:
+    _keys(table, _ROBOT_KEYS, where)
+    merged = {**defaults, **table}
+    for r in ("id", "position"):
+        if r not in merged:
+            raise ScenarioError(f"{where}: missing required key {r!r}")
+    if not isinstance(merged["id"], str) or not merged["id"]:
+        raise ScenarioError(f"{where}.id: expected a non-empty string")
+    w = f"{where} ({merged['id']})"
+    fov = None
+    if merged.get("fov") is not None:
+        f = merged["fov"]
+        _keys(f, {"range", "theta_min", "theta_max"}, f"{w}.fov", ("range", "theta_min", "theta_max"))
+        fov = Fov(_num(f["range"], f"{w}.fov.range", positive=True),
+                  _num(f["theta_min"], f"{w}.fov.theta_min"), _num(f["theta_max"], f"{w}.fov.theta_max"))
+        if not -math.pi <= fov.theta_min < fov.theta_max <= math.pi:
+            raise ScenarioError(f"{w}.fov: need -pi <= theta_min < theta_max <= pi")
+    r = RobotConfig(
+        id=merged["id"],
+        position=_pt(merged["position"], f"{w}.position"),
+        heading=_num(merged.get("heading", 0.0), f"{w}.heading"),
+        max_speed=_num(merged.get("max_speed", 1.0), f"{w}.max_speed", nonneg=True),
+        max_turn_rate=_num(merged.get("max_turn_rate", math.inf), f"{w}.max_turn_rate",
+                           nonneg=True, allow_inf=True),
+        proximity=_num(merged.get("proximity", 0.3), f"{w}.proximity", positive=True),
+        comm_range=_num(merged.get("comm_range", 5.0), f"{w}.comm_range", positive=True),
+        sensing_radius=_num(merged.get("sensing_radius", 10.0), f"{w}.sensing_radius", positive=True),
+        fov=fov,
+    )
+    if r.proximity >= min(r.comm_range, r.sensing_radius):
+        raise ScenarioError(f"{w}.proximity: {r.proximity} must be below comm_range and "
+                            "sensing_radius (assumption A3)")
+    return r
+
+
+def _mover(table: dict, where: str, obstacle: bool) -> MoverConfig:
+    allowed = _MOVER_KEYS if obstacle else _MOVER_KEYS - {"proximity"}
+    _keys(table, allowed, where, ("id", "position") + (("proximity",) if obstacle else ()))
+    if not isinstance(table["id"], str) or not table["id"]:
+        raise ScenarioError(f"{where}.id: expected a non-empty string")
+    w = f"{where} ({table['id']})"
+    motion = table.get("motion", "static")
+    if motion not in MOTIONS:
+        raise ScenarioError(f"{w}.motion: unknown {motion!r}; use one of {', '.join(MOTIONS)}")
+    path = tuple(_pt(p, f"{w}.path[{k}]") for k, p in enumerate(table.get("path", [])))
+    speed = _num(table.get("speed", 0.0), f"{w}.speed", nonneg=True)
+    if motion == "waypoints" and (not path or speed <= 0):
+        raise ScenarioError(f"{w}: motion 'waypoints' needs a non-empty path and speed > 0")
+    if motion == "adversarial" and speed <= 0:
+        raise ScenarioError(f"{w}: motion 'adversarial' needs speed > 0")
+    loop = table.get("loop", False)
+    if not isinstance(loop, bool):
+        raise ScenarioError(f"{w}.loop: expected true or false")
+    return MoverConfig(
+        id=table["id"], position=_pt(table["position"], f"{w}.position"), motion=motion,
+        velocity=_pt(table.get("velocity", [0.0, 0.0]), f"{w}.velocity"), path=path,
+        speed=speed, loop=loop,
+        proximity=_num(table["proximity"], f"{w}.proximity", positive=True) if obstacle else 0.0,
+    )
+
+
+def loads(text: str, source: str = "<string>") -> Scenario:
+    """Parse a scenario from TOML text; errors name ``source`` and the field."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{source}: not valid TOML: {exc}") from None
+    try:
+        return _build(data, source)
+    except ScenarioError as exc:
+        msg = str(exc)
+        raise ScenarioError(msg if msg.startswith(source) else f"{source}: {msg}") from None
+    except InvalidInput as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+
+
+def load(path: str | Path) -> Scenario:
+    """Load a scenario file. ``path`` may also name a bundled scenario ('paper_formation')."""
+    p = resolve(path)
+    return loads(p.read_text(), str(p))
+
+
+def bundled_dir() -> Path:
+    return Path(__file__).resolve().parent.parent / "scenarios"
+
+
+def resolve(path: str | Path) -> Path:
+    p = Path(path)
+    if p.is_file():
+        return p
+    for cand in (bundled_dir() / p, bundled_dir() / f"{p}.toml"):
+        if cand.is_file():
+            return cand
+    raise ScenarioError(f"{path}: no such scenario file (bundled: "
+                        f"{', '.join(sorted(q.stem for q in bundled_dir().glob('*.toml')))})")
+
+
+def _build(data: dict, source: str) -> Scenario:
+    from coordinator.model import ControllerParams
+
+    _keys(data, {"scenario", "controller", "world", "agent", "shape", "goal", "robot_defaults",
+                 "robots", "obstacles", "targets"}, "top level", ("scenario", "robots"))
+    sc = data["scenario"]
+    _keys(sc, {"name", "dt", "epochs", "seed", "goal_tolerance", "description"}, "[scenario]",
+          ("name", "dt", "epochs"))
+    dt = _num(sc["dt"], "[scenario].dt", positive=True)
+    epochs = sc["epochs"]
+    if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
+        raise ScenarioError(f"[scenario].epochs: expected a positive integer, got {epochs!r}")
+    seed = sc.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ScenarioError("[scenario].seed: expected an integer")
+    defaults = data.get("robot_defaults", {})
+    _keys(defaults, _ROBOT_KEYS - {"id", "position"}, "[robot_defaults]")
+    robots_raw = data["robots"]
+    if not isinstance(robots_raw, list) or not robots_raw:
+        raise ScenarioError("[[robots]]: need at least one robot")
+    robots = tuple(_robot(r, defaults, f"robots[{k}]") for k, r in enumerate(robots_raw))
+    obstacles = tuple(_mover(o, f"obstacles[{k}]", True) for k, o in enumerate(data.get("obstacles", [])))
+    targets = tuple(_mover(t, f"targets[{k}]", False) for k, t in enumerate(data.get("targets", [])))
+    ids = [r.id for r in robots] + [o.id for o in obstacles] + [t.id for t in targets]
+    dup = sorted({i for i in ids if ids.count(i) > 1})
+    if dup:
+        raise ScenarioError(f"ids must be unique across robots, obstacles and targets: {', '.join(dup)}")
+    directional = any(r.fov is not None for r in robots)
+    if targets and not directional:
+        raise ScenarioError("[[targets]]: targets need robots with a fov")
+    shape = None
+    if "shape" in data:
+        _keys(data["shape"], {"points"}, "[shape]", ("points",))
+        pts = data["shape"]["points"]
+        if not isinstance(pts, list) or len(pts) != len(robots):
+            raise ScenarioError(f"[shape].points: need one point per robot ({len(robots)})")
+        shape = tuple(_pt(p, f"[shape].points[{k}]") for k, p in enumerate(pts))
+    goal = None
+    if "goal" in data:
+        g = data["goal"]
+        _keys(g, {"waypoint", "follow", "weights"}, "[goal]")
+        if ("waypoint" in g) == ("follow" in g):
+            raise ScenarioError("[goal]: give exactly one of waypoint or follow")
+        if "follow" in g and g["follow"] not in {t.id for t in targets}:
+            raise ScenarioError(f"[goal].follow: {g['follow']!r} is not a target id")
+        weights = None
+        if "weights" in g:
+            w = g["weights"]
+            if not isinstance(w, list) or len(w) != len(robots):
+                raise ScenarioError(f"[goal].weights: need one weight per robot ({len(robots)})")
+            weights = tuple(_num(v, f"[goal].weights[{k}]", nonneg=True) for k, v in enumerate(w))
+        goal = GoalConfig(_pt(g["waypoint"], "[goal].waypoint") if "waypoint" in g else None,
+                          g.get("follow"), weights)
+    ctrl = dict(data.get("controller", {}))
+    allowed = {f.name for f in dataclasses.fields(ControllerParams)}
+    _keys(ctrl, allowed, "[controller]")
+    if "step_scales" in ctrl:
+        ctrl["step_scales"] = tuple(ctrl["step_scales"])
+    try:
+        ControllerParams(**ctrl)
+    except InvalidInput as exc:
+        raise ScenarioError(f"[controller]: {exc}") from None
+    world = data.get("world", {})
+    _keys(world, {"substeps", "mode", "audit_margin"}, "[world]")
+    subs = world.get("substeps", 5)
+    if isinstance(subs, bool) or not isinstance(subs, int) or subs < 1:
+        raise ScenarioError("[world].substeps: expected a positive integer")
+    mode = world.get("mode", "lockstep")
+    if mode not in ("lockstep", "realtime"):
+        raise ScenarioError(f"[world].mode: unknown {mode!r}; use lockstep or realtime")
+    wc = WorldConfig(subs, mode, _num(world.get("audit_margin", 1e-6), "[world].audit_margin", nonneg=True))
+    agent = data.get("agent", {})
+    _keys(agent, {"watchdog"}, "[agent]")
+    ac = AgentConfig(_num(agent.get("watchdog", 0.5), "[agent].watchdog", positive=True))
+    return Scenario(
+        name=str(sc["name"]), dt=dt, epochs=epochs, seed=seed,
+        goal_tolerance=_num(sc.get("goal_tolerance", 0.5), "[scenario].goal_tolerance", positive=True),
+        robots=robots, obstacles=obstacles, targets=targets, shape=shape, goal=goal,
+        controller=ctrl, world=wc, agent=ac, source=source,
+    )

@@ -1,0 +1,1 @@
+"""World simulator role: ground truth, independent collision audit, run records and figures."""
