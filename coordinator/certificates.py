@@ -303,3 +303,53 @@ def configuration_violations(
                                  f"lambda2(G_D)={c.value:.4g} < coverage_epsilon={c.threshold:g}: "
                                  "targets sit too near the cone edges; aim the sensors"))
     return out
+
+
+def _segment_min_distance(r0: np.ndarray, dr: np.ndarray) -> np.ndarray:
+    """min over s in [0, 1] of |r0 + s dr| for arrays of relative positions (..., 2)."""
+    dd = (dr * dr).sum(-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(dd > 0, -(r0 * dr).sum(-1) / dd, 0.0)
+    s = np.clip(s, 0.0, 1.0)
+    return np.linalg.norm(r0 + s[..., None] * dr, axis=-1)
+
+
+def swept_certificates(
+    team: TeamArrays,
+    start: np.ndarray,
+    end: np.ndarray,
+    obstacles_start: np.ndarray,
+    obstacles_end: np.ndarray,
+    obstacle_prox: np.ndarray,
+) -> dict[str, Certificate]:
+    """Checks over the whole epoch, not only at its end (robots and obstacles move in straight
+    lines at constant velocity within an epoch, so both are exact for that motion):
+
+    - 'clearance': min over the epoch and over every robot-robot and robot-obstacle pair of
+      distance - max(p_i, p_j), in metres; threshold 0. The lambda2 certificate at the ends of
+      a step does not exclude a pair grazing each other in between;
+    - 'range_links': 0 when the radio links in range at both ends of the step (hence, by
+      convexity of distance along straight motion, throughout it) connect the team;
+      otherwise minus the number of extra components. Threshold 0.
+    """
+    n = start.shape[0]
+    out = {}
+    margins = [np.inf]
+    if n >= 2:
+        i, j = np.triu_indices(n, 1)
+        d = _segment_min_distance(start[i] - start[j], (end[i] - start[i]) - (end[j] - start[j]))
+        margins.append((d - np.maximum(team.proximity[i], team.proximity[j])).min())
+    if obstacles_start.shape[0]:
+        r0 = start[:, None, :] - obstacles_start[None]
+        dr = (end - start)[:, None, :] - (obstacles_end - obstacles_start)[None]
+        d = _segment_min_distance(r0, dr)
+        margins.append((d - np.maximum(team.proximity[:, None], obstacle_prox[None])).min())
+    if n + obstacles_start.shape[0] >= 2:
+        out["clearance"] = Certificate("clearance", float(min(margins)), 0.0)
+    if n >= 2:
+        b = np.minimum(team.comm_range[:, None], team.comm_range[None])
+        d0 = np.linalg.norm(start[:, None] - start[None], axis=-1)
+        d1 = np.linalg.norm(end[:, None] - end[None], axis=-1)
+        comps = _components((d0 <= b) & (d1 <= b))
+        out["range_links"] = Certificate("range_links", -(len(comps) - 1.0), 0.0)
+    return out

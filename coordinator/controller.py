@@ -87,7 +87,8 @@ class EpochResult:
         """A JSON-ready record (lists and floats only)."""
         return {
             "status": self.status, "certified": self.certified, "program": self.program,
-            "lambda2": {k: _f(c.value) for k, c in self.certificates.items()},
+            "lambda2": {k: _f(self.certificates[k].value) if k in self.certificates else None
+                        for k in ("proximity", "network", "coverage")},
             "certificates": {k: c.to_dict() for k, c in self.certificates.items()},
             "terms": {k: _f(v) for k, v in self.terms.items()},
             "tight": list(self.tight), "failed": list(self.failed),
@@ -268,10 +269,14 @@ class Controller:
         )
         return prog, graphs, thr, obs_pred, tgt_pred, theta
 
-    def _exact(self, positions, headings, obstacles, obs_pred, tgt_pred, thr):
+    def _exact(self, start, positions, headings, obstacles, obs_pred, tgt_pred, thr):
+        """Exact certificates at the end of the step plus the swept checks over it."""
         graphs = cert.build_graphs(self.team, self.params, positions, headings, obs_pred,
                                    obstacles.proximity, tgt_pred)
-        return cert.exact_certificates(graphs, thr)
+        out = cert.exact_certificates(graphs, thr)
+        out.update(cert.swept_certificates(self.team, start, positions, obstacles.positions,
+                                           obs_pred, obstacles.proximity))
+        return out
 
     def step(self, state: TeamState, obstacles: Obstacles | None = None,
              targets: Targets | None = None, waypoint=None) -> EpochResult:
@@ -305,7 +310,8 @@ class Controller:
             x = sol.x
             pos_next = state.positions + x[: 2 * n].reshape(n, 2)
             th_next = wrap_angle(state.headings + x[2 * n:]) if state.headings is not None else None
-            certs = self._exact(pos_next, th_next, obstacles, obs_pred, tgt_pred, thr)
+            certs = self._exact(state.positions, pos_next, th_next, obstacles, obs_pred,
+                                tgt_pred, thr)
             lin = {lmi.name: _lin_fiedler(lmi, x) for lmi in prog.lmis}
             certs = {k2: Certificate(k2, c.value, c.threshold, lin.get(k2)) for k2, c in certs.items()}
             failed = tuple(k2 for k2, c in certs.items() if not c.passed)
@@ -328,7 +334,8 @@ class Controller:
         # fallback: hold
         _, graphs, thr, obs_pred, tgt_pred, theta = self._program(
             state, obstacles, targets, 1.0, 0.0, waypoint)
-        certs = self._exact(state.positions, state.headings, obstacles, obs_pred, tgt_pred, thr)
+        certs = self._exact(state.positions, state.positions, state.headings, obstacles,
+                            obs_pred, tgt_pred, thr)
         failed = tuple(k2 for k2, c in certs.items() if not c.passed)
         reason = ", ".join(f"{a.solver_status}{'/' + '+'.join(a.failed) if a.failed else ''}"
                            for a in attempts)

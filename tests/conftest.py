@@ -1,0 +1,41 @@
+"""Shared test helpers: ground-truth geometry computed here, independently of the controller."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def pair_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
+
+
+def connected(adj: np.ndarray) -> bool:
+    n = adj.shape[0]
+    seen = {0}
+    frontier = [0]
+    while frontier:
+        v = frontier.pop()
+        for u in range(n):
+            if adj[v, u] and u not in seen:
+                seen.add(u)
+                frontier.append(u)
+    return len(seen) == n
+
+
+def similarity_residual(points: np.ndarray, shape: np.ndarray) -> float:
+    """Relative residual of the best rotation+scale+translation of shape onto points."""
+    P = points - points.mean(0)
+    S = shape - shape.mean(0)
+    # real 2x2 similarity [[a, -b], [b, a]] by least squares
+    A = np.zeros((2 * len(S), 2))
+    A[0::2, 0], A[0::2, 1] = S[:, 0], -S[:, 1]
+    A[1::2, 0], A[1::2, 1] = S[:, 1], S[:, 0]
+    coef, *_ = np.linalg.lstsq(A, P.reshape(-1), rcond=None)
+    return float(np.linalg.norm(A @ coef - P.reshape(-1)) / np.linalg.norm(P))
+
+
+def in_cone(robot_pose: np.ndarray, fov, target: np.ndarray) -> bool:
+    rel = target - robot_pose[:2]
+    d = np.hypot(*rel)
+    bearing = (np.arctan2(rel[1], rel[0]) - robot_pose[2] + np.pi) % (2 * np.pi) - np.pi
+    return d <= fov.range and fov.theta_min <= bearing <= fov.theta_max

@@ -1,0 +1,122 @@
+"""Properties of the certificates over random configurations, checked on ground truth."""
+
+import numpy as np
+import pytest
+
+from coordinator import Controller, ControllerParams, FieldOfView, Obstacles, RobotSpec, Targets, TeamState
+from coordinator.graphs import directional_graph, fiedler, network_graph, proximity_graph, sigmoid
+
+from .conftest import connected, in_cone, pair_distances
+
+rng = np.random.default_rng(11)
+
+
+def test_proximity_certificate_implies_every_pair_apart():
+    """Whenever lambda2(G_P) >= N - 1, every robot-robot and robot-obstacle pair is at least
+    its tolerance apart (DESIGN.md 1.3). Sampled so that roughly half pass."""
+    passed = 0
+    for trial in range(3000):
+        n, m = rng.integers(2, 7), rng.integers(0, 4)
+        p_r = rng.uniform(0.2, 0.8, n)
+        p_o = rng.uniform(0.2, 0.8, m)
+        spread = rng.uniform(1.0, 6.0)
+        pos = rng.uniform(-spread, spread, (n, 2))
+        obs = rng.uniform(-spread, spread, (m, 2))
+        gamma = rng.uniform(2, 20)
+        g = proximity_graph(pos, p_r, obs, p_o, gamma, 2 * n)
+        lam = fiedler(g.laplacian())
+        if lam >= n + m - 1:
+            passed += 1
+            d_rr = pair_distances(pos, pos)
+            p_rr = np.maximum(p_r[:, None], p_r[None])
+            iu = np.triu_indices(n, 1)
+            assert (d_rr[iu] >= p_rr[iu]).all(), trial
+            if m:
+                assert (pair_distances(pos, obs) >= np.maximum(p_r[:, None], p_o[None])).all(), trial
+    assert passed > 500  # the property was exercised
+
+
+def test_network_bound_when_range_graph_disconnected():
+    """If the true range graph is disconnected, lambda2(G_N) <= n max f_N over out-of-range
+    pairs (DESIGN.md 1.4), so eps_N above n f_N(range) certifies real connectivity."""
+    checked = 0
+    for _ in range(2000):
+        n = rng.integers(2, 9)
+        pos = rng.uniform(-6, 6, (n, 2))
+        b = rng.uniform(1.5, 5, n)
+        gamma, off = rng.uniform(1, 8), rng.uniform(0, 1.5)
+        g = network_graph(pos, b, gamma, off, 2 * n)
+        d = pair_distances(pos, pos)
+        bij = np.minimum(b[:, None], b[None])
+        if connected(d <= bij):
+            continue
+        checked += 1
+        out = (d > bij)
+        np.fill_diagonal(out, False)
+        f_out = sigmoid(gamma * (bij - off - d))[out].max()
+        lam = fiedler(g.laplacian())
+        assert lam <= n * f_out + 1e-12
+        assert lam <= n * sigmoid(np.array(-gamma * off)) + 1e-12
+    assert checked > 200
+
+
+def test_coverage_bound_when_a_target_is_uncovered():
+    fov = FieldOfView(4.0, -0.4, 0.4)
+    checked = 0
+    for _ in range(2000):
+        n, u = rng.integers(1, 5), rng.integers(1, 3)
+        pos = rng.uniform(-4, 4, (n, 2))
+        head = rng.uniform(-np.pi, np.pi, n)
+        tg = rng.uniform(-4, 4, (u, 2))
+        gamma, off_r, off_a = rng.uniform(5, 40), 0.3, 0.1
+        F = np.array([[fov.range, fov.theta_min, fov.theta_max]] * n)
+        g = directional_graph(pos, head, F, tg, gamma, off_r, off_a, 3 * n)
+        poses = np.column_stack([pos, head])
+        if all(any(in_cone(poses[i], fov, tg[j]) for i in range(n)) for j in range(u)):
+            continue
+        checked += 1
+        N = n + u
+        bound = N * n * sigmoid(np.array(-gamma * min(off_r, off_a))) / (N - 1)
+        assert fiedler(g.laplacian()) <= bound + 1e-12
+    assert checked > 200
+
+
+def _team(n, **kw):
+    return [RobotSpec(f"r{i}", max_speed=1.0, proximity=0.3, comm_range=3.0, **kw) for i in range(n)]
+
+
+def test_validation_names_the_pair_and_the_numbers():
+    ctrl = Controller(_team(3), None, ControllerParams(network_offset=0.8), dt=0.1)
+    rep = ctrl.validate(TeamState([[0, 0], [0.2, 0], [1.5, 0]]))
+    assert not rep.ok
+    msgs = [str(v) for v in rep.violations]
+    assert any("r0-r1" in m and "0.200 m" in m and "0.300 m" in m for m in msgs), msgs
+
+
+def test_validation_names_the_crowded_robot():
+    """Every pair apart but lambda2(G_P) < N-1: the certificate is stricter than distance."""
+    ctrl = Controller(_team(5), None, ControllerParams(proximity_gain=3.0, network_offset=0.8), dt=0.1)
+    ring = [[0.5 * np.cos(a), 0.5 * np.sin(a)] for a in np.linspace(0, 2 * np.pi, 5, endpoint=False)]
+    rep = ctrl.validate(TeamState(ring))
+    prox = [v for v in rep.violations if v.kind == "proximity"]
+    assert len(prox) == 1 and "crowded" in prox[0].message, rep.violations
+    assert "lambda2(G_P)=3.755" in prox[0].message and prox[0].subject.startswith("r")
+
+
+def test_validation_names_disconnected_groups_and_uncovered_target():
+    robots = _team(2, fov=FieldOfView(3.0, -0.3, 0.3))
+    params = ControllerParams(network_offset=0.8, coverage_gain=40, coverage_offset_angle=0.1,
+                              coverage_epsilon=0.2)
+    ctrl = Controller(robots, None, params, dt=0.1)
+    rep = ctrl.validate(TeamState([[0, 0], [10, 0]], [0.0, 0.0]),
+                        targets=Targets(("t9",), [[-3.0, 0.0]]))
+    text = str(rep)
+    assert "disconnected into 2 groups: {r0}; {r1}" in text
+    assert "coverage [t9]" in text
+
+
+def test_gain_rules_explain_the_fix():
+    ctrl = Controller(_team(10), None, ControllerParams(network_offset=0.0, network_epsilon=0.1), dt=0.1)
+    rep = ctrl.validate(TeamState([[i, 0] for i in range(10)]))
+    v = [x for x in rep.violations if x.subject == "network_epsilon"]
+    assert v and "Raise network_epsilon above 5" in v[0].message

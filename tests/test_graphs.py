@@ -1,0 +1,107 @@
+"""Every edge-weight gradient against central finite differences."""
+
+import numpy as np
+import pytest
+
+from coordinator.graphs import (
+    directional_graph,
+    fiedler,
+    laplacian,
+    network_graph,
+    proximity_graph,
+)
+
+rng = np.random.default_rng(3)
+H = 1e-6
+
+
+def fd_check(build, x0):
+    """build(x) -> LinearGraph; compare grad at x0 with central differences of weight."""
+    g0 = build(x0)
+    G = g0.grad.toarray()
+    for k in range(x0.size):
+        e = np.zeros_like(x0)
+        e[k] = H
+        fd = (build(x0 + e).weight - build(x0 - e).weight) / (2 * H)
+        np.testing.assert_allclose(G[:, k], fd, rtol=1e-5, atol=1e-7, err_msg=f"variable {k}")
+
+
+@pytest.mark.parametrize("trial", range(5))
+def test_proximity_gradient(trial):
+    n, m = 5, 3
+    pos = rng.uniform(-3, 3, size=(n, 2))
+    obs = rng.uniform(-3, 3, size=(m, 2))
+    p_r = rng.uniform(0.2, 0.6, n)
+    p_o = rng.uniform(0.2, 0.8, m)
+
+    def build(x):
+        return proximity_graph(pos + x.reshape(n, 2), p_r, obs, p_o, 3.0, 2 * n)
+
+    fd_check(build, np.zeros(2 * n))
+    g = build(np.zeros(2 * n))
+    # obstacle-obstacle weight 1 and zero gradient
+    oo = (g.edges[:, 0] >= n) & (g.edges[:, 1] >= n)
+    assert oo.sum() == m * (m - 1) // 2
+    np.testing.assert_array_equal(g.weight[oo], 1.0)
+    assert np.abs(g.grad.toarray()[oo]).max() == 0
+
+
+def test_gradient_divides_by_distance_once():
+    """Eq. (8) as printed divides by d^2; the true derivative divides by d."""
+    gamma, p = 2.0, 0.5
+    for d in (0.3, 1.0, 2.5):
+        pos = np.array([[0.0, 0.0], [d, 0.0]])
+        g = proximity_graph(pos, np.array([p, p]), np.zeros((0, 2)), np.zeros(0), gamma, 4)
+        w = g.weight[0]
+        true = gamma * w * (1 - w)  # |d w / d q_2| along the pair
+        assert abs(g.grad.toarray()[0, 2]) == pytest.approx(true, rel=1e-12)
+        # printed eq. 8 magnitude: gamma e^{gamma(p-d)} d / [d (1 + e)]^2
+        ex = np.exp(gamma * (p - d))
+        printed = gamma * ex * d / (d * (1 + ex)) ** 2
+        assert printed == pytest.approx(true / d, rel=1e-12)
+
+
+@pytest.mark.parametrize("trial", range(5))
+def test_network_gradient(trial):
+    n = 6
+    pos = rng.uniform(-4, 4, size=(n, 2))
+    b = rng.uniform(2, 5, n)
+    fd_check(lambda x: network_graph(pos + x.reshape(n, 2), b, 2.0, 0.5, 2 * n), np.zeros(2 * n))
+
+
+@pytest.mark.parametrize("trial", range(8))
+def test_directional_gradient_positions_and_headings(trial):
+    n, u = 4, 2
+    pos = rng.uniform(-3, 3, size=(n, 2))
+    head = rng.uniform(-np.pi, np.pi, n)
+    tg = rng.uniform(-3, 3, size=(u, 2))
+    fov = np.array([[5.0, -0.6, 0.6]] * n)
+    fov[1] = [4.0, -1.2, 0.3]
+    # aim robots roughly at the first target so the cone factors are not saturated
+    rel = tg[0] - pos
+    head = np.arctan2(rel[:, 1], rel[:, 0]) + rng.uniform(-0.8, 0.8, n)
+
+    def build(x):
+        return directional_graph(pos + x[: 2 * n].reshape(n, 2), head + x[2 * n:], fov, tg,
+                                 3.0, 0.3, 0.05, 3 * n)
+
+    fd_check(build, np.zeros(3 * n))
+    g = build(np.zeros(3 * n))
+    rr = (g.edges[:, 0] < n) & (g.edges[:, 1] < n)
+    np.testing.assert_array_equal(g.weight[rr], 1.0)
+    assert not ((g.edges[:, 0] >= n) & (g.edges[:, 1] >= n)).any()  # no target-target edges
+
+
+def test_robot_without_fov_sees_nothing():
+    pos = np.array([[0.0, 0.0], [1.0, 0.0]])
+    fov = np.array([[5.0, -0.5, 0.5], [np.nan] * 3])
+    g = directional_graph(pos, np.zeros(2), fov, np.array([[2.0, 0.0]]), 20, 0.1, 0.05, 6)
+    rt = g.edges[:, 1] == 2
+    assert g.weight[rt][0] > 0.9 and g.weight[rt][1] == 0.0
+
+
+def test_laplacian_and_fiedler():
+    L = laplacian(3, np.array([[0, 1], [1, 2]]), np.array([1.0, 1.0]))
+    np.testing.assert_allclose(L.sum(1), 0)
+    assert fiedler(L) == pytest.approx(1.0)
+    assert fiedler(np.zeros((1, 1))) == float("inf")
