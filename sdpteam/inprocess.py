@@ -42,17 +42,6 @@ def reports_from_world(world: World) -> dict[str, RobotReport]:
     return out
 
 
-def follow_waypoint(scenario: Scenario, targets) -> np.ndarray | None:
-    """The epoch's waypoint override when the goal follows a target (None otherwise or when
-    the target is not sensed)."""
-    if scenario.goal is None or scenario.goal.follow is None:
-        return None
-    if scenario.goal.follow in targets.ids:
-        k = targets.ids.index(scenario.goal.follow)
-        return targets.positions[k] + scenario.dt * targets.velocities[k]
-    return None
-
-
 def run(scenario: Scenario, epochs: int | None = None, formulation=None,
         on_epoch: Callable[[EpochLog], None] | None = None, keep_substeps: bool = False):
     """Run ``epochs`` (default: the scenario's) epochs; return the list of EpochLog."""
@@ -65,7 +54,7 @@ def run(scenario: Scenario, epochs: int | None = None, formulation=None,
     for k in range(epochs or scenario.epochs):
         truth = world.snapshot()
         state, obstacles, targets = fuse(world.robot_ids, reports_from_world(world), scenario.directional)
-        res = ctrl.step(state, obstacles, targets, follow_waypoint(scenario, targets))
+        res = ctrl.step(state, obstacles, targets, scenario.follow_waypoint(targets))
         for i, ag in enumerate(agents):
             seq += 1
             turn = float(res.turn_rates[i]) if res.turn_rates is not None else 0.0

@@ -193,6 +193,15 @@ class Scenario:
         return Controller(self.robot_specs(), None if self.shape is None else np.array(self.shape),
                           self.controller_params(), self.dt, goal=goal, formulation=formulation)
 
+    def follow_waypoint(self, targets) -> np.ndarray | None:
+        """This epoch's waypoint when the goal follows a target: the target's predicted
+        position (sensed position + dt * velocity). None for a fixed waypoint, or when the
+        target is not sensed (the controller then uses the goal it was built with)."""
+        if self.goal is None or self.goal.follow is None or self.goal.follow not in targets.ids:
+            return None
+        k = targets.ids.index(self.goal.follow)
+        return targets.positions[k] + self.dt * targets.velocities[k]
+
     def initial_state(self):
         from coordinator.model import TeamState
         pos = np.array([r.position for r in self.robots], float)

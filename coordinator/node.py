@@ -1,0 +1,163 @@
+"""The coordinator process: collect reports, solve the certified SDP, publish commands.
+
+Lockstep: epoch k is solved as soon as every robot has reported its observation of world
+tick k. Real-time: an epoch is solved every dt with the latest reports (robots that have not
+reported yet hold their last known pose). Per epoch it publishes one Diagnostics record
+(``diag``) and then one Command per robot (``cmd/<id>``). The coordinator never reads ground
+truth: it sees only the agents' reports.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import zenoh
+
+from sdpteam import keys
+from sdpteam.errors import InvalidInput
+from sdpteam.messages import Command, Control, Diagnostics, Report, encode
+from sdpteam.node import Inbox, stop_on_signals
+from sdpteam.scenario import Scenario
+
+from .fusion import RobotReport, SensedItem, fuse
+
+log = logging.getLogger(__name__)
+
+
+class CoordinatorCore:
+    """Transport-free coordinator logic: latest reports -> certified commands."""
+
+    def __init__(self, scenario: Scenario, formulation=None) -> None:
+        self.scenario = scenario
+        self.ids = scenario.robot_ids
+        self.controller = scenario.make_controller(formulation)
+        self.reports: dict[str, Report] = {}
+        self.epoch = -1
+        # sequence numbers start from the clock so a restarted coordinator outranks its past
+        self._seq = time.time_ns() // 1000
+
+    def offer(self, rep: Report) -> bool:
+        """Keep the newest report per robot; False if it is older than the one held."""
+        old = self.reports.get(rep.robot)
+        if old is not None and (rep.tick, rep.seq) <= (old.tick, old.seq):
+            return False
+        self.reports[rep.robot] = rep
+        return True
+
+    def ready_tick(self) -> int | None:
+        """The world tick every robot has reported, when they agree and it is unsolved."""
+        if len(self.reports) < len(self.ids):
+            return None
+        ticks = {r.tick for r in self.reports.values()}
+        if len(ticks) == 1:
+            t = ticks.pop()
+            if t > self.epoch:
+                return t
+        return None
+
+    def solve(self, epoch: int) -> tuple[list[Command], dict]:
+        reports = {
+            rid: RobotReport(
+                rep.pose,
+                tuple(SensedItem(s.id, s.position, s.velocity, s.proximity) for s in rep.obstacles),
+                tuple(SensedItem(s.id, s.position, s.velocity, 0.0) for s in rep.targets),
+            )
+            for rid, rep in self.reports.items()
+        }
+        t = max(r.t for r in self.reports.values())
+        try:
+            state, obstacles, targets = fuse(self.ids, reports, self.scenario.directional)
+            res = self.controller.step(state, obstacles, targets, self.scenario.follow_waypoint(targets))
+        except InvalidInput as exc:  # e.g. reports that make no sense together: hold
+            log.error("coordinator: epoch %d refused: %s; commanding a hold", epoch, exc)
+            record = {"status": "invalid_input", "certified": False, "message": str(exc),
+                      "lambda2": {"proximity": None, "network": None, "coverage": None}}
+            cmds = [self._cmd(rid, epoch, t, (0.0, 0.0), 0.0, False, "invalid_input") for rid in self.ids]
+            self.epoch = epoch
+            return cmds, record
+        record = res.to_dict()
+        record["obstacles_sensed"] = list(obstacles.ids)
+        cmds = []
+        for i, rid in enumerate(self.ids):
+            turn = float(res.turn_rates[i]) if res.turn_rates is not None else 0.0
+            v = res.velocities[i]
+            cmds.append(self._cmd(rid, epoch, t, (float(v[0]), float(v[1])), turn, res.certified, res.status))
+        self.epoch = epoch
+        return cmds, record
+
+    def _cmd(self, rid, epoch, t, v, turn, certified, status) -> Command:
+        self._seq += 1
+        return Command(robot=rid, epoch=epoch, seq=self._seq, t=t, velocity=v, turn_rate=turn,
+                       certified=certified, status=status)
+
+
+def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PREFIX,
+         stop: threading.Event | None = None, formulation=None) -> int:
+    """Run the coordinator until SIGINT/SIGTERM or the world's stop. Returns 0, or 2 when the
+    scenario's initial state fails validation."""
+    report = scenario.validate()
+    if not report.ok:
+        log.error("coordinator: scenario %s refused:\n%s", scenario.name, report)
+        return 2
+    core = CoordinatorCore(scenario, formulation)
+    stop = stop or threading.Event()
+    wake = threading.Event()
+    lock = threading.Lock()
+    inbox = Inbox("coordinator", scenario.robot_ids)
+
+    def on_report(rep: Report, _key: str) -> None:
+        with lock:
+            core.offer(rep)
+        wake.set()
+
+    def on_control(msg: Control, _key: str) -> None:
+        if msg.action == "stop":
+            log.info("coordinator: world announced stop")
+            stop.set()
+            wake.set()
+
+    realtime = scenario.world.mode == "realtime"
+    with stop_on_signals(stop, "coordinator"), zenoh.open(config) as session:
+        pubs = {rid: session.declare_publisher(keys.command(rid, prefix)) for rid in scenario.robot_ids}
+        diag = session.declare_publisher(keys.diagnostics(prefix))
+        subs = [
+            session.declare_subscriber(keys.reports_all(prefix), inbox.handler(Report, on_report, check_key=True)),
+            session.declare_subscriber(keys.control(prefix), Inbox("coordinator control").handler(Control, on_control)),
+        ]
+        token = session.liveliness().declare_token(keys.alive("coordinator", "main", prefix))
+        log.info("coordinator up for %s (%d robots, %s)", scenario.name, len(scenario.robot_ids),
+                 "real-time" if realtime else "lockstep")
+        next_deadline = time.monotonic()
+        try:
+            while not stop.is_set():
+                if realtime:
+                    stop.wait(max(0.0, next_deadline - time.monotonic()))
+                    next_deadline += scenario.dt
+                    with lock:
+                        if len(core.reports) < len(core.ids):
+                            continue
+                        epoch = core.epoch + 1
+                        cmds, record = core.solve(epoch)
+                else:
+                    wake.wait(0.5)
+                    wake.clear()
+                    with lock:
+                        epoch = core.ready_tick()
+                        if epoch is None:
+                            continue
+                        cmds, record = core.solve(epoch)
+                if stop.is_set():
+                    break
+                record["dropped_reports"] = inbox.total_dropped
+                diag.put(encode(Diagnostics(epoch=epoch, t=cmds[0].t, record=record)))
+                for c in cmds:
+                    pubs[c.robot].put(encode(c))
+                if not record.get("certified", False):
+                    log.warning("coordinator: epoch %d %s: %s", epoch, record.get("status"), record.get("message"))
+        finally:
+            token.undeclare()
+            for s in subs:
+                s.undeclare()
+    return 0

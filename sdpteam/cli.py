@@ -1,0 +1,173 @@
+"""The ``sdpteam`` command: every process of the team, and the tools around them.
+
+    sdpteam router --listen ENDPOINT
+    sdpteam world SCENARIO --connect ENDPOINT --out DIR
+    sdpteam agent SCENARIO --id ID [--id ID ...] --connect ENDPOINT
+    sdpteam coordinator SCENARIO --connect ENDPOINT
+    sdpteam run SCENARIO --out DIR            # all of the above on localhost
+    sdpteam check SCENARIO                    # validate a scenario and its initial state
+    sdpteam bench --sizes 10x5,30x10          # epoch time per formulation
+    sdpteam plot DIR                          # redraw a run's figures
+
+SCENARIO is a path or the name of a bundled scenario (paper_formation, paper_tracking).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+from .errors import SdpteamError
+
+log = logging.getLogger("sdpteam")
+
+
+def _setup_logging(verbose: int, role: str) -> None:
+    level = logging.WARNING - 10 * min(verbose + 1, 2)  # default INFO; -v DEBUG
+    logging.basicConfig(level=level, format=f"%(asctime)s {role:>11} %(levelname)s %(message)s",
+                        datefmt="%H:%M:%S", stream=sys.stderr)
+    # cvxpy's "solution may be inaccurate" is reported through the epoch record instead
+    import warnings
+    warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+
+
+def _scenario(path: str):
+    from .scenario import load
+    return load(path)
+
+
+def cmd_router(args) -> int:
+    from .zsession import DEFAULT_ENDPOINT, run_router
+    run_router(args.listen or [DEFAULT_ENDPOINT])
+    return 0
+
+
+def cmd_world(args) -> int:
+    from world.node import main
+    from .zsession import config_from_args
+    return main(config_from_args(args, "client"), _scenario(args.scenario), args.out, args.prefix,
+                epochs=args.epochs, wait_timeout=args.wait_timeout, stall_timeout=args.stall_timeout,
+                figures=not args.no_figures)
+
+
+def cmd_agent(args) -> int:
+    from agents.node import main
+    from .zsession import config_from_args
+    return main(config_from_args(args, "client"), _scenario(args.scenario), args.id, args.prefix)
+
+
+def cmd_coordinator(args) -> int:
+    from coordinator.node import main
+    from .zsession import config_from_args
+    return main(config_from_args(args, "client"), _scenario(args.scenario), args.prefix)
+
+
+def cmd_run(args) -> int:
+    from .launch import run_team
+    return run_team(args.scenario, args.out, epochs=args.epochs, agents_per_process=args.agents_per_process,
+                    verbose=args.verbose)
+
+
+def cmd_check(args) -> int:
+    sc = _scenario(args.scenario)
+    report = sc.validate()
+    if report.ok:
+        print(f"{sc.source}: ok: {len(sc.robots)} robots, {len(sc.obstacles)} obstacles, "
+              f"{len(sc.targets)} targets; {report}")
+        return 0
+    print(f"{sc.source}: refused:", file=sys.stderr)
+    for v in report.violations:
+        print(f"  {v}", file=sys.stderr)
+    return 1
+
+
+def cmd_bench(args) -> int:
+    from .bench import main as bench_main
+    return bench_main(args)
+
+
+def cmd_plot(args) -> int:
+    from world.figures import plot_run
+    for p in plot_run(args.dir):
+        print(p)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .zsession import add_common_args
+
+    p = argparse.ArgumentParser(prog="sdpteam", description=__doc__.split("\n\n")[0])
+    p.add_argument("-v", "--verbose", action="count", default=0)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("router", help="a zenoh router hosted by eclipse-zenoh (no zenohd needed)")
+    add_common_args(r)
+    r.set_defaults(func=cmd_router)
+
+    w = sub.add_parser("world", help="the world simulator: ground truth, sensing, FCL audit, run log")
+    w.add_argument("scenario")
+    w.add_argument("--out", required=True, help="run directory to write")
+    w.add_argument("--epochs", type=int, default=None, help="override the scenario's epoch count")
+    w.add_argument("--wait-timeout", type=float, default=120.0, help="seconds to wait for the team")
+    w.add_argument("--stall-timeout", type=float, default=30.0,
+                   help="lockstep: seconds without progress before the run is ended")
+    w.add_argument("--no-figures", action="store_true")
+    add_common_args(w)
+    w.set_defaults(func=cmd_world)
+
+    a = sub.add_parser("agent", help="one robot's agent (or several, each its own agent)")
+    a.add_argument("scenario")
+    a.add_argument("--id", action="append", required=True, help="robot id (repeatable)")
+    add_common_args(a)
+    a.set_defaults(func=cmd_agent)
+
+    c = sub.add_parser("coordinator", help="collects reports and solves the certified SDP each epoch")
+    c.add_argument("scenario")
+    add_common_args(c)
+    c.set_defaults(func=cmd_coordinator)
+
+    run = sub.add_parser("run", help="the whole team as separate processes on localhost")
+    run.add_argument("scenario")
+    run.add_argument("--out", required=True)
+    run.add_argument("--epochs", type=int, default=None)
+    run.add_argument("--agents-per-process", type=int, default=None,
+                     help="robots hosted per agent process (default: 1, or more for large teams)")
+    run.set_defaults(func=cmd_run)
+
+    ch = sub.add_parser("check", help="validate a scenario and its initial state")
+    ch.add_argument("scenario")
+    ch.set_defaults(func=cmd_check)
+
+    b = sub.add_parser("bench", help="epoch time of each formulation on random feasible teams")
+    b.add_argument("--sizes", default="10x5,30x10", help="robots x obstacles, comma separated")
+    b.add_argument("--epochs", type=int, default=10, help="epochs timed per size and formulation")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--formulations", default=None, help="comma separated (default: all)")
+    b.add_argument("--budget", type=float, default=60.0,
+                   help="seconds one formulation may spend at one size; larger ones are skipped")
+    b.add_argument("--json", action="store_true", help="print the rows as JSON")
+    b.add_argument("--figure", default=None, help="write the scaling figure (PNG) here")
+    b.set_defaults(func=cmd_bench)
+
+    pl = sub.add_parser("plot", help="(re)draw the figures of a run directory")
+    pl.add_argument("dir")
+    pl.set_defaults(func=cmd_plot)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    _setup_logging(args.verbose, args.command)
+    try:
+        return args.func(args)
+    except SdpteamError as exc:
+        print(f"sdpteam {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,151 @@
+"""``sdpteam run``: the embedded default. The whole team as separate OS processes on localhost.
+
+Starts a router (a Python zenoh session in router mode) on a free port of 127.0.0.1, then the
+coordinator, the agents and the world as clients, shows progress from the run directory, and
+stops every process it started when the world is done (or on Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+from .scenario import load
+from .zsession import free_port
+
+log = logging.getLogger(__name__)
+
+
+def _cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "sdpteam", *args]
+
+
+def default_agents_per_process(n: int) -> int:
+    """One robot per process for small teams; beyond 20 robots, at most ~8 agent processes."""
+    return 1 if n <= 20 else math.ceil(n / 8)
+
+
+def team_commands(scenario_path: str, out: str, endpoint: str, robot_ids, epochs: int | None,
+                  agents_per_process: int) -> dict[str, list[str]]:
+    """The command line of every process of a team (name -> argv)."""
+    conn = ["--connect", endpoint]
+    cmds = {"router": _cmd("router", "--listen", endpoint),
+            "coordinator": _cmd("coordinator", scenario_path, *conn)}
+    ids = list(robot_ids)
+    for g in range(0, len(ids), agents_per_process):
+        group = ids[g:g + agents_per_process]
+        name = "agent-" + (group[0] if len(group) == 1 else f"{group[0]}..{group[-1]}")
+        cmds[name] = _cmd("agent", scenario_path, *[a for r in group for a in ("--id", r)], *conn)
+    world = _cmd("world", scenario_path, "--out", out, *conn)
+    if epochs:
+        world += ["--epochs", str(epochs)]
+    cmds["world"] = world
+    return cmds
+
+
+def stop_processes(procs: dict[str, subprocess.Popen], grace: float = 10.0) -> None:
+    """SIGTERM every process still running (by its PID), then SIGKILL after ``grace`` s."""
+    for p in procs.values():
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + grace
+    for name, p in procs.items():
+        try:
+            p.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            log.warning("run: %s (pid %d) ignored SIGTERM; killing it", name, p.pid)
+            p.kill()
+            p.wait()
+
+
+def _progress(out: Path, total: int, stop: threading.Event) -> None:
+    f = out / "epochs.jsonl"
+    last = -1
+    while not stop.wait(1.0):
+        if not f.exists():
+            continue
+        with f.open("rb") as fh:
+            done = max(0, sum(1 for _ in fh) - 1)
+        if done != last:
+            print(f"\r  epoch {done}/{total}", end="", file=sys.stderr, flush=True)
+            last = done
+    print(file=sys.stderr)
+
+
+def run_team(scenario_path: str, out: str, epochs: int | None = None,
+             agents_per_process: int | None = None, verbose: int = 0) -> int:
+    """Run the scenario as a distributed team on localhost; return the world's exit code."""
+    sc = load(scenario_path)
+    report = sc.validate()
+    if not report.ok:
+        print(f"{sc.source}: refused:\n  " + "\n  ".join(map(str, report.violations)), file=sys.stderr)
+        return 1
+    path = str(Path(sc.source).resolve())
+    out_dir = Path(out)
+    if (out_dir / "epochs.jsonl").exists():
+        print(f"{out}: already holds a run; choose another --out", file=sys.stderr)
+        return 1
+    out_dir.mkdir(parents=True, exist_ok=True)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    per = agents_per_process or default_agents_per_process(len(sc.robots))
+    cmds = team_commands(path, str(out_dir), endpoint, sc.robot_ids, epochs, per)
+    total = epochs or sc.epochs
+    print(f"sdpteam run: {sc.name}: {len(sc.robots)} robots in {math.ceil(len(sc.robots) / per)} agent "
+          f"process(es), router on {endpoint}, {total} epochs -> {out_dir}", file=sys.stderr)
+    logs = out_dir / "logs"
+    logs.mkdir(exist_ok=True)
+    procs: dict[str, subprocess.Popen] = {}
+    stop = threading.Event()
+    interrupted = False
+
+    def on_signal(signum, _frame):
+        nonlocal interrupted
+        interrupted = True
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    progress = threading.Thread(target=_progress, args=(out_dir, total, stop), daemon=True)
+    try:
+        for name, argv in cmds.items():
+            fh = (logs / f"{name}.log").open("w")
+            procs[name] = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT,
+                                           stdin=subprocess.DEVNULL)
+        progress.start()
+        world = procs["world"]
+        while not stop.is_set():
+            if world.poll() is not None:
+                break
+            # others exit 0 when the world announces the end; anything else is a failure
+            dead = [n for n, p in procs.items() if n != "world" and p.poll() not in (None, 0)]
+            if dead:
+                log.error("run: %s exited early (code %s); see %s", ", ".join(dead),
+                          procs[dead[0]].returncode, logs)
+                print(f"\nsdpteam run: {', '.join(dead)} exited early; see {logs}", file=sys.stderr)
+                break
+            stop.wait(0.5)
+    finally:
+        stop.set()
+        if progress.is_alive():
+            progress.join()
+        stop_processes(procs)
+        for s, h in old.items():
+            signal.signal(s, h)
+    code = procs["world"].returncode if "world" in procs else 1
+    summary_file = out_dir / "summary.json"
+    if summary_file.exists():
+        s = json.loads(summary_file.read_text())
+        print(f"sdpteam run: {s['epochs']} epochs, {s['collisions']} FCL contacts, certified "
+              f"{100 * (s['certified_fraction'] or 0):.1f}%, range graph connected "
+              f"{100 * (s['range_connected_fraction'] or 0):.1f}%, goal error {s['goal_error']}, "
+              f"shape error {s['shape_error']}, coverage {s['coverage_fraction']}", file=sys.stderr)
+        print(f"sdpteam run: log, summary and figures in {out_dir}", file=sys.stderr)
+    if interrupted:
+        return 130
+    return code if code is not None else 1

@@ -1,0 +1,563 @@
+"""Message types of the sdpteam wire protocol and their strict msgpack codec.
+
+Each message is a frozen dataclass with class attributes ``SCHEMA`` and ``VERSION``. On the
+wire it is a msgpack map ``{"schema": SCHEMA, "v": VERSION, <field>: <value>, ...}``; tuples
+travel as msgpack arrays (``[x, y]`` pairs, lists of maps for :class:`Sensed`).
+
+Conventions: positions in metres in the world frame, angles in radians, linear velocities in
+m/s, turn rates in rad/s, times in seconds since the world started. ``tick``, ``seq`` and
+``epoch`` are non-negative counters.
+
+Constructing a message checks and normalises its fields (lists become tuples, ints in float
+fields become floats) and raises :class:`~sdpteam.errors.InvalidInput` on bad values.
+:func:`decode` is strict and raises only :class:`~sdpteam.errors.ProtocolError`, whose
+message names the schema and the field. This module does not import zenoh.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import Any, ClassVar, Union
+
+import msgpack
+
+from sdpteam.errors import InvalidInput, ProtocolError
+from sdpteam.keys import validate_robot_id
+
+__all__ = [
+    "Sensed",
+    "Observation",
+    "Report",
+    "Command",
+    "Applied",
+    "Diagnostics",
+    "Control",
+    "Message",
+    "MESSAGE_TYPES",
+    "APPLIED_REASONS",
+    "CONTROL_ACTIONS",
+    "encode",
+    "decode",
+    "validate_robot",
+]
+
+#: Values of :attr:`Applied.reason`.
+APPLIED_REASONS: tuple[str, ...] = ("command", "watchdog", "limit")
+#: Values of :attr:`Control.action`.
+CONTROL_ACTIONS: tuple[str, ...] = ("start", "stop", "tick")
+
+# msgpack integers are 64-bit: anything outside cannot be encoded.
+_INT_MIN = -(2**63)
+_INT_MAX = 2**64 - 1
+# Nesting limit of Diagnostics.record (keeps the recursive check far from Python's limit).
+_RECORD_MAX_DEPTH = 32
+
+
+class _FieldError(Exception):
+    """Internal: a field failed its check; converted to InvalidInput or ProtocolError."""
+
+    def __init__(self, path: str, reason: str) -> None:
+        super().__init__(path, reason)
+        self.path = path
+        self.reason = reason
+
+
+def _type_name(value: object) -> str:
+    return type(value).__name__
+
+
+def _join(path: str, name: str) -> str:
+    return f"{path}.{name}" if path else name
+
+
+# --------------------------------------------------------------------------- field checks
+
+
+def _check_int(value: object, path: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _FieldError(path, f"expected int, got {_type_name(value)}")
+    if not _INT_MIN <= value <= _INT_MAX:
+        raise _FieldError(path, f"int {value} out of the 64-bit range")
+    return value
+
+
+def _check_float(value: object, path: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _FieldError(path, f"expected float, got {_type_name(value)}")
+    if isinstance(value, int) and not _INT_MIN <= value <= _INT_MAX:
+        raise _FieldError(path, f"number {value} out of range")
+    result = float(value)
+    if not math.isfinite(result):
+        raise _FieldError(path, f"expected a finite float, got {result}")
+    return result
+
+
+def _check_record(value: object, path: str, depth: int = 0) -> Any:
+    """A JSON-like value: None, bool, int, finite float, str, list or str-keyed dict.
+
+    Returns a normalised deep copy (tuples become lists).
+    """
+    if depth > _RECORD_MAX_DEPTH:
+        raise _FieldError(path, f"nested deeper than {_RECORD_MAX_DEPTH} levels")
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, int):
+        return _check_int(value, path)
+    if isinstance(value, float):
+        return _check_float(value, path)
+    if isinstance(value, (list, tuple)):
+        return [_check_record(v, f"{path}[{i}]", depth + 1) for i, v in enumerate(value)]
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise _FieldError(path, f"expected str keys, got key {k!r}")
+            out[k] = _check_record(v, _join(path, k), depth + 1)
+        return out
+    raise _FieldError(path, f"unsupported value type {_type_name(value)}")
+
+
+def _check_value(hint: Any, value: object, path: str, wire: bool) -> Any:
+    """Check ``value`` against the annotation ``hint``; return the normalised value.
+
+    ``wire`` selects the source: decoded msgpack (nested dataclasses arrive as maps) or
+    Python construction (nested dataclasses must be instances).
+    """
+    if hint is str:
+        if not isinstance(value, str):
+            raise _FieldError(path, f"expected str, got {_type_name(value)}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise _FieldError(path, f"expected bool, got {_type_name(value)}")
+        return value
+    if hint is int:
+        return _check_int(value, path)
+    if hint is float:
+        return _check_float(value, path)
+    if hint is dict or typing.get_origin(hint) is dict:
+        if not isinstance(value, dict):
+            raise _FieldError(path, f"expected map, got {_type_name(value)}")
+        return _check_record(value, path)
+    if typing.get_origin(hint) is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, (list, tuple)):
+            raise _FieldError(path, f"expected array, got {_type_name(value)}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(
+                _check_value(args[0], v, f"{path}[{i}]", wire) for i, v in enumerate(value)
+            )
+        if len(value) != len(args):
+            raise _FieldError(path, f"expected {len(args)} elements, got {len(value)}")
+        return tuple(
+            _check_value(a, v, f"{path}[{i}]", wire) for i, (a, v) in enumerate(zip(args, value))
+        )
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        if isinstance(value, hint):
+            return value
+        if wire:
+            if not isinstance(value, dict):
+                raise _FieldError(path, f"expected map, got {_type_name(value)}")
+            return hint(**_fields_from_map(hint, value, path, wire=True))
+        raise _FieldError(path, f"expected {hint.__name__}, got {_type_name(value)}")
+    raise TypeError(f"unsupported annotation {hint!r} at {path}")  # a bug in this module
+
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _field_hints(cls: type) -> dict[str, Any]:
+    """The dataclass fields of ``cls`` and their resolved annotations, in order."""
+    hints = _HINTS.get(cls)
+    if hints is None:
+        resolved = typing.get_type_hints(cls)
+        hints = {f.name: resolved[f.name] for f in dataclasses.fields(cls)}
+        _HINTS[cls] = hints
+    return hints
+
+
+def _normalise(cls: type, values: dict[str, object], path: str, wire: bool) -> dict[str, Any]:
+    """Check every field of ``cls`` in ``values`` (already complete) and run its rules."""
+    hints = _field_hints(cls)
+    out = {name: _check_value(hint, values[name], _join(path, name), wire)
+           for name, hint in hints.items()}
+    rules = getattr(cls, "_rules", None)
+    if rules is not None:
+        for name, reason in rules(out):
+            raise _FieldError(_join(path, name), reason)
+    return out
+
+
+def _fields_from_map(cls: type, data: dict[Any, Any], path: str, wire: bool,
+                     skip: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Exact key check of a wire map against the fields of ``cls``, then :func:`_normalise`."""
+    hints = _field_hints(cls)
+    for key in data:
+        if key in skip:
+            continue
+        if key not in hints:
+            raise _FieldError(_join(path, str(key)), "unknown field")
+    for name in hints:
+        if name not in data:
+            raise _FieldError(_join(path, name), "missing field")
+    return _normalise(cls, {name: data[name] for name in hints}, path, wire)
+
+
+def _post_init(self: Any) -> None:
+    """Shared ``__post_init__``: normalise fields in place or raise InvalidInput."""
+    cls = type(self)
+    try:
+        values = _normalise(cls, {n: getattr(self, n) for n in _field_hints(cls)}, "",
+                            wire=False)
+    except _FieldError as exc:
+        label = getattr(cls, "SCHEMA", cls.__name__)
+        raise InvalidInput(f"{label}: field '{exc.path}': {exc.reason}") from None
+    for name, value in values.items():
+        object.__setattr__(self, name, value)
+
+
+def _rule_counters(values: dict[str, Any], *names: str) -> Iterable[tuple[str, str]]:
+    for name in names:
+        if values[name] < 0:
+            yield name, f"must be >= 0, got {values[name]}"
+
+
+def _rule_time(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
+    if values["t"] < 0.0:
+        yield "t", f"time must be >= 0 s, got {values['t']}"
+
+
+def _rule_robot(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
+    try:
+        validate_robot_id(values["robot"])
+    except InvalidInput as exc:
+        yield "robot", str(exc)
+
+
+# --------------------------------------------------------------------------- message types
+
+
+@dataclass(frozen=True)
+class Sensed:
+    """One obstacle or target as a robot senses it (nested in messages, encoded as a map).
+
+    Attributes:
+        id: obstacle or target id (non-empty).
+        position: (x, y) in metres, RELATIVE to the sensing robot, world axes.
+        velocity: estimated (vx, vy) in m/s, world axes.
+        proximity: proximity radius p_j in metres (0.0 for targets).
+    """
+
+    id: str
+    position: tuple[float, float]
+    velocity: tuple[float, float]
+    proximity: float
+
+    __post_init__ = _post_init
+
+    @staticmethod
+    def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
+        if not v["id"]:
+            yield "id", "must be non-empty"
+        if v["proximity"] < 0.0:
+            yield "proximity", f"must be >= 0 m, got {v['proximity']}"
+
+
+@dataclass(frozen=True)
+class Observation:
+    """World -> one agent, each tick it needs to: what the robot's sensors see.
+
+    Attributes:
+        robot: robot id.
+        tick: world tick counter.
+        t: world time in seconds.
+        pose: true (x, y, theta) of the robot, metres and radians, world frame.
+        obstacles: obstacles within sensing range, positions relative to the robot.
+        targets: targets within sensing range, positions relative to the robot.
+    """
+
+    SCHEMA: ClassVar[str] = "sdpteam/observation"
+    VERSION: ClassVar[int] = 1
+
+    robot: str
+    tick: int
+    t: float
+    pose: tuple[float, float, float]
+    obstacles: tuple[Sensed, ...]
+    targets: tuple[Sensed, ...]
+
+    __post_init__ = _post_init
+
+    @staticmethod
+    def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
+        yield from _rule_robot(v)
+        yield from _rule_counters(v, "tick")
+        yield from _rule_time(v)
+
+
+@dataclass(frozen=True)
+class Report:
+    """Agent -> coordinator: the robot's pose and what it senses.
+
+    Attributes:
+        robot: robot id.
+        seq: the agent's report counter.
+        tick: world tick of the observation this report is based on.
+        t: world time in seconds of that observation.
+        pose: (x, y, theta), metres and radians, world frame.
+        obstacles: sensed obstacles, positions relative to the robot (as sensed).
+        targets: sensed targets, positions relative to the robot (as sensed).
+    """
+
+    SCHEMA: ClassVar[str] = "sdpteam/report"
+    VERSION: ClassVar[int] = 1
+
+    robot: str
+    seq: int
+    tick: int
+    t: float
+    pose: tuple[float, float, float]
+    obstacles: tuple[Sensed, ...]
+    targets: tuple[Sensed, ...]
+
+    __post_init__ = _post_init
+
+    @staticmethod
+    def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
+        yield from _rule_robot(v)
+        yield from _rule_counters(v, "seq", "tick")
+        yield from _rule_time(v)
+
+
+@dataclass(frozen=True)
+class Command:
+    """Coordinator -> agent: the velocity to apply for this epoch.
+
+    Attributes:
+        robot: robot id.
+        epoch: coordinator epoch counter.
+        seq: the coordinator's command counter for this robot.
+        t: world time in seconds the command was computed for.
+        velocity: (vx, vy) in m/s, world frame.
+        turn_rate: heading rate in rad/s.
+        certified: whether the step passed the exact certificates (DESIGN.md §1.6).
+        status: controller status, e.g. ``"optimal"`` or ``"fallback"``.
+    """
+
+    SCHEMA: ClassVar[str] = "sdpteam/command"
+    VERSION: ClassVar[int] = 1
+
+    robot: str
+    epoch: int
+    seq: int
+    t: float
+    velocity: tuple[float, float]
+    turn_rate: float
+    certified: bool
+    status: str
+
+    __post_init__ = _post_init
+
+    @staticmethod
+    def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
+        yield from _rule_robot(v)
+        yield from _rule_counters(v, "epoch", "seq")
+        yield from _rule_time(v)
+
+
+@dataclass(frozen=True)
+class Applied:
+    """Agent -> world: the velocity the agent actually applies, and why.
+
+    Attributes:
+        robot: robot id.
+        epoch: epoch of the command applied (of the last command for a watchdog stop).
+        seq: seq of that command.
+        velocity: applied (vx, vy) in m/s, world frame.
+        turn_rate: applied heading rate in rad/s.
+        reason: ``"command"`` (as commanded), ``"watchdog"`` (stale commands, stopped) or
+            ``"limit"`` (clipped to the robot's own limits).
+    """
+
+    SCHEMA: ClassVar[str] = "sdpteam/applied"
+    VERSION: ClassVar[int] = 1
+
+    robot: str
+    epoch: int
+    seq: int
+    velocity: tuple[float, float]
+    turn_rate: float
+    reason: str
+
+    __post_init__ = _post_init
+
+    @staticmethod
+    def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
+        yield from _rule_robot(v)
+        yield from _rule_counters(v, "epoch", "seq")
+        if v["reason"] not in APPLIED_REASONS:
+            yield "reason", f"expected one of {APPLIED_REASONS}, got {v['reason']!r}"
+
+
+@dataclass(frozen=True)
+class Diagnostics:
+    """Coordinator -> anyone, once per epoch: a JSON-like record of the solve.
+
+    Attributes:
+        epoch: coordinator epoch counter.
+        t: world time in seconds.
+        record: str-keyed dict of None/bool/int/finite float/str/list/dict values
+            (λ2 values, margins, objective terms, solve time in seconds, status ...).
+            Stored as a normalised deep copy (tuples become lists).
+    """
+
+    SCHEMA: ClassVar[str] = "sdpteam/diagnostics"
+    VERSION: ClassVar[int] = 1
+
+    epoch: int
+    t: float
+    record: dict[str, Any]
+
+    __post_init__ = _post_init
+
+    @staticmethod
+    def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
+        yield from _rule_counters(v, "epoch")
+        yield from _rule_time(v)
+
+
+@dataclass(frozen=True)
+class Control:
+    """World -> anyone: run announcements.
+
+    Attributes:
+        action: ``"start"``, ``"tick"`` or ``"stop"``.
+        epoch: world tick / epoch counter the announcement refers to.
+        t: world time in seconds.
+    """
+
+    SCHEMA: ClassVar[str] = "sdpteam/control"
+    VERSION: ClassVar[int] = 1
+
+    action: str
+    epoch: int
+    t: float
+
+    __post_init__ = _post_init
+
+    @staticmethod
+    def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
+        if v["action"] not in CONTROL_ACTIONS:
+            yield "action", f"expected one of {CONTROL_ACTIONS}, got {v['action']!r}"
+        yield from _rule_counters(v, "epoch")
+        yield from _rule_time(v)
+
+
+Message = Union[Observation, Report, Command, Applied, Diagnostics, Control]
+
+#: Top-level message types by schema.
+MESSAGE_TYPES: dict[str, type] = {
+    cls.SCHEMA: cls for cls in (Observation, Report, Command, Applied, Diagnostics, Control)
+}
+
+_HEADER = ("schema", "v")
+
+
+# --------------------------------------------------------------------------- codec
+
+
+def _to_wire(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _to_wire(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, (tuple, list)):
+        return [_to_wire(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _to_wire(v) for k, v in value.items()}
+    return value
+
+
+def encode(msg: Message) -> bytes:
+    """Encode a message as a msgpack map ``{"schema", "v", **fields}``.
+
+    Raises:
+        InvalidInput: if ``msg`` is not one of :data:`MESSAGE_TYPES`.
+    """
+    cls = type(msg)
+    if MESSAGE_TYPES.get(getattr(cls, "SCHEMA", None)) is not cls:
+        raise InvalidInput(f"cannot encode {cls.__name__}: not an sdpteam message type")
+    wire: dict[str, Any] = {"schema": cls.SCHEMA, "v": cls.VERSION}
+    wire.update(_to_wire(msg))
+    return msgpack.packb(wire, use_bin_type=True)
+
+
+def decode(data: bytes | bytearray | memoryview,
+           expect: type | tuple[type, ...] | None = None) -> Message:
+    """Decode one message, strictly.
+
+    Args:
+        data: msgpack bytes as produced by :func:`encode`.
+        expect: a message type or tuple of types; any other schema is rejected.
+
+    Raises:
+        ProtocolError: for anything but a well-formed message of an expected type: not a
+            map, unknown schema, unexpected schema, wrong version, missing or unknown field,
+            wrong type (bool is not a number), NaN or inf, wrong array length, or a value
+            outside its domain. The message names the schema and the field. No other
+            exception type escapes.
+    """
+    if not isinstance(data, (bytes, bytearray, memoryview)):
+        raise ProtocolError(f"expected bytes, got {_type_name(data)}")
+    try:
+        # strict_map_key=False lets non-str keys through to the field checks, which name them.
+        obj = msgpack.unpackb(data, raw=False, strict_map_key=False, use_list=True)
+    except (ValueError, TypeError, msgpack.UnpackException, RecursionError) as exc:
+        # UnicodeDecodeError, ExtraData, FormatError, StackError and OutOfData are
+        # subclasses of ValueError / UnpackException.
+        raise ProtocolError(f"malformed msgpack ({type(exc).__name__}: {exc})") from None
+    if not isinstance(obj, dict):
+        raise ProtocolError(f"message is not a map (got {_type_name(obj)})")
+    schema = obj.get("schema")
+    if not isinstance(schema, str):
+        raise ProtocolError(f"field 'schema': missing or not a str (got {schema!r:.60})")
+    cls = MESSAGE_TYPES.get(schema)
+    if cls is None:
+        raise ProtocolError(f"unknown schema {schema!r:.80}")
+    if expect is not None:
+        expected = expect if isinstance(expect, tuple) else (expect,)
+        if cls not in expected:
+            names = ", ".join(repr(getattr(e, "SCHEMA", e)) for e in expected)
+            raise ProtocolError(f"{schema}: unexpected schema (expected {names})")
+    version = obj.get("v")
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise ProtocolError(f"{schema}: field 'v': missing or not an int (got {version!r:.60})")
+    if version != cls.VERSION:
+        raise ProtocolError(
+            f"{schema}: field 'v': unsupported version {version} (expected {cls.VERSION})"
+        )
+    try:
+        values = _fields_from_map(cls, obj, "", wire=True, skip=_HEADER)
+    except _FieldError as exc:
+        raise ProtocolError(f"{schema}: field '{exc.path}': {exc.reason}") from None
+    try:
+        return cls(**values)
+    except InvalidInput as exc:  # cannot happen after _fields_from_map; kept as a guard
+        raise ProtocolError(str(exc)) from None
+
+
+def validate_robot(msg: Message, known_ids: Iterable[str]) -> Message:
+    """Return ``msg`` if its ``robot`` field is one of ``known_ids``.
+
+    Raises:
+        ProtocolError: ``"unknown robot 'x'"`` (with the schema) otherwise.
+        InvalidInput: if the message type has no ``robot`` field.
+    """
+    robot = getattr(msg, "robot", None)
+    if robot is None:
+        raise InvalidInput(f"{type(msg).__name__} has no robot field")
+    if robot not in set(known_ids):
+        raise ProtocolError(f"{type(msg).SCHEMA}: unknown robot {robot!r}")
+    return msg

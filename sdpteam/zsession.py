@@ -1,0 +1,257 @@
+"""Zenoh session configuration shared by every sdpteam process; the only module that imports
+zenoh.
+
+Topology: one router (a Python session in mode ``"router"``, see :func:`run_router`, or a
+``zenohd``), every other process a client connected to it over TCP. Multicast scouting is off
+by default so tests and runs on one machine never discover strangers.
+
+Typical node::
+
+    parser = argparse.ArgumentParser()
+    add_common_args(parser)
+    args = parser.parse_args()
+    with open_session(config_from_args(args, "client")) as session:
+        ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import socket
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from types import FrameType
+
+import zenoh
+
+from sdpteam.errors import InvalidInput, SdpteamError
+from sdpteam.keys import DEFAULT_PREFIX, validate_prefix
+
+__all__ = [
+    "DEFAULT_ENDPOINT",
+    "MODES",
+    "make_config",
+    "open_session",
+    "run_router",
+    "add_common_args",
+    "config_from_args",
+    "free_port",
+]
+
+log = logging.getLogger(__name__)
+
+#: Where clients connect and the router listens unless told otherwise.
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+MODES = ("client", "peer", "router")
+
+
+def _insert(config: zenoh.Config, key: str, value: object) -> None:
+    try:
+        config.insert_json5(key, json.dumps(value))
+    except zenoh.ZError as exc:
+        raise InvalidInput(f"zenoh config {key}={value!r} rejected: {exc}") from None
+
+
+def _endpoints(endpoints: Sequence[str], what: str) -> list[str]:
+    if isinstance(endpoints, str):
+        raise InvalidInput(f"{what} must be a list of endpoints, got the string {endpoints!r}")
+    out = list(endpoints)
+    for ep in out:
+        if not isinstance(ep, str) or "/" not in ep:
+            raise InvalidInput(f"invalid {what} endpoint {ep!r}: expected e.g. "
+                               f"'{DEFAULT_ENDPOINT}'")
+    return out
+
+
+def make_config(
+    mode: str = "client",
+    connect: Sequence[str] = (),
+    listen: Sequence[str] = (),
+    scouting_multicast: bool = False,
+    connect_timeout_ms: int = -1,
+    *,
+    connect_retry_ms: int | None = None,
+) -> zenoh.Config:
+    """Build a :class:`zenoh.Config` from the common flags.
+
+    Args:
+        mode: ``"client"``, ``"peer"`` or ``"router"``.
+        connect: endpoints to connect to, e.g. ``["tcp/127.0.0.1:7447"]``.
+        listen: endpoints to listen on.
+        scouting_multicast: enable multicast scouting (off: only explicit endpoints).
+        connect_timeout_ms: how long, in milliseconds, :func:`open_session` keeps trying
+            to reach the ``connect`` endpoints: -1 forever (a client started before the
+            router waits for it), 0 fail at once (zenoh's own default for clients), > 0 that
+            many ms. Applied only when ``connect`` is non-empty. Caveat measured with
+            zenoh 1.10.2: a client with several endpoints and a timeout other than 0 only
+            ever retries the first one, so an unreachable first endpoint blocks it (forever
+            with -1); with 0 it tries each once. A warning is logged for that combination.
+        connect_retry_ms: if given, retry the connection every this many milliseconds
+            instead of zenoh's backoff (1 s growing to 4 s), so a waiting client notices
+            a new router sooner. Also governs reconnection after the router restarts.
+
+    Raises:
+        InvalidInput: for an unknown mode, a malformed endpoint list, a client with neither
+            connect endpoints nor multicast scouting, or a bad timeout.
+    """
+    if mode not in MODES:
+        raise InvalidInput(f"invalid zenoh mode {mode!r}: expected one of {MODES}")
+    connect_eps = _endpoints(connect, "connect")
+    listen_eps = _endpoints(listen, "listen")
+    if mode == "client" and not connect_eps and not scouting_multicast:
+        raise InvalidInput("a client needs connect endpoints (or multicast scouting)")
+    if isinstance(connect_timeout_ms, bool) or not isinstance(connect_timeout_ms, int) \
+            or connect_timeout_ms < -1:
+        raise InvalidInput(f"connect_timeout_ms must be an int >= -1, got {connect_timeout_ms!r}")
+    config = zenoh.Config()
+    _insert(config, "mode", mode)
+    _insert(config, "scouting/multicast/enabled", bool(scouting_multicast))
+    if connect_eps:
+        _insert(config, "connect/endpoints", connect_eps)
+        _insert(config, "connect/timeout_ms", connect_timeout_ms)
+        if mode == "client" and len(connect_eps) > 1 and connect_timeout_ms != 0:
+            log.warning(
+                "zenoh 1.10 client with %d connect endpoints and connect timeout %d ms: if "
+                "the first endpoint (%s) is unreachable the client never tries the others "
+                "(it hangs with -1, fails after the timeout otherwise; eclipse-zenoh/zenoh "
+                "#1602). Put the router that is up first, or use connect_timeout_ms=0.",
+                len(connect_eps), connect_timeout_ms, connect_eps[0])
+    if listen_eps:
+        _insert(config, "listen/endpoints", listen_eps)
+    if connect_retry_ms is not None:
+        if isinstance(connect_retry_ms, bool) or not isinstance(connect_retry_ms, int) \
+                or connect_retry_ms <= 0:
+            raise InvalidInput(f"connect_retry_ms must be a positive int, got {connect_retry_ms!r}")
+        # The retry section is null by default and must be inserted whole.
+        _insert(config, "connect/retry", {
+            "period_init_ms": connect_retry_ms,
+            "period_max_ms": connect_retry_ms,
+            "period_increase_factor": 1.0,
+        })
+    return config
+
+
+def open_session(config: zenoh.Config) -> zenoh.Session:
+    """Open a zenoh session; use it as a context manager (``with open_session(c) as s:``).
+
+    Blocks while a client with ``connect/timeout_ms`` -1 waits for its router.
+
+    Raises:
+        SdpteamError: if zenoh cannot open the session (e.g. no router reachable and a
+            finite connect timeout, or a listen endpoint already in use).
+    """
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise SdpteamError(f"cannot open zenoh session: {exc}") from None
+    log.debug("zenoh session %s open", session.zid())
+    return session
+
+
+@contextmanager
+def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """Set ``stop`` on SIGINT/SIGTERM while inside; handlers only in the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        log.info("router: received %s, stopping", signal.Signals(signum).name)
+        stop.set()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def run_router(
+    listen: Sequence[str],
+    stop_event: threading.Event | None = None,
+    *,
+    ready: threading.Event | None = None,
+) -> None:
+    """Run a zenoh router in this process until ``stop_event`` is set or SIGINT/SIGTERM.
+
+    The router is a Python session in mode ``"router"`` listening on ``listen`` (e.g.
+    ``["tcp/127.0.0.1:7447"]``) with multicast scouting off. Signal handlers are installed
+    (and restored on return) only when called from the main thread.
+
+    Args:
+        listen: endpoints to listen on (at least one).
+        stop_event: set it to stop the router; None: run until a signal.
+        ready: set once the router is listening.
+
+    Raises:
+        InvalidInput: for an empty or malformed ``listen``.
+        SdpteamError: if the router cannot open (e.g. the port is taken).
+    """
+    if not _endpoints(listen, "listen"):
+        raise InvalidInput("run_router needs at least one listen endpoint")
+    stop = stop_event if stop_event is not None else threading.Event()
+    config = make_config("router", listen=listen, scouting_multicast=False)
+    # A router opens 500 ms late by default (scouting/delay) although, with multicast off and
+    # nothing to connect to, it has nothing to wait for.
+    _insert(config, "scouting/delay", 0)
+    with _stop_on_signals(stop), open_session(config) as session:
+        log.info("router %s listening on %s", session.zid(), ", ".join(listen))
+        if ready is not None:
+            ready.set()
+        # A bounded wait keeps the main thread responsive to signals on every platform.
+        while not stop.wait(0.5):
+            pass
+        log.info("router %s stopping", session.zid())
+
+
+def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Add ``--connect ENDPOINT`` (repeatable), ``--listen ENDPOINT`` (repeatable) and
+    ``--prefix`` to ``parser``; returns it. Defaults are resolved by :func:`config_from_args`.
+    """
+    parser.add_argument(
+        "--connect", metavar="ENDPOINT", action="append", default=None,
+        help=f"zenoh endpoint to connect to (repeatable; default {DEFAULT_ENDPOINT} for "
+             "clients, none for a router)",
+    )
+    parser.add_argument(
+        "--listen", metavar="ENDPOINT", action="append", default=None,
+        help=f"zenoh endpoint to listen on (repeatable; default none, {DEFAULT_ENDPOINT} "
+             "for a router)",
+    )
+    parser.add_argument(
+        "--prefix", default=DEFAULT_PREFIX,
+        help=f"key expression prefix of this team (default {DEFAULT_PREFIX!r})",
+    )
+    return parser
+
+
+def config_from_args(args: argparse.Namespace, mode: str) -> zenoh.Config:
+    """The :func:`make_config` for parsed :func:`add_common_args` flags in ``mode``.
+
+    Clients and peers connect to ``DEFAULT_ENDPOINT`` unless ``--connect`` is given, and
+    wait for it forever (connect timeout -1). A router listens on ``DEFAULT_ENDPOINT``
+    unless ``--listen`` is given and connects nowhere unless ``--connect`` is given.
+
+    Raises:
+        InvalidInput: for a bad ``--prefix``, mode or endpoint.
+    """
+    validate_prefix(args.prefix)
+    connect = list(args.connect or [])
+    listen = list(args.listen or [])
+    if mode == "router":
+        listen = listen or [DEFAULT_ENDPOINT]
+    else:
+        connect = connect or [DEFAULT_ENDPOINT]
+    return make_config(mode, connect=connect, listen=listen)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (for tests; racy by nature)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])

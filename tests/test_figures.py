@@ -1,0 +1,136 @@
+"""world.figures: the figures are written and are sane PNGs for every kind of run."""
+
+from __future__ import annotations
+
+import math
+import struct
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from world.figures import TIMESERIES_FILE, TRAJECTORIES_FILE, plot_run
+from world.record import RunWriter
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """(width, height) in pixels from the IHDR chunk; asserts the PNG signature."""
+    data = path.read_bytes()
+    assert data[:8] == PNG_SIGNATURE
+    assert data[12:16] == b"IHDR"
+    return struct.unpack(">II", data[16:24])
+
+
+def tracking_run(path: Path, epochs: int = 90, obstacles: bool = True, targets: bool = True,
+                 goal: bool = False, fov: bool = True) -> Path:
+    """A hand-made run like the paper's scenario 2: four robots with cones caging a target
+    that moves right, through a passage of two static obstacles, past a moving obstacle."""
+    dt = 0.2
+    fov_d = {"range": 5.0, "theta_min": -math.pi / 9, "theta_max": math.pi / 9} if fov else None
+    corners = np.array([[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-2.0, 2.0]])
+    header = {
+        "scenario": "hand_made_tracking", "dt": dt,
+        "robots": [{"id": f"r{i}", "proximity": 0.3, "comm_range": 6.0, "max_speed": 1.0,
+                    "fov": fov_d} for i in range(4)],
+        "obstacles": ([{"id": "wall_s", "proximity": 1.0}, {"id": "wall_n", "proximity": 1.0},
+                       {"id": "mover", "proximity": 0.6}] if obstacles else []),
+        "targets": [{"id": "t0"}] if targets else [],
+        "shape": corners.tolist(),
+        "goal": [14.0, 0.0] if goal else None,
+        "controller": {"network_epsilon": 0.1, "coverage_epsilon": 0.15},
+    }
+    with RunWriter(path, header) as w:
+        for k in range(epochs):
+            t = k * dt
+            centre = np.array([0.6 * t, 0.3 * math.sin(0.3 * t)])
+            squeeze = 1.0 - 0.4 * math.exp(-((centre[0] - 8.0) ** 2) / 4.0)  # narrow in the gap
+            q = centre + squeeze * corners
+            heading = np.arctan2(centre[1] - q[:, 1], centre[0] - q[:, 0])
+            record = {
+                "k": k, "t": t,
+                "robots": np.column_stack([q, heading]),
+                "obstacles": ([[8.0, -3.6], [8.0, 3.6], [5.0 + 0.15 * t, 7.0 - 0.5 * t]]
+                              if obstacles else []),
+                "targets": [centre.tolist()] if targets else [],
+                "lambda2": {"proximity": (6.0 if obstacles else 3.0) + 0.4 * squeeze,
+                            "network": 1.5 * squeeze,
+                            "coverage": (0.2 + 0.1 * squeeze) if targets and fov else None},
+                "status": "optimal" if k % 17 else "uncertified_hold",
+                "certified": bool(k % 17),
+                "solve_ms": 8.0 + 2.0 * math.sin(k),
+                "terms": {"shape": 0.5 * (1 - squeeze) ** 2, "goal": math.exp(-0.1 * t),
+                          "coverage_t": 0.25 + 0.05 * squeeze},
+            }
+            w.write_epoch(record)
+    return path
+
+
+def formation_run(path: Path, epochs: int = 40) -> Path:
+    """A hand-made run like scenario 1: five robots, no obstacles, no targets, to a goal."""
+    dt = 0.25
+    shape = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
+    header = {
+        "scenario": "hand_made_formation", "dt": dt,
+        "robots": [{"id": f"r{i}", "proximity": 0.4, "comm_range": 3.0, "max_speed": 1.0,
+                    "fov": None} for i in range(5)],
+        "obstacles": [], "targets": [], "shape": shape.tolist(), "goal": [8.0, 6.0],
+        "controller": {"network_epsilon": 0.1},
+    }
+    rng = np.random.default_rng(0)
+    start = rng.uniform(-1.5, 1.5, (5, 2))
+    with RunWriter(path, header) as w:
+        for k in range(epochs):
+            s = k / max(epochs - 1, 1)
+            q = (1 - s) * start + s * (np.array([8.0, 6.0]) + 1.5 * shape)
+            w.write_epoch({"k": k, "t": k * dt, "robots": np.column_stack([q, np.zeros(5)]),
+                           "obstacles": [], "targets": [],
+                           "lambda2": {"proximity": 4.2 - 0.1 * s, "network": 1.0 + s,
+                                       "coverage": None},
+                           "status": "optimal", "solve_ms": 3.0, "certified": True,
+                           "terms": {"shape": (1 - s) ** 2, "goal": 10 * (1 - s)}})
+    return path
+
+
+def check_figures(paths: list[Path], run: Path) -> None:
+    assert [p.name for p in paths] == [TRAJECTORIES_FILE, TIMESERIES_FILE]
+    for p in paths:
+        assert p.parent == run and p.is_file()
+        width, height = png_size(p)
+        assert 400 <= width <= 4000 and 300 <= height <= 4000
+        assert 10_000 < p.stat().st_size < 5_000_000
+
+
+@pytest.mark.parametrize("kwargs", [
+    {},
+    {"obstacles": False},
+    {"targets": False},
+    {"obstacles": False, "targets": False, "fov": False, "goal": True},
+    {"epochs": 1},
+])
+def test_tracking_runs(tmp_path, kwargs):
+    run = tracking_run(tmp_path / "run", **kwargs)
+    check_figures(plot_run(run), run)
+
+
+def test_formation_run_without_obstacles_or_targets(tmp_path):
+    run = formation_run(tmp_path / "run")
+    check_figures(plot_run(run), run)
+
+
+def test_run_without_diagnostics_or_epochs(tmp_path):
+    run = tmp_path / "bare"
+    header = {"dt": 0.1, "robots": [{"id": "r0", "proximity": 0.3, "comm_range": 2.0,
+                                     "max_speed": 1.0, "fov": None}],
+              "obstacles": [], "targets": [], "shape": None, "goal": None}
+    with RunWriter(run, header) as w:
+        w.write_epoch({"k": 0, "t": 0.0, "robots": [[0.0, 0.0, 0.0]], "obstacles": [],
+                       "targets": [], "lambda2": {"proximity": None, "network": None,
+                                                  "coverage": None},
+                       "status": "optimal", "solve_ms": None})
+    check_figures(plot_run(run), run)
+    empty = tmp_path / "empty"
+    RunWriter(empty, header).close()
+    for p in plot_run(empty):
+        assert png_size(p)[0] > 0

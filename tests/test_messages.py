@@ -1,0 +1,241 @@
+"""Round trips and strict decoding of sdpteam.messages (no transport)."""
+
+from __future__ import annotations
+
+import math
+import random
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import pytest
+
+from sdpteam import messages as m
+from sdpteam.errors import InvalidInput, ProtocolError
+
+OBSTACLE = m.Sensed(id="o1", position=(1.5, -2.0), velocity=(0.1, 0.0), proximity=0.4)
+TARGET = m.Sensed(id="t1", position=(3, 4), velocity=(0, 0), proximity=0)
+
+SAMPLES: dict[str, Any] = {
+    "observation": m.Observation(robot="r1", tick=7, t=0.7, pose=(1.0, 2.0, math.pi / 2),
+                                 obstacles=(OBSTACLE,), targets=(TARGET,)),
+    "observation-empty": m.Observation(robot="r-2_b", tick=0, t=0.0, pose=(0, 0, 0),
+                                       obstacles=(), targets=()),
+    "report": m.Report(robot="r1", seq=3, tick=7, t=0.7, pose=(1.0, 2.0, -0.5),
+                       obstacles=(OBSTACLE, OBSTACLE), targets=()),
+    "command": m.Command(robot="r1", epoch=4, seq=4, t=0.8, velocity=(0.2, -0.1),
+                         turn_rate=0.05, certified=True, status="optimal"),
+    "applied": m.Applied(robot="r1", epoch=4, seq=4, velocity=(0.0, 0.0), turn_rate=0.0,
+                         reason="watchdog"),
+    "diagnostics": m.Diagnostics(epoch=4, t=0.8, record={
+        "lambda2": {"proximity": 14.2, "network": 0.31}, "solve_time": 0.012,
+        "status": "optimal", "certified": True, "margins": [0.1, 0.2, (0.3, 4)],
+        "note": None, "rounds": 3,
+    }),
+    "control": m.Control(action="tick", epoch=4, t=0.8),
+}
+
+
+@pytest.mark.parametrize("name", sorted(SAMPLES))
+def test_round_trip(name: str) -> None:
+    msg = SAMPLES[name]
+    data = m.encode(msg)
+    assert isinstance(data, bytes)
+    back = m.decode(data)
+    assert back == msg
+    assert type(back) is type(msg)
+    assert m.decode(data, expect=type(msg)) == msg
+    assert m.decode(data, expect=(m.Control, type(msg))) == msg
+
+
+def test_every_message_type_has_a_sample() -> None:
+    assert {type(s) for s in SAMPLES.values()} == set(m.MESSAGE_TYPES.values())
+    for cls in m.MESSAGE_TYPES.values():
+        assert cls.VERSION == 1 and cls.SCHEMA.startswith("sdpteam/")
+
+
+def test_wire_format_is_a_plain_map() -> None:
+    wire = msgpack.unpackb(m.encode(SAMPLES["observation"]), raw=False)
+    assert wire["schema"] == "sdpteam/observation" and wire["v"] == 1
+    assert wire["pose"] == [1.0, 2.0, math.pi / 2]
+    assert wire["obstacles"] == [
+        {"id": "o1", "position": [1.5, -2.0], "velocity": [0.1, 0.0], "proximity": 0.4}
+    ]
+
+
+def test_construction_normalises_and_validates() -> None:
+    assert TARGET.position == (3.0, 4.0) and isinstance(TARGET.position[0], float)
+    assert SAMPLES["diagnostics"].record["margins"][2] == [0.3, 4]
+    with pytest.raises(InvalidInput, match="velocity"):
+        m.Command(robot="r1", epoch=0, seq=0, t=0.0, velocity=(math.nan, 0.0),
+                  turn_rate=0.0, certified=False, status="fallback")
+    with pytest.raises(InvalidInput, match="reason"):
+        m.Applied(robot="r1", epoch=0, seq=0, velocity=(0, 0), turn_rate=0, reason="because")
+    with pytest.raises(InvalidInput, match="robot"):
+        m.Applied(robot="r 1", epoch=0, seq=0, velocity=(0, 0), turn_rate=0, reason="limit")
+    with pytest.raises(InvalidInput):
+        m.encode({"schema": "sdpteam/control"})  # type: ignore[arg-type]
+
+
+def _wire(name: str) -> dict[str, Any]:
+    return msgpack.unpackb(m.encode(SAMPLES[name]), raw=False)
+
+
+def _set(d: dict[str, Any], path: tuple[Any, ...], value: Any) -> dict[str, Any]:
+    target: Any = d
+    for p in path[:-1]:
+        target = target[p]
+    target[path[-1]] = value
+    return d
+
+
+def _delete(d: dict[str, Any], path: tuple[Any, ...]) -> dict[str, Any]:
+    target: Any = d
+    for p in path[:-1]:
+        target = target[p]
+    del target[path[-1]]
+    return d
+
+
+# (case id, sample, mutation, text the error must contain)
+MALFORMED = [
+    ("unknown-schema", "control", lambda d: _set(d, ("schema",), "sdpteam/nope"), "sdpteam/nope"),
+    ("schema-not-str", "control", lambda d: _set(d, ("schema",), 3), "schema"),
+    ("no-schema", "control", lambda d: _delete(d, ("schema",)), "schema"),
+    ("wrong-version", "command", lambda d: _set(d, ("v",), 2), "sdpteam/command: field 'v'"),
+    ("version-bool", "command", lambda d: _set(d, ("v",), True), "field 'v'"),
+    ("no-version", "command", lambda d: _delete(d, ("v",)), "field 'v'"),
+    ("missing-field", "command", lambda d: _delete(d, ("turn_rate",)),
+     "sdpteam/command: field 'turn_rate': missing"),
+    ("extra-field", "applied", lambda d: _set(d, ("colour",), "red"),
+     "sdpteam/applied: field 'colour': unknown"),
+    ("missing-nested", "observation", lambda d: _delete(d, ("obstacles", 0, "proximity")),
+     "obstacles[0].proximity"),
+    ("extra-nested", "report", lambda d: _set(d, ("obstacles", 1, "z"), 1.0), "obstacles[1].z"),
+    ("str-for-float", "command", lambda d: _set(d, ("t",), "0.8"), "field 't'"),
+    ("bool-for-float", "command", lambda d: _set(d, ("turn_rate",), False), "turn_rate"),
+    ("bool-for-int", "report", lambda d: _set(d, ("seq",), True), "field 'seq'"),
+    ("float-for-int", "report", lambda d: _set(d, ("tick",), 7.0), "field 'tick'"),
+    ("int-for-bool", "command", lambda d: _set(d, ("certified",), 1), "certified"),
+    ("int-for-str", "command", lambda d: _set(d, ("robot",), 1), "field 'robot'"),
+    ("bytes-for-str", "command", lambda d: _set(d, ("status",), b"ok"), "status"),
+    ("nan", "command", lambda d: _set(d, ("velocity", 0), math.nan), "velocity[0]"),
+    ("inf", "observation", lambda d: _set(d, ("pose", 2), math.inf), "pose[2]"),
+    ("nested-inf", "observation", lambda d: _set(d, ("targets", 0, "position", 1), -math.inf),
+     "targets[0].position[1]"),
+    ("record-nan", "diagnostics", lambda d: _set(d, ("record", "lambda2", "network"), math.nan),
+     "record.lambda2.network"),
+    ("record-int-key", "diagnostics", lambda d: _set(d, ("record",), {1: 2}), "record"),
+    ("record-bytes", "diagnostics", lambda d: _set(d, ("record", "blob"), b"\x00"), "record.blob"),
+    ("record-not-map", "diagnostics", lambda d: _set(d, ("record",), [1, 2]), "record"),
+    ("pose-short", "report", lambda d: _set(d, ("pose",), [1.0, 2.0]), "pose"),
+    ("pose-long", "report", lambda d: _set(d, ("pose",), [1.0, 2.0, 3.0, 4.0]), "pose"),
+    ("vec-long", "applied", lambda d: _set(d, ("velocity",), [0.0, 0.0, 0.0]), "velocity"),
+    ("vec-not-array", "applied", lambda d: _set(d, ("velocity",), 0.0), "velocity"),
+    ("sensed-not-map", "observation", lambda d: _set(d, ("obstacles", 0), [1, 2]), "obstacles[0]"),
+    ("sensed-list-not-array", "observation", lambda d: _set(d, ("targets",), {}), "targets"),
+    ("bad-reason", "applied", lambda d: _set(d, ("reason",), "whim"), "reason"),
+    ("bad-action", "control", lambda d: _set(d, ("action",), "pause"), "action"),
+    ("negative-seq", "command", lambda d: _set(d, ("seq",), -1), "seq"),
+    ("negative-time", "control", lambda d: _set(d, ("t",), -0.1), "field 't'"),
+    ("bad-robot-id", "command", lambda d: _set(d, ("robot",), "r/1"), "robot"),
+    ("empty-robot-id", "command", lambda d: _set(d, ("robot",), ""), "robot"),
+    ("negative-proximity", "report", lambda d: _set(d, ("obstacles", 0, "proximity"), -1.0),
+     "proximity"),
+]
+
+
+@pytest.mark.parametrize("case, sample, mutate, needle", MALFORMED,
+                         ids=[c[0] for c in MALFORMED])
+def test_malformed_field_raises_protocol_error(case: str, sample: str, mutate: Any,
+                                               needle: str) -> None:
+    data = msgpack.packb(mutate(_wire(sample)), use_bin_type=True)
+    with pytest.raises(ProtocolError) as info:
+        m.decode(data)
+    assert needle in str(info.value), str(info.value)
+    if case not in {"unknown-schema", "schema-not-str", "no-schema"}:
+        assert SAMPLES[sample].SCHEMA in str(info.value)
+
+
+@pytest.mark.parametrize("payload", [
+    msgpack.packb([1, 2, 3]),
+    msgpack.packb("sdpteam/control"),
+    msgpack.packb(None),
+    msgpack.packb(1.5),
+    b"",
+    b"\xc1",  # never used
+    b"\x81\xa6schema",  # truncated map
+    m.encode(SAMPLES["control"]) + b"\x00",  # trailing data
+    m.encode(SAMPLES["control"])[:-1],  # truncated
+    b"\x81\x91\x01\x01",  # array as map key
+    b"\xa2\xff\xfe",  # invalid utf-8 str
+    msgpack.packb(msgpack.ExtType(5, b"xx")),
+])
+def test_not_a_message_raises_protocol_error(payload: bytes) -> None:
+    with pytest.raises(ProtocolError):
+        m.decode(payload)
+
+
+def test_non_bytes_raises_protocol_error() -> None:
+    with pytest.raises(ProtocolError):
+        m.decode("not bytes")  # type: ignore[arg-type]
+
+
+def test_unexpected_schema_raises_protocol_error() -> None:
+    data = m.encode(SAMPLES["report"])
+    with pytest.raises(ProtocolError, match="sdpteam/report.*sdpteam/command"):
+        m.decode(data, expect=m.Command)
+    with pytest.raises(ProtocolError, match="unexpected schema"):
+        m.decode(data, expect=(m.Command, m.Applied))
+
+
+def test_protocol_error_is_a_value_error() -> None:
+    assert issubclass(ProtocolError, ValueError)
+
+
+def test_fuzz_random_and_mutated_bytes_raise_only_protocol_error() -> None:
+    rng = random.Random(20240611)
+    valid = [m.encode(s) for s in SAMPLES.values()]
+    for _ in range(3000):
+        blob = bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 64)))
+        try:
+            m.decode(blob)
+        except ProtocolError:
+            pass
+    decoded_ok = 0
+    for _ in range(5000):
+        blob = bytearray(rng.choice(valid))
+        for _ in range(rng.randint(1, 4)):
+            op = rng.randrange(3)
+            pos = rng.randrange(len(blob))
+            if op == 0:
+                blob[pos] = rng.getrandbits(8)
+            elif op == 1:
+                del blob[pos]
+            else:
+                blob.insert(pos, rng.getrandbits(8))
+        try:
+            msg = m.decode(bytes(blob))
+        except ProtocolError:
+            continue
+        decoded_ok += 1
+        assert m.decode(m.encode(msg)) == msg  # whatever decodes is a valid message
+    assert decoded_ok < 5000
+
+
+def test_validate_robot() -> None:
+    cmd = SAMPLES["command"]
+    assert m.validate_robot(cmd, {"r1", "r2"}) is cmd
+    with pytest.raises(ProtocolError, match="unknown robot 'r1'"):
+        m.validate_robot(cmd, ["r2"])
+    with pytest.raises(InvalidInput):
+        m.validate_robot(SAMPLES["control"], ["r1"])
+
+
+def test_codec_and_keys_do_not_import_zenoh() -> None:
+    code = ("import sys, sdpteam.messages, sdpteam.keys; "
+            "sys.exit('zenoh' in sys.modules or 'zenoh._ext' in sys.modules)")
+    root = Path(__file__).resolve().parents[1]
+    assert subprocess.run([sys.executable, "-c", code], cwd=root).returncode == 0

@@ -1,0 +1,262 @@
+"""Independent collision audit of the ground truth with python-fcl.
+
+The world simulator audits every tick without sharing code with the controller (nothing
+here imports ``coordinator``). The audited predicate is exactly
+
+    contact(i, j)  <=>  ||q_i - q_j|| < max(p_i, p_j) - margin
+
+for every robot-robot and every robot-obstacle pair (obstacle-obstacle pairs never count),
+where p are the proximity tolerances (metres) and ``margin`` (metres, default 1e-6) keeps a
+pair that exactly touches its tolerance from counting. The predicate is symmetric and each
+pair is reported once.
+
+How fcl computes it
+-------------------
+Spheres cannot express max(p_i, p_j) directly (two spheres touch at r_i + r_j), so fcl does
+the broad phase and the exact predicate is evaluated on the pairs it returns:
+
+1. Every object is an ``fcl.Sphere`` of one common radius R, centred at (x, y, 0), with
+   2R = P - margin (plus a relative slack of 1e-9 against rounding), P = the largest
+   tolerance that enters any pair. A contact pair has d < p_ij - margin <= 2R, so its
+   spheres overlap: ``DynamicAABBTreeCollisionManager.collide`` (robots with themselves,
+   robots against an obstacle manager) visits it. Our callback never stops the traversal
+   (fcl's default callback stops at the first contact) and evaluates the exact predicate on
+   the centre distance computed from the positions given to :meth:`CollisionAuditor.audit`.
+2. The minimum distances and the minimum margin are exact over *all* pairs, not only near
+   ones: ``manager.distance`` is run with a callback that evaluates each visited pair exactly
+   and returns, as fcl's pruning threshold, max(best_d - 2R, best_g + P - 2R) where best_d is
+   the smallest centre distance and best_g the smallest d - p_ij found so far. A subtree is
+   pruned only when its AABB distance reaches that threshold; for separated spheres the AABB
+   distance is below the surface distance s = d - 2R, so a pruned pair has d >= best_d and
+   d - p_ij >= d - P >= best_g. Pairs whose spheres overlap (s < 0, where the AABB bound
+   fails) were all visited in step 1. Both searches are seeded with step 1's values.
+
+fcl hands the callback fresh wrappers of the collision objects; the objects are identified
+through the geometry that ``fcl.distance`` reports (each object has its own Sphere).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import fcl
+import numpy as np
+
+from sdpteam.errors import InvalidInput
+
+log = logging.getLogger(__name__)
+
+_SLACK = 1e-9  # relative inflation of the broad-phase spheres against rounding in fcl
+
+
+@dataclass(frozen=True)
+class Contact:
+    """One audited contact: ids ``a`` and ``b`` (``a`` is always a robot; for two robots the
+    one listed first at construction), their centre ``distance`` (m) and the pair's
+    ``tolerance`` max(p_a, p_b) (m). A contact means distance < tolerance - margin."""
+
+    a: str
+    b: str
+    distance: float
+    tolerance: float
+
+
+@dataclass(frozen=True)
+class AuditResult:
+    """The audit of one configuration.
+
+    contacts: every contact pair, robot-robot first, then robot-obstacle, each in
+        construction order.
+    min_robot_robot / min_robot_obstacle: smallest centre distance (m) over all such pairs,
+        ``None`` when there is no such pair.
+    min_margin: smallest distance - max(p_i, p_j) (m) over all audited pairs (negative
+        means inside a tolerance), ``None`` when there is no pair at all.
+    """
+
+    contacts: list[Contact]
+    min_robot_robot: float | None
+    min_robot_obstacle: float | None
+    min_margin: float | None
+
+    @property
+    def n_contacts(self) -> int:
+        """Number of contact pairs."""
+        return len(self.contacts)
+
+
+def _tolerances(ids: Sequence[str], value: float | Sequence[float], what: str) -> np.ndarray:
+    """Broadcast a scalar or per-object tolerance to shape (len(ids),) and validate it."""
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(len(ids), float(arr))
+    if arr.shape != (len(ids),):
+        raise InvalidInput(f"{what}: expected a scalar or {len(ids)} values, got shape {arr.shape}")
+    bad = np.flatnonzero(~np.isfinite(arr) | (arr < 0.0))
+    if bad.size:
+        k = int(bad[0])
+        raise InvalidInput(f"{what}[{ids[k]!r}]: tolerance must be finite and >= 0, got {arr[k]}")
+    return arr
+
+
+class _Pass:
+    """Accumulator of one audit call: exact pair evaluation shared by both fcl phases."""
+
+    def __init__(self, auditor: CollisionAuditor, pos: np.ndarray) -> None:
+        self.aud = auditor
+        self.pos = pos  # (n + m, 2) robots then obstacles
+        self.contacts: dict[tuple[int, int], Contact] = {}
+        self.best_rr = math.inf
+        self.best_ro = math.inf
+        self.best_g = math.inf
+
+    def visit(self, o1: fcl.CollisionObject, o2: fcl.CollisionObject) -> None:
+        """Evaluate the pair exactly from the given positions (fcl only names the pair)."""
+        res = fcl.DistanceResult()
+        fcl.distance(o1, o2, self.aud._dreq, res)
+        i = self.aud._index[id(res.o1)]
+        j = self.aud._index[id(res.o2)]
+        if i > j:
+            i, j = j, i
+        n = self.aud.n_robots
+        if i >= n or i == j:  # obstacle-obstacle (never queried) or self
+            return
+        d = math.hypot(self.pos[i, 0] - self.pos[j, 0], self.pos[i, 1] - self.pos[j, 1])
+        tol = max(self.aud._tol[i], self.aud._tol[j])
+        if j < n:
+            self.best_rr = min(self.best_rr, d)
+        else:
+            self.best_ro = min(self.best_ro, d)
+        self.best_g = min(self.best_g, d - tol)
+        if d < tol - self.aud.margin and (i, j) not in self.contacts:
+            self.contacts[(i, j)] = Contact(self.aud._ids[i], self.aud._ids[j], d, tol)
+
+    def on_collide(self, o1: fcl.CollisionObject, o2: fcl.CollisionObject, _data: object) -> bool:
+        self.visit(o1, o2)
+        return False  # never stop: collect every candidate
+
+    def _threshold(self, best_d: float, p_max: float) -> float:
+        two_r = 2.0 * self.aud._radius
+        return max(best_d - two_r, self.best_g + p_max - two_r)
+
+    def on_distance_rr(self, o1: fcl.CollisionObject, o2: fcl.CollisionObject,
+                       _data: object) -> tuple[bool, float]:
+        self.visit(o1, o2)
+        return False, self._threshold(self.best_rr, self.aud._p_rr)
+
+    def on_distance_ro(self, o1: fcl.CollisionObject, o2: fcl.CollisionObject,
+                       _data: object) -> tuple[bool, float]:
+        self.visit(o1, o2)
+        return False, self._threshold(self.best_ro, self.aud._p_ro)
+
+
+class CollisionAuditor:
+    """Audit robot-robot and robot-obstacle contacts of a fixed set of objects with fcl.
+
+    robot_ids, obstacle_ids: object ids (unique over both sets).
+    robot_radius, obstacle_radius: the proximity tolerances p (m) -- despite the names these
+        are *not* sphere radii: a pair is in contact when its centre distance is below
+        max(p_i, p_j) - margin. A scalar applies to every object of the set.
+    margin: metres subtracted from each pair's tolerance (default 1e-6), so a pair exactly at
+        its tolerance is not a contact. May be negative to audit near misses.
+
+    The sets are fixed at construction; :meth:`audit` moves the objects each call.
+    """
+
+    def __init__(self, robot_ids: Sequence[str], robot_radius: float | Sequence[float],
+                 obstacle_ids: Sequence[str] = (), obstacle_radius: float | Sequence[float] = (),
+                 *, margin: float = 1e-6) -> None:
+        robot_ids = [str(r) for r in robot_ids]
+        obstacle_ids = [str(o) for o in obstacle_ids]
+        ids = robot_ids + obstacle_ids
+        if len(set(ids)) != len(ids):
+            dup = sorted({x for x in ids if ids.count(x) > 1})
+            raise InvalidInput(f"ids must be unique over robots and obstacles; repeated: {dup}")
+        if not math.isfinite(margin):
+            raise InvalidInput(f"margin must be finite, got {margin}")
+        if len(obstacle_ids) == 0 and np.ndim(obstacle_radius) == 1 and len(obstacle_radius) == 0:
+            obstacle_radius = np.zeros(0)
+        p_r = _tolerances(robot_ids, robot_radius, "robot_radius")
+        p_o = _tolerances(obstacle_ids, obstacle_radius, "obstacle_radius")
+        self.n_robots = len(robot_ids)
+        self.n_obstacles = len(obstacle_ids)
+        self.margin = float(margin)
+        self._ids = ids
+        self._tol = np.concatenate([p_r, p_o]).tolist()
+        self._p_rr = float(p_r.max()) if self.n_robots >= 2 else 0.0
+        self._p_ro = (float(max(p_r.max(), p_o.max()))
+                      if self.n_robots and self.n_obstacles else 0.0)
+        p_max = max(self._p_rr, self._p_ro)
+        reach = max(p_max - self.margin, 0.0)  # the largest contact distance (m)
+        self._radius = reach / 2.0 * (1.0 + _SLACK) + _SLACK * max(p_max, 1.0)
+        self._dreq = fcl.DistanceRequest()
+
+        self._geoms = [fcl.Sphere(self._radius) for _ in ids]
+        self._objs = [fcl.CollisionObject(g, fcl.Transform()) for g in self._geoms]
+        self._index = {id(g): k for k, g in enumerate(self._geoms)}
+        self._robots = self._manager(self._objs[: self.n_robots])
+        self._obstacles = self._manager(self._objs[self.n_robots:])
+
+    @staticmethod
+    def _manager(objs: list[fcl.CollisionObject]) -> fcl.DynamicAABBTreeCollisionManager | None:
+        if not objs:
+            return None
+        manager = fcl.DynamicAABBTreeCollisionManager()
+        manager.registerObjects(objs)
+        manager.setup()
+        return manager
+
+    @property
+    def ids(self) -> tuple[str, ...]:
+        """Robot ids then obstacle ids, in construction order."""
+        return tuple(self._ids)
+
+    def _positions(self, value: np.ndarray, rows: int, what: str) -> np.ndarray:
+        arr = np.asarray(value, dtype=float)
+        if rows == 0 and arr.size == 0:
+            return np.zeros((0, 2))
+        if arr.shape != (rows, 2):
+            raise InvalidInput(f"{what}: expected shape ({rows}, 2), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise InvalidInput(f"{what}: positions must be finite")
+        return arr
+
+    def audit(self, robot_positions: np.ndarray,
+              obstacle_positions: np.ndarray | None = None) -> AuditResult:
+        """Audit one configuration.
+
+        robot_positions: (n, 2) metres, in construction order; obstacle_positions: (m, 2)
+        metres (may be omitted when m = 0). Headings play no part.
+        """
+        q = self._positions(robot_positions, self.n_robots, "robot_positions")
+        o = self._positions(np.zeros((0, 2)) if obstacle_positions is None else obstacle_positions,
+                            self.n_obstacles, "obstacle_positions")
+        pos = np.concatenate([q, o])
+        for obj, (x, y) in zip(self._objs, pos):
+            obj.setTranslation(np.array([x, y, 0.0]))
+        for manager in (self._robots, self._obstacles):
+            if manager is not None:
+                manager.update()
+
+        acc = _Pass(self, pos)
+        if self._robots is not None and self.n_robots >= 2:
+            self._robots.collide(None, acc.on_collide)
+        if self._robots is not None and self._obstacles is not None:
+            self._robots.collide(self._obstacles, None, acc.on_collide)
+        if self._robots is not None and self.n_robots >= 2:
+            self._robots.distance(None, acc.on_distance_rr)
+        if self._robots is not None and self._obstacles is not None:
+            self._robots.distance(self._obstacles, None, acc.on_distance_ro)
+
+        order = sorted(acc.contacts, key=lambda ij: (ij[1] >= self.n_robots, ij))
+        contacts = [acc.contacts[k] for k in order]
+        if contacts:
+            log.debug("audit: %d contacts, min margin %.3g m", len(contacts), acc.best_g)
+        return AuditResult(
+            contacts=contacts,
+            min_robot_robot=acc.best_rr if self.n_robots >= 2 else None,
+            min_robot_obstacle=acc.best_ro if self.n_robots and self.n_obstacles else None,
+            min_margin=acc.best_g if math.isfinite(acc.best_g) else None,
+        )

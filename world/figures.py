@@ -1,0 +1,294 @@
+"""Figures of a recorded run, in the style of the paper's Figs. 2-4.
+
+:func:`plot_run` reads a run directory (:mod:`world.record`) and writes
+
+- ``trajectories.png``: robot trajectories, the goal (star), obstacle paths (dashed) and a
+  few snapshots of the team: robots as dots inside discs of radius p_i / 2 (two equal
+  discs overlap exactly when the pair is inside its tolerance), radio links within range
+  (d_ij <= min(b_i, b_j)) as thin lines, sensor cones as wedges, obstacles as discs of
+  radius p_j (the keep-out zone of robot centres when p_j >= p_i), targets as crosses.
+- ``timeseries.png``: the objective terms and the Fiedler values lambda2 of the proximity,
+  network and coverage graphs against time, in stacked panels, with the thresholds
+  (proximity: n + m - 1; network / coverage: the header's ``controller`` epsilons).
+
+Matplotlib is used through :class:`matplotlib.figure.Figure` and the Agg canvas only, so no
+global state (pyplot, the backend) is touched.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection, PatchCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Wedge
+
+from world.record import read_run
+
+log = logging.getLogger(__name__)
+
+TRAJECTORIES_FILE = "trajectories.png"
+TIMESERIES_FILE = "timeseries.png"
+LAMBDA2_KEYS = ("proximity", "network", "coverage")
+
+
+def _stack(epochs: Sequence[Mapping[str, Any]], key: str, cols: int) -> np.ndarray:
+    """(K, n, cols) array of a per-epoch list of points; n is the largest count recorded
+    (epochs with fewer rows are padded with NaN)."""
+    rows = []
+    for e in epochs:
+        r = np.asarray(e.get(key) or [], dtype=float)
+        rows.append(r.reshape(len(r), -1) if r.size else np.zeros((0, cols)))
+    n = max((len(r) for r in rows), default=0)
+    out = np.full((len(epochs), n, cols), np.nan)
+    for k, r in enumerate(rows):
+        if len(r):
+            out[k, : len(r), : min(cols, r.shape[1])] = r[:, :cols]
+    return out
+
+
+def _series(epochs: Sequence[Mapping[str, Any]], *path: str) -> np.ndarray:
+    """Float series of ``epoch[path[0]][path[1]]...`` with NaN where absent or null."""
+    out = np.full(len(epochs), np.nan)
+    for k, e in enumerate(epochs):
+        v: Any = e
+        for p in path:
+            v = v.get(p) if isinstance(v, Mapping) else None
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            out[k] = float(v)
+    return out
+
+
+def _snapshots(n_epochs: int, count: int = 5) -> list[int]:
+    """Up to ``count`` epoch indices evenly spread over the run, first and last included."""
+    if n_epochs == 0:
+        return []
+    return sorted({int(round(x)) for x in np.linspace(0, n_epochs - 1, min(count, n_epochs))})
+
+
+def _colors(n: int) -> list:
+    """n distinct RGBA colours, one per robot."""
+    cmap = colormaps["tab10" if n <= 10 else "turbo"]
+    return [cmap(i % 10) if n <= 10 else cmap(i / max(n - 1, 1)) for i in range(n)]
+
+
+def _per_robot(robots_h: Sequence[Mapping[str, Any]], key: str, n: int) -> np.ndarray:
+    """(n,) float array of a header robot field; 0 for robots the header does not list."""
+    values = [float(r.get(key) or 0.0) for r in robots_h][:n]
+    return np.array(values + [0.0] * (n - len(values)))
+
+
+def _draw_trajectories(ax: Axes, header: Mapping[str, Any],
+                       epochs: Sequence[Mapping[str, Any]]) -> None:
+    robots_h = list(header.get("robots") or [])
+    obstacles_h = list(header.get("obstacles") or [])
+    poses = _stack(epochs, "robots", 3)          # (K, n, 3)
+    obst = _stack(epochs, "obstacles", 2)        # (K, m, 2)
+    targ = _stack(epochs, "targets", 2)          # (K, l, 2)
+    n = poses.shape[1]
+    colors = _colors(n)
+    prox = _per_robot(robots_h, "proximity", n)
+    comm = _per_robot(robots_h, "comm_range", n)
+    fovs = [r.get("fov") for r in robots_h] + [None] * max(0, n - len(robots_h))
+    p_obs = [float(o.get("proximity", 0.0)) for o in obstacles_h]
+    snaps = _snapshots(len(epochs))
+    handles: list = []
+
+    for i in range(n):
+        ax.plot(poses[:, i, 0], poses[:, i, 1], color=colors[i], lw=1.2, zorder=2)
+    if n:
+        handles.append(Line2D([], [], color="0.3", lw=1.2, label="robot paths"))
+    for j in range(obst.shape[1]):
+        ax.plot(obst[:, j, 0], obst[:, j, 1], color="0.35", ls="--", lw=1.0, zorder=1)
+    if obst.shape[1]:
+        handles.append(Line2D([], [], color="0.35", ls="--", lw=1.0, label="obstacle paths"))
+    for j in range(targ.shape[1]):
+        ax.plot(targ[:, j, 0], targ[:, j, 1], color="tab:red", ls=":", lw=0.9, zorder=1)
+
+    for s_i, k in enumerate(snaps):
+        fade = 0.35 + 0.65 * (s_i + 1) / len(snaps)
+        q = poses[k]
+        ok = np.all(np.isfinite(q[:, :2]), axis=1)
+        # radio links within range
+        segs = []
+        for a in range(n):
+            for b in range(a + 1, n):
+                if ok[a] and ok[b] and np.hypot(*(q[a, :2] - q[b, :2])) <= min(comm[a], comm[b]):
+                    segs.append([q[a, :2], q[b, :2]])
+        if segs:
+            ax.add_collection(LineCollection(segs, colors="tab:blue", linewidths=0.6,
+                                             alpha=0.45 * fade, zorder=2))
+        # sensor cones
+        wedges, wcolors = [], []
+        for i in range(n):
+            f = fovs[i]
+            if f is None or not ok[i] or not math.isfinite(q[i, 2]):
+                continue
+            wedges.append(Wedge((q[i, 0], q[i, 1]), f["range"],
+                                math.degrees(q[i, 2] + f["theta_min"]),
+                                math.degrees(q[i, 2] + f["theta_max"])))
+            wcolors.append(colors[i])
+        if wedges:
+            ax.add_collection(PatchCollection(wedges, facecolor=wcolors, edgecolor=wcolors,
+                                              linewidths=0.5, alpha=0.10 * fade, zorder=1))
+        # robots: proximity discs and centres
+        discs = [Circle((q[i, 0], q[i, 1]), prox[i] / 2.0)
+                 for i in range(n) if ok[i] and prox[i] > 0]
+        if discs:
+            ax.add_collection(PatchCollection(discs, facecolor="none", edgecolor="0.2",
+                                              linewidths=0.6, alpha=fade, zorder=3))
+        ax.scatter(q[ok, 0], q[ok, 1], s=14, c=[colors[i] for i in np.flatnonzero(ok)],
+                   edgecolors="k", linewidths=0.4, alpha=fade, zorder=4)
+        # obstacles: keep-out discs
+        o = obst[k]
+        for j in range(o.shape[0]):
+            if np.all(np.isfinite(o[j])):
+                ax.add_patch(Circle(o[j], p_obs[j] if j < len(p_obs) else 0.0, facecolor="0.6",
+                                    edgecolor="0.2", lw=0.6, alpha=0.5 * fade, zorder=2))
+        # targets
+        t = targ[k]
+        fin = np.all(np.isfinite(t), axis=1)
+        if fin.any():
+            ax.scatter(t[fin, 0], t[fin, 1], marker="x", s=30, c="tab:red", linewidths=1.2,
+                       alpha=fade, zorder=5)
+        if n and ok.any():
+            c = q[ok, :2].mean(axis=0)
+            top = q[ok, 1].max() + (prox.max() if len(prox) else 0.0)
+            ax.annotate(f"t={epochs[k].get('t', float('nan')):.3g}s", (c[0], top),
+                        xytext=(0, 4), textcoords="offset points", ha="center", fontsize=7,
+                        color="0.2", zorder=6,
+                        bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
+                              "alpha": 0.7})
+
+    if n:
+        handles.append(Line2D([], [], marker="o", ls="none", color="0.5", markeredgecolor="k",
+                              markersize=4, label="robots (ring: p/2)"))
+    if any(f is not None for f in fovs):
+        handles.append(Line2D([], [], color="0.5", lw=6, alpha=0.3, label="sensor cones"))
+    if n:
+        handles.append(Line2D([], [], color="tab:blue", lw=0.8, alpha=0.6, label="links in range"))
+    if obst.shape[1]:
+        handles.append(Line2D([], [], marker="o", ls="none", color="0.6", markeredgecolor="0.2",
+                              markersize=8, label="obstacles (p)"))
+    if targ.shape[1]:
+        handles.append(Line2D([], [], marker="x", ls="none", color="tab:red", label="targets"))
+    goal = header.get("goal")
+    if goal is not None:
+        ax.plot([goal[0]], [goal[1]], marker="*", ms=14, color="gold", markeredgecolor="k",
+                ls="none", zorder=2.5)
+        handles.append(Line2D([], [], marker="*", ls="none", ms=10, color="gold",
+                              markeredgecolor="k", label="goal"))
+
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.autoscale_view()
+    ax.margins(0.05)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.grid(True, lw=0.3, alpha=0.5)
+    title = header.get("scenario") or "run"
+    ax.set_title(f"{title}: {n} robots, {obst.shape[1]} obstacles, {targ.shape[1]} targets, "
+                 f"{len(epochs)} epochs", fontsize=10)
+    if handles:
+        ax.legend(handles=handles, loc="best", fontsize=7, framealpha=0.8)
+
+
+def _uncertified_spans(ax: Axes, t: np.ndarray, epochs: Sequence[Mapping[str, Any]],
+                       dt: float) -> bool:
+    """Shade epochs whose ``certified`` is explicitly false; True if any were shaded."""
+    bad = np.array([e.get("certified") is False for e in epochs], dtype=bool)
+    k = 0
+    any_bad = False
+    while k < len(bad):
+        if bad[k]:
+            start = k
+            while k + 1 < len(bad) and bad[k + 1]:
+                k += 1
+            ax.axvspan(t[start], t[k] + dt, color="tab:red", alpha=0.12, lw=0)
+            any_bad = True
+        k += 1
+    return any_bad
+
+
+def _draw_timeseries(fig: Figure, header: Mapping[str, Any],
+                     epochs: Sequence[Mapping[str, Any]]) -> None:
+    t = _series(epochs, "t")
+    if np.all(np.isnan(t)):
+        t = np.arange(len(epochs), dtype=float)
+    dt = float(header.get("dt") or 0.0)
+    terms: list[str] = []
+    for e in epochs:
+        for key in (e.get("terms") or {}):
+            if key not in terms:
+                terms.append(key)
+    lam = {key: _series(epochs, "lambda2", key) for key in LAMBDA2_KEYS}
+    lam = {key: v for key, v in lam.items() if np.isfinite(v).any()}
+    controller = header.get("controller") or {}
+    n_nodes = len(header.get("robots") or []) + len(header.get("obstacles") or [])
+    thresholds = {"proximity": float(n_nodes - 1) if n_nodes else None,
+                  "network": controller.get("network_epsilon"),
+                  "coverage": controller.get("coverage_epsilon")}
+
+    panels = (["terms"] if terms else []) + list(lam)
+    if not panels:
+        ax = fig.add_subplot(1, 1, 1)
+        ax.text(0.5, 0.5, "no objective terms or lambda2 recorded", ha="center", va="center",
+                transform=ax.transAxes)
+        ax.set_xlabel("t [s]")
+        return
+    fig.set_size_inches(8.0, 1.0 + 1.8 * len(panels))
+    axes = fig.subplots(len(panels), 1, sharex=True, squeeze=False)[:, 0]
+    shaded = False
+    style = {"marker": "o", "ms": 3} if len(epochs) < 3 else {}
+    for ax, panel in zip(axes, panels):
+        if panel == "terms":
+            for key in terms:
+                ax.plot(t, _series(epochs, "terms", key), lw=1.2, label=key, **style)
+            ax.set_ylabel("objective\nterms")
+            ax.legend(loc="best", fontsize=7, ncol=min(len(terms), 4))
+        else:
+            ax.plot(t, lam[panel], lw=1.2, color="tab:blue", label=f"lambda2 ({panel})", **style)
+            thr = thresholds.get(panel)
+            if isinstance(thr, (int, float)) and math.isfinite(thr):
+                ax.axhline(thr, color="tab:red", ls="--", lw=1.0, label=f"threshold {thr:.3g}")
+            ax.set_ylabel(f"$\\lambda_2$ {panel}")
+            ax.legend(loc="best", fontsize=7)
+        shaded = _uncertified_spans(ax, t, epochs, dt) or shaded
+        ax.grid(True, lw=0.3, alpha=0.5)
+    if shaded:
+        axes[0].set_title("shaded: epochs not certified", fontsize=8, color="tab:red", loc="right")
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle(f"{header.get('scenario') or 'run'}: objective and Fiedler values", fontsize=10)
+
+
+def plot_run(dir: str | Path) -> list[Path]:
+    """Write ``trajectories.png`` and ``timeseries.png`` into the run directory ``dir`` and
+    return their paths. Works for runs without obstacles, targets, goal or diagnostics and
+    for a single epoch; a run of 0 epochs gives empty axes."""
+    dir = Path(dir)
+    header, epochs = read_run(dir)
+    out: list[Path] = []
+
+    fig = Figure(figsize=(8.0, 7.0), dpi=120, layout="constrained")
+    FigureCanvasAgg(fig)
+    _draw_trajectories(fig.add_subplot(1, 1, 1), header, epochs)
+    path = dir / TRAJECTORIES_FILE
+    fig.savefig(path)
+    out.append(path)
+
+    fig = Figure(figsize=(8.0, 4.0), dpi=120, layout="constrained")
+    FigureCanvasAgg(fig)
+    _draw_timeseries(fig, header, epochs)
+    path = dir / TIMESERIES_FILE
+    fig.savefig(path)
+    out.append(path)
+    log.info("wrote %s", ", ".join(str(p) for p in out))
+    return out

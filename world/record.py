@@ -1,0 +1,381 @@
+"""The run directory: a crash-tolerant JSON-lines log of ground truth, and its summary.
+
+Format (a public contract)
+--------------------------
+``DIR/epochs.jsonl`` -- strict JSON (no NaN or Infinity; non-finite numbers are written as
+null), one object per line:
+
+- line 1: ``{"header": {...}}``. The header has at least ``dt`` (s); ``robots``, each with
+  ``id``, ``proximity`` (m), ``comm_range`` (m), ``max_speed`` (m/s) and ``fov``
+  (``{"range": m, "theta_min": rad, "theta_max": rad}`` relative to the heading, or null);
+  ``obstacles``, each with ``id`` and ``proximity`` (m); ``targets``, each with ``id``;
+  ``shape`` (list of [x, y] in m, one per robot, or null); ``goal`` ([x, y] m or null). It
+  may hold a ``controller`` dict (e.g. ``network_epsilon``, ``coverage_epsilon``).
+- every further line: one epoch, with at least ``k`` (epoch index), ``t`` (s), ground-truth
+  ``robots`` ([x, y, theta] each, m and rad), ``obstacles`` ([x, y] each), ``targets``
+  ([x, y] each), ``lambda2`` (``{"proximity", "network", "coverage"}``, each a float or null),
+  ``status`` (str) and ``solve_ms`` (float or null), plus optional extras such as ``terms``
+  (objective terms by name), ``certified`` (bool), ``contacts`` (int), ``min_separation``.
+
+Each epoch line is flushed and fsynced when written, so a crash loses at most the line being
+written; :func:`read_run` accepts such a truncated last line and reports it.
+
+``DIR/summary.json`` -- written atomically at the end (see :func:`summarize` for its keys).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+from collections import Counter, deque
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from sdpteam.errors import InvalidInput
+
+log = logging.getLogger(__name__)
+
+EPOCHS_FILE = "epochs.jsonl"
+SUMMARY_FILE = "summary.json"
+HEADER_KEYS = ("dt", "robots", "obstacles", "targets", "shape", "goal")
+EPOCH_KEYS = ("k", "t", "robots", "obstacles", "targets", "lambda2", "status", "solve_ms")
+
+
+def to_json_value(value: Any) -> Any:
+    """A strict-JSON copy of ``value``: non-finite floats become None, numpy scalars and
+    arrays become Python numbers and lists, tuples become lists, mapping keys strings."""
+    if isinstance(value, bool) or value is None or isinstance(value, str):
+        return value
+    if isinstance(value, (float, np.floating)):
+        f = float(value)
+        return f if math.isfinite(f) else None
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.ndarray):
+        return to_json_value(value.tolist())
+    if isinstance(value, Mapping):
+        return {str(k): to_json_value(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [to_json_value(v) for v in value]
+    raise InvalidInput(f"cannot record a value of type {type(value).__name__}: {value!r}")
+
+
+def _dumps(value: Any) -> str:
+    return json.dumps(to_json_value(value), allow_nan=False, separators=(",", ":"))
+
+
+def _missing(record: Mapping, keys: Sequence[str], what: str) -> None:
+    missing = [k for k in keys if k not in record]
+    if missing:
+        raise InvalidInput(f"{what} lacks required keys {missing}")
+
+
+def write_json_atomic(path: str | Path, value: Any) -> None:
+    """Write ``value`` as strict, indented JSON to ``path`` via a temporary file and
+    ``os.replace``, so readers see the old file or the whole new one."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", encoding="utf-8") as f:
+        f.write(json.dumps(to_json_value(value), allow_nan=False, indent=2) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+class RunWriter:
+    """Writer of one run directory (module docstring: format).
+
+    dir: the run directory, created with its parents. header: the header dict (required
+    keys: ``HEADER_KEYS``); it is written at once. An existing ``epochs.jsonl`` is an error
+    unless ``overwrite``. Use as a context manager; leaving the block without :meth:`close`
+    closes the log without a summary.
+    """
+
+    def __init__(self, dir: str | Path, header: Mapping[str, Any], *,
+                 overwrite: bool = False) -> None:
+        _missing(header, HEADER_KEYS, "run header")
+        self.dir = Path(dir)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.path = self.dir / EPOCHS_FILE
+        if self.path.exists() and not overwrite:
+            raise InvalidInput(f"{self.path} exists; pass overwrite=True to replace it")
+        self._file = open(self.path, "w", encoding="utf-8")
+        self.n_epochs = 0
+        self._write_line({"header": header})
+
+    def _write_line(self, record: Mapping[str, Any]) -> None:
+        if self._file.closed:
+            raise InvalidInput(f"{self.path} is closed")
+        self._file.write(_dumps(record) + "\n")
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def write_epoch(self, record: Mapping[str, Any]) -> None:
+        """Append one epoch (required keys: ``EPOCH_KEYS``); durable when this returns."""
+        _missing(record, EPOCH_KEYS, f"epoch record {self.n_epochs}")
+        self._write_line(record)
+        self.n_epochs += 1
+
+    def close(self, summary: Mapping[str, Any] | None = None) -> None:
+        """Close the epoch log and, if given, write ``summary.json`` atomically."""
+        if not self._file.closed:
+            self._file.close()
+        if summary is not None:
+            write_json_atomic(self.dir / SUMMARY_FILE, summary)
+
+    @property
+    def closed(self) -> bool:
+        return self._file.closed
+
+    def __enter__(self) -> RunWriter:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if not self._file.closed:
+            if exc_type is None:
+                log.info("run %s closed without a summary", self.dir)
+            self._file.close()
+
+
+class Epochs(list):
+    """The epochs of a run (a list of dicts); ``truncated`` is True when the last line of
+    the log was cut short (a crash while writing) and was dropped."""
+
+    truncated: bool = False
+
+
+def read_run(dir: str | Path) -> tuple[dict, Epochs]:
+    """Read ``DIR/epochs.jsonl``: returns (header, epochs).
+
+    A last line that is not complete JSON (a crash mid-write) is dropped with a warning and
+    ``epochs.truncated`` set; any other malformed line raises :class:`InvalidInput` naming
+    the file and line.
+    """
+    path = Path(dir) / EPOCHS_FILE
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError as e:
+        raise InvalidInput(f"{path}: no such run log") from e
+    lines = text.split("\n")
+    complete = text.endswith("\n")
+    if complete:
+        lines.pop()  # the empty string after the final newline
+    epochs = Epochs()
+    header: dict | None = None
+    for n, line in enumerate(lines, start=1):
+        last = n == len(lines)
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError as e:
+            if last and not complete:
+                log.warning("%s: dropped truncated last line %d (%d bytes)", path, n, len(line))
+                epochs.truncated = True
+                break
+            raise InvalidInput(f"{path}:{n}: not valid JSON ({e.msg})") from e
+        if not isinstance(record, dict):
+            raise InvalidInput(f"{path}:{n}: expected a JSON object")
+        if n == 1:
+            if set(record) != {"header"} or not isinstance(record["header"], dict):
+                raise InvalidInput(f"{path}:1: expected {{\"header\": {{...}}}}")
+            header = record["header"]
+        else:
+            epochs.append(record)
+    if header is None:
+        raise InvalidInput(f"{path}: empty run log (no header line)")
+    return header, epochs
+
+
+# --------------------------------------------------------------------------- summary
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray:
+    """Wrap angles (rad) to (-pi, pi]."""
+    a = np.asarray(a, dtype=float)
+    return a - 2.0 * np.pi * np.ceil((a - np.pi) / (2.0 * np.pi))
+
+
+def _points(value: Any, what: str, cols: int = 2) -> np.ndarray:
+    """(n, >=cols) float array from a recorded list of points; (0, cols) when empty."""
+    arr = np.asarray(value if value is not None else [], dtype=float)
+    if arr.size == 0:
+        return np.zeros((0, cols))
+    if arr.ndim != 2 or arr.shape[1] < cols:
+        raise InvalidInput(f"{what}: expected a list of points with >= {cols} coordinates")
+    return arr
+
+
+def _pair_distances(a: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
+    """Centre distances (m): all i<j pairs of ``a``, or all of ``a`` x ``b``; flat."""
+    if b is None:
+        d = np.linalg.norm(a[:, None, :2] - a[None, :, :2], axis=-1)
+        return d[np.triu_indices(len(a), 1)]
+    return np.linalg.norm(a[:, None, :2] - b[None, :, :2], axis=-1).ravel()
+
+
+def range_connected(positions: np.ndarray, comm_range: np.ndarray) -> bool:
+    """True when the radio range graph over robots is connected: positions (n, 2) m,
+    comm_range (n,) m, edge iff d_ij <= min(b_i, b_j). Breadth-first search from robot 0;
+    a team of 0 or 1 robots is connected."""
+    n = len(positions)
+    if n <= 1:
+        return True
+    d = np.linalg.norm(positions[:, None, :2] - positions[None, :, :2], axis=-1)
+    adj = d <= np.minimum(comm_range[:, None], comm_range[None, :])
+    seen = np.zeros(n, dtype=bool)
+    seen[0] = True
+    queue = deque([0])
+    while queue:
+        i = queue.popleft()
+        for j in np.flatnonzero(adj[i] & ~seen):
+            seen[j] = True
+            queue.append(int(j))
+    return bool(seen.all())
+
+
+def shape_error(positions: np.ndarray, shape: np.ndarray) -> float | None:
+    """Relative residual of the best similarity fit of ``shape`` (n, 2) onto ``positions``
+    (n, 2), both m: with z and w the centred points as complex numbers, a = w^H z / w^H w
+    (rotation and positive scale, no reflection) and the error is ||z - a w|| / ||z|| (the
+    RMS residual over the RMS radius; dimensionless, in [0, 1]). None for a collapsed team
+    (all robots at one point)."""
+    z = positions[:, 0] + 1j * positions[:, 1]
+    w = shape[:, 0] + 1j * shape[:, 1]
+    z = z - z.mean()
+    w = w - w.mean()
+    zz = float(np.vdot(z, z).real)
+    if zz <= 0.0:
+        return None
+    ww = float(np.vdot(w, w).real)
+    a = np.vdot(w, z) / ww if ww > 0.0 else 0.0
+    return float(np.linalg.norm(z - a * w) / math.sqrt(zz))
+
+
+def targets_covered(poses: np.ndarray, fovs: Sequence[Mapping[str, float] | None],
+                    targets: np.ndarray) -> bool:
+    """True when every target (m, 2) lies in some robot's cone: poses (n, 3) [x, y, theta]
+    (m, rad); robot i sees x when ||x - q_i|| <= range_i and the bearing
+    atan2(dy, dx) - theta_i wrapped to (-pi, pi] is within [theta_min_i, theta_max_i]."""
+    if len(targets) == 0:
+        return True
+    covered = np.zeros(len(targets), dtype=bool)
+    for pose, fov in zip(poses, fovs):
+        if fov is None:
+            continue
+        rel = targets - pose[:2]
+        dist = np.hypot(rel[:, 0], rel[:, 1])
+        bearing = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - pose[2])
+        covered |= ((dist <= fov["range"]) & (bearing >= fov["theta_min"])
+                    & (bearing <= fov["theta_max"]))
+    return bool(covered.all())
+
+
+def _fraction(flags: Sequence[bool]) -> float | None:
+    return float(np.mean(flags)) if len(flags) else None
+
+
+def _min_or_none(*values: float | None) -> float | None:
+    finite = [float(v) for v in values if v is not None and math.isfinite(v)]
+    return min(finite) if finite else None
+
+
+def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
+              audit_contacts: int, audit_min: Mapping[str, float | None]) -> dict:
+    """The content of ``summary.json``, from the recorded ground truth.
+
+    audit_contacts: contacts the FCL audit counted over every world tick. audit_min: the
+    audit's smallest distances (m), keys ``robot_robot`` and ``robot_obstacle`` (None or
+    absent when unknown). Keys of the result:
+
+    - ``epochs``: number of epochs; ``collisions``: ``audit_contacts``;
+    - ``min_separation``: {``robot_robot``, ``robot_obstacle``} (m), the minimum over the
+      recorded positions and ``audit_min``; null where there is no pair;
+    - ``certified_fraction``: fraction of epochs whose ``certified`` is true (the only
+      controller claim used);
+    - ``range_connected_fraction``: fraction of epochs whose radio range graph (edge iff
+      d_ij <= min(b_i, b_j)) is connected;
+    - ``goal_error``: distance (m) of the robots' centroid from ``goal`` at the last epoch,
+      null without a goal;
+    - ``shape_error``: :func:`shape_error` at the last epoch, null without a shape;
+    - ``coverage_fraction``: fraction of epochs with every target inside some robot's cone
+      (:func:`targets_covered`); null without targets or without any robot with a fov;
+    - ``solve_ms``: {``median``, ``p90``, ``max``} over epochs with a number (null if none);
+    - ``statuses``: number of epochs per ``status``.
+
+    Fractions are null for a run of 0 epochs.
+    """
+    robots = list(header.get("robots") or [])
+    comm = np.array([float(r["comm_range"]) for r in robots], dtype=float)
+    fovs = [r.get("fov") for r in robots]
+    has_targets = bool(header.get("targets"))
+    has_fov = any(f is not None for f in fovs)
+    shape = header.get("shape")
+    goal = header.get("goal")
+
+    rr: list[float] = []
+    ro: list[float] = []
+    certified: list[bool] = []
+    connected: list[bool] = []
+    covered: list[bool] = []
+    solve: list[float] = []
+    statuses: Counter[str] = Counter()
+    for e in epochs:
+        where = f"epoch k={e.get('k')}"
+        q = _points(e.get("robots"), f"{where}: robots")
+        o = _points(e.get("obstacles"), f"{where}: obstacles")
+        if len(robots) and len(q) != len(robots):
+            raise InvalidInput(f"{where}: {len(q)} robots recorded, header has {len(robots)}")
+        if len(q) >= 2:
+            rr.append(float(_pair_distances(q).min()))
+        if len(q) and len(o):
+            ro.append(float(_pair_distances(q, o).min()))
+        certified.append(e.get("certified") is True)
+        connected.append(range_connected(q[:, :2], comm) if len(robots) else True)
+        if has_targets and has_fov:
+            if q.shape[1] < 3:
+                raise InvalidInput(f"{where}: robots need [x, y, theta] for coverage")
+            covered.append(targets_covered(q, fovs, _points(e.get("targets"), f"{where}: targets")))
+        ms = e.get("solve_ms")
+        if isinstance(ms, (int, float)) and not isinstance(ms, bool) and math.isfinite(ms):
+            solve.append(float(ms))
+        statuses[str(e.get("status"))] += 1
+
+    last = _points(epochs[-1].get("robots"), "last epoch: robots") if epochs else None
+    goal_error = None
+    if goal is not None and last is not None and len(last):
+        goal_error = float(np.linalg.norm(last[:, :2].mean(axis=0) - np.asarray(goal, float)))
+    shape_err = None
+    if shape is not None and last is not None and len(last):
+        s = _points(shape, "header: shape")
+        if len(s) != len(last):
+            raise InvalidInput(f"header: shape has {len(s)} points for {len(last)} robots")
+        shape_err = shape_error(last[:, :2], s[:, :2])
+
+    return {
+        "epochs": len(epochs),
+        "collisions": int(audit_contacts),
+        "min_separation": {
+            "robot_robot": _min_or_none(min(rr) if rr else None, audit_min.get("robot_robot")),
+            "robot_obstacle": _min_or_none(min(ro) if ro else None,
+                                           audit_min.get("robot_obstacle")),
+        },
+        "certified_fraction": _fraction(certified),
+        "range_connected_fraction": _fraction(connected),
+        "goal_error": goal_error,
+        "shape_error": shape_err,
+        "coverage_fraction": _fraction(covered) if has_targets and has_fov else None,
+        "solve_ms": {
+            "median": float(np.median(solve)) if solve else None,
+            "p90": float(np.percentile(solve, 90)) if solve else None,
+            "max": float(np.max(solve)) if solve else None,
+        },
+        "statuses": dict(statuses),
+    }
