@@ -256,8 +256,14 @@ def _draw_timeseries(fig: Figure, header: Mapping[str, Any],
             ax.legend(loc="best", fontsize=7, ncol=min(len(terms), 4))
         else:
             ax.plot(t, lam[panel], lw=1.2, color="tab:blue", label=f"lambda2 ({panel})", **style)
+            # per-epoch thresholds where recorded (the proximity threshold N - 1 changes with
+            # the number of obstacles sensed); otherwise the header's constant
+            per_epoch = _series(epochs, "certificates", panel, "threshold")
             thr = thresholds.get(panel)
-            if isinstance(thr, (int, float)) and math.isfinite(thr):
+            if np.isfinite(per_epoch).any():
+                ax.step(t, per_epoch, where="post", color="tab:red", ls="--", lw=1.0,
+                        label="threshold")
+            elif isinstance(thr, (int, float)) and math.isfinite(thr):
                 ax.axhline(thr, color="tab:red", ls="--", lw=1.0, label=f"threshold {thr:.3g}")
             ax.set_ylabel(f"$\\lambda_2$ {panel}")
             ax.legend(loc="best", fontsize=7)

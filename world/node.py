@@ -89,6 +89,7 @@ class WorldCore:
             "solve_ms": d.get("solve_ms"),
             "epoch_ms": d.get("epoch_ms"),
             "terms": d.get("terms", {}),
+            "certificates": d.get("certificates", {}),
             "contacts": self.contacts - before,
             "applied": [reasons[r] for r in self.world.robot_ids],
         }

@@ -1,0 +1,295 @@
+"""The distributed team end to end: real processes, real zenoh on tcp/127.0.0.1.
+
+Safety is recomputed here from the run directory's ground truth (not from the controller's
+claims): pairwise distances against the proximity tolerances and the radio range graph's
+connectivity at every recorded epoch, plus the world's FCL audit count.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import yaml
+
+from sdpteam import keys
+from sdpteam.messages import Applied, Command, Diagnostics, Observation, Report, encode
+from sdpteam.scenario import load
+from sdpteam.zsession import make_config
+import zenoh
+
+from .conftest import connected, in_cone, pair_distances
+from .team import Collector, Team, children_of, pid_alive, tiny_scenario
+
+pytestmark = pytest.mark.integration
+REPO = Path(__file__).resolve().parent.parent
+
+
+def read_run(d: Path):
+    lines = (d / "epochs.jsonl").read_text().splitlines()
+    return json.loads(lines[0])["header"], [json.loads(x) for x in lines[1:]]
+
+
+def check_run_from_ground_truth(sc, d: Path, epochs: int):
+    header, recs = read_run(d)
+    summary = json.loads((d / "summary.json").read_text())
+    assert len(recs) == epochs and summary["epochs"] == epochs
+    assert summary["collisions"] == 0
+    p_r = np.array([r["proximity"] for r in header["robots"]])
+    b = np.array([r["comm_range"] for r in header["robots"]])
+    p_o = np.array([o["proximity"] for o in header["obstacles"]])
+    iu = np.triu_indices(len(p_r), 1)
+    for e in recs:
+        assert e["certified"] is True and e["status"] in ("optimal", "reduced_step"), e["status"]
+        q = np.array(e["robots"])[:, :2]
+        d_rr = pair_distances(q, q)
+        assert (d_rr[iu] >= np.maximum(p_r[:, None], p_r[None])[iu]).all()
+        if len(p_o):
+            assert (pair_distances(q, np.array(e["obstacles"])) >= np.maximum(p_r[:, None], p_o[None])).all()
+        assert connected(d_rr <= np.minimum(b[:, None], b[None]))
+        assert e["lambda2"]["proximity"] >= len(p_r) - 1  # at least robots + 0 obstacles
+    return header, recs, summary
+
+
+def test_tracking_scenario_end_to_end_with_sdpteam_run(tmp_path):
+    out = tmp_path / "run"
+    epochs = 40
+    r = subprocess.run([sys.executable, "-m", "sdpteam", "run", "paper_tracking", "--out", str(out),
+                        "--epochs", str(epochs)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    sc = load("paper_tracking")
+    header, recs, summary = check_run_from_ground_truth(sc, out, epochs)
+    assert summary["coverage_fraction"] == 1.0
+    fovs = [r.fov for r in sc.robots]
+    for e in recs:  # the target is inside some cone at every epoch (recomputed)
+        poses = np.array(e["robots"])
+        assert any(in_cone(poses[i], fovs[i], np.array(e["targets"][0])) for i in range(len(fovs)))
+    assert (out / "trajectories.png").stat().st_size > 10_000
+    assert (out / "timeseries.png").stat().st_size > 10_000
+    assert "FCL contacts" in r.stderr and "epoch" in r.stderr  # progress and summary shown
+
+
+def compose_commands() -> dict[str, list[str]]:
+    """docker-compose.yml's sdpteam commands, with the router's endpoint left to fill in."""
+    doc = yaml.safe_load((REPO / "docker-compose.yml").read_text())
+    out = {}
+    for name, svc in doc["services"].items():
+        if name == "router":
+            continue
+        argv = list(svc["command"])
+        assert argv[0] == "sdpteam"
+        i = argv.index("--connect")
+        assert argv[i + 1] == "tcp/router:7447"
+        del argv[i:i + 2]
+        out[name] = argv[1:]
+    return out
+
+
+def test_compose_file_runs_real_commands():
+    doc = yaml.safe_load((REPO / "docker-compose.yml").read_text())
+    assert doc["services"]["router"]["image"].startswith("eclipse/zenoh")
+    cmds = compose_commands()
+    sc = load(REPO / "scenarios" / "paper_formation.toml")
+    agents = [c for n, c in cmds.items() if n.startswith("agent-")]
+    assert sorted(c[c.index("--id") + 1] for c in agents) == sorted(sc.robot_ids)
+    assert {c[0] for c in cmds.values()} == {"world", "coordinator", "agent"}
+    from sdpteam.cli import build_parser
+    for argv in cmds.values():
+        build_parser().parse_args(argv + ["--connect", "tcp/127.0.0.1:7447"])
+        assert (REPO / argv[1]).is_file()
+
+
+def test_formation_scenario_by_hand_processes(tmp_path):
+    """The processes as a user starts them in separate terminals (world first: the others
+    come up after it), with the very commands of docker-compose.yml, plus a stranger's
+    malformed messages during the run, which are counted and dropped."""
+    sc = load("paper_formation")
+    epochs = 30
+    out = tmp_path / "run"
+    cmds = compose_commands()
+    with Team(tmp_path, cwd=REPO) as team:
+        world = cmds.pop("world")
+        world[world.index("--out") + 1] = str(out)
+        team.start("world", *world, "--epochs", str(epochs))
+        team.wait_alive("world", "main")
+        # garbage on the world's inputs before the team is complete
+        team.session.put(keys.applied("r0"), b"\x93not msgpack")
+        team.session.put(keys.applied("r0"), msgpack.packb({"schema": "sdpteam/applied", "v": 99}))
+        for name, argv in cmds.items():
+            team.start(name, *argv)
+        assert team.wait_exit("world", 300) == 0
+        for name in list(team.procs):
+            if name != "router":
+                assert team.wait_exit(name, 30) == 0, team.log(name)
+    header, recs, summary = check_run_from_ground_truth(sc, out, epochs)
+    assert summary["dropped_messages"] == 2
+    assert "dropped message" in (tmp_path / "world.log").read_text()
+
+
+def test_agent_drops_malformed_and_replayed_commands(tmp_path):
+    scen = tiny_scenario(tmp_path, watchdog=60.0)
+    with Team(tmp_path) as team:
+        applied = Collector(Applied)
+        sub = team.session.declare_subscriber(keys.applied("r0"), applied)
+        team.start("agent", "agent", str(scen), "--id", "r0")
+        team.wait_alive("agent", "r0")
+        put = lambda payload: team.session.put(keys.command("r0"), payload)
+
+        def cmd(epoch, seq, vx, robot="r0"):
+            return encode(Command(robot=robot, epoch=epoch, seq=seq, t=0.0, velocity=(vx, 0.0),
+                                  turn_rate=0.0, certified=True, status="optimal"))
+
+        put(cmd(1, 10, 0.5))
+        applied.wait(lambda items: len(items) >= 1)
+        put(b"\xc1garbage")                                        # not msgpack
+        put(msgpack.packb({"schema": "sdpteam/command", "v": 1, "robot": "r0", "epoch": 2, "seq": 11,
+                           "t": 0.0, "velocity": [float("nan"), 0.0], "turn_rate": 0.0,
+                           "certified": True, "status": "optimal"}))  # NaN
+        put(msgpack.packb({"schema": "sdpteam/command", "v": 2}))  # wrong version
+        put(cmd(2, 12, 0.9, robot="r1"))                           # another robot's command
+        put(cmd(1, 10, 0.9))                                       # replayed
+        put(cmd(3, 9, 0.9))                                        # older sequence number
+        put(cmd(2, 13, 0.2))                                       # valid: the barrier
+        items = applied.wait(lambda items: len(items) >= 2 and items)
+        got = [(m.seq, m.velocity[0], m.reason) for _, _, m in items]
+        assert got == [(10, 0.5, "command"), (13, 0.2, "command")], got
+        # too fast for the robot: applied within its own limit (max_speed 1 m/s)
+        put(cmd(3, 14, 5.0))
+        items = applied.wait(lambda items: len(items) >= 3 and items)
+        assert items[2][2].velocity == (1.0, 0.0) and items[2][2].reason == "limit"
+        sub.undeclare()
+        assert team.procs["agent"].poll() is None  # still running
+        assert team.log("agent").count("dropped") >= 6
+
+
+def test_coordinator_drops_bad_reports_and_counts_them(tmp_path):
+    scen = tiny_scenario(tmp_path)
+    with Team(tmp_path) as team:
+        diags = Collector(Diagnostics)
+        cmds = Collector(Command)
+        subs = [team.session.declare_subscriber(keys.diagnostics(), diags),
+                team.session.declare_subscriber(keys.commands_all(), cmds)]
+        team.start("coordinator", "coordinator", str(scen))
+        team.wait_alive("coordinator", "main")
+        poses = {"r0": (0.0, 0.0, 0.0), "r1": (1.0, 0.0, 0.0), "r2": (0.5, 1.0, 0.0)}
+
+        def reports(tick):
+            for i, (rid, pose) in enumerate(poses.items()):
+                team.session.put(keys.report(rid), encode(Report(
+                    robot=rid, seq=tick + 1, tick=tick, t=0.1 * tick, pose=pose, obstacles=(), targets=())))
+
+        reports(0)
+        diags.wait(lambda items: any(m.epoch == 0 for _, _, m in items))
+        team.session.put(keys.report("r0"), b"\x00\x01")
+        team.session.put(keys.report("zz"), encode(Report(robot="zz", seq=1, tick=1, t=0.1,
+                                                          pose=(50.0, 50.0, 0.0), obstacles=(), targets=())))
+        team.session.put(keys.report("r1"), encode(Report(robot="r0", seq=9, tick=1, t=0.1,
+                                                          pose=(0.0, 0.0, 0.0), obstacles=(), targets=())))
+        reports(1)
+        d1 = diags.wait(lambda items: [m for _, _, m in items if m.epoch == 1])
+        assert d1[0].record["dropped_reports"] == 3
+        assert d1[0].record["certified"] is True
+        c1 = cmds.wait(lambda items: [m for _, _, m in items if m.epoch == 1] if
+                       len([m for _, _, m in items if m.epoch == 1]) == 3 else None)
+        assert {c.robot for c in c1} == {"r0", "r1", "r2"}
+        assert all(math.hypot(*c.velocity) <= 1.0 + 1e-6 for c in c1)
+        for s in subs:
+            s.undeclare()
+
+
+def test_killing_the_coordinator_stops_every_robot_within_the_watchdog(tmp_path):
+    watchdog = 0.5
+    scen = tiny_scenario(tmp_path, epochs=100000, mode="realtime", watchdog=watchdog)
+    with Team(tmp_path) as team:
+        applied = Collector(Applied)
+        obs = Collector(Observation)
+        subs = [team.session.declare_subscriber(keys.applied_all(), applied),
+                team.session.declare_subscriber(keys.observations_all(), obs)]
+        team.start("coordinator", "coordinator", str(scen))
+        for rid in ("r0", "r1", "r2"):
+            team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)
+        team.start("world", "world", str(scen), "--out", str(tmp_path / "run"), "--no-figures")
+        # the team is moving under the coordinator's commands
+        applied.wait(lambda items: {m.robot for _, _, m in items
+                                    if m.reason == "command" and math.hypot(*m.velocity) > 0.5} == {"r0", "r1", "r2"},
+                     timeout=90)
+        t_kill = time.monotonic()
+        team.procs["coordinator"].kill()
+        stops = applied.wait(lambda items: (lambda s: s if len(s) == 3 else None)(
+            {m.robot: t for t, _, m in items if t > t_kill and m.reason == "watchdog"
+             and m.velocity == (0.0, 0.0)}), timeout=10)
+        for rid, t in stops.items():
+            # watchdog plus the agent's check period (watchdog/4) plus transport slack
+            assert t - t_kill <= watchdog + watchdog / 4 + 0.3, (rid, t - t_kill)
+        # the world sees them stopped: two later observations of each robot agree
+        t_stopped = max(stops.values())
+        later = obs.wait(lambda items: (lambda xs: xs if len({m.robot for m in xs}) == 3 and
+                                        all(sum(1 for y in xs if y.robot == r) >= 3 for r in ("r0", "r1", "r2")) else None)(
+            [m for t, _, m in items if t > t_stopped + 0.05]), timeout=10)
+        for rid in ("r0", "r1", "r2"):
+            poses = [m.pose for m in later if m.robot == rid]
+            assert poses[-1] == poses[-2], (rid, poses[-2:])
+        for s in subs:
+            s.undeclare()
+        team.procs["world"].send_signal(signal.SIGTERM)
+        assert team.wait_exit("world", 20) == 1  # stopped before its epochs were done
+        summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+        assert summary["completed"] is False and summary["collisions"] == 0
+
+
+def test_every_process_exits_cleanly_on_sigint_and_sigterm(tmp_path):
+    scen = tiny_scenario(tmp_path, epochs=100000)
+    with Team(tmp_path) as team:
+        team.start("coordinator", "coordinator", str(scen))
+        team.start("agents", "agent", str(scen), "--id", "r0", "--id", "r1", "--id", "r2")
+        team.start("world", "world", str(scen), "--out", str(tmp_path / "run"), "--no-figures")
+        for role, name in (("coordinator", "main"), ("agent", "r0"), ("agent", "r2"), ("world", "main")):
+            team.wait_alive(role, name)
+        diags = Collector(Diagnostics)
+        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+        diags.wait(lambda items: len(items) >= 3)
+        sub.undeclare()
+        for name, sig in (("agents", signal.SIGINT), ("coordinator", signal.SIGTERM), ("world", signal.SIGINT)):
+            team.procs[name].send_signal(sig)
+            code = team.wait_exit(name, 20)
+            assert code in (0, 1), (name, code, team.log(name))  # world: 1 = stopped early
+        team.wait_gone("agent", "r0")
+        team.procs["router"].send_signal(signal.SIGTERM)
+        assert team.wait_exit("router", 20) == 0
+        # the run directory kept what was recorded
+        lines = (tmp_path / "run" / "epochs.jsonl").read_text().splitlines()
+        assert len(lines) >= 3 and (tmp_path / "run" / "summary.json").exists()
+
+
+def test_sdpteam_run_stops_every_child_on_sigint(tmp_path):
+    scen = tiny_scenario(tmp_path, epochs=100000)
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "sdpteam", "run", str(scen), "--out", str(out)],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        first = p.stderr.readline()  # "sdpteam run: ... router on tcp/127.0.0.1:PORT, ..."
+        endpoint = re.search(r"router on (tcp/127\.0\.0\.1:\d+)", first).group(1)
+        with zenoh.open(make_config("client", [endpoint], connect_timeout_ms=30000)) as s:
+            diags = Collector(Diagnostics)
+            sub = s.declare_subscriber(keys.diagnostics(), diags)
+            diags.wait(lambda items: len(items) >= 3, timeout=120)  # the team is stepping
+            sub.undeclare()
+        kids = children_of(p.pid)
+        assert len(kids) == 6  # router, coordinator, 3 agents, world
+        p.send_signal(signal.SIGINT)
+        assert p.wait(60) == 130
+        assert not [k for k in kids if pid_alive(k)]
+        assert (out / "summary.json").exists()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
