@@ -66,17 +66,23 @@ def stop_processes(procs: dict[str, subprocess.Popen], grace: float = 10.0) -> N
 
 
 def _progress(out: Path, total: int, stop: threading.Event) -> None:
+    """Show the number of recorded epochs once a second (one line per 10% when not a tty)."""
     f = out / "epochs.jsonl"
-    last = -1
+    tty = sys.stderr.isatty()
+    last, last_decile = -1, -1
     while not stop.wait(1.0):
         if not f.exists():
             continue
         with f.open("rb") as fh:
             done = max(0, sum(1 for _ in fh) - 1)
-        if done != last:
+        if tty and done != last:
             print(f"\r  epoch {done}/{total}", end="", file=sys.stderr, flush=True)
-            last = done
-    print(file=sys.stderr)
+        elif not tty and done * 10 // max(total, 1) > last_decile:
+            last_decile = done * 10 // max(total, 1)
+            print(f"  epoch {done}/{total}", file=sys.stderr, flush=True)
+        last = done
+    if tty:
+        print(file=sys.stderr)
 
 
 def run_team(scenario_path: str, out: str, epochs: int | None = None,
