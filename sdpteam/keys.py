@@ -54,6 +54,7 @@ ROBOT_CHANNELS: dict[str, str] = {
 }
 
 _ID_RE = re.compile(r"[A-Za-z0-9_-]+")
+ID_RE = _ID_RE  # what robot, obstacle and target ids may contain
 
 
 def _validate_chunk(value: object, what: str) -> str:

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from .errors import InvalidInput, ScenarioError
+from .keys import ID_RE as _ID_RE
 
 MOTIONS = ("static", "constant", "waypoints", "adversarial")
 
@@ -250,6 +251,12 @@ class Scenario:
         return ctrl.validate(self.initial_state(), obs, tg)
 
 
+def _check_id(value: Any, where: str) -> None:
+    if not isinstance(value, str) or not _ID_RE.fullmatch(value):
+        raise ScenarioError(f"{where}.id: {value!r} must be a non-empty string of letters, "
+                            "digits, '_' or '-' (it becomes part of zenoh keys)")
+
+
 _ROBOT_KEYS = {f.name for f in dataclasses.fields(RobotConfig)}
 _MOVER_KEYS = {f.name for f in dataclasses.fields(MoverConfig)}
 
@@ -260,8 +267,7 @@ def _robot(table: dict, defaults: dict, where: str) -> RobotConfig:
     for r in ("id", "position"):
         if r not in merged:
             raise ScenarioError(f"{where}: missing required key {r!r}")
-    if not isinstance(merged["id"], str) or not merged["id"]:
-        raise ScenarioError(f"{where}.id: expected a non-empty string")
+    _check_id(merged["id"], where)
     w = f"{where} ({merged['id']})"
     fov = None
     if merged.get("fov") is not None:
@@ -292,8 +298,7 @@ def _robot(table: dict, defaults: dict, where: str) -> RobotConfig:
 def _mover(table: dict, where: str, obstacle: bool) -> MoverConfig:
     allowed = _MOVER_KEYS if obstacle else _MOVER_KEYS - {"proximity"}
     _keys(table, allowed, where, ("id", "position") + (("proximity",) if obstacle else ()))
-    if not isinstance(table["id"], str) or not table["id"]:
-        raise ScenarioError(f"{where}.id: expected a non-empty string")
+    _check_id(table["id"], where)
     w = f"{where} ({table['id']})"
     motion = table.get("motion", "static")
     if motion not in MOTIONS:

@@ -1,0 +1,74 @@
+import pytest
+
+from sdpteam import scenario
+from sdpteam.cli import main
+from sdpteam.errors import ScenarioError
+
+BASE = """
+[scenario]
+name = "t"
+dt = 0.1
+epochs = 5
+[controller]
+network_offset = 0.8
+[[robots]]
+id = "a"
+position = [0.0, 0.0]
+[[robots]]
+id = "b"
+position = [1.0, 0.0]
+"""
+
+
+@pytest.mark.parametrize("name", ["paper_formation", "paper_tracking"])
+def test_bundled_scenarios_load_and_validate(name):
+    sc = scenario.load(name)
+    rep = sc.validate()
+    assert rep.ok, str(rep)
+    assert sc.header()["robots"][0]["fov"] is None or name == "paper_tracking"
+
+
+def test_paper_values():
+    f = scenario.load("paper_formation")
+    assert len(f.robots) == 10 and f.goal.waypoint == (14.0, -10.0)
+    speeds = sorted(abs(o.velocity[0]) + abs(o.velocity[1]) for o in f.obstacles if o.motion == "constant")
+    assert speeds == [0.9, 0.98] and sum(o.motion == "static" for o in f.obstacles) == 3
+    assert all(r.max_speed == 1.0 for r in f.robots)
+    t = scenario.load("paper_tracking")
+    assert len(t.robots) == 4 and all(r.max_turn_rate == 0.025 for r in t.robots)
+    assert all(r.fov.range == 5 and abs(r.fov.theta_max - 3.14159265 / 9) < 1e-6 for r in t.robots)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda s: s.replace('epochs = 5', 'epochs = 5\nspeed = 3'), r"\[scenario\]: unknown key\(s\) speed"),
+    (lambda s: s.replace('[controller]', '[controller]\nproximity_gan = 3'), r"\[controller\]: unknown key\(s\) proximity_gan"),
+    (lambda s: s.replace('dt = 0.1', 'dt = -0.1'), r"\[scenario\].dt: must be > 0"),
+    (lambda s: s.replace('position = [1.0, 0.0]', 'position = [1.0]'), r"robots\[1\] \(b\).position: expected \[x, y\]"),
+    (lambda s: s.replace('id = "b"', 'id = "a"'), r"ids must be unique.*: a"),
+    (lambda s: s.replace('id = "b"', 'id = "b/c"'), r"robots\[1\].id: 'b/c' must be"),
+    (lambda s: s + '[[obstacles]]\nid = "o"\nposition = [5.0, 5.0]\n', r"missing required key 'proximity'"),
+    (lambda s: s + '[[obstacles]]\nid = "o"\nposition = [5.0, 5.0]\nproximity = 0.3\nmotion = "teleport"\n', r"motion: unknown 'teleport'"),
+    (lambda s: s.replace('[controller]', '[controller]\nobjective = "max_speed"'), r"controller.objective: unknown"),
+    (lambda s: s + '[shape]\npoints = [[0.0, 0.0]]\n', r"\[shape\].points: need one point per robot \(2\)"),
+    (lambda s: s + '[goal]\nfollow = "nobody"\n', r"follow: 'nobody' is not a target"),
+    (lambda s: s.replace('[[robots]]', '[[robots]]\nproximity = 9.0', 1), r"proximity: 9.0 must be below comm_range"),
+    (lambda s: s + "this is not toml", r"not valid TOML"),
+])
+def test_errors_name_the_file_and_field(edit, message):
+    with pytest.raises(ScenarioError, match=message) as exc:
+        scenario.loads(edit(BASE), "my.toml")
+    assert str(exc.value).startswith("my.toml")
+
+
+def test_check_command(tmp_path, capsys):
+    ok = tmp_path / "ok.toml"
+    ok.write_text(BASE)
+    assert main(["check", str(ok)]) == 0
+    assert "ok: 2 robots" in capsys.readouterr().out
+    bad = tmp_path / "bad.toml"
+    bad.write_text(BASE.replace("position = [1.0, 0.0]", "position = [0.1, 0.0]"))
+    assert main(["check", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert "proximity [a-b]: robots 0.100 m apart, below tolerance 0.300 m" in err
+    assert main(["check", str(tmp_path / "missing.toml")]) == 2
+    assert "no such scenario file" in capsys.readouterr().err
