@@ -99,6 +99,8 @@ class World:
         self.targets = Movers(scenario.targets)
         self.t = 0.0
         self.substeps = scenario.world.substeps
+        for movers in (self.obstacles, self.targets):  # adversaries aim at the robots from t = 0
+            movers._update_velocities(self.poses[:, :2])
 
     def index(self, robot_id: str) -> int:
         return self.robot_ids.index(robot_id)
