@@ -264,6 +264,7 @@ class Controller:
             objective=p.objective,
             scale_gain=p.scale_gain,
             coverage_objective_gain=p.coverage_objective_gain,
+            smoothing_gain=p.smoothing_gain,
             lmis=lmis,
             solver_options=p.solver_options,
         )

@@ -203,6 +203,10 @@ class ControllerParams:
     inside the cone, so that their certificates mean real connectivity / coverage
     (DESIGN.md section 1.4); ``check_gain_rules`` states the rule.
 
+    smoothing_gain: weight of sum_i ||dq_i|| (m) added to the objective (0: the paper's
+    objective). A small value picks the shortest among equally good steps, which removes
+    chattering when the objective is flat (e.g. a saturated lambda_2(G_D)).
+
     objective: Gamma, one of "none", "max_scale" (needs a fixed orientation), "max_coverage"
     (needs targets), or a callable ``f(v: DecisionVariables) -> cvxpy expression``.
     orientation: "free" (shape up to any rotation, Thm 4.1), "toward_goal" (fixed each epoch
@@ -215,6 +219,7 @@ class ControllerParams:
     goal_gain: float = 1.0
     scale_gain: float = 0.1
     coverage_objective_gain: float = 1.0
+    smoothing_gain: float = 0.0
     objective: Objective | Callable = "none"
     orientation: str | float = "free"
     orientation_hold_radius: float = 1.0
@@ -235,7 +240,7 @@ class ControllerParams:
 
     def __post_init__(self) -> None:
         for name in (
-            "shape_gain", "goal_gain", "scale_gain", "coverage_objective_gain",
+            "shape_gain", "goal_gain", "scale_gain", "coverage_objective_gain", "smoothing_gain",
             "network_offset", "coverage_offset_range", "orientation_hold_radius", "coverage_offset_angle", "retry_margin",
         ):
             _positive(getattr(self, name), f"controller.{name}", allow_zero=True)

@@ -62,6 +62,7 @@ class EpochProgram:
     objective: str | Callable
     scale_gain: float
     coverage_objective_gain: float
+    smoothing_gain: float
     lmis: tuple[LMI, ...]
     solver_options: dict = field(default_factory=dict)
 

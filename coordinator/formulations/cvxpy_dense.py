@@ -69,7 +69,8 @@ class CvxpyDense:
         q_next = prog.positions.reshape(-1) + x[: 2 * n]
         cons = []
         steps = cp.reshape(x[: 2 * n], (n, 2), order="C")
-        cons.append(cp.norm(steps, 2, axis=1) <= prog.step_radius)
+        step_norms = cp.norm(steps, 2, axis=1)
+        cons.append(step_norms <= prog.step_radius)
         th_next = None
         if prog.headings is not None:
             dth = x[2 * n:]
@@ -77,6 +78,11 @@ class CvxpyDense:
             th_next = prog.headings + dth
         terms = {}
         obj = 0
+        if prog.smoothing_gain > 0:
+            z_step = cp.Variable(name="z_step")
+            cons.append(cp.sum(step_norms) <= z_step)
+            obj = obj + prog.smoothing_gain * z_step
+            terms["step"] = z_step
         alpha = None
         if prog.shape is not None and prog.shape_gain > 0:
             z_s = cp.Variable(name="z_s")
