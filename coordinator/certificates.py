@@ -20,11 +20,20 @@ from .graphs import (
     LinearGraph,
     directional_graph,
     fiedler,
+    laplacian,
     network_graph,
-    proximity_graph,
+    proximity_deficits,
     sigmoid,
     wrap_angle,
 )
+
+# Pairs whose weight (network) or deficit (proximity) is certainly below TRUNCATION at the
+# evaluated state are left out of the graphs. For the network this only lowers lambda_2; for
+# proximity their deficits, at most N * TRUNCATION per node, are charged to the certificate
+# (2 N TRUNCATION, by Gershgorin), so the certificate stays sound.
+TRUNCATION = 1e-12
+_LOG_TRUNC = float(np.log(1.0 / TRUNCATION))
+DENSE_EIG_LIMIT = 400  # exact dense eigenvalues up to this many nodes; certified bounds beyond
 from .model import ControllerParams, RobotSpec
 from sdpteam.errors import InvalidInput
 
@@ -124,21 +133,29 @@ def build_graphs(
     obstacles: np.ndarray,
     obstacle_prox: np.ndarray,
     targets: np.ndarray,
+    reach: float = 0.0,
 ) -> dict[str, LinearGraph]:
     """The state-dependent graphs at a state (obstacles and targets as given: pass their
-    predicted positions). Keys: 'proximity' (if n + m >= 2), 'network' (if n >= 2),
-    'coverage' (if there are targets)."""
+    predicted positions). Keys: 'proximity' (the deficit graph, if n + m >= 2), 'network'
+    (if n >= 2), 'coverage' (if there are targets).
+
+    reach (m): how far any robot may move before the graphs are used again (the step radius
+    for a linearization, 0 for an exact check); pairs are kept that could come within the
+    truncation distance after such moves."""
     n = positions.shape[0]
     nvar = 3 * n if headings is not None else 2 * n
     out = {}
     if n + obstacles.shape[0] >= 2:
-        out["proximity"] = proximity_graph(
-            positions, team.proximity, obstacles, obstacle_prox, params.proximity_gain, nvar
-        )
+        p_max = max(team.proximity.max(), obstacle_prox.max() if len(obstacle_prox) else 0.0)
+        cutoff = p_max + 2 * reach + _LOG_TRUNC / params.proximity_gain
+        out["proximity"] = proximity_deficits(
+            positions, team.proximity, obstacles, obstacle_prox, params.proximity_gain, nvar,
+            cutoff)
     if n >= 2:
+        cutoff = (team.comm_range.max() - params.network_offset + 2 * reach
+                  + _LOG_TRUNC / params.network_gain)
         out["network"] = network_graph(
-            positions, team.comm_range, params.network_gain, params.network_offset, nvar
-        )
+            positions, team.comm_range, params.network_gain, params.network_offset, nvar, cutoff)
     if targets.shape[0]:
         out["coverage"] = directional_graph(
             positions, headings, team.fov, targets, params.coverage_gain,
@@ -158,10 +175,54 @@ def thresholds(params: ControllerParams, graphs: dict[str, LinearGraph]) -> dict
     return out
 
 
+def deficit_lambda_max(g: LinearGraph, deficits: np.ndarray | None = None,
+                       split: float = 1e-3) -> float:
+    """An upper bound on lambda_max of the full deficit Laplacian, exact up to the
+    truncation charge 2 N TRUNCATION for up to DENSE_EIG_LIMIT nodes.
+
+    Beyond that: deficits above ``split`` form blocks (connected components) whose
+    lambda_max is computed densely; the rest is bounded by Gershgorin (2 x its largest row
+    sum); Weyl's inequality adds the two. A sound bound, never an estimate.
+    """
+    w = g.weight if deficits is None else deficits
+    N = g.n_nodes
+    charge = 2.0 * N * TRUNCATION
+    if N <= DENSE_EIG_LIMIT or len(w) == 0:
+        if len(w) == 0:
+            return charge
+        return float(np.linalg.eigvalsh(laplacian(N, g.edges, w))[-1]) + charge
+    big = w > split
+    rows = np.zeros(N)
+    np.add.at(rows, g.edges[~big, 0], w[~big])
+    np.add.at(rows, g.edges[~big, 1], w[~big])
+    rest = 2.0 * float(rows.max()) if (~big).any() else 0.0
+    top = 0.0
+    if big.any():
+        import scipy.sparse as sp
+        from scipy.sparse.csgraph import connected_components
+        e = g.edges[big]
+        adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(N, N))
+        _, label = connected_components(adj, directed=False)
+        comp = label[e[:, 0]]
+        for c in np.unique(comp):
+            sel = comp == c
+            nodes = np.unique(e[sel].ravel())
+            local = np.searchsorted(nodes, e[sel])
+            top = max(top, float(np.linalg.eigvalsh(laplacian(len(nodes), local, w[big][sel]))[-1]))
+    return top + rest + charge
+
+
+def graph_value(name: str, g: LinearGraph, weights: np.ndarray | None = None) -> float:
+    """lambda_2 of the graph's Laplacian (for proximity: N - the deficit bound)."""
+    if name == "proximity":
+        return g.n_nodes - deficit_lambda_max(g, weights)
+    return fiedler(g.laplacian(weights))
+
+
 def exact_certificates(
     graphs: dict[str, LinearGraph], thr: dict[str, float]
 ) -> dict[str, Certificate]:
-    return {k: Certificate(k, fiedler(g.laplacian()), thr[k]) for k, g in graphs.items()}
+    return {k: Certificate(k, graph_value(k, g), thr[k]) for k, g in graphs.items()}
 
 
 def check_gain_rules(team: TeamArrays, params: ControllerParams, n_targets: int,
@@ -265,7 +326,7 @@ def configuration_violations(
     c = certs.get("proximity")
     if c is not None and not c.passed and not any(v.kind == "proximity" for v in out):
         g = graphs["proximity"]
-        deficit = g.laplacian(1.0 - g.weight)
+        deficit = g.laplacian()
         vals, vecs = np.linalg.eigh(deficit)
         node = int(np.argmax(np.abs(vecs[:, -1])))
         names = ids + obstacle_ids

@@ -224,11 +224,14 @@ class Controller:
         p, team, dt = self.params, self.team, self.dt
         obs_pred = obstacles.predicted(dt)
         tgt_pred = targets.predicted(dt)
+        reach = float((team.max_speed * dt * step_scale).max())
         graphs = cert.build_graphs(team, p, state.positions, state.headings, obs_pred,
-                                   obstacles.proximity, tgt_pred)
+                                   obstacles.proximity, tgt_pred, reach)
         thr = cert.thresholds(p, graphs)
+        # retries tighten every LMI: proximity by `margin` of its deficit budget of 1,
+        # network and coverage by `margin` of their threshold
         lmis = tuple(
-            LMI(k, g, thr[k] * (1.0 + margin) + 1e-7,
+            LMI(k, g, (thr[k] + margin if k == "proximity" else thr[k] * (1.0 + margin)) + 1e-7,
                 variable=(k == "coverage" and p.objective == "max_coverage"))
             for k, g in graphs.items()
         )
@@ -378,7 +381,7 @@ class Controller:
 
 def _lin_fiedler(lmi: LMI, x: np.ndarray) -> float:
     g = lmi.graph
-    return cert.fiedler(g.laplacian(g.weights_at(x)))
+    return cert.graph_value(lmi.name, g, g.weights_at(x))
 
 
 def _tight(prog: EpochProgram, x: np.ndarray, certs: dict[str, Certificate]) -> tuple[str, ...]:

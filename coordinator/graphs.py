@@ -88,6 +88,68 @@ def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     return i, j
 
 
+def pairs_within(points: np.ndarray, radius: float) -> np.ndarray:
+    """All pairs (i, j), i < j, of rows of ``points`` (k, 2) closer than ``radius`` (m)."""
+    if points.shape[0] < 2:
+        return np.zeros((0, 2), int)
+    if not np.isfinite(radius):
+        return np.column_stack(_pairs(points.shape[0])).astype(int)
+    from scipy.spatial import cKDTree
+    p = cKDTree(points).query_pairs(radius, output_type="ndarray")
+    return np.sort(p, axis=1).astype(int) if len(p) else np.zeros((0, 2), int)
+
+
+def cross_pairs_within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
+    """All (i, j) with |a_i - b_j| < radius for a (n, 2), b (m, 2)."""
+    if a.shape[0] == 0 or b.shape[0] == 0:
+        return np.zeros((0, 2), int)
+    if not np.isfinite(radius):
+        i, j = np.meshgrid(np.arange(a.shape[0]), np.arange(b.shape[0]), indexing="ij")
+        return np.column_stack([i.ravel(), j.ravel()])
+    from scipy.spatial import cKDTree
+    m = cKDTree(a).sparse_distance_matrix(cKDTree(b), radius, output_type="ndarray")
+    return np.column_stack([m["i"], m["j"]]).astype(int) if len(m) else np.zeros((0, 2), int)
+
+
+def proximity_deficits(
+    robots: np.ndarray,
+    robot_prox: np.ndarray,
+    obstacles: np.ndarray,
+    obstacle_prox: np.ndarray,
+    gamma: float,
+    nvar: int,
+    cutoff: float = np.inf,
+) -> LinearGraph:
+    """The deficit graph of G_P: edge weights 1 - f_P for robot-robot and robot-obstacle
+    pairs closer than ``cutoff`` (m); obstacle-obstacle pairs have deficit 0.
+
+    With D its Laplacian over the N = n + m nodes, L_P = N I - 1 1^T - D, so
+    lambda_2(L_P) = N - lambda_max(D) (DESIGN.md section 1.3). ``grad`` is d deficit / d x.
+    """
+    n, m = robots.shape[0], obstacles.shape[0]
+    rr = pairs_within(robots, cutoff)
+    ro = cross_pairs_within(robots, obstacles, cutoff)
+    ia = np.concatenate([rr[:, 0], ro[:, 0]])
+    ja = np.concatenate([rr[:, 1], n + ro[:, 1]])
+    pts = np.vstack([robots, obstacles]) if m else robots
+    prox = np.concatenate([robot_prox, obstacle_prox]) if m else np.asarray(robot_prox)
+    diff = pts[ia] - pts[ja]
+    d = np.linalg.norm(diff, axis=1)
+    p = np.maximum(prox[ia], prox[ja])
+    deficit = sigmoid(gamma * (p - d))
+    dd_dd = -gamma * deficit * (1 - deficit)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        unit = np.where(d[:, None] > 0, diff / d[:, None], 0.0)
+    g = dd_dd[:, None] * unit
+    e = np.arange(len(ia))
+    rob_j = ja < n
+    rows = np.concatenate([e, e, e[rob_j], e[rob_j]])
+    cols = np.concatenate([2 * ia, 2 * ia + 1, 2 * ja[rob_j], 2 * ja[rob_j] + 1])
+    vals = np.concatenate([g[:, 0], g[:, 1], -g[rob_j, 0], -g[rob_j, 1]])
+    grad = _grad_matrix(rows, cols, vals, (len(ia), nvar))
+    return LinearGraph(n + m, np.column_stack([ia, ja]).astype(int), deficit, grad)
+
+
 def _grad_matrix(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape) -> sp.csr_matrix:
     return sp.csr_matrix((vals, (rows, cols)), shape=shape)
 
@@ -137,11 +199,14 @@ def proximity_graph(
 
 
 def network_graph(
-    robots: np.ndarray, comm_range: np.ndarray, gamma: float, offset: float, nvar: int
+    robots: np.ndarray, comm_range: np.ndarray, gamma: float, offset: float, nvar: int,
+    cutoff: float = np.inf,
 ) -> LinearGraph:
-    """G_N over robots (n, 2); weight sigma(gamma (min(b_i, b_j) - offset - d))."""
+    """G_N over robots (n, 2); weight sigma(gamma (min(b_i, b_j) - offset - d)), for pairs
+    closer than ``cutoff`` (m; dropping the others only lowers lambda_2: conservative)."""
     n = robots.shape[0]
-    i, j = _pairs(n)
+    pr = pairs_within(robots, cutoff)
+    i, j = pr[:, 0], pr[:, 1]
     diff = robots[i] - robots[j]
     d = np.linalg.norm(diff, axis=1)
     c = np.minimum(comm_range[i], comm_range[j]) - offset

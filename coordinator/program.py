@@ -23,6 +23,8 @@ from .graphs import LinearGraph
 class LMI:
     """lambda_2(L(k+1)) >= threshold for the linearized Laplacian of ``graph``.
 
+    For 'proximity' the graph holds the *deficits* 1 - f_P over robot-robot and
+    robot-obstacle pairs, and lambda_2(L_P) = N - lambda_max(D) (DESIGN.md 1.3).
     ``variable`` marks the coverage LMI when lambda_2(G_D) is maximized: the threshold is
     then a decision variable t >= threshold.
     """

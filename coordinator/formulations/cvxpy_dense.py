@@ -39,17 +39,22 @@ def projection_basis(n_nodes: int) -> np.ndarray:
 
 
 def projected_affine(lmi: LMI, nvar: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """(c0, A, K): vec(J^T L(k+1) J) = c0 + A x, column-major, K = N - 1."""
+    """(c0, A, K): vec(J^T L(k+1) J) = c0 + A x, column-major, K = N - 1.
+
+    For proximity the graph holds deficits: J^T L_P J = N I - J^T D J."""
     g = lmi.graph
     J = projection_basis(g.n_nodes)
     K = g.n_nodes - 1
     L0 = g.laplacian()
-    c0 = (J.T @ L0 @ J).reshape(-1, order="F")
     U = J[g.edges[:, 0]] - J[g.edges[:, 1]]  # (E, K)
     # vec(u u^T) for every edge, (E, K*K)
     UU = (U[:, :, None] * U[:, None, :]).reshape(len(U), K * K)
-    A = (g.grad.T @ UU).T  # (K*K, nvar)
-    return c0, np.asarray(A), K
+    c0 = (J.T @ L0 @ J).reshape(-1, order="F")
+    A = np.asarray((g.grad.T @ UU).T)  # (K*K, nvar)
+    if lmi.name == "proximity":
+        c0 = g.n_nodes * np.eye(K).reshape(-1) - c0
+        A = -A
+    return c0, A, K
 
 
 class CvxpyDense:
