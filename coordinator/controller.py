@@ -145,8 +145,13 @@ class Controller:
         if params.objective == "max_scale" and self.shape is None:
             raise InvalidInput("controller.objective=max_scale needs a shape")
         if formulation is None:
-            from .formulations import CvxpyDense
-            formulation = CvxpyDense()
+            from .formulations import FORMULATIONS, default_formulation
+            name = params.formulation
+            if name == "auto":
+                name = default_formulation(n, params.objective)
+            if callable(params.objective) and name != "cvxpy_dense":
+                raise InvalidInput("a callable objective needs controller.formulation = cvxpy_dense")
+            formulation = FORMULATIONS[name]()
         self.formulation = formulation
         self._theta: float | None = None  # last toward-goal orientation (held near the goal)
 

@@ -45,23 +45,102 @@ def wrap_angle(a: np.ndarray) -> np.ndarray:
 class LinearGraph:
     """A weighted graph on ``n_nodes`` nodes with a first-order model of its weights.
 
-    edges (E, 2) int node pairs; weight (E,) at the linearization point; grad (E, nvar)
-    sparse, d weight / d x. Node order: robots first, then obstacles or targets.
+    edges (E, 2) int node pairs; weight (E,) at the linearization point. The gradient of
+    each weight involves at most two robots: ``ri``/``rj`` (E,) are the robots at the two
+    ends (-1 where the end is an obstacle or target, or the weight is constant), and
+    ``gi``/``gj`` (E, 3) the derivatives with respect to that robot's (x, y, theta).
+    ``n`` is the number of robots and ``nvar`` the length of the decision vector
+    x = (dq_1, ..., dq_n, [dtheta_1..n]). Node order: robots first, then obstacles/targets.
     """
 
     n_nodes: int
     edges: np.ndarray
     weight: np.ndarray
-    grad: sp.csr_matrix
+    ri: np.ndarray
+    gi: np.ndarray
+    rj: np.ndarray
+    gj: np.ndarray
+    n: int
+    nvar: int
+
+    def _cols(self):
+        """(edge index, column, value) triplets of d weight / d x."""
+        rows, cols, vals = [], [], []
+        e = np.arange(len(self.weight))
+        for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
+            ok = r >= 0
+            for k in range(2 if self.nvar == 2 * self.n else 3):
+                col = 2 * r[ok] + k if k < 2 else 2 * self.n + r[ok]
+                val = g[ok, k]
+                nz = val != 0
+                rows.append(e[ok][nz])
+                cols.append(col[nz])
+                vals.append(val[nz])
+        return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+
+    @property
+    def grad(self) -> sp.csr_matrix:
+        """d weight / d x as a sparse (E, nvar) matrix."""
+        r, c, v = self._cols()
+        return sp.csr_matrix((v, (r, c)), shape=(len(self.weight), self.nvar))
+
+    def _x_parts(self, x: np.ndarray):
+        dq = x[: 2 * self.n].reshape(self.n, 2)
+        dth = x[2 * self.n:] if self.nvar > 2 * self.n else np.zeros(self.n)
+        return np.column_stack([dq, dth])
 
     def weights_at(self, x: np.ndarray) -> np.ndarray:
         """The linearized weights after step x."""
-        return self.weight + self.grad @ x
+        X = self._x_parts(np.asarray(x, float))
+        w = self.weight.copy()
+        for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
+            ok = r >= 0
+            w[ok] += (g[ok] * X[r[ok]]).sum(1)
+        return w
+
+    def grad_dot(self, v: np.ndarray) -> np.ndarray:
+        """grad^T v: the (nvar,) coefficients of x in sum_e v_e w_e(x)."""
+        out = np.zeros((self.n, 3))
+        for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
+            ok = r >= 0
+            np.add.at(out, r[ok], g[ok] * v[ok, None])
+        flat = out[:, :2].reshape(-1)
+        return flat if self.nvar == 2 * self.n else np.concatenate([flat, out[:, 2]])
+
+    def worst_change(self, step_radius: np.ndarray, turn_radius: np.ndarray | None) -> np.ndarray:
+        """max |w_e(x) - w_e(0)| over steps with |dq_i| <= step_radius_i, |dtheta_i| <=
+        turn_radius_i (E,)."""
+        out = np.zeros(len(self.weight))
+        for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
+            ok = r >= 0
+            out[ok] += np.hypot(g[ok, 0], g[ok, 1]) * step_radius[r[ok]]
+            if turn_radius is not None:
+                out[ok] += np.abs(g[ok, 2]) * turn_radius[r[ok]]
+        return out
+
+    def subgraph(self, sel: np.ndarray) -> "LinearGraph":
+        """The graph of the edges ``sel`` on the nodes they touch, renumbered locally."""
+        nodes = np.unique(self.edges[sel].ravel())
+        local = np.searchsorted(nodes, self.edges[sel])
+        return LinearGraph(len(nodes), local, self.weight[sel], self.ri[sel], self.gi[sel],
+                           self.rj[sel], self.gj[sel], self.n, self.nvar)
 
     def laplacian(self, weights: np.ndarray | None = None) -> np.ndarray:
         """Dense Laplacian (N, N) for the given (default: current) edge weights."""
         w = self.weight if weights is None else weights
         return laplacian(self.n_nodes, self.edges, w)
+
+
+def _graph(n_nodes, edges, weight, ri, gi, rj, gj, n, nvar) -> LinearGraph:
+    E = len(weight)
+    return LinearGraph(n_nodes, np.asarray(edges, int).reshape(E, 2), np.asarray(weight, float),
+                       np.asarray(ri, int), np.asarray(gi, float).reshape(E, 3),
+                       np.asarray(rj, int), np.asarray(gj, float).reshape(E, 3), n, nvar)
+
+
+def _xy(g2: np.ndarray) -> np.ndarray:
+    """(E, 2) position gradient -> (E, 3) with a zero heading column."""
+    return np.column_stack([g2, np.zeros(len(g2))])
 
 
 def laplacian(n_nodes: int, edges: np.ndarray, weights: np.ndarray) -> np.ndarray:
@@ -90,10 +169,15 @@ def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def pairs_within(points: np.ndarray, radius: float) -> np.ndarray:
     """All pairs (i, j), i < j, of rows of ``points`` (k, 2) closer than ``radius`` (m)."""
-    if points.shape[0] < 2:
+    k = points.shape[0]
+    if k < 2:
         return np.zeros((0, 2), int)
-    if not np.isfinite(radius):
-        return np.column_stack(_pairs(points.shape[0])).astype(int)
+    if not np.isfinite(radius) or k <= 64:
+        i, j = _pairs(k)
+        if np.isfinite(radius):
+            near = ((points[i] - points[j]) ** 2).sum(1) < radius * radius
+            i, j = i[near], j[near]
+        return np.column_stack([i, j]).astype(int)
     from scipy.spatial import cKDTree
     p = cKDTree(points).query_pairs(radius, output_type="ndarray")
     return np.sort(p, axis=1).astype(int) if len(p) else np.zeros((0, 2), int)
@@ -103,9 +187,13 @@ def cross_pairs_within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarra
     """All (i, j) with |a_i - b_j| < radius for a (n, 2), b (m, 2)."""
     if a.shape[0] == 0 or b.shape[0] == 0:
         return np.zeros((0, 2), int)
-    if not np.isfinite(radius):
+    if not np.isfinite(radius) or a.shape[0] * b.shape[0] <= 4096:
         i, j = np.meshgrid(np.arange(a.shape[0]), np.arange(b.shape[0]), indexing="ij")
-        return np.column_stack([i.ravel(), j.ravel()])
+        i, j = i.ravel(), j.ravel()
+        if np.isfinite(radius):
+            near = ((a[i] - b[j]) ** 2).sum(1) < radius * radius
+            i, j = i[near], j[near]
+        return np.column_stack([i, j])
     from scipy.spatial import cKDTree
     m = cKDTree(a).sparse_distance_matrix(cKDTree(b), radius, output_type="ndarray")
     return np.column_stack([m["i"], m["j"]]).astype(int) if len(m) else np.zeros((0, 2), int)
@@ -141,21 +229,8 @@ def proximity_deficits(
     with np.errstate(divide="ignore", invalid="ignore"):
         unit = np.where(d[:, None] > 0, diff / d[:, None], 0.0)
     g = dd_dd[:, None] * unit
-    e = np.arange(len(ia))
-    rob_j = ja < n
-    rows = np.concatenate([e, e, e[rob_j], e[rob_j]])
-    cols = np.concatenate([2 * ia, 2 * ia + 1, 2 * ja[rob_j], 2 * ja[rob_j] + 1])
-    vals = np.concatenate([g[:, 0], g[:, 1], -g[rob_j, 0], -g[rob_j, 1]])
-    grad = _grad_matrix(rows, cols, vals, (len(ia), nvar))
-    return LinearGraph(n + m, np.column_stack([ia, ja]).astype(int), deficit, grad)
-
-
-def _grad_matrix(rows: np.ndarray, cols: np.ndarray, vals: np.ndarray, shape) -> sp.csr_matrix:
-    return sp.csr_matrix((vals, (rows, cols)), shape=shape)
-
-
-def n_vars(n: int, headings: bool) -> int:
-    return 3 * n if headings else 2 * n
+    rj = np.where(ja < n, ja, -1)
+    return _graph(n + m, np.column_stack([ia, ja]), deficit, ia, _xy(g), rj, _xy(-g), n, nvar)
 
 
 def proximity_graph(
@@ -182,20 +257,13 @@ def proximity_graph(
     with np.errstate(divide="ignore", invalid="ignore"):
         unit = np.where(d[:, None] > 0, diff / d[:, None], 0.0)
     g = dw_dd[:, None] * unit  # d w / d q_i ; d w / d q_j = -g
-    e = np.arange(len(ia))
-    rows = [e, e]
-    cols = [2 * ia, 2 * ia + 1]
-    vals = [g[:, 0], g[:, 1]]
-    rob_j = ja < n
-    rows += [e[rob_j], e[rob_j]]
-    cols += [2 * ja[rob_j], 2 * ja[rob_j] + 1]
-    vals += [-g[rob_j, 0], -g[rob_j, 1]]
-    n_e = len(ia) + int(oo.sum())
-    grad = _grad_matrix(np.concatenate(rows), np.concatenate(cols), np.concatenate(vals),
-                        (n_e, nvar))
+    n_oo = int(oo.sum())
     edges = np.column_stack([np.concatenate([ia, i[oo]]), np.concatenate([ja, j[oo]])])
-    weight = np.concatenate([w, np.ones(int(oo.sum()))])
-    return LinearGraph(n + m, edges.astype(int), weight, grad)
+    weight = np.concatenate([w, np.ones(n_oo)])
+    ri = np.concatenate([ia, np.full(n_oo, -1)])
+    rj = np.concatenate([np.where(ja < n, ja, -1), np.full(n_oo, -1)])
+    gi = np.vstack([_xy(g), np.zeros((n_oo, 3))])
+    return _graph(n + m, edges, weight, ri, gi, rj, -gi, n, nvar)
 
 
 def network_graph(
@@ -215,14 +283,7 @@ def network_graph(
     with np.errstate(divide="ignore", invalid="ignore"):
         unit = np.where(d[:, None] > 0, diff / d[:, None], 0.0)
     g = dw_dd[:, None] * unit
-    e = np.arange(len(i))
-    grad = _grad_matrix(
-        np.concatenate([e, e, e, e]),
-        np.concatenate([2 * i, 2 * i + 1, 2 * j, 2 * j + 1]),
-        np.concatenate([g[:, 0], g[:, 1], -g[:, 0], -g[:, 1]]),
-        (len(i), nvar),
-    )
-    return LinearGraph(n, np.column_stack([i, j]).astype(int), w, grad)
+    return _graph(n, np.column_stack([i, j]), w, i, _xy(g), j, _xy(-g), n, nvar)
 
 
 def directional_weights(
@@ -288,13 +349,10 @@ def directional_graph(
     ri, rj = _pairs(n)
     ti, tj = np.meshgrid(np.arange(n), np.arange(u), indexing="ij")
     ti, tj = ti.ravel(), tj.ravel()
-    e = np.arange(len(ti)) + len(ri)
-    grad = _grad_matrix(
-        np.concatenate([e, e, e]),
-        np.concatenate([2 * ti, 2 * ti + 1, 2 * n + ti]),
-        np.concatenate([gx.ravel(), gy.ravel(), gth.ravel()]),
-        (len(ri) + len(ti), nvar),
-    )
+    n_rr = len(ri)
     edges = np.column_stack([np.concatenate([ri, ti]), np.concatenate([rj, n + tj])])
-    weight = np.concatenate([np.ones(len(ri)), w.ravel()])
-    return LinearGraph(n + u, edges.astype(int), weight, grad)
+    weight = np.concatenate([np.ones(n_rr), w.ravel()])
+    gi = np.vstack([np.zeros((n_rr, 3)), np.column_stack([gx.ravel(), gy.ravel(), gth.ravel()])])
+    r_i = np.concatenate([np.full(n_rr, -1), ti])
+    none = np.full(len(weight), -1)
+    return _graph(n + u, edges, weight, r_i, gi, none, np.zeros((len(weight), 3)), n, nvar)

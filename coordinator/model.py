@@ -209,6 +209,9 @@ class ControllerParams:
 
     objective: Gamma, one of "none", "max_scale" (needs a fixed orientation), "max_coverage"
     (needs targets), or a callable ``f(v: DecisionVariables) -> cvxpy expression``.
+    formulation: how the program is solved: "auto" (the default for the team's size, see
+    coordinator.formulations.default_formulation), "cvxpy_dense" (the paper's form in
+    cvxpy, the reference), "clarabel_dense" or "clarabel_sparse".
     orientation: "free" (shape up to any rotation, Thm 4.1), "toward_goal" (fixed each epoch
     toward the waypoint, paper section VII), or a fixed angle in radians. Within
     ``orientation_hold_radius`` metres of the waypoint the toward-goal orientation is held
@@ -236,6 +239,7 @@ class ControllerParams:
     # on every retry (in units of the certificate's threshold)
     step_scales: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1)
     retry_margin: float = 0.02
+    formulation: str = "auto"
     solver_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -260,6 +264,9 @@ class ControllerParams:
                 )
         elif not math.isfinite(float(self.orientation)):
             raise InvalidInput("controller.orientation: angle must be finite")
+        if self.formulation not in ("auto", "cvxpy_dense", "clarabel_dense", "clarabel_sparse"):
+            raise InvalidInput(f"controller.formulation: unknown {self.formulation!r}; use auto, "
+                               "cvxpy_dense, clarabel_dense or clarabel_sparse")
         scales = tuple(float(s) for s in self.step_scales)
         if not scales or any(not 0 < s <= 1 for s in scales):
             raise InvalidInput("controller.step_scales: need a non-empty list of values in (0, 1]")

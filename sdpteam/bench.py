@@ -54,22 +54,31 @@ def random_team(n: int, m: int, seed: int = 0) -> Team:
     ang = rng.uniform(-np.pi, np.pi)
     goal = pos.mean(0) + 10 * np.array([np.cos(ang), np.sin(ang)])
     robots = tuple(RobotSpec(f"r{i}", 1.0, 0.3, 3.0) for i in range(n))
-    params = ControllerParams(network_offset=0.8, network_gain=6.0,
-                              network_epsilon=max(0.1, 1.01 * n / (1 + np.exp(4.8))))
+    # the network sigmoid is sharp and centred well inside the range so that the gain rule
+    # eps_N > n f_N(range) = n sigma(-14.4) leaves room below the team's lambda_2 (~1/n)
+    params = ControllerParams(network_offset=1.2, network_gain=12.0, network_epsilon=0.1)
+    from coordinator.graphs import fiedler, network_graph
+    lam = fiedler(network_graph(pos, np.full(n, 3.0), 12.0, 1.2, 2 * n, 6.0).laplacian())
+    params = ControllerParams(network_offset=1.2, network_gain=12.0,
+                              network_epsilon=float(min(0.1, lam / 3)))
     return Team(robots, TeamState(pos), Obstacles(tuple(f"o{j}" for j in range(m)), obs, vel, [0.5] * m),
                 shape, Goal(goal), params)
 
 
 def bench_size(n: int, m: int, formulation: str, epochs: int = 10, seed: int = 0,
-               dt: float = 0.1) -> dict:
+               dt: float = 0.1, budget: float = float("inf")) -> dict:
     """Run ``epochs`` closed-loop epochs (the team moves by its own commands, obstacles by
-    their velocity) and return the row of the benchmark table."""
+    their velocity) and return the row of the benchmark table. Stops early once ``budget``
+    seconds are spent (the row's ``epochs`` says how many were timed)."""
     team = random_team(n, m, seed)
     ctrl = Controller(team.robots, team.shape, team.params, dt, goal=team.goal,
                       formulation=FORMULATIONS[formulation]())
     state, obs = team.state, team.obstacles
     times, iters, certified = [], [], 0
+    start = time.perf_counter()
     for _ in range(epochs):
+        if times and time.perf_counter() - start > budget:
+            break
         t0 = time.perf_counter()
         r = ctrl.step(state, obs)
         times.append((time.perf_counter() - t0) * 1e3)
@@ -77,20 +86,132 @@ def bench_size(n: int, m: int, formulation: str, epochs: int = 10, seed: int = 0
         certified += r.certified
         state = TeamState(r.positions)
         obs = Obstacles(obs.ids, obs.predicted(dt), obs.velocities, obs.proximity)
+    done = len(times)
     times.sort()
     return {
         "robots": n, "obstacles": m, "formulation": formulation,
         "median_ms": round(statistics.median(times), 2),
         "p90_ms": round(times[min(len(times) - 1, int(np.ceil(0.9 * len(times))) - 1)], 2),
         "iterations": round(statistics.median(iters), 1),
-        "certified_fraction": certified / epochs,
+        "certified_fraction": certified / done,
+        "epochs": done,
     }
 
 
 def format_table(rows: list[dict]) -> str:
-    head = ("robots", "obstacles", "formulation", "median_ms", "p90_ms", "iterations", "certified_fraction")
-    lines = ["  ".join(f"{h:>12}" for h in head)]
+    head = ("robots", "obstacles", "formulation", "median_ms", "p90_ms", "iterations",
+            "certified_fraction", "default")
+    widths = (6, 9, 15, 9, 9, 10, 18, 7)
+    lines = ["  ".join(f"{h:>{w}}" for h, w in zip(head, widths))]
     for r in rows:
-        lines.append("  ".join(f"{str(r.get(h, '')):>12}" for h in head)
+        cells = ["-" if r.get(h) is None else str(r.get(h)) for h in head]
+        lines.append("  ".join(f"{c:>{w}}" for c, w in zip(cells, widths))
                      + (f"  skipped: {r['skipped']}" if r.get("skipped") else ""))
     return "\n".join(lines)
+
+
+DENSE_LIMIT_NODES = 50  # the dense forms past this many robots + obstacles take minutes
+
+
+def skip_reason(formulation: str, n: int, m: int) -> str | None:
+    if formulation in ("cvxpy_dense", "clarabel_dense") and n + m > DENSE_LIMIT_NODES:
+        return (f"dense PSD cone of size {n + m - 1}: Clarabel's cost grows like (N^2/2)^3 "
+                f"per iteration (30+10 takes ~1.5 s, 100+20 ~144 s an epoch; DESIGN.md 1.7)")
+    return None
+
+
+def run_bench(sizes: list[tuple[int, int]], formulations: list[str], epochs: int, seed: int,
+              budget: float, progress=None) -> list[dict]:
+    """Rows for every size and formulation (skipped ones carry a ``skipped`` reason)."""
+    from coordinator.formulations import default_formulation
+
+    rows = []
+    for n, m in sizes:
+        default = default_formulation(n + m, "none")
+        for f in formulations:
+            reason = skip_reason(f, n, m)
+            if reason:
+                row = {"robots": n, "obstacles": m, "formulation": f, "median_ms": None,
+                       "p90_ms": None, "iterations": None, "certified_fraction": None,
+                       "skipped": reason}
+            else:
+                t0 = time.perf_counter()
+                row = bench_size(n, m, f, epochs=epochs, seed=seed, budget=budget)
+                row["skipped"] = None
+                row["wall_s"] = round(time.perf_counter() - t0, 2)
+            row["default"] = f == default
+            rows.append(row)
+            if progress:
+                progress(row)
+    return rows
+
+
+def scaling_figure(rows: list[dict], path: str) -> None:
+    """Epoch time against team size (robots + obstacles), log-log, one line per formulation."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(6.0, 4.2))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    for f in sorted({r["formulation"] for r in rows}):
+        pts = sorted((r["robots"] + r["obstacles"], r["median_ms"], r["p90_ms"]) for r in rows
+                     if r["formulation"] == f and r["median_ms"] is not None)
+        if not pts:
+            continue
+        x, med, p90 = (np.array(v, float) for v in zip(*pts))
+        ax.plot(x, med, marker="o", label=f"{f} (median)")
+        ax.fill_between(x, med, p90, alpha=0.15)
+    for goal_nodes, goal_ms in ((15, 3.0), (120, 100.0), (1100, 2000.0)):
+        ax.plot([goal_nodes], [goal_ms], marker="_", ms=18, color="tab:red")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("robots + obstacles")
+    ax.set_ylabel("epoch time [ms] (linearize + build + solve + exact check)")
+    ax.set_title("sdpteam bench: epoch time against team size (red: goals)", fontsize=9)
+    ax.grid(True, which="both", lw=0.3, alpha=0.5)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def parse_sizes(text: str) -> list[tuple[int, int]]:
+    from sdpteam.errors import InvalidInput
+    out = []
+    for part in text.split(","):
+        try:
+            n, m = part.lower().split("x")
+            out.append((int(n), int(m)))
+        except ValueError:
+            raise InvalidInput(f"--sizes: {part!r} is not ROBOTSxOBSTACLES (e.g. 10x5)") from None
+        if out[-1][0] < 1 or out[-1][1] < 0:
+            raise InvalidInput(f"--sizes: {part!r}: need at least one robot and no negative count")
+    return out
+
+
+def main(args) -> int:
+    """``sdpteam bench``: print the table (or JSON rows) and optionally the figure."""
+    import sys
+
+    from coordinator.formulations import FORMULATIONS
+    from sdpteam.errors import InvalidInput
+
+    sizes = parse_sizes(args.sizes)
+    forms = list(FORMULATIONS) if not args.formulations else args.formulations.split(",")
+    unknown = [f for f in forms if f not in FORMULATIONS]
+    if unknown:
+        raise InvalidInput(f"--formulations: unknown {', '.join(unknown)}; known: {', '.join(FORMULATIONS)}")
+
+    def progress(row):
+        what = f"skipped ({row['skipped'][:40]}...)" if row["skipped"] else f"median {row['median_ms']} ms"
+        print(f"  {row['robots']}x{row['obstacles']} {row['formulation']}: {what}", file=sys.stderr, flush=True)
+
+    rows = run_bench(sizes, forms, args.epochs, args.seed, args.budget, progress)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    else:
+        print(format_table(rows))
+    if args.figure:
+        scaling_figure(rows, args.figure)
+        print(f"figure: {args.figure}", file=sys.stderr)
+    return 0

@@ -4,8 +4,18 @@ Every formulation is a callable ``solve(program) -> Solution``. ``cvxpy_dense`` 
 readable reference: the paper's dense J-projected LMIs written in cvxpy, solved by Clarabel.
 """
 
+from .clarabel_direct import ClarabelDense, ClarabelSparse
 from .cvxpy_dense import CvxpyDense
 
-FORMULATIONS = {"cvxpy_dense": CvxpyDense}
+FORMULATIONS = {"cvxpy_dense": CvxpyDense, "clarabel_dense": ClarabelDense,
+                "clarabel_sparse": ClarabelSparse}
 
-__all__ = ["CvxpyDense", "FORMULATIONS"]
+__all__ = ["ClarabelDense", "ClarabelSparse", "CvxpyDense", "FORMULATIONS", "default_formulation"]
+
+
+def default_formulation(n_nodes: int, objective) -> str:
+    """The formulation the coordinator uses: the sparse direct one at every team size
+    (it reaches the paper form's optimum, see tests/test_formulations.py, and is the
+    fastest measured at every size), except for a user-supplied cvxpy objective, which
+    only the cvxpy reference can take. ``n_nodes``: robots + obstacles."""
+    return "cvxpy_dense" if callable(objective) else "clarabel_sparse"

@@ -1,0 +1,521 @@
+"""Formulations that build Clarabel's conic data directly (no cvxpy compile).
+
+Clarabel solves  min c^T z  s.t.  A z + s = b, s in K.  The decision vector is
+z = (x, extra scalars), x = (dq_1, ..., dq_n, [dtheta]) as in the EpochProgram.
+
+- ``ClarabelDense``: the paper's form, every LMI as one dense J-projected PSD cone, exactly as
+  the cvxpy reference but without cvxpy's compile.
+- ``ClarabelSparse``: the same optimum, written for large teams (DESIGN.md section 1.5):
+  * proximity in deficit form, (N - threshold) I - D(x) PSD, with deficits that cannot
+    matter this step dropped and charged as a Gershgorin margin (2 x the largest row sum
+    of their worst case over the step), and D split into the connected components of the
+    remaining pairs: single pairs become linear constraints, small components small PSD
+    cones, large ones lazy eigenvalue cuts;
+  * network and coverage LMIs as one small PSD cone when the graph is small, otherwise
+    lazy eigenvalue cuts v^T L(x) v >= threshold from the eigenvectors of the violated
+    eigenvalues at the current solution (an outer approximation, refined until the
+    linearized LMI holds; cuts are carried over to the next epoch);
+  * sparse rows throughout (the fixed-orientation shape term uses a centroid variable
+    instead of a dense centring matrix).
+Whatever the formulation, the controller's exact check certifies the step.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+
+from ..certificates import deficit_lambda_max
+from ..graphs import LinearGraph, fiedler, laplacian
+from ..program import EpochProgram, LMI, Solution
+from .cvxpy_dense import projected_affine
+
+log = logging.getLogger(__name__)
+
+_S = clarabel.SolverStatus
+STATUS_MAP = {
+    _S.Solved: "optimal",
+    _S.AlmostSolved: "inaccurate",
+    _S.PrimalInfeasible: "infeasible",
+    _S.AlmostPrimalInfeasible: "infeasible",
+    _S.DualInfeasible: "unbounded",
+    _S.AlmostDualInfeasible: "unbounded",
+}
+SQRT2 = math.sqrt(2.0)
+
+
+def svec_index(K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, scale) of Clarabel's PSD triangle: upper triangle, column-major,
+    off-diagonals scaled by sqrt(2)."""
+    cols, rows = [], []
+    for j in range(K):
+        for i in range(j + 1):
+            rows.append(i)
+            cols.append(j)
+    r, c = np.array(rows), np.array(cols)
+    return r, c, np.where(r == c, 1.0, SQRT2)
+
+
+class Builder:
+    """Accumulates cones as (A rows, b) blocks in COO form."""
+
+    def __init__(self, nvar: int) -> None:
+        self.nvar = nvar  # x variables; extras are appended with add_var
+        self.names: dict[str, int] = {}
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+        self.b: list[np.ndarray] = []
+        self.cones: list = []
+        self.m = 0
+        self.n_total = nvar
+        self.c: dict[int, float] = {}
+
+    def add_var(self, name: str, size: int = 1) -> int:
+        self.names[name] = self.n_total
+        self.n_total += size
+        return self.names[name]
+
+    def cost(self, col: int, value: float) -> None:
+        self.c[col] = self.c.get(col, 0.0) + value
+
+    def block(self, cone, A: sp.spmatrix | tuple, b: np.ndarray) -> None:
+        """Append rows s = b - A z in ``cone``; A as a sparse matrix (k, *) or (r, c, v)."""
+        if isinstance(A, tuple):
+            r, c, v = A
+        else:
+            A = sp.coo_matrix(A)
+            r, c, v = A.row, A.col, A.data
+        self.rows.append(np.asarray(r) + self.m)
+        self.cols.append(np.asarray(c))
+        self.vals.append(np.asarray(v, float))
+        self.b.append(np.asarray(b, float))
+        self.m += len(b)
+        self.cones.append(cone)
+
+    def matrices(self):
+        A = sp.csc_matrix((np.concatenate(self.vals) if self.vals else np.zeros(0),
+                           (np.concatenate(self.rows) if self.rows else np.zeros(0, int),
+                            np.concatenate(self.cols) if self.cols else np.zeros(0, int))),
+                          shape=(self.m, self.n_total))
+        q = np.zeros(self.n_total)
+        for k, v in self.c.items():
+            q[k] = v
+        P = sp.csc_matrix((self.n_total, self.n_total))
+        return P, q, A, np.concatenate(self.b) if self.b else np.zeros(0)
+
+
+def _base(prog: EpochProgram, B: Builder) -> dict:
+    """Everything but the LMIs: speed and turn limits, shape, goal, scale, smoothing."""
+    n, nvar = prog.n, prog.nvar
+    q0 = prog.positions.reshape(-1)
+    idx = np.arange(n)
+    smoothing = prog.smoothing_gain > 0
+    if smoothing:
+        u = B.add_var("u", n)
+        # ||dq_i|| <= u_i  (SOC (u_i, dq_i)),  u_i <= r_i
+        r = np.repeat(3 * idx, 3) + np.tile([0, 1, 2], n)
+        c = np.column_stack([u + idx, 2 * idx, 2 * idx + 1]).ravel()
+        v = np.tile([-1.0, -1.0, -1.0], n)
+        B.block(None, (r, c, v), np.zeros(3 * n))
+        B.cones[-1] = [clarabel.SecondOrderConeT(3)] * n
+        B.block(clarabel.NonnegativeConeT(n), (idx, u + idx, np.ones(n)), prog.step_radius)
+        for i in range(n):
+            B.cost(u + i, prog.smoothing_gain)
+    else:
+        r = np.concatenate([3 * idx + 1, 3 * idx + 2])
+        c = np.concatenate([2 * idx, 2 * idx + 1])
+        b = np.zeros(3 * n)
+        b[3 * idx] = prog.step_radius
+        B.block(None, (r, c, -np.ones(2 * n)), b)
+        B.cones[-1] = [clarabel.SecondOrderConeT(3)] * n
+    if prog.headings is not None:
+        th = 2 * n + idx
+        B.block(clarabel.NonnegativeConeT(2 * n),
+                (np.arange(2 * n), np.concatenate([th, th]), np.concatenate([np.ones(n), -np.ones(n)])),
+                np.concatenate([prog.turn_radius, prog.turn_radius]))
+    out = {}
+    if prog.shape is not None and prog.shape_gain > 0:
+        zs = B.add_var("z_s")
+        B.cost(zs, prog.shape_gain)
+        if prog.shape.free:
+            A = sp.coo_matrix(prog.shape.A)
+            k = A.shape[0]
+            if k:
+                rows = np.concatenate([[0], A.row + 1])
+                cols = np.concatenate([[zs], A.col])
+                vals = np.concatenate([[-1.0], -A.data])
+                B.block(clarabel.SecondOrderConeT(k + 1), (rows, cols, vals),
+                        np.concatenate([[0.0], prog.shape.A @ q0]))
+            else:
+                B.block(clarabel.NonnegativeConeT(1), ([0], [zs], [-1.0]), [0.0])
+        else:
+            # centroid m = mean(q0 + dq) as a variable; disparity q0_i + dq_i - m - alpha c_i
+            mvar = B.add_var("m", 2)
+            al = B.add_var("alpha")
+            out["alpha"] = al
+            rows_z = np.concatenate([np.zeros(n), np.ones(n), [0, 1]])
+            cols_z = np.concatenate([2 * idx, 2 * idx + 1, [mvar, mvar + 1]])
+            vals_z = np.concatenate([np.full(2 * n, 1.0 / n), [-1.0, -1.0]])
+            mean0 = prog.positions.mean(axis=0)
+            B.block(clarabel.ZeroConeT(2), (rows_z, cols_z, vals_z), -mean0)
+            c = prog.shape.c
+            k = 2 * n
+            rows = np.concatenate([[0], 1 + np.arange(k), 1 + np.arange(k), 1 + np.arange(k)])
+            cols = np.concatenate([[zs], np.arange(k), mvar + np.tile([0, 1], n), np.full(k, al)])
+            vals = np.concatenate([[-1.0], -np.ones(k), np.ones(k), c])
+            B.block(clarabel.SecondOrderConeT(k + 1), (rows, cols, vals), np.concatenate([[0.0], q0]))
+            hi = prog.shape.max_scale
+            if np.isfinite(hi):
+                B.block(clarabel.NonnegativeConeT(2), ([0, 1], [al, al], [-1.0, 1.0]), [0.0, hi])
+            else:
+                B.block(clarabel.NonnegativeConeT(1), ([0], [al], [-1.0]), [0.0])
+        out["shape"] = zs
+    if prog.goal is not None and prog.goal_gain > 0:
+        zg = B.add_var("z_g")
+        B.cost(zg, prog.goal_gain)
+        w = prog.goal_weights
+        rows = np.concatenate([[0], np.ones(n), 2 * np.ones(n)])
+        cols = np.concatenate([[zg], 2 * idx, 2 * idx + 1])
+        vals = np.concatenate([[-1.0], -w, -w])
+        B.block(clarabel.SecondOrderConeT(3), (rows, cols, vals),
+                np.concatenate([[0.0], w @ prog.positions - prog.goal]))
+        out["goal"] = zg
+    if prog.objective == "max_scale" and "alpha" in out:
+        B.cost(out["alpha"], -prog.scale_gain)
+    return out
+
+
+def _dense_lmi(B: Builder, lmi: LMI, tvar: int | None) -> None:
+    """J^T L(x) J - threshold I in one PSD cone (for proximity: N I - J^T D(x) J)."""
+    c0, Avec, K = projected_affine(lmi, B.nvar)
+    r, c, s = svec_index(K)
+    flat = c * K + r  # column-major position of (r, c)
+    b = (c0[flat] - np.where(r == c, lmi.threshold if tvar is None else 0.0, 0.0)) * s
+    Asv = -(Avec[flat] * s[:, None])
+    A = sp.coo_matrix(Asv)
+    rows, cols, vals = [A.row], [A.col], [A.data]
+    if tvar is not None:
+        diag = np.flatnonzero(r == c)
+        rows.append(diag)
+        cols.append(np.full(len(diag), tvar))
+        vals.append(np.ones(len(diag)))
+    B.block(clarabel.PSDTriangleConeT(K), (np.concatenate(rows), np.concatenate(cols),
+                                          np.concatenate(vals)), b)
+
+
+def _settings(options: dict) -> clarabel.DefaultSettings:
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    for k, v in options.items():
+        setattr(s, k, v)
+    return s
+
+
+def _solve(B: Builder, options: dict):
+    P, q, A, b = B.matrices()
+    cones = []
+    for c in B.cones:
+        cones.extend(c if isinstance(c, list) else [c])
+    solver = clarabel.DefaultSolver(P, q, A, b, cones, _settings(options))
+    return solver.solve()
+
+
+def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="") -> Solution:
+    status = STATUS_MAP.get(sol.status, "error")
+    ok = status in ("optimal", "inaccurate")
+    z = np.array(sol.x) if ok else None
+    terms = {}
+    if ok:
+        for name in ("shape", "goal"):
+            if name in extras:
+                terms[name] = float(z[extras[name]])
+        if "u" in B.names:
+            terms["step"] = float(z[B.names["u"]: B.names["u"] + prog.n].sum())
+        if prog.objective == "max_scale" and "alpha" in extras:
+            terms["gamma"] = -prog.scale_gain * float(z[extras["alpha"]])
+        if prog.objective == "max_coverage" and "t" in B.names:
+            terms["gamma"] = -prog.coverage_objective_gain * float(z[B.names["t"]])
+    return Solution(
+        status=status, x=z[: prog.nvar] if ok else None,
+        alpha=float(z[extras["alpha"]]) if ok and "alpha" in extras else None,
+        coverage_t=float(z[B.names["t"]]) if ok and "t" in B.names else None,
+        terms=terms, iterations=iterations, build_ms=build_ms, solve_ms=solve_ms,
+        message=message or str(sol.status),
+    )
+
+
+def _gershgorin(N: int, edges: np.ndarray, w: np.ndarray) -> float:
+    """2 x the largest weighted degree: an upper bound on lambda_max of the Laplacian."""
+    if len(w) == 0:
+        return 0.0
+    rows = np.zeros(N)
+    np.add.at(rows, edges[:, 0], w)
+    np.add.at(rows, edges[:, 1], w)
+    return 2.0 * float(rows.max())
+
+
+def _redundant_laplacian(lmi: LMI, prog: EpochProgram) -> bool:
+    """True when lambda_2(L(x)) >= threshold holds for every step within the speed limits
+    (Weyl: lambda_2(L0 + dL) >= lambda_2(L0) - ||dL||, ||dL|| <= Gershgorin of the worst
+    weight changes), so the LMI can be left out without changing the optimum."""
+    if lmi.variable:
+        return False
+    g = lmi.graph
+    change = g.worst_change(prog.step_radius, prog.turn_radius)
+    return fiedler(g.laplacian()) - _gershgorin(g.n_nodes, g.edges, change) >= lmi.threshold
+
+
+def _coverage_var(prog: EpochProgram, B: Builder) -> int | None:
+    for lmi in prog.lmis:
+        if lmi.variable:
+            t = B.add_var("t")
+            B.block(clarabel.NonnegativeConeT(1), ([0], [t], [-1.0]), [-lmi.threshold])
+            B.cost(t, -prog.coverage_objective_gain)
+            return t
+    return None
+
+
+class ClarabelDense:
+    """The paper's dense J-projected LMIs, handed to Clarabel without cvxpy."""
+
+    name = "clarabel_dense"
+
+    def __init__(self, **solver_options) -> None:
+        self.solver_options = solver_options
+
+    def __call__(self, prog: EpochProgram) -> Solution:
+        t0 = time.perf_counter()
+        if callable(prog.objective):
+            raise NotImplementedError("custom objectives need the cvxpy formulation")
+        B = Builder(prog.nvar)
+        extras = _base(prog, B)
+        t = _coverage_var(prog, B)
+        for lmi in prog.lmis:
+            _dense_lmi(B, lmi, t if lmi.variable else None)
+        build_ms = (time.perf_counter() - t0) * 1e3
+        sol = _solve(B, {**self.solver_options, **prog.solver_options})
+        return _solution(prog, B, sol, extras, build_ms, sol.solve_time * 1e3, sol.iterations)
+
+
+@dataclass
+class _CutLMI:
+    """An LMI handled by eigenvalue cuts: lambda_min-type condition on a matrix M(x).
+
+    kind 'laplacian': v^T L(x) v >= thr (v unit, orthogonal to ones), on ``nodes``.
+    kind 'deficit':   v^T D(x) v <= cap (v unit).
+    """
+
+    name: str
+    kind: str
+    graph: LinearGraph  # edges in local node numbering
+    level: float  # thr (laplacian) or cap (deficit)
+    tvar: int | None = None
+    cuts: list = field(default_factory=list)
+
+
+class ClarabelSparse:
+    """Same optimum as the paper's form, scalable (see the module docstring).
+
+    dense_limit: largest PSD cone written explicitly; bigger LMIs (and deficit components)
+    get lazy cuts. truncation_budget: deficit mass (in units of the budget of 1) that may be
+    dropped per step and charged as a margin. max_rounds: cutting-plane rounds per solve.
+    """
+
+    name = "clarabel_sparse"
+
+    def __init__(self, dense_limit: int = 0, truncation_budget: float = 1e-4,
+                 max_rounds: int = 30, cuts_per_round: int = 6, **solver_options) -> None:
+        self.dense_limit = dense_limit
+        self.truncation_budget = truncation_budget
+        self.max_rounds = max_rounds
+        self.cuts_per_round = cuts_per_round
+        self.solver_options = solver_options
+        self._pool: dict[tuple, list[np.ndarray]] = {}  # carried-over cut vectors
+
+    # -------------------------------------------------------------- proximity
+    def _proximity(self, B: Builder, prog: EpochProgram, lmi: LMI, cut_lmis: list) -> dict:
+        g = lmi.graph
+        N = g.n_nodes
+        cap = N - lmi.threshold
+        info = {"dropped": 0, "charge": 0.0, "blocks": 0, "redundant": 0}
+        if len(g.weight) == 0:
+            return info
+        # worst case of each linearized deficit over the step set: d0 + sum |g_i| r_i
+        worst = g.weight + g.worst_change(prog.step_radius, None)
+        degree = np.bincount(g.edges.ravel(), minlength=N).max()
+        tau = self.truncation_budget / (2.0 * max(degree, 1))
+        keep = worst > tau
+        if (~keep).any():
+            info["charge"] = _gershgorin(N, g.edges[~keep], worst[~keep])
+            info["dropped"] = int((~keep).sum())
+        cap -= info["charge"]
+        ek = g.edges[keep]
+        if len(ek) == 0:
+            return info
+        adj = sp.coo_matrix((np.ones(len(ek)), (ek[:, 0], ek[:, 1])), shape=(N, N))
+        _, label = connected_components(adj, directed=False)
+        comp = label[ek[:, 0]]
+        kept = np.flatnonzero(keep)
+        wk = worst[keep]
+        order = np.argsort(comp, kind="stable")
+        bounds = np.flatnonzero(np.diff(comp[order])) + 1
+        for sel in np.split(order, bounds):
+            nodes = np.unique(ek[sel].ravel())
+            local = np.searchsorted(nodes, ek[sel])
+            if _gershgorin(len(nodes), local, wk[sel]) <= cap:
+                info["redundant"] = info.get("redundant", 0) + 1
+                continue  # holds for every step in the speed limits: exact to omit
+            sub = g.subgraph(kept[sel])
+            info["blocks"] += 1
+            if len(nodes) == 2:
+                # 2x2 block: eigenvalues 0 and 2 delta(x): 2 delta0 + 2 g.x <= cap
+                coeff = sub.grad_dot(np.ones(len(sub.weight)))
+                nz = np.flatnonzero(coeff)
+                B.block(clarabel.NonnegativeConeT(1),
+                        (np.zeros(len(nz), int), nz, 2.0 * coeff[nz]),
+                        [cap - 2.0 * float(sub.weight.sum())])
+            elif len(nodes) <= self.dense_limit:
+                self._deficit_cone(B, sub, cap)
+            else:
+                cut_lmis.append(_CutLMI(f"proximity:{nodes[0]}:{len(nodes)}", "deficit", sub, cap))
+        return info
+
+    def _deficit_cone(self, B: Builder, g: LinearGraph, cap: float) -> None:
+        """cap I - D(x) PSD for a small block."""
+        K = g.n_nodes
+        r, c, s = svec_index(K)
+        pos = {(int(a), int(b_)): k for k, (a, b_) in enumerate(zip(r, c))}
+        D0 = laplacian(K, g.edges, g.weight)
+        b = (np.where(r == c, cap, 0.0) - D0[r, c]) * s
+        er, ec, ev = g._cols()
+        rows, cols, vals = [], [], []
+        for e_idx, var, val in zip(er, ec, ev):
+            i, j = sorted(g.edges[e_idx])
+            # D gains val * x * (E_ii + E_jj - E_ij - E_ji); s = b - A z, s = svec(cap I - D)
+            for (a, bb), sign in (((i, i), 1.0), ((j, j), 1.0), ((i, j), -1.0)):
+                k = pos[(a, bb)]
+                rows.append(k)
+                cols.append(var)
+                vals.append(sign * val * s[k])
+        B.block(clarabel.PSDTriangleConeT(K), (np.array(rows, int), np.array(cols, int),
+                                              np.array(vals)), b)
+
+    # -------------------------------------------------------------- cuts
+    @staticmethod
+    def _cut_row(cl: _CutLMI, v: np.ndarray):
+        """Linear row for cut vector v: returns (cols, coeffs, const) with
+        v^T M(x) v = const + coeffs . x[cols]."""
+        g = cl.graph
+        dv2 = (v[g.edges[:, 0]] - v[g.edges[:, 1]]) ** 2
+        const = float(dv2 @ g.weight)
+        coeff = g.grad_dot(dv2)  # (nvar,)
+        nz = np.flatnonzero(coeff)
+        return nz, coeff[nz], const
+
+    def _add_cuts(self, B: Builder, cl: _CutLMI, vectors) -> None:
+        for v in vectors:
+            if cl.kind == "laplacian":  # the condition is on the complement of the ones vector
+                v = v - v.mean()
+            nv = np.linalg.norm(v)
+            if nv < 1e-12:
+                continue
+            v = v / nv
+            cols, coeff, const = self._cut_row(cl, v)
+            if cl.kind == "laplacian":
+                # const + coeff.x - level*(v.v) >= 0 (or - t): s = b - A z
+                if cl.tvar is None:
+                    B.block(clarabel.NonnegativeConeT(1), (np.zeros(len(cols), int), cols, -coeff),
+                            [const - cl.level])
+                else:
+                    B.block(clarabel.NonnegativeConeT(1),
+                            (np.zeros(len(cols) + 1, int), np.append(cols, cl.tvar), np.append(-coeff, 1.0)),
+                            [const])
+            else:  # deficit: cap - const - coeff.x >= 0
+                B.block(clarabel.NonnegativeConeT(1), (np.zeros(len(cols), int), cols, coeff),
+                        [cl.level - const])
+            cl.cuts.append(v)
+
+    @staticmethod
+    def _violations(cl: _CutLMI, x: np.ndarray, t_val: float | None, count: int, tol: float):
+        """Eigenvectors of the violated eigenvalues of M(x) (most violated first)."""
+        g = cl.graph
+        w = g.weights_at(x)
+        L = laplacian(g.n_nodes, g.edges, w)
+        if cl.kind == "laplacian":
+            level = cl.level if cl.tvar is None else t_val
+            vals, vecs = np.linalg.eigh(L)
+            vals, vecs = vals[1:], vecs[:, 1:]  # skip the ones vector
+            bad = np.flatnonzero(vals < level - tol)
+        else:
+            vals, vecs = np.linalg.eigh(L)
+            vals, vecs = vals[::-1], vecs[:, ::-1]
+            bad = np.flatnonzero(vals > cl.level + tol)
+        return [vecs[:, k] for k in bad[:count]]
+
+    # -------------------------------------------------------------- solve
+    def __call__(self, prog: EpochProgram) -> Solution:
+        t0 = time.perf_counter()
+        if callable(prog.objective):
+            raise NotImplementedError("custom objectives need the cvxpy formulation")
+        B = Builder(prog.nvar)
+        extras = _base(prog, B)
+        t = _coverage_var(prog, B)
+        cut_lmis: list[_CutLMI] = []
+        info: dict = {}
+        for lmi in prog.lmis:
+            if lmi.name == "proximity":
+                info.update(self._proximity(B, prog, lmi, cut_lmis))
+            elif lmi.graph.n_nodes <= 400 and _redundant_laplacian(lmi, prog):
+                info[f"{lmi.name}_redundant"] = True
+            elif lmi.graph.n_nodes - 1 <= self.dense_limit:
+                _dense_lmi(B, lmi, t if lmi.variable else None)
+            else:
+                cut_lmis.append(_CutLMI(lmi.name, "laplacian", lmi.graph, lmi.threshold,
+                                        t if lmi.variable else None))
+        for cl in cut_lmis:
+            key = (cl.name, cl.graph.n_nodes)
+            pool = self._pool.get(key, [])
+            if pool:
+                self._add_cuts(B, cl, pool)
+        build_ms = (time.perf_counter() - t0) * 1e3
+        solve_ms, iterations, rounds = 0.0, 0, 0
+        opts = {**self.solver_options, **prog.solver_options}
+        while True:
+            rounds += 1
+            sol = _solve(B, opts)
+            solve_ms += sol.solve_time * 1e3
+            iterations += sol.iterations
+            status = STATUS_MAP.get(sol.status, "error")
+            if status not in ("optimal", "inaccurate") or not cut_lmis:
+                break
+            z = np.array(sol.x)
+            x = z[: prog.nvar]
+            t_val = float(z[t]) if t is not None else None
+            tc = time.perf_counter()
+            added = 0
+            for cl in cut_lmis:
+                tol = 1e-7 * max(1.0, abs(cl.level))
+                vecs = self._violations(cl, x, t_val, self.cuts_per_round, tol)
+                if vecs:
+                    self._add_cuts(B, cl, vecs)
+                    added += len(vecs)
+            build_ms += (time.perf_counter() - tc) * 1e3
+            if not added or rounds >= self.max_rounds:
+                if added:
+                    log.warning("cutting planes: %d rounds without convergence", rounds)
+                break
+        for cl in cut_lmis:  # keep the most recent cuts for the next epoch
+            self._pool[(cl.name, cl.graph.n_nodes)] = cl.cuts[-3 * self.cuts_per_round:]
+        msg = f"{sol.status}; rounds={rounds}; cuts={sum(len(c.cuts) for c in cut_lmis)}"
+        if info:
+            msg += "; " + " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
+                                   for k, v in info.items())
+        return _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, msg)
