@@ -277,7 +277,10 @@ def _coverage_var(prog: EpochProgram, B: Builder) -> int | None:
     for lmi in prog.lmis:
         if lmi.variable:
             t = B.add_var("t")
-            B.block(clarabel.NonnegativeConeT(1), ([0], [t], [-1.0]), [-lmi.threshold])
+            # threshold <= t <= 2 N (lambda_2 of N nodes with weights near 1 is at most N;
+            # the cap keeps a cut-only model bounded before its first cuts)
+            B.block(clarabel.NonnegativeConeT(2), ([0, 1], [t, t], [-1.0, 1.0]),
+                    [-lmi.threshold, 2.0 * lmi.graph.n_nodes])
             B.cost(t, -prog.coverage_objective_gain)
             return t
     return None
@@ -444,19 +447,22 @@ class ClarabelSparse:
             cl.cuts.append(v)
 
     @staticmethod
-    def _violations(cl: _CutLMI, x: np.ndarray, t_val: float | None, count: int, tol: float):
-        """Eigenvectors of the violated eigenvalues of M(x) (most violated first)."""
+    def _extreme(cl: _CutLMI, x: np.ndarray):
+        """Eigenpairs of M(x), most constraining first: the smallest non-trivial ones of a
+        Laplacian (lambda_2 up), the largest ones of a deficit Laplacian."""
         g = cl.graph
-        w = g.weights_at(x)
-        L = laplacian(g.n_nodes, g.edges, w)
+        vals, vecs = np.linalg.eigh(laplacian(g.n_nodes, g.edges, g.weights_at(x)))
+        if cl.kind == "laplacian":
+            return vals[1:], vecs[:, 1:]  # skip the ones vector
+        return vals[::-1], vecs[:, ::-1]
+
+    def _violations(self, cl: _CutLMI, x: np.ndarray, t_val: float | None, count: int, tol: float):
+        """Eigenvectors of the violated eigenvalues of M(x) (most violated first)."""
+        vals, vecs = self._extreme(cl, x)
         if cl.kind == "laplacian":
             level = cl.level if cl.tvar is None else t_val
-            vals, vecs = np.linalg.eigh(L)
-            vals, vecs = vals[1:], vecs[:, 1:]  # skip the ones vector
             bad = np.flatnonzero(vals < level - tol)
         else:
-            vals, vecs = np.linalg.eigh(L)
-            vals, vecs = vals[::-1], vecs[:, ::-1]
             bad = np.flatnonzero(vals > cl.level + tol)
         return [vecs[:, k] for k in bad[:count]]
 
@@ -485,6 +491,10 @@ class ClarabelSparse:
             pool = self._pool.get(key, [])
             if pool:
                 self._add_cuts(B, cl, pool)
+            if cl.tvar is not None or not pool:
+                # seed with the extreme eigenvectors at the linearization point
+                _, vecs = self._extreme(cl, np.zeros(prog.nvar))
+                self._add_cuts(B, cl, list(vecs[:, :2].T))
         build_ms = (time.perf_counter() - t0) * 1e3
         solve_ms, iterations, rounds = 0.0, 0, 0
         opts = {**self.solver_options, **prog.solver_options}

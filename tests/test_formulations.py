@@ -1,0 +1,130 @@
+"""The fast formulations reach the optimum of the paper's form and the same verdicts.
+
+The cvxpy model of the paper's form (dense J-projected LMIs) is the reference; random
+instances are solved every way and must agree on the solver status, the optimal value
+(within solver tolerance) and the exact certificate verdicts of the resulting step.
+"""
+
+import numpy as np
+import pytest
+
+from coordinator import (
+    Controller, ControllerParams, FieldOfView, Goal, Obstacles, RobotSpec, Targets, TeamState,
+)
+from coordinator.formulations import FORMULATIONS, ClarabelSparse, CvxpyDense
+from sdpteam.bench import random_team
+
+FAST = ["clarabel_dense", "clarabel_sparse"]
+
+
+def objective(prog, sol):
+    t = sol.terms
+    return (prog.shape_gain * t.get("shape", 0.0) + prog.goal_gain * t.get("goal", 0.0)
+            + t.get("gamma", 0.0) + prog.smoothing_gain * t.get("step", 0.0))
+
+
+def compare(ctrl_factory, state, obstacles=None, targets=None, rel=2e-4):
+    ref = ctrl_factory(CvxpyDense())
+    prog = ref.program(state, obstacles, targets)
+    base = ref.formulation(prog)
+    r_ref = ref.step(state, obstacles, targets)
+    for name in FAST:
+        ctrl = ctrl_factory(FORMULATIONS[name]())
+        sol = ctrl.formulation(ctrl.program(state, obstacles, targets))
+        assert sol.status == base.status, (name, sol.status, base.status)
+        if base.x is not None:
+            a, b = objective(prog, base), objective(prog, sol)
+            assert abs(a - b) <= rel * max(1.0, abs(a)), (name, a, b)
+        r = ctrl.step(state, obstacles, targets)
+        assert (r.status, r.certified) == (r_ref.status, r_ref.certified), name
+        assert {k: c.passed for k, c in r.certificates.items()} == \
+            {k: c.passed for k, c in r_ref.certificates.items()}
+    return base
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_teams(seed):
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(3, 11)), int(rng.integers(0, 5))
+    team = random_team(n, m, seed)
+    compare(lambda f: Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal, formulation=f),
+            team.state, team.obstacles)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_fixed_orientation_max_scale_and_smoothing(seed):
+    team = random_team(6, 2, seed)
+    params = ControllerParams(objective="max_scale", orientation="toward_goal", scale_gain=0.3,
+                              max_scale=2.0, smoothing_gain=0.05, network_offset=1.2,
+                              network_gain=12.0, network_epsilon=team.params.network_epsilon)
+    compare(lambda f: Controller(team.robots, team.shape, params, 0.1, goal=team.goal, formulation=f),
+            team.state, team.obstacles)
+
+
+def robots(n, **kw):
+    return [RobotSpec(f"r{i}", 1.0, 0.3, 3.0, **kw) for i in range(n)]
+
+
+def test_active_proximity_constraint():
+    """A fast obstacle bears down on a robot pulled toward it: the proximity LMI binds."""
+    params = ControllerParams(network_offset=0.8)
+    obs = Obstacles(("o",), [[0.72, 0.0]], [[-2.0, 0.0]], [0.6])
+    st = TeamState([[0.0, 0.0], [0.0, 1.0], [-1.0, 0.5]])
+    factory = lambda f: Controller(robots(3), None, params, 0.1, goal=Goal([5.0, 0.5]), formulation=f)
+    compare(factory, st, obs)
+    r = factory(ClarabelSparse()).step(st, obs)
+    assert "proximity" in r.tight
+
+
+def test_active_network_constraint():
+    """Only r0 can move and is pulled away: the connectivity LMI binds as it stretches."""
+    params = ControllerParams(network_offset=0.8, network_epsilon=0.7)
+    st = TeamState([[0.0, 0.0], [2.0, 0.0], [4.0, 0.0]])
+    specs = [RobotSpec("r0", 1.0, 0.3, 3.0)] + [RobotSpec(f"r{i}", 0.0, 0.3, 3.0) for i in (1, 2)]
+    factory = lambda f: Controller(specs, None, params, 0.1,
+                                   goal=Goal([-10.0, 0.0], weights=[1.0, 0.0, 0.0]), formulation=f)
+    base = compare(factory, st)
+    lmi = next(l for l in factory(None).program(st).lmis if l.name == "network")
+    lin = np.linalg.eigvalsh(lmi.graph.laplacian(lmi.graph.weights_at(base.x)))[1]
+    assert abs(lin - lmi.threshold) < 1e-5  # the LMI is active at the reference optimum
+
+
+def test_coverage_maximization():
+    fov = FieldOfView(5.0, -0.35, 0.35)
+    params = ControllerParams(objective="max_coverage", network_offset=1.0, network_gain=4.0,
+                              coverage_gain=40.0, coverage_offset_angle=0.1, coverage_epsilon=0.15,
+                              coverage_objective_gain=0.5)
+    pos = np.array([[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-2.0, 2.0]])
+    head = np.arctan2(-pos[:, 1], -pos[:, 0]) + np.array([0.3, -0.3, 0.25, 0.0])  # off-centre
+    specs = [RobotSpec(f"r{i}", 1.0, 0.3, 6.0, max_turn_rate=0.5, fov=fov) for i in range(4)]
+    shape = pos.copy()
+    factory = lambda f: Controller(specs, shape, params, 0.2, goal=Goal([0.5, 0.0]), formulation=f)
+    compare(factory, TeamState(pos, head), None, Targets(("t",), [[0.0, 0.0]], [[0.4, 0.0]]))
+
+
+def test_infeasible_agrees():
+    """An obstacle that cannot be escaped: every formulation reports infeasibility."""
+    params = ControllerParams(network_offset=0.8)
+    obs = Obstacles(("o",), [[-0.6, 0.0]], [[6.0, 0.0]], [0.3])
+    specs = [RobotSpec(f"r{i}", 0.1, 0.3, 3.0) for i in range(2)]
+    base = compare(lambda f: Controller(specs, None, params, 0.1, formulation=f),
+                   TeamState([[0.0, 0.0], [1.0, 0.0]]), obs)
+    assert base.status == "infeasible"
+
+
+def test_large_team_certified_and_matches_a_dense_check():
+    """At 150 robots + 20 obstacles the sparse formulation's step passes the exact check;
+    the certificate values are recomputed here densely from the returned positions."""
+    from coordinator.graphs import fiedler, network_graph, proximity_graph
+
+    team = random_team(150, 20, 3)
+    ctrl = Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal,
+                      formulation=ClarabelSparse())
+    r = ctrl.step(team.state, team.obstacles)
+    assert r.certified and r.status == "optimal"
+    obs_next = team.obstacles.predicted(0.1)
+    L_P = proximity_graph(r.positions, np.full(150, 0.3), obs_next, np.full(20, 0.5), 10.0, 300).laplacian()
+    assert fiedler(L_P) >= 169 and fiedler(L_P) >= r.certificates["proximity"].value - 1e-9
+    L_N = network_graph(r.positions, np.full(150, 3.0), 12.0, 1.2, 300).laplacian()
+    assert fiedler(L_N) >= team.params.network_epsilon
+    assert abs(fiedler(L_N) - r.certificates["network"].value) < 1e-9
