@@ -78,7 +78,7 @@ def test_active_proximity_constraint():
 
 def test_active_network_constraint():
     """Only r0 can move and is pulled away: the connectivity LMI binds as it stretches."""
-    params = ControllerParams(network_offset=0.8, network_epsilon=0.7)
+    params = ControllerParams(network_offset=0.8, network_epsilon=0.74)
     st = TeamState([[0.0, 0.0], [2.0, 0.0], [4.0, 0.0]])
     specs = [RobotSpec("r0", 1.0, 0.3, 3.0)] + [RobotSpec(f"r{i}", 0.0, 0.3, 3.0) for i in (1, 2)]
     factory = lambda f: Controller(specs, None, params, 0.1,
