@@ -134,6 +134,7 @@ def build_graphs(
     obstacle_prox: np.ndarray,
     targets: np.ndarray,
     reach: float = 0.0,
+    sweep: np.ndarray | None = None,
 ) -> dict[str, LinearGraph]:
     """The state-dependent graphs at a state (obstacles and targets as given: pass their
     predicted positions). Keys: 'proximity' (the deficit graph, if n + m >= 2), 'network'
@@ -141,16 +142,20 @@ def build_graphs(
 
     reach (m): how far any robot may move before the graphs are used again (the step radius
     for a linearization, 0 for an exact check); pairs are kept that could come within the
-    truncation distance after such moves."""
+    truncation distance after such moves. sweep: per-body movement during the step, to raise
+    the proximity tolerances of the linearization (see graphs.proximity_deficits); None for
+    the exact certificates, which use the true tolerances."""
     n = positions.shape[0]
     nvar = 3 * n if headings is not None else 2 * n
     out = {}
     if n + obstacles.shape[0] >= 2:
         p_max = max(team.proximity.max(), obstacle_prox.max() if len(obstacle_prox) else 0.0)
+        if sweep is not None:
+            p_max += 2 * float(sweep.max())
         cutoff = p_max + 2 * reach + _LOG_TRUNC / params.proximity_gain
         out["proximity"] = proximity_deficits(
             positions, team.proximity, obstacles, obstacle_prox, params.proximity_gain, nvar,
-            cutoff)
+            cutoff, sweep)
     if n >= 2:
         cutoff = (team.comm_range.max() - params.network_offset + 2 * reach
                   + _LOG_TRUNC / params.network_gain)

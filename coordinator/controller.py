@@ -230,8 +230,10 @@ class Controller:
         obs_pred = obstacles.predicted(dt)
         tgt_pred = targets.predicted(dt)
         reach = float((team.max_speed * dt * step_scale).max())
+        sweep = np.concatenate([team.max_speed * dt * step_scale,
+                                np.linalg.norm(obstacles.velocities, axis=1) * dt])
         graphs = cert.build_graphs(team, p, state.positions, state.headings, obs_pred,
-                                   obstacles.proximity, tgt_pred, reach)
+                                   obstacles.proximity, tgt_pred, reach, sweep)
         thr = cert.thresholds(p, graphs)
         # retries tighten every LMI: proximity by `margin` of its deficit budget of 1,
         # network and coverage by `margin` of their threshold

@@ -207,12 +207,18 @@ def proximity_deficits(
     gamma: float,
     nvar: int,
     cutoff: float = np.inf,
+    sweep: np.ndarray | None = None,
 ) -> LinearGraph:
     """The deficit graph of G_P: edge weights 1 - f_P for robot-robot and robot-obstacle
     pairs closer than ``cutoff`` (m); obstacle-obstacle pairs have deficit 0.
 
     With D its Laplacian over the N = n + m nodes, L_P = N I - 1 1^T - D, so
     lambda_2(L_P) = N - lambda_max(D) (DESIGN.md section 1.3). ``grad`` is d deficit / d x.
+
+    sweep (n + m,): how far each body may move during the step (m). When given, each pair's
+    tolerance p is raised to sqrt(p^2 + L^2 / 4), L the sum of the pair's sweeps: a straight
+    relative path of length L whose ends are that far apart keeps at least p everywhere, so
+    the step's end-state constraint also keeps the pair apart in between.
     """
     n, m = robots.shape[0], obstacles.shape[0]
     rr = pairs_within(robots, cutoff)
@@ -224,6 +230,9 @@ def proximity_deficits(
     diff = pts[ia] - pts[ja]
     d = np.linalg.norm(diff, axis=1)
     p = np.maximum(prox[ia], prox[ja])
+    if sweep is not None:
+        L = sweep[ia] + sweep[ja]
+        p = np.sqrt(p * p + 0.25 * L * L)
     deficit = sigmoid(gamma * (p - d))
     dd_dd = -gamma * deficit * (1 - deficit)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -93,3 +93,19 @@ def test_tracking_follows_the_target(tracking):
     assert np.linalg.norm(robots[:, :2].mean(0) - targets[0]) < sc.goal_tolerance
     # it went past the passage
     assert targets[0][0] > 12
+
+
+def test_reference_formulation_in_closed_loop():
+    """The cvxpy model of the paper's form drives the formation scenario too (30 epochs).
+    Each epoch's optimum agrees with the default formulation's (tests/test_formulations.py);
+    over a closed loop, solver-tolerance differences and ties in the optimum let the paths
+    drift apart by centimetres, so only the team's progress is compared here."""
+    from coordinator.formulations import CvxpyDense
+
+    sc = scenario.load("paper_formation")
+    ref = inprocess.run(sc, 30, formulation=CvxpyDense())
+    fast = inprocess.run(sc, 30)
+    assert all(e.result.certified for e in ref)
+    a = np.array(ref[-1].truth["robots"])[:, :2]
+    b = np.array(fast[-1].truth["robots"])[:, :2]
+    assert np.linalg.norm(a.mean(0) - b.mean(0)) < 0.05 and np.abs(a - b).max() < 0.2

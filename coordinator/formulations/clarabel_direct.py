@@ -108,7 +108,8 @@ class Builder:
         q = np.zeros(self.n_total)
         for k, v in self.c.items():
             q[k] = v
-        P = sp.csc_matrix((self.n_total, self.n_total))
+        P = sp.csc_matrix((np.zeros(0), np.zeros(0, np.int64), np.zeros(self.n_total + 1, np.int64)),
+                          shape=(self.n_total, self.n_total))
         return P, q, A, np.concatenate(self.b) if self.b else np.zeros(0)
 
 
@@ -353,6 +354,9 @@ class ClarabelSparse:
             return info
         # worst case of each linearized deficit over the step set: d0 + sum |g_i| r_i
         worst = g.weight + g.worst_change(prog.step_radius, None)
+        if _gershgorin(N, g.edges, worst) <= cap:
+            info["redundant"] = 1  # the whole LMI holds for every step: exact to omit
+            return info
         degree = np.bincount(g.edges.ravel(), minlength=N).max()
         tau = self.truncation_budget / (2.0 * max(degree, 1))
         keep = worst > tau
