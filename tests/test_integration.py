@@ -293,3 +293,19 @@ def test_sdpteam_run_stops_every_child_on_sigint(tmp_path):
         if p.poll() is None:
             p.kill()
             p.wait()
+
+
+def test_swarm_100_over_zenoh_with_shared_agent_processes(tmp_path):
+    """A hundred robots, twenty obstacles: `sdpteam run` hosts several agents per process
+    (each still its own agent with its own keys, token and watchdog). Short horizon here;
+    the full 250-epoch run is in the README."""
+    out = tmp_path / "run"
+    epochs = 12
+    r = subprocess.run([sys.executable, "-m", "sdpteam", "run", "swarm_100", "--out", str(out),
+                        "--epochs", str(epochs)], capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "100 robots in 8 agent process(es)" in r.stderr
+    sc = load("swarm_100")
+    check_run_from_ground_truth(sc, out, epochs)
+    logs = sorted(p.name for p in (out / "logs").glob("agent-*.log"))
+    assert len(logs) == 8 and logs[0] == "agent-r000..r012.log"
