@@ -22,6 +22,7 @@ from .graphs import (
     fiedler,
     laplacian,
     network_graph,
+    pairs_within,
     proximity_deficits,
     sigmoid,
     wrap_angle,
@@ -380,6 +381,27 @@ def _segment_min_distance(r0: np.ndarray, dr: np.ndarray) -> np.ndarray:
     return np.linalg.norm(r0 + s[..., None] * dr, axis=-1)
 
 
+def _link_components(team: TeamArrays, start: np.ndarray, end: np.ndarray) -> int:
+    """Connected components of the links in range at both ``start`` and ``end``."""
+    n = start.shape[0]
+    if n <= 64:  # boolean reachability by repeated squaring: cheap for small teams
+        b = np.minimum(team.comm_range[:, None], team.comm_range[None])
+        d0 = ((start[:, None] - start[None]) ** 2).sum(-1)
+        d1 = ((end[:, None] - end[None]) ** 2).sum(-1)
+        R = (d0 <= b * b) & (d1 <= b * b)
+        for _ in range(int(np.ceil(np.log2(n))) + 1):
+            R = (R.astype(np.uint8) @ R.astype(np.uint8)) > 0
+        return len({r.tobytes() for r in R})
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+    pairs = pairs_within(start, float(team.comm_range.max()) + 1e-9)
+    i, j = pairs[:, 0], pairs[:, 1]
+    b = np.minimum(team.comm_range[i], team.comm_range[j])
+    ok = (np.linalg.norm(start[i] - start[j], axis=1) <= b) & (np.linalg.norm(end[i] - end[j], axis=1) <= b)
+    adj = sp.coo_matrix((np.ones(int(ok.sum())), (i[ok], j[ok])), shape=(n, n))
+    return connected_components(adj, directed=False)[0]
+
+
 def swept_certificates(
     team: TeamArrays,
     start: np.ndarray,
@@ -413,9 +435,6 @@ def swept_certificates(
     if n + obstacles_start.shape[0] >= 2:
         out["clearance"] = Certificate("clearance", float(min(margins)), 0.0)
     if n >= 2:
-        b = np.minimum(team.comm_range[:, None], team.comm_range[None])
-        d0 = np.linalg.norm(start[:, None] - start[None], axis=-1)
-        d1 = np.linalg.norm(end[:, None] - end[None], axis=-1)
-        comps = _components((d0 <= b) & (d1 <= b))
-        out["range_links"] = Certificate("range_links", -(len(comps) - 1.0), 0.0)
+        count = _link_components(team, start, end)
+        out["range_links"] = Certificate("range_links", -(count - 1.0), 0.0)
     return out

@@ -20,6 +20,7 @@ divide by d once).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import scipy.sparse as sp
@@ -99,13 +100,17 @@ class LinearGraph:
         return w
 
     def grad_dot(self, v: np.ndarray) -> np.ndarray:
-        """grad^T v: the (nvar,) coefficients of x in sum_e v_e w_e(x)."""
-        out = np.zeros((self.n, 3))
+        """grad^T v: the (nvar,) coefficients of x in sum_e v_e w_e(x); for v (E, k), the
+        (k, nvar) coefficients of k such sums."""
+        V = v[:, None] if v.ndim == 1 else v
+        k = V.shape[1]
+        out = np.zeros((self.n, 3, k))
         for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
             ok = r >= 0
-            np.add.at(out, r[ok], g[ok] * v[ok, None])
-        flat = out[:, :2].reshape(-1)
-        return flat if self.nvar == 2 * self.n else np.concatenate([flat, out[:, 2]])
+            np.add.at(out, r[ok], g[ok][:, :, None] * V[ok][:, None, :])
+        flat = out[:, :2, :].reshape(2 * self.n, k)
+        res = flat if self.nvar == 2 * self.n else np.vstack([flat, out[:, 2, :]])
+        return res[:, 0] if v.ndim == 1 else res.T
 
     def worst_change(self, step_radius: np.ndarray, turn_radius: np.ndarray | None) -> np.ndarray:
         """max |w_e(x) - w_e(0)| over steps with |dq_i| <= step_radius_i, |dtheta_i| <=
@@ -162,8 +167,11 @@ def fiedler(L: np.ndarray) -> float:
     return float(np.linalg.eigvalsh(L)[1])
 
 
+@lru_cache(maxsize=32)
 def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     i, j = np.triu_indices(n, k=1)
+    i.setflags(write=False)
+    j.setflags(write=False)
     return i, j
 
 

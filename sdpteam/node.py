@@ -8,38 +8,18 @@ until a stop event (SIGINT, SIGTERM, or the world's 'stop' announcement).
 from __future__ import annotations
 
 import logging
-import signal
 import threading
 from collections import Counter
-from contextlib import contextmanager
-from typing import Callable, Iterable, Iterator
+from typing import Callable, Iterable
 
 import zenoh
 
 from . import keys
 from .errors import ProtocolError
 from .messages import decode
+from .zsession import stop_on_signals  # noqa: F401  (re-exported for the nodes)
 
 log = logging.getLogger(__name__)
-
-
-@contextmanager
-def stop_on_signals(stop: threading.Event, name: str) -> Iterator[None]:
-    """Set ``stop`` on SIGINT/SIGTERM while inside (main thread only)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum, _frame):
-        log.info("%s: %s received, stopping", name, signal.Signals(signum).name)
-        stop.set()
-
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
 
 
 class Inbox:

@@ -153,14 +153,15 @@ def open_session(config: zenoh.Config) -> zenoh.Session:
 
 
 @contextmanager
-def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """Set ``stop`` on SIGINT/SIGTERM while inside; handlers only in the main thread."""
+def stop_on_signals(stop: threading.Event, name: str = "router") -> Iterator[None]:
+    """Set ``stop`` on SIGINT/SIGTERM while inside; handlers only in the main thread (and
+    restored on exit). Every sdpteam process uses this."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum: int, _frame: FrameType | None) -> None:
-        log.info("router: received %s, stopping", signal.Signals(signum).name)
+        log.info("%s: received %s, stopping", name, signal.Signals(signum).name)
         stop.set()
 
     previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -199,7 +200,7 @@ def run_router(
     # A router opens 500 ms late by default (scouting/delay) although, with multicast off and
     # nothing to connect to, it has nothing to wait for.
     _insert(config, "scouting/delay", 0)
-    with _stop_on_signals(stop), open_session(config) as session:
+    with stop_on_signals(stop), open_session(config) as session:
         log.info("router %s listening on %s", session.zid(), ", ".join(listen))
         if ready is not None:
             ready.set()

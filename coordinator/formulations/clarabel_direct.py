@@ -287,6 +287,15 @@ def _coverage_var(prog: EpochProgram, B: Builder) -> int | None:
     return None
 
 
+def _start(prog: EpochProgram):
+    """The builder with everything but the LMIs, its extra variables, and t (coverage)."""
+    if callable(prog.objective):
+        raise NotImplementedError("custom objectives need the cvxpy formulation")
+    B = Builder(prog.nvar)
+    extras = _base(prog, B)
+    return B, extras, _coverage_var(prog, B)
+
+
 class ClarabelDense:
     """The paper's dense J-projected LMIs, handed to Clarabel without cvxpy."""
 
@@ -297,11 +306,7 @@ class ClarabelDense:
 
     def __call__(self, prog: EpochProgram) -> Solution:
         t0 = time.perf_counter()
-        if callable(prog.objective):
-            raise NotImplementedError("custom objectives need the cvxpy formulation")
-        B = Builder(prog.nvar)
-        extras = _base(prog, B)
-        t = _coverage_var(prog, B)
+        B, extras, t = _start(prog)
         for lmi in prog.lmis:
             _dense_lmi(B, lmi, t if lmi.variable else None)
         build_ms = (time.perf_counter() - t0) * 1e3
@@ -416,39 +421,35 @@ class ClarabelSparse:
                                               np.array(vals)), b)
 
     # -------------------------------------------------------------- cuts
-    @staticmethod
-    def _cut_row(cl: _CutLMI, v: np.ndarray):
-        """Linear row for cut vector v: returns (cols, coeffs, const) with
-        v^T M(x) v = const + coeffs . x[cols]."""
-        g = cl.graph
-        dv2 = (v[g.edges[:, 0]] - v[g.edges[:, 1]]) ** 2
-        const = float(dv2 @ g.weight)
-        coeff = g.grad_dot(dv2)  # (nvar,)
-        nz = np.flatnonzero(coeff)
-        return nz, coeff[nz], const
-
     def _add_cuts(self, B: Builder, cl: _CutLMI, vectors) -> None:
-        for v in vectors:
-            if cl.kind == "laplacian":  # the condition is on the complement of the ones vector
-                v = v - v.mean()
-            nv = np.linalg.norm(v)
-            if nv < 1e-12:
-                continue
-            v = v / nv
-            cols, coeff, const = self._cut_row(cl, v)
-            if cl.kind == "laplacian":
-                # const + coeff.x - level*(v.v) >= 0 (or - t): s = b - A z
-                if cl.tvar is None:
-                    B.block(clarabel.NonnegativeConeT(1), (np.zeros(len(cols), int), cols, -coeff),
-                            [const - cl.level])
-                else:
-                    B.block(clarabel.NonnegativeConeT(1),
-                            (np.zeros(len(cols) + 1, int), np.append(cols, cl.tvar), np.append(-coeff, 1.0)),
-                            [const])
-            else:  # deficit: cap - const - coeff.x >= 0
-                B.block(clarabel.NonnegativeConeT(1), (np.zeros(len(cols), int), cols, coeff),
-                        [cl.level - const])
-            cl.cuts.append(v)
+        """One block of linear cuts v^T M(x) v >= level (laplacian) or <= cap (deficit)."""
+        V = np.array(vectors, float).reshape(-1, cl.graph.n_nodes).T  # (N, k)
+        if V.size == 0:
+            return
+        if cl.kind == "laplacian":  # the condition is on the complement of the ones vector
+            V = V - V.mean(axis=0)
+        norms = np.linalg.norm(V, axis=0)
+        V = V[:, norms > 1e-12] / norms[norms > 1e-12]
+        k = V.shape[1]
+        if k == 0:
+            return
+        g = cl.graph
+        dv2 = (V[g.edges[:, 0]] - V[g.edges[:, 1]]) ** 2  # (E, k)
+        const = g.weight @ dv2  # v^T M(0) v
+        coeff = g.grad_dot(dv2)  # (k, nvar)
+        rr, cc = np.nonzero(coeff)
+        vals = coeff[rr, cc]
+        if cl.kind == "laplacian":
+            # const + coeff.x - level >= 0 (or - t): s = b - A z
+            if cl.tvar is None:
+                B.block(clarabel.NonnegativeConeT(k), (rr, cc, -vals), const - cl.level)
+            else:
+                B.block(clarabel.NonnegativeConeT(k),
+                        (np.concatenate([rr, np.arange(k)]), np.concatenate([cc, np.full(k, cl.tvar)]),
+                         np.concatenate([-vals, np.ones(k)])), const)
+        else:  # deficit: cap - const - coeff.x >= 0
+            B.block(clarabel.NonnegativeConeT(k), (rr, cc, vals), cl.level - const)
+        cl.cuts.extend(V.T)
 
     @staticmethod
     def _extreme(cl: _CutLMI, x: np.ndarray):
@@ -473,11 +474,7 @@ class ClarabelSparse:
     # -------------------------------------------------------------- solve
     def __call__(self, prog: EpochProgram) -> Solution:
         t0 = time.perf_counter()
-        if callable(prog.objective):
-            raise NotImplementedError("custom objectives need the cvxpy formulation")
-        B = Builder(prog.nvar)
-        extras = _base(prog, B)
-        t = _coverage_var(prog, B)
+        B, extras, t = _start(prog)
         cut_lmis: list[_CutLMI] = []
         info: dict = {}
         for lmi in prog.lmis:
