@@ -20,13 +20,14 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
+import scipy.sparse as sp
 
 from . import certificates as cert
 from .certificates import Certificate, TeamArrays, ValidationReport, Violation
 from .graphs import wrap_angle
 from .model import ControllerParams, Goal, Obstacles, RobotSpec, Targets, TeamState, as_array
 from .program import LMI, EpochProgram, ShapeTerm, Solution
-from .shape import fixed_orientation_operator, shape_operator, validate_shape
+from .shape import fixed_orientation_target, shape_operator, validate_shape
 from sdpteam.errors import InvalidInput
 
 log = logging.getLogger(__name__)
@@ -136,7 +137,8 @@ class Controller:
         self.params = params
         n = self.team.n
         self.shape = None if shape is None else validate_shape(shape, n)
-        self._A = shape_operator(self.shape) if self.shape is not None and params.orientation == "free" else None
+        self._A = (sp.csr_matrix(shape_operator(self.shape))
+                   if self.shape is not None and params.orientation == "free" else None)
         self.goal = goal
         if goal is not None and goal.weights is not None and goal.weights.shape != (n,):
             raise InvalidInput(f"goal.weights: need {n} weights, got {goal.weights.shape[0]}")
@@ -248,8 +250,8 @@ class Controller:
             if theta is None:
                 shape_term = ShapeTerm(free=True, A=self._A)
             else:
-                C, c = fixed_orientation_operator(self.shape, theta)
-                shape_term = ShapeTerm(free=False, C=C, c=c, theta=theta, max_scale=p.max_scale)
+                shape_term = ShapeTerm(free=False, c=fixed_orientation_target(self.shape, theta),
+                                       theta=theta, max_scale=p.max_scale)
         goal = self._waypoint(waypoint)
         if len(targets):
             name = "cor6.2"

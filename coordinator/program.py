@@ -37,11 +37,11 @@ class LMI:
 
 @dataclass(frozen=True)
 class ShapeTerm:
-    """Free orientation: disparity A q (A from Thm 4.1). Fixed orientation: C q - alpha c."""
+    """Free orientation: disparity A q (A from Thm 4.1, sparse). Fixed orientation:
+    (q - mean(q)) - alpha c, with c the centred shape rotated by theta (flattened)."""
 
     free: bool
-    A: np.ndarray | None = None
-    C: np.ndarray | None = None
+    A: object | None = None
     c: np.ndarray | None = None
     theta: float | None = None
     max_scale: float = np.inf

@@ -65,6 +65,13 @@ def rotation(theta: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
+def fixed_orientation_target(shape: np.ndarray, theta: float) -> np.ndarray:
+    """c (2n,): the centred shape rotated by ``theta``, flattened; the fixed-orientation
+    disparity is (q - mean(q)) - alpha c (see fixed_orientation_operator)."""
+    s = np.asarray(shape, float)
+    return ((s - s.mean(axis=0)) @ rotation(theta).T).reshape(-1)
+
+
 def fixed_orientation_operator(shape: np.ndarray, theta: float) -> tuple[np.ndarray, np.ndarray]:
     """The fixed-orientation disparity of paper section VII, with the scale as a variable.
 

@@ -167,8 +167,9 @@ def scaling_figure(rows: list[dict], path: str) -> None:
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("robots + obstacles")
-    ax.set_ylabel("epoch time [ms] (linearize + build + solve + exact check)")
-    ax.set_title("sdpteam bench: epoch time against team size (red: goals)", fontsize=9)
+    ax.set_ylabel("epoch time [ms]")
+    ax.set_title("epoch time (linearize + build + solve + exact check) against team size\n"
+                 "median, band to p90; red marks: the goals", fontsize=9)
     ax.grid(True, which="both", lw=0.3, alpha=0.5)
     ax.legend(fontsize=8)
     fig.tight_layout()

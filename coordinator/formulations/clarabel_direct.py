@@ -101,10 +101,22 @@ class Builder:
         self.cones.append(cone)
 
     def matrices(self):
-        A = sp.csc_matrix((np.concatenate(self.vals) if self.vals else np.zeros(0),
-                           (np.concatenate(self.rows) if self.rows else np.zeros(0, int),
-                            np.concatenate(self.cols) if self.cols else np.zeros(0, int))),
-                          shape=(self.m, self.n_total))
+        # CSC assembled directly (sum of duplicates, sorted indices): scipy's COO path costs
+        # more than the solve itself for small teams
+        v = np.concatenate(self.vals) if self.vals else np.zeros(0)
+        r = np.concatenate(self.rows).astype(np.int64) if self.rows else np.zeros(0, np.int64)
+        c = np.concatenate(self.cols).astype(np.int64) if self.cols else np.zeros(0, np.int64)
+        key = c * max(self.m, 1) + r
+        order = np.argsort(key, kind="stable")
+        key, v = key[order], v[order]
+        first = np.ones(len(key), bool)
+        first[1:] = key[1:] != key[:-1]
+        v = np.add.reduceat(v, np.flatnonzero(first)) if len(v) else v
+        key = key[first]
+        cols, rows = np.divmod(key, max(self.m, 1))
+        indptr = np.zeros(self.n_total + 1, np.int64)
+        np.cumsum(np.bincount(cols, minlength=self.n_total), out=indptr[1:])
+        A = sp.csc_matrix((v, rows, indptr), shape=(self.m, self.n_total))
         q = np.zeros(self.n_total)
         for k, v in self.c.items():
             q[k] = v

@@ -98,7 +98,9 @@ class CvxpyDense:
                     cons.append(z_s >= 0)
             else:
                 alpha = cp.Variable(name="alpha", nonneg=True)
-                cons.append(cp.norm(prog.shape.C @ q_next - alpha * prog.shape.c) <= z_s)
+                Q = cp.reshape(q_next, (n, 2), order="C")
+                centred = Q - np.ones((n, 1)) @ (cp.sum(Q, axis=0, keepdims=True) / n)
+                cons.append(cp.norm(cp.vec(centred, order="C") - alpha * prog.shape.c) <= z_s)
                 if np.isfinite(prog.shape.max_scale):
                     cons.append(alpha <= prog.shape.max_scale)
             obj = obj + prog.shape_gain * z_s
