@@ -464,14 +464,32 @@ class ClarabelSparse:
         cl.cuts.extend(V.T)
 
     @staticmethod
-    def _extreme(cl: _CutLMI, x: np.ndarray):
+    def _extreme(cl: _CutLMI, x: np.ndarray, count: int = 8):
         """Eigenpairs of M(x), most constraining first: the smallest non-trivial ones of a
-        Laplacian (lambda_2 up), the largest ones of a deficit Laplacian."""
+        Laplacian (lambda_2 up), the largest ones of a deficit Laplacian. Dense for small
+        graphs; for large ones the ``count`` extreme pairs by sparse Lanczos (shift-invert
+        near 0 for a Laplacian). Any vector gives a valid cut, and the exact check after the
+        solve does not rely on these, so an approximate pair costs at most a cut."""
         g = cl.graph
-        vals, vecs = np.linalg.eigh(laplacian(g.n_nodes, g.edges, g.weights_at(x)))
+        w = g.weights_at(x)
+        N = g.n_nodes
+        if N <= 300:
+            vals, vecs = np.linalg.eigh(laplacian(N, g.edges, w))
+            if cl.kind == "laplacian":
+                return vals[1:], vecs[:, 1:]  # skip the ones vector
+            return vals[::-1], vecs[:, ::-1]
+        from scipy.sparse.linalg import eigsh
+        i, j = g.edges[:, 0], g.edges[:, 1]
+        L = sp.coo_matrix((np.concatenate([-w, -w]), (np.concatenate([i, j]), np.concatenate([j, i]))),
+                          shape=(N, N)).tocsr()
+        L = (L - sp.diags(np.asarray(L.sum(axis=1)).ravel())).tocsc()
         if cl.kind == "laplacian":
-            return vals[1:], vecs[:, 1:]  # skip the ones vector
-        return vals[::-1], vecs[:, ::-1]
+            vals, vecs = eigsh(L, k=min(count + 1, N - 2), sigma=-1e-3, which="LM")
+            order = np.argsort(vals)[1:]
+        else:
+            vals, vecs = eigsh(L, k=min(count, N - 2), which="LA")
+            order = np.argsort(vals)[::-1]
+        return vals[order], vecs[:, order]
 
     def _violations(self, cl: _CutLMI, x: np.ndarray, t_val: float | None, count: int, tol: float):
         """Eigenvectors of the violated eigenvalues of M(x) (most violated first)."""
