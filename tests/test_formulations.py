@@ -14,7 +14,12 @@ from coordinator import (
 from coordinator.formulations import FORMULATIONS, ClarabelSparse, CvxpyDense
 from sdpteam.bench import random_team
 
-FAST = ["clarabel_dense", "clarabel_sparse"]
+FAST = {
+    "clarabel_dense": FORMULATIONS["clarabel_dense"],
+    "clarabel_sparse": FORMULATIONS["clarabel_sparse"],
+    # small components and LMIs as explicit PSD cones instead of lazy cuts
+    "clarabel_sparse_cones": lambda: ClarabelSparse(dense_limit=24),
+}
 
 
 def objective(prog, sol):
@@ -28,8 +33,8 @@ def compare(ctrl_factory, state, obstacles=None, targets=None, rel=2e-4):
     prog = ref.program(state, obstacles, targets)
     base = ref.formulation(prog)
     r_ref = ref.step(state, obstacles, targets)
-    for name in FAST:
-        ctrl = ctrl_factory(FORMULATIONS[name]())
+    for name, make in FAST.items():
+        ctrl = ctrl_factory(make())
         sol = ctrl.formulation(ctrl.program(state, obstacles, targets))
         solved = {"optimal": "solved", "inaccurate": "solved"}  # reduced accuracy still solves
         assert solved.get(sol.status, sol.status) == solved.get(base.status, base.status), \
@@ -102,6 +107,22 @@ def test_coverage_maximization():
     shape = pos.copy()
     factory = lambda f: Controller(specs, shape, params, 0.2, goal=Goal([0.5, 0.0]), formulation=f)
     compare(factory, TeamState(pos, head), None, Targets(("t",), [[0.0, 0.0]], [[0.4, 0.0]]))
+
+
+def test_crowded_team_with_binding_deficits():
+    """Five robots close together with a soft proximity sigmoid: the deficits form one
+    component of five nodes, the proximity LMI binds, and cuts, cones and the dense form agree."""
+    params = ControllerParams(proximity_gain=3.0, network_offset=0.8)
+    ring = [[0.6 * np.cos(a), 0.6 * np.sin(a)] for a in np.linspace(0, 2 * np.pi, 5, endpoint=False)]
+    specs = [RobotSpec("r0", 1.0, 0.3, 3.0)] + [RobotSpec(f"r{i}", 0.0, 0.3, 3.0) for i in range(1, 5)]
+    factory = lambda f: Controller(specs, None, params, 0.1,  # r0 is pulled into the middle
+                                   goal=Goal([-0.4, 0.0], weights=[1, 0, 0, 0, 0]), formulation=f)
+    st = TeamState(ring)
+    assert factory(None).validate(st).ok
+    base = compare(factory, st)
+    lmi = next(l for l in factory(None).program(st).lmis if l.name == "proximity")
+    lam_max = np.linalg.eigvalsh(lmi.graph.laplacian(lmi.graph.weights_at(base.x)))[-1]
+    assert abs(lam_max - (lmi.graph.n_nodes - lmi.threshold)) < 1e-5  # active at the optimum
 
 
 def test_infeasible_agrees():
