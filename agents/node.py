@@ -43,7 +43,6 @@ class RobotAgent:
         self._lock = threading.Lock()
         self._report_seq = 0
         self._watchdog_sent_for = None  # seq of the command whose staleness was announced
-        self._idle_epoch = -1  # last observation tick answered while no command ever came
         self._pub_report = session.declare_publisher(keys.report(robot_id, prefix))
         self._pub_applied = session.declare_publisher(keys.applied(robot_id, prefix))
         self._subs = [

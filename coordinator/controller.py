@@ -16,14 +16,14 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 import scipy.sparse as sp
 
 from . import certificates as cert
-from .certificates import Certificate, TeamArrays, ValidationReport, Violation
+from .certificates import Certificate, TeamArrays, ValidationReport
 from .graphs import wrap_angle
 from .model import ControllerParams, Goal, Obstacles, RobotSpec, Targets, TeamState, as_array
 from .program import LMI, EpochProgram, ShapeTerm, Solution

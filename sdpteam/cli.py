@@ -15,7 +15,6 @@ SCENARIO is a path or the name of a bundled scenario (paper_formation, paper_tra
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 

@@ -11,8 +11,6 @@ import logging
 from dataclasses import dataclass, field
 from typing import Callable
 
-import numpy as np
-
 from agents.core import AgentCore
 from coordinator.fusion import RobotReport, SensedItem, fuse
 from world.sim import World

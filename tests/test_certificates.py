@@ -1,9 +1,8 @@
 """Properties of the certificates over random configurations, checked on ground truth."""
 
 import numpy as np
-import pytest
 
-from coordinator import Controller, ControllerParams, FieldOfView, Obstacles, RobotSpec, Targets, TeamState
+from coordinator import Controller, ControllerParams, FieldOfView, RobotSpec, Targets, TeamState
 from coordinator.graphs import directional_graph, fiedler, network_graph, proximity_graph, sigmoid
 
 from .conftest import connected, in_cone, pair_distances

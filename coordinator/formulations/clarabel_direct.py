@@ -32,7 +32,6 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 
-from ..certificates import deficit_lambda_max
 from ..graphs import LinearGraph, fiedler, laplacian
 from ..program import EpochProgram, LMI, Solution
 from .cvxpy_dense import projected_affine
@@ -127,7 +126,7 @@ class Builder:
 
 def _base(prog: EpochProgram, B: Builder) -> dict:
     """Everything but the LMIs: speed and turn limits, shape, goal, scale, smoothing."""
-    n, nvar = prog.n, prog.nvar
+    n = prog.n
     q0 = prog.positions.reshape(-1)
     idx = np.arange(n)
     smoothing = prog.smoothing_gain > 0
