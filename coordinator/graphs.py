@@ -258,29 +258,18 @@ def proximity_graph(
     gamma: float,
     nvar: int,
 ) -> LinearGraph:
-    """G_P over robots (n, 2) and obstacles (m, 2) at their predicted positions."""
+    """G_P itself over robots (n, 2) and obstacles (m, 2), every pair: weights f_P = 1 -
+    deficit for robot-robot and robot-obstacle pairs, 1 for obstacle-obstacle pairs (14).
+    The controller works with :func:`proximity_deficits`; this full graph is for checks."""
+    d = proximity_deficits(robots, robot_prox, obstacles, obstacle_prox, gamma, nvar)
     n, m = robots.shape[0], obstacles.shape[0]
-    pts = np.vstack([robots, obstacles]) if m else robots
-    prox = np.concatenate([robot_prox, obstacle_prox]) if m else np.asarray(robot_prox)
-    i, j = _pairs(n + m)
-    keep_rr_ro = i < n  # pairs with at least one robot (i < j, robots first)
-    oo = ~keep_rr_ro
-    ia, ja = i[keep_rr_ro], j[keep_rr_ro]
-    diff = pts[ia] - pts[ja]
-    d = np.linalg.norm(diff, axis=1)
-    p = np.maximum(prox[ia], prox[ja])
-    w = sigmoid(gamma * (d - p))
-    dw_dd = gamma * w * (1 - w)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        unit = np.where(d[:, None] > 0, diff / d[:, None], 0.0)
-    g = dw_dd[:, None] * unit  # d w / d q_i ; d w / d q_j = -g
-    n_oo = int(oo.sum())
-    edges = np.column_stack([np.concatenate([ia, i[oo]]), np.concatenate([ja, j[oo]])])
-    weight = np.concatenate([w, np.ones(n_oo)])
-    ri = np.concatenate([ia, np.full(n_oo, -1)])
-    rj = np.concatenate([np.where(ja < n, ja, -1), np.full(n_oo, -1)])
-    gi = np.vstack([_xy(g), np.zeros((n_oo, 3))])
-    return _graph(n + m, edges, weight, ri, gi, rj, -gi, n, nvar)
+    oi, oj = _pairs(m) if m >= 2 else (np.zeros(0, int), np.zeros(0, int))
+    k = len(oi)
+    edges = np.vstack([d.edges, np.column_stack([n + oi, n + oj])])
+    none = np.full(k, -1)
+    return _graph(n + m, edges, np.concatenate([1.0 - d.weight, np.ones(k)]),
+                  np.concatenate([d.ri, none]), np.vstack([-d.gi, np.zeros((k, 3))]),
+                  np.concatenate([d.rj, none]), np.vstack([-d.gj, np.zeros((k, 3))]), n, nvar)
 
 
 def network_graph(
