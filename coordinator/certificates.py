@@ -19,8 +19,11 @@ import numpy as np
 from .graphs import (
     LinearGraph,
     directional_graph,
+    edge_components,
     fiedler,
+    gershgorin,
     laplacian,
+    node_components,
     network_graph,
     pairs_within,
     proximity_deficits,
@@ -198,23 +201,12 @@ def deficit_lambda_max(g: LinearGraph, deficits: np.ndarray | None = None,
             return charge
         return float(np.linalg.eigvalsh(laplacian(N, g.edges, w))[-1]) + charge
     big = w > split
-    rows = np.zeros(N)
-    np.add.at(rows, g.edges[~big, 0], w[~big])
-    np.add.at(rows, g.edges[~big, 1], w[~big])
-    rest = 2.0 * float(rows.max()) if (~big).any() else 0.0
+    rest = gershgorin(N, g.edges[~big], w[~big])
     top = 0.0
-    if big.any():
-        import scipy.sparse as sp
-        from scipy.sparse.csgraph import connected_components
-        e = g.edges[big]
-        adj = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(N, N))
-        _, label = connected_components(adj, directed=False)
-        comp = label[e[:, 0]]
-        for c in np.unique(comp):
-            sel = comp == c
-            nodes = np.unique(e[sel].ravel())
-            local = np.searchsorted(nodes, e[sel])
-            top = max(top, float(np.linalg.eigvalsh(laplacian(len(nodes), local, w[big][sel]))[-1]))
+    big_idx = np.flatnonzero(big)
+    for sel in edge_components(N, g.edges[big]):
+        sub = g.subgraph(big_idx[sel])
+        top = max(top, float(np.linalg.eigvalsh(sub.laplacian(w[big_idx[sel]]))[-1]))
     return top + rest + charge
 
 
@@ -279,25 +271,6 @@ def check_gain_rules(team: TeamArrays, params: ControllerParams, n_targets: int,
     return out
 
 
-def _components(adj: np.ndarray) -> list[list[int]]:
-    n = adj.shape[0]
-    seen = np.zeros(n, bool)
-    comps = []
-    for s in range(n):
-        if seen[s]:
-            continue
-        stack, comp = [s], []
-        seen[s] = True
-        while stack:
-            v = stack.pop()
-            comp.append(v)
-            for u in np.flatnonzero(adj[v] & ~seen):
-                seen[u] = True
-                stack.append(int(u))
-        comps.append(sorted(comp))
-    return comps
-
-
 def configuration_violations(
     team: TeamArrays,
     params: ControllerParams,
@@ -345,9 +318,10 @@ def configuration_violations(
         ))
     c = certs.get("network")
     if c is not None:
-        d = np.linalg.norm(positions[:, None] - positions[None], axis=-1)
-        b = np.minimum(team.comm_range[:, None], team.comm_range[None])
-        comps = _components(d <= b)
+        pr = pairs_within(positions, float(team.comm_range.max()) + 1e-9)
+        b = np.minimum(team.comm_range[pr[:, 0]], team.comm_range[pr[:, 1]])
+        in_range = np.linalg.norm(positions[pr[:, 0]] - positions[pr[:, 1]], axis=1) <= b
+        comps = node_components(len(ids), pr[in_range])
         if len(comps) > 1:
             groups = "; ".join("{" + ", ".join(ids[v] for v in comp) + "}" for comp in comps)
             out.append(Violation("network", "robots",
@@ -392,14 +366,11 @@ def _link_components(team: TeamArrays, start: np.ndarray, end: np.ndarray) -> in
         for _ in range(int(np.ceil(np.log2(n))) + 1):
             R = (R.astype(np.uint8) @ R.astype(np.uint8)) > 0
         return len({r.tobytes() for r in R})
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import connected_components
     pairs = pairs_within(start, float(team.comm_range.max()) + 1e-9)
     i, j = pairs[:, 0], pairs[:, 1]
     b = np.minimum(team.comm_range[i], team.comm_range[j])
     ok = (np.linalg.norm(start[i] - start[j], axis=1) <= b) & (np.linalg.norm(end[i] - end[j], axis=1) <= b)
-    adj = sp.coo_matrix((np.ones(int(ok.sum())), (i[ok], j[ok])), shape=(n, n))
-    return connected_components(adj, directed=False)[0]
+    return len(node_components(n, pairs[ok]))
 
 
 def swept_certificates(

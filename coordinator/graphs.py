@@ -160,6 +160,39 @@ def laplacian(n_nodes: int, edges: np.ndarray, weights: np.ndarray) -> np.ndarra
     return L
 
 
+def gershgorin(n_nodes: int, edges: np.ndarray, w: np.ndarray) -> float:
+    """2 x the largest weighted degree: an upper bound on lambda_max of the Laplacian."""
+    if len(w) == 0:
+        return 0.0
+    rows = np.zeros(n_nodes)
+    np.add.at(rows, edges[:, 0], w)
+    np.add.at(rows, edges[:, 1], w)
+    return 2.0 * float(rows.max())
+
+
+def _labels(n_nodes: int, edges: np.ndarray) -> np.ndarray:
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import connected_components
+    adj = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_nodes, n_nodes))
+    return connected_components(adj, directed=False)[1]
+
+
+def node_components(n_nodes: int, edges: np.ndarray) -> list[np.ndarray]:
+    """The connected components (sorted node indices) of the graph with these edges."""
+    label = _labels(n_nodes, np.asarray(edges, int).reshape(-1, 2))
+    order = np.argsort(label, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(label[order])) + 1)
+
+
+def edge_components(n_nodes: int, edges: np.ndarray) -> list[np.ndarray]:
+    """Indices of ``edges`` grouped by the connected component they belong to."""
+    if len(edges) == 0:
+        return []
+    comp = _labels(n_nodes, edges)[edges[:, 0]]
+    order = np.argsort(comp, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(comp[order])) + 1)
+
+
 def fiedler(L: np.ndarray) -> float:
     """lambda_2 of a Laplacian; +inf for graphs of fewer than two nodes (nothing to connect)."""
     if L.shape[0] < 2:

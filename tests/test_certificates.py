@@ -119,3 +119,20 @@ def test_gain_rules_explain_the_fix():
     rep = ctrl.validate(TeamState([[i, 0] for i in range(10)]))
     v = [x for x in rep.violations if x.subject == "network_epsilon"]
     assert v and "Raise network_epsilon above 5" in v[0].message
+
+
+def test_large_team_deficit_bound_is_sound_and_tight():
+    """Beyond DENSE_EIG_LIMIT nodes lambda_max(D) is bounded by blocks + Gershgorin: never
+    below the dense value, and close to it."""
+    from coordinator.certificates import DENSE_EIG_LIMIT, deficit_lambda_max
+    from coordinator.graphs import proximity_deficits
+
+    for seed in range(3):
+        r = np.random.default_rng(seed)
+        n = DENSE_EIG_LIMIT + 30
+        side = int(np.ceil(np.sqrt(n)))
+        pos = np.array([(i % side, i // side) for i in range(n)], float) * 0.9 + r.uniform(-0.3, 0.3, (n, 2))
+        g = proximity_deficits(pos, np.full(n, 0.3), np.zeros((0, 2)), np.zeros(0), 6.0, 2 * n)
+        exact = np.linalg.eigvalsh(g.laplacian())[-1]
+        bound = deficit_lambda_max(g)
+        assert exact <= bound <= exact + 0.05, (exact, bound)

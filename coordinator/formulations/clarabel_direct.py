@@ -30,9 +30,8 @@ from dataclasses import dataclass, field
 import clarabel
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 
-from ..graphs import LinearGraph, fiedler, laplacian
+from ..graphs import LinearGraph, edge_components, fiedler, gershgorin, laplacian
 from ..program import EpochProgram, LMI, Solution
 from .cvxpy_dense import projected_affine
 
@@ -264,16 +263,6 @@ def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="") 
     )
 
 
-def _gershgorin(N: int, edges: np.ndarray, w: np.ndarray) -> float:
-    """2 x the largest weighted degree: an upper bound on lambda_max of the Laplacian."""
-    if len(w) == 0:
-        return 0.0
-    rows = np.zeros(N)
-    np.add.at(rows, edges[:, 0], w)
-    np.add.at(rows, edges[:, 1], w)
-    return 2.0 * float(rows.max())
-
-
 def _redundant_laplacian(lmi: LMI, prog: EpochProgram) -> bool:
     """True when lambda_2(L(x)) >= threshold holds for every step within the speed limits
     (Weyl: lambda_2(L0 + dL) >= lambda_2(L0) - ||dL||, ||dL|| <= Gershgorin of the worst
@@ -282,7 +271,7 @@ def _redundant_laplacian(lmi: LMI, prog: EpochProgram) -> bool:
         return False
     g = lmi.graph
     change = g.worst_change(prog.step_radius, prog.turn_radius)
-    return fiedler(g.laplacian()) - _gershgorin(g.n_nodes, g.edges, change) >= lmi.threshold
+    return fiedler(g.laplacian()) - gershgorin(g.n_nodes, g.edges, change) >= lmi.threshold
 
 
 def _coverage_var(prog: EpochProgram, B: Builder) -> int | None:
@@ -370,45 +359,35 @@ class ClarabelSparse:
             return info
         # worst case of each linearized deficit over the step set: d0 + sum |g_i| r_i
         worst = g.weight + g.worst_change(prog.step_radius, None)
-        if _gershgorin(N, g.edges, worst) <= cap:
+        if gershgorin(N, g.edges, worst) <= cap:
             info["redundant"] = 1  # the whole LMI holds for every step: exact to omit
             return info
         degree = np.bincount(g.edges.ravel(), minlength=N).max()
         tau = self.truncation_budget / (2.0 * max(degree, 1))
         keep = worst > tau
         if (~keep).any():
-            info["charge"] = _gershgorin(N, g.edges[~keep], worst[~keep])
+            info["charge"] = gershgorin(N, g.edges[~keep], worst[~keep])
             info["dropped"] = int((~keep).sum())
         cap -= info["charge"]
-        ek = g.edges[keep]
-        if len(ek) == 0:
-            return info
-        adj = sp.coo_matrix((np.ones(len(ek)), (ek[:, 0], ek[:, 1])), shape=(N, N))
-        _, label = connected_components(adj, directed=False)
-        comp = label[ek[:, 0]]
         kept = np.flatnonzero(keep)
-        wk = worst[keep]
-        order = np.argsort(comp, kind="stable")
-        bounds = np.flatnonzero(np.diff(comp[order])) + 1
-        for sel in np.split(order, bounds):
-            nodes = np.unique(ek[sel].ravel())
-            local = np.searchsorted(nodes, ek[sel])
-            if _gershgorin(len(nodes), local, wk[sel]) <= cap:
+        for sel in edge_components(N, g.edges[keep]):
+            sub = g.subgraph(kept[sel])
+            if gershgorin(sub.n_nodes, sub.edges, worst[kept[sel]]) <= cap:
                 info["redundant"] = info.get("redundant", 0) + 1
                 continue  # holds for every step in the speed limits: exact to omit
-            sub = g.subgraph(kept[sel])
             info["blocks"] += 1
-            if len(nodes) == 2:
+            if sub.n_nodes == 2:
                 # 2x2 block: eigenvalues 0 and 2 delta(x): 2 delta0 + 2 g.x <= cap
                 coeff = sub.grad_dot(np.ones(len(sub.weight)))
                 nz = np.flatnonzero(coeff)
                 B.block(clarabel.NonnegativeConeT(1),
                         (np.zeros(len(nz), int), nz, 2.0 * coeff[nz]),
                         [cap - 2.0 * float(sub.weight.sum())])
-            elif len(nodes) <= self.dense_limit:
+            elif sub.n_nodes <= self.dense_limit:
                 self._deficit_cone(B, sub, cap)
             else:
-                cut_lmis.append(_CutLMI(f"proximity:{nodes[0]}:{len(nodes)}", "deficit", sub, cap))
+                first = int(g.edges[kept[sel]].min())
+                cut_lmis.append(_CutLMI(f"proximity:{first}:{sub.n_nodes}", "deficit", sub, cap))
         return info
 
     def _deficit_cone(self, B: Builder, g: LinearGraph, cap: float) -> None:
