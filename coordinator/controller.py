@@ -137,8 +137,9 @@ class Controller:
         self.params = params
         n = self.team.n
         self.shape = None if shape is None else validate_shape(shape, n)
-        self._A = (sp.csr_matrix(shape_operator(self.shape))
-                   if self.shape is not None and params.orientation == "free" else None)
+        # the free-orientation shape term does not change from epoch to epoch
+        self._free_shape = (ShapeTerm(free=True, A=sp.csr_matrix(shape_operator(self.shape)))
+                            if self.shape is not None and params.orientation == "free" else None)
         self.goal = goal
         if goal is not None and goal.weights is not None and goal.weights.shape != (n,):
             raise InvalidInput(f"goal.weights: need {n} weights, got {goal.weights.shape[0]}")
@@ -248,7 +249,7 @@ class Controller:
         shape_term = None
         if self.shape is not None and team.n >= 2:
             if theta is None:
-                shape_term = ShapeTerm(free=True, A=self._A)
+                shape_term = self._free_shape
             else:
                 shape_term = ShapeTerm(free=False, c=fixed_orientation_target(self.shape, theta),
                                        theta=theta, max_scale=p.max_scale)

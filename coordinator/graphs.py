@@ -20,21 +20,19 @@ divide by d once).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.special import expit
+
+# a graph's Jacobian is kept dense up to this many entries (E x nvar), sparse beyond
+DENSE_JACOBIAN_LIMIT = 200_000
 
 
 def sigmoid(x: np.ndarray) -> np.ndarray:
     """Numerically stable logistic function."""
-    x = np.asarray(x, dtype=float)
-    out = np.empty_like(x)
-    pos = x >= 0
-    out[pos] = 1.0 / (1.0 + np.exp(-x[pos]))
-    ex = np.exp(x[~pos])
-    out[~pos] = ex / (1.0 + ex)
-    return out
+    return expit(np.asarray(x, dtype=float))
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:
@@ -79,38 +77,40 @@ class LinearGraph:
                 vals.append(val[nz])
         return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
 
+    @cached_property
+    def jacobian(self):
+        """d weight / d x, (E, nvar): a dense array for small graphs, CSR beyond
+        DENSE_JACOBIAN_LIMIT entries (built once per graph)."""
+        E = len(self.weight)
+        if E * self.nvar > DENSE_JACOBIAN_LIMIT:
+            r, c, v = self._cols()
+            return sp.csr_matrix((v, (r, c)), shape=(E, self.nvar))
+        J = np.zeros((E, self.nvar))
+        e = np.arange(E)
+        heading = self.nvar > 2 * self.n
+        for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
+            ok = r >= 0
+            eo, ro = e[ok], r[ok]
+            J[eo, 2 * ro] += g[ok, 0]  # each (edge, column) once per end: no collisions
+            J[eo, 2 * ro + 1] += g[ok, 1]
+            if heading:
+                J[eo, 2 * self.n + ro] += g[ok, 2]
+        return J
+
     @property
     def grad(self) -> sp.csr_matrix:
         """d weight / d x as a sparse (E, nvar) matrix."""
-        r, c, v = self._cols()
-        return sp.csr_matrix((v, (r, c)), shape=(len(self.weight), self.nvar))
-
-    def _x_parts(self, x: np.ndarray):
-        dq = x[: 2 * self.n].reshape(self.n, 2)
-        dth = x[2 * self.n:] if self.nvar > 2 * self.n else np.zeros(self.n)
-        return np.column_stack([dq, dth])
+        return sp.csr_matrix(self.jacobian)
 
     def weights_at(self, x: np.ndarray) -> np.ndarray:
         """The linearized weights after step x."""
-        X = self._x_parts(np.asarray(x, float))
-        w = self.weight.copy()
-        for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
-            ok = r >= 0
-            w[ok] += (g[ok] * X[r[ok]]).sum(1)
-        return w
+        return self.weight + self.jacobian @ np.asarray(x, float)
 
     def grad_dot(self, v: np.ndarray) -> np.ndarray:
         """grad^T v: the (nvar,) coefficients of x in sum_e v_e w_e(x); for v (E, k), the
         (k, nvar) coefficients of k such sums."""
-        V = v[:, None] if v.ndim == 1 else v
-        k = V.shape[1]
-        out = np.zeros((self.n, 3, k))
-        for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
-            ok = r >= 0
-            np.add.at(out, r[ok], g[ok][:, :, None] * V[ok][:, None, :])
-        flat = out[:, :2, :].reshape(2 * self.n, k)
-        res = flat if self.nvar == 2 * self.n else np.vstack([flat, out[:, 2, :]])
-        return res[:, 0] if v.ndim == 1 else res.T
+        out = self.jacobian.T @ v
+        return out if v.ndim == 1 else out.T
 
     def worst_change(self, step_radius: np.ndarray, turn_radius: np.ndarray | None) -> np.ndarray:
         """max |w_e(x) - w_e(0)| over steps with |dq_i| <= step_radius_i, |dtheta_i| <=
@@ -143,30 +143,33 @@ def _graph(n_nodes, edges, weight, ri, gi, rj, gj, n, nvar) -> LinearGraph:
                        np.asarray(rj, int), np.asarray(gj, float).reshape(E, 3), n, nvar)
 
 
-def _xy(g2: np.ndarray) -> np.ndarray:
-    """(E, 2) position gradient -> (E, 3) with a zero heading column."""
-    return np.column_stack([g2, np.zeros(len(g2))])
+def _pair_gradient(w: np.ndarray, gamma: float, diff: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(E, 3) gradient of sigma(gamma (c - d_ij)) with respect to robot i's (x, y, theta),
+    for weights w of pairs at offsets diff = q_i - q_j, distances d (0 for coincident)."""
+    g = np.zeros((len(w), 3))
+    dw_dd = -gamma * w * (1.0 - w)
+    safe = np.where(d > 0, d, 1.0)  # d/dq_i of d_ij = diff / d (0 where the pair coincides)
+    g[:, 0] = dw_dd * (diff[:, 0] / safe)
+    g[:, 1] = dw_dd * (diff[:, 1] / safe)
+    return g
 
 
 def laplacian(n_nodes: int, edges: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """L = diag(W 1) - W for an undirected weighted edge list."""
-    L = np.zeros((n_nodes, n_nodes))
-    if len(edges):
-        i, j = edges[:, 0], edges[:, 1]
-        np.add.at(L, (i, j), -weights)
-        np.add.at(L, (j, i), -weights)
-        np.add.at(L, (i, i), weights)
-        np.add.at(L, (j, j), weights)
-    return L
+    """L = diag(W 1) - W for an undirected weighted edge list (repeated edges add up)."""
+    N = n_nodes
+    if not len(edges):
+        return np.zeros((N, N))
+    i, j = edges[:, 0], edges[:, 1]
+    w = np.asarray(weights, float)
+    flat = np.concatenate([i * N + j, j * N + i, i * (N + 1), j * (N + 1)])
+    return np.bincount(flat, np.concatenate([-w, -w, w, w]), minlength=N * N).reshape(N, N)
 
 
 def gershgorin(n_nodes: int, edges: np.ndarray, w: np.ndarray) -> float:
     """2 x the largest weighted degree: an upper bound on lambda_max of the Laplacian."""
     if len(w) == 0:
         return 0.0
-    rows = np.zeros(n_nodes)
-    np.add.at(rows, edges[:, 0], w)
-    np.add.at(rows, edges[:, 1], w)
+    rows = np.bincount(edges.ravel(), np.repeat(w, 2), minlength=n_nodes)
     return 2.0 * float(rows.max())
 
 
@@ -208,36 +211,52 @@ def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
     return i, j
 
 
+@lru_cache(maxsize=32)
+def _cross(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+    i, j = np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
+    i.setflags(write=False)
+    j.setflags(write=False)
+    return i, j
+
+
+def _near(a: np.ndarray, b: np.ndarray | None, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """Index arrays (i, j) of the pairs closer than ``radius``: i < j within ``a`` when b is
+    None, else a_i against b_j. Every pair is tested for small sets, a KD-tree is used
+    for large ones."""
+    k = a.shape[0]
+    kb = k if b is None else b.shape[0]
+    if k == 0 or kb == 0 or (b is None and k < 2):
+        return np.zeros(0, int), np.zeros(0, int)
+    if not np.isfinite(radius) or k * kb <= 4096:
+        i, j = _pairs(k) if b is None else _cross(k, kb)
+        if np.isfinite(radius):
+            other = a if b is None else b
+            dx = a[i, 0] - other[j, 0]
+            dy = a[i, 1] - other[j, 1]
+            near = dx * dx + dy * dy < radius * radius
+            i, j = i[near], j[near]
+        return i, j
+    from scipy.spatial import cKDTree
+    if b is None:
+        p = cKDTree(a).query_pairs(radius, output_type="ndarray")
+        if not len(p):
+            return np.zeros(0, int), np.zeros(0, int)
+        p = np.sort(p, axis=1).astype(int)
+        return p[:, 0], p[:, 1]
+    m = cKDTree(a).sparse_distance_matrix(cKDTree(b), radius, output_type="ndarray")
+    return m["i"].astype(int), m["j"].astype(int)
+
+
 def pairs_within(points: np.ndarray, radius: float) -> np.ndarray:
     """All pairs (i, j), i < j, of rows of ``points`` (k, 2) closer than ``radius`` (m)."""
-    k = points.shape[0]
-    if k < 2:
-        return np.zeros((0, 2), int)
-    if not np.isfinite(radius) or k <= 64:
-        i, j = _pairs(k)
-        if np.isfinite(radius):
-            near = ((points[i] - points[j]) ** 2).sum(1) < radius * radius
-            i, j = i[near], j[near]
-        return np.column_stack([i, j]).astype(int)
-    from scipy.spatial import cKDTree
-    p = cKDTree(points).query_pairs(radius, output_type="ndarray")
-    return np.sort(p, axis=1).astype(int) if len(p) else np.zeros((0, 2), int)
+    i, j = _near(points, None, radius)
+    return np.column_stack([i, j]).astype(int)
 
 
 def cross_pairs_within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
     """All (i, j) with |a_i - b_j| < radius for a (n, 2), b (m, 2)."""
-    if a.shape[0] == 0 or b.shape[0] == 0:
-        return np.zeros((0, 2), int)
-    if not np.isfinite(radius) or a.shape[0] * b.shape[0] <= 4096:
-        i, j = np.meshgrid(np.arange(a.shape[0]), np.arange(b.shape[0]), indexing="ij")
-        i, j = i.ravel(), j.ravel()
-        if np.isfinite(radius):
-            near = ((a[i] - b[j]) ** 2).sum(1) < radius * radius
-            i, j = i[near], j[near]
-        return np.column_stack([i, j])
-    from scipy.spatial import cKDTree
-    m = cKDTree(a).sparse_distance_matrix(cKDTree(b), radius, output_type="ndarray")
-    return np.column_stack([m["i"], m["j"]]).astype(int) if len(m) else np.zeros((0, 2), int)
+    i, j = _near(a, b, radius)
+    return np.column_stack([i, j]).astype(int)
 
 
 def proximity_deficits(
@@ -262,25 +281,23 @@ def proximity_deficits(
     the step's end-state constraint also keeps the pair apart in between.
     """
     n, m = robots.shape[0], obstacles.shape[0]
-    rr = pairs_within(robots, cutoff)
-    ro = cross_pairs_within(robots, obstacles, cutoff)
-    ia = np.concatenate([rr[:, 0], ro[:, 0]])
-    ja = np.concatenate([rr[:, 1], n + ro[:, 1]])
-    pts = np.vstack([robots, obstacles]) if m else robots
+    ri, rj = _near(robots, None, cutoff)
+    oi, oj = _near(robots, obstacles, cutoff)
+    ia = np.concatenate([ri, oi])
+    ja = np.concatenate([rj, n + oj])
+    pts = np.concatenate([robots, obstacles]) if m else robots
     prox = np.concatenate([robot_prox, obstacle_prox]) if m else np.asarray(robot_prox)
     diff = pts[ia] - pts[ja]
-    d = np.linalg.norm(diff, axis=1)
+    d = np.sqrt(diff[:, 0] ** 2 + diff[:, 1] ** 2)
     p = np.maximum(prox[ia], prox[ja])
     if sweep is not None:
         L = sweep[ia] + sweep[ja]
         p = np.sqrt(p * p + 0.25 * L * L)
-    deficit = sigmoid(gamma * (p - d))
-    dd_dd = -gamma * deficit * (1 - deficit)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        unit = np.where(d[:, None] > 0, diff / d[:, None], 0.0)
-    g = dd_dd[:, None] * unit
-    rj = np.where(ja < n, ja, -1)
-    return _graph(n + m, np.column_stack([ia, ja]), deficit, ia, _xy(g), rj, _xy(-g), n, nvar)
+    deficit = expit(gamma * (p - d))
+    # deficit = 1 - f_P = sigma(gamma (p - d)): the same derivative form as f_N
+    g = _pair_gradient(deficit, gamma, diff, d)
+    edges = np.column_stack([ia, ja])
+    return LinearGraph(n + m, edges, deficit, ia, g, np.where(ja < n, ja, -1), -g, n, nvar)
 
 
 def proximity_graph(
@@ -312,17 +329,13 @@ def network_graph(
     """G_N over robots (n, 2); weight sigma(gamma (min(b_i, b_j) - offset - d)), for pairs
     closer than ``cutoff`` (m; dropping the others only lowers lambda_2: conservative)."""
     n = robots.shape[0]
-    pr = pairs_within(robots, cutoff)
-    i, j = pr[:, 0], pr[:, 1]
+    i, j = _near(robots, None, cutoff)
     diff = robots[i] - robots[j]
-    d = np.linalg.norm(diff, axis=1)
+    d = np.sqrt(diff[:, 0] ** 2 + diff[:, 1] ** 2)
     c = np.minimum(comm_range[i], comm_range[j]) - offset
-    w = sigmoid(gamma * (c - d))
-    dw_dd = -gamma * w * (1 - w)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        unit = np.where(d[:, None] > 0, diff / d[:, None], 0.0)
-    g = dw_dd[:, None] * unit
-    return _graph(n, np.column_stack([i, j]), w, i, _xy(g), j, _xy(-g), n, nvar)
+    w = expit(gamma * (c - d))
+    g = _pair_gradient(w, gamma, diff, d)
+    return LinearGraph(n, np.column_stack([i, j]), w, i, g, j, -g, n, nvar)
 
 
 def directional_weights(

@@ -12,9 +12,11 @@ Decision vector x = (dq_1x, dq_1y, ..., dq_nx, dq_ny, [dtheta_1..dtheta_n]).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Callable
 
 import numpy as np
+import scipy.sparse as sp
 
 from .graphs import LinearGraph
 
@@ -45,6 +47,12 @@ class ShapeTerm:
     c: np.ndarray | None = None
     theta: float | None = None
     max_scale: float = np.inf
+
+    @cached_property
+    def triplets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(row, col, value) of A's nonzeros (free orientation), computed once per term."""
+        A = sp.coo_matrix(self.A)
+        return A.row, A.col, A.data
 
 
 @dataclass(frozen=True)

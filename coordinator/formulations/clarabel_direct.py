@@ -26,6 +26,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import clarabel
 import numpy as np
@@ -114,13 +115,18 @@ class Builder:
         cols, rows = np.divmod(key, max(self.m, 1))
         indptr = np.zeros(self.n_total + 1, np.int64)
         np.cumsum(np.bincount(cols, minlength=self.n_total), out=indptr[1:])
-        A = sp.csc_matrix((v, rows, indptr), shape=(self.m, self.n_total))
+        A = sp.csc_matrix((v, rows.astype(np.int32), indptr.astype(np.int32)),
+                          shape=(self.m, self.n_total))
         q = np.zeros(self.n_total)
         for k, v in self.c.items():
             q[k] = v
-        P = sp.csc_matrix((np.zeros(0), np.zeros(0, np.int64), np.zeros(self.n_total + 1, np.int64)),
-                          shape=(self.n_total, self.n_total))
-        return P, q, A, np.concatenate(self.b) if self.b else np.zeros(0)
+        return _zero_P(self.n_total), q, A, np.concatenate(self.b) if self.b else np.zeros(0)
+
+
+@lru_cache(maxsize=64)
+def _zero_P(n: int) -> sp.csc_matrix:
+    """The (empty) quadratic cost of every program here: all objectives are linear."""
+    return sp.csc_matrix((np.zeros(0), np.zeros(0, np.int32), np.zeros(n + 1, np.int32)), shape=(n, n))
 
 
 def _base(prog: EpochProgram, B: Builder) -> dict:
@@ -157,12 +163,12 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
         zs = B.add_var("z_s")
         B.cost(zs, prog.shape_gain)
         if prog.shape.free:
-            A = sp.coo_matrix(prog.shape.A)
-            k = A.shape[0]
+            k = prog.shape.A.shape[0]
             if k:
-                rows = np.concatenate([[0], A.row + 1])
-                cols = np.concatenate([[zs], A.col])
-                vals = np.concatenate([[-1.0], -A.data])
+                ar, ac, av = prog.shape.triplets
+                rows = np.concatenate([[0], ar + 1])
+                cols = np.concatenate([[zs], ac])
+                vals = np.concatenate([[-1.0], -av])
                 B.block(clarabel.SecondOrderConeT(k + 1), (rows, cols, vals),
                         np.concatenate([[0.0], prog.shape.A @ q0]))
             else:
