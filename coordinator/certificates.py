@@ -18,6 +18,9 @@ import numpy as np
 
 from .graphs import (
     LinearGraph,
+    cross_index,
+    pair_index,
+    count_components,
     directional_graph,
     edge_components,
     fiedler,
@@ -347,25 +350,21 @@ def configuration_violations(
 
 
 def _segment_min_distance(r0: np.ndarray, dr: np.ndarray) -> np.ndarray:
-    """min over s in [0, 1] of |r0 + s dr| for arrays of relative positions (..., 2)."""
+    """min over s in [0, 1] of |r0 + s dr| for arrays of relative positions (k, 2)."""
     dd = (dr * dr).sum(-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(dd > 0, -(r0 * dr).sum(-1) / dd, 0.0)
-    s = np.clip(s, 0.0, 1.0)
-    return np.linalg.norm(r0 + s[..., None] * dr, axis=-1)
+    s = np.clip(-(r0 * dr).sum(-1) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
+    r = r0 + s[:, None] * dr
+    return np.sqrt((r * r).sum(-1))
 
 
 def _link_components(team: TeamArrays, start: np.ndarray, end: np.ndarray) -> int:
     """Connected components of the links in range at both ``start`` and ``end``."""
     n = start.shape[0]
-    if n <= 64:  # boolean reachability by repeated squaring: cheap for small teams
-        b = np.minimum(team.comm_range[:, None], team.comm_range[None])
-        d0 = ((start[:, None] - start[None]) ** 2).sum(-1)
-        d1 = ((end[:, None] - end[None]) ** 2).sum(-1)
-        R = (d0 <= b * b) & (d1 <= b * b)
-        for _ in range(int(np.ceil(np.log2(n))) + 1):
-            R = (R.astype(np.uint8) @ R.astype(np.uint8)) > 0
-        return len({r.tobytes() for r in R})
+    if n <= 64:
+        b2 = np.minimum(team.comm_range[:, None], team.comm_range[None]) ** 2
+        d0 = start[:, None] - start[None]
+        d1 = end[:, None] - end[None]
+        return count_components(((d0 * d0).sum(-1) <= b2) & ((d1 * d1).sum(-1) <= b2))
     pairs = pairs_within(start, float(team.comm_range.max()) + 1e-9)
     i, j = pairs[:, 0], pairs[:, 1]
     b = np.minimum(team.comm_range[i], team.comm_range[j])
@@ -394,15 +393,17 @@ def swept_certificates(
     n = start.shape[0]
     out = {}
     margins = [np.inf]
+    move = end - start
     if n >= 2:
-        i, j = np.triu_indices(n, 1)
-        d = _segment_min_distance(start[i] - start[j], (end[i] - start[i]) - (end[j] - start[j]))
+        i, j = pair_index(n)
+        d = _segment_min_distance(start[i] - start[j], move[i] - move[j])
         margins.append((d - np.maximum(team.proximity[i], team.proximity[j])).min())
-    if obstacles_start.shape[0]:
-        r0 = start[:, None, :] - obstacles_start[None]
-        dr = (end - start)[:, None, :] - (obstacles_end - obstacles_start)[None]
-        d = _segment_min_distance(r0, dr)
-        margins.append((d - np.maximum(team.proximity[:, None], obstacle_prox[None])).min())
+    m = obstacles_start.shape[0]
+    if m:
+        i, k = cross_index(n, m)
+        d = _segment_min_distance(start[i] - obstacles_start[k],
+                                  move[i] - (obstacles_end - obstacles_start)[k])
+        margins.append((d - np.maximum(team.proximity[i], obstacle_prox[k])).min())
     if n + obstacles_start.shape[0] >= 2:
         out["clearance"] = Certificate("clearance", float(min(margins)), 0.0)
     if n >= 2:

@@ -33,6 +33,8 @@ from sdpteam.errors import InvalidInput
 log = logging.getLogger(__name__)
 
 STATUSES = ("optimal", "reduced_step", "fallback_hold", "uncertified_hold")
+_NO_OBSTACLES = Obstacles()  # read-only arrays: safe to share
+_NO_TARGETS = Targets()
 
 
 @dataclass(frozen=True)
@@ -164,8 +166,8 @@ class Controller:
             raise InvalidInput("state must be a TeamState")
         if state.n != self.team.n:
             raise InvalidInput(f"state has {state.n} robots, the team has {self.team.n}")
-        obstacles = obstacles if obstacles is not None else Obstacles()
-        targets = targets if targets is not None else Targets()
+        obstacles = obstacles if obstacles is not None else _NO_OBSTACLES
+        targets = targets if targets is not None else _NO_TARGETS
         if len(targets) and state.headings is None:
             raise InvalidInput("targets need robot headings (state.headings) for directional coverage")
         return obstacles, targets
@@ -398,9 +400,9 @@ def _tight(prog: EpochProgram, x: np.ndarray, certs: dict[str, Certificate]) -> 
     """Names of the constraints active at the solution (relative slack below 1e-4)."""
     out = []
     n = prog.n
-    steps = np.linalg.norm(x[: 2 * n].reshape(n, 2), axis=1)
-    for i in np.flatnonzero(steps >= prog.step_radius * (1 - 1e-4) - 1e-9):
-        out.append(f"speed[{i}]")
+    dq = x[: 2 * n].reshape(n, 2)
+    steps = np.sqrt((dq * dq).sum(axis=1))
+    out += [f"speed[{i}]" for i in np.flatnonzero(steps >= prog.step_radius * (1 - 1e-4) - 1e-9).tolist()]
     if prog.turn_radius is not None:
         dth = np.abs(x[2 * n:])
         for i in np.flatnonzero((dth >= prog.turn_radius * (1 - 1e-4) - 1e-9) & (prog.turn_radius > 0)):

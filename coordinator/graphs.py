@@ -187,6 +187,29 @@ def node_components(n_nodes: int, edges: np.ndarray) -> list[np.ndarray]:
     return np.split(order, np.flatnonzero(np.diff(label[order])) + 1)
 
 
+def count_components(adjacency: np.ndarray) -> int:
+    """Number of connected components of the graph with this symmetric boolean adjacency
+    matrix (k, k), k <= 64: a flood fill over bitmasks, far cheaper than scipy's csgraph
+    at this size."""
+    k = adjacency.shape[0]
+    if k > 64:
+        raise ValueError("count_components takes at most 64 nodes; use node_components")
+    rows = (adjacency.astype(np.uint64) << np.arange(k, dtype=np.uint64)).sum(axis=1).tolist()
+    rows = [int(r) for r in rows]
+    left, count = (1 << k) - 1, 0
+    while left:
+        comp = frontier = left & -left  # lowest node not yet reached
+        while frontier:
+            low = frontier & -frontier
+            frontier ^= low
+            new = rows[low.bit_length() - 1] & ~comp
+            comp |= new
+            frontier |= new
+        left &= ~comp
+        count += 1
+    return count
+
+
 def edge_components(n_nodes: int, edges: np.ndarray) -> list[np.ndarray]:
     """Indices of ``edges`` grouped by the connected component they belong to."""
     if len(edges) == 0:
@@ -204,7 +227,7 @@ def fiedler(L: np.ndarray) -> float:
 
 
 @lru_cache(maxsize=32)
-def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+def pair_index(n: int) -> tuple[np.ndarray, np.ndarray]:
     i, j = np.triu_indices(n, k=1)
     i.setflags(write=False)
     j.setflags(write=False)
@@ -212,7 +235,7 @@ def _pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 @lru_cache(maxsize=32)
-def _cross(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+def cross_index(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
     i, j = np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
     i.setflags(write=False)
     j.setflags(write=False)
@@ -228,7 +251,7 @@ def _near(a: np.ndarray, b: np.ndarray | None, radius: float) -> tuple[np.ndarra
     if k == 0 or kb == 0 or (b is None and k < 2):
         return np.zeros(0, int), np.zeros(0, int)
     if not np.isfinite(radius) or k * kb <= 4096:
-        i, j = _pairs(k) if b is None else _cross(k, kb)
+        i, j = pair_index(k) if b is None else cross_index(k, kb)
         if np.isfinite(radius):
             other = a if b is None else b
             dx = a[i, 0] - other[j, 0]
@@ -313,7 +336,7 @@ def proximity_graph(
     The controller works with :func:`proximity_deficits`; this full graph is for checks."""
     d = proximity_deficits(robots, robot_prox, obstacles, obstacle_prox, gamma, nvar)
     n, m = robots.shape[0], obstacles.shape[0]
-    oi, oj = _pairs(m) if m >= 2 else (np.zeros(0, int), np.zeros(0, int))
+    oi, oj = pair_index(m) if m >= 2 else (np.zeros(0, int), np.zeros(0, int))
     k = len(oi)
     edges = np.vstack([d.edges, np.column_stack([n + oi, n + oj])])
     none = np.full(k, -1)
@@ -398,7 +421,7 @@ def directional_graph(
     """G_D over robots then targets (at predicted positions). x must include headings."""
     n, u = robots.shape[0], targets.shape[0]
     w, gx, gy, gth = directional_weights(robots, headings, fov, targets, gamma, off_r, off_a)
-    ri, rj = _pairs(n)
+    ri, rj = pair_index(n)
     ti, tj = np.meshgrid(np.arange(n), np.arange(u), indexing="ij")
     ti, tj = ti.ravel(), tj.ravel()
     n_rr = len(ri)

@@ -105,3 +105,41 @@ def test_laplacian_and_fiedler():
     np.testing.assert_allclose(L.sum(1), 0)
     assert fiedler(L) == pytest.approx(1.0)
     assert fiedler(np.zeros((1, 1))) == float("inf")
+
+
+def test_count_components_matches_scipy():
+    """The bitmask flood fill agrees with scipy's csgraph on random graphs up to 64 nodes."""
+    from coordinator.graphs import count_components, node_components
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        k = int(rng.integers(1, 65))
+        A = rng.random((k, k)) < rng.uniform(0.0, 0.15)
+        A = A | A.T
+        i, j = np.nonzero(np.triu(A, 1))
+        assert count_components(A) == len(node_components(k, np.column_stack([i, j])))
+    with pytest.raises(ValueError):
+        count_components(np.zeros((65, 65), bool))
+
+
+def test_sparse_and_dense_jacobians_agree(monkeypatch):
+    """Large graphs keep d weight / dx as CSR: the same model as the dense array."""
+    import coordinator.graphs as G
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(0, 4, (12, 2))
+    make = lambda: G.directional_graph(pos, rng.uniform(-3, 3, 12), np.tile([3.0, -0.8, 0.8], (12, 1)),
+                                       rng.uniform(0, 4, (3, 2)), 5.0, 0.2, 0.1, 36)
+    dense = make()
+    dense.jacobian  # built (dense) before the limit is lowered
+    monkeypatch.setattr(G, "DENSE_JACOBIAN_LIMIT", 0)
+    sparse = G.LinearGraph(**{f: getattr(dense, f) for f in dense.__dataclass_fields__})
+    assert isinstance(dense.jacobian, np.ndarray) and not isinstance(sparse.jacobian, np.ndarray)
+    x = rng.standard_normal(36)
+    V = rng.standard_normal((len(dense.weight), 4))
+    assert np.allclose(dense.weights_at(x), sparse.weights_at(x), atol=1e-14)
+    assert np.allclose(dense.grad_dot(V), sparse.grad_dot(V), atol=1e-13)
+    assert np.allclose(dense.grad.toarray(), sparse.grad.toarray())
+
+
+def test_laplacian_adds_repeated_edges():
+    L = laplacian(3, np.array([[0, 1], [0, 1], [1, 2]]), np.array([1.0, 2.0, 0.5]))
+    assert np.allclose(L, [[3, -3, 0], [-3, 3.5, -0.5], [0, -0.5, 0.5]])
