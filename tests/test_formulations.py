@@ -151,3 +151,44 @@ def test_large_team_certified_and_matches_a_dense_check():
     L_N = network_graph(r.positions, np.full(150, 3.0), 12.0, 1.2, 300).laplacian()
     assert fiedler(L_N) >= team.params.network_epsilon
     assert abs(fiedler(L_N) - r.certificates["network"].value) < 1e-9
+
+
+def test_solver_reuse_matches_fresh_solves():
+    """Kept solvers updated with new data give the fresh solver's optimum epoch after
+    epoch (closed loop, 10 robots, 5 moving obstacles), and are really re-used."""
+    team = random_team(10, 5, 1)
+    kept, fresh = ClarabelSparse(), ClarabelSparse()
+    fresh._solvers = None
+    ctrl = Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal, formulation=kept)
+    state, obs = team.state, team.obstacles
+    for _ in range(15):
+        prog = ctrl.program(state, obs)
+        a, b = kept(prog), fresh(prog)
+        assert a.status == b.status == "optimal"
+        assert abs(objective(prog, a) - objective(prog, b)) <= 1e-6 * max(1.0, abs(objective(prog, b)))
+        r = ctrl.step(state, obs)
+        assert r.certified
+        state = TeamState(r.positions)
+        obs = Obstacles(obs.ids, obs.predicted(0.1), obs.velocities, obs.proximity)
+    assert kept._solvers.updates > kept._solvers.setups > 0
+
+
+def test_solver_reuse_keys_on_settings_and_structure():
+    """A kept solver is re-used only for the same sparsity pattern, cones and settings."""
+    from coordinator.formulations.clarabel_direct import Builder, SolverCache, _solve
+    import clarabel
+
+    def lp(n_rows):  # min -sum z s.t. z <= 1, one row per variable
+        B = Builder(n_rows)
+        for k in range(n_rows):
+            B.cost(k, -1.0)
+        B.block(clarabel.NonnegativeConeT(n_rows), (np.arange(n_rows), np.arange(n_rows), np.ones(n_rows)),
+                np.ones(n_rows))
+        return B
+
+    cache = SolverCache(size=2)
+    for opts, n_rows in (({}, 3), ({}, 3), ({"max_iter": 50}, 3), ({}, 4), ({}, 3)):
+        sol = _solve(lp(n_rows), opts, cache)
+        assert np.allclose(sol.x, 1.0, atol=1e-6)
+    # setups: {} x3, max_iter, {} x4; the last {} x3 was evicted (size 2) and set up again
+    assert (cache.setups, cache.updates) == (4, 1)

@@ -236,13 +236,54 @@ def _settings(options: dict) -> clarabel.DefaultSettings:
     return s
 
 
-def _solve(B: Builder, options: dict):
-    P, q, A, b = B.matrices()
+def _cones(B: Builder) -> list:
     cones = []
     for c in B.cones:
         cones.extend(c if isinstance(c, list) else [c])
-    solver = clarabel.DefaultSolver(P, q, A, b, cones, _settings(options))
-    return solver.solve()
+    return cones
+
+
+def _solve(B: Builder, options: dict, cache: "SolverCache | None" = None):
+    P, q, A, b = B.matrices()
+    if cache is not None:
+        return cache.solve(P, q, A, b, _cones(B), options)
+    return clarabel.DefaultSolver(P, q, A, b, _cones(B), _settings(options)).solve()
+
+
+class SolverCache:
+    """Clarabel solvers kept for re-use across epochs.
+
+    A program whose sparsity pattern, cones and settings match a kept solver's is handed to
+    it by Clarabel's data update (new values of q, A and b) instead of a new solver, which
+    skips the setup (symbolic factorization of the KKT system). Clarabel starts every solve
+    from its own initial point, so the result is the fresh solve's up to the solver's
+    tolerance. Data updates need the presolver off; our programs have no infinite bounds
+    for it to remove. If the user's options turn it back on, every solve is fresh.
+    """
+
+    def __init__(self, size: int = 4) -> None:
+        self.size = size
+        self._kept: dict[bytes, object] = {}  # structure key -> solver, oldest first
+        self.updates = 0
+        self.setups = 0
+
+    def solve(self, P, q, A, b, cones, options: dict):
+        key = b"|".join([repr((A.shape, sorted(options.items()), [repr(c) for c in cones])).encode(),
+                         A.indptr.tobytes(), A.indices.tobytes()])
+        solver = self._kept.pop(key, None)
+        if solver is not None:
+            solver.update(q=q, A=A.data, b=b)
+            self.updates += 1
+        else:
+            solver = clarabel.DefaultSolver(P, q, A, b, cones,
+                                            _settings({"presolve_enable": False, **options}))
+            self.setups += 1
+            if not solver.is_data_update_allowed():
+                return solver.solve()
+        self._kept[key] = solver  # most recent last
+        while len(self._kept) > self.size:
+            self._kept.pop(next(iter(self._kept)))
+        return solver.solve()
 
 
 def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="") -> Solution:
@@ -354,6 +395,7 @@ class ClarabelSparse:
         self.cuts_per_round = cuts_per_round
         self.solver_options = solver_options
         self._pool: dict[tuple, list[np.ndarray]] = {}  # carried-over cut vectors
+        self._solvers = SolverCache()
 
     # -------------------------------------------------------------- proximity
     def _proximity(self, B: Builder, prog: EpochProgram, lmi: LMI, cut_lmis: list) -> dict:
@@ -515,7 +557,7 @@ class ClarabelSparse:
         opts = {**self.solver_options, **prog.solver_options}
         while True:
             rounds += 1
-            sol = _solve(B, opts)
+            sol = _solve(B, opts, self._solvers)
             solve_ms += sol.solve_time * 1e3
             iterations += sol.iterations
             status = STATUS_MAP.get(sol.status, "error")
