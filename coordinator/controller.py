@@ -328,7 +328,8 @@ class Controller:
             th_next = wrap_angle(state.headings + x[2 * n:]) if state.headings is not None else None
             certs = self._exact(state.positions, pos_next, th_next, obstacles, obs_pred,
                                 tgt_pred, thr)
-            lin = {lmi.name: _lin_fiedler(lmi, x) for lmi in prog.lmis}
+            lin = {lmi.name: sol.linearized[lmi.name] if lmi.name in sol.linearized
+                   else _lin_fiedler(lmi, x) for lmi in prog.lmis}
             certs = {k2: Certificate(k2, c.value, c.threshold, lin.get(k2)) for k2, c in certs.items()}
             failed = tuple(k2 for k2, c in certs.items() if not c.passed)
             attempts.append(Attempt(scale, margin, sol.status, failed, sol.iterations, sol.solve_ms))

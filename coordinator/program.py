@@ -102,6 +102,9 @@ class Solution:
     build_ms: float = 0.0
     solve_ms: float = 0.0
     message: str = ""
+    # lambda_2 of linearized Laplacians at x that the formulation computed anyway (by LMI
+    # name); the controller computes the others
+    linearized: dict = field(default_factory=dict)
 
 
 @dataclass

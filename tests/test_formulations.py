@@ -192,3 +192,19 @@ def test_solver_reuse_keys_on_settings_and_structure():
         assert np.allclose(sol.x, 1.0, atol=1e-6)
     # setups: {} x3, max_iter, {} x4; the last {} x3 was evicted (size 2) and set up again
     assert (cache.setups, cache.updates) == (4, 1)
+
+
+def test_reported_linearized_values_are_the_linearized_fiedler_values():
+    """What the sparse formulation reports as linearized lambda_2 (from its own cut checks)
+    is lambda_2 of the linearized Laplacian at its solution, recomputed here."""
+    from coordinator.graphs import fiedler
+    team = random_team(12, 4, 5)
+    ctrl = Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal,
+                      formulation=ClarabelSparse())
+    prog = ctrl.program(team.state, team.obstacles)
+    sol = ctrl.formulation(prog)
+    assert sol.linearized  # the network LMI is handled by cuts at this size
+    for lmi in prog.lmis:
+        if lmi.name in sol.linearized:
+            want = fiedler(lmi.graph.laplacian(lmi.graph.weights_at(sol.x)))
+            assert sol.linearized[lmi.name] == pytest.approx(want, abs=1e-10)

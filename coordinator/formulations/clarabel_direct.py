@@ -286,7 +286,8 @@ class SolverCache:
         return solver.solve()
 
 
-def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="") -> Solution:
+def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="",
+              linearized=None) -> Solution:
     status = STATUS_MAP.get(sol.status, "error")
     ok = status in ("optimal", "inaccurate")
     z = np.array(sol.x) if ok else None
@@ -306,7 +307,7 @@ def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="") 
         alpha=float(z[extras["alpha"]]) if ok and "alpha" in extras else None,
         coverage_t=float(z[B.names["t"]]) if ok and "t" in B.names else None,
         terms=terms, iterations=iterations, build_ms=build_ms, solve_ms=solve_ms,
-        message=message or str(sol.status),
+        message=message or str(sol.status), linearized=(linearized or {}) if ok else {},
     )
 
 
@@ -518,14 +519,15 @@ class ClarabelSparse:
         return vals[order], vecs[:, order]
 
     def _violations(self, cl: _CutLMI, x: np.ndarray, t_val: float | None, count: int, tol: float):
-        """Eigenvectors of the violated eigenvalues of M(x) (most violated first)."""
+        """Eigenvectors of the violated eigenvalues of M(x) (most violated first), and the
+        most constraining eigenvalue (lambda_2 of a Laplacian, lambda_max of a deficit one)."""
         vals, vecs = self._extreme(cl, x)
         if cl.kind == "laplacian":
             level = cl.level if cl.tvar is None else t_val
             bad = np.flatnonzero(vals < level - tol)
         else:
             bad = np.flatnonzero(vals > cl.level + tol)
-        return [vecs[:, k] for k in bad[:count]]
+        return [vecs[:, k] for k in bad[:count]], float(vals[0])
 
     # -------------------------------------------------------------- solve
     def __call__(self, prog: EpochProgram) -> Solution:
@@ -555,6 +557,7 @@ class ClarabelSparse:
         build_ms = (time.perf_counter() - t0) * 1e3
         solve_ms, iterations, rounds = 0.0, 0, 0
         opts = {**self.solver_options, **prog.solver_options}
+        linearized: dict[str, float] = {}
         while True:
             rounds += 1
             sol = _solve(B, opts, self._solvers)
@@ -568,12 +571,15 @@ class ClarabelSparse:
             t_val = float(z[t]) if t is not None else None
             tc = time.perf_counter()
             added = 0
+            linearized = {}  # values at this round's x, the one returned if it is the last
             for cl in cut_lmis:
                 tol = 1e-7 * max(1.0, abs(cl.level))
-                vecs = self._violations(cl, x, t_val, self.cuts_per_round, tol)
+                vecs, top = self._violations(cl, x, t_val, self.cuts_per_round, tol)
                 if vecs:
                     self._add_cuts(B, cl, vecs)
                     added += len(vecs)
+                elif cl.kind == "laplacian" and cl.graph.n_nodes <= 300:
+                    linearized[cl.name] = top  # a dense eigenvalue: exact for the report
             build_ms += (time.perf_counter() - tc) * 1e3
             if not added or rounds >= self.max_rounds:
                 if added:
@@ -585,4 +591,4 @@ class ClarabelSparse:
         if info:
             msg += "; " + " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                                    for k, v in info.items())
-        return _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, msg)
+        return _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, msg, linearized)
