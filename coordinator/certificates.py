@@ -142,6 +142,7 @@ def build_graphs(
     targets: np.ndarray,
     reach: float = 0.0,
     sweep: np.ndarray | None = None,
+    gradients: bool = True,
 ) -> dict[str, LinearGraph]:
     """The state-dependent graphs at a state (obstacles and targets as given: pass their
     predicted positions). Keys: 'proximity' (the deficit graph, if n + m >= 2), 'network'
@@ -151,7 +152,8 @@ def build_graphs(
     for a linearization, 0 for an exact check); pairs are kept that could come within the
     truncation distance after such moves. sweep: per-body movement during the step, to raise
     the proximity tolerances of the linearization (see graphs.proximity_deficits); None for
-    the exact certificates, which use the true tolerances."""
+    the exact certificates, which use the true tolerances. gradients=False skips the
+    first-order models of the proximity and network weights (exact evaluation only)."""
     n = positions.shape[0]
     nvar = 3 * n if headings is not None else 2 * n
     out = {}
@@ -162,12 +164,13 @@ def build_graphs(
         cutoff = p_max + 2 * reach + _LOG_TRUNC / params.proximity_gain
         out["proximity"] = proximity_deficits(
             positions, team.proximity, obstacles, obstacle_prox, params.proximity_gain, nvar,
-            cutoff, sweep)
+            cutoff, sweep, gradients)
     if n >= 2:
         cutoff = (team.comm_range.max() - params.network_offset + 2 * reach
                   + _LOG_TRUNC / params.network_gain)
         out["network"] = network_graph(
-            positions, team.comm_range, params.network_gain, params.network_offset, nvar, cutoff)
+            positions, team.comm_range, params.network_gain, params.network_offset, nvar, cutoff,
+            gradients)
     if targets.shape[0]:
         out["coverage"] = directional_graph(
             positions, headings, team.fov, targets, params.coverage_gain,

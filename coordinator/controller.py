@@ -212,7 +212,8 @@ class Controller:
         """
         obstacles, targets = self._check(state, obstacles, targets)
         graphs = cert.build_graphs(self.team, self.params, state.positions, state.headings,
-                                   obstacles.positions, obstacles.proximity, targets.positions)
+                                   obstacles.positions, obstacles.proximity, targets.positions,
+                                   gradients=False)
         certs = cert.exact_certificates(graphs, cert.thresholds(self.params, graphs))
         v = cert.check_gain_rules(self.team, self.params, len(targets), self._shape_norm())
         v += cert.configuration_violations(
@@ -288,7 +289,7 @@ class Controller:
     def _exact(self, start, positions, headings, obstacles, obs_pred, tgt_pred, thr):
         """Exact certificates at the end of the step plus the swept checks over it."""
         graphs = cert.build_graphs(self.team, self.params, positions, headings, obs_pred,
-                                   obstacles.proximity, tgt_pred)
+                                   obstacles.proximity, tgt_pred, gradients=False)
         out = cert.exact_certificates(graphs, thr)
         out.update(cert.swept_certificates(self.team, start, positions, obstacles.positions,
                                            obs_pred, obstacles.proximity))

@@ -63,19 +63,19 @@ class LinearGraph:
     nvar: int
 
     def _cols(self):
-        """(edge index, column, value) triplets of d weight / d x."""
-        rows, cols, vals = [], [], []
-        e = np.arange(len(self.weight))
-        for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
-            ok = r >= 0
-            for k in range(2 if self.nvar == 2 * self.n else 3):
-                col = 2 * r[ok] + k if k < 2 else 2 * self.n + r[ok]
-                val = g[ok, k]
-                nz = val != 0
-                rows.append(e[ok][nz])
-                cols.append(col[nz])
-                vals.append(val[nz])
-        return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+        """(edge index, column, value) triplets of d weight / d x (nonzeros only)."""
+        E = len(self.weight)
+        k = 3 if self.nvar > 2 * self.n else 2
+        r = np.concatenate([self.ri, self.rj])
+        g = np.concatenate([self.gi[:, :k], self.gj[:, :k]])
+        col = np.empty((2 * E, k), int)
+        col[:, 0] = 2 * r
+        col[:, 1] = 2 * r + 1
+        if k == 3:
+            col[:, 2] = 2 * self.n + r
+        ok = (r >= 0)[:, None] & (g != 0)
+        edge = np.broadcast_to(np.tile(np.arange(E), 2)[:, None], (2 * E, k))
+        return edge[ok], col[ok], g[ok]
 
     @cached_property
     def jacobian(self):
@@ -85,17 +85,8 @@ class LinearGraph:
         if E * self.nvar > DENSE_JACOBIAN_LIMIT:
             r, c, v = self._cols()
             return sp.csr_matrix((v, (r, c)), shape=(E, self.nvar))
-        J = np.zeros((E, self.nvar))
-        e = np.arange(E)
-        heading = self.nvar > 2 * self.n
-        for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
-            ok = r >= 0
-            eo, ro = e[ok], r[ok]
-            J[eo, 2 * ro] += g[ok, 0]  # each (edge, column) once per end: no collisions
-            J[eo, 2 * ro + 1] += g[ok, 1]
-            if heading:
-                J[eo, 2 * self.n + ro] += g[ok, 2]
-        return J
+        r, c, v = self._cols()
+        return np.bincount(r * self.nvar + c, v, minlength=E * self.nvar).reshape(E, self.nvar)
 
     @property
     def grad(self) -> sp.csr_matrix:
@@ -141,6 +132,12 @@ def _graph(n_nodes, edges, weight, ri, gi, rj, gj, n, nvar) -> LinearGraph:
     return LinearGraph(n_nodes, np.asarray(edges, int).reshape(E, 2), np.asarray(weight, float),
                        np.asarray(ri, int), np.asarray(gi, float).reshape(E, 3),
                        np.asarray(rj, int), np.asarray(gj, float).reshape(E, 3), n, nvar)
+
+
+def _constant(n_nodes: int, edges: np.ndarray, weight: np.ndarray, n: int, nvar: int) -> LinearGraph:
+    """A graph whose weights do not depend on x."""
+    none, zero = np.full(len(weight), -1), np.zeros((len(weight), 3))
+    return LinearGraph(n_nodes, edges, weight, none, zero, none, zero, n, nvar)
 
 
 def _pair_gradient(w: np.ndarray, gamma: float, diff: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -242,43 +239,44 @@ def cross_index(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
     return i, j
 
 
-def _near(a: np.ndarray, b: np.ndarray | None, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """Index arrays (i, j) of the pairs closer than ``radius``: i < j within ``a`` when b is
-    None, else a_i against b_j. Every pair is tested for small sets, a KD-tree is used
-    for large ones."""
+def _near(a: np.ndarray, b: np.ndarray | None, radius: float):
+    """The pairs closer than ``radius`` as (i, j, diff): i < j within ``a`` when b is None,
+    else a_i against b_j; diff (E, 2) = a_i - (a or b)_j. Every pair is tested for small
+    sets, a KD-tree is used for large ones."""
     k = a.shape[0]
-    kb = k if b is None else b.shape[0]
+    other = a if b is None else b
+    kb = other.shape[0]
     if k == 0 or kb == 0 or (b is None and k < 2):
-        return np.zeros(0, int), np.zeros(0, int)
+        return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2))
     if not np.isfinite(radius) or k * kb <= 4096:
         i, j = pair_index(k) if b is None else cross_index(k, kb)
+        diff = a[i] - other[j]
         if np.isfinite(radius):
-            other = a if b is None else b
-            dx = a[i, 0] - other[j, 0]
-            dy = a[i, 1] - other[j, 1]
-            near = dx * dx + dy * dy < radius * radius
-            i, j = i[near], j[near]
-        return i, j
+            near = (diff * diff).sum(axis=1) < radius * radius
+            i, j, diff = i[near], j[near], diff[near]
+        return i, j, diff
     from scipy.spatial import cKDTree
     if b is None:
         p = cKDTree(a).query_pairs(radius, output_type="ndarray")
         if not len(p):
-            return np.zeros(0, int), np.zeros(0, int)
+            return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2))
         p = np.sort(p, axis=1).astype(int)
-        return p[:, 0], p[:, 1]
-    m = cKDTree(a).sparse_distance_matrix(cKDTree(b), radius, output_type="ndarray")
-    return m["i"].astype(int), m["j"].astype(int)
+        i, j = p[:, 0], p[:, 1]
+    else:
+        m = cKDTree(a).sparse_distance_matrix(cKDTree(b), radius, output_type="ndarray")
+        i, j = m["i"].astype(int), m["j"].astype(int)
+    return i, j, a[i] - other[j]
 
 
 def pairs_within(points: np.ndarray, radius: float) -> np.ndarray:
     """All pairs (i, j), i < j, of rows of ``points`` (k, 2) closer than ``radius`` (m)."""
-    i, j = _near(points, None, radius)
+    i, j, _ = _near(points, None, radius)
     return np.column_stack([i, j]).astype(int)
 
 
 def cross_pairs_within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
     """All (i, j) with |a_i - b_j| < radius for a (n, 2), b (m, 2)."""
-    i, j = _near(a, b, radius)
+    i, j, _ = _near(a, b, radius)
     return np.column_stack([i, j]).astype(int)
 
 
@@ -291,6 +289,7 @@ def proximity_deficits(
     nvar: int,
     cutoff: float = np.inf,
     sweep: np.ndarray | None = None,
+    gradients: bool = True,
 ) -> LinearGraph:
     """The deficit graph of G_P: edge weights 1 - f_P for robot-robot and robot-obstacle
     pairs closer than ``cutoff`` (m); obstacle-obstacle pairs have deficit 0.
@@ -302,24 +301,28 @@ def proximity_deficits(
     tolerance p is raised to sqrt(p^2 + L^2 / 4), L the sum of the pair's sweeps: a straight
     relative path of length L whose ends are that far apart keeps at least p everywhere, so
     the step's end-state constraint also keeps the pair apart in between.
+
+    gradients=False leaves out the first-order model (an exact evaluation only needs the
+    weights): the graph then has constant weights.
     """
     n, m = robots.shape[0], obstacles.shape[0]
-    ri, rj = _near(robots, None, cutoff)
-    oi, oj = _near(robots, obstacles, cutoff)
+    ri, rj, drr = _near(robots, None, cutoff)
+    oi, oj, dro = _near(robots, obstacles, cutoff)
     ia = np.concatenate([ri, oi])
     ja = np.concatenate([rj, n + oj])
-    pts = np.concatenate([robots, obstacles]) if m else robots
     prox = np.concatenate([robot_prox, obstacle_prox]) if m else np.asarray(robot_prox)
-    diff = pts[ia] - pts[ja]
-    d = np.sqrt(diff[:, 0] ** 2 + diff[:, 1] ** 2)
+    diff = np.concatenate([drr, dro])
+    d = np.sqrt((diff * diff).sum(axis=1))
     p = np.maximum(prox[ia], prox[ja])
     if sweep is not None:
         L = sweep[ia] + sweep[ja]
         p = np.sqrt(p * p + 0.25 * L * L)
     deficit = expit(gamma * (p - d))
+    edges = np.column_stack([ia, ja])
+    if not gradients:
+        return _constant(n + m, edges, deficit, n, nvar)
     # deficit = 1 - f_P = sigma(gamma (p - d)): the same derivative form as f_N
     g = _pair_gradient(deficit, gamma, diff, d)
-    edges = np.column_stack([ia, ja])
     return LinearGraph(n + m, edges, deficit, ia, g, np.where(ja < n, ja, -1), -g, n, nvar)
 
 
@@ -347,16 +350,18 @@ def proximity_graph(
 
 def network_graph(
     robots: np.ndarray, comm_range: np.ndarray, gamma: float, offset: float, nvar: int,
-    cutoff: float = np.inf,
+    cutoff: float = np.inf, gradients: bool = True,
 ) -> LinearGraph:
     """G_N over robots (n, 2); weight sigma(gamma (min(b_i, b_j) - offset - d)), for pairs
-    closer than ``cutoff`` (m; dropping the others only lowers lambda_2: conservative)."""
+    closer than ``cutoff`` (m; dropping the others only lowers lambda_2: conservative).
+    gradients=False: weights only (constant weights), as for proximity_deficits."""
     n = robots.shape[0]
-    i, j = _near(robots, None, cutoff)
-    diff = robots[i] - robots[j]
-    d = np.sqrt(diff[:, 0] ** 2 + diff[:, 1] ** 2)
+    i, j, diff = _near(robots, None, cutoff)
+    d = np.sqrt((diff * diff).sum(axis=1))
     c = np.minimum(comm_range[i], comm_range[j]) - offset
     w = expit(gamma * (c - d))
+    if not gradients:
+        return _constant(n, np.column_stack([i, j]), w, n, nvar)
     g = _pair_gradient(w, gamma, diff, d)
     return LinearGraph(n, np.column_stack([i, j]), w, i, g, j, -g, n, nvar)
 

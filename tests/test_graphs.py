@@ -143,3 +143,18 @@ def test_sparse_and_dense_jacobians_agree(monkeypatch):
 def test_laplacian_adds_repeated_edges():
     L = laplacian(3, np.array([[0, 1], [0, 1], [1, 2]]), np.array([1.0, 2.0, 0.5]))
     assert np.allclose(L, [[3, -3, 0], [-3, 3.5, -0.5], [0, -0.5, 0.5]])
+
+
+def test_weights_only_graphs_have_the_same_weights():
+    """The exact check builds graphs without gradients: same edges and weights, no model."""
+    from coordinator.graphs import proximity_deficits
+    rng = np.random.default_rng(11)
+    pos, obs = rng.uniform(0, 3, (9, 2)), rng.uniform(0, 3, (4, 2))
+    for full, bare in (
+        (proximity_deficits(pos, np.full(9, 0.3), obs, np.full(4, 0.5), 8.0, 18, 4.0),
+         proximity_deficits(pos, np.full(9, 0.3), obs, np.full(4, 0.5), 8.0, 18, 4.0, gradients=False)),
+        (network_graph(pos, np.full(9, 2.0), 6.0, 0.5, 18, 5.0),
+         network_graph(pos, np.full(9, 2.0), 6.0, 0.5, 18, 5.0, gradients=False)),
+    ):
+        assert np.array_equal(full.edges, bare.edges) and np.array_equal(full.weight, bare.weight)
+        assert np.abs(full.jacobian).max() > 0 and not np.any(bare.jacobian)
