@@ -7,6 +7,7 @@ check (``Controller.step``), measured with ``time.perf_counter``.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import statistics
@@ -135,6 +136,7 @@ def run_bench(sizes: list[tuple[int, int]], formulations: list[str], epochs: int
                        "p90_ms": None, "iterations": None, "certified_fraction": None,
                        "skipped": reason}
             else:
+                gc.collect()  # the last row's garbage is not collected on this one's clock
                 t0 = time.perf_counter()
                 row = bench_size(n, m, f, epochs=epochs, seed=seed, budget=budget)
                 row["skipped"] = None

@@ -208,3 +208,16 @@ def test_reported_linearized_values_are_the_linearized_fiedler_values():
         if lmi.name in sol.linearized:
             want = fiedler(lmi.graph.laplacian(lmi.graph.weights_at(sol.x)))
             assert sol.linearized[lmi.name] == pytest.approx(want, abs=1e-10)
+
+
+def test_the_default_formulation_does_not_import_cvxpy():
+    """cvxpy (about a second to import) loads only when the reference is used."""
+    import subprocess
+    import sys
+    code = ("import sys; from sdpteam.scenario import load; import coordinator.node; "
+            "c = load('scenarios/paper_formation.toml').make_controller(); "
+            "assert type(c.formulation).__name__ == 'ClarabelSparse'; "
+            "assert 'cvxpy' not in sys.modules, 'cvxpy imported'; "
+            "import coordinator.formulations as F; F.CvxpyDense; assert 'cvxpy' in sys.modules")
+    import pathlib
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=pathlib.Path(__file__).parents[1])

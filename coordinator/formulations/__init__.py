@@ -5,10 +5,23 @@ readable reference: the paper's dense J-projected LMIs written in cvxpy, solved 
 """
 
 from .clarabel_direct import ClarabelDense, ClarabelSparse
-from .cvxpy_dense import CvxpyDense
 
-FORMULATIONS = {"cvxpy_dense": CvxpyDense, "clarabel_dense": ClarabelDense,
+
+def _cvxpy_dense(**options):
+    """CvxpyDense, importing cvxpy (about a second) only when the reference is used."""
+    from .cvxpy_dense import CvxpyDense
+    return CvxpyDense(**options)
+
+
+FORMULATIONS = {"cvxpy_dense": _cvxpy_dense, "clarabel_dense": ClarabelDense,
                 "clarabel_sparse": ClarabelSparse}
+
+
+def __getattr__(name: str):
+    if name == "CvxpyDense":
+        from .cvxpy_dense import CvxpyDense
+        return CvxpyDense
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 __all__ = ["ClarabelDense", "ClarabelSparse", "CvxpyDense", "FORMULATIONS", "default_formulation"]
 

@@ -34,7 +34,7 @@ import scipy.sparse as sp
 
 from ..graphs import LinearGraph, edge_components, fiedler, gershgorin, laplacian
 from ..program import EpochProgram, LMI, Solution
-from .cvxpy_dense import projected_affine
+from .projection import projected_affine
 
 log = logging.getLogger(__name__)
 

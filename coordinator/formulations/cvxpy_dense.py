@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import logging
 import time
-from functools import lru_cache
 
 import cvxpy as cp
 import numpy as np
-import scipy.linalg
 
-from ..program import DecisionVariables, EpochProgram, LMI, Solution
+from ..program import DecisionVariables, EpochProgram, Solution
+from .projection import projected_affine, projection_basis  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
 
@@ -28,33 +27,6 @@ STATUS_MAP = {
     cp.UNBOUNDED: "unbounded",
     cp.UNBOUNDED_INACCURATE: "unbounded",
 }
-
-
-@lru_cache(maxsize=64)
-def projection_basis(n_nodes: int) -> np.ndarray:
-    """J (N, N-1) with orthonormal columns spanning the complement of the ones vector."""
-    J = scipy.linalg.null_space(np.ones((1, n_nodes)))
-    J.setflags(write=False)
-    return J
-
-
-def projected_affine(lmi: LMI, nvar: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """(c0, A, K): vec(J^T L(k+1) J) = c0 + A x, column-major, K = N - 1.
-
-    For proximity the graph holds deficits: J^T L_P J = N I - J^T D J."""
-    g = lmi.graph
-    J = projection_basis(g.n_nodes)
-    K = g.n_nodes - 1
-    L0 = g.laplacian()
-    U = J[g.edges[:, 0]] - J[g.edges[:, 1]]  # (E, K)
-    # vec(u u^T) for every edge, (E, K*K)
-    UU = (U[:, :, None] * U[:, None, :]).reshape(len(U), K * K)
-    c0 = (J.T @ L0 @ J).reshape(-1, order="F")
-    A = np.asarray((g.grad.T @ UU).T)  # (K*K, nvar)
-    if lmi.name == "proximity":
-        c0 = g.n_nodes * np.eye(K).reshape(-1) - c0
-        A = -A
-    return c0, A, K
 
 
 class CvxpyDense:
