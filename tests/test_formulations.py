@@ -194,11 +194,12 @@ def test_solver_reuse_keys_on_settings_and_structure():
     assert (cache.setups, cache.updates) == (4, 1)
 
 
-def test_reported_linearized_values_are_the_linearized_fiedler_values():
+@pytest.mark.parametrize("n, m", [(12, 4), (400, 40)])  # dense eigenvalues; Lanczos
+def test_reported_linearized_values_are_the_linearized_fiedler_values(n, m):
     """What the sparse formulation reports as linearized lambda_2 (from its own cut checks)
-    is lambda_2 of the linearized Laplacian at its solution, recomputed here."""
+    is lambda_2 of the linearized Laplacian at its solution, recomputed here densely."""
     from coordinator.graphs import fiedler
-    team = random_team(12, 4, 5)
+    team = random_team(n, m, 5)
     ctrl = Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal,
                       formulation=ClarabelSparse())
     prog = ctrl.program(team.state, team.obstacles)

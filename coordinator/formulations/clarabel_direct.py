@@ -394,6 +394,7 @@ class ClarabelSparse:
         self.truncation_budget = truncation_budget
         self.max_rounds = max_rounds
         self.cuts_per_round = cuts_per_round
+        self.pool_size = 3 * cuts_per_round  # cut vectors carried over per LMI
         self.solver_options = solver_options
         self._pool: dict[tuple, list[np.ndarray]] = {}  # carried-over cut vectors
         self._solvers = SolverCache()
@@ -578,15 +579,17 @@ class ClarabelSparse:
                 if vecs:
                     self._add_cuts(B, cl, vecs)
                     added += len(vecs)
-                elif cl.kind == "laplacian" and cl.graph.n_nodes <= 300:
-                    linearized[cl.name] = top  # a dense eigenvalue: exact for the report
+                elif cl.kind == "laplacian":
+                    # dense eigenvalues, or Lanczos run to convergence (tol=0): exact to
+                    # rounding, as the report needs
+                    linearized[cl.name] = top
             build_ms += (time.perf_counter() - tc) * 1e3
             if not added or rounds >= self.max_rounds:
                 if added:
                     log.warning("cutting planes: %d rounds without convergence", rounds)
                 break
         for cl in cut_lmis:  # keep the most recent cuts for the next epoch
-            self._pool[(cl.name, cl.graph.n_nodes)] = cl.cuts[-3 * self.cuts_per_round:]
+            self._pool[(cl.name, cl.graph.n_nodes)] = cl.cuts[-self.pool_size:]
         msg = f"{sol.status}; rounds={rounds}; cuts={sum(len(c.cuts) for c in cut_lmis)}"
         if info:
             msg += "; " + " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
