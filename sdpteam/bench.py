@@ -200,6 +200,10 @@ def main(args) -> int:
     from sdpteam.errors import InvalidInput
 
     sizes = parse_sizes(args.sizes)
+    if args.epochs < 1:
+        raise InvalidInput(f"--epochs: need at least 1 epoch to time, got {args.epochs}")
+    if not args.budget > 0:
+        raise InvalidInput(f"--budget: need a positive number of seconds, got {args.budget}")
     forms = list(FORMULATIONS) if not args.formulations else args.formulations.split(",")
     unknown = [f for f in forms if f not in FORMULATIONS]
     if unknown:

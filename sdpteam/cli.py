@@ -141,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="epoch time of each formulation on random feasible teams")
     b.add_argument("--sizes", default="10x5,30x10", help="robots x obstacles, comma separated")
-    b.add_argument("--epochs", type=int, default=10, help="epochs timed per size and formulation")
+    b.add_argument("--epochs", type=int, default=30, help="epochs timed per size and formulation (default 30)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--formulations", default=None, help="comma separated (default: all)")
     b.add_argument("--budget", type=float, default=60.0,

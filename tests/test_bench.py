@@ -45,3 +45,11 @@ def test_bad_sizes_are_refused():
     r = subprocess.run([sys.executable, "-m", "sdpteam", "bench", "--sizes", "0x1"],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "need at least one robot" in r.stderr
+
+
+@pytest.mark.parametrize("flag, value, message", [("--epochs", "0", "--epochs: need at least 1"),
+                                                   ("--budget", "-1", "--budget: need a positive")])
+def test_bad_epochs_and_budget_are_refused(flag, value, message):
+    r = subprocess.run([sys.executable, "-m", "sdpteam", "bench", "--sizes", "3x1", flag, value],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
