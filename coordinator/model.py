@@ -131,6 +131,15 @@ class Obstacles:
         """Positions after ``dt`` seconds at the estimated velocities, (m, 2)."""
         return self.positions + dt * self.velocities
 
+    def joined(self, other: "Obstacles") -> "Obstacles":
+        """These obstacles followed by ``other``'s (ids must not repeat)."""
+        clash = set(self.ids) & set(other.ids)
+        if clash:
+            raise InvalidInput(f"obstacle id(s) {', '.join(sorted(clash))} appear twice")
+        return Obstacles(self.ids + other.ids, np.vstack([self.positions, other.positions]),
+                         np.vstack([self.velocities, other.velocities]),
+                         np.concatenate([self.proximity, other.proximity]))
+
 
 @dataclass(frozen=True)
 class Targets:

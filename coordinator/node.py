@@ -1,10 +1,14 @@
 """The coordinator process: collect reports, solve the certified SDP, publish commands.
 
-Lockstep: epoch k is solved as soon as every robot has reported its observation of world
-tick k. Real-time: an epoch is solved every dt with the latest reports (robots that have not
-reported yet hold their last known pose). Per epoch it publishes one Diagnostics record
-(``diag``) and then one Command per robot (``cmd/<id>``). The coordinator never reads ground
-truth: it sees only the agents' reports.
+Lockstep: epoch k is solved as soon as every live robot has reported its observation of
+world tick k. Real-time: an epoch is solved every dt with the latest reports. Per epoch it
+publishes one Diagnostics record (``diag``) and then one Command per live robot
+(``cmd/<id>``). The coordinator never reads ground truth: it sees only the agents' reports.
+
+A robot whose agent's liveliness token goes away is *lost*: it can no longer be commanded,
+so the controller is rebuilt for the others and the lost robot becomes a static obstacle at
+its last reported pose (with its own proximity tolerance). When its token comes back and it
+reports again, it rejoins the team.
 """
 
 from __future__ import annotations
@@ -13,15 +17,17 @@ import logging
 import threading
 import time
 
+import numpy as np
 import zenoh
 
 from sdpteam import keys
 from sdpteam.errors import InvalidInput
 from sdpteam.messages import Command, Control, Diagnostics, Report, encode
-from sdpteam.node import Inbox, stop_on_signals
+from sdpteam.node import Inbox, Liveliness, stop_on_signals
 from sdpteam.scenario import Scenario
 
 from .fusion import RobotReport, SensedItem, fuse
+from .model import Obstacles
 
 log = logging.getLogger(__name__)
 
@@ -32,7 +38,12 @@ class CoordinatorCore:
     def __init__(self, scenario: Scenario, formulation=None) -> None:
         self.scenario = scenario
         self.ids = scenario.robot_ids
+        self._formulation = formulation
+        self.active: tuple[str, ...] = self.ids  # robots under control, scenario order
+        self.lost: set[str] = set()
+        self._seen: set[str] = set()
         self.controller = scenario.make_controller(formulation)
+        self._proximity = {r.id: r.proximity for r in scenario.robots}
         self.reports: dict[str, Report] = {}
         self.epoch = -1
         # sequence numbers start from the clock so a restarted coordinator outranks its past
@@ -46,41 +57,83 @@ class CoordinatorCore:
         self.reports[rep.robot] = rep
         return True
 
+    def set_live(self, live: set[str]) -> bool:
+        """The robots whose agents are alive now. A robot seen alive before and not now is
+        lost (one never seen is not up yet). Returns True when the team under control
+        changed: the controller is then rebuilt for the live robots."""
+        self._seen |= set(live) & set(self.ids)
+        lost = {r for r in self._seen if r not in live}
+        if lost == self.lost:
+            return False
+        gone, back = sorted(lost - self.lost), sorted(self.lost - lost)
+        self.lost = lost
+        for rid in back:  # a rejoining robot waits for a report newer than its loss
+            self.reports.pop(rid, None)
+        self.active = tuple(r for r in self.ids if r not in lost)
+        if self.active:
+            self.controller = self.scenario.make_controller(self._formulation, self.active)
+        log.warning("coordinator: robots %s; controlling %d of %d",
+                    "; ".join(filter(None, [f"lost {', '.join(gone)}" if gone else "",
+                                             f"back {', '.join(back)}" if back else ""])),
+                    len(self.active), len(self.ids))
+        return True
+
     def ready_tick(self) -> int | None:
-        """The world tick every robot has reported, when they agree and it is unsolved."""
-        if len(self.reports) < len(self.ids):
+        """The world tick every live robot has reported, when they agree and it is unsolved."""
+        if not self.active or any(r not in self.reports for r in self.active):
             return None
-        ticks = {r.tick for r in self.reports.values()}
+        ticks = {self.reports[r].tick for r in self.active}
         if len(ticks) == 1:
             t = ticks.pop()
             if t > self.epoch:
                 return t
         return None
 
+    def ready_realtime(self) -> bool:
+        """Real-time: every live robot has reported at least once."""
+        return bool(self.active) and all(r in self.reports for r in self.active)
+
+    def _lost_obstacles(self) -> Obstacles:
+        """Lost robots as static obstacles at their last reported pose (the scenario's start
+        if one never reported)."""
+        ids, pos = [], []
+        for r in self.scenario.robots:
+            if r.id in self.lost:
+                rep = self.reports.get(r.id)
+                ids.append(f"lost:{r.id}")
+                pos.append(rep.pose[:2] if rep is not None else r.position)
+        return Obstacles(tuple(ids), np.array(pos, float).reshape(-1, 2), None,
+                         [self._proximity[i.split(":", 1)[1]] for i in ids])
+
     def solve(self, epoch: int) -> tuple[list[Command], dict]:
         reports = {
             rid: RobotReport(
-                rep.pose,
-                tuple(SensedItem(s.id, s.position, s.velocity, s.proximity) for s in rep.obstacles),
-                tuple(SensedItem(s.id, s.position, s.velocity, 0.0) for s in rep.targets),
+                self.reports[rid].pose,
+                tuple(SensedItem(s.id, s.position, s.velocity, s.proximity) for s in self.reports[rid].obstacles),
+                tuple(SensedItem(s.id, s.position, s.velocity, 0.0) for s in self.reports[rid].targets),
             )
-            for rid, rep in self.reports.items()
+            for rid in self.active
         }
-        t = max(r.t for r in self.reports.values())
+        t = max(self.reports[r].t for r in self.active)
+        lost = sorted(self.lost)
         try:
-            state, obstacles, targets = fuse(self.ids, reports, self.scenario.directional)
+            state, obstacles, targets = fuse(self.active, reports, self.scenario.directional)
+            if self.lost:
+                obstacles = obstacles.joined(self._lost_obstacles())
             res = self.controller.step(state, obstacles, targets, self.scenario.follow_waypoint(targets))
         except InvalidInput as exc:  # e.g. reports that make no sense together: hold
             log.error("coordinator: epoch %d refused: %s; commanding a hold", epoch, exc)
             record = {"status": "invalid_input", "certified": False, "message": str(exc),
-                      "lambda2": {"proximity": None, "network": None, "coverage": None}}
-            cmds = [self._cmd(rid, epoch, t, (0.0, 0.0), 0.0, False, "invalid_input") for rid in self.ids]
+                      "lambda2": {"proximity": None, "network": None, "coverage": None},
+                      "lost": lost}
+            cmds = [self._cmd(rid, epoch, t, (0.0, 0.0), 0.0, False, "invalid_input") for rid in self.active]
             self.epoch = epoch
             return cmds, record
         record = res.to_dict()
         record["obstacles_sensed"] = list(obstacles.ids)
+        record["lost"] = lost
         cmds = []
-        for i, rid in enumerate(self.ids):
+        for i, rid in enumerate(self.active):
             turn = float(res.turn_rates[i]) if res.turn_rates is not None else 0.0
             v = res.velocities[i]
             cmds.append(self._cmd(rid, epoch, t, (float(v[0]), float(v[1])), turn, res.certified, res.status))
@@ -118,8 +171,15 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
             stop.set()
             wake.set()
 
+    live_changed = threading.Event()
+
+    def on_liveliness() -> None:
+        live_changed.set()
+        wake.set()
+
     realtime = scenario.world.mode == "realtime"
     with stop_on_signals(stop, "coordinator"), zenoh.open(config) as session:
+        agents = Liveliness(session, "agent", prefix, on_liveliness)
         pubs = {rid: session.declare_publisher(keys.command(rid, prefix)) for rid in scenario.robot_ids}
         diag = session.declare_publisher(keys.diagnostics(prefix))
         subs = [
@@ -132,11 +192,15 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
         next_deadline = time.monotonic()
         try:
             while not stop.is_set():
+                if live_changed.is_set():
+                    live_changed.clear()
+                    with lock:
+                        core.set_live(agents.snapshot())
                 if realtime:
                     stop.wait(max(0.0, next_deadline - time.monotonic()))
                     next_deadline += scenario.dt
                     with lock:
-                        if len(core.reports) < len(core.ids):
+                        if not core.ready_realtime():
                             continue
                         epoch = core.epoch + 1
                         cmds, record = core.solve(epoch)
@@ -160,4 +224,5 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
             token.undeclare()
             for s in subs:
                 s.undeclare()
+            agents.undeclare()
     return 0

@@ -167,32 +167,51 @@ class Scenario:
         raise InvalidInput(f"unknown robot id {rid!r}; scenario {self.name} has "
                            f"{', '.join(self.robot_ids)}")
 
-    def robot_specs(self):
+    def robot_specs(self, robot_ids=None):
+        """The RobotSpecs of the team, or of the robots ``robot_ids`` (in scenario order)."""
         from coordinator.model import FieldOfView, RobotSpec
+        keep = self._subset(robot_ids)
         return tuple(
             RobotSpec(id=r.id, max_speed=r.max_speed, proximity=r.proximity,
                       comm_range=r.comm_range, max_turn_rate=r.max_turn_rate,
                       fov=FieldOfView(r.fov.range, r.fov.theta_min, r.fov.theta_max) if r.fov else None)
-            for r in self.robots
+            for k, r in enumerate(self.robots) if k in keep
         )
+
+    def _subset(self, robot_ids) -> list[int]:
+        if robot_ids is None:
+            return list(range(len(self.robots)))
+        unknown = sorted(set(robot_ids) - set(self.robot_ids))
+        if unknown:
+            raise InvalidInput(f"unknown robot id(s) {', '.join(unknown)}; scenario {self.name} "
+                               f"has {', '.join(self.robot_ids)}")
+        return [k for k, rid in enumerate(self.robot_ids) if rid in set(robot_ids)]
 
     def controller_params(self):
         from coordinator.model import ControllerParams
         return ControllerParams(**self.controller)
 
-    def make_controller(self, formulation=None):
-        """The coordinator's Controller for this scenario."""
+    def make_controller(self, formulation=None, robot_ids=None):
+        """The coordinator's Controller for this scenario, or for the robots ``robot_ids``
+        only (the rest of the team lost): their rows of the shape and goal weights."""
         from coordinator.controller import Controller
         from coordinator.model import Goal
+        keep = self._subset(robot_ids)
+        if not keep:
+            raise InvalidInput("make_controller: no robots left to control")
         goal = None
         if self.goal is not None:
             wp = self.goal.waypoint
             if wp is None:  # follow a target: the waypoint is updated every epoch
                 t = next(t for t in self.targets if t.id == self.goal.follow)
                 wp = t.position
-            goal = Goal(np.array(wp), None if self.goal.weights is None else np.array(self.goal.weights))
-        return Controller(self.robot_specs(), None if self.shape is None else np.array(self.shape),
-                          self.controller_params(), self.dt, goal=goal, formulation=formulation)
+            w = None if self.goal.weights is None else np.array(self.goal.weights, float)[keep]
+            if w is not None and not w.sum() > 0:
+                w = None  # the leader's weight was all on lost robots: the centroid leads
+            goal = Goal(np.array(wp), w)
+        shape = None if self.shape is None else np.array(self.shape, float)[keep]
+        return Controller(self.robot_specs(robot_ids), shape, self.controller_params(), self.dt,
+                          goal=goal, formulation=formulation)
 
     def follow_waypoint(self, targets) -> np.ndarray | None:
         """This epoch's waypoint when the goal follows a target: the target's predicted

@@ -246,6 +246,47 @@ def test_killing_the_coordinator_stops_every_robot_within_the_watchdog(tmp_path)
         assert summary["completed"] is False and summary["collisions"] == 0
 
 
+def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path):
+    """Lockstep, three agent processes: r2's agent is killed mid-run. Its robot holds where
+    it was; the coordinator controls r0 and r1 around it as a static obstacle; the world
+    completes the run. Checked from the recorded ground truth, not the controller's claims."""
+    scen = tiny_scenario(tmp_path, epochs=250)
+    with Team(tmp_path) as team:
+        diags = Collector(Diagnostics)
+        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+        team.start("coordinator", "coordinator", str(scen))
+        for rid in ("r0", "r1", "r2"):
+            team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)
+        team.start("world", "world", str(scen), "--out", str(tmp_path / "run"), "--no-figures")
+        diags.wait(lambda items: any(m.epoch >= 20 for _, _, m in items), timeout=90)
+        team.procs["agent-r2"].kill()
+        assert team.wait_exit("agent-r2", 20) == -signal.SIGKILL
+        diags.wait(lambda items: any(m.record.get("lost") == ["r2"] for _, _, m in items), timeout=30)
+        assert team.wait_exit("world", 120) == 0, team.log("world")
+        sub.undeclare()
+    header, recs = read_run(tmp_path / "run")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["completed"] is True and len(recs) == 250
+    assert summary["collisions"] == 0 and summary["lost_robots"] == ["r2"]
+    k_lost = next(e["k"] for e in recs if e["applied"][2] == "lost")
+    assert 20 <= k_lost < 240
+    after = [e for e in recs if e["k"] >= k_lost]
+    assert all(e["applied"][2] == "lost" for e in after)
+    held = np.array([e["robots"][2][:2] for e in after])
+    assert np.ptp(held, axis=0).max() == 0.0  # r2 did not move once lost
+    q_end = np.array(recs[-1]["robots"])[:, :2]
+    q_lost = np.array(recs[k_lost]["robots"])[:, :2]
+    assert (q_end[:2, 0] - q_lost[:2, 0] > 5.0).all()  # r0 and r1 drove on toward the goal
+    for e in recs:
+        q = np.array(e["robots"])[:, :2]
+        d = pair_distances(q, q)
+        assert d[np.triu_indices(3, 1)].min() >= 0.3  # every pair, lost robot included
+        on = [i for i, a in enumerate(e["applied"]) if a != "lost"]
+        assert connected(d[np.ix_(on, on)] <= 3.0)
+        assert e["certified"] is True, (e["k"], e["status"])
+    assert any(e["k"] > k_lost and e["status"] == "optimal" for e in recs)
+
+
 def test_every_process_exits_cleanly_on_sigint_and_sigterm(tmp_path):
     scen = tiny_scenario(tmp_path, epochs=100000)
     with Team(tmp_path) as team:

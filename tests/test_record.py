@@ -216,6 +216,26 @@ def test_summary_without_goal_shape_targets_or_epochs():
     assert empty["range_connected_fraction"] is None
 
 
+def test_summary_judges_the_robots_under_control():
+    """A lost robot (applied 'lost') left behind does not count against connectivity, the
+    goal or the shape; it still counts for separations."""
+    header = make_header(targets=[], obstacles=[], goal=[10.0, 0.0],
+                         shape=[[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]])
+    left = [[-20.0, 0.0, 0.0]]  # r2, far away and alone
+    epochs = [make_epoch(0, [[9.5, 0.0, 0.0], [10.5, 0.0, 0.0], [10.0, 1.0, 0.0]], obstacles=[],
+                         targets=[], applied=["command"] * 3),
+              make_epoch(1, [[9.5, 0.0, 0.0], [10.5, 0.0, 0.0]] + left, obstacles=[], targets=[],
+                         applied=["command", "command", "lost"])]
+    s = summarize(header, epochs, 0, {})
+    assert s["range_connected_fraction"] == 1.0
+    assert s["goal_error"] == pytest.approx(0.0)  # centroid of r0, r1
+    assert s["shape_error"] == pytest.approx(0.0, abs=1e-12)  # two points fit any two
+    assert s["min_separation"]["robot_robot"] == pytest.approx(1.0)
+    epochs[1]["applied"] = ["command"] * 3  # the same positions, all under control
+    s = summarize(header, epochs, 0, {})
+    assert s["range_connected_fraction"] == 0.5 and s["goal_error"] > 5
+
+
 # ------------------------------------------------------------------ helpers
 
 

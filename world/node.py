@@ -66,14 +66,19 @@ class WorldCore:
         return Observation(robot=self.world.robot_ids[i], tick=tick, t=self.world.t, pose=pose,
                            obstacles=tuple(conv(s) for s in obs), targets=tuple(conv(s) for s in tgs))
 
-    def step(self, k: int, applied: dict[str, Applied], diag: dict | None) -> dict:
-        """Apply the commands, advance one epoch with the audit, return the epoch record."""
+    def step(self, k: int, applied: dict[str, Applied], diag: dict | None,
+             lost: set[str] = frozenset()) -> dict:
+        """Apply the commands, advance one epoch with the audit, return the epoch record.
+        Robots in ``lost`` (their agent is gone) hold: nothing drives them any more."""
         truth = self.world.snapshot()
         before = self.contacts
         reasons = {}
         for i, rid in enumerate(self.world.robot_ids):
             a = applied.get(rid)
-            if a is None:
+            if rid in lost:
+                self.world.apply(i, (0.0, 0.0), 0.0)
+                reasons[rid] = "lost"
+            elif a is None:
                 self.world.apply(i, (0.0, 0.0), 0.0)
                 reasons[rid] = "none"
             else:
@@ -116,6 +121,7 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
     applied: dict[str, Applied] = {}
     ready: dict[str, int] = {}
     diags: dict[int, dict] = {}
+    lost: set[str] = set()  # robots whose agent went away during the run
     inbox = Inbox("world", ids)
 
     def on_applied(a: Applied, _key: str) -> None:
@@ -193,7 +199,11 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                     diag = diags.pop(k, None)
                     if realtime and diag is None and diags:
                         diag = diags[max(diags)]
-                rec = core.step(k, snap, diag)
+                lost_now = set(ids) - agents.snapshot()
+                for rid in sorted(lost_now - lost):
+                    log.warning("world: agent of %s is gone at epoch %d; the robot holds", rid, k)
+                lost |= lost_now
+                rec = core.step(k, snap, diag, lost_now)
                 writer.write_epoch(rec)
                 if rec["contacts"]:
                     log.error("world: %d FCL contact(s) in epoch %d", rec["contacts"], k)
@@ -204,6 +214,7 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
             control.put(encode(Control(action="stop", epoch=len(core.epochs), t=core.world.t)))
             summary = core.summary()
             summary["completed"] = code == 0 and len(core.epochs) == n_epochs
+            summary["lost_robots"] = sorted(lost)
             summary["dropped_messages"] = inbox.total_dropped
             writer.close(summary)
             token.undeclare()

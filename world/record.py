@@ -287,6 +287,14 @@ def _min_or_none(*values: float | None) -> float | None:
     return min(finite) if finite else None
 
 
+def _controlled(epoch: Mapping[str, Any], n: int) -> np.ndarray:
+    """Mask of the robots under control in an epoch record (not ``applied`` = 'lost')."""
+    applied = epoch.get("applied")
+    if isinstance(applied, list) and len(applied) == n:
+        return np.array([a != "lost" for a in applied], bool)
+    return np.ones(n, bool)
+
+
 def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
               audit_contacts: int, audit_min: Mapping[str, float | None]) -> dict:
     """The content of ``summary.json``, from the recorded ground truth.
@@ -301,10 +309,14 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
     - ``certified_fraction``: fraction of epochs whose ``certified`` is true (the only
       controller claim used);
     - ``range_connected_fraction``: fraction of epochs whose radio range graph (edge iff
-      d_ij <= min(b_i, b_j)) is connected;
-    - ``goal_error``: distance (m) of the robots' centroid from ``goal`` at the last epoch,
-      null without a goal;
-    - ``shape_error``: :func:`shape_error` at the last epoch, null without a shape;
+      d_ij <= min(b_i, b_j)) over the robots under control is connected;
+    - ``goal_error``: distance (m) of the centroid of the robots under control from ``goal``
+      at the last epoch, null without a goal;
+    - ``shape_error``: :func:`shape_error` of the robots under control at the last epoch
+      (their rows of the shape), null without a shape;
+
+    A robot is under control in an epoch unless its ``applied`` reason is ``lost`` (its agent
+    had gone). Separations and collisions count every robot, lost ones included.
     - ``coverage_fraction``: fraction of epochs with every target inside some robot's cone
       (:func:`targets_covered`); null without targets or without any robot with a fov;
     - ``solve_ms``: {``median``, ``p90``, ``max``} over epochs with a number (null if none);
@@ -338,7 +350,8 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
         if len(q) and len(o):
             ro.append(float(_pair_distances(q, o).min()))
         certified.append(e.get("certified") is True)
-        connected.append(range_connected(q[:, :2], comm) if len(robots) else True)
+        on = _controlled(e, len(q))
+        connected.append(range_connected(q[on, :2], comm[on]) if len(robots) else True)
         if has_targets and has_fov:
             if q.shape[1] < 3:
                 raise InvalidInput(f"{where}: robots need [x, y, theta] for coverage")
@@ -349,15 +362,16 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
         statuses[str(e.get("status"))] += 1
 
     last = _points(epochs[-1].get("robots"), "last epoch: robots") if epochs else None
+    on = _controlled(epochs[-1], len(last)) if epochs else None
     goal_error = None
-    if goal is not None and last is not None and len(last):
-        goal_error = float(np.linalg.norm(last[:, :2].mean(axis=0) - np.asarray(goal, float)))
+    if goal is not None and last is not None and on.any():
+        goal_error = float(np.linalg.norm(last[on, :2].mean(axis=0) - np.asarray(goal, float)))
     shape_err = None
     if shape is not None and last is not None and len(last):
         s = _points(shape, "header: shape")
         if len(s) != len(last):
             raise InvalidInput(f"header: shape has {len(s)} points for {len(last)} robots")
-        shape_err = shape_error(last[:, :2], s[:, :2])
+        shape_err = shape_error(last[on, :2], s[on, :2]) if on.sum() >= 2 else None
 
     return {
         "epochs": len(epochs),

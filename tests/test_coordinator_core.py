@@ -1,0 +1,103 @@
+"""The coordinator's transport-free core: lost robots become static obstacles, and rejoin."""
+
+import numpy as np
+import pytest
+
+from coordinator.node import CoordinatorCore
+from sdpteam.errors import InvalidInput
+from sdpteam.messages import Report
+from sdpteam.scenario import load
+
+FORMATION = "scenarios/paper_formation.toml"
+
+
+@pytest.fixture
+def core(request):
+    sc = load(request.config.rootpath / FORMATION)
+    return CoordinatorCore(sc)
+
+
+def report(sc, rid, tick, pose=None, seq=None):
+    r = sc.robot(rid)
+    x, y = pose if pose is not None else r.position
+    return Report(robot=rid, seq=seq if seq is not None else tick, tick=tick, t=0.1 * tick,
+                  pose=(float(x), float(y), 0.0), obstacles=(), targets=())
+
+
+def team_up(core):
+    """Every agent alive and every robot's report of tick 0 in."""
+    ids = core.scenario.robot_ids
+    core.set_live(set(ids))
+    for rid in ids:
+        core.offer(report(core.scenario, rid, 0))
+    return core.scenario, ids
+
+
+def test_a_lost_robot_is_a_static_obstacle_for_the_rest(core):
+    sc, ids = team_up(core)
+    assert core.ready_tick() == 0
+    cmds, rec = core.solve(0)
+    assert [c.robot for c in cmds] == list(ids) and rec["lost"] == []
+    # r3's agent goes away after reporting tick 1 at a pose of its own
+    lost_pose = (sc.robot("r3").position[0] + 0.05, sc.robot("r3").position[1])
+    for rid in ids:
+        core.offer(report(sc, rid, 1, lost_pose if rid == "r3" else None))
+    assert core.set_live(set(ids) - {"r3"}) is True
+    assert core.set_live(set(ids) - {"r3"}) is False  # nothing changed
+    assert core.active == tuple(r for r in ids if r != "r3") and core.controller.team.n == len(ids) - 1
+    assert core.ready_tick() == 1
+    cmds, rec = core.solve(1)
+    assert "r3" not in {c.robot for c in cmds} and len(cmds) == len(ids) - 1
+    assert rec["lost"] == ["r3"] and "lost:r3" in rec["obstacles_sensed"]
+    assert rec["certified"] is True
+    # the obstacle stands where r3 last reported it, with r3's tolerance
+    obs = core._lost_obstacles()
+    assert obs.ids == ("lost:r3",) and np.allclose(obs.positions, [lost_pose])
+    assert obs.proximity[0] == sc.robot("r3").proximity and not obs.velocities.any()
+    # the next epoch needs only the live robots' reports
+    for rid in ids:
+        if rid != "r3":
+            core.offer(report(sc, rid, 2))
+    assert core.ready_tick() == 2
+
+
+def test_a_robot_that_comes_back_rejoins_after_a_new_report(core):
+    sc, ids = team_up(core)
+    core.set_live(set(ids) - {"r0", "r9"})
+    core.solve(0)
+    assert core.lost == {"r0", "r9"}
+    core.set_live(set(ids))  # both agents restarted
+    assert core.lost == set() and core.active == ids
+    for rid in ids:
+        if rid not in ("r0", "r9"):
+            core.offer(report(sc, rid, 1))
+    assert core.ready_tick() is None  # waits for the returning robots' own reports
+    core.offer(report(sc, "r0", 1))
+    core.offer(report(sc, "r9", 1))
+    assert core.ready_tick() == 1
+    cmds, rec = core.solve(1)
+    assert len(cmds) == len(ids) and rec["lost"] == []
+
+
+def test_robots_not_yet_up_are_not_lost(core):
+    assert core.set_live({"r0"}) is False and core.lost == set()
+    assert core.ready_tick() is None  # the whole team must report first
+
+
+def test_losing_every_robot_leaves_nothing_to_solve(core):
+    ids = core.scenario.robot_ids
+    core.set_live(set(ids))
+    core.set_live(set())
+    assert core.active == () and core.ready_tick() is None and not core.ready_realtime()
+
+
+def test_subset_controller_rows_and_bad_ids():
+    sc = load(FORMATION)
+    ctrl = sc.make_controller(robot_ids=("r1", "r4", "r7"))
+    assert ctrl.team.ids == ("r1", "r4", "r7")
+    full = np.array(sc.shape, float)
+    assert np.allclose(ctrl.shape, full[[1, 4, 7]])
+    with pytest.raises(InvalidInput, match="unknown robot id"):
+        sc.make_controller(robot_ids=("r1", "nobody"))
+    with pytest.raises(InvalidInput, match="no robots left"):
+        sc.make_controller(robot_ids=())
