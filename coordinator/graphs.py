@@ -61,6 +61,7 @@ class LinearGraph:
     gj: np.ndarray
     n: int
     nvar: int
+    model: bool = True  # False: weights only (no first-order model; see _constant)
 
     def _cols(self):
         """(edge index, column, value) triplets of d weight / d x (nonzeros only)."""
@@ -81,17 +82,27 @@ class LinearGraph:
     def jacobian(self):
         """d weight / d x, (E, nvar): a dense array for small graphs, CSR beyond
         DENSE_JACOBIAN_LIMIT entries (built once per graph)."""
+        self._need_model()
         E = len(self.weight)
-        if E * self.nvar > DENSE_JACOBIAN_LIMIT:
-            r, c, v = self._cols()
-            return sp.csr_matrix((v, (r, c)), shape=(E, self.nvar))
         r, c, v = self._cols()
-        return np.bincount(r * self.nvar + c, v, minlength=E * self.nvar).reshape(E, self.nvar)
+        if E * self.nvar > DENSE_JACOBIAN_LIMIT:
+            J = sp.csr_matrix((v, (r, c)), shape=(E, self.nvar))
+            for a in (J.data, J.indices, J.indptr):
+                a.setflags(write=False)
+            return J
+        J = np.bincount(r * self.nvar + c, v, minlength=E * self.nvar).reshape(E, self.nvar)
+        J.setflags(write=False)
+        return J
+
+    def _need_model(self) -> None:
+        if not self.model:
+            raise ValueError("this graph holds weights only (built with gradients=False): "
+                             "it has no first-order model to linearize with")
 
     @property
     def grad(self) -> sp.csr_matrix:
-        """d weight / d x as a sparse (E, nvar) matrix."""
-        return sp.csr_matrix(self.jacobian)
+        """d weight / d x as a sparse (E, nvar) matrix (a copy)."""
+        return sp.csr_matrix(self.jacobian, copy=True)
 
     def weights_at(self, x: np.ndarray) -> np.ndarray:
         """The linearized weights after step x."""
@@ -106,6 +117,7 @@ class LinearGraph:
     def worst_change(self, step_radius: np.ndarray, turn_radius: np.ndarray | None) -> np.ndarray:
         """max |w_e(x) - w_e(0)| over steps with |dq_i| <= step_radius_i, |dtheta_i| <=
         turn_radius_i (E,)."""
+        self._need_model()
         out = np.zeros(len(self.weight))
         for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
             ok = r >= 0
@@ -119,7 +131,7 @@ class LinearGraph:
         nodes = np.unique(self.edges[sel].ravel())
         local = np.searchsorted(nodes, self.edges[sel])
         return LinearGraph(len(nodes), local, self.weight[sel], self.ri[sel], self.gi[sel],
-                           self.rj[sel], self.gj[sel], self.n, self.nvar)
+                           self.rj[sel], self.gj[sel], self.n, self.nvar, self.model)
 
     def laplacian(self, weights: np.ndarray | None = None) -> np.ndarray:
         """Dense Laplacian (N, N) for the given (default: current) edge weights."""
@@ -137,7 +149,7 @@ def _graph(n_nodes, edges, weight, ri, gi, rj, gj, n, nvar) -> LinearGraph:
 def _constant(n_nodes: int, edges: np.ndarray, weight: np.ndarray, n: int, nvar: int) -> LinearGraph:
     """A graph whose weights do not depend on x."""
     none, zero = np.full(len(weight), -1), np.zeros((len(weight), 3))
-    return LinearGraph(n_nodes, edges, weight, none, zero, none, zero, n, nvar)
+    return LinearGraph(n_nodes, edges, weight, none, zero, none, zero, n, nvar, model=False)
 
 
 def _pair_gradient(w: np.ndarray, gamma: float, diff: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -217,10 +229,17 @@ def edge_components(n_nodes: int, edges: np.ndarray) -> list[np.ndarray]:
 
 
 def fiedler(L: np.ndarray) -> float:
-    """lambda_2 of a Laplacian; +inf for graphs of fewer than two nodes (nothing to connect)."""
+    """lambda_2 of a Laplacian: the smallest eigenvalue on the complement of the ones vector
+    (the lambda_min(J^T L J) of the LMIs); +inf for fewer than two nodes (nothing to
+    connect). With nonnegative weights that is the second smallest eigenvalue. A linearized
+    Laplacian can have negative weights and a negative eigenvalue: the ones vector's is 0 up
+    to rounding, so an eigenvalue below -1e-9 ||L|| is the complement's and is returned."""
     if L.shape[0] < 2:
         return float("inf")
-    return float(np.linalg.eigvalsh(L)[1])
+    vals = np.linalg.eigvalsh(L)
+    if vals[0] < -1e-9 * max(1.0, abs(vals[-1])):
+        return float(vals[0])
+    return float(vals[1])
 
 
 @lru_cache(maxsize=32)

@@ -222,3 +222,35 @@ def test_the_default_formulation_does_not_import_cvxpy():
             "import coordinator.formulations as F; F.CvxpyDense; assert 'cvxpy' in sys.modules")
     import pathlib
     subprocess.run([sys.executable, "-c", code], check=True, cwd=pathlib.Path(__file__).parents[1])
+
+
+def test_solver_cache_confirms_failures_fresh_and_refuses_quadratic_costs():
+    """A non-Solved status from a re-used solver is re-checked by a fresh setup (its scaling
+    came from an earlier program); a quadratic cost would be kept stale, so it is refused."""
+    import clarabel
+    import scipy.sparse as sp
+    from coordinator.formulations.clarabel_direct import Builder, SolverCache, _solve
+
+    def box(lo):  # min z s.t. lo <= z <= 1
+        B = Builder(1)
+        B.cost(0, 1.0)
+        B.block(clarabel.NonnegativeConeT(2), (np.array([0, 1]), np.array([0, 0]), np.array([1.0, -1.0])),
+                np.array([1.0, -lo]))
+        return B
+
+    cache = SolverCache()
+    assert np.allclose(_solve(box(0.5), {}, cache).x, 0.5, atol=1e-7)
+    assert str(_solve(box(2.0), {}, cache).status) == "PrimalInfeasible"
+    assert (cache.setups, cache.updates, cache.refreshed) == (2, 1, 1)
+    P = sp.csc_matrix(np.eye(1))
+    with pytest.raises(ValueError, match="quadratic"):
+        cache.solve(P, np.ones(1), sp.csc_matrix(np.ones((1, 1))), np.ones(1),
+                    [clarabel.NonnegativeConeT(1)], {})
+
+
+def test_cuts_skip_the_ones_vector_even_below_a_negative_eigenvalue():
+    from coordinator.formulations.clarabel_direct import _without_ones
+    from coordinator.graphs import laplacian
+    vals, vecs = np.linalg.eigh(laplacian(3, np.array([[0, 1], [1, 2]]), np.array([1.0, -1.0])))
+    kept, kvecs = _without_ones(vals, vecs)
+    assert np.allclose(kept, [-np.sqrt(3), np.sqrt(3)]) and np.allclose(kvecs.sum(axis=0), 0, atol=1e-12)

@@ -138,6 +138,20 @@ def test_sparse_and_dense_jacobians_agree(monkeypatch):
     assert np.allclose(dense.weights_at(x), sparse.weights_at(x), atol=1e-14)
     assert np.allclose(dense.grad_dot(V), sparse.grad_dot(V), atol=1e-13)
     assert np.allclose(dense.grad.toarray(), sparse.grad.toarray())
+    # the cached model is read-only and grad is a copy of it
+    g = sparse.grad
+    g.data *= 0
+    assert np.allclose(sparse.weights_at(x), dense.weights_at(x))
+    with pytest.raises(ValueError):
+        dense.jacobian[0, 0] = 1.0
+
+
+def test_fiedler_of_a_linearized_laplacian_with_a_negative_eigenvalue():
+    """lambda_min on the complement of ones, not the second smallest eigenvalue: a path
+    0-1-2 with weights (1, -1) has eigenvalues -sqrt(3), 0 (ones), sqrt(3)."""
+    L = laplacian(3, np.array([[0, 1], [1, 2]]), np.array([1.0, -1.0]))
+    assert fiedler(L) == pytest.approx(-np.sqrt(3))
+    assert fiedler(laplacian(3, np.array([[0, 1], [1, 2]]), np.array([1.0, 1.0]))) == pytest.approx(1.0)
 
 
 def test_laplacian_adds_repeated_edges():
@@ -157,4 +171,11 @@ def test_weights_only_graphs_have_the_same_weights():
          network_graph(pos, np.full(9, 2.0), 6.0, 0.5, 18, 5.0, gradients=False)),
     ):
         assert np.array_equal(full.edges, bare.edges) and np.array_equal(full.weight, bare.weight)
-        assert np.abs(full.jacobian).max() > 0 and not np.any(bare.jacobian)
+        assert np.abs(full.jacobian).max() > 0
+        # no model to linearize with: a formulation could otherwise take the graph as
+        # constant and drop its LMI as redundant
+        for use in (lambda g: g.jacobian, lambda g: g.weights_at(np.zeros(18)),
+                    lambda g: g.worst_change(np.ones(9), None)):
+            with pytest.raises(ValueError, match="weights only"):
+                use(bare)
+        assert not bare.subgraph(np.arange(2)).model

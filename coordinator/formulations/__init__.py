@@ -7,10 +7,14 @@ readable reference: the paper's dense J-projected LMIs written in cvxpy, solved 
 from .clarabel_direct import ClarabelDense, ClarabelSparse
 
 
-def _cvxpy_dense(**options):
-    """CvxpyDense, importing cvxpy (about a second) only when the reference is used."""
+def _cvxpy_dense(*args, **options):
+    """CvxpyDense(*args, **options), importing cvxpy (about a second) only when the
+    reference is used."""
     from .cvxpy_dense import CvxpyDense
-    return CvxpyDense(**options)
+    return CvxpyDense(*args, **options)
+
+
+_cvxpy_dense.name = "cvxpy_dense"
 
 
 FORMULATIONS = {"cvxpy_dense": _cvxpy_dense, "clarabel_dense": ClarabelDense,

@@ -115,8 +115,8 @@ class Builder:
         cols, rows = np.divmod(key, max(self.m, 1))
         indptr = np.zeros(self.n_total + 1, np.int64)
         np.cumsum(np.bincount(cols, minlength=self.n_total), out=indptr[1:])
-        A = sp.csc_matrix((v, rows.astype(np.int32), indptr.astype(np.int32)),
-                          shape=(self.m, self.n_total))
+        index = np.int32 if max(self.m, len(v)) < 2**31 - 1 else np.int64
+        A = sp.csc_matrix((v, rows.astype(index), indptr.astype(index)), shape=(self.m, self.n_total))
         q = np.zeros(self.n_total)
         for k, v in self.c.items():
             q[k] = v
@@ -126,7 +126,10 @@ class Builder:
 @lru_cache(maxsize=64)
 def _zero_P(n: int) -> sp.csc_matrix:
     """The (empty) quadratic cost of every program here: all objectives are linear."""
-    return sp.csc_matrix((np.zeros(0), np.zeros(0, np.int32), np.zeros(n + 1, np.int32)), shape=(n, n))
+    P = sp.csc_matrix((np.zeros(0), np.zeros(0, np.int32), np.zeros(n + 1, np.int32)), shape=(n, n))
+    for a in (P.data, P.indices, P.indptr):
+        a.setflags(write=False)  # shared by every program of this size
+    return P
 
 
 def _base(prog: EpochProgram, B: Builder) -> dict:
@@ -256,9 +259,13 @@ class SolverCache:
     A program whose sparsity pattern, cones and settings match a kept solver's is handed to
     it by Clarabel's data update (new values of q, A and b) instead of a new solver, which
     skips the setup (symbolic factorization of the KKT system). Clarabel starts every solve
-    from its own initial point, so the result is the fresh solve's up to the solver's
-    tolerance. Data updates need the presolver off; our programs have no infinite bounds
-    for it to remove. If the user's options turn it back on, every solve is fresh.
+    from its own initial point, but the update keeps the equilibration (scaling) computed at
+    setup, for an earlier epoch's data: the result agrees with a fresh solve to the solver's
+    tolerance, not bit for bit. Any status but Solved is therefore confirmed by a fresh
+    setup before it is returned, so a stale scaling can never turn an epoch infeasible.
+    Data updates need the presolver off; our programs have no infinite bounds for it to
+    remove. If the user's options turn it back on (and it acts), every solve is fresh.
+    Programs with a quadratic cost are refused: the key and the update leave P out.
     """
 
     def __init__(self, size: int = 4) -> None:
@@ -266,24 +273,37 @@ class SolverCache:
         self._kept: dict[bytes, object] = {}  # structure key -> solver, oldest first
         self.updates = 0
         self.setups = 0
+        self.refreshed = 0  # non-Solved updates confirmed by a fresh setup
 
     def solve(self, P, q, A, b, cones, options: dict):
+        if P.nnz:
+            raise ValueError("SolverCache: programs with a quadratic cost are not supported "
+                             "(the update would keep the first P)")
         key = b"|".join([repr((A.shape, sorted(options.items()), [repr(c) for c in cones])).encode(),
                          A.indptr.tobytes(), A.indices.tobytes()])
         solver = self._kept.pop(key, None)
         if solver is not None:
             solver.update(q=q, A=A.data, b=b)
             self.updates += 1
-        else:
-            solver = clarabel.DefaultSolver(P, q, A, b, cones,
-                                            _settings({"presolve_enable": False, **options}))
-            self.setups += 1
-            if not solver.is_data_update_allowed():
-                return solver.solve()
+            sol = solver.solve()
+            if sol.status == clarabel.SolverStatus.Solved:
+                self._keep(key, solver)
+                return sol
+            # anything else is confirmed by a fresh setup: the kept solver's equilibration
+            # was computed for an earlier epoch's data
+            self.refreshed += 1
+        solver = clarabel.DefaultSolver(P, q, A, b, cones,
+                                        _settings({"presolve_enable": False, **options}))
+        self.setups += 1
+        if not solver.is_data_update_allowed():
+            return solver.solve()
+        self._keep(key, solver)
+        return solver.solve()
+
+    def _keep(self, key: bytes, solver) -> None:
         self._kept[key] = solver  # most recent last
         while len(self._kept) > self.size:
             self._kept.pop(next(iter(self._kept)))
-        return solver.solve()
 
 
 def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="",
@@ -376,6 +396,15 @@ class _CutLMI:
     level: float  # thr (laplacian) or cap (deficit)
     tvar: int | None = None
     cuts: list = field(default_factory=list)
+
+
+def _without_ones(vals: np.ndarray, vecs: np.ndarray):
+    """Eigenpairs of a Laplacian (ascending) without the ones vector's: the LMI lives on its
+    complement. Its eigenvalue is 0, but it is not always the smallest: a linearized
+    Laplacian can have negative weights and a negative eigenvalue."""
+    k = int(np.argmax(np.abs(vecs.sum(axis=0))))
+    keep = np.arange(len(vals)) != k
+    return vals[keep], vecs[:, keep]
 
 
 class ClarabelSparse:
@@ -504,7 +533,7 @@ class ClarabelSparse:
         if N <= 300:
             vals, vecs = np.linalg.eigh(laplacian(N, g.edges, w))
             if cl.kind == "laplacian":
-                return vals[1:], vecs[:, 1:]  # skip the ones vector
+                return _without_ones(vals, vecs)
             return vals[::-1], vecs[:, ::-1]
         from scipy.sparse.linalg import eigsh
         i, j = g.edges[:, 0], g.edges[:, 1]
@@ -513,7 +542,8 @@ class ClarabelSparse:
         L = (L - sp.diags(np.asarray(L.sum(axis=1)).ravel())).tocsc()
         if cl.kind == "laplacian":
             vals, vecs = eigsh(L, k=min(count + 1, N - 2), sigma=-1e-3, which="LM")
-            order = np.argsort(vals)[1:]
+            order = np.argsort(vals)
+            return _without_ones(vals[order], vecs[:, order])
         else:
             vals, vecs = eigsh(L, k=min(count, N - 2), which="LA")
             order = np.argsort(vals)[::-1]
