@@ -67,8 +67,9 @@ def tracking_run(path: Path, epochs: int = 90, obstacles: bool = True, targets: 
     return path
 
 
-def formation_run(path: Path, epochs: int = 40) -> Path:
-    """A hand-made run like scenario 1: five robots, no obstacles, no targets, to a goal."""
+def formation_run(path: Path, epochs: int = 40, lost_at: int | None = None) -> Path:
+    """A hand-made run like scenario 1: five robots, no obstacles, no targets, to a goal.
+    lost_at: from this epoch r4's agent is gone and r4 stays where it was."""
     dt = 0.25
     shape = np.array([[0.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]])
     header = {
@@ -84,7 +85,12 @@ def formation_run(path: Path, epochs: int = 40) -> Path:
         for k in range(epochs):
             s = k / max(epochs - 1, 1)
             q = (1 - s) * start + s * (np.array([8.0, 6.0]) + 1.5 * shape)
+            lost = lost_at is not None and k >= lost_at
+            if lost:
+                s0 = lost_at / max(epochs - 1, 1)
+                q[4] = (1 - s0) * start[4] + s0 * (np.array([8.0, 6.0]) + 1.5 * shape[4])
             w.write_epoch({"k": k, "t": k * dt, "robots": np.column_stack([q, np.zeros(5)]),
+                           "applied": ["command"] * 4 + ["lost" if lost else "command"],
                            "obstacles": [], "targets": [],
                            "lambda2": {"proximity": 4.2 - 0.1 * s, "network": 1.0 + s,
                                        "coverage": None},
@@ -117,6 +123,22 @@ def test_tracking_runs(tmp_path, kwargs):
 def test_formation_run_without_obstacles_or_targets(tmp_path):
     run = formation_run(tmp_path / "run")
     check_figures(plot_run(run), run)
+
+
+def test_a_lost_robot_is_marked_where_it_was_lost(tmp_path):
+    from matplotlib.figure import Figure
+
+    from world.figures import _draw_trajectories
+    from world.record import read_run
+    run = formation_run(tmp_path / "run", lost_at=15)
+    check_figures(plot_run(run), run)
+    header, epochs = read_run(run)
+    ax = Figure().add_subplot(1, 1, 1)
+    _draw_trajectories(ax, header, epochs)
+    crosses = [ln for ln in ax.lines if ln.get_marker() == "X"]
+    assert len(crosses) == 1
+    assert np.allclose(crosses[0].get_xydata()[0], epochs[15]["robots"][4][:2])
+    assert any("lost" in t.get_text() for t in ax.get_legend().get_texts())
 
 
 def test_run_without_diagnostics_or_epochs(tmp_path):

@@ -169,9 +169,21 @@ def _draw_trajectories(ax: Axes, header: Mapping[str, Any],
                         bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
                               "alpha": 0.7})
 
+    # robots whose agent went away: a cross where each was lost
+    lost_at = {}
+    for k, e in enumerate(epochs):
+        for i, a in enumerate(e.get("applied") or []):
+            if a == "lost" and i < n and i not in lost_at:
+                lost_at[i] = k
+    for i, k in lost_at.items():
+        ax.plot([poses[k, i, 0]], [poses[k, i, 1]], marker="X", ms=11, color=colors[i],
+                markeredgecolor="k", ls="none", zorder=6)
     if n:
         handles.append(Line2D([], [], marker="o", ls="none", color="0.5", markeredgecolor="k",
                               markersize=4, label="robots (ring: p/2)"))
+    if lost_at:
+        handles.append(Line2D([], [], marker="X", ls="none", color="0.5", markeredgecolor="k",
+                              markersize=8, label="lost (agent gone), held there"))
     if any(f is not None for f in fovs):
         handles.append(Line2D([], [], color="0.5", lw=6, alpha=0.3, label="sensor cones"))
     if n:
