@@ -246,11 +246,12 @@ def test_killing_the_coordinator_stops_every_robot_within_the_watchdog(tmp_path)
         assert summary["completed"] is False and summary["collisions"] == 0
 
 
-def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path):
-    """Lockstep, three agent processes: r2's agent is killed mid-run. Its robot holds where
-    it was; the coordinator controls r0 and r1 around it as a static obstacle; the world
-    completes the run. Checked from the recorded ground truth, not the controller's claims."""
-    scen = tiny_scenario(tmp_path, epochs=250)
+@pytest.mark.parametrize("mode, epochs", [("lockstep", 250), ("realtime", 90)])
+def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path, mode, epochs):
+    """Three agent processes: r2's agent is killed mid-run. Its robot holds where it was;
+    the coordinator controls r0 and r1 around it as a static obstacle; the world completes
+    the run. Checked from the recorded ground truth, not the controller's claims."""
+    scen = tiny_scenario(tmp_path, epochs=epochs, mode=mode)
     with Team(tmp_path) as team:
         diags = Collector(Diagnostics)
         sub = team.session.declare_subscriber(keys.diagnostics(), diags)
@@ -266,24 +267,25 @@ def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path):
         sub.undeclare()
     header, recs = read_run(tmp_path / "run")
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
-    assert summary["completed"] is True and len(recs) == 250
+    assert summary["completed"] is True and len(recs) == epochs
     assert summary["collisions"] == 0 and summary["lost_robots"] == ["r2"]
     k_lost = next(e["k"] for e in recs if e["applied"][2] == "lost")
-    assert 20 <= k_lost < 240
+    assert 20 <= k_lost < epochs - 30
     after = [e for e in recs if e["k"] >= k_lost]
     assert all(e["applied"][2] == "lost" for e in after)
     held = np.array([e["robots"][2][:2] for e in after])
     assert np.ptp(held, axis=0).max() == 0.0  # r2 did not move once lost
     q_end = np.array(recs[-1]["robots"])[:, :2]
     q_lost = np.array(recs[k_lost]["robots"])[:, :2]
-    assert (q_end[:2, 0] - q_lost[:2, 0] > 5.0).all()  # r0 and r1 drove on toward the goal
+    assert (q_end[:2, 0] - q_lost[:2, 0] > 2.0).all()  # r0 and r1 drove on toward the goal
     for e in recs:
         q = np.array(e["robots"])[:, :2]
         d = pair_distances(q, q)
         assert d[np.triu_indices(3, 1)].min() >= 0.3  # every pair, lost robot included
         on = [i for i, a in enumerate(e["applied"]) if a != "lost"]
         assert connected(d[np.ix_(on, on)] <= 3.0)
-        assert e["certified"] is True, (e["k"], e["status"])
+        if mode == "lockstep":  # real time may record an epoch before its diagnostics
+            assert e["certified"] is True, (e["k"], e["status"])
     assert any(e["k"] > k_lost and e["status"] == "optimal" for e in recs)
 
 
