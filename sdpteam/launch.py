@@ -125,11 +125,20 @@ def run_team(scenario_path: str, out: str, epochs: int | None = None,
                                            stdin=subprocess.DEVNULL)
         progress.start()
         world = procs["world"]
+        lost_agents: set[str] = set()
         while not stop.is_set():
             if world.poll() is not None:
                 break
-            # others exit 0 when the world announces the end; anything else is a failure
+            # others exit 0 when the world announces the end; anything else is a failure,
+            # except an agent process: its robots are lost and the team goes on without them
             dead = [n for n, p in procs.items() if n != "world" and p.poll() not in (None, 0)]
+            for name in sorted(n for n in dead if n.startswith("agent-") and n not in lost_agents):
+                lost_agents.add(name)
+                log.warning("run: %s exited (code %s); its robots are lost, the run goes on; see %s",
+                            name, procs[name].returncode, logs)
+                print(f"\nsdpteam run: {name} exited (code {procs[name].returncode}); its robots "
+                      "are lost and the team goes on without them", file=sys.stderr)
+            dead = [n for n in dead if not n.startswith("agent-")]
             if dead:
                 log.error("run: %s exited early (code %s); see %s", ", ".join(dead),
                           procs[dead[0]].returncode, logs)
@@ -150,7 +159,9 @@ def run_team(scenario_path: str, out: str, epochs: int | None = None,
         print(f"sdpteam run: {s['epochs']} epochs, {s['collisions']} FCL contacts, certified "
               f"{100 * (s['certified_fraction'] or 0):.1f}%, range graph connected "
               f"{100 * (s['range_connected_fraction'] or 0):.1f}%, goal error {s['goal_error']}, "
-              f"shape error {s['shape_error']}, coverage {s['coverage_fraction']}", file=sys.stderr)
+              f"shape error {s['shape_error']}, coverage {s['coverage_fraction']}"
+              + (f", lost robots {', '.join(s['lost_robots'])}" if s.get("lost_robots") else ""),
+              file=sys.stderr)
         print(f"sdpteam run: log, summary and figures in {out_dir}", file=sys.stderr)
     if interrupted:
         return 130

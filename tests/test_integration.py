@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import signal
 import subprocess
@@ -332,6 +333,38 @@ def test_sdpteam_run_stops_every_child_on_sigint(tmp_path):
         assert p.wait(60) == 130
         assert not [k for k in kids if pid_alive(k)]
         assert (out / "summary.json").exists()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+def test_sdpteam_run_goes_on_when_an_agent_process_dies(tmp_path):
+    scen = tiny_scenario(tmp_path, epochs=300)
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "sdpteam", "run", str(scen), "--out", str(out)],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        first = p.stderr.readline()
+        endpoint = re.search(r"router on (tcp/127\.0\.0\.1:\d+)", first).group(1)
+        with zenoh.open(make_config("client", [endpoint], connect_timeout_ms=30000)) as s:
+            diags = Collector(Diagnostics)
+            sub = s.declare_subscriber(keys.diagnostics(), diags)
+            diags.wait(lambda items: any(m.epoch >= 20 for _, _, m in items), timeout=120)
+            sub.undeclare()
+        def argv(pid):
+            return Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+
+        agent = [k for k in children_of(p.pid)
+                 if b"agent" in argv(k) and b"r1" in argv(k)[argv(k).index(b"--id") + 1:][:1]]
+        assert len(agent) == 1
+        os.kill(agent[0], signal.SIGKILL)
+        err = p.stderr.read()
+        assert p.wait(120) == 0, err
+        assert "agent-r1 exited" in err and "lost robots r1" in err
+        summary = json.loads((out / "summary.json").read_text())
+        assert summary["completed"] is True and summary["lost_robots"] == ["r1"]
+        assert summary["collisions"] == 0
     finally:
         if p.poll() is None:
             p.kill()
