@@ -7,6 +7,7 @@ connectivity at every recorded epoch, plus the world's FCL audit count.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -314,44 +315,46 @@ def test_every_process_exits_cleanly_on_sigint_and_sigterm(tmp_path):
         assert len(lines) >= 3 and (tmp_path / "run" / "summary.json").exists()
 
 
-def test_sdpteam_run_stops_every_child_on_sigint(tmp_path):
-    scen = tiny_scenario(tmp_path, epochs=100000)
-    out = tmp_path / "run"
+@contextlib.contextmanager
+def sdpteam_run(scen: Path, out: Path):
+    """``sdpteam run`` as a child process: (process, its router's endpoint)."""
     p = subprocess.Popen([sys.executable, "-m", "sdpteam", "run", str(scen), "--out", str(out)],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         first = p.stderr.readline()  # "sdpteam run: ... router on tcp/127.0.0.1:PORT, ..."
-        endpoint = re.search(r"router on (tcp/127\.0\.0\.1:\d+)", first).group(1)
-        with zenoh.open(make_config("client", [endpoint], connect_timeout_ms=30000)) as s:
-            diags = Collector(Diagnostics)
-            sub = s.declare_subscriber(keys.diagnostics(), diags)
-            diags.wait(lambda items: len(items) >= 3, timeout=120)  # the team is stepping
-            sub.undeclare()
-        kids = children_of(p.pid)
-        assert len(kids) == 6  # router, coordinator, 3 agents, world
-        p.send_signal(signal.SIGINT)
-        assert p.wait(60) == 130
-        assert not [k for k in kids if pid_alive(k)]
-        assert (out / "summary.json").exists()
+        yield p, re.search(r"router on (tcp/127\.0\.0\.1:\d+)", first).group(1)
     finally:
         if p.poll() is None:
             p.kill()
             p.wait()
 
 
-def test_sdpteam_run_goes_on_when_an_agent_process_dies(tmp_path):
-    scen = tiny_scenario(tmp_path, epochs=300)
+def wait_for_diagnostics(endpoint: str, until, timeout: float = 120) -> None:
+    """Wait, as a client of the run's router, until the diagnostics seen satisfy ``until``."""
+    with zenoh.open(make_config("client", [endpoint], connect_timeout_ms=30000)) as s:
+        diags = Collector(Diagnostics)
+        sub = s.declare_subscriber(keys.diagnostics(), diags)
+        diags.wait(until, timeout=timeout)
+        sub.undeclare()
+
+
+def test_sdpteam_run_stops_every_child_on_sigint(tmp_path):
     out = tmp_path / "run"
-    p = subprocess.Popen([sys.executable, "-m", "sdpteam", "run", str(scen), "--out", str(out)],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        first = p.stderr.readline()
-        endpoint = re.search(r"router on (tcp/127\.0\.0\.1:\d+)", first).group(1)
-        with zenoh.open(make_config("client", [endpoint], connect_timeout_ms=30000)) as s:
-            diags = Collector(Diagnostics)
-            sub = s.declare_subscriber(keys.diagnostics(), diags)
-            diags.wait(lambda items: any(m.epoch >= 20 for _, _, m in items), timeout=120)
-            sub.undeclare()
+    with sdpteam_run(tiny_scenario(tmp_path, epochs=100000), out) as (p, endpoint):
+        wait_for_diagnostics(endpoint, lambda items: len(items) >= 3)  # the team is stepping
+        kids = children_of(p.pid)
+        assert len(kids) == 6  # router, coordinator, 3 agents, world
+        p.send_signal(signal.SIGINT)
+        assert p.wait(60) == 130
+        assert not [k for k in kids if pid_alive(k)]
+        assert (out / "summary.json").exists()
+
+
+def test_sdpteam_run_goes_on_when_an_agent_process_dies(tmp_path):
+    out = tmp_path / "run"
+    with sdpteam_run(tiny_scenario(tmp_path, epochs=300), out) as (p, endpoint):
+        wait_for_diagnostics(endpoint, lambda items: any(m.epoch >= 20 for _, _, m in items))
+
         def argv(pid):
             return Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
 
@@ -365,10 +368,6 @@ def test_sdpteam_run_goes_on_when_an_agent_process_dies(tmp_path):
         summary = json.loads((out / "summary.json").read_text())
         assert summary["completed"] is True and summary["lost_robots"] == ["r1"]
         assert summary["collisions"] == 0
-    finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait()
 
 
 def test_swarm_100_over_zenoh_with_shared_agent_processes(tmp_path):
