@@ -18,9 +18,8 @@ import numpy as np
 
 from .graphs import (
     LinearGraph,
-    cross_index,
-    pair_index,
     count_components,
+    cross_index,
     directional_graph,
     edge_components,
     fiedler,
@@ -28,6 +27,7 @@ from .graphs import (
     laplacian,
     node_components,
     network_graph,
+    pair_index,
     pairs_within,
     proximity_deficits,
     sigmoid,

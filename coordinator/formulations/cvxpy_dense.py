@@ -14,7 +14,7 @@ import cvxpy as cp
 import numpy as np
 
 from ..program import DecisionVariables, EpochProgram, Solution
-from .projection import projected_affine, projection_basis  # noqa: F401 (re-exported)
+from .projection import projected_affine
 
 log = logging.getLogger(__name__)
 
