@@ -43,7 +43,6 @@ class CoordinatorCore:
         self.lost: set[str] = set()
         self._seen: set[str] = set()
         self.controller = scenario.make_controller(formulation)
-        self._proximity = {r.id: r.proximity for r in scenario.robots}
         self.reports: dict[str, Report] = {}
         self.epoch = -1
         # sequence numbers start from the clock so a restarted coordinator outranks its past
@@ -96,14 +95,14 @@ class CoordinatorCore:
     def _lost_obstacles(self) -> Obstacles:
         """Lost robots as static obstacles at their last reported pose (the scenario's start
         if one never reported)."""
-        ids, pos = [], []
+        ids, pos, prox = [], [], []
         for r in self.scenario.robots:
             if r.id in self.lost:
                 rep = self.reports.get(r.id)
                 ids.append(f"lost:{r.id}")
                 pos.append(rep.pose[:2] if rep is not None else r.position)
-        return Obstacles(tuple(ids), np.array(pos, float).reshape(-1, 2), None,
-                         [self._proximity[i.split(":", 1)[1]] for i in ids])
+                prox.append(r.proximity)
+        return Obstacles(tuple(ids), np.array(pos, float).reshape(-1, 2), None, prox)
 
     def solve(self, epoch: int) -> tuple[list[Command], dict]:
         reports = {
