@@ -25,6 +25,7 @@ from .graphs import (
     fiedler,
     gershgorin,
     laplacian,
+    cross_pairs_within,
     node_components,
     network_graph,
     pair_index,
@@ -360,6 +361,21 @@ def _segment_min_distance(r0: np.ndarray, dr: np.ndarray) -> np.ndarray:
     return np.sqrt((r * r).sum(-1))
 
 
+CLEARANCE_HORIZON = 1.0  # m: the swept clearance is exact below this margin (large teams)
+
+
+def _clearance_pairs(a: np.ndarray, b: np.ndarray | None, reach: float):
+    """The pairs the swept clearance evaluates, and the margin all the others keep: every
+    pair for up to 4096 pairs (margin +inf), else those starting within reach +
+    CLEARANCE_HORIZON (a pair starting further keeps CLEARANCE_HORIZON throughout)."""
+    k, kb = a.shape[0], a.shape[0] if b is None else b.shape[0]
+    if k * kb <= 4096:
+        return (pair_index(k) if b is None else cross_index(k, kb)), np.inf
+    radius = reach + CLEARANCE_HORIZON
+    p = pairs_within(a, radius) if b is None else cross_pairs_within(a, b, radius)
+    return (p[:, 0], p[:, 1]), CLEARANCE_HORIZON
+
+
 def _link_components(team: TeamArrays, start: np.ndarray, end: np.ndarray) -> int:
     """Connected components of the links in range at both ``start`` and ``end``."""
     n = start.shape[0]
@@ -392,21 +408,29 @@ def swept_certificates(
     - 'range_links': 0 when the radio links in range at both ends of the step (hence, by
       convexity of distance along straight motion, throughout it) connect the team;
       otherwise minus the number of extra components. Threshold 0.
+
+    Up to 4096 pairs of a kind every pair is evaluated. Beyond, only pairs that start
+    closer than max p + both bodies' largest moves + CLEARANCE_HORIZON (KD-tree): every
+    other pair keeps at least CLEARANCE_HORIZON of margin throughout, so the clearance is
+    exact below CLEARANCE_HORIZON and reported as that lower bound above it.
     """
     n = start.shape[0]
     out = {}
     margins = [np.inf]
     move = end - start
+    obs_move = obstacles_end - obstacles_start
+    p_max = max(team.proximity.max(initial=0.0), obstacle_prox.max(initial=0.0))
+    reach = float(np.sqrt((move * move).sum(axis=1)).max(initial=0.0))
+    obs_reach = float(np.sqrt((obs_move * obs_move).sum(axis=1)).max(initial=0.0))
     if n >= 2:
-        i, j = pair_index(n)
+        (i, j), floor = _clearance_pairs(start, None, p_max + 2 * reach)
         d = _segment_min_distance(start[i] - start[j], move[i] - move[j])
-        margins.append((d - np.maximum(team.proximity[i], team.proximity[j])).min())
+        margins += [floor, (d - np.maximum(team.proximity[i], team.proximity[j])).min(initial=np.inf)]
     m = obstacles_start.shape[0]
     if m:
-        i, k = cross_index(n, m)
-        d = _segment_min_distance(start[i] - obstacles_start[k],
-                                  move[i] - (obstacles_end - obstacles_start)[k])
-        margins.append((d - np.maximum(team.proximity[i], obstacle_prox[k])).min())
+        (i, k), floor = _clearance_pairs(start, obstacles_start, p_max + reach + obs_reach)
+        d = _segment_min_distance(start[i] - obstacles_start[k], move[i] - obs_move[k])
+        margins += [floor, (d - np.maximum(team.proximity[i], obstacle_prox[k])).min(initial=np.inf)]
     if n + obstacles_start.shape[0] >= 2:
         out["clearance"] = Certificate("clearance", float(min(margins)), 0.0)
     if n >= 2:

@@ -1,6 +1,7 @@
 """Properties of the certificates over random configurations, checked on ground truth."""
 
 import numpy as np
+import pytest
 
 from coordinator import Controller, ControllerParams, FieldOfView, RobotSpec, Targets, TeamState
 from coordinator.graphs import directional_graph, fiedler, network_graph, proximity_graph, sigmoid
@@ -136,3 +137,54 @@ def test_large_team_deficit_bound_is_sound_and_tight():
         exact = np.linalg.eigvalsh(g.laplacian())[-1]
         bound = deficit_lambda_max(g)
         assert exact <= bound <= exact + 0.05, (exact, bound)
+
+
+def _sampled_clearance(prox, s, e, o0, o1, op, samples=2001):
+    """Brute force: every pair, the step sampled at ``samples`` instants."""
+    t = np.linspace(0.0, 1.0, samples)[:, None, None]
+    q = s[None] + t * (e - s)[None]  # (T, n, 2)
+    o = o0[None] + t * (o1 - o0)[None]
+    n = len(s)
+    iu = np.triu_indices(n, 1)
+    rr = np.linalg.norm(q[:, :, None] - q[:, None], axis=-1).min(axis=0)[iu] - np.maximum.outer(prox, prox)[iu]
+    out = rr.min()
+    if len(o0):
+        ro = np.linalg.norm(q[:, :, None] - o[:, None], axis=-1).min(axis=0) - np.maximum.outer(prox, op)
+        out = min(out, ro.min())
+    return out
+
+
+@pytest.mark.parametrize("n, m, spread", [(70, 0, 12.0), (80, 60, 12.0), (120, 40, 14.0), (66, 66, 10.0)])
+def test_swept_clearance_of_large_teams_against_brute_force(n, m, spread):
+    """Past 4096 pairs only nearby pairs are evaluated (KD-tree); the value is still exact
+    below the horizon."""
+    from coordinator.certificates import CLEARANCE_HORIZON, TeamArrays, swept_certificates
+    from coordinator.model import RobotSpec
+    rng = np.random.default_rng(n + m)
+    prox = rng.uniform(0.2, 0.5, n)
+    team = TeamArrays(tuple(RobotSpec(f"r{i}", 1.0, float(p), 3.0) for i, p in enumerate(prox)))
+    s = rng.uniform(0, spread, (n, 2))
+    e = s + rng.uniform(-0.5, 0.5, (n, 2))
+    o0 = rng.uniform(0, spread, (m, 2))
+    o1 = o0 + rng.uniform(-0.3, 0.3, (m, 2))
+    op = rng.uniform(0.2, 0.6, m)
+    value = swept_certificates(team, s, e, o0, o1, op)["clearance"].value
+    truth = _sampled_clearance(prox, s, e, o0, o1, op)
+    assert truth < CLEARANCE_HORIZON and value == pytest.approx(truth, abs=1e-5)
+
+
+def test_swept_clearance_of_a_spread_team_is_the_horizon_lower_bound():
+    from coordinator.certificates import CLEARANCE_HORIZON, TeamArrays, swept_certificates
+    from coordinator.model import RobotSpec
+    side = 10
+    s = np.array([(i % side, i // side) for i in range(side * side)], float) * 3.0
+    e = s + 0.1
+    team = TeamArrays(tuple(RobotSpec(f"r{i}", 1.0, 0.3, 4.0) for i in range(len(s))))
+    none = np.zeros((0, 2))
+    assert swept_certificates(team, s, e, none, none, np.zeros(0))["clearance"].value == CLEARANCE_HORIZON
+    # one pair brought close: its exact margin, below the horizon
+    e2 = e.copy()
+    e2[1] = e2[0] + [0.5, 0.0]
+    c = swept_certificates(team, s, e2, none, none, np.zeros(0))["clearance"].value
+    assert c == pytest.approx(_sampled_clearance(np.full(len(s), 0.3), s, e2, none, none, np.zeros(0)), abs=1e-5)
+    assert c < CLEARANCE_HORIZON
