@@ -191,14 +191,13 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
         next_deadline = time.monotonic()
         try:
             while not stop.is_set():
-                if live_changed.is_set():
-                    live_changed.clear()
-                    with lock:
-                        core.set_live(agents.snapshot())
                 if realtime:
                     stop.wait(max(0.0, next_deadline - time.monotonic()))
                     next_deadline += scenario.dt
                     with lock:
+                        if live_changed.is_set():
+                            live_changed.clear()
+                            core.set_live(agents.snapshot())
                         if not core.ready_realtime():
                             continue
                         epoch = core.epoch + 1
@@ -207,6 +206,9 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                     wake.wait(0.5)
                     wake.clear()
                     with lock:
+                        if live_changed.is_set():  # before readiness: a loss can complete it
+                            live_changed.clear()
+                            core.set_live(agents.snapshot())
                         epoch = core.ready_tick()
                         if epoch is None:
                             continue
