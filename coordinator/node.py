@@ -5,10 +5,9 @@ world tick k. Real-time: an epoch is solved every dt with the latest reports. Pe
 publishes one Diagnostics record (``diag``) and then one Command per live robot
 (``cmd/<id>``). The coordinator never reads ground truth: it sees only the agents' reports.
 
-A robot whose agent's liveliness token goes away is *lost*: it can no longer be commanded,
-so the controller is rebuilt for the others and the lost robot becomes a static obstacle at
-its last reported pose (with its own proximity tolerance). When its token comes back and it
-reports again, it rejoins the team.
+A robot whose agent's liveliness token goes away is *lost* for the rest of the run: it can
+no longer be commanded, so the controller is rebuilt for the others and the lost robot
+becomes a static obstacle at its last reported pose (with its own proximity tolerance).
 """
 
 from __future__ import annotations
@@ -58,22 +57,19 @@ class CoordinatorCore:
 
     def set_live(self, live: set[str]) -> bool:
         """The robots whose agents are alive now. A robot seen alive before and not now is
-        lost (one never seen is not up yet). Returns True when the team under control
-        changed: the controller is then rebuilt for the live robots."""
+        lost for the rest of the run (one never seen is not up yet): even if its agent
+        comes back, the world keeps holding it and it stays an obstacle, since a robot that
+        returns out of range could not be certified back into the team. Returns True when
+        the team under control changed: the controller is then rebuilt for the others."""
         self._seen |= set(live) & set(self.ids)
-        lost = {r for r in self._seen if r not in live}
-        if lost == self.lost:
+        gone = sorted(r for r in self._seen if r not in live and r not in self.lost)
+        if not gone:
             return False
-        gone, back = sorted(lost - self.lost), sorted(self.lost - lost)
-        self.lost = lost
-        for rid in back:  # a rejoining robot waits for a report newer than its loss
-            self.reports.pop(rid, None)
-        self.active = tuple(r for r in self.ids if r not in lost)
+        self.lost |= set(gone)
+        self.active = tuple(r for r in self.ids if r not in self.lost)
         if self.active:
             self.controller = self.scenario.make_controller(self._formulation, self.active)
-        log.warning("coordinator: robots %s; controlling %d of %d",
-                    "; ".join(filter(None, [f"lost {', '.join(gone)}" if gone else "",
-                                             f"back {', '.join(back)}" if back else ""])),
+        log.warning("coordinator: lost %s; controlling %d of %d robots", ", ".join(gone),
                     len(self.active), len(self.ids))
         return True
 

@@ -1,4 +1,4 @@
-"""The coordinator's transport-free core: lost robots become static obstacles, and rejoin."""
+"""The coordinator's transport-free core: lost robots become static obstacles for good."""
 
 import numpy as np
 import pytest
@@ -61,22 +61,19 @@ def test_a_lost_robot_is_a_static_obstacle_for_the_rest(core):
     assert core.ready_tick() == 2
 
 
-def test_a_robot_that_comes_back_rejoins_after_a_new_report(core):
+def test_a_lost_robot_stays_lost_when_its_agent_comes_back(core):
     sc, ids = team_up(core)
     core.set_live(set(ids) - {"r0", "r9"})
     core.solve(0)
     assert core.lost == {"r0", "r9"}
-    core.set_live(set(ids))  # both agents restarted
-    assert core.lost == set() and core.active == ids
+    assert core.set_live(set(ids)) is False  # both agents restarted: no change
+    assert core.lost == {"r0", "r9"} and "r0" not in core.active
     for rid in ids:
-        if rid not in ("r0", "r9"):
-            core.offer(report(sc, rid, 1))
-    assert core.ready_tick() is None  # waits for the returning robots' own reports
-    core.offer(report(sc, "r0", 1))
-    core.offer(report(sc, "r9", 1))
+        core.offer(report(sc, rid, 1))
     assert core.ready_tick() == 1
     cmds, rec = core.solve(1)
-    assert len(cmds) == len(ids) and rec["lost"] == []
+    assert {c.robot for c in cmds} == set(ids) - {"r0", "r9"}
+    assert rec["lost"] == ["r0", "r9"] and {"lost:r0", "lost:r9"} <= set(rec["obstacles_sensed"])
 
 
 def test_robots_not_yet_up_are_not_lost(core):

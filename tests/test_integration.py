@@ -248,11 +248,12 @@ def test_killing_the_coordinator_stops_every_robot_within_the_watchdog(tmp_path)
         assert summary["completed"] is False and summary["collisions"] == 0
 
 
-@pytest.mark.parametrize("mode, epochs", [("lockstep", 250), ("realtime", 90)])
+@pytest.mark.parametrize("mode, epochs", [("lockstep", 400), ("realtime", 90)])
 def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path, mode, epochs):
-    """Three agent processes: r2's agent is killed mid-run. Its robot holds where it was;
-    the coordinator controls r0 and r1 around it as a static obstacle; the world completes
-    the run. Checked from the recorded ground truth, not the controller's claims."""
+    """Three agent processes: r2's agent is killed mid-run, and later started again. Its
+    robot holds where it was for the rest of the run; the coordinator controls r0 and r1
+    around it as a static obstacle; the world completes the run without waiting for it.
+    Checked from the recorded ground truth, not the controller's claims."""
     scen = tiny_scenario(tmp_path, epochs=epochs, mode=mode)
     with Team(tmp_path) as team:
         diags = Collector(Diagnostics)
@@ -265,6 +266,10 @@ def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path, mod
         team.procs["agent-r2"].kill()
         assert team.wait_exit("agent-r2", 20) == -signal.SIGKILL
         diags.wait(lambda items: any(m.record.get("lost") == ["r2"] for _, _, m in items), timeout=30)
+        # the agent comes back: r2 stays lost (held, an obstacle), and nothing waits for it
+        team.start("agent-r2-again", "agent", str(scen), "--id", "r2")
+        team.wait_alive("agent", "r2")
+        back_at = max(m.epoch for _, _, m in diags.items)
         assert team.wait_exit("world", 120) == 0, team.log("world")
         sub.undeclare()
     header, recs = read_run(tmp_path / "run")
@@ -289,6 +294,7 @@ def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path, mod
         if mode == "lockstep":  # real time may record an epoch before its diagnostics
             assert e["certified"] is True, (e["k"], e["status"])
     assert any(e["k"] > k_lost and e["status"] == "optimal" for e in recs)
+    assert back_at < epochs - 10  # the agent was back while the run still had epochs to go
 
 
 def test_every_process_exits_cleanly_on_sigint_and_sigterm(tmp_path):

@@ -121,7 +121,7 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
     applied: dict[str, Applied] = {}
     ready: dict[str, int] = {}
     diags: dict[int, dict] = {}
-    lost: set[str] = set()  # robots whose agent went away during the run
+    lost: set[str] = set()  # robots whose agent went away: held for the rest of the run
     inbox = Inbox("world", ids)
 
     def on_applied(a: Applied, _key: str) -> None:
@@ -179,7 +179,7 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                     else:
                         deadline = time.monotonic() + stall_timeout
                         while not stop.is_set():
-                            live = agents.snapshot() & set(ids)
+                            live = agents.snapshot() & set(ids) - lost
                             if all(ready.get(r, -1) >= k for r in live) and k in diags:
                                 break
                             if time.monotonic() > deadline:
@@ -188,7 +188,7 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                         else:
                             code = 1
                             break
-                        live = agents.snapshot() & set(ids)
+                        live = agents.snapshot() & set(ids) - lost
                         if not (all(ready.get(r, -1) >= k for r in live) and k in diags):
                             waiting = sorted(r for r in live if ready.get(r, -1) < k)
                             log.error("world: epoch %d stalled for %.0f s (waiting for %s)", k,
@@ -199,11 +199,11 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                     diag = diags.pop(k, None)
                     if realtime and diag is None and diags:
                         diag = diags[max(diags)]
-                lost_now = set(ids) - agents.snapshot()
-                for rid in sorted(lost_now - lost):
-                    log.warning("world: agent of %s is gone at epoch %d; the robot holds", rid, k)
-                lost |= lost_now
-                rec = core.step(k, snap, diag, lost_now)
+                for rid in sorted(set(ids) - agents.snapshot() - lost):
+                    log.warning("world: agent of %s is gone at epoch %d; the robot holds for "
+                                "the rest of the run", rid, k)
+                    lost.add(rid)
+                rec = core.step(k, snap, diag, lost)
                 writer.write_epoch(rec)
                 if rec["contacts"]:
                     log.error("world: %d FCL contact(s) in epoch %d", rec["contacts"], k)
