@@ -5,9 +5,12 @@ world tick k. Real-time: an epoch is solved every dt with the latest reports. Pe
 publishes one Diagnostics record (``diag``) and then one Command per live robot
 (``cmd/<id>``). The coordinator never reads ground truth: it sees only the agents' reports.
 
-A robot whose agent's liveliness token goes away is *lost* for the rest of the run: it can
-no longer be commanded, so the controller is rebuilt for the others and the lost robot
-becomes a static obstacle at its last reported pose (with its own proximity tolerance).
+A robot whose agent's liveliness token goes away is *lost*: it can no longer be commanded,
+so the controller is rebuilt for the others and the lost robot becomes a static obstacle at
+its last reported pose (with its own proximity tolerance). Each diagnostics record lists the
+lost robots; the world holds exactly those. When the agent is back and the robot has
+reported a current observation, it rejoins, but only if every certificate holds with it in
+the team at that state; until then it stays an obstacle.
 """
 
 from __future__ import annotations
@@ -40,7 +43,10 @@ class CoordinatorCore:
         self._formulation = formulation
         self.active: tuple[str, ...] = self.ids  # robots under control, scenario order
         self.lost: set[str] = set()
-        self._seen: set[str] = set()
+        self._seen: set[str] = set()  # robots whose agents have been alive
+        self._live: set[str] = set()
+        self._lost_tick: dict[str, int] = {}  # newest tick a robot reported before its loss
+        self._refused: dict[str, str] = {}  # why a returning robot could not rejoin (logged once)
         self.controller = scenario.make_controller(formulation)
         self.reports: dict[str, Report] = {}
         self.epoch = -1
@@ -57,21 +63,55 @@ class CoordinatorCore:
 
     def set_live(self, live: set[str]) -> bool:
         """The robots whose agents are alive now. A robot seen alive before and not now is
-        lost for the rest of the run (one never seen is not up yet): even if its agent
-        comes back, the world keeps holding it and it stays an obstacle, since a robot that
-        returns out of range could not be certified back into the team. Returns True when
-        the team under control changed: the controller is then rebuilt for the others."""
-        self._seen |= set(live) & set(self.ids)
+        lost (one never seen is not up yet). Returns True when robots were lost: the
+        controller is then rebuilt for the others. A lost robot whose agent is back
+        rejoins in :meth:`solve`, once it has reported and the team certifies with it."""
+        self._live = set(live) & set(self.ids)
+        self._seen |= self._live
         gone = sorted(r for r in self._seen if r not in live and r not in self.lost)
         if not gone:
             return False
+        for r in gone:
+            self._lost_tick[r] = self.reports[r].tick if r in self.reports else -1
         self.lost |= set(gone)
-        self.active = tuple(r for r in self.ids if r not in self.lost)
-        if self.active:
-            self.controller = self.scenario.make_controller(self._formulation, self.active)
+        self._control(tuple(r for r in self.ids if r not in self.lost))
         log.warning("coordinator: lost %s; controlling %d of %d robots", ", ".join(gone),
                     len(self.active), len(self.ids))
         return True
+
+    def _control(self, team: tuple[str, ...], controller=None) -> None:
+        self.active = team
+        if team:
+            self.controller = controller or self.scenario.make_controller(self._formulation, team)
+
+    def _rejoin(self) -> None:
+        """Let back lost robots whose agent is alive again and which have reported an
+        observation at least as new as the team's, when every certificate holds with them
+        in the team at the current state (else they stay obstacles and are tried again)."""
+        now = max(self.reports[r].tick for r in self.active)
+        for r in sorted(self.lost & self._live):
+            rep = self.reports.get(r)
+            if rep is None or rep.tick < now or rep.tick <= self._lost_tick[r]:
+                continue
+            team = tuple(x for x in self.ids if x in self.active or x == r)
+            try:
+                ctrl = self.scenario.make_controller(self._formulation, team)
+                state, obstacles, targets = self._fused(team, self.lost - {r})
+                report = ctrl.validate(state, obstacles, targets)
+            except InvalidInput as exc:
+                report = None
+                why = str(exc)
+            else:
+                why = "; ".join(map(str, report.violations[:3]))
+            if report is not None and report.ok:
+                self.lost.discard(r)
+                self._refused.pop(r, None)
+                self._control(team, ctrl)
+                log.warning("coordinator: %s is back and rejoins; controlling %d of %d robots",
+                            r, len(self.active), len(self.ids))
+            elif self._refused.get(r) != why:
+                self._refused[r] = why
+                log.warning("coordinator: %s is back but cannot rejoin yet: %s", r, why)
 
     def ready_tick(self) -> int | None:
         """The world tick every live robot has reported, when they agree and it is unsolved."""
@@ -88,33 +128,41 @@ class CoordinatorCore:
         """Real-time: every live robot has reported at least once."""
         return bool(self.active) and all(r in self.reports for r in self.active)
 
-    def _lost_obstacles(self) -> Obstacles:
+    def _lost_obstacles(self, lost) -> Obstacles:
         """Lost robots as static obstacles at their last reported pose (the scenario's start
         if one never reported)."""
         ids, pos, prox = [], [], []
         for r in self.scenario.robots:
-            if r.id in self.lost:
+            if r.id in lost:
                 rep = self.reports.get(r.id)
                 ids.append(f"lost:{r.id}")
                 pos.append(rep.pose[:2] if rep is not None else r.position)
                 prox.append(r.proximity)
         return Obstacles(tuple(ids), np.array(pos, float).reshape(-1, 2), None, prox)
 
-    def solve(self, epoch: int) -> tuple[list[Command], dict]:
+    def _fused(self, team, lost):
+        """(TeamState, Obstacles, Targets) from the reports of ``team``, with the robots
+        ``lost`` added as static obstacles."""
         reports = {
             rid: RobotReport(
                 self.reports[rid].pose,
                 tuple(SensedItem(s.id, s.position, s.velocity, s.proximity) for s in self.reports[rid].obstacles),
                 tuple(SensedItem(s.id, s.position, s.velocity, 0.0) for s in self.reports[rid].targets),
             )
-            for rid in self.active
+            for rid in team
         }
+        state, obstacles, targets = fuse(team, reports, self.scenario.directional)
+        if lost:
+            obstacles = obstacles.joined(self._lost_obstacles(lost))
+        return state, obstacles, targets
+
+    def solve(self, epoch: int) -> tuple[list[Command], dict]:
+        if self.lost & self._live:
+            self._rejoin()
         t = max(self.reports[r].t for r in self.active)
         lost = sorted(self.lost)
         try:
-            state, obstacles, targets = fuse(self.active, reports, self.scenario.directional)
-            if self.lost:
-                obstacles = obstacles.joined(self._lost_obstacles())
+            state, obstacles, targets = self._fused(self.active, self.lost)
             res = self.controller.step(state, obstacles, targets, self.scenario.follow_waypoint(targets))
         except InvalidInput as exc:  # e.g. reports that make no sense together: hold
             log.error("coordinator: epoch %d refused: %s; commanding a hold", epoch, exc)

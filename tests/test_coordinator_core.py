@@ -1,4 +1,5 @@
-"""The coordinator's transport-free core: lost robots become static obstacles for good."""
+"""The coordinator's transport-free core: lost robots become static obstacles; a returning
+robot rejoins when the team certifies with it."""
 
 import numpy as np
 import pytest
@@ -51,7 +52,7 @@ def test_a_lost_robot_is_a_static_obstacle_for_the_rest(core):
     assert rec["lost"] == ["r3"] and "lost:r3" in rec["obstacles_sensed"]
     assert rec["certified"] is True
     # the obstacle stands where r3 last reported it, with r3's tolerance
-    obs = core._lost_obstacles()
+    obs = core._lost_obstacles(core.lost)
     assert obs.ids == ("lost:r3",) and np.allclose(obs.positions, [lost_pose])
     assert obs.proximity[0] == sc.robot("r3").proximity and not obs.velocities.any()
     # the next epoch needs only the live robots' reports
@@ -61,19 +62,28 @@ def test_a_lost_robot_is_a_static_obstacle_for_the_rest(core):
     assert core.ready_tick() == 2
 
 
-def test_a_lost_robot_stays_lost_when_its_agent_comes_back(core):
+def test_a_returning_robot_rejoins_only_when_the_team_certifies_with_it(core):
     sc, ids = team_up(core)
     core.set_live(set(ids) - {"r0", "r9"})
     core.solve(0)
     assert core.lost == {"r0", "r9"}
-    assert core.set_live(set(ids)) is False  # both agents restarted: no change
-    assert core.lost == {"r0", "r9"} and "r0" not in core.active
+    assert core.set_live(set(ids)) is False  # both agents restarted: nobody newly lost
+    # r9 reports from 50 m away (out of radio range), r0 from where it was; a stale report
+    # of r0 (tick 0, before its loss) would not count
+    far = (sc.robot("r9").position[0] + 50.0, sc.robot("r9").position[1])
     for rid in ids:
-        core.offer(report(sc, rid, 1))
+        core.offer(report(sc, rid, 1, far if rid == "r9" else None))
     assert core.ready_tick() == 1
     cmds, rec = core.solve(1)
-    assert {c.robot for c in cmds} == set(ids) - {"r0", "r9"}
-    assert rec["lost"] == ["r0", "r9"] and {"lost:r0", "lost:r9"} <= set(rec["obstacles_sensed"])
+    assert "r0" in core.active and core.lost == {"r9"} and rec["lost"] == ["r9"]
+    assert {c.robot for c in cmds} == set(ids) - {"r9"} and rec["certified"] is True
+    assert "network" in core._refused["r9"]  # why it could not rejoin
+    # back in range at the next observation: it rejoins
+    for rid in ids:
+        core.offer(report(sc, rid, 2, None))
+    cmds, rec = core.solve(2)
+    assert core.lost == set() and rec["lost"] == [] and len(cmds) == len(ids)
+    assert core.controller.team.n == len(ids)
 
 
 def test_robots_not_yet_up_are_not_lost(core):

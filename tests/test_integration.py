@@ -248,25 +248,32 @@ def test_killing_the_coordinator_stops_every_robot_within_the_watchdog(tmp_path)
         assert summary["completed"] is False and summary["collisions"] == 0
 
 
+def start_tiny_team(team: Team, scen: Path, out: Path):
+    """Coordinator, one agent process per robot (r0, r1, r2) and the world; returns the
+    diagnostics collector and its subscriber."""
+    diags = Collector(Diagnostics)
+    sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+    team.start("coordinator", "coordinator", str(scen))
+    for rid in ("r0", "r1", "r2"):
+        team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)
+    team.start("world", "world", str(scen), "--out", str(out), "--no-figures")
+    return diags, sub
+
+
 @pytest.mark.parametrize("mode, epochs", [("lockstep", 400), ("realtime", 90)])
 def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path, mode, epochs):
     """Three agent processes: r2's agent is killed mid-run, and later started again. Its
-    robot holds where it was for the rest of the run; the coordinator controls r0 and r1
-    around it as a static obstacle; the world completes the run without waiting for it.
-    Checked from the recorded ground truth, not the controller's claims."""
+    robot holds where it was while lost; the coordinator controls r0 and r1 around it as a
+    static obstacle; the world completes the run. Checked from the recorded ground truth,
+    not the controller's claims."""
     scen = tiny_scenario(tmp_path, epochs=epochs, mode=mode)
     with Team(tmp_path) as team:
-        diags = Collector(Diagnostics)
-        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
-        team.start("coordinator", "coordinator", str(scen))
-        for rid in ("r0", "r1", "r2"):
-            team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)
-        team.start("world", "world", str(scen), "--out", str(tmp_path / "run"), "--no-figures")
+        diags, sub = start_tiny_team(team, scen, tmp_path / "run")
         diags.wait(lambda items: any(m.epoch >= 20 for _, _, m in items), timeout=90)
         team.procs["agent-r2"].kill()
         assert team.wait_exit("agent-r2", 20) == -signal.SIGKILL
         diags.wait(lambda items: any(m.record.get("lost") == ["r2"] for _, _, m in items), timeout=30)
-        # the agent comes back: r2 stays lost (held, an obstacle), and nothing waits for it
+        # the agent comes back; the team has driven on, so r2 may stay an obstacle
         team.start("agent-r2-again", "agent", str(scen), "--id", "r2")
         team.wait_alive("agent", "r2")
         back_at = max(m.epoch for _, _, m in diags.items)
@@ -278,10 +285,10 @@ def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path, mod
     assert summary["collisions"] == 0 and summary["lost_robots"] == ["r2"]
     k_lost = next(e["k"] for e in recs if e["applied"][2] == "lost")
     assert 20 <= k_lost < epochs - 30
-    after = [e for e in recs if e["k"] >= k_lost]
-    assert all(e["applied"][2] == "lost" for e in after)
-    held = np.array([e["robots"][2][:2] for e in after])
-    assert np.ptp(held, axis=0).max() == 0.0  # r2 did not move once lost
+    # r2 never moves while lost (it may rejoin once back, if the team certifies with it)
+    for a, b in zip(recs, recs[1:]):
+        if a["applied"][2] == "lost":
+            assert a["robots"][2] == b["robots"][2], a["k"]
     q_end = np.array(recs[-1]["robots"])[:, :2]
     q_lost = np.array(recs[k_lost]["robots"])[:, :2]
     assert (q_end[:2, 0] - q_lost[:2, 0] > 2.0).all()  # r0 and r1 drove on toward the goal
@@ -295,6 +302,43 @@ def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path, mod
             assert e["certified"] is True, (e["k"], e["status"])
     assert any(e["k"] > k_lost and e["status"] == "optimal" for e in recs)
     assert back_at < epochs - 10  # the agent was back while the run still had epochs to go
+
+
+def test_a_restarted_agent_rejoins_a_team_that_certifies_with_it(tmp_path):
+    """The team holds station (its waypoint is where it stands); r1's agent is killed and
+    started again. r1 is held while lost, then rejoins and is commanded again."""
+    scen = tiny_scenario(tmp_path, epochs=100000)
+    text = scen.read_text().replace("waypoint = [30.0, 0.0]", "waypoint = [0.5, 0.33]")
+    scen.write_text(text)
+    with Team(tmp_path) as team:
+        diags, sub = start_tiny_team(team, scen, tmp_path / "run")
+        diags.wait(lambda items: any(m.epoch >= 10 for _, _, m in items), timeout=90)
+        team.procs["agent-r1"].kill()
+        team.wait_exit("agent-r1", 20)
+        lost = diags.wait(lambda items: next((m.epoch for _, _, m in items if m.record.get("lost") == ["r1"]), None),
+                          timeout=30)
+        team.start("agent-r1-again", "agent", str(scen), "--id", "r1")
+        back = diags.wait(lambda items: next((m.epoch for _, _, m in items
+                                              if m.epoch > lost and m.record.get("lost") == []), None),
+                          timeout=60)
+        diags.wait(lambda items: any(m.epoch >= back + 20 for _, _, m in items), timeout=60)
+        sub.undeclare()
+        team.procs["world"].send_signal(signal.SIGTERM)
+        assert team.wait_exit("world", 30) == 1  # stopped early, by us
+    header, recs = read_run(tmp_path / "run")
+    reasons = [e["applied"][1] for e in recs]
+    first_lost = reasons.index("lost")
+    last_lost = len(reasons) - 1 - reasons[::-1].index("lost")
+    assert all(r == "lost" for r in reasons[first_lost:last_lost + 1])
+    assert reasons[last_lost + 1:] and set(reasons[last_lost + 2:]) <= {"command", "limit"}
+    for a, b in zip(recs[first_lost:last_lost + 1], recs[first_lost + 1:last_lost + 2]):
+        assert a["robots"][1] == b["robots"][1]  # held while lost
+    for e in recs:
+        q = np.array(e["robots"])[:, :2]
+        assert pair_distances(q, q)[np.triu_indices(3, 1)].min() >= 0.3
+        assert e["certified"] is True, (e["k"], e["status"])
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["collisions"] == 0 and summary["lost_robots"] == ["r1"]
 
 
 def test_every_process_exits_cleanly_on_sigint_and_sigterm(tmp_path):

@@ -69,7 +69,7 @@ class WorldCore:
     def step(self, k: int, applied: dict[str, Applied], diag: dict | None,
              lost: set[str] = frozenset()) -> dict:
         """Apply the commands, advance one epoch with the audit, return the epoch record.
-        Robots in ``lost`` (their agent is gone) hold: nothing drives them any more."""
+        Robots in ``lost`` (agent gone, or not controlled by the coordinator) hold."""
         truth = self.world.snapshot()
         before = self.contacts
         reasons = {}
@@ -121,8 +121,21 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
     applied: dict[str, Applied] = {}
     ready: dict[str, int] = {}
     diags: dict[int, dict] = {}
-    lost: set[str] = set()  # robots whose agent went away: held for the rest of the run
+    lost: set[str] = set()  # robots held this epoch: agent gone, or not controlled
+    ever_lost: set[str] = set()
     inbox = Inbox("world", ids)
+
+    def uncontrolled(diag: dict | None) -> set[str]:
+        """Robots to hold: those whose agent is gone and those the coordinator's
+        diagnostics list as lost (it commands neither)."""
+        gone = set(ids) - agents.snapshot()
+        return gone | (set(diag.get("lost") or ()) & set(ids) if diag else set())
+
+    def waiting_for(k: int) -> list[str]:
+        """Lockstep: the robots epoch k still waits for (commanded, agent alive, not yet
+        applied); call with the lock held and the diagnostics of k in."""
+        held = uncontrolled(diags[k])
+        return sorted(r for r in ids if r not in held and ready.get(r, -1) < k)
 
     def on_applied(a: Applied, _key: str) -> None:
         with lock:
@@ -179,8 +192,7 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                     else:
                         deadline = time.monotonic() + stall_timeout
                         while not stop.is_set():
-                            live = agents.snapshot() & set(ids) - lost
-                            if all(ready.get(r, -1) >= k for r in live) and k in diags:
+                            if k in diags and not waiting_for(k):
                                 break
                             if time.monotonic() > deadline:
                                 break
@@ -188,22 +200,26 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                         else:
                             code = 1
                             break
-                        live = agents.snapshot() & set(ids) - lost
-                        if not (all(ready.get(r, -1) >= k for r in live) and k in diags):
-                            waiting = sorted(r for r in live if ready.get(r, -1) < k)
+                        if k not in diags or waiting_for(k):
                             log.error("world: epoch %d stalled for %.0f s (waiting for %s)", k,
-                                      stall_timeout, ", ".join(waiting) or "the coordinator's diagnostics")
+                                      stall_timeout, ", ".join(waiting_for(k)) if k in diags
+                                      else "the coordinator's diagnostics")
                             code = 1
                             break
                     snap = dict(applied)
                     diag = diags.pop(k, None)
                     if realtime and diag is None and diags:
                         diag = diags[max(diags)]
-                for rid in sorted(set(ids) - agents.snapshot() - lost):
-                    log.warning("world: agent of %s is gone at epoch %d; the robot holds for "
-                                "the rest of the run", rid, k)
-                    lost.add(rid)
-                rec = core.step(k, snap, diag, lost)
+                held = uncontrolled(diag)
+                for rid in sorted(held - lost):
+                    log.warning("world: %s is lost at epoch %d (%s); the robot holds", rid, k,
+                                "its agent is gone" if rid not in agents.snapshot()
+                                else "the coordinator no longer controls it")
+                for rid in sorted(lost - held):
+                    log.warning("world: %s is controlled again from epoch %d", rid, k)
+                lost = held
+                ever_lost |= held
+                rec = core.step(k, snap, diag, held)
                 writer.write_epoch(rec)
                 if rec["contacts"]:
                     log.error("world: %d FCL contact(s) in epoch %d", rec["contacts"], k)
@@ -214,7 +230,7 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
             control.put(encode(Control(action="stop", epoch=len(core.epochs), t=core.world.t)))
             summary = core.summary()
             summary["completed"] = code == 0 and len(core.epochs) == n_epochs
-            summary["lost_robots"] = sorted(lost)
+            summary["lost_robots"] = sorted(ever_lost)
             summary["dropped_messages"] = inbox.total_dropped
             writer.close(summary)
             token.undeclare()
