@@ -8,9 +8,10 @@ publishes one Diagnostics record (``diag``) and then one Command per live robot
 A robot whose agent's liveliness token goes away is *lost*: it can no longer be commanded,
 so the controller is rebuilt for the others and the lost robot becomes a static obstacle at
 its last reported pose (with its own proximity tolerance). Each diagnostics record lists the
-lost robots; the world holds exactly those. When the agent is back and the robot has
-reported a current observation, it rejoins, but only if every certificate holds with it in
-the team at that state; until then it stays an obstacle.
+lost robots; the world holds exactly those. In lockstep, when the agent is back and the
+robot has reported a current observation, it rejoins, but only if every certificate holds
+with it in the team at that state; until then it stays an obstacle. In real time a lost
+robot stays lost: the world could apply its first command an epoch later than planned.
 """
 
 from __future__ import annotations
@@ -47,6 +48,9 @@ class CoordinatorCore:
         self._live: set[str] = set()
         self._lost_tick: dict[str, int] = {}  # newest tick a robot reported before its loss
         self._refused: dict[str, str] = {}  # why a returning robot could not rejoin (logged once)
+        # rejoining needs the world to apply the robot's first command in the epoch it was
+        # planned for: lockstep guarantees that, real time does not (lost stays lost there)
+        self._lockstep = scenario.world.mode != "realtime"
         self.controller = scenario.make_controller(formulation)
         self.reports: dict[str, Report] = {}
         self.epoch = -1
@@ -157,7 +161,7 @@ class CoordinatorCore:
         return state, obstacles, targets
 
     def solve(self, epoch: int) -> tuple[list[Command], dict]:
-        if self.lost & self._live:
+        if self.lost & self._live and self._lockstep:
             self._rejoin()
         t = max(self.reports[r].t for r in self.active)
         lost = sorted(self.lost)

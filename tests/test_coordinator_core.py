@@ -7,7 +7,7 @@ import pytest
 from coordinator.node import CoordinatorCore
 from sdpteam.errors import InvalidInput
 from sdpteam.messages import Report
-from sdpteam.scenario import load
+from sdpteam.scenario import load, loads
 
 FORMATION = "scenarios/paper_formation.toml"
 
@@ -108,3 +108,18 @@ def test_subset_controller_rows_and_bad_ids():
         sc.make_controller(robot_ids=("r1", "nobody"))
     with pytest.raises(InvalidInput, match="no robots left"):
         sc.make_controller(robot_ids=())
+
+
+def test_in_real_time_a_lost_robot_stays_lost(request):
+    text = ((request.config.rootpath / FORMATION).read_text()
+            .replace('mode = "lockstep"', 'mode = "realtime"'))
+    assert 'mode = "realtime"' in text
+    core = CoordinatorCore(loads(text))
+    sc, ids = team_up(core)
+    core.set_live(set(ids) - {"r4"})
+    core.solve(0)
+    core.set_live(set(ids))
+    for rid in ids:
+        core.offer(report(sc, rid, 1))
+    core.solve(1)
+    assert core.lost == {"r4"}
