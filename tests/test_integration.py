@@ -216,10 +216,7 @@ def test_killing_the_coordinator_stops_every_robot_within_the_watchdog(tmp_path)
         obs = Collector(Observation)
         subs = [team.session.declare_subscriber(keys.applied_all(), applied),
                 team.session.declare_subscriber(keys.observations_all(), obs)]
-        team.start("coordinator", "coordinator", str(scen))
-        for rid in ("r0", "r1", "r2"):
-            team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)
-        team.start("world", "world", str(scen), "--out", str(tmp_path / "run"), "--no-figures")
+        start_tiny_processes(team, scen, tmp_path / "run")
         # the team is moving under the coordinator's commands
         applied.wait(lambda items: {m.robot for _, _, m in items
                                     if m.reason == "command" and math.hypot(*m.velocity) > 0.5} == {"r0", "r1", "r2"},
@@ -248,15 +245,20 @@ def test_killing_the_coordinator_stops_every_robot_within_the_watchdog(tmp_path)
         assert summary["completed"] is False and summary["collisions"] == 0
 
 
-def start_tiny_team(team: Team, scen: Path, out: Path):
-    """Coordinator, one agent process per robot (r0, r1, r2) and the world; returns the
-    diagnostics collector and its subscriber."""
-    diags = Collector(Diagnostics)
-    sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+def start_tiny_processes(team: Team, scen: Path, out: Path) -> None:
+    """The coordinator, one agent process per robot (r0, r1, r2) and the world."""
     team.start("coordinator", "coordinator", str(scen))
     for rid in ("r0", "r1", "r2"):
         team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)
     team.start("world", "world", str(scen), "--out", str(out), "--no-figures")
+
+
+def start_tiny_team(team: Team, scen: Path, out: Path):
+    """start_tiny_processes, with a diagnostics collector subscribed first; returns the
+    collector and its subscriber."""
+    diags = Collector(Diagnostics)
+    sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+    start_tiny_processes(team, scen, out)
     return diags, sub
 
 
