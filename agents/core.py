@@ -1,7 +1,20 @@
-"""The pure logic of one robot agent: command acceptance, limits and the watchdog.
+"""The pure logic of one robot agent: command acceptance, windows, limits and the watchdog.
 
-No transport here: the node feeds it decoded commands and the current time (seconds, any
-monotonic clock), and asks it what to apply.
+No transport here: the node feeds it decoded observations and commands and the current time
+(seconds, any monotonic clock), and publishes what it returns.
+
+Every command is valid for a world-time window [start, end) (the epoch's observation time
+plus the latency allowance, and dt more). The agent accepts a command only if it is newer
+than the last one it accepted (sequence number, then epoch) and arrives before its window
+starts; it hands it to the robot's drive, which executes it exactly over the window and holds
+outside every window. A command that arrives after its window has started is refused as
+'late': the robot holds for that window (and the agent says so, so the world records it).
+
+World time: in lockstep the world waits for the team, so no command is late; world time is
+the time of the latest observation. In real time the agent estimates it from its own clock: the offset
+between its clock and world time is the smallest difference seen between an observation's
+arrival and its time stamp (the fastest delivery), so the estimate never runs ahead of the
+world by more than the transport jitter it has already seen.
 """
 
 from __future__ import annotations
@@ -14,71 +27,118 @@ import numpy as np
 
 @dataclass(frozen=True)
 class AppliedCommand:
-    """What the robot does now: velocity (vx, vy) m/s, turn rate rad/s, and why:
-    'command' (as commanded), 'limit' (clipped to the robot's limits), 'watchdog' (stopped:
-    no fresh command), 'idle' (no command yet)."""
+    """What the agent hands the drive: velocity (vx, vy) m/s and turn rate rad/s over the
+    world-time window [window_start, window_end) s, and why: 'command' (as commanded),
+    'limit' (clipped to the robot's limits), 'late' (refused, the robot holds for the
+    window) or 'watchdog' (stopped: no fresh command). latency: seconds from the command's
+    observation to its arrival, by the agent's world clock."""
 
     velocity: tuple[float, float]
     turn_rate: float
     reason: str
     epoch: int
     seq: int
+    window_start: float
+    window_end: float
+    latency: float
 
 
 class AgentCore:
-    """Accepts commands in order, applies them within the robot's own limits, and stops the
-    robot when commands go stale.
+    """Accepts commands in order and in time, applies them within the robot's own limits,
+    and stops the robot when commands go stale.
 
-    max_speed m/s, max_turn_rate rad/s, watchdog seconds.
+    max_speed m/s, max_turn_rate rad/s, watchdog seconds; realtime: estimate world time
+    from the own clock (module docstring) instead of taking the latest observation's.
     """
 
-    def __init__(self, robot_id: str, max_speed: float, max_turn_rate: float, watchdog: float) -> None:
+    def __init__(self, robot_id: str, max_speed: float, max_turn_rate: float, watchdog: float,
+                 realtime: bool = False) -> None:
         if not watchdog > 0:
             raise ValueError("watchdog must be > 0 seconds")
         self.robot_id = robot_id
         self.max_speed = float(max_speed)
         self.max_turn_rate = float(max_turn_rate)
         self.watchdog = float(watchdog)
+        self.realtime = bool(realtime)
         self.last_epoch = -1
         self.last_seq = -1
         self.last_time: float | None = None
-        self.velocity = (0.0, 0.0)
-        self.turn_rate = 0.0
-        self.dropped = {"stale": 0, "wrong_robot": 0, "invalid": 0}
+        self.last: AppliedCommand | None = None
+        self._offset: float | None = None  # own clock - world time (real time)
+        self._world_t: float | None = None  # latest observation's time (lockstep)
+        self._stopped_for: int | None = None  # seq whose watchdog stop was announced
+        self.dropped = {"stale": 0, "wrong_robot": 0, "invalid": 0, "late": 0}
+        self.latencies: list[float] = []
+
+    def on_observation(self, t: float, now: float) -> None:
+        """An observation of world time ``t`` arrived at own time ``now``."""
+        self._world_t = t if self._world_t is None else max(self._world_t, t)
+        off = now - t
+        self._offset = off if self._offset is None else min(self._offset, off)
+
+    def world_time(self, now: float) -> float | None:
+        """The agent's estimate of world time at own time ``now`` (None before any
+        observation)."""
+        if self.realtime:
+            return None if self._offset is None else now - self._offset
+        return self._world_t
 
     def on_command(self, robot: str, epoch: int, seq: int, velocity, turn_rate: float,
-                   now: float) -> str:
-        """Offer a command. Returns 'accepted', or why it was dropped: 'wrong_robot',
-        'stale' (epoch or sequence not newer than the last accepted), 'invalid' (non-finite)."""
+                   t: float, window: tuple[float, float], now: float
+                   ) -> tuple[str, AppliedCommand | None]:
+        """Offer a command computed from the observation of world time ``t``. Returns
+        (verdict, what to hand the drive): 'accepted' with the window's command, 'late'
+        with a hold for the window, or 'wrong_robot', 'stale' (sequence or epoch not newer
+        than the last accepted), 'invalid' (non-finite, or a window that does not follow its
+        observation) with None."""
         if robot != self.robot_id:
             self.dropped["wrong_robot"] += 1
-            return "wrong_robot"
+            return "wrong_robot", None
         if seq <= self.last_seq or epoch < self.last_epoch:
             self.dropped["stale"] += 1
-            return "stale"
+            return "stale", None
         vx, vy = float(velocity[0]), float(velocity[1])
         w = float(turn_rate)
-        if not all(math.isfinite(v) for v in (vx, vy, w)):
+        start, end = float(window[0]), float(window[1])
+        if (not all(math.isfinite(v) for v in (vx, vy, w, t, start, end))
+                or not t <= start < end):
             self.dropped["invalid"] += 1
-            return "invalid"
-        self.last_epoch, self.last_seq, self.last_time = epoch, seq, now
-        self.velocity, self.turn_rate = (vx, vy), w
-        return "accepted"
-
-    def applied(self, now: float) -> AppliedCommand:
-        """The command to apply at time ``now``."""
-        if self.last_time is None:
-            return AppliedCommand((0.0, 0.0), 0.0, "idle", self.last_epoch, self.last_seq)
-        if now - self.last_time > self.watchdog:
-            return AppliedCommand((0.0, 0.0), 0.0, "watchdog", self.last_epoch, self.last_seq)
-        v = np.array(self.velocity)
+            return "invalid", None
+        world_now = self.world_time(now)
+        latency = max(0.0, world_now - t) if world_now is not None else 0.0
+        self.last_epoch, self.last_seq = epoch, seq
+        # lockstep: the world waits for the team, so nothing is late in world time
+        late = self.realtime and (world_now is None or world_now > start + 1e-12)
+        if late:
+            self.dropped["late"] += 1
+            out = AppliedCommand((0.0, 0.0), 0.0, "late", epoch, seq, start, end, latency)
+            self.last = out
+            return "late", out
+        self.last_time = now
+        self.latencies.append(latency)
+        v = np.array([vx, vy])
         reason = "command"
         speed = float(np.linalg.norm(v))
         if speed > self.max_speed:
             v = v * (self.max_speed / speed)
             reason = "limit"
-        w = self.turn_rate
         if abs(w) > self.max_turn_rate:
             w = math.copysign(self.max_turn_rate, w)
             reason = "limit"
-        return AppliedCommand((float(v[0]), float(v[1])), float(w), reason, self.last_epoch, self.last_seq)
+        out = AppliedCommand((float(v[0]), float(v[1])), float(w), reason, epoch, seq, start, end,
+                             latency)
+        self.last = out
+        self._stopped_for = None
+        return "accepted", out
+
+    def watchdog_stop(self, now: float) -> AppliedCommand | None:
+        """A stop to hand the drive when the last accepted command is older than the
+        watchdog (once per command), else None. Its window starts now (world time)."""
+        if self.last_time is None or now - self.last_time <= self.watchdog:
+            return None
+        if self._stopped_for == self.last_seq:
+            return None
+        self._stopped_for = self.last_seq
+        t = self.world_time(now) or 0.0
+        return AppliedCommand((0.0, 0.0), 0.0, "watchdog", max(self.last_epoch, 0),
+                              max(self.last_seq, 0), t, t + self.watchdog, 0.0)

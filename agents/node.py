@@ -6,8 +6,10 @@ keys, liveliness token, command sequence and watchdog.
 Flow per robot:
 - world -> ``obs/<id>`` (Observation): the agent reports pose and sensed objects to the
   coordinator on ``report/<id>``;
-- coordinator -> ``cmd/<id>`` (Command): accepted if newer than the last (epoch, seq), applied
-  within the robot's own speed and turn limits, announced to the world on ``applied/<id>``;
+- coordinator -> ``cmd/<id>`` (Command): accepted if newer than the last (epoch, seq) and in
+  time for its window, clipped to the robot's own speed and turn limits, and handed to the
+  robot's drive on ``applied/<id>`` (the world executes it over its window); a command that
+  arrives after its window started is refused and the drive holds for that window ('late');
 - watchdog: when no fresh command arrived for ``watchdog`` seconds, the agent stops the robot
   and announces a zero 'watchdog' Applied.
 """
@@ -25,7 +27,7 @@ from sdpteam.messages import Applied, Command, Control, Observation, Report, enc
 from sdpteam.node import Inbox, stop_on_signals
 from sdpteam.scenario import Scenario
 
-from .core import AgentCore
+from .core import AgentCore, AppliedCommand
 
 log = logging.getLogger(__name__)
 
@@ -36,13 +38,13 @@ class RobotAgent:
     def __init__(self, session: zenoh.Session, scenario: Scenario, robot_id: str, prefix: str) -> None:
         cfg = scenario.robot(robot_id)
         self.id = robot_id
-        self.core = AgentCore(robot_id, cfg.max_speed, cfg.max_turn_rate, scenario.agent.watchdog)
+        self.core = AgentCore(robot_id, cfg.max_speed, cfg.max_turn_rate, scenario.agent.watchdog,
+                              realtime=scenario.world.mode == "realtime")
         self.session = session
         self.prefix = prefix
         self.inbox = Inbox(f"agent {robot_id}", [robot_id])
         self._lock = threading.Lock()
         self._report_seq = 0
-        self._watchdog_sent_for = None  # seq of the command whose staleness was announced
         self._pub_report = session.declare_publisher(keys.report(robot_id, prefix))
         self._pub_applied = session.declare_publisher(keys.applied(robot_id, prefix))
         self._subs = [
@@ -54,39 +56,48 @@ class RobotAgent:
         self._token = session.liveliness().declare_token(keys.alive("agent", robot_id, prefix))
 
     def _on_observation(self, obs: Observation, _key: str) -> None:
+        now = time.monotonic()
         with self._lock:
+            self.core.on_observation(obs.t, now)
             self._report_seq += 1
             rep = Report(robot=self.id, seq=self._report_seq, tick=obs.tick, t=obs.t, pose=obs.pose,
-                         obstacles=obs.obstacles, targets=obs.targets)
+                         obstacles=obs.obstacles, targets=obs.targets, drive_epoch=obs.drive_epoch,
+                         drive_velocity=obs.drive_velocity, drive_turn_rate=obs.drive_turn_rate)
         self._pub_report.put(encode(rep))
 
     def _on_command(self, cmd: Command, _key: str) -> None:
         now = time.monotonic()
         with self._lock:
-            verdict = self.core.on_command(cmd.robot, cmd.epoch, cmd.seq, cmd.velocity, cmd.turn_rate, now)
-            if verdict != "accepted":
-                log.warning("agent %s: dropped %s command epoch=%d seq=%d", self.id, verdict, cmd.epoch, cmd.seq)
-                return
-            a = self.core.applied(now)
-            self._watchdog_sent_for = None
-        self._publish(a)
+            verdict, a = self.core.on_command(cmd.robot, cmd.epoch, cmd.seq, cmd.velocity,
+                                              cmd.turn_rate, cmd.t, (cmd.window_start, cmd.window_end), now)
+        if verdict == "late":
+            log.warning("agent %s: command of epoch %d arrived %.3f s after its observation, after "
+                        "its window started: holding for that window", self.id, cmd.epoch, a.latency)
+        elif verdict != "accepted":
+            log.warning("agent %s: dropped %s command epoch=%d seq=%d", self.id, verdict, cmd.epoch, cmd.seq)
+        if a is not None:
+            self._publish(a)
 
     def _publish(self, a) -> None:
-        reason = a.reason if a.reason != "idle" else "watchdog"
-        self._pub_applied.put(encode(Applied(robot=self.id, epoch=max(a.epoch, 0), seq=max(a.seq, 0),
-                                             velocity=a.velocity, turn_rate=a.turn_rate,
-                                             reason=reason)))
+        self._pub_applied.put(encode(Applied(
+            robot=self.id, epoch=a.epoch, seq=a.seq, velocity=a.velocity, turn_rate=a.turn_rate,
+            reason=a.reason, window_start=a.window_start, window_end=a.window_end, latency=a.latency)))
 
     def check_watchdog(self) -> None:
         """Stop the robot (and say so) once its last command is older than the watchdog."""
-        now = time.monotonic()
         with self._lock:
-            a = self.core.applied(now)
-            if a.reason != "watchdog" or self._watchdog_sent_for == self.core.last_seq:
-                return
-            self._watchdog_sent_for = self.core.last_seq
+            a = self.core.watchdog_stop(time.monotonic())
+        if a is None:
+            return
         log.warning("agent %s: no command for %.2f s: stopping the robot", self.id, self.core.watchdog)
         self._publish(a)
+
+    def stop_robot(self) -> None:
+        """Leave the robot stopped (on shutdown)."""
+        with self._lock:
+            t = self.core.world_time(time.monotonic()) or 0.0
+            epoch, seq = max(self.core.last_epoch, 0), max(self.core.last_seq, 0)
+        self._publish(AppliedCommand((0.0, 0.0), 0.0, "watchdog", epoch, seq, t, t + self.core.watchdog, 0.0))
 
     def close(self) -> None:
         self._token.undeclare()
@@ -118,9 +129,7 @@ def main(config: zenoh.Config, scenario: Scenario, robot_ids: list[str], prefix:
                     a.check_watchdog()
             # stopping: leave every robot stopped
             for a in agents:
-                with a._lock:
-                    a.core.last_time = None
-                a._publish(a.core.applied(time.monotonic()))
+                a.stop_robot()
         finally:
             for a in agents:
                 a.close()

@@ -43,6 +43,7 @@ TRUNCATION = 1e-12
 _LOG_TRUNC = float(np.log(1.0 / TRUNCATION))
 DENSE_EIG_LIMIT = 400  # exact dense eigenvalues up to this many nodes; certified bounds beyond
 from .model import ControllerParams, RobotSpec
+from .reach import obstacle_clearance, segment_min_distance
 from sdpteam.errors import InvalidInput
 
 
@@ -142,30 +143,37 @@ def build_graphs(
     obstacle_prox: np.ndarray,
     targets: np.ndarray,
     reach: float = 0.0,
+    obstacle_radius: np.ndarray | None = None,
+    target_radius: np.ndarray | None = None,
     sweep: np.ndarray | None = None,
     gradients: bool = True,
 ) -> dict[str, LinearGraph]:
-    """The state-dependent graphs at a state (obstacles and targets as given: pass their
-    predicted positions). Keys: 'proximity' (the deficit graph, if n + m >= 2), 'network'
-    (if n >= 2), 'coverage' (if there are targets).
+    """The state-dependent graphs at a state (obstacles and targets as given: pass the
+    centres of their discs at the end of the step). Keys: 'proximity' (the deficit graph,
+    if n + m >= 2), 'network' (if n >= 2), 'coverage' (if there are targets).
 
     reach (m): how far any robot may move before the graphs are used again (the step radius
     for a linearization, 0 for an exact check); pairs are kept that could come within the
-    truncation distance after such moves. sweep: per-body movement during the step, to raise
-    the proximity tolerances of the linearization (see graphs.proximity_deficits); None for
-    the exact certificates, which use the true tolerances. gradients=False skips the
-    first-order models of the proximity and network weights (exact evaluation only)."""
+    truncation distance after such moves. obstacle_radius (m,), target_radius (u,): the
+    radii of their discs (coordinator.reach): an obstacle's tolerance is raised by its
+    radius, a target's cone shrunk by it, so a certificate that passes holds for every
+    point of the discs. sweep (n + m,): per-body movement during the step, to raise the
+    proximity tolerances of a linearization (graphs.proximity_deficits); None for the exact
+    certificates, which use the true tolerances. gradients=False skips the first-order
+    models of the proximity and network weights (exact evaluation only)."""
     n = positions.shape[0]
     nvar = 3 * n if headings is not None else 2 * n
     out = {}
     if n + obstacles.shape[0] >= 2:
         p_max = max(team.proximity.max(), obstacle_prox.max() if len(obstacle_prox) else 0.0)
+        if obstacle_radius is not None and len(obstacle_radius):
+            p_max += float(obstacle_radius.max())
         if sweep is not None:
             p_max += 2 * float(sweep.max())
         cutoff = p_max + 2 * reach + _LOG_TRUNC / params.proximity_gain
         out["proximity"] = proximity_deficits(
             positions, team.proximity, obstacles, obstacle_prox, params.proximity_gain, nvar,
-            cutoff, sweep, gradients)
+            cutoff, obstacle_radius, sweep, gradients)
     if n >= 2:
         cutoff = (team.comm_range.max() - params.network_offset + 2 * reach
                   + _LOG_TRUNC / params.network_gain)
@@ -175,7 +183,7 @@ def build_graphs(
     if targets.shape[0]:
         out["coverage"] = directional_graph(
             positions, headings, team.fov, targets, params.coverage_gain,
-            params.coverage_offset_range, params.coverage_offset_angle, nvar,
+            params.coverage_offset_range, params.coverage_offset_angle, nvar, target_radius,
         )
     return out
 
@@ -353,14 +361,6 @@ def configuration_violations(
     return out
 
 
-def _segment_min_distance(r0: np.ndarray, dr: np.ndarray) -> np.ndarray:
-    """min over s in [0, 1] of |r0 + s dr| for arrays of relative positions (k, 2)."""
-    dd = (dr * dr).sum(-1)
-    s = np.clip(-(r0 * dr).sum(-1) / np.where(dd > 0, dd, 1.0), 0.0, 1.0)
-    r = r0 + s[:, None] * dr
-    return np.sqrt((r * r).sum(-1))
-
-
 CLEARANCE_HORIZON = 1.0  # m: the swept clearance is exact below this margin (large teams)
 
 
@@ -391,20 +391,35 @@ def _link_components(team: TeamArrays, start: np.ndarray, end: np.ndarray) -> in
     return len(node_components(n, pairs[ok]))
 
 
+def _worst(values) -> float:
+    """The smallest of several arrays of margins; -inf if any is NaN (a NaN margin is a
+    failed check, never one that min() skips)."""
+    arrs = [np.atleast_1d(np.asarray(v, float)) for v in values]
+    allv = np.concatenate(arrs) if arrs else np.zeros(0)
+    if np.isnan(allv).any():
+        return -np.inf
+    return float(allv.min(initial=np.inf))
+
+
 def swept_certificates(
     team: TeamArrays,
     start: np.ndarray,
     end: np.ndarray,
-    obstacles_start: np.ndarray,
-    obstacles_end: np.ndarray,
-    obstacle_prox: np.ndarray,
+    obstacles,
+    lead: float,
+    dt: float,
+    hold_robust: bool = True,
 ) -> dict[str, Certificate]:
-    """Checks over the whole epoch, not only at its end (robots and obstacles move in straight
-    lines at constant velocity within an epoch, so both are exact for that motion):
+    """Checks over the whole window of the step, not only at its end. Robots move in
+    straight lines from ``start`` to ``end`` (n, 2) over [lead, lead + dt] after the
+    observation; ``obstacles`` (coordinator.model.Obstacles, as observed) may move in any
+    way within their declared bounds (coordinator.reach):
 
-    - 'clearance': min over the epoch and over every robot-robot and robot-obstacle pair of
-      distance - max(p_i, p_j), in metres; threshold 0. The lambda2 certificate at the ends of
-      a step does not exclude a pair grazing each other in between;
+    - 'clearance': a lower bound, exact for every such motion, on min over the window and
+      over every robot-robot and robot-obstacle pair of distance - max(p_i, p_j), in
+      metres; threshold 0. With ``hold_robust`` each robot-robot pair is also checked with
+      either robot holding instead of moving (a robot whose command comes late, or whose
+      agent dies mid-epoch, holds: the others' step must be safe either way);
     - 'range_links': 0 when the radio links in range at both ends of the step (hence, by
       convexity of distance along straight motion, throughout it) connect the team;
       otherwise minus the number of extra components. Threshold 0.
@@ -418,22 +433,54 @@ def swept_certificates(
     out = {}
     margins = [np.inf]
     move = end - start
-    obs_move = obstacles_end - obstacles_start
-    p_max = max(team.proximity.max(initial=0.0), obstacle_prox.max(initial=0.0))
+    p_max = max(team.proximity.max(initial=0.0), obstacles.proximity.max(initial=0.0))
     reach = float(np.sqrt((move * move).sum(axis=1)).max(initial=0.0))
-    obs_reach = float(np.sqrt((obs_move * obs_move).sum(axis=1)).max(initial=0.0))
     if n >= 2:
         (i, j), floor = _clearance_pairs(start, None, p_max + 2 * reach)
-        d = _segment_min_distance(start[i] - start[j], move[i] - move[j])
-        margins += [floor, (d - np.maximum(team.proximity[i], team.proximity[j])).min(initial=np.inf)]
-    m = obstacles_start.shape[0]
-    if m:
-        (i, k), floor = _clearance_pairs(start, obstacles_start, p_max + reach + obs_reach)
-        d = _segment_min_distance(start[i] - obstacles_start[k], move[i] - obs_move[k])
-        margins += [floor, (d - np.maximum(team.proximity[i], obstacle_prox[k])).min(initial=np.inf)]
-    if n + obstacles_start.shape[0] >= 2:
-        out["clearance"] = Certificate("clearance", float(min(margins)), 0.0)
+        r0, dr = start[i] - start[j], move[i] - move[j]
+        p_ij = np.maximum(team.proximity[i], team.proximity[j])
+        margins += [floor, reach_margin(r0, dr, p_ij)]
+        if hold_robust:
+            margins += [reach_margin(r0, move[i], p_ij), reach_margin(r0, -move[j], p_ij)]
+    m = len(obstacles)
+    if m and n:
+        horizon = lead + dt
+        obs_reach = float((obstacles.radius + obstacles.max_speed * horizon).max())
+        (i, k), floor = _clearance_pairs(start, obstacles.positions, p_max + reach + obs_reach)
+        margins += [floor, obstacle_clearance(
+            start[i], move[i], lead, dt, obstacles.positions[k], obstacles.velocities[k],
+            obstacles.max_speed[k], obstacles.max_accel[k], obstacles.radius[k],
+            np.maximum(team.proximity[i], obstacles.proximity[k]))]
+    if n + m >= 2:
+        out["clearance"] = Certificate("clearance", _worst(margins), 0.0)
     if n >= 2:
         count = _link_components(team, start, end)
         out["range_links"] = Certificate("range_links", -(count - 1.0), 0.0)
     return out
+
+
+def hold_clearance(team: TeamArrays, start: np.ndarray, obstacles, lead: float,
+                   dt: float) -> np.ndarray:
+    """Each robot's clearance (n,) m from every obstacle, for every motion within the bounds,
+    if it holds at ``start`` over the window instead of stepping (+inf where no obstacle can
+    come within CLEARANCE_HORIZON). With the hold-robust robot-robot checks this says whether
+    an unplanned hold (a late command, an agent dying mid-epoch) is covered too."""
+    n, m = start.shape[0], len(obstacles)
+    out = np.full(n, np.inf)
+    if not (n and m):
+        return out
+    p_max = max(team.proximity.max(initial=0.0), obstacles.proximity.max(initial=0.0))
+    reach = float((obstacles.radius + obstacles.max_speed * (lead + dt)).max())
+    (i, k), _ = _clearance_pairs(start, obstacles.positions, p_max + reach)
+    if len(i):
+        c = obstacle_clearance(start[i], np.zeros((len(i), 2)), lead, dt, obstacles.positions[k],
+                               obstacles.velocities[k], obstacles.max_speed[k],
+                               obstacles.max_accel[k], obstacles.radius[k],
+                               np.maximum(team.proximity[i], obstacles.proximity[k]))
+        np.minimum.at(out, i, np.where(np.isnan(c), -np.inf, c))
+    return out
+
+
+def reach_margin(r0: np.ndarray, dr: np.ndarray, tolerance: np.ndarray) -> np.ndarray:
+    """min over the straight relative path r0 -> r0 + dr of distance - tolerance."""
+    return segment_min_distance(r0, dr) - tolerance

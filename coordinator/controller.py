@@ -1,14 +1,29 @@
-"""The certified per-epoch controller: linearize, solve, check exactly, shrink or fall back.
+"""The certified per-epoch controller: linearize, solve, check exactly, escape or hold.
 
 ``Controller.step`` never raises for a state it can read: infeasibility, an uncertified
 step and the fallback are reported in :class:`EpochResult`. It raises
-:class:`~sdpteam.errors.InvalidInput` only for input it cannot interpret (wrong sizes, NaN).
+:class:`~sdpteam.errors.InvalidInput` only for input it cannot interpret (wrong sizes, NaN,
+values beyond physical bounds).
 
-The safe fallback is an explicit policy: hold (zero velocity, zero turn rate). It is reported
-as certified when the exact certificates hold at the current positions against the obstacles'
-and targets' predicted positions, and as uncertified otherwise (status 'uncertified_hold', with
-the failing certificate named). A solved step is never returned unless every exact
-certificate holds at the new state.
+Timing (DESIGN.md section 3): the state is observed at time 0; each robot's drive finishes
+the motion it is committed to (``TeamState.velocities``, the previous command) until the
+epoch's window starts at ``latency`` seconds, and executes this epoch's step over the window
+[latency, latency + dt]. The controller plans from the poses at the window start, and every
+check covers every obstacle and target motion within its declared bounds over the window
+(coordinator.reach), with each robot-robot pair also safe if either robot holds instead.
+
+The decision, in order (every candidate is checked by the same exact certificates):
+1. the paper's program at each step scale of ``step_scales`` (all of them: the rungs'
+   feasible sets need not be nested), first certified wins: 'optimal' or 'reduced_step';
+2. the safety program, which maximizes the smallest certified pairwise margin within the
+   speed limits, keeping the LMIs where it can (all, then proximity only, then none):
+   'escape' when its step is certified;
+3. holding, when that is certified: 'fallback_hold';
+4. nothing certified: the candidate with the largest exact clearance, reported as
+   'uncertified_step' or 'uncertified_hold' with the failing certificates named.
+A state that is already inside a tolerance is a recovery: the safety program steers the
+margins back up and the status is 'recovering', naming the pairs. A step is reported
+certified only when every exact check holds for every motion within the bounds.
 """
 
 from __future__ import annotations
@@ -16,7 +31,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -27,42 +42,63 @@ from .certificates import Certificate, TeamArrays, ValidationReport
 from .graphs import wrap_angle
 from .model import ControllerParams, Goal, Obstacles, RobotSpec, Targets, TeamState, as_array
 from .program import LMI, EpochProgram, ShapeTerm, Solution
+from .reach import discs
+from .separation import Separation, separation
 from .shape import fixed_orientation_target, shape_operator, validate_shape
+from sdpteam import limits
 from sdpteam.errors import InvalidInput
 
 log = logging.getLogger(__name__)
 
-STATUSES = ("optimal", "reduced_step", "fallback_hold", "uncertified_hold")
+STATUSES = ("optimal", "reduced_step", "escape", "fallback_hold", "recovering",
+            "uncertified_step", "uncertified_hold")
+CERTIFIED_STATUSES = ("optimal", "reduced_step", "escape", "fallback_hold")
+# the safety program's variants: which LMIs it keeps
+ESCAPE_VARIANTS = (("all", None), ("proximity", ("proximity",)), ("clearance", ()))
+ESCAPE_HORIZON = 0.5  # m: pairs within this much more than their reach enter the safety program
 _NO_OBSTACLES = Obstacles()  # read-only arrays: safe to share
 _NO_TARGETS = Targets()
+_LIMIT_SHRINK = 1.0 - 1e-9  # solved steps are clipped this far inside the speed limits
 
 
 @dataclass(frozen=True)
 class Attempt:
-    """One solve of the certified-step ladder."""
+    """One candidate of the decision: a rung of the ladder ('nominal'), a variant of the
+    safety program ('escape:all', 'escape:proximity', 'escape:clearance') or 'hold'."""
 
+    kind: str
     step_scale: float
     margin: float
     solver_status: str
     failed: tuple[str, ...]
     iterations: int | None
     solve_ms: float
+    clearance: float | None = None  # the exact clearance certificate of its step (m)
 
     def to_dict(self) -> dict:
-        return {"step_scale": self.step_scale, "margin": self.margin,
+        return {"kind": self.kind, "step_scale": self.step_scale, "margin": self.margin,
                 "solver_status": self.solver_status, "failed": list(self.failed),
-                "iterations": self.iterations, "solve_ms": round(self.solve_ms, 3)}
+                "iterations": self.iterations, "solve_ms": round(self.solve_ms, 3),
+                "clearance": _f(self.clearance)}
 
 
 @dataclass(frozen=True)
 class EpochResult:
     """The full record of one epoch.
 
-    status: 'optimal' (first solve certified), 'reduced_step' (certified after shrinking the
-    step), 'fallback_hold' (no solved step certified; holding is certified) or
-    'uncertified_hold' (nothing certifies, the robots are told to hold; ``failed`` names why).
+    status: one of STATUSES (module docstring); certified: True exactly for the statuses
+    of CERTIFIED_STATUSES, when every exact check of the chosen step passed.
+    start: (n, 2) the poses the step starts from (the window start, see the module);
     positions/headings: the commanded next state; velocities (n, 2) m/s and turn_rates (n,)
-    rad/s are the commands that reach it over dt.
+    rad/s are the commands that reach it over the window of dt seconds.
+    failed: the certificates the chosen step fails (empty when certified). inside: for a
+    recovery, the pairs already within their tolerance and by how much (m, negative).
+    margin: the safety program's smallest certified pair margin (m) where it was used.
+    committed: the clearance over [0, latency] of the motion the drives were committed to
+    before the window (decided by the previous epoch; None with no latency).
+    hold_covered: the robots for which holding instead of stepping (a late command, an agent
+    dying mid-epoch) is covered by this epoch's checks too: clear of every obstacle, and
+    every robot-robot pair was checked with either robot holding.
     """
 
     status: str
@@ -85,6 +121,11 @@ class EpochResult:
     alpha: float | None = None
     orientation: float | None = None
     message: str = ""
+    start: np.ndarray | None = None
+    inside: tuple[tuple[str, float], ...] = ()
+    margin: float | None = None
+    committed: Certificate | None = None
+    hold_covered: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         """A JSON-ready record (lists and floats only)."""
@@ -100,6 +141,9 @@ class EpochResult:
             "build_ms": round(self.build_ms, 3), "solve_ms": round(self.solve_ms, 3),
             "epoch_ms": round(self.epoch_ms, 3), "alpha": _f(self.alpha),
             "orientation": _f(self.orientation), "message": self.message,
+            "inside": [[pair, _f(m)] for pair, m in self.inside], "margin": _f(self.margin),
+            "committed": None if self.committed is None else self.committed.to_dict(),
+            "hold_covered": list(self.hold_covered),
         }
 
 
@@ -110,6 +154,29 @@ def _f(v):
     return v if math.isfinite(v) else None
 
 
+@dataclass(frozen=True)
+class _Epoch:
+    """What every candidate of one epoch shares: the window's start state, where obstacles
+    and targets can be at its end, the graphs, thresholds and separation rows."""
+
+    state: TeamState
+    obstacles: Obstacles
+    targets: Targets
+    start: np.ndarray  # (n, 2) poses at the window start
+    start_headings: np.ndarray | None
+    obs_centre: np.ndarray  # (m, 2) centres of the obstacles' discs at the window end
+    obs_radius: np.ndarray  # (m,) their radii
+    tgt_centre: np.ndarray
+    tgt_radius: np.ndarray
+    graphs: dict
+    thr: dict
+    separation: Separation
+    theta: float | None
+    waypoint: np.ndarray | None
+    committed: Certificate | None  # clearance of the committed motion before the window
+    obs_sweep: np.ndarray  # (m,) how far each obstacle disc's centre moves over the window
+
+
 class Controller:
     """The coordinator's per-epoch SDP controller for a fixed team.
 
@@ -117,7 +184,12 @@ class Controller:
     shape: desired shape (n, 2) in the shape frame (any units; only the shape matters, and
     for a fixed orientation alpha = 1 is the shape as written).
     dt: epoch length, seconds. goal: waypoint for the virtual leader, or None.
-    formulation: a callable EpochProgram -> Solution (default: the cvxpy reference).
+    formulation: a callable EpochProgram -> Solution (default: params.formulation).
+    latency: seconds from the observation to the start of the window the step is executed
+    in (the latency allowance; 0 in lockstep). Obstacles and targets are covered over
+    [latency, latency + dt] after their observation.
+    hold_robust: every robot-robot pair must also be safe with either robot holding
+    instead of stepping (a late command or a lost agent makes a robot hold).
     """
 
     def __init__(
@@ -128,14 +200,20 @@ class Controller:
         dt: float,
         goal: Goal | None = None,
         formulation: Callable[[EpochProgram], Solution] | None = None,
+        latency: float = 0.0,
+        hold_robust: bool = True,
     ) -> None:
         self.robots = tuple(robots)
         if not self.robots:
             raise InvalidInput("the team needs at least one robot")
         self.team = TeamArrays(self.robots)
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0) or limits.beyond(dt, "time"):
             raise InvalidInput(f"dt must be a positive number of seconds, got {dt!r}")
+        if not (isinstance(latency, (int, float)) and math.isfinite(latency) and 0 <= latency < dt):
+            raise InvalidInput(f"latency must be in [0, dt) seconds, got {latency!r}")
         self.dt = float(dt)
+        self.latency = float(latency)
+        self.hold_robust = bool(hold_robust)
         self.params = params
         n = self.team.n
         self.shape = None if shape is None else validate_shape(shape, n)
@@ -168,8 +246,16 @@ class Controller:
             raise InvalidInput(f"state has {state.n} robots, the team has {self.team.n}")
         obstacles = obstacles if obstacles is not None else _NO_OBSTACLES
         targets = targets if targets is not None else _NO_TARGETS
+        if not isinstance(obstacles, Obstacles) or not isinstance(targets, Targets):
+            raise InvalidInput("obstacles and targets must be Obstacles and Targets")
         if len(targets) and state.headings is None:
             raise InvalidInput("targets need robot headings (state.headings) for directional coverage")
+        speed = np.sqrt((state.velocities ** 2).sum(axis=1))
+        over = np.flatnonzero(speed > self.team.max_speed * (1 + 1e-6) + 1e-9)
+        if len(over):
+            i = int(over[0])
+            raise InvalidInput(f"state.velocities: robot {self.team.ids[i]} is committed to "
+                               f"{speed[i]:.6g} m/s, above its max_speed {self.team.max_speed[i]:g}")
         return obstacles, targets
 
     def _weights(self) -> np.ndarray:
@@ -181,7 +267,7 @@ class Controller:
         if waypoint is not None:
             if self.goal is None:
                 raise InvalidInput("a waypoint override needs a controller built with a goal")
-            return as_array(waypoint, (2,), "waypoint")
+            return as_array(waypoint, (2,), "waypoint", "coordinate")
         return None if self.goal is None else self.goal.waypoint
 
     def orientation_at(self, positions: np.ndarray, waypoint=None) -> float | None:
@@ -223,151 +309,276 @@ class Controller:
         return ValidationReport(tuple(v), certs)
 
     # ------------------------------------------------------------------ one epoch
+    def window_start(self, state: TeamState) -> tuple[np.ndarray, np.ndarray | None]:
+        """The poses each robot reaches at the window start: its observed pose moved by its
+        committed motion for ``latency`` seconds. Positions (n, 2), headings (n,) or None."""
+        start = state.positions + self.latency * state.velocities
+        heads = (None if state.headings is None
+                 else wrap_angle(state.headings + self.latency * state.turn_rates))
+        return start, heads
+
+    def _epoch(self, state: TeamState, obstacles: Obstacles, targets: Targets, waypoint) -> _Epoch:
+        p, team, dt = self.params, self.team, self.dt
+        start, heads = self.window_start(state)
+        end = self.latency + dt
+        oc, orad, _ = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
+                            obstacles.max_accel, obstacles.radius, end)
+        tc, trad, _ = discs(targets.positions, targets.velocities, targets.max_speed,
+                            targets.max_accel, np.zeros(len(targets)), end)
+        _, _, use_a = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
+                            obstacles.max_accel, obstacles.radius, end)
+        # how far each disc's centre moves over the window (the speed disc's does not)
+        obs_sweep = np.where(use_a, np.sqrt((obstacles.velocities ** 2).sum(axis=1)) * dt, 0.0)
+        graphs = self._graphs(team, start, heads, oc, obstacles.proximity, tc, orad, trad,
+                              obs_sweep, 1.0)
+        sep = separation(team.ids, team.proximity, start, team.max_speed * dt, obstacles,
+                         self.latency, dt, 3 * team.n if heads is not None else 2 * team.n,
+                         self.hold_robust)
+        committed = None
+        if self.latency > 0 and team.n + len(obstacles) >= 2:
+            # the motion the drives are committed to until the window starts: decided by the
+            # previous epoch, checked here again against the newer observation
+            committed = cert.swept_certificates(team, state.positions, start, obstacles, 0.0,
+                                                self.latency, False).get("clearance")
+            committed = Certificate("committed", committed.value, 0.0) if committed else None
+        return _Epoch(state, obstacles, targets, start, heads, oc, orad, tc, trad, graphs,
+                      cert.thresholds(p, graphs), sep, self.orientation_at(start, waypoint),
+                      self._waypoint(waypoint), committed, obs_sweep)
+
+    def _graphs(self, team, start, heads, oc, oprox, tc, orad, trad, obs_sweep, scale):
+        """The linearized graphs for steps of ``scale`` times the speed limits."""
+        robot_sweep = team.max_speed * self.dt * scale
+        return cert.build_graphs(team, self.params, start, heads, oc, oprox, tc,
+                                 float(robot_sweep.max()), orad, trad,
+                                 np.concatenate([robot_sweep, obs_sweep]))
+
+    def _rung_graphs(self, ep: _Epoch, scale: float) -> dict:
+        if scale == 1.0:
+            return ep.graphs
+        return self._graphs(self.team, ep.start, ep.start_headings, ep.obs_centre,
+                            ep.obstacles.proximity, ep.tgt_centre, ep.obs_radius, ep.tgt_radius,
+                            ep.obs_sweep, scale)
+
     def program(self, state: TeamState, obstacles: Obstacles | None = None,
                 targets: Targets | None = None, step_scale: float = 1.0,
                 margin: float = 0.0, waypoint=None) -> EpochProgram:
-        """Linearize at the current state (obstacles/targets at predicted positions) and
-        return the epoch's program. margin raises every LMI threshold by margin*threshold."""
+        """Linearize at the window start (obstacles and targets at their discs' centres at
+        the window end) and return the epoch's program. margin raises every LMI threshold
+        (proximity by ``margin`` of its deficit budget of 1, the others by margin*threshold)."""
         obstacles, targets = self._check(state, obstacles, targets)
-        return self._program(state, obstacles, targets, step_scale, margin, waypoint)[0]
+        return self._program(self._epoch(state, obstacles, targets, waypoint), step_scale, margin)
 
-    def _program(self, state, obstacles, targets, step_scale, margin, waypoint=None):
-        p, team, dt = self.params, self.team, self.dt
-        obs_pred = obstacles.predicted(dt)
-        tgt_pred = targets.predicted(dt)
-        reach = float((team.max_speed * dt * step_scale).max())
-        sweep = np.concatenate([team.max_speed * dt * step_scale,
-                                np.linalg.norm(obstacles.velocities, axis=1) * dt])
-        graphs = cert.build_graphs(team, p, state.positions, state.headings, obs_pred,
-                                   obstacles.proximity, tgt_pred, reach, sweep)
-        thr = cert.thresholds(p, graphs)
-        # retries tighten every LMI: proximity by `margin` of its deficit budget of 1,
-        # network and coverage by `margin` of their threshold
-        lmis = tuple(
-            LMI(k, g, (thr[k] + margin if k == "proximity" else thr[k] * (1.0 + margin)) + 1e-7,
-                variable=(k == "coverage" and p.objective == "max_coverage"))
-            for k, g in graphs.items()
+    def _lmis(self, ep: _Epoch, margin: float, keep=None, variable: bool = True,
+              scale: float = 1.0) -> tuple[LMI, ...]:
+        p = self.params
+        return tuple(
+            LMI(k, g, (ep.thr[k] + margin if k == "proximity" else ep.thr[k] * (1.0 + margin)) + 1e-7,
+                variable=variable and k == "coverage" and p.objective == "max_coverage")
+            for k, g in self._rung_graphs(ep, scale).items() if keep is None or k in keep
         )
-        theta = self.orientation_at(state.positions, waypoint)
+
+    def _program(self, ep: _Epoch, step_scale: float, margin: float) -> EpochProgram:
+        p, team, dt = self.params, self.team, self.dt
         shape_term = None
         if self.shape is not None and team.n >= 2:
-            if theta is None:
+            if ep.theta is None:
                 shape_term = self._free_shape
             else:
-                shape_term = ShapeTerm(free=False, c=fixed_orientation_target(self.shape, theta),
-                                       theta=theta, max_scale=p.max_scale)
-        goal = self._waypoint(waypoint)
-        if len(targets):
-            name = "cor6.2"
-        elif goal is not None:
-            name = "cor6.1"
-        elif len(obstacles):
-            name = "thm5.1"
-        else:
-            name = "thm4.2"
-        prog = EpochProgram(
-            name=name,
-            positions=state.positions,
-            headings=state.headings,
+                shape_term = ShapeTerm(free=False, c=fixed_orientation_target(self.shape, ep.theta),
+                                       theta=ep.theta, max_scale=p.max_scale)
+        return EpochProgram(
+            name=self._name_only(ep.obstacles, ep.targets),
+            positions=ep.start,
+            headings=ep.start_headings,
             step_radius=team.max_speed * dt * step_scale,
             turn_radius=(np.minimum(team.max_turn * dt, np.pi) * step_scale
-                         if state.headings is not None else None),
+                         if ep.start_headings is not None else None),
             shape=shape_term,
             shape_gain=p.shape_gain,
-            goal_weights=self._weights() if goal is not None else None,
-            goal=goal,
+            goal_weights=self._weights() if ep.waypoint is not None else None,
+            goal=ep.waypoint,
             goal_gain=p.goal_gain,
             objective=p.objective,
             scale_gain=p.scale_gain,
             coverage_objective_gain=p.coverage_objective_gain,
             smoothing_gain=p.smoothing_gain,
-            lmis=lmis,
+            lmis=self._lmis(ep, margin, scale=step_scale),
             solver_options=p.solver_options,
+            separation=ep.separation,
         )
-        return prog, graphs, thr, obs_pred, tgt_pred, theta
 
-    def _exact(self, start, positions, headings, obstacles, obs_pred, tgt_pred, thr):
-        """Exact certificates at the end of the step plus the swept checks over it."""
-        graphs = cert.build_graphs(self.team, self.params, positions, headings, obs_pred,
-                                   obstacles.proximity, tgt_pred, gradients=False)
-        out = cert.exact_certificates(graphs, thr)
-        out.update(cert.swept_certificates(self.team, start, positions, obstacles.positions,
-                                           obs_pred, obstacles.proximity))
+    def _escape_program(self, ep: _Epoch, keep) -> EpochProgram:
+        """The safety program: maximize the smallest half-plane margin of the pairs within
+        reach (plus ESCAPE_HORIZON) inside the speed limits, with the LMIs of ``keep``
+        (None: all) as constraints; a small smoothing term keeps robots that are not
+        threatened still."""
+        team, dt = self.team, self.dt
+        sep = separation(team.ids, team.proximity, ep.start, team.max_speed * dt, ep.obstacles,
+                         self.latency, dt, 3 * team.n if ep.start_headings is not None else 2 * team.n,
+                         self.hold_robust, horizon=ESCAPE_HORIZON)
+        base = self._program(ep, 1.0, 0.0)
+        return replace(base, shape=None, shape_gain=0.0, goal=None, goal_weights=None,
+                       goal_gain=0.0, objective="none", smoothing_gain=1e-3,
+                       lmis=self._lmis(ep, 0.0, keep, variable=False), separation=sep,
+                       maximize_margin=True)
+
+    def _exact(self, ep: _Epoch, positions, headings) -> dict[str, Certificate]:
+        """Exact certificates at the end of the step plus the swept checks over it, all for
+        every obstacle and target motion within the declared bounds."""
+        graphs = cert.build_graphs(self.team, self.params, positions, headings, ep.obs_centre,
+                                   ep.obstacles.proximity, ep.tgt_centre,
+                                   obstacle_radius=ep.obs_radius, target_radius=ep.tgt_radius,
+                                   gradients=False)
+        out = cert.exact_certificates(graphs, ep.thr)
+        out.update(cert.swept_certificates(self.team, ep.start, positions, ep.obstacles,
+                                           self.latency, self.dt, self.hold_robust))
         return out
+
+    def _clip(self, prog: EpochProgram, x: np.ndarray) -> tuple[np.ndarray, tuple[str, ...]]:
+        """The solved step moved just inside the speed and turn limits (a solver meets them
+        to its tolerance only; the agent would clip what the certificate did not see), and
+        the limits it exceeded by more than that tolerance (such a step is refused)."""
+        n = prog.n
+        x = np.array(x, float)
+        dq = x[: 2 * n].reshape(n, 2)
+        norm = np.sqrt((dq * dq).sum(axis=1))
+        slack = 1e-3 * prog.step_radius + 1e-6
+        broken = ["speed_limit"] if (~np.isfinite(norm) | (norm > prog.step_radius + slack)).any() else []
+        cap = prog.step_radius * _LIMIT_SHRINK
+        over = norm > cap
+        dq[over] *= (cap[over] / norm[over])[:, None]
+        if prog.turn_radius is not None:
+            th = x[2 * n:]
+            if (~np.isfinite(th) | (np.abs(th) > prog.turn_radius * (1 + 1e-3) + 1e-6)).any():
+                broken.append("turn_limit")
+            x[2 * n:] = np.clip(th, -prog.turn_radius * _LIMIT_SHRINK, prog.turn_radius * _LIMIT_SHRINK)
+        return np.nan_to_num(x), tuple(broken)
+
+    def _candidate(self, ep: _Epoch, prog: EpochProgram, sol: Solution):
+        """(x, next positions, next headings, certificates, failed) of a solved program."""
+        n = self.team.n
+        x, broken = self._clip(prog, sol.x)
+        pos_next = ep.start + x[: 2 * n].reshape(n, 2)
+        th_next = (wrap_angle(ep.start_headings + x[2 * n:])
+                   if ep.start_headings is not None else None)
+        certs = self._exact(ep, pos_next, th_next)
+        lin = {lmi.name: sol.linearized[lmi.name] if lmi.name in sol.linearized
+               else _lin_fiedler(lmi, x) for lmi in prog.lmis}
+        certs = {k: Certificate(k, c.value, c.threshold, lin.get(k)) for k, c in certs.items()}
+        failed = broken + tuple(k for k, c in certs.items() if not c.passed)
+        return x, pos_next, th_next, certs, failed
 
     def step(self, state: TeamState, obstacles: Obstacles | None = None,
              targets: Targets | None = None, waypoint=None) -> EpochResult:
-        """Solve one epoch and return a certified next state (or the declared fallback).
+        """Decide one epoch (module docstring) and return the full record.
 
         waypoint (2,) m overrides the goal for this epoch (e.g. a followed target)."""
         t_start = time.perf_counter()
         obstacles, targets = self._check(state, obstacles, targets)
-        p, n = self.params, self.team.n
+        p = self.params
+        t0 = time.perf_counter()
+        ep = self._epoch(state, obstacles, targets, waypoint)
+        acc = {"build_ms": (time.perf_counter() - t0) * 1e3, "solve_ms": 0.0, "iterations": 0,
+               "solver": "not_run"}
         attempts: list[Attempt] = []
-        build_ms = solve_ms = 0.0
-        iterations = 0
-        last_solver = "not_run"
-        chosen = None
-        for k, scale in enumerate(p.step_scales):
-            margin = p.retry_margin * k
-            t0 = time.perf_counter()
-            prog, graphs, thr, obs_pred, tgt_pred, theta = self._program(
-                state, obstacles, targets, scale, margin, waypoint)
-            lin_ms = (time.perf_counter() - t0) * 1e3
+        fallbacks = []  # uncertified candidates: (clearance, order, record)
+        inside = ep.separation.inside
+
+        def run(kind, prog, scale, margin):
+            t1 = time.perf_counter()
             sol = self.formulation(prog)
-            build_ms += lin_ms + sol.build_ms
-            solve_ms += sol.solve_ms
-            iterations += sol.iterations or 0
-            last_solver = sol.status
+            acc["build_ms"] += (time.perf_counter() - t1) * 1e3 - sol.solve_ms
+            acc["solve_ms"] += sol.solve_ms
+            acc["iterations"] += sol.iterations or 0
+            acc["solver"] = sol.status
             if sol.x is None:
-                attempts.append(Attempt(scale, margin, sol.status, (), sol.iterations, sol.solve_ms))
-                if sol.status == "infeasible":
-                    break  # a smaller step only shrinks the feasible set
+                attempts.append(Attempt(kind, scale, margin, sol.status, (), sol.iterations, sol.solve_ms))
+                return None
+            x, pos_next, th_next, certs, failed = self._candidate(ep, prog, sol)
+            clearance = certs["clearance"].value if "clearance" in certs else None
+            attempts.append(Attempt(kind, scale, margin, sol.status, failed, sol.iterations,
+                                    sol.solve_ms, clearance))
+            return prog, sol, x, pos_next, th_next, certs, failed
+
+        if not inside:
+            for k, scale in enumerate(p.step_scales):
+                margin = p.retry_margin * k
+                got = run("nominal", self._program(ep, scale, margin), scale, margin)
+                if got is None:
+                    continue
+                if not got[6]:
+                    status = "optimal" if k == 0 else "reduced_step"
+                    return self._solved(status, ep, got, attempts, acc, t_start)
+                fallbacks.append(got)
+        escapes = []
+        for name, keep in ESCAPE_VARIANTS:
+            if keep is None and len(ep.graphs) <= 1 and "proximity" in ep.graphs:
+                continue  # 'all' would be 'proximity'
+            got = run(f"escape:{name}", self._escape_program(ep, keep), 1.0, 0.0)
+            if got is None:
                 continue
-            x = sol.x
-            pos_next = state.positions + x[: 2 * n].reshape(n, 2)
-            th_next = wrap_angle(state.headings + x[2 * n:]) if state.headings is not None else None
-            certs = self._exact(state.positions, pos_next, th_next, obstacles, obs_pred,
-                                tgt_pred, thr)
-            lin = {lmi.name: sol.linearized[lmi.name] if lmi.name in sol.linearized
-                   else _lin_fiedler(lmi, x) for lmi in prog.lmis}
-            certs = {k2: Certificate(k2, c.value, c.threshold, lin.get(k2)) for k2, c in certs.items()}
-            failed = tuple(k2 for k2, c in certs.items() if not c.passed)
-            attempts.append(Attempt(scale, margin, sol.status, failed, sol.iterations, sol.solve_ms))
-            if not failed:
-                chosen = (prog, sol, pos_next, th_next, certs, theta)
-                break
-        if chosen is not None:
-            prog, sol, pos_next, th_next, certs, theta = chosen
-            status = "optimal" if len(attempts) == 1 else "reduced_step"
-            tight = _tight(prog, sol.x, certs)
-            terms = dict(sol.terms)
-            if sol.alpha is not None:
-                terms["scale"] = sol.alpha
-            if sol.coverage_t is not None:
-                terms["coverage_t"] = sol.coverage_t
-            return self._result(status, True, prog.name, state, pos_next, th_next, certs, terms,
-                                tight, (), attempts, last_solver, iterations, build_ms,
-                                solve_ms, t_start, sol.alpha, theta, "")
-        # fallback: hold
-        _, graphs, thr, obs_pred, tgt_pred, theta = self._program(
-            state, obstacles, targets, 1.0, 0.0, waypoint)
-        certs = self._exact(state.positions, state.positions, state.headings, obstacles,
-                            obs_pred, tgt_pred, thr)
-        failed = tuple(k2 for k2, c in certs.items() if not c.passed)
-        reason = ", ".join(f"{a.solver_status}{'/' + '+'.join(a.failed) if a.failed else ''}"
-                           for a in attempts)
-        if not failed:
-            status, msg = "fallback_hold", f"no solved step certified ({reason}); holding is certified"
-        else:
-            status = "uncertified_hold"
-            msg = (f"no solved step certified ({reason}); holding fails "
-                   + ", ".join(f"{k2} (lambda2={certs[k2].value:.4g} < {certs[k2].threshold:.4g})"
-                               for k2 in failed))
+            if not got[6] and not inside:
+                return self._solved("escape", ep, got, attempts, acc, t_start)
+            escapes.append(got)
+        # holding
+        hold = ep.start.copy()
+        hold_h = None if ep.start_headings is None else ep.start_headings.copy()
+        hold_certs = self._exact(ep, hold, hold_h)
+        hold_failed = tuple(k for k, c in hold_certs.items() if not c.passed)
+        attempts.append(Attempt("hold", 0.0, 0.0, "not_run", hold_failed, 0, 0.0,
+                                hold_certs["clearance"].value if "clearance" in hold_certs else None))
+        if not hold_failed and not inside:
+            return self._result("fallback_hold", True, ep, hold, hold_h, hold_certs, {}, (), (),
+                                attempts, acc, t_start, None,
+                                f"no step certified ({self._reasons(attempts)}); holding is certified")
+        if inside:
+            # a recovery: the safety program's step with the best margin, preferring the
+            # variant that keeps more LMIs unless that costs more than a centimetre
+            pairs = ", ".join(f"{a} ({m:+.3f} m)" for a, m in inside[:4])
+            if escapes:
+                best = max(g[1].margin for g in escapes)
+                got = next(g for g in escapes if g[1].margin >= best - 0.01)
+                msg = (f"recovering: inside the tolerance of {pairs}; the safety program "
+                       f"raises the smallest margin to {got[1].margin:+.3f} m")
+                log.warning(msg)
+                return self._solved("recovering", ep, got, attempts, acc, t_start, msg, inside)
+            msg = f"recovering: inside the tolerance of {pairs}; no safety step solved, holding"
             log.warning(msg)
-        return self._result(status, not failed, self._name_only(obstacles, targets), state,
-                            state.positions, state.headings, certs, {}, (), failed, attempts,
-                            last_solver, iterations, build_ms, solve_ms, t_start, None, theta, msg)
+            return self._result("recovering", False, ep, hold, hold_h, hold_certs, {}, (), hold_failed,
+                                attempts, acc, t_start, None, msg, inside)
+        # nothing certified: the candidate with the largest exact clearance
+        options = [(g[5]["clearance"].value if "clearance" in g[5] else -np.inf, g)
+                   for g in fallbacks + escapes]
+        hold_clear = hold_certs["clearance"].value if "clearance" in hold_certs else -np.inf
+        best_step = max(options, key=lambda o: o[0], default=None)
+        if best_step is not None and best_step[0] > hold_clear:
+            got = best_step[1]
+            msg = (f"no step certified ({self._reasons(attempts)}); taking the safest step "
+                   f"(clearance {best_step[0]:+.3f} m, failing {', '.join(got[6])})")
+            log.warning(msg)
+            return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
+        msg = (f"no step certified ({self._reasons(attempts)}); holding fails "
+               + ", ".join(f"{k} ({hold_certs[k].value:.4g} < {hold_certs[k].threshold:.4g})"
+                           for k in hold_failed))
+        log.warning(msg)
+        return self._result("uncertified_hold", False, ep, hold, hold_h, hold_certs, {}, (),
+                            hold_failed, attempts, acc, t_start, None, msg)
+
+    @staticmethod
+    def _reasons(attempts) -> str:
+        return ", ".join(f"{a.kind}:{a.solver_status}{'/' + '+'.join(a.failed) if a.failed else ''}"
+                         for a in attempts if a.kind != "hold")
+
+    def _solved(self, status, ep, got, attempts, acc, t_start, msg="", inside=()) -> EpochResult:
+        prog, sol, x, pos_next, th_next, certs, failed = got
+        terms = dict(sol.terms)
+        if sol.alpha is not None:
+            terms["scale"] = sol.alpha
+        if sol.coverage_t is not None:
+            terms["coverage_t"] = sol.coverage_t
+        return self._result(status, not failed and status in CERTIFIED_STATUSES, ep, pos_next,
+                            th_next, certs, terms, _tight(prog, x, certs), failed, attempts, acc,
+                            t_start, sol.alpha, msg, inside, sol.margin)
 
     def _name_only(self, obstacles, targets) -> str:
         if len(targets):
@@ -376,20 +587,23 @@ class Controller:
             return "cor6.1"
         return "thm5.1" if len(obstacles) else "thm4.2"
 
-    def _result(self, status, certified, name, state, pos_next, th_next, certs, terms, tight,
-                failed, attempts, solver_status, iterations, build_ms, solve_ms, t_start,
-                alpha, theta, msg) -> EpochResult:
-        vel = (pos_next - state.positions) / self.dt
-        turn = (wrap_angle(th_next - state.headings) / self.dt) if th_next is not None else None
-        for a in (pos_next, vel) + ((th_next, turn) if th_next is not None else ()):
+    def _result(self, status, certified, ep, pos_next, th_next, certs, terms, tight, failed,
+                attempts, acc, t_start, alpha, msg, inside=(), margin=None) -> EpochResult:
+        vel = (pos_next - ep.start) / self.dt
+        turn = (wrap_angle(th_next - ep.start_headings) / self.dt) if th_next is not None else None
+        start = ep.start.copy()
+        held = cert.hold_clearance(self.team, ep.start, ep.obstacles, self.latency, self.dt)
+        hold_covered = tuple(r for r, c in zip(self.team.ids, held) if c >= 0) if self.hold_robust else ()
+        for a in (pos_next, vel, start) + ((th_next, turn) if th_next is not None else ()):
             a.setflags(write=False)
         return EpochResult(
-            status=status, certified=certified, program=name, positions=pos_next,
-            headings=th_next, velocities=vel, turn_rates=turn, certificates=certs,
-            terms=terms, tight=tight, failed=failed, attempts=tuple(attempts),
-            solver_status=solver_status, iterations=iterations, build_ms=build_ms,
-            solve_ms=solve_ms, epoch_ms=(time.perf_counter() - t_start) * 1e3,
-            alpha=alpha, orientation=theta, message=msg,
+            status=status, certified=certified, program=self._name_only(ep.obstacles, ep.targets),
+            positions=pos_next, headings=th_next, velocities=vel, turn_rates=turn,
+            certificates=certs, terms=terms, tight=tight, failed=failed, attempts=tuple(attempts),
+            solver_status=acc["solver"], iterations=acc["iterations"], build_ms=acc["build_ms"],
+            solve_ms=acc["solve_ms"], epoch_ms=(time.perf_counter() - t_start) * 1e3,
+            alpha=alpha, orientation=ep.theta, message=msg, start=start, inside=tuple(inside),
+            margin=margin, committed=ep.committed, hold_covered=hold_covered,
         )
 
 
@@ -414,4 +628,8 @@ def _tight(prog: EpochProgram, x: np.ndarray, certs: dict[str, Certificate]) -> 
         lin = certs[lmi.name].linearized
         if lin is not None and not lmi.variable and lin - lmi.threshold <= 1e-4 * max(1.0, lmi.threshold):
             out.append(lmi.name)
+    sep = prog.separation
+    if sep is not None and len(sep) and not prog.maximize_margin:
+        slack = sep.G @ x - sep.h
+        out += [f"separation[{sep.labels[k]}]" for k in np.flatnonzero(slack <= 1e-4)[:20].tolist()]
     return tuple(out)

@@ -1,12 +1,14 @@
 """Turn the robots' reports (own pose plus relative observations) into the controller's input.
 
-Each robot reports its pose and what it senses within its radius (A2), positions relative to
-itself. The coordinator never reads ground truth: obstacles and targets are placed at
-robot pose + relative position, averaged over the robots that see them.
+Each robot reports its pose, its drive's committed motion and what it senses within its
+radius (A2), positions relative to itself. The coordinator never reads ground truth:
+obstacles and targets are placed at robot pose + relative position, averaged over the robots
+that see them, with the loosest of the motion bounds they report.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
@@ -22,6 +24,8 @@ class SensedItem:
     position: tuple[float, float]  # relative to the reporting robot, m
     velocity: tuple[float, float]  # m/s
     proximity: float = 0.0
+    max_speed: float | None = None  # m/s; None: the speed of the velocity estimate
+    max_accel: float | None = None  # m/s^2; None: no bound (inf)
 
 
 @dataclass(frozen=True)
@@ -29,19 +33,23 @@ class RobotReport:
     pose: tuple[float, float, float]  # x, y m; theta rad
     obstacles: Sequence[SensedItem] = ()
     targets: Sequence[SensedItem] = ()
+    drive_velocity: tuple[float, float] = (0.0, 0.0)  # m/s until the epoch's window starts
+    drive_turn_rate: float = 0.0  # rad/s
 
 
 def _merge(reports: Mapping[str, RobotReport], kind: str):
     acc: dict[str, list] = {}
     for rep in reports.values():
         for s in getattr(rep, kind):
+            speed = math.hypot(*s.velocity) if s.max_speed is None else s.max_speed
+            accel = math.inf if s.max_accel is None else s.max_accel
             acc.setdefault(s.id, []).append(
                 (rep.pose[0] + s.position[0], rep.pose[1] + s.position[1], s.velocity[0],
-                 s.velocity[1], s.proximity))
+                 s.velocity[1], s.proximity, speed, accel))
     ids = tuple(sorted(acc))
-    vals = np.array([np.mean(acc[i], axis=0) for i in ids]).reshape(-1, 5)
-    prox = np.array([max(v[4] for v in acc[i]) for i in ids])
-    return ids, vals[:, 0:2], vals[:, 2:4], prox
+    vals = np.array([np.mean([v[:4] for v in acc[i]], axis=0) for i in ids]).reshape(-1, 4)
+    loosest = np.array([np.max([v[4:] for v in acc[i]], axis=0) for i in ids]).reshape(-1, 3)
+    return ids, vals[:, 0:2], vals[:, 2:4], loosest[:, 0], loosest[:, 1], loosest[:, 2]
 
 
 def fuse(robot_ids: Sequence[str], reports: Mapping[str, RobotReport], directional: bool):
@@ -50,7 +58,11 @@ def fuse(robot_ids: Sequence[str], reports: Mapping[str, RobotReport], direction
     if missing:
         raise InvalidInput(f"no report from robot(s) {', '.join(missing)}")
     poses = np.array([reports[r].pose for r in robot_ids], float).reshape(-1, 3)
-    state = TeamState(poses[:, :2], poses[:, 2] if directional else None)
-    oid, opos, ovel, oprox = _merge(reports, "obstacles")
-    tid, tpos, tvel, _ = _merge(reports, "targets")
-    return state, Obstacles(oid, opos, ovel, oprox), Targets(tid, tpos, tvel)
+    drive = np.array([reports[r].drive_velocity for r in robot_ids], float).reshape(-1, 2)
+    turn = np.array([reports[r].drive_turn_rate for r in robot_ids], float)
+    state = TeamState(poses[:, :2], poses[:, 2] if directional else None, drive,
+                      turn if directional else None)
+    oid, opos, ovel, oprox, ospeed, oaccel = _merge(reports, "obstacles")
+    tid, tpos, tvel, _, tspeed, taccel = _merge(reports, "targets")
+    return (state, Obstacles(oid, opos, ovel, oprox, ospeed, oaccel),
+            Targets(tid, tpos, tvel, tspeed, taccel))

@@ -307,6 +307,7 @@ def proximity_deficits(
     gamma: float,
     nvar: int,
     cutoff: float = np.inf,
+    inflation: np.ndarray | None = None,
     sweep: np.ndarray | None = None,
     gradients: bool = True,
 ) -> LinearGraph:
@@ -316,10 +317,16 @@ def proximity_deficits(
     With D its Laplacian over the N = n + m nodes, L_P = N I - 1 1^T - D, so
     lambda_2(L_P) = N - lambda_max(D) (DESIGN.md section 1.3). ``grad`` is d deficit / d x.
 
-    sweep (n + m,): how far each body may move during the step (m). When given, each pair's
-    tolerance p is raised to sqrt(p^2 + L^2 / 4), L the sum of the pair's sweeps: a straight
-    relative path of length L whose ends are that far apart keeps at least p everywhere, so
-    the step's end-state constraint also keeps the pair apart in between.
+    inflation (m,): metres added to each obstacle's pairs' tolerance, max(p_i, p_j) +
+    inflation_j: the radius of the disc the obstacle may occupy (coordinator.reach), so that
+    a pair that passes is apart from every point of the disc.
+
+    sweep (n + m,): how far each body may move during the step (m), for a linearization
+    only. Each pair's tolerance P is then raised to sqrt(P^2 + L^2 / 4), L the sum of the
+    pair's sweeps: a straight relative path of length L whose ends are that far apart keeps
+    at least P everywhere. The end-state constraint then looks ahead along the step, which
+    keeps robots from being cornered at their tolerance by a body that follows them (the
+    exact checks use the true tolerances; the separation rows certify the path itself).
 
     gradients=False leaves out the first-order model (an exact evaluation only needs the
     weights): the graph then has constant weights.
@@ -333,6 +340,8 @@ def proximity_deficits(
     diff = np.concatenate([drr, dro])
     d = np.sqrt((diff * diff).sum(axis=1))
     p = np.maximum(prox[ia], prox[ja])
+    if inflation is not None and m:
+        p[len(ri):] += inflation[oj]
     if sweep is not None:
         L = sweep[ia] + sweep[ja]
         p = np.sqrt(p * p + 0.25 * L * L)
@@ -393,12 +402,16 @@ def directional_weights(
     gamma: float,
     off_r: float,
     off_a: float,
+    target_radius: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """f_D for every robot-target pair and its gradient.
 
     fov (n, 3): (range, theta_min, theta_max) per robot, NaN rows for robots without a
-    directional sensor (their weight is 0). Returns (w, dw/dx_i, dw/dy_i, dw/dtheta_i), each
-    (n, u).
+    directional sensor (their weight is 0). target_radius (u,) m: each target may be
+    anywhere in a disc of this radius around its position (coordinator.reach); the cone is
+    then shrunk by the radius in range and by asin(radius / d) in bearing on both sides, so
+    that a target counted inside is inside with its whole disc. Returns (w, dw/dx_i,
+    dw/dy_i, dw/dtheta_i), each (n, u).
     """
     rel = targets[None, :, :] - robots[:, None, :]  # (n, u, 2)
     d = np.linalg.norm(rel, axis=2)
@@ -408,9 +421,17 @@ def directional_weights(
     rng = np.where(has, rng, 0.0)
     tmin = np.where(has, tmin, 0.0)
     tmax = np.where(has, tmax, 0.0)
-    D1 = d - (rng - off_r)
-    D2 = bearing - (tmax - off_a)
-    D3 = (tmin + off_a) - bearing
+    rho = np.zeros(targets.shape[0]) if target_radius is None else np.asarray(target_radius, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inside = d > rho[None, :]
+        delta = np.where(inside, np.arcsin(np.clip(rho[None, :] / np.where(d > 0, d, 1.0), 0, 1)),
+                         0.5 * np.pi)
+        # d delta / d d = -rho / (d sqrt(d^2 - rho^2)) outside the disc, 0 inside (delta = pi/2)
+        ddelta = np.where(inside & (rho[None, :] > 0),
+                          -rho[None, :] / (d * np.sqrt(np.maximum(d * d - rho[None, :] ** 2, 1e-300))), 0.0)
+    D1 = d - (rng - off_r - rho[None, :])
+    D2 = bearing - (tmax - off_a - delta)
+    D3 = (tmin + off_a + delta) - bearing
     s1, s2, s3 = sigmoid(-gamma * D1), sigmoid(-gamma * D2), sigmoid(-gamma * D3)
     w = s1 * s2 * s3
     # d log s_k / d D_k = -gamma (1 - s_k)
@@ -421,10 +442,11 @@ def directional_weights(
     # bearing = atan2(ty - y, tx - x) - theta: d/dx = rel_y / d^2, d/dy = -rel_x / d^2
     db_dx = rel[..., 1] / d2
     db_dy = -rel[..., 0] / d2
-    # D2 = bearing - c, D3 = c - bearing
+    # D2 = bearing + delta(d) - c, D3 = c + delta(d) - bearing
     a_b = a2 - a3
-    gx = w * (a1 * dd_dq[..., 0] + a_b * db_dx)
-    gy = w * (a1 * dd_dq[..., 1] + a_b * db_dy)
+    a_d = (a2 + a3) * ddelta
+    gx = w * ((a1 + a_d) * dd_dq[..., 0] + a_b * db_dx)
+    gy = w * ((a1 + a_d) * dd_dq[..., 1] + a_b * db_dy)
     gth = w * (a_b * -1.0)
     zero = ~has
     zero = np.broadcast_to(zero, w.shape)
@@ -441,10 +463,13 @@ def directional_graph(
     off_r: float,
     off_a: float,
     nvar: int,
+    target_radius: np.ndarray | None = None,
 ) -> LinearGraph:
-    """G_D over robots then targets (at predicted positions). x must include headings."""
+    """G_D over robots then targets (at predicted positions; target_radius as in
+    directional_weights). x must include headings."""
     n, u = robots.shape[0], targets.shape[0]
-    w, gx, gy, gth = directional_weights(robots, headings, fov, targets, gamma, off_r, off_a)
+    w, gx, gy, gth = directional_weights(robots, headings, fov, targets, gamma, off_r, off_a,
+                                         target_radius)
     ri, rj = pair_index(n)
     ti, tj = np.meshgrid(np.arange(n), np.arange(u), indexing="ij")
     ti, tj = ti.ravel(), tj.ravel()

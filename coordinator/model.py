@@ -18,15 +18,20 @@ from typing import Callable, Literal, Sequence
 
 import numpy as np
 
+from sdpteam import limits
 from sdpteam.errors import InvalidInput
 
 Objective = Literal["none", "max_scale", "max_coverage"]
 
 
-def as_array(value, shape: tuple[int | None, ...], name: str) -> np.ndarray:
+def as_array(value, shape: tuple[int | None, ...], name: str, kind: str | None = None,
+             allow_inf: bool = False) -> np.ndarray:
     """Return ``value`` as a read-only float64 array of ``shape`` (None: any), finite.
 
-    Raises InvalidInput naming ``name`` if the shape is wrong or any entry is NaN/inf.
+    kind: a physical kind of sdpteam.limits ('coordinate', 'speed', ...): entries beyond its
+    bound are refused too. allow_inf: +inf is accepted (an absent bound).
+    Raises InvalidInput naming ``name`` and the entry if the shape is wrong, an entry is NaN
+    or inf, or beyond the physical bound.
     """
     try:
         arr = np.array(value, dtype=float)
@@ -37,10 +42,17 @@ def as_array(value, shape: tuple[int | None, ...], name: str) -> np.ndarray:
     if arr.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, arr.shape)):
         want = "x".join("*" if s is None else str(s) for s in shape)
         raise InvalidInput(f"{name}: expected shape {want}, got {'x'.join(map(str, arr.shape))}")
-    bad = ~np.isfinite(arr)
+    bad = np.isnan(arr) | (np.isinf(arr) & ~(allow_inf & (arr > 0)))
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
         raise InvalidInput(f"{name}: entry {idx} is {arr[idx]} (must be finite)")
+    if kind is not None:
+        bound, unit = limits.BOUNDS[kind]
+        over = np.isfinite(arr) & (np.abs(arr) > bound)
+        if over.any():
+            idx = tuple(int(i) for i in np.argwhere(over)[0])
+            raise InvalidInput(f"{name}: entry {idx} is {arr[idx]:g}, beyond the physical "
+                               f"bound of {bound:g} {unit}")
     arr.setflags(write=False)
     return arr
 
@@ -95,6 +107,11 @@ class RobotSpec:
         _positive(self.comm_range, f"robot {self.id}: comm_range")
         if not self.max_turn_rate >= 0:
             raise InvalidInput(f"robot {self.id}: max_turn_rate must be >= 0")
+        for name, kind in (("max_speed", "speed"), ("proximity", "distance"),
+                           ("comm_range", "distance"), ("max_turn_rate", "turn_rate")):
+            why = limits.beyond(getattr(self, name), kind, allow_inf=name == "max_turn_rate")
+            if why:
+                raise InvalidInput(f"robot {self.id}: {name} {why}")
         if self.proximity >= self.comm_range:
             raise InvalidInput(
                 f"robot {self.id}: proximity {self.proximity} must be below comm_range "
@@ -102,27 +119,70 @@ class RobotSpec:
             )
 
 
+def _bounds(ids, velocities, max_speed, max_accel, what: str):
+    """The declared motion bounds (m,), (m,) of obstacles or targets, checked against the
+    velocity estimates: default speed bound |v| and acceleration bound 0 (the constant
+    velocity model)."""
+    m = len(ids)
+    speed_now = np.sqrt((velocities * velocities).sum(axis=1))
+    vmax = (speed_now.copy() if max_speed is None
+            else np.array(as_array(max_speed, (m,), f"{what}.max_speed", "speed")))
+    amax = (np.zeros(m) if max_accel is None
+            else np.array(as_array(max_accel, (m,), f"{what}.max_accel", "accel", allow_inf=True)))
+    for k, oid in enumerate(ids):
+        if vmax[k] < 0 or amax[k] < 0:
+            raise InvalidInput(f"{what} {oid}: motion bounds must be >= 0, got max_speed "
+                               f"{vmax[k]} and max_accel {amax[k]}")
+        if speed_now[k] > vmax[k] * (1 + 1e-9) + 1e-12:
+            raise InvalidInput(f"{what} {oid}: velocity estimate {speed_now[k]:.6g} m/s exceeds "
+                               f"its declared max_speed {vmax[k]:.6g} m/s")
+    for a in (vmax, amax):
+        a.setflags(write=False)
+    return vmax, amax
+
+
 @dataclass(frozen=True)
 class Obstacles:
-    """Sensed obstacles: ids, positions (m, 2) m, estimated velocities (m, 2) m/s, and
-    proximity tolerances p_j (m,) m."""
+    """Sensed obstacles, observed at the epoch's observation time.
+
+    ids; positions (m, 2) m; estimated velocities (m, 2) m/s; proximity tolerances p_j (m,) m.
+    The declared motion bounds say where each obstacle can be later (DESIGN.md section 3):
+    max_speed (m,) m/s (default: the speed of its velocity estimate) and max_accel (m,)
+    m/s^2, +inf for none (default 0: constant velocity). radius (m,) m: how far from its
+    reported position it may already be (default 0; a lost robot uses it). At a time t after
+    the observation an obstacle lies in the disc of radius radius + max_speed t around its
+    position and, with a finite max_accel, in the disc of radius radius + max_accel t^2 / 2
+    around position + velocity t (see coordinator.reach).
+    """
 
     ids: tuple[str, ...] = ()
     positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     velocities: np.ndarray | None = None
     proximity: np.ndarray | Sequence[float] = ()
+    max_speed: np.ndarray | Sequence[float] | None = None
+    max_accel: np.ndarray | Sequence[float] | None = None
+    radius: np.ndarray | Sequence[float] | None = None
 
     def __post_init__(self) -> None:
         m = len(self.ids)
         object.__setattr__(self, "ids", tuple(self.ids))
-        object.__setattr__(self, "positions", as_array(self.positions, (m, 2), "obstacles.positions"))
+        object.__setattr__(self, "positions",
+                           as_array(self.positions, (m, 2), "obstacles.positions", "coordinate"))
         vel = np.zeros((m, 2)) if self.velocities is None else self.velocities
-        object.__setattr__(self, "velocities", as_array(vel, (m, 2), "obstacles.velocities"))
-        prox = as_array(self.proximity, (m,), "obstacles.proximity")
+        object.__setattr__(self, "velocities", as_array(vel, (m, 2), "obstacles.velocities", "speed"))
+        prox = as_array(self.proximity, (m,), "obstacles.proximity", "distance")
         for oid, p in zip(self.ids, prox):
             if p <= 0:
                 raise InvalidInput(f"obstacle {oid}: proximity must be > 0, got {p}")
         object.__setattr__(self, "proximity", prox)
+        vmax, amax = _bounds(self.ids, self.velocities, self.max_speed, self.max_accel, "obstacles")
+        object.__setattr__(self, "max_speed", vmax)
+        object.__setattr__(self, "max_accel", amax)
+        rad = as_array(np.zeros(m) if self.radius is None else self.radius, (m,),
+                       "obstacles.radius", "distance")
+        if (rad < 0).any():
+            raise InvalidInput(f"obstacle {self.ids[int(np.argmin(rad))]}: radius must be >= 0")
+        object.__setattr__(self, "radius", rad)
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -136,25 +196,34 @@ class Obstacles:
         clash = set(self.ids) & set(other.ids)
         if clash:
             raise InvalidInput(f"obstacle id(s) {', '.join(sorted(clash))} appear twice")
+        cat = np.concatenate
         return Obstacles(self.ids + other.ids, np.vstack([self.positions, other.positions]),
                          np.vstack([self.velocities, other.velocities]),
-                         np.concatenate([self.proximity, other.proximity]))
+                         cat([self.proximity, other.proximity]), cat([self.max_speed, other.max_speed]),
+                         cat([self.max_accel, other.max_accel]), cat([self.radius, other.radius]))
 
 
 @dataclass(frozen=True)
 class Targets:
-    """Sensed targets to keep covered: ids, positions (u, 2), estimated velocities (u, 2)."""
+    """Sensed targets to keep covered: ids, positions (u, 2), estimated velocities (u, 2),
+    and declared motion bounds max_speed (u,) m/s, max_accel (u,) m/s^2 as for Obstacles."""
 
     ids: tuple[str, ...] = ()
     positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     velocities: np.ndarray | None = None
+    max_speed: np.ndarray | Sequence[float] | None = None
+    max_accel: np.ndarray | Sequence[float] | None = None
 
     def __post_init__(self) -> None:
         u = len(self.ids)
         object.__setattr__(self, "ids", tuple(self.ids))
-        object.__setattr__(self, "positions", as_array(self.positions, (u, 2), "targets.positions"))
+        object.__setattr__(self, "positions",
+                           as_array(self.positions, (u, 2), "targets.positions", "coordinate"))
         vel = np.zeros((u, 2)) if self.velocities is None else self.velocities
-        object.__setattr__(self, "velocities", as_array(vel, (u, 2), "targets.velocities"))
+        object.__setattr__(self, "velocities", as_array(vel, (u, 2), "targets.velocities", "speed"))
+        vmax, amax = _bounds(self.ids, self.velocities, self.max_speed, self.max_accel, "targets")
+        object.__setattr__(self, "max_speed", vmax)
+        object.__setattr__(self, "max_accel", amax)
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -165,18 +234,27 @@ class Targets:
 
 @dataclass(frozen=True)
 class TeamState:
-    """Robot positions (n, 2) m and, where directional sensing is used, headings (n,) rad."""
+    """The team as observed: robot positions (n, 2) m and, where directional sensing is
+    used, headings (n,) rad. velocities (n, 2) m/s and turn_rates (n,) rad/s: what each
+    robot's drive is committed to from the observation until the epoch's window starts (the
+    previous command still in flight; default: holding). The controller plans from the
+    poses this motion reaches (see Controller, ``latency``)."""
 
     positions: np.ndarray
     headings: np.ndarray | None = None
+    velocities: np.ndarray | None = None
+    turn_rates: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        pos = as_array(self.positions, (None, 2), "state.positions")
+        pos = as_array(self.positions, (None, 2), "state.positions", "coordinate")
         object.__setattr__(self, "positions", pos)
+        n = pos.shape[0]
         if self.headings is not None:
-            object.__setattr__(
-                self, "headings", as_array(self.headings, (pos.shape[0],), "state.headings")
-            )
+            object.__setattr__(self, "headings", as_array(self.headings, (n,), "state.headings", "angle"))
+        vel = np.zeros((n, 2)) if self.velocities is None else self.velocities
+        object.__setattr__(self, "velocities", as_array(vel, (n, 2), "state.velocities", "speed"))
+        turn = np.zeros(n) if self.turn_rates is None else self.turn_rates
+        object.__setattr__(self, "turn_rates", as_array(turn, (n,), "state.turn_rates", "turn_rate"))
 
     @property
     def n(self) -> int:

@@ -7,6 +7,11 @@ models with their thresholds. A formulation (see ``coordinator.formulations``) t
 a solver call; the reference one writes it in cvxpy as the paper does.
 
 Decision vector x = (dq_1x, dq_1y, ..., dq_nx, dq_ny, [dtheta_1..dtheta_n]).
+
+Besides the paper's LMIs a program may carry half-plane rows G x >= h (coordinator.separation)
+that certify pairwise clearance over the step for every obstacle motion within its bounds,
+and may be the safety program: maximize the smallest of those margins instead of the
+objective.
 """
 
 from __future__ import annotations
@@ -19,6 +24,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from .graphs import LinearGraph
+from .separation import Separation
+
+MARGIN_CAP = 10.0  # m: the safety program's margin variable is bounded by this
 
 
 @dataclass(frozen=True)
@@ -75,6 +83,11 @@ class EpochProgram:
     smoothing_gain: float
     lmis: tuple[LMI, ...]
     solver_options: dict = field(default_factory=dict)
+    # pairwise clearance rows G x >= h (coordinator.separation), or None
+    separation: Separation | None = None
+    # the safety program: maximize s with G x - s >= h (s <= MARGIN_CAP) instead of the
+    # objective; the LMIs stay constraints
+    maximize_margin: bool = False
 
     @property
     def n(self) -> int:
@@ -105,6 +118,7 @@ class Solution:
     # lambda_2 of linearized Laplacians at x that the formulation computed anyway (by LMI
     # name); the controller computes the others
     linearized: dict = field(default_factory=dict)
+    margin: float | None = None  # the safety program's s at the solution
 
 
 @dataclass

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import typing
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ from typing import Any, ClassVar, Union
 
 import msgpack
 
+from sdpteam import limits
 from sdpteam.errors import InvalidInput, ProtocolError
 from sdpteam.keys import validate_robot_id
 
@@ -46,7 +48,7 @@ __all__ = [
 ]
 
 #: Values of :attr:`Applied.reason`.
-APPLIED_REASONS: tuple[str, ...] = ("command", "watchdog", "limit")
+APPLIED_REASONS: tuple[str, ...] = ("command", "watchdog", "limit", "late")
 #: Values of :attr:`Control.action`.
 CONTROL_ACTIONS: tuple[str, ...] = ("start", "stop", "tick")
 
@@ -127,6 +129,14 @@ def _check_value(hint: Any, value: object, path: str, wire: bool) -> Any:
     ``wire`` selects the source: decoded msgpack (nested dataclasses arrive as maps) or
     Python construction (nested dataclasses must be instances).
     """
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+        args = typing.get_args(hint)
+        others = [a for a in args if a is not type(None)]
+        if value is None and len(others) < len(args):
+            return None
+        if len(others) != 1:
+            raise TypeError(f"unsupported annotation {hint!r} at {path}")  # a bug in this module
+        return _check_value(others[0], value, path, wire)
     if hint is str:
         if not isinstance(value, str):
             raise _FieldError(path, f"expected str, got {_type_name(value)}")
@@ -229,6 +239,9 @@ def _rule_counters(values: dict[str, Any], *names: str) -> Iterable[tuple[str, s
 def _rule_time(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
     if values["t"] < 0.0:
         yield "t", f"time must be >= 0 s, got {values['t']}"
+    why = limits.beyond(values["t"], "time")
+    if why:
+        yield "t", why
 
 
 def _rule_robot(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
@@ -241,6 +254,34 @@ def _rule_robot(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
 # --------------------------------------------------------------------------- message types
 
 
+def _rule_bounds(values: dict[str, Any], **fields: str) -> Iterable[tuple[str, str]]:
+    """Physical bounds (sdpteam.limits): field=kind for a number or an array of numbers."""
+    for name, kind in fields.items():
+        value = values[name]
+        if value is None:
+            continue
+        items = value if isinstance(value, tuple) else (value,)
+        for k, x in enumerate(items):
+            why = limits.beyond(x, kind, allow_inf=False)
+            if why:
+                yield name + (f"[{k}]" if isinstance(value, tuple) else ""), why
+
+
+def _rule_nonneg(values: dict[str, Any], *names: str) -> Iterable[tuple[str, str]]:
+    for name in names:
+        if values[name] is not None and values[name] < 0.0:
+            yield name, f"must be >= 0, got {values[name]}"
+
+
+def _rule_window(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
+    yield from _rule_bounds(values, window_start="time", window_end="time")
+    if not values["window_end"] > values["window_start"]:
+        yield "window_end", (f"the window must end after it starts, got "
+                             f"[{values['window_start']}, {values['window_end']}]")
+    if values["window_start"] < 0.0:
+        yield "window_start", f"time must be >= 0 s, got {values['window_start']}"
+
+
 @dataclass(frozen=True)
 class Sensed:
     """One obstacle or target as a robot senses it (nested in messages, encoded as a map).
@@ -250,12 +291,16 @@ class Sensed:
         position: (x, y) in metres, RELATIVE to the sensing robot, world axes.
         velocity: estimated (vx, vy) in m/s, world axes.
         proximity: proximity radius p_j in metres (0.0 for targets).
+        max_speed: its declared speed bound, m/s (at least the speed of ``velocity``).
+        max_accel: its declared acceleration bound, m/s^2, or None for none.
     """
 
     id: str
     position: tuple[float, float]
     velocity: tuple[float, float]
     proximity: float
+    max_speed: float
+    max_accel: float | None
 
     __post_init__ = _post_init
 
@@ -263,25 +308,46 @@ class Sensed:
     def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
         if not v["id"]:
             yield "id", "must be non-empty"
-        if v["proximity"] < 0.0:
-            yield "proximity", f"must be >= 0 m, got {v['proximity']}"
+        yield from _rule_nonneg(v, "proximity", "max_speed", "max_accel")
+        yield from _rule_bounds(v, position="coordinate", velocity="speed", proximity="distance",
+                                max_speed="speed", max_accel="accel")
+        speed = math.hypot(*v["velocity"])
+        if speed > v["max_speed"] * (1 + 1e-9) + 1e-12:
+            yield "velocity", (f"speed {speed:.6g} m/s exceeds the declared max_speed "
+                               f"{v['max_speed']:.6g} m/s")
+
+
+def _rule_pose_and_drive(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
+    x, y, theta = v["pose"]
+    yield from _rule_bounds({"pose": (x, y)}, pose="coordinate")
+    why = limits.beyond(theta, "angle")
+    if why:
+        yield "pose[2]", why
+    if v["drive_epoch"] < -1:
+        yield "drive_epoch", f"must be >= -1 (-1: holding), got {v['drive_epoch']}"
+    yield from _rule_bounds(v, drive_velocity="speed", drive_turn_rate="turn_rate")
 
 
 @dataclass(frozen=True)
 class Observation:
-    """World -> one agent, each tick it needs to: what the robot's sensors see.
+    """World -> one agent, each tick: what the robot's sensors see, and what its drive is
+    committed to.
 
     Attributes:
         robot: robot id.
         tick: world tick counter.
-        t: world time in seconds.
+        t: world time in seconds of the tick.
         pose: true (x, y, theta) of the robot, metres and radians, world frame.
         obstacles: obstacles within sensing range, positions relative to the robot.
         targets: targets within sensing range, positions relative to the robot.
+        drive_epoch: the epoch of the command window the drive executes at ``t`` (it runs
+            until the window of this tick's command starts), -1 when it is holding.
+        drive_velocity: that window's (vx, vy), m/s ((0, 0) when holding).
+        drive_turn_rate: that window's turn rate, rad/s.
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/observation"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
 
     robot: str
     tick: int
@@ -289,6 +355,9 @@ class Observation:
     pose: tuple[float, float, float]
     obstacles: tuple[Sensed, ...]
     targets: tuple[Sensed, ...]
+    drive_epoch: int = -1
+    drive_velocity: tuple[float, float] = (0.0, 0.0)
+    drive_turn_rate: float = 0.0
 
     __post_init__ = _post_init
 
@@ -297,11 +366,12 @@ class Observation:
         yield from _rule_robot(v)
         yield from _rule_counters(v, "tick")
         yield from _rule_time(v)
+        yield from _rule_pose_and_drive(v)
 
 
 @dataclass(frozen=True)
 class Report:
-    """Agent -> coordinator: the robot's pose and what it senses.
+    """Agent -> coordinator: the robot's pose, what it senses and its drive's commitment.
 
     Attributes:
         robot: robot id.
@@ -311,10 +381,11 @@ class Report:
         pose: (x, y, theta), metres and radians, world frame.
         obstacles: sensed obstacles, positions relative to the robot (as sensed).
         targets: sensed targets, positions relative to the robot (as sensed).
+        drive_epoch, drive_velocity, drive_turn_rate: as in the Observation.
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/report"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
 
     robot: str
     seq: int
@@ -323,6 +394,9 @@ class Report:
     pose: tuple[float, float, float]
     obstacles: tuple[Sensed, ...]
     targets: tuple[Sensed, ...]
+    drive_epoch: int = -1
+    drive_velocity: tuple[float, float] = (0.0, 0.0)
+    drive_turn_rate: float = 0.0
 
     __post_init__ = _post_init
 
@@ -331,25 +405,29 @@ class Report:
         yield from _rule_robot(v)
         yield from _rule_counters(v, "seq", "tick")
         yield from _rule_time(v)
+        yield from _rule_pose_and_drive(v)
 
 
 @dataclass(frozen=True)
 class Command:
-    """Coordinator -> agent: the velocity to apply for this epoch.
+    """Coordinator -> agent: the velocity to apply over one epoch's window.
 
     Attributes:
         robot: robot id.
-        epoch: coordinator epoch counter.
+        epoch: the epoch (the world tick whose observations it was computed from).
         seq: the coordinator's command counter for this robot.
-        t: world time in seconds the command was computed for.
+        t: world time in seconds of that tick.
         velocity: (vx, vy) in m/s, world frame.
         turn_rate: heading rate in rad/s.
         certified: whether the step passed the exact certificates (DESIGN.md §1.6).
-        status: controller status, e.g. ``"optimal"`` or ``"fallback"``.
+        status: controller status, e.g. ``"optimal"`` or ``"fallback_hold"``.
+        window_start, window_end: the world-time window (s) the command is valid for: t +
+            latency allowance and that plus dt. An agent that receives it after
+            window_start refuses it as late, and the robot holds for the window.
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/command"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
 
     robot: str
     epoch: int
@@ -359,6 +437,8 @@ class Command:
     turn_rate: float
     certified: bool
     status: str
+    window_start: float
+    window_end: float
 
     __post_init__ = _post_init
 
@@ -367,24 +447,31 @@ class Command:
         yield from _rule_robot(v)
         yield from _rule_counters(v, "epoch", "seq")
         yield from _rule_time(v)
+        yield from _rule_bounds(v, t="time", velocity="speed", turn_rate="turn_rate")
+        yield from _rule_window(v)
 
 
 @dataclass(frozen=True)
 class Applied:
-    """Agent -> world: the velocity the agent actually applies, and why.
+    """Agent -> world (the robot's drive): the command window the drive executes, and why.
 
     Attributes:
         robot: robot id.
-        epoch: epoch of the command applied (of the last command for a watchdog stop).
+        epoch: epoch of the command (of the last command for a watchdog stop).
         seq: seq of that command.
-        velocity: applied (vx, vy) in m/s, world frame.
-        turn_rate: applied heading rate in rad/s.
-        reason: ``"command"`` (as commanded), ``"watchdog"`` (stale commands, stopped) or
-            ``"limit"`` (clipped to the robot's own limits).
+        velocity: (vx, vy) in m/s, world frame, over the window.
+        turn_rate: heading rate in rad/s over the window.
+        reason: ``"command"`` (as commanded), ``"limit"`` (clipped to the robot's own
+            limits), ``"late"`` (the command arrived after its window started: the robot
+            holds, velocity 0) or ``"watchdog"`` (no fresh command for the watchdog period:
+            the robot stops).
+        window_start, window_end: the world-time window (s).
+        latency: seconds from the command's observation (its ``t``) to its arrival at the
+            agent, by the agent's estimate of world time.
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/applied"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
 
     robot: str
     epoch: int
@@ -392,6 +479,9 @@ class Applied:
     velocity: tuple[float, float]
     turn_rate: float
     reason: str
+    window_start: float
+    window_end: float
+    latency: float
 
     __post_init__ = _post_init
 
@@ -401,6 +491,8 @@ class Applied:
         yield from _rule_counters(v, "epoch", "seq")
         if v["reason"] not in APPLIED_REASONS:
             yield "reason", f"expected one of {APPLIED_REASONS}, got {v['reason']!r}"
+        yield from _rule_bounds(v, velocity="speed", turn_rate="turn_rate", latency="time")
+        yield from _rule_window(v)
 
 
 @dataclass(frozen=True)
@@ -408,7 +500,7 @@ class Diagnostics:
     """Coordinator -> anyone, once per epoch: a JSON-like record of the solve.
 
     Attributes:
-        epoch: coordinator epoch counter.
+        epoch: the epoch (world tick) it belongs to; never reused for another.
         t: world time in seconds.
         record: str-keyed dict of None/bool/int/finite float/str/list/dict values
             (λ2 values, margins, objective terms, solve time in seconds, status ...).
@@ -416,7 +508,7 @@ class Diagnostics:
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/diagnostics"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
 
     epoch: int
     t: float
@@ -441,7 +533,7 @@ class Control:
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/control"
-    VERSION: ClassVar[int] = 1
+    VERSION: ClassVar[int] = 2
 
     action: str
     epoch: int

@@ -27,26 +27,30 @@ from typing import Any
 
 import numpy as np
 
+from . import limits
 from .errors import InvalidInput, ScenarioError
 from .keys import ID_RE as _ID_RE
 
 MOTIONS = ("static", "constant", "waypoints", "adversarial")
 
 
-def _pt(value: Any, where: str) -> tuple[float, float]:
+def _pt(value: Any, where: str, kind: str = "coordinate") -> tuple[float, float]:
+    """[x, y] from the file, each within the physical bound of ``kind``."""
     if (not isinstance(value, (list, tuple)) or len(value) != 2
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
         raise ScenarioError(f"{where}: expected [x, y], got {value!r}")
-    x, y = float(value[0]), float(value[1])
-    if not (math.isfinite(x) and math.isfinite(y)):
-        raise ScenarioError(f"{where}: must be finite, got {value!r}")
+    x, y = (_num(v, where, kind=kind) for v in value)
     return (x, y)
 
 
 def _num(value: Any, where: str, *, positive: bool = False, nonneg: bool = False,
-         allow_inf: bool = False) -> float:
+         allow_inf: bool = False, kind: str | None = None) -> float:
+    """A number from the file; ``kind`` (a kind of sdpteam.limits) refuses values beyond
+    their physical bound."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(f"{where}: expected a number, got {value!r}")
+    if isinstance(value, int) and abs(value) > 2**63:
+        raise ScenarioError(f"{where}: {value} is out of range")
     v = float(value)
     if math.isnan(v) or (math.isinf(v) and not allow_inf):
         raise ScenarioError(f"{where}: must be finite, got {value!r}")
@@ -54,6 +58,10 @@ def _num(value: Any, where: str, *, positive: bool = False, nonneg: bool = False
         raise ScenarioError(f"{where}: must be > 0, got {value!r}")
     if nonneg and v < 0:
         raise ScenarioError(f"{where}: must be >= 0, got {value!r}")
+    if kind is not None:
+        why = limits.beyond(v, kind, allow_inf=allow_inf)
+        if why:
+            raise ScenarioError(f"{where}: {why}")
     return v
 
 
@@ -98,6 +106,10 @@ class MoverConfig:
     motion: 'static'; 'constant' (``velocity`` m/s); 'waypoints' (along ``path`` at ``speed``
     m/s, looping if ``loop``); 'adversarial' (toward the nearest robot at ``speed``).
     proximity: p_j (m), obstacles only.
+    max_speed (m/s), max_accel (m/s^2, inf: none): the declared bounds on how it moves,
+    which the world enforces on every motion and the controller's certificates cover.
+    Defaults: the motion's own speed, and 0 (static, constant) or inf (waypoints and
+    adversarial turn at once). A motion faster than its max_speed is refused.
     """
 
     id: str
@@ -108,6 +120,8 @@ class MoverConfig:
     speed: float = 0.0
     loop: bool = False
     proximity: float = 0.0
+    max_speed: float = 0.0
+    max_accel: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -121,11 +135,15 @@ class GoalConfig:
 class WorldConfig:
     """substeps: integration steps per epoch; mode: lockstep or realtime; audit_margin: FCL
     spheres are the proximity tolerances shrunk by this much (m), so touching exactly at the
-    tolerance does not count as contact."""
+    tolerance does not count as contact. latency: the latency allowance (s), from an
+    observation to the start of the window its command is executed in; None: 0 in lockstep,
+    dt/2 in real time (Scenario.latency). A command that reaches its agent later is refused
+    and the robot holds for that window."""
 
     substeps: int = 5
     mode: str = "lockstep"
     audit_margin: float = 1e-6
+    latency: float | None = None
 
 
 @dataclass(frozen=True)
@@ -211,16 +229,17 @@ class Scenario:
             goal = Goal(np.array(wp), w)
         shape = None if self.shape is None else np.array(self.shape, float)[keep]
         return Controller(self.robot_specs(robot_ids), shape, self.controller_params(), self.dt,
-                          goal=goal, formulation=formulation)
+                          goal=goal, formulation=formulation, latency=self.latency)
 
     def follow_waypoint(self, targets) -> np.ndarray | None:
         """This epoch's waypoint when the goal follows a target: the target's predicted
-        position (sensed position + dt * velocity). None for a fixed waypoint, or when the
-        target is not sensed (the controller then uses the goal it was built with)."""
+        position at the end of the epoch's window (sensed position + (latency + dt) *
+        velocity). None for a fixed waypoint, or when the target is not sensed (the
+        controller then uses the goal it was built with)."""
         if self.goal is None or self.goal.follow is None or self.goal.follow not in targets.ids:
             return None
         k = targets.ids.index(self.goal.follow)
-        return targets.positions[k] + self.dt * targets.velocities[k]
+        return targets.positions[k] + (self.latency + self.dt) * targets.velocities[k]
 
     def initial_state(self):
         from coordinator.model import TeamState
@@ -244,9 +263,14 @@ class Scenario:
                  "fov": None if r.fov is None else dataclasses.asdict(r.fov)}
                 for r in self.robots
             ],
-            "obstacles": [{"id": o.id, "proximity": o.proximity, "motion": o.motion}
+            "obstacles": [{"id": o.id, "proximity": o.proximity, "motion": o.motion,
+                           "max_speed": o.max_speed,
+                           "max_accel": None if math.isinf(o.max_accel) else o.max_accel}
                           for o in self.obstacles],
-            "targets": [{"id": t.id, "motion": t.motion} for t in self.targets],
+            "targets": [{"id": t.id, "motion": t.motion, "max_speed": t.max_speed,
+                         "max_accel": None if math.isinf(t.max_accel) else t.max_accel}
+                        for t in self.targets],
+            "mode": self.world.mode, "latency": self.latency,
             "shape": None if self.shape is None else [list(p) for p in self.shape],
             "goal": (list(self.goal.waypoint) if self.goal and self.goal.waypoint else None),
             "follow": self.goal.follow if self.goal else None,
@@ -255,19 +279,73 @@ class Scenario:
                            for k, v in self.controller.items() if k != "solver_options"},
         }
 
+    @property
+    def latency(self) -> float:
+        """The latency allowance in seconds (WorldConfig.latency; default 0 in lockstep,
+        dt/2 in real time)."""
+        if self.world.latency is not None:
+            return self.world.latency
+        return 0.5 * self.dt if self.world.mode == "realtime" else 0.0
+
+    def obstacles_observed(self):
+        """The obstacles as the controller would see them at the start: positions, the
+        motion's initial velocity, proximity and the declared bounds."""
+        from coordinator.model import Obstacles
+        return Obstacles(tuple(o.id for o in self.obstacles),
+                         np.array([o.position for o in self.obstacles], float).reshape(-1, 2),
+                         None, [o.proximity for o in self.obstacles],
+                         [o.max_speed for o in self.obstacles], [o.max_accel for o in self.obstacles])
+
     def validate(self):
-        """Build the controller and check the initial state against every certificate.
+        """Build the controller and check the initial state against every certificate, the
+        gain rules and the sensing horizon.
 
         Returns the coordinator's ValidationReport (obstacles and targets at their initial
-        positions and velocities)."""
-        from coordinator.model import Obstacles, Targets
+        positions) with the sensing-horizon violations added."""
+        from coordinator.certificates import ValidationReport
+        from coordinator.model import Targets
         ctrl = self.make_controller()
-        obs = Obstacles(tuple(o.id for o in self.obstacles),
-                        np.array([o.position for o in self.obstacles], float).reshape(-1, 2),
-                        None, [o.proximity for o in self.obstacles])
         tg = Targets(tuple(t.id for t in self.targets),
                      np.array([t.position for t in self.targets], float).reshape(-1, 2))
-        return ctrl.validate(self.initial_state(), obs, tg)
+        report = ctrl.validate(self.initial_state(), self.obstacles_observed(), tg)
+        return ValidationReport(report.violations + tuple(self.sensing_violations()),
+                                report.certificates)
+
+    def sensing_violations(self) -> list:
+        """The sensing-horizon rule (DESIGN.md section 3): an obstacle first seen at the
+        edge of a robot's sensing radius R must not be able to reach its tolerance before
+        the next observation's command takes over, i.e. within dt + latency:
+
+            R >= max(p_robot, p_obstacle) + (v_robot + V_obstacle) (dt + latency).
+
+        One violation per obstacle class (proximity, max_speed), naming the robots, the
+        obstacles and the fix."""
+        from coordinator.certificates import Violation
+        horizon = self.dt + self.latency
+        classes: dict[tuple[float, float], list[str]] = {}
+        for o in self.obstacles:
+            classes.setdefault((o.proximity, o.max_speed), []).append(o.id)
+        out = []
+        for (p_o, v_o), oids in sorted(classes.items()):
+            short = []
+            need_max = 0.0
+            for r in self.robots:
+                need = max(r.proximity, p_o) + (r.max_speed + v_o) * horizon
+                if r.sensing_radius < need - 1e-12:
+                    short.append(r.id)
+                    need_max = max(need_max, need)
+            if short:
+                names = ", ".join(short[:6]) + (f" and {len(short) - 6} more" if len(short) > 6 else "")
+                obs = ", ".join(oids[:6]) + (f" and {len(oids) - 6} more" if len(oids) > 6 else "")
+                out.append(Violation(
+                    "sensing_horizon", f"{short[0]}/{oids[0]}",
+                    f"robots {names}: sensing_radius below max(p) + (v_robot + V) (dt + latency) "
+                    f"= {need_max:.3f} m for obstacles {obs} (proximity {p_o:g} m, max_speed "
+                    f"{v_o:g} m/s, dt {self.dt:g} s, latency {self.latency:g} s): such an obstacle "
+                    f"first sensed at the edge could reach the tolerance within one epoch. Raise "
+                    f"sensing_radius to at least {need_max:.3f} m, or lower the obstacles' "
+                    "max_speed, dt or the latency"))
+        return out
 
 
 def _check_id(value: Any, where: str) -> None:
@@ -292,20 +370,22 @@ def _robot(table: dict, defaults: dict, where: str) -> RobotConfig:
     if merged.get("fov") is not None:
         f = merged["fov"]
         _keys(f, {"range", "theta_min", "theta_max"}, f"{w}.fov", ("range", "theta_min", "theta_max"))
-        fov = Fov(_num(f["range"], f"{w}.fov.range", positive=True),
-                  _num(f["theta_min"], f"{w}.fov.theta_min"), _num(f["theta_max"], f"{w}.fov.theta_max"))
+        fov = Fov(_num(f["range"], f"{w}.fov.range", positive=True, kind="distance"),
+                  _num(f["theta_min"], f"{w}.fov.theta_min", kind="angle"),
+                  _num(f["theta_max"], f"{w}.fov.theta_max", kind="angle"))
         if not -math.pi <= fov.theta_min < fov.theta_max <= math.pi:
             raise ScenarioError(f"{w}.fov: need -pi <= theta_min < theta_max <= pi")
     r = RobotConfig(
         id=merged["id"],
         position=_pt(merged["position"], f"{w}.position"),
-        heading=_num(merged.get("heading", 0.0), f"{w}.heading"),
-        max_speed=_num(merged.get("max_speed", 1.0), f"{w}.max_speed", nonneg=True),
+        heading=_num(merged.get("heading", 0.0), f"{w}.heading", kind="angle"),
+        max_speed=_num(merged.get("max_speed", 1.0), f"{w}.max_speed", nonneg=True, kind="speed"),
         max_turn_rate=_num(merged.get("max_turn_rate", math.inf), f"{w}.max_turn_rate",
-                           nonneg=True, allow_inf=True),
-        proximity=_num(merged.get("proximity", 0.3), f"{w}.proximity", positive=True),
-        comm_range=_num(merged.get("comm_range", 5.0), f"{w}.comm_range", positive=True),
-        sensing_radius=_num(merged.get("sensing_radius", 10.0), f"{w}.sensing_radius", positive=True),
+                           nonneg=True, allow_inf=True, kind="turn_rate"),
+        proximity=_num(merged.get("proximity", 0.3), f"{w}.proximity", positive=True, kind="distance"),
+        comm_range=_num(merged.get("comm_range", 5.0), f"{w}.comm_range", positive=True, kind="distance"),
+        sensing_radius=_num(merged.get("sensing_radius", 10.0), f"{w}.sensing_radius", positive=True,
+                            kind="distance"),
         fov=fov,
     )
     if r.proximity >= min(r.comm_range, r.sensing_radius):
@@ -323,7 +403,7 @@ def _mover(table: dict, where: str, obstacle: bool) -> MoverConfig:
     if motion not in MOTIONS:
         raise ScenarioError(f"{w}.motion: unknown {motion!r}; use one of {', '.join(MOTIONS)}")
     path = tuple(_pt(p, f"{w}.path[{k}]") for k, p in enumerate(table.get("path", [])))
-    speed = _num(table.get("speed", 0.0), f"{w}.speed", nonneg=True)
+    speed = _num(table.get("speed", 0.0), f"{w}.speed", nonneg=True, kind="speed")
     if motion == "waypoints" and (not path or speed <= 0):
         raise ScenarioError(f"{w}: motion 'waypoints' needs a non-empty path and speed > 0")
     if motion == "adversarial" and speed <= 0:
@@ -331,11 +411,24 @@ def _mover(table: dict, where: str, obstacle: bool) -> MoverConfig:
     loop = table.get("loop", False)
     if not isinstance(loop, bool):
         raise ScenarioError(f"{w}.loop: expected true or false")
+    velocity = _pt(table.get("velocity", [0.0, 0.0]), f"{w}.velocity", kind="speed")
+    # the motion's own speed, and the declared bounds (defaults: what the motion needs)
+    own = {"static": 0.0, "constant": math.hypot(*velocity)}.get(motion, speed)
+    max_speed = _num(table.get("max_speed", own), f"{w}.max_speed", nonneg=True, kind="speed")
+    default_accel = 0.0 if motion in ("static", "constant") else math.inf
+    max_accel = _num(table.get("max_accel", default_accel), f"{w}.max_accel", nonneg=True,
+                     allow_inf=True, kind="accel")
+    if own > max_speed * (1 + 1e-12):
+        what = "velocity" if motion == "constant" else "speed"
+        raise ScenarioError(
+            f"{w}: its {motion} motion moves at {own:g} m/s ({what}), above its declared "
+            f"max_speed {max_speed:g} m/s; raise max_speed to at least {own:g} or slow the motion")
     return MoverConfig(
         id=table["id"], position=_pt(table["position"], f"{w}.position"), motion=motion,
-        velocity=_pt(table.get("velocity", [0.0, 0.0]), f"{w}.velocity"), path=path,
-        speed=speed, loop=loop,
-        proximity=_num(table["proximity"], f"{w}.proximity", positive=True) if obstacle else 0.0,
+        velocity=velocity, path=path, speed=speed, loop=loop,
+        proximity=(_num(table["proximity"], f"{w}.proximity", positive=True, kind="distance")
+                   if obstacle else 0.0),
+        max_speed=max_speed, max_accel=max_accel,
     )
 
 
@@ -383,7 +476,7 @@ def _build(data: dict, source: str) -> Scenario:
     sc = data["scenario"]
     _keys(sc, {"name", "dt", "epochs", "seed", "goal_tolerance", "description"}, "[scenario]",
           ("name", "dt", "epochs"))
-    dt = _num(sc["dt"], "[scenario].dt", positive=True)
+    dt = _num(sc["dt"], "[scenario].dt", positive=True, kind="time")
     epochs = sc["epochs"]
     if isinstance(epochs, bool) or not isinstance(epochs, int) or epochs < 1:
         raise ScenarioError(f"[scenario].epochs: expected a positive integer, got {epochs!r}")
@@ -438,17 +531,24 @@ def _build(data: dict, source: str) -> Scenario:
     except InvalidInput as exc:
         raise ScenarioError(f"[controller]: {exc}") from None
     world = data.get("world", {})
-    _keys(world, {"substeps", "mode", "audit_margin"}, "[world]")
+    _keys(world, {"substeps", "mode", "audit_margin", "latency"}, "[world]")
     subs = world.get("substeps", 5)
     if isinstance(subs, bool) or not isinstance(subs, int) or subs < 1:
         raise ScenarioError("[world].substeps: expected a positive integer")
     mode = world.get("mode", "lockstep")
     if mode not in ("lockstep", "realtime"):
         raise ScenarioError(f"[world].mode: unknown {mode!r}; use lockstep or realtime")
-    wc = WorldConfig(subs, mode, _num(world.get("audit_margin", 1e-6), "[world].audit_margin", nonneg=True))
+    latency = world.get("latency")
+    if latency is not None:
+        latency = _num(latency, "[world].latency", nonneg=True, kind="time")
+        if latency >= dt:
+            raise ScenarioError(f"[world].latency: {latency:g} s must be below dt = {dt:g} s "
+                                "(a command is executed within the epoch after its observation)")
+    wc = WorldConfig(subs, mode, _num(world.get("audit_margin", 1e-6), "[world].audit_margin",
+                                      nonneg=True, kind="distance"), latency)
     agent = data.get("agent", {})
     _keys(agent, {"watchdog"}, "[agent]")
-    ac = AgentConfig(_num(agent.get("watchdog", 0.5), "[agent].watchdog", positive=True))
+    ac = AgentConfig(_num(agent.get("watchdog", 0.5), "[agent].watchdog", positive=True, kind="time"))
     return Scenario(
         name=str(sc["name"]), dt=dt, epochs=epochs, seed=seed,
         goal_tolerance=_num(sc.get("goal_tolerance", 0.5), "[scenario].goal_tolerance", positive=True),

@@ -168,9 +168,17 @@ def test_swept_clearance_of_large_teams_against_brute_force(n, m, spread):
     o0 = rng.uniform(0, spread, (m, 2))
     o1 = o0 + rng.uniform(-0.3, 0.3, (m, 2))
     op = rng.uniform(0.2, 0.6, m)
-    value = swept_certificates(team, s, e, o0, o1, op)["clearance"].value
+    value = swept_certificates(team, s, e, _moving(o0, o1, op), 0.0, 1.0, False)["clearance"].value
     truth = _sampled_clearance(prox, s, e, o0, o1, op)
     assert truth < CLEARANCE_HORIZON and value == pytest.approx(truth, abs=1e-5)
+
+
+def _moving(o0, o1, op, dt=1.0):
+    """Obstacles moving from o0 to o1 in dt at constant velocity (declared: max_accel 0)."""
+    from coordinator.model import Obstacles
+    v = (o1 - o0) / dt
+    return Obstacles(tuple(f"o{k}" for k in range(len(o0))), o0, v, op,
+                     np.sqrt((v * v).sum(axis=1)), np.zeros(len(o0)))
 
 
 def test_swept_clearance_of_a_spread_team_is_the_horizon_lower_bound():
@@ -181,10 +189,11 @@ def test_swept_clearance_of_a_spread_team_is_the_horizon_lower_bound():
     e = s + 0.1
     team = TeamArrays(tuple(RobotSpec(f"r{i}", 1.0, 0.3, 4.0) for i in range(len(s))))
     none = np.zeros((0, 2))
-    assert swept_certificates(team, s, e, none, none, np.zeros(0))["clearance"].value == CLEARANCE_HORIZON
+    free = _moving(none, none, np.zeros(0))
+    assert swept_certificates(team, s, e, free, 0.0, 1.0)["clearance"].value == CLEARANCE_HORIZON
     # one pair brought close: its exact margin, below the horizon
     e2 = e.copy()
     e2[1] = e2[0] + [0.5, 0.0]
-    c = swept_certificates(team, s, e2, none, none, np.zeros(0))["clearance"].value
+    c = swept_certificates(team, s, e2, free, 0.0, 1.0, False)["clearance"].value
     assert c == pytest.approx(_sampled_clearance(np.full(len(s), 0.3), s, e2, none, none, np.zeros(0)), abs=1e-5)
     assert c < CLEARANCE_HORIZON

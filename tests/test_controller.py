@@ -90,42 +90,51 @@ def test_speed_limits_hold_and_certified_steps_pass_every_certificate():
 
 
 @pytest.mark.parametrize("where", ["robots", "obstacle"])
-def test_coincident_bodies_give_a_declared_uncertified_hold(where):
+def test_coincident_bodies_are_a_recovery_that_moves_them_apart(where):
+    """A state already inside a tolerance is refused by validation, and the controller does
+    not hold for ever: it reports 'recovering' with the pair and steers the margin up."""
     ctrl = Controller(team(3), None, PARAMS, 0.1)
     if where == "robots":
         st, obs, pair = TeamState([[0, 0], [0, 0], [1, 0]]), None, "r0-r1"
+        others = lambda q: np.linalg.norm(q[0] - q[1])
     else:
         st, obs, pair = line(3), Obstacles(("rock",), [[1.0, 0.0]], None, [0.3]), "r1-rock"
+        others = lambda q: np.linalg.norm(q[1] - [1.0, 0.0])
     rep = ctrl.validate(st, obs)
     assert any(v.subject == pair for v in rep.violations), rep.violations
     r = ctrl.step(st, obs)
-    assert r.status == "uncertified_hold" and not r.certified
-    assert "proximity" in r.failed and "proximity" in r.message
-    np.testing.assert_array_equal(r.velocities, 0.0)
+    assert r.status == "recovering" and not r.certified
+    assert pair in r.message and r.inside and r.inside[0][0] == pair and r.inside[0][1] < 0
+    assert others(r.positions) > others(st.positions) + 0.05  # moved apart, not held
+    assert (np.linalg.norm(r.velocities, axis=1) <= 1.0 + 1e-9).all()
 
 
-def test_unescapable_obstacle_is_reported_not_hidden():
+def test_unescapable_obstacle_is_reported_and_the_safest_step_taken():
     # a fast obstacle will be on top of a slow robot next epoch whatever it does
     ctrl = Controller(team(2, speed=0.1), None, PARAMS, 0.1)
     obs = Obstacles(("bullet",), [[-0.6, 0.0]], [[6.0, 0.0]], [0.3])
     r = ctrl.step(line(2), obs)
-    assert not r.certified and r.status == "uncertified_hold"
-    assert set(r.failed) == {"proximity", "clearance"}
-    np.testing.assert_array_equal(r.velocities, 0.0)
+    assert not r.certified and r.status in ("uncertified_step", "uncertified_hold")
+    assert "clearance" in r.failed and "clearance" in r.message
+    hold = next(a for a in r.attempts if a.kind == "hold")
+    assert r.certificates["clearance"].value >= hold.clearance  # nothing safer was available
+    tried = [a.clearance for a in r.attempts if a.clearance is not None]
+    assert r.certificates["clearance"].value == pytest.approx(max(tried))
 
 
 class FirstStepCollides:
     """A formulation whose first answer drives r0 into r1: the ladder must reject it."""
 
-    def __init__(self):
+    def __init__(self, x0=0.1):
         self.calls = 0
+        self.x0 = x0
         self.inner = CvxpyDense()
 
     def __call__(self, prog):
         self.calls += 1
         if self.calls == 1:
             x = np.zeros(prog.nvar)
-            x[0] = 0.95  # r0 from (0,0) to (0.95,0): 0.05 m from r1
+            x[0] = self.x0  # r0 from (0,0) toward r1 at (0.38, 0)
             return Solution("optimal", x, iterations=1)
         return self.inner(prog)
 
@@ -133,10 +142,19 @@ class FirstStepCollides:
 def test_an_uncertified_solution_is_never_returned():
     form = FirstStepCollides()
     ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=form)
-    r = ctrl.step(line(2))
+    r = ctrl.step(line(2, spacing=0.38))
     assert r.status == "reduced_step" and r.certified
     assert "proximity" in r.attempts[0].failed and "clearance" in r.attempts[0].failed
     assert pair_distances(r.positions, r.positions)[0, 1] >= 0.3
+
+
+def test_a_solution_beyond_the_speed_limit_is_refused_not_clipped():
+    """Clipping a bogus 0.95 m step to the 0.1 m limit would pass the checks; the answer is
+    refused instead (only solver-tolerance excesses are clipped)."""
+    ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=FirstStepCollides(0.95))
+    r = ctrl.step(line(2))
+    assert r.attempts[0].failed[:1] == ("speed_limit",)
+    assert r.status == "reduced_step" and r.certified
 
 
 def test_solver_error_falls_back_to_a_certified_hold():
@@ -144,7 +162,10 @@ def test_solver_error_falls_back_to_a_certified_hold():
                       formulation=lambda prog: Solution("error", None, message="boom"))
     r = ctrl.step(line(2))
     assert r.status == "fallback_hold" and r.certified
-    assert [a.solver_status for a in r.attempts] == ["error"] * len(PARAMS.step_scales)
+    kinds = [a.kind for a in r.attempts]
+    assert kinds == ["nominal"] * len(PARAMS.step_scales) + [
+        "escape:all", "escape:proximity", "escape:clearance", "hold"]
+    assert all(a.solver_status == "error" for a in r.attempts[:-1])
     np.testing.assert_array_equal(r.velocities, 0.0)
 
 

@@ -1,12 +1,11 @@
-"""The coordinator's transport-free core: lost robots become static obstacles; a returning
-robot rejoins when the team certifies with it."""
+"""The coordinator's transport-free core: lost robots become obstacles covering every place
+their drive can stop at; a returning robot rejoins when the team certifies with it."""
 
 import numpy as np
 import pytest
 
-from coordinator.node import CoordinatorCore
+from coordinator.core import CoordinatorCore, Reported
 from sdpteam.errors import InvalidInput
-from sdpteam.messages import Report
 from sdpteam.scenario import load, loads
 
 FORMATION = "scenarios/paper_formation.toml"
@@ -18,11 +17,12 @@ def core(request):
     return CoordinatorCore(sc)
 
 
-def report(sc, rid, tick, pose=None, seq=None):
+def report(sc, rid, tick, pose=None, seq=None, drive=(0.0, 0.0)):
     r = sc.robot(rid)
     x, y = pose if pose is not None else r.position
-    return Report(robot=rid, seq=seq if seq is not None else tick, tick=tick, t=0.1 * tick,
-                  pose=(float(x), float(y), 0.0), obstacles=(), targets=())
+    return Reported(robot=rid, seq=seq if seq is not None else tick, tick=tick, t=0.1 * tick,
+                    pose=(float(x), float(y), 0.0), obstacles=(), targets=(),
+                    drive_epoch=tick - 1 if any(drive) else -1, drive_velocity=drive)
 
 
 def team_up(core):
@@ -39,7 +39,9 @@ def test_a_lost_robot_is_a_static_obstacle_for_the_rest(core):
     assert core.ready_tick() == 0
     cmds, rec = core.solve(0)
     assert [c.robot for c in cmds] == list(ids) and rec["lost"] == []
-    # r3's agent goes away after reporting tick 1 at a pose of its own
+    assert rec["active"] == list(ids) and rec["window"] == [0.0, 0.1]
+    # r3's agent goes away after reporting tick 1 at a pose of its own (no command of
+    # epoch 1 was sent to it)
     lost_pose = (sc.robot("r3").position[0] + 0.05, sc.robot("r3").position[1])
     for rid in ids:
         core.offer(report(sc, rid, 1, lost_pose if rid == "r3" else None))
@@ -51,15 +53,37 @@ def test_a_lost_robot_is_a_static_obstacle_for_the_rest(core):
     assert "r3" not in {c.robot for c in cmds} and len(cmds) == len(ids) - 1
     assert rec["lost"] == ["r3"] and "lost:r3" in rec["obstacles_sensed"]
     assert rec["certified"] is True
-    # the obstacle stands where r3 last reported it, with r3's tolerance
-    obs = core._lost_obstacles(core.lost)
+    # no command after its last report: it can only be where it reported, with r3's tolerance
+    obs = core.lost_obstacles(core.lost)
     assert obs.ids == ("lost:r3",) and np.allclose(obs.positions, [lost_pose])
     assert obs.proximity[0] == sc.robot("r3").proximity and not obs.velocities.any()
+    assert obs.radius[0] == 0.0 and obs.max_speed[0] == 0.0
     # the next epoch needs only the live robots' reports
     for rid in ids:
         if rid != "r3":
             core.offer(report(sc, rid, 2))
     assert core.ready_tick() == 2
+
+
+def test_a_robot_lost_after_its_command_covers_both_ends_of_that_command(core):
+    """The agent reported tick 1 (its drive committed to v until the window starts), got
+    the command of epoch 1 and died: its drive may or may not have taken it. The obstacle
+    covers both places it can stop at."""
+    sc, ids = team_up(core)
+    core.solve(0)
+    drive = (0.5, 0.0)
+    for rid in ids:
+        core.offer(report(sc, rid, 1, drive=drive))
+    cmds, _ = core.solve(1)
+    v = next(c.velocity for c in cmds if c.robot == "r5")
+    core.set_live(set(ids) - {"r5"})
+    obs = core.lost_obstacles(core.lost)
+    q = np.array(sc.robot("r5").position)
+    a = q + core.latency * np.array(drive)
+    b = a + sc.dt * np.array(v)
+    assert np.allclose(obs.positions[0], (a + b) / 2)
+    assert obs.radius[0] == pytest.approx(np.linalg.norm(b - a) / 2)
+    assert np.linalg.norm(b - a) > 0.05  # it was commanded to move
 
 
 def test_a_returning_robot_rejoins_only_when_the_team_certifies_with_it(core):
@@ -95,7 +119,7 @@ def test_losing_every_robot_leaves_nothing_to_solve(core):
     ids = core.scenario.robot_ids
     core.set_live(set(ids))
     core.set_live(set())
-    assert core.active == () and core.ready_tick() is None and not core.ready_realtime()
+    assert core.active == () and core.ready_tick() is None
 
 
 def test_subset_controller_rows_and_bad_ids():
@@ -110,16 +134,21 @@ def test_subset_controller_rows_and_bad_ids():
         sc.make_controller(robot_ids=())
 
 
-def test_in_real_time_a_lost_robot_stays_lost(request):
+def test_in_real_time_a_lost_robot_rejoins_too(request):
+    """Command windows make a rejoin safe in real time: the world executes exactly the
+    windows a drive was given, so nothing is applied an epoch later than planned."""
     text = ((request.config.rootpath / FORMATION).read_text()
             .replace('mode = "lockstep"', 'mode = "realtime"'))
     assert 'mode = "realtime"' in text
     core = CoordinatorCore(loads(text))
+    assert core.latency == pytest.approx(0.05)
     sc, ids = team_up(core)
     core.set_live(set(ids) - {"r4"})
-    core.solve(0)
+    cmds, rec = core.solve(0)
+    assert rec["window"] == pytest.approx([0.05, 0.15])
+    assert all(c.window == pytest.approx((0.05, 0.15)) for c in cmds)
     core.set_live(set(ids))
     for rid in ids:
         core.offer(report(sc, rid, 1))
     core.solve(1)
-    assert core.lost == {"r4"}
+    assert core.lost == set()

@@ -148,7 +148,8 @@ def test_agent_drops_malformed_and_replayed_commands(tmp_path):
 
         def cmd(epoch, seq, vx, robot="r0"):
             return encode(Command(robot=robot, epoch=epoch, seq=seq, t=0.0, velocity=(vx, 0.0),
-                                  turn_rate=0.0, certified=True, status="optimal"))
+                                  turn_rate=0.0, certified=True, status="optimal",
+                                  window_start=0.0, window_end=0.1))
 
         put(cmd(1, 10, 0.5))
         applied.wait(lambda items: len(items) >= 1)
@@ -287,8 +288,12 @@ def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path, mod
     assert summary["collisions"] == 0 and summary["lost_robots"] == ["r2"]
     k_lost = next(e["k"] for e in recs if e["applied"][2] == "lost")
     assert 20 <= k_lost < epochs - 30
-    # r2 never moves while lost (it may rejoin once back, if the team certifies with it)
-    for a, b in zip(recs, recs[1:]):
+    # a lost robot's drive finishes the window it has (at most the latency allowance of the
+    # first lost epoch), then r2 never moves while lost (it may rejoin once back)
+    lat = header["latency"]
+    first = np.array(recs[k_lost + 1]["robots"][2][:2]) - np.array(recs[k_lost]["robots"][2][:2])
+    assert np.linalg.norm(first) <= 1.0 * lat + 1e-6
+    for a, b in zip(recs[k_lost + 1:], recs[k_lost + 2:]):
         if a["applied"][2] == "lost":
             assert a["robots"][2] == b["robots"][2], a["k"]
     q_end = np.array(recs[-1]["robots"])[:, :2]

@@ -15,20 +15,24 @@ import pytest
 from sdpteam import messages as m
 from sdpteam.errors import InvalidInput, ProtocolError
 
-OBSTACLE = m.Sensed(id="o1", position=(1.5, -2.0), velocity=(0.1, 0.0), proximity=0.4)
-TARGET = m.Sensed(id="t1", position=(3, 4), velocity=(0, 0), proximity=0)
+OBSTACLE = m.Sensed(id="o1", position=(1.5, -2.0), velocity=(0.1, 0.0), proximity=0.4,
+                    max_speed=0.5, max_accel=None)
+TARGET = m.Sensed(id="t1", position=(3, 4), velocity=(0, 0), proximity=0, max_speed=0.4,
+                  max_accel=1.5)
 
 SAMPLES: dict[str, Any] = {
     "observation": m.Observation(robot="r1", tick=7, t=0.7, pose=(1.0, 2.0, math.pi / 2),
-                                 obstacles=(OBSTACLE,), targets=(TARGET,)),
+                                 obstacles=(OBSTACLE,), targets=(TARGET,), drive_epoch=6,
+                                 drive_velocity=(0.5, -0.25), drive_turn_rate=0.01),
     "observation-empty": m.Observation(robot="r-2_b", tick=0, t=0.0, pose=(0, 0, 0),
                                        obstacles=(), targets=()),
     "report": m.Report(robot="r1", seq=3, tick=7, t=0.7, pose=(1.0, 2.0, -0.5),
                        obstacles=(OBSTACLE, OBSTACLE), targets=()),
     "command": m.Command(robot="r1", epoch=4, seq=4, t=0.8, velocity=(0.2, -0.1),
-                         turn_rate=0.05, certified=True, status="optimal"),
+                         turn_rate=0.05, certified=True, status="optimal", window_start=0.85,
+                         window_end=0.95),
     "applied": m.Applied(robot="r1", epoch=4, seq=4, velocity=(0.0, 0.0), turn_rate=0.0,
-                         reason="watchdog"),
+                         reason="late", window_start=0.85, window_end=0.95, latency=0.061),
     "diagnostics": m.Diagnostics(epoch=4, t=0.8, record={
         "lambda2": {"proximity": 14.2, "network": 0.31}, "solve_time": 0.012,
         "status": "optimal", "certified": True, "margins": [0.1, 0.2, (0.3, 4)],
@@ -53,16 +57,18 @@ def test_round_trip(name: str) -> None:
 def test_every_message_type_has_a_sample() -> None:
     assert {type(s) for s in SAMPLES.values()} == set(m.MESSAGE_TYPES.values())
     for cls in m.MESSAGE_TYPES.values():
-        assert cls.VERSION == 1 and cls.SCHEMA.startswith("sdpteam/")
+        assert cls.VERSION == 2 and cls.SCHEMA.startswith("sdpteam/")
 
 
 def test_wire_format_is_a_plain_map() -> None:
     wire = msgpack.unpackb(m.encode(SAMPLES["observation"]), raw=False)
-    assert wire["schema"] == "sdpteam/observation" and wire["v"] == 1
+    assert wire["schema"] == "sdpteam/observation" and wire["v"] == 2
     assert wire["pose"] == [1.0, 2.0, math.pi / 2]
     assert wire["obstacles"] == [
-        {"id": "o1", "position": [1.5, -2.0], "velocity": [0.1, 0.0], "proximity": 0.4}
+        {"id": "o1", "position": [1.5, -2.0], "velocity": [0.1, 0.0], "proximity": 0.4,
+         "max_speed": 0.5, "max_accel": None}
     ]
+    assert wire["drive_epoch"] == 6 and wire["drive_velocity"] == [0.5, -0.25]
 
 
 def test_construction_normalises_and_validates() -> None:
@@ -70,11 +76,13 @@ def test_construction_normalises_and_validates() -> None:
     assert SAMPLES["diagnostics"].record["margins"][2] == [0.3, 4]
     with pytest.raises(InvalidInput, match="velocity"):
         m.Command(robot="r1", epoch=0, seq=0, t=0.0, velocity=(math.nan, 0.0),
-                  turn_rate=0.0, certified=False, status="fallback")
+                  turn_rate=0.0, certified=False, status="fallback", window_start=0.0,
+                  window_end=0.1)
+    window = {"window_start": 0.0, "window_end": 0.1, "latency": 0.0}
     with pytest.raises(InvalidInput, match="reason"):
-        m.Applied(robot="r1", epoch=0, seq=0, velocity=(0, 0), turn_rate=0, reason="because")
+        m.Applied(robot="r1", epoch=0, seq=0, velocity=(0, 0), turn_rate=0, reason="because", **window)
     with pytest.raises(InvalidInput, match="robot"):
-        m.Applied(robot="r 1", epoch=0, seq=0, velocity=(0, 0), turn_rate=0, reason="limit")
+        m.Applied(robot="r 1", epoch=0, seq=0, velocity=(0, 0), turn_rate=0, reason="limit", **window)
     with pytest.raises(InvalidInput):
         m.encode({"schema": "sdpteam/control"})  # type: ignore[arg-type]
 
@@ -104,7 +112,9 @@ MALFORMED = [
     ("unknown-schema", "control", lambda d: _set(d, ("schema",), "sdpteam/nope"), "sdpteam/nope"),
     ("schema-not-str", "control", lambda d: _set(d, ("schema",), 3), "schema"),
     ("no-schema", "control", lambda d: _delete(d, ("schema",)), "schema"),
-    ("wrong-version", "command", lambda d: _set(d, ("v",), 2), "sdpteam/command: field 'v'"),
+    ("wrong-version", "command", lambda d: _set(d, ("v",), 3), "sdpteam/command: field 'v'"),
+    ("old-version", "command", lambda d: _set(d, ("v",), 1), "unsupported version 1"),
+    ("version-zero", "report", lambda d: _set(d, ("v",), 0), "unsupported version 0"),
     ("version-bool", "command", lambda d: _set(d, ("v",), True), "field 'v'"),
     ("no-version", "command", lambda d: _delete(d, ("v",)), "field 'v'"),
     ("missing-field", "command", lambda d: _delete(d, ("turn_rate",)),
@@ -144,6 +154,29 @@ MALFORMED = [
     ("empty-robot-id", "command", lambda d: _set(d, ("robot",), ""), "robot"),
     ("negative-proximity", "report", lambda d: _set(d, ("obstacles", 0, "proximity"), -1.0),
      "proximity"),
+    # finite but beyond physical bounds (sdpteam.limits): refused before any arithmetic
+    ("absurd-speed", "report", lambda d: _set(d, ("obstacles", 0, "velocity", 0), 1e160),
+     "obstacles[0].velocity[0]"),
+    ("absurd-max-speed", "observation", lambda d: _set(d, ("obstacles", 0, "max_speed"), 1e160),
+     "max_speed"),
+    ("absurd-position", "report", lambda d: _set(d, ("pose", 0), 1e300), "pose[0]"),
+    ("absurd-relative", "observation", lambda d: _set(d, ("targets", 0, "position", 0), -3e6),
+     "targets[0].position[0]"),
+    ("absurd-heading", "report", lambda d: _set(d, ("pose", 2), 1e9), "pose[2]"),
+    ("absurd-command", "command", lambda d: _set(d, ("velocity", 1), 5e3), "velocity[1]"),
+    ("absurd-applied", "applied", lambda d: _set(d, ("velocity", 0), 1e308), "velocity[0]"),
+    ("absurd-turn", "applied", lambda d: _set(d, ("turn_rate",), -1e6), "turn_rate"),
+    ("absurd-time", "control", lambda d: _set(d, ("t",), 1e12), "field 't'"),
+    ("absurd-accel", "observation", lambda d: _set(d, ("targets", 0, "max_accel"), 1e9), "max_accel"),
+    ("negative-accel", "observation", lambda d: _set(d, ("targets", 0, "max_accel"), -1.0), "max_accel"),
+    ("faster-than-declared", "report", lambda d: _set(d, ("obstacles", 0, "velocity", 0), 0.9),
+     "exceeds the declared max_speed"),
+    ("drive-epoch", "report", lambda d: _set(d, ("drive_epoch",), -2), "drive_epoch"),
+    ("absurd-drive", "observation", lambda d: _set(d, ("drive_velocity", 0), 2e3), "drive_velocity[0]"),
+    ("window-reversed", "command", lambda d: _set(d, ("window_end",), 0.1), "window_end"),
+    ("window-negative", "applied", lambda d: _set(_set(d, ("window_start",), -1.0), ("window_end",), 0.0),
+     "window_start"),
+    ("latency-absurd", "applied", lambda d: _set(d, ("latency",), 1e10), "latency"),
 ]
 
 

@@ -1,8 +1,16 @@
+"""The world (motions within declared bounds, drives executing command windows, the audit's
+counters) and the agent core (windows, lateness, limits, order, watchdog), without
+transport. Every expectation is computed here, not with the code under test."""
+
+import math
+
 import numpy as np
+import pytest
 
 from agents.core import AgentCore
 from sdpteam import scenario
-from world.sim import World
+from world.core import WorldCore
+from world.sim import Window, World
 
 SC = """
 [scenario]
@@ -45,12 +53,17 @@ proximity = 0.3
 """
 
 
+def window(epoch, start, end, v, w=0.0, reason="command"):
+    return Window(epoch, start, end, v, w, reason)
+
+
 def test_motions_and_robot_integration():
     w = World(scenario.loads(SC))
-    w.apply(0, (1.0, 0.0), 0.0)
+    w.schedule(0, window(0, 0.0, 0.5, (1.0, 0.0)))
     w.advance(0.5)
     ob = dict(zip(w.obstacles.ids, w.obstacles.positions))
     np.testing.assert_allclose(w.poses[0, :2], [0.5, 0.0])
+    np.testing.assert_allclose(w.poses[1, :2], [10.0, 0.0])  # no window: holds
     np.testing.assert_allclose(ob["still"], [2.0, 0.0])
     np.testing.assert_allclose(ob["drift"], [0.5, 5.0])
     np.testing.assert_allclose(ob["patrol"], [0.5, -2.0])
@@ -59,33 +72,211 @@ def test_motions_and_robot_integration():
     for _ in range(3):
         w.advance(0.5)  # patrol: reaches (1, -2) at t = 1, then loops back toward (0, -2)
     np.testing.assert_allclose(dict(zip(w.obstacles.ids, w.obstacles.positions))["patrol"], [0.0, -2.0], atol=1e-9)
-    assert abs(w.t - 2.0) < 1e-12
+    assert w.t == 2.0 and w.tick == 4
 
 
-def test_sensing_is_relative_and_within_radius():
+def test_drives_execute_windows_exactly_and_hold_outside_them():
+    """A window that starts inside an epoch (latency) moves the robot only from its start:
+    the previous window runs until then; past the last window the robot holds."""
+    w = World(scenario.loads(SC))
+    w.schedule(0, window(0, 0.15, 0.65, (1.0, 0.0)))
+    w.schedule(0, window(1, 0.65, 1.15, (0.0, 1.0)))
+    w.advance(0.5)
+    np.testing.assert_allclose(w.poses[0, :2], [0.35, 0.0], atol=1e-12)
+    assert w.drive_at(0, 0.5).epoch == 0 and w.drive_at(0, 0.7).epoch == 1
+    assert w.executed(0, 0.0, 0.5) == [(0, "command", pytest.approx(0.35))]
+    w.advance(0.5)
+    np.testing.assert_allclose(w.poses[0, :2], [0.5, 0.35], atol=1e-12)
+    w.advance(0.5)
+    np.testing.assert_allclose(w.poses[0, :2], [0.5, 0.5], atol=1e-12)  # window 1 ended at 1.15
+    w.advance(0.5)
+    np.testing.assert_allclose(w.poses[0, :2], [0.5, 0.5], atol=1e-12)
+    assert w.drive_at(0, w.t) is None
+
+
+def test_the_drive_clips_commands_to_physics_and_a_window_that_started_runs_late():
+    w = World(scenario.loads(SC))  # max_speed 1 m/s (default)
+    got = w.schedule(1, window(0, 0.0, 0.5, (30.0, 40.0)))
+    assert got.reason == "limit" and math.hypot(*got.velocity) == pytest.approx(1.0)
+    w.advance(0.5)
+    late = w.schedule(1, window(0, 0.25, 0.75, (1.0, 0.0)))  # world time is already 0.5
+    assert late.reason == "late" and late.start == 0.5
+
+
+def _bounded(text):
+    return scenario.loads(SC.split("[[obstacles]]")[0] + text)
+
+
+@pytest.mark.parametrize("motion", [
+    'motion = "waypoints"\npath = [[3.0, 0.0], [3.0, 3.0], [0.0, 3.0], [0.0, 0.0]]\nloop = true\nspeed = 1.5',
+    'motion = "adversarial"\nspeed = 1.2',
+])
+@pytest.mark.parametrize("accel", [0.8, 4.0, math.inf])
+def test_every_motion_stays_within_its_declared_bounds(motion, accel):
+    """Waypoints that turn and chasers that re-aim: speed never above max_speed, and with an
+    acceleration bound the path never leaves o + v t +- A t^2 / 2 from any observation."""
+    accel_line = f"max_accel = {accel}" if math.isfinite(accel) else "max_accel = inf"
+    sc = _bounded(f'[[obstacles]]\nid = "m"\nposition = [1.0, 1.0]\nproximity = 0.3\n{motion}\n{accel_line}\n')
+    w = World(sc)
+    w.schedule(0, window(0, 0.0, 100.0, (0.6, 0.8)))  # a moving robot to chase
+    track, vel = [w.obstacles.positions[0].copy()], [w.obstacles.velocities[0].copy()]
+    for _ in range(60):
+        w.advance(0.5)
+        track.append(w.obstacles.positions[0].copy())
+        vel.append(w.obstacles.velocities[0].copy())
+    track, vel = np.array(track), np.array(vel)
+    vmax = sc.obstacles[0].max_speed
+    assert (np.linalg.norm(vel, axis=1) <= vmax + 1e-12).all()
+    step = np.linalg.norm(np.diff(track, axis=0), axis=1)
+    assert (step <= vmax * 0.5 + 1e-12).all() and step.max() > 0.5 * vmax * 0.5
+    if math.isfinite(accel):
+        for k in range(0, 50, 7):  # from each observation, over the next few epochs
+            for j in range(1, 6):
+                t = 0.5 * j
+                dev = np.linalg.norm(track[k + j] - track[k] - vel[k] * t)
+                assert dev <= 0.5 * accel * t * t + 1e-9, (k, j, dev)
+        turns = np.linalg.norm(np.diff(vel, axis=0), axis=1)
+        assert (turns <= accel * 0.5 + 1e-9).all() and turns.max() > 0.1
+
+
+def test_a_motion_faster_than_its_declared_bound_is_refused():
+    with pytest.raises(scenario.ScenarioError, match=r"obstacles\[0\] \(m\).*above its declared max_speed"):
+        _bounded('[[obstacles]]\nid = "m"\nposition = [1.0, 1.0]\nproximity = 0.3\n'
+                 'motion = "constant"\nvelocity = [0.6, 0.8]\nmax_speed = 0.9\n')
+    with pytest.raises(scenario.ScenarioError, match="max_speed"):
+        _bounded('[[obstacles]]\nid = "m"\nposition = [1.0, 1.0]\nproximity = 0.3\n'
+                 'motion = "adversarial"\nspeed = 2.0\nmax_speed = 1.0\n')
+    with pytest.raises(scenario.ScenarioError, match="physical bound"):
+        _bounded('[[obstacles]]\nid = "m"\nposition = [1.0, 1.0]\nproximity = 0.3\n'
+                 'motion = "constant"\nvelocity = [1e160, 0.0]\n')
+
+
+def test_sensing_is_relative_and_within_radius_with_the_bounds():
     w = World(scenario.loads(SC))
     obs, tgs = w.sense(0)  # a at origin with radius 3: still (2 m) and patrol (2 m)
     got = {s.id: s for s in obs}
     assert set(got) == {"still", "patrol"} and tgs == []
     assert got["still"].position == (2.0, 0.0) and got["still"].proximity == 0.3
+    assert got["still"].max_speed == 0.0 and got["still"].max_accel == 0.0
+    assert got["patrol"].max_speed == 1.0 and got["patrol"].max_accel == math.inf
     obs_b, _ = w.sense(1)
     by_id = {s.id: s for s in obs_b}  # b at (10, 0), default radius 10 m
     assert set(by_id) == {"still", "chaser"}
     assert by_id["chaser"].velocity[1] < 0  # velocity estimate: toward b
 
 
-def test_agent_core_limits_watchdog_and_order():
-    a = AgentCore("r0", max_speed=1.0, max_turn_rate=0.1, watchdog=0.5)
-    assert a.applied(0.0).reason == "idle"
-    assert a.on_command("r0", 0, 5, (3.0, 4.0), 1.0, now=0.0) == "accepted"
-    ap = a.applied(0.1)
-    np.testing.assert_allclose(ap.velocity, (0.6, 0.8))
-    assert ap.turn_rate == 0.1 and ap.reason == "limit"
-    assert a.on_command("r0", 0, 5, (0.1, 0.0), 0.0, now=0.2) == "stale"
-    assert a.on_command("r0", 1, 4, (0.1, 0.0), 0.0, now=0.2) == "stale"
-    assert a.on_command("r1", 2, 9, (0.1, 0.0), 0.0, now=0.2) == "wrong_robot"
-    assert a.on_command("r0", 2, 6, (float("nan"), 0.0), 0.0, now=0.2) == "invalid"
-    assert a.applied(0.4).reason == "limit"
-    stopped = a.applied(0.51)
-    assert stopped.reason == "watchdog" and stopped.velocity == (0.0, 0.0)
-    assert a.dropped == {"stale": 2, "wrong_robot": 1, "invalid": 1}
+CONTACT = """
+[scenario]
+name = "c"
+dt = 0.5
+epochs = 3
+[world]
+substeps = 5
+[[robots]]
+id = "a"
+position = [0.0, 0.0]
+[[robots]]
+id = "b"
+position = [1.0, 0.0]
+[[obstacles]]
+id = "rock"
+position = [0.0, 2.0]
+proximity = 0.5
+"""
+
+
+def test_the_world_core_counts_and_logs_forced_contacts():
+    """Two robots driven into each other and one into a rock: the audit counts every
+    contact substep, logs the pairs, and an epoch with a contact is never logged certified
+    as executed unless the certificate was wrong (counted separately)."""
+    core = WorldCore(scenario.loads(CONTACT))
+    core.schedule("a", 0, (0.8, 0.0), 0.0, "command", (0.0, 0.5), 0.0)
+    core.schedule("b", 0, (-0.8, 0.0), 0.0, "command", (0.0, 0.5), 0.0)
+    # distances over the 5 substeps: 0.84, 0.68, 0.52, 0.36, 0.20 m against 0.3 m
+    rec = core.step(0, {"certified": True, "active": ["a", "b"], "status": "optimal"})
+    assert rec["contacts"] == 1 and core.contacts == 1
+    assert core.contact_log[0]["a"] == "a" and core.contact_log[0]["b"] == "b"
+    assert core.contact_log[0]["distance"] == pytest.approx(0.2)
+    assert rec["certified"] is True and core.wrong_certificates == 1  # as executed: a wrong claim
+    core.schedule("a", 1, (0.0, 3.0), 0.0, "limit", (0.5, 1.0), 0.0)  # clipped to 1 m/s
+    rec = core.step(1, {"certified": True, "active": ["a", "b"], "status": "optimal"}, lost={"b"})
+    assert rec["applied"] == ["limit", "lost"]
+    assert rec["certified"] is False  # a clipped command is not what was certified
+    assert rec["contacts"] >= 1 and core.contacts == 1 + rec["contacts"]
+    assert core.wrong_certificates == 1
+    assert core.summary()["collisions"] == core.contacts
+    assert core.summary()["min_separation"]["robot_robot"] == pytest.approx(0.2)
+
+
+def test_an_epoch_is_certified_only_as_executed():
+    """With a latency allowance an epoch holds the tail of the previous window: it is
+    certified only if both windows were executed as certified, and a late command is named."""
+    sc = scenario.loads(CONTACT.replace("substeps = 5", "substeps = 5\nlatency = 0.1"))
+    core = WorldCore(sc)
+    diag = {"certified": True, "active": ["a", "b"], "status": "optimal",
+            "committed": {"passed": True}}
+    for rid in ("a", "b"):
+        core.schedule(rid, 0, (0.0, 0.1), 0.0, "command", (0.1, 0.6), 0.01)
+    assert core.step(0, diag)["certified"] is True
+    core.schedule("a", 1, (0.0, 0.1), 0.0, "command", (0.6, 1.1), 0.02)
+    core.schedule("b", 1, (0.0, 0.0), 0.0, "late", (0.6, 1.1), 0.2)
+    rec = core.step(1, diag)
+    assert rec["certified"] is False and rec["late"] == ["b"] and rec["applied"] == ["command", "late"]
+    core.schedule("a", 2, (0.0, 0.1), 0.0, "command", (1.1, 1.6), 0.02)
+    core.schedule("b", 2, (0.0, 0.1), 0.0, "command", (1.1, 1.6), 0.02)
+    rec = core.step(2, diag)
+    assert rec["claimed_certified"] is True and rec["certified"] is False  # its head was window 1
+    assert core.step(3, None)["status"] == "no_diagnostics"
+    s = core.summary()
+    assert s["late_windows"] == {"b": 1} and s["latency_s"]["max"] == pytest.approx(0.02)
+
+
+def agent(**kw):
+    return AgentCore("r0", max_speed=1.0, max_turn_rate=0.1, watchdog=0.5, **kw)
+
+
+def cmd(a, epoch, seq, v, t=0.0, window=(0.0, 0.1), now=0.0, robot="r0", w=0.0):
+    return a.on_command(robot, epoch, seq, v, w, t, window, now)
+
+
+def test_agent_core_limits_order_and_invalid_commands():
+    a = agent()
+    verdict, out = cmd(a, 0, 5, (3.0, 4.0), w=1.0)
+    assert verdict == "accepted" and out.reason == "limit"
+    np.testing.assert_allclose(out.velocity, (0.6, 0.8))
+    assert out.turn_rate == 0.1 and (out.window_start, out.window_end) == (0.0, 0.1)
+    assert cmd(a, 0, 5, (0.1, 0.0))[0] == "stale"  # same sequence number: a replay
+    assert cmd(a, 1, 4, (0.1, 0.0))[0] == "stale"  # older sequence number
+    assert cmd(a, 2, 9, (0.1, 0.0), robot="r1")[0] == "wrong_robot"
+    assert cmd(a, 2, 6, (float("nan"), 0.0))[0] == "invalid"
+    assert cmd(a, 2, 7, (0.1, 0.0), t=0.2, window=(0.1, 0.3))[0] == "invalid"  # window before its observation
+    assert cmd(a, 2, 8, (0.1, 0.0), t=0.2, window=(0.3, 0.3))[0] == "invalid"  # empty window
+    verdict, out = cmd(a, 2, 9, (0.1, 0.0), t=0.2, window=(0.2, 0.3))
+    assert verdict == "accepted" and out.reason == "command" and out.velocity == (0.1, 0.0)
+    assert a.dropped == {"stale": 2, "wrong_robot": 1, "invalid": 3, "late": 0}
+
+
+def test_agent_core_refuses_commands_that_miss_their_window_in_real_time():
+    a = agent(realtime=True)
+    assert cmd(a, 0, 1, (0.5, 0.0), window=(0.05, 0.15), now=10.0)[0] == "late"  # no clock yet
+    a.on_observation(0.0, now=10.002)  # world time 0 reached us at own time 10.002
+    a.on_observation(0.1, now=10.101)  # a faster delivery: offset 10.001
+    assert a.world_time(10.2) == pytest.approx(0.199)
+    verdict, out = cmd(a, 1, 2, (0.5, 0.0), t=0.1, window=(0.15, 0.25), now=10.13)
+    assert verdict == "accepted" and out.latency == pytest.approx(0.029)
+    verdict, out = cmd(a, 2, 3, (0.5, 0.0), t=0.2, window=(0.25, 0.35), now=10.26)
+    assert verdict == "late" and out.reason == "late" and out.velocity == (0.0, 0.0)
+    assert out.latency == pytest.approx(0.059) and a.dropped["late"] == 2
+    assert a.latencies == [pytest.approx(0.029)]
+
+
+def test_agent_core_watchdog_stops_once_per_command():
+    a = agent()
+    assert a.watchdog_stop(0.0) is None  # no command yet: nothing to stop
+    cmd(a, 0, 1, (0.5, 0.0), now=0.0)
+    assert a.watchdog_stop(0.5) is None  # exactly the watchdog: still fresh
+    stop = a.watchdog_stop(0.51)
+    assert stop.reason == "watchdog" and stop.velocity == (0.0, 0.0) and stop.seq == 1
+    assert a.watchdog_stop(0.9) is None  # announced once
+    cmd(a, 1, 2, (0.5, 0.0), now=1.0)
+    assert a.watchdog_stop(1.2) is None and a.watchdog_stop(1.6).seq == 2

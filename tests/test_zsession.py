@@ -133,7 +133,8 @@ def test_client_fails_at_once_without_router_when_timeout_is_zero() -> None:
 
 def test_put_subscribe_and_liveliness_through_router(router: RouterThread) -> None:
     key = keys.command("r1")
-    sent = messages.Command(robot="r1", epoch=1, seq=1, t=0.1, velocity=(0.5, 0.0),
+    sent = messages.Command(robot="r1", epoch=1, seq=1, t=0.1, velocity=(0.5, 0.0), window_start=0.1,
+                            window_end=0.2,
                             turn_rate=0.0, certified=True, status="optimal")
     with open_session(client_config(router.endpoint)) as a, \
             open_session(client_config(router.endpoint)) as b:

@@ -1,12 +1,16 @@
 """The world-simulator process: ground truth, sensing, the FCL audit and the run directory.
 
 Per epoch k:
-1. publish to every robot what it senses (``obs/<id>``, Observation with tick k);
-2. lockstep: wait until every live robot's agent has applied its command for epoch k
-   (``applied/<id>``); real-time: wait until the epoch's wall-clock deadline;
-3. integrate the applied velocities over dt in substeps, auditing every substep with FCL;
-4. append the epoch (ground truth before the step, the coordinator's diagnostics for k, the
-   audit) to ``DIR/epochs.jsonl``.
+1. publish to every robot what it senses and what its drive is committed to
+   (``obs/<id>``, Observation with tick k);
+2. lockstep: wait until the coordinator's diagnostics of epoch k are in and every robot it
+   commanded has handed its drive the window of epoch k (``applied/<id>``) or lost its
+   agent; real time: wait until the epoch's wall-clock end;
+3. integrate the drives' command windows over dt in substeps, auditing every substep with
+   FCL (world.core);
+4. append the epoch (ground truth before the step, what each drive executed, the
+   coordinator's diagnostics of epoch k and nothing else, the audit) to
+   ``DIR/epochs.jsonl``.
 At the end it announces 'stop' on ``control``, writes ``DIR/summary.json`` and the figures.
 """
 
@@ -17,7 +21,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import zenoh
 
 from sdpteam import keys
@@ -25,86 +28,25 @@ from sdpteam.messages import Applied, Control, Diagnostics, Observation, Sensed,
 from sdpteam.node import Inbox, Liveliness, stop_on_signals
 from sdpteam.scenario import Scenario
 
-from .audit import CollisionAuditor
-from .record import RunWriter, summarize
-from .sim import World
+from .core import WorldCore
+from .record import RunWriter
 
 log = logging.getLogger(__name__)
 
 
-class WorldCore:
-    """Transport-free world bookkeeping: ground truth, audit, records."""
+def _observation(core: WorldCore, i: int, tick: int) -> Observation:
+    pose, obs, tgs, drive = core.observation(i)
 
-    def __init__(self, scenario: Scenario) -> None:
-        self.scenario = scenario
-        self.world = World(scenario)
-        self.auditor = CollisionAuditor(
-            scenario.robot_ids, [r.proximity for r in scenario.robots],
-            [o.id for o in scenario.obstacles], [o.proximity for o in scenario.obstacles],
-            margin=scenario.world.audit_margin)
-        self.contacts = 0
-        self.contact_log: list[dict] = []
-        self.min_sep = {"robot_robot": None, "robot_obstacle": None}
-        self.epochs: list[dict] = []
+    def conv(s):
+        return Sensed(id=s.id, position=s.position, velocity=s.velocity, proximity=s.proximity,
+                      max_speed=s.max_speed,
+                      max_accel=None if s.max_accel == float("inf") else s.max_accel)
 
-    def _audit(self, w: World) -> None:
-        res = self.auditor.audit(w.poses[:, :2], w.obstacles.positions)
-        self.contacts += len(res.contacts)
-        for c in res.contacts[:5]:
-            if len(self.contact_log) < 100:
-                self.contact_log.append({"t": w.t, "a": c.a, "b": c.b, "distance": c.distance,
-                                         "tolerance": c.tolerance})
-        for key, val in (("robot_robot", res.min_robot_robot), ("robot_obstacle", res.min_robot_obstacle)):
-            if val is not None and np.isfinite(val):
-                old = self.min_sep[key]
-                self.min_sep[key] = val if old is None else min(old, val)
-
-    def observation(self, i: int, tick: int) -> Observation:
-        obs, tgs = self.world.sense(i)
-        pose = tuple(float(v) for v in self.world.poses[i])
-        conv = lambda s: Sensed(id=s.id, position=s.position, velocity=s.velocity, proximity=s.proximity)
-        return Observation(robot=self.world.robot_ids[i], tick=tick, t=self.world.t, pose=pose,
-                           obstacles=tuple(conv(s) for s in obs), targets=tuple(conv(s) for s in tgs))
-
-    def step(self, k: int, applied: dict[str, Applied], diag: dict | None,
-             lost: set[str] = frozenset()) -> dict:
-        """Apply the commands, advance one epoch with the audit, return the epoch record.
-        Robots in ``lost`` (agent gone, or not controlled by the coordinator) hold."""
-        truth = self.world.snapshot()
-        before = self.contacts
-        reasons = {}
-        for i, rid in enumerate(self.world.robot_ids):
-            a = applied.get(rid)
-            if rid in lost:
-                self.world.apply(i, (0.0, 0.0), 0.0)
-                reasons[rid] = "lost"
-            elif a is None:
-                self.world.apply(i, (0.0, 0.0), 0.0)
-                reasons[rid] = "none"
-            else:
-                self.world.apply(i, a.velocity, a.turn_rate)
-                reasons[rid] = a.reason
-        self.world.advance(self.scenario.dt, self._audit)
-        d = diag or {}
-        rec = {
-            "k": k, **truth,
-            "lambda2": d.get("lambda2", {"proximity": None, "network": None, "coverage": None}),
-            "status": d.get("status", "no_diagnostics"),
-            "certified": bool(d.get("certified", False)),
-            "solve_ms": d.get("solve_ms"),
-            "epoch_ms": d.get("epoch_ms"),
-            "terms": d.get("terms", {}),
-            "certificates": d.get("certificates", {}),
-            "contacts": self.contacts - before,
-            "applied": [reasons[r] for r in self.world.robot_ids],
-        }
-        self.epochs.append(rec)
-        return rec
-
-    def summary(self) -> dict:
-        s = summarize(self.scenario.header(), self.epochs, self.contacts, self.min_sep)
-        s["contacts"] = self.contact_log
-        return s
+    return Observation(robot=core.world.robot_ids[i], tick=tick, t=core.world.t, pose=pose,
+                       obstacles=tuple(conv(s) for s in obs), targets=tuple(conv(s) for s in tgs),
+                       drive_epoch=drive.epoch if drive else -1,
+                       drive_velocity=drive.velocity if drive else (0.0, 0.0),
+                       drive_turn_rate=drive.turn_rate if drive else 0.0)
 
 
 def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str = keys.DEFAULT_PREFIX,
@@ -118,35 +60,34 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
     ids = scenario.robot_ids
     n_epochs = epochs or scenario.epochs
     lock = threading.Condition()
-    applied: dict[str, Applied] = {}
-    ready: dict[str, int] = {}
     diags: dict[int, dict] = {}
-    lost: set[str] = set()  # robots held this epoch: agent gone, or not controlled
+    lost: set[str] = set()  # robots uncontrolled this epoch: agent gone, or not commanded
     ever_lost: set[str] = set()
     inbox = Inbox("world", ids)
 
     def uncontrolled(diag: dict | None) -> set[str]:
-        """Robots to hold: those whose agent is gone and those the coordinator's
-        diagnostics list as lost (it commands neither)."""
+        """Robots nothing commands: those whose agent is gone and those the coordinator's
+        diagnostics list as lost."""
         gone = set(ids) - agents.snapshot()
         return gone | (set(diag.get("lost") or ()) & set(ids) if diag else set())
 
     def waiting_for(k: int) -> list[str]:
-        """Lockstep: the robots epoch k still waits for (commanded, agent alive, not yet
-        applied); call with the lock held and the diagnostics of k in."""
+        """Lockstep: the robots epoch k still waits for (commanded, agent alive, no window of
+        epoch k yet); call with the lock held and the diagnostics of k in."""
         held = uncontrolled(diags[k])
-        return sorted(r for r in ids if r not in held and ready.get(r, -1) < k)
+        active = set(diags[k].get("active") or ids)
+        return sorted(r for r in ids if r in active and r not in held and not core.scheduled(r, k))
 
     def on_applied(a: Applied, _key: str) -> None:
         with lock:
-            applied[a.robot] = a
-            if a.reason in ("command", "limit"):
-                ready[a.robot] = max(ready.get(a.robot, -1), a.epoch)
+            core.schedule(a.robot, a.epoch, a.velocity, a.turn_rate, a.reason,
+                          (a.window_start, a.window_end), a.latency)
             lock.notify_all()
 
     def on_diag(d: Diagnostics, _key: str) -> None:
         with lock:
-            diags[d.epoch] = d.record
+            if d.epoch >= len(core.epochs):  # a record for an epoch already integrated is moot
+                diags[d.epoch] = d.record
             lock.notify_all()
 
     def notify():
@@ -174,21 +115,28 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
             token.undeclare()
             return 3 if not stop.is_set() else 1
         writer = RunWriter(out, scenario.header())
-        log.info("world: team up; running %d epochs of %s (%s), log in %s", n_epochs, scenario.name,
-                 "real-time" if realtime else "lockstep", out)
+        log.info("world: team up; running %d epochs of %s (%s, latency allowance %.3f s), log in %s",
+                 n_epochs, scenario.name, "real-time" if realtime else "lockstep", core.latency, out)
         t_wall = time.monotonic()
         try:
             for k in range(n_epochs):
                 if stop.is_set():
                     code = 1
                     break
-                for i, rid in enumerate(ids):
-                    pubs[rid].put(encode(core.observation(i, k)))
+                with lock:
+                    observations = [encode(_observation(core, i, k)) for i in range(len(ids))]
+                for rid, payload in zip(ids, observations):
+                    pubs[rid].put(payload)
                 with lock:
                     if realtime:
+                        # the epoch runs in real time: the drives take whatever windows the
+                        # agents hand them before its end
                         deadline = t_wall + (k + 1) * scenario.dt
                         while not stop.is_set() and time.monotonic() < deadline:
                             lock.wait(deadline - time.monotonic())
+                        if stop.is_set():
+                            code = 1
+                            break
                     else:
                         deadline = time.monotonic() + stall_timeout
                         while not stop.is_set():
@@ -206,29 +154,32 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                                       else "the coordinator's diagnostics")
                             code = 1
                             break
-                    snap = dict(applied)
-                    diag = diags.pop(k, None)
-                    if realtime and diag is None and diags:
-                        diag = diags[max(diags)]
-                held = uncontrolled(diag)
-                for rid in sorted(held - lost):
-                    log.warning("world: %s is lost at epoch %d (%s); the robot holds", rid, k,
-                                "its agent is gone" if rid not in agents.snapshot()
-                                else "the coordinator no longer controls it")
-                for rid in sorted(lost - held):
-                    log.warning("world: %s is controlled again from epoch %d", rid, k)
-                lost = held
-                ever_lost |= held
-                rec = core.step(k, snap, diag, held)
+                    diag = diags.pop(k, None)  # the record of epoch k and no other
+                    for old in [e for e in diags if e < k]:
+                        del diags[old]
+                    held = uncontrolled(diag)
+                    for rid in sorted(held - lost):
+                        log.warning("world: %s is uncontrolled from epoch %d (%s); its drive "
+                                    "finishes its windows, then holds", rid, k,
+                                    "its agent is gone" if rid not in agents.snapshot()
+                                    else "the coordinator no longer commands it")
+                    for rid in sorted(lost - held):
+                        log.warning("world: %s is controlled again from epoch %d", rid, k)
+                    lost = held
+                    ever_lost |= held
+                    rec = core.step(k, diag, held)
                 writer.write_epoch(rec)
                 if rec["contacts"]:
                     log.error("world: %d FCL contact(s) in epoch %d", rec["contacts"], k)
+                if rec["late"]:
+                    log.warning("world: epoch %d: %s held for a late command", k, ", ".join(rec["late"]))
                 if (k + 1) % max(1, n_epochs // 10) == 0 or k + 1 == n_epochs:
                     log.info("world: epoch %d/%d t=%.1f s status=%s contacts=%d", k + 1, n_epochs,
                              core.world.t, rec["status"], core.contacts)
         finally:
             control.put(encode(Control(action="stop", epoch=len(core.epochs), t=core.world.t)))
-            summary = core.summary()
+            with lock:
+                summary = core.summary()
             summary["completed"] = code == 0 and len(core.epochs) == n_epochs
             summary["lost_robots"] = sorted(ever_lost)
             summary["dropped_messages"] = inbox.total_dropped

@@ -16,16 +16,31 @@ from sdpteam.scenario import MoverConfig, Scenario
 @dataclass(frozen=True)
 class SensedObject:
     """What a robot perceives of one obstacle or target: position relative to the robot
-    (world axes, m), velocity estimate (m/s), proximity tolerance (m; 0 for targets)."""
+    (world axes, m), velocity estimate (m/s), proximity tolerance (m; 0 for targets), and
+    its declared motion bounds max_speed (m/s) and max_accel (m/s^2, inf: none)."""
 
     id: str
     position: tuple[float, float]
     velocity: tuple[float, float]
     proximity: float
+    max_speed: float
+    max_accel: float
 
 
 class Movers:
-    """Obstacles or targets moving by their scenario motion model."""
+    """Obstacles or targets moving by their scenario motion model, within their declared
+    bounds.
+
+    Every substep each mover's motion model names a desired velocity (static: 0; constant:
+    its velocity; waypoints: toward the current waypoint at its speed, braking to stop at a
+    final one; adversarial: toward the nearest robot at its speed). The world then enforces
+    the declared bounds, whatever the model asks: the desired velocity is capped at
+    max_speed and the velocity moves toward it by at most max_accel * h. Within a substep the
+    acceleration is constant (position += h (v_old + v_new) / 2), so the speed never exceeds
+    max_speed and the acceleration never exceeds max_accel at any instant; with no
+    acceleration bound (inf) the velocity changes at the substep's start. ``velocities`` are
+    the true current velocities, which sensing reports.
+    """
 
     def __init__(self, configs: tuple[MoverConfig, ...]) -> None:
         self.configs = configs
@@ -33,59 +48,99 @@ class Movers:
         self.positions = np.array([c.position for c in configs], float).reshape(-1, 2)
         self.velocities = np.zeros_like(self.positions)
         self.proximity = np.array([c.proximity for c in configs], float)
+        self.max_speed = np.array([c.max_speed for c in configs], float)
+        self.max_accel = np.array([c.max_accel for c in configs], float)
         self._leg = [0] * len(configs)
-        self._update_velocities(np.zeros((0, 2)))
 
-    def _update_velocities(self, robots: np.ndarray) -> None:
+    def start(self, robots: np.ndarray, h: float) -> None:
+        """The initial velocities: what each motion model asks for at t = 0 (capped)."""
+        self.velocities = self._capped(self._desired(robots, h))
+
+    def _capped(self, v: np.ndarray) -> np.ndarray:
+        speed = np.sqrt((v * v).sum(axis=1))
+        over = speed > self.max_speed
+        out = v.copy()
+        out[over] *= (self.max_speed[over] / speed[over])[:, None]
+        return out
+
+    def _desired(self, robots: np.ndarray, h: float) -> np.ndarray:
+        out = np.zeros_like(self.positions)
         for k, c in enumerate(self.configs):
-            if c.motion == "static":
-                v = np.zeros(2)
-            elif c.motion == "constant":
-                v = np.array(c.velocity, float)
+            if c.motion == "constant":
+                out[k] = c.velocity
             elif c.motion == "waypoints":
-                v = np.zeros(2)
-                while self._leg[k] < len(c.path):
-                    delta = np.array(c.path[self._leg[k]]) - self.positions[k]
-                    dist = float(np.linalg.norm(delta))
-                    if dist > 1e-9:
-                        v = delta / dist * c.speed
-                        break
-                    self._leg[k] += 1
-                    if self._leg[k] == len(c.path) and c.loop:
-                        self._leg[k] = 0
-            else:  # adversarial: toward the nearest robot
-                v = np.zeros(2)
-                if len(robots):
-                    delta = robots - self.positions[k]
-                    d = np.linalg.norm(delta, axis=1)
-                    j = int(np.argmin(d))
-                    if d[j] > 1e-9:
-                        v = delta[j] / d[j] * c.speed
-            self.velocities[k] = v
+                out[k] = self._toward_waypoint(k, c, h)
+            elif c.motion == "adversarial" and len(robots):
+                delta = robots - self.positions[k]
+                d = np.linalg.norm(delta, axis=1)
+                j = int(np.argmin(d))
+                if d[j] > 1e-9:
+                    out[k] = delta[j] / d[j] * min(c.speed, d[j] / h)
+        return out
 
-    def advance(self, dt: float, robots: np.ndarray) -> None:
-        """Move every mover by dt seconds (waypoint legs end exactly on their waypoint)."""
-        self._update_velocities(robots)
-        for k, c in enumerate(self.configs):
-            step = self.velocities[k] * dt
-            if c.motion == "waypoints" and self._leg[k] < len(c.path):
-                target = np.array(c.path[self._leg[k]])
-                remaining = float(np.linalg.norm(target - self.positions[k]))
-                if np.linalg.norm(step) >= remaining:
-                    self.positions[k] = target
-                    self._leg[k] += 1
-                    if self._leg[k] == len(c.path) and c.loop:
-                        self._leg[k] = 0
-                    continue
-            self.positions[k] += step
-        self._update_velocities(robots)
+    def _toward_waypoint(self, k: int, c: MoverConfig, h: float) -> np.ndarray:
+        """Toward the current leg's waypoint. A leg ends when the waypoint is within one
+        substep's travel (with a finite acceleration bound the mover then turns along a
+        curve); the last waypoint of an open path is approached braking so that the
+        acceleration bound can stop the mover on it."""
+        accel = self.max_accel[k]
+        while self._leg[k] < len(c.path):
+            delta = np.array(c.path[self._leg[k]]) - self.positions[k]
+            dist = float(np.linalg.norm(delta))
+            last = self._leg[k] == len(c.path) - 1 and not c.loop
+            capture = 1e-9 if (last or not np.isfinite(accel)) else c.speed * h
+            if dist > capture:
+                speed = min(c.speed, dist / h)
+                if last and np.isfinite(accel):
+                    speed = min(speed, float(np.sqrt(2.0 * accel * dist)))
+                return delta / dist * speed
+            self._leg[k] += 1
+            if self._leg[k] == len(c.path) and c.loop:
+                self._leg[k] = 0
+        return np.zeros(2)
+
+    def advance(self, h: float, robots: np.ndarray) -> None:
+        """Move every mover by one substep of h seconds within its bounds."""
+        if not len(self.ids):
+            return
+        want = self._capped(self._desired(robots, h))
+        old = self.velocities
+        change = want - old
+        size = np.sqrt((change * change).sum(axis=1))
+        cap = self.max_accel * h
+        over = size > cap
+        change[over] *= (cap[over] / size[over])[:, None]
+        new = old + change
+        finite = np.isfinite(self.max_accel)[:, None]
+        self.positions += h * np.where(finite, 0.5 * (old + new), new)
+        self.velocities = new
+
+
+@dataclass(frozen=True)
+class Window:
+    """One command as a robot's drive executes it: velocity (m/s) and turn rate (rad/s) over
+    the world-time window [start, end) (s), for the coordinator's epoch ``epoch``. reason:
+    'command' (as commanded), 'limit' (clipped to the robot's physical limits) or 'late'
+    (the command missed its window: the robot holds, velocity 0)."""
+
+    epoch: int
+    start: float
+    end: float
+    velocity: tuple[float, float]
+    turn_rate: float
+    reason: str
 
 
 class World:
     """The simulated world of a scenario.
 
-    ``apply(i, velocity, turn_rate)`` sets robot i's applied command (held until changed);
-    ``advance(dt)`` integrates everything over dt in ``substeps`` steps.
+    Each robot's drive executes the command windows it was given (``schedule``), exactly over
+    their world-time windows, and holds (zero velocity) where it has none: before the first
+    command, after a late one, and once its agent is gone and its last window has run out
+    (a lost robot's drive finishes what it was told, then stops). Commands beyond the robot's
+    physical speed and turn limits are clipped ('limit'): the world trusts physics, not
+    agents. ``advance(dt)`` integrates everything over dt in ``substeps`` steps; the tick
+    counter keeps world time exact (t = tick * dt at epoch boundaries).
     """
 
     def __init__(self, scenario: Scenario) -> None:
@@ -93,37 +148,95 @@ class World:
         self.robot_ids = scenario.robot_ids
         self.poses = np.array([[*r.position, r.heading] for r in scenario.robots], float)
         self.sensing_radius = np.array([r.sensing_radius for r in scenario.robots], float)
-        self.applied_velocity = np.zeros((len(self.robot_ids), 2))
-        self.applied_turn = np.zeros(len(self.robot_ids))
+        self.max_speed = np.array([r.max_speed for r in scenario.robots], float)
+        self.max_turn = np.array([r.max_turn_rate for r in scenario.robots], float)
+        self.drives: list[list[Window]] = [[] for _ in self.robot_ids]
         self.obstacles = Movers(scenario.obstacles)
         self.targets = Movers(scenario.targets)
         self.t = 0.0
+        self.tick = 0
         self.substeps = scenario.world.substeps
         for movers in (self.obstacles, self.targets):  # adversaries aim at the robots from t = 0
-            movers._update_velocities(self.poses[:, :2])
+            movers.start(self.poses[:, :2], scenario.dt / self.substeps)
 
     def index(self, robot_id: str) -> int:
         return self.robot_ids.index(robot_id)
 
-    def apply(self, i: int, velocity, turn_rate: float) -> None:
-        self.applied_velocity[i] = velocity
-        self.applied_turn[i] = turn_rate
+    def schedule(self, i: int, window: Window) -> Window:
+        """Give robot i's drive a command window (replacing one of the same epoch); returns
+        the window as the drive will execute it (clipped to the robot's limits, and started
+        no earlier than now: a window that arrives after its start runs only from now and
+        counts as 'late')."""
+        vx, vy = window.velocity
+        w = window.turn_rate
+        reason = window.reason
+        speed = float(np.hypot(vx, vy))
+        if speed > self.max_speed[i]:
+            vx, vy = vx * self.max_speed[i] / speed, vy * self.max_speed[i] / speed
+            reason = "limit" if reason == "command" else reason
+        if abs(w) > self.max_turn[i]:
+            w = float(np.copysign(self.max_turn[i], w))
+            reason = "limit" if reason == "command" else reason
+        start = window.start
+        if start < self.t - 1e-9 and reason != "late":
+            start, reason = self.t, "late"
+        win = Window(window.epoch, start, window.end, (float(vx), float(vy)), float(w), reason)
+        keep = [x for x in self.drives[i] if x.epoch != win.epoch and x.end > self.t - 1e-9]
+        keep.append(win)
+        keep.sort(key=lambda x: x.start)
+        self.drives[i] = keep
+        return win
+
+    def drive_at(self, i: int, t: float) -> Window | None:
+        """The window robot i's drive executes at world time t, or None (holding)."""
+        for w in self.drives[i]:
+            if w.start <= t + 1e-12 < w.end:
+                return w
+        return None
+
+    def executed(self, i: int, a: float, b: float) -> list[tuple[int, str, float]]:
+        """The windows robot i's drive executed over [a, b): (epoch, reason, seconds)."""
+        out = []
+        for w in self.drives[i]:
+            overlap = min(b, w.end) - max(a, w.start)
+            if overlap > 1e-12:
+                out.append((w.epoch, w.reason, overlap))
+        return out
+
+    def _displacement(self, a: float, b: float) -> tuple[np.ndarray, np.ndarray]:
+        """Every robot's displacement (n, 2) and heading change (n,) over [a, b)."""
+        dq = np.zeros((len(self.robot_ids), 2))
+        dth = np.zeros(len(self.robot_ids))
+        for i, drive in enumerate(self.drives):
+            for w in drive:
+                overlap = min(b, w.end) - max(a, w.start)
+                if overlap > 0:
+                    dq[i, 0] += w.velocity[0] * overlap
+                    dq[i, 1] += w.velocity[1] * overlap
+                    dth[i] += w.turn_rate * overlap
+        return dq, dth
 
     def advance(self, dt: float, on_substep=None) -> None:
-        """Integrate over dt. ``on_substep(world)`` is called after every substep (the audit
-        runs there, so contacts between epochs are not missed)."""
+        """Integrate one epoch of dt seconds. ``on_substep(world)`` is called after every
+        substep (the audit runs there, so contacts between epochs are not missed)."""
         h = dt / self.substeps
-        for _ in range(self.substeps):
-            self.poses[:, :2] += self.applied_velocity * h
-            self.poses[:, 2] = (self.poses[:, 2] + self.applied_turn * h + np.pi) % (2 * np.pi) - np.pi
+        t0 = self.tick * dt
+        for m in range(self.substeps):
+            a, b = t0 + m * h, t0 + (m + 1) * h
+            dq, dth = self._displacement(a, b)
+            self.poses[:, :2] += dq
+            self.poses[:, 2] = (self.poses[:, 2] + dth + np.pi) % (2 * np.pi) - np.pi
             self.obstacles.advance(h, self.poses[:, :2])
             self.targets.advance(h, self.poses[:, :2])
-            self.t += h
+            self.t = b
             if on_substep is not None:
                 on_substep(self)
+        self.tick += 1
+        self.t = self.tick * dt
 
     def sense(self, i: int) -> tuple[list[SensedObject], list[SensedObject]]:
-        """Obstacles and targets within robot i's sensing radius (A2), relative to it."""
+        """Obstacles and targets within robot i's sensing radius (A2), relative to it, with
+        their declared motion bounds."""
         here = self.poses[i, :2]
         out = []
         for movers in (self.obstacles, self.targets):
@@ -135,7 +248,8 @@ class World:
                     found.append(SensedObject(
                         movers.ids[k], (float(rel[k, 0]), float(rel[k, 1])),
                         (float(movers.velocities[k, 0]), float(movers.velocities[k, 1])),
-                        float(movers.proximity[k]),
+                        float(movers.proximity[k]), float(movers.max_speed[k]),
+                        float(movers.max_accel[k]),
                     ))
             out.append(found)
         return out[0], out[1]

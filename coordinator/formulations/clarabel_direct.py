@@ -33,7 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..graphs import LinearGraph, edge_components, fiedler, gershgorin, laplacian
-from ..program import EpochProgram, LMI, Solution
+from ..program import MARGIN_CAP, EpochProgram, LMI, Solution
 from .projection import projected_affine
 
 log = logging.getLogger(__name__)
@@ -162,6 +162,23 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
                 (np.arange(2 * n), np.concatenate([th, th]), np.concatenate([np.ones(n), -np.ones(n)])),
                 np.concatenate([prog.turn_radius, prog.turn_radius]))
     out = {}
+    sep = prog.separation
+    if prog.maximize_margin:
+        sv = B.add_var("s")
+        out["s"] = sv
+        B.cost(sv, -1.0)
+        B.block(clarabel.NonnegativeConeT(1), ([0], [sv], [1.0]), [MARGIN_CAP])
+    if sep is not None and len(sep):
+        # G x (- s) >= h:  slack = G x - s - h = b - A z  with A = [-G, +1], b = -h
+        G = sp.coo_matrix(sep.G)
+        r, c, v = [G.row], [G.col], [-G.data]
+        if prog.maximize_margin:
+            k = len(sep)
+            r.append(np.arange(k))
+            c.append(np.full(k, out["s"]))
+            v.append(np.ones(k))
+        B.block(clarabel.NonnegativeConeT(len(sep)),
+                (np.concatenate(r), np.concatenate(c), np.concatenate(v)), -sep.h)
     if prog.shape is not None and prog.shape_gain > 0:
         zs = B.add_var("z_s")
         B.cost(zs, prog.shape_gain)
@@ -328,6 +345,7 @@ def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="",
         coverage_t=float(z[B.names["t"]]) if ok and "t" in B.names else None,
         terms=terms, iterations=iterations, build_ms=build_ms, solve_ms=solve_ms,
         message=message or str(sol.status), linearized=(linearized or {}) if ok else {},
+        margin=float(z[extras["s"]]) if ok and "s" in extras else None,
     )
 
 

@@ -13,7 +13,7 @@ import time
 import cvxpy as cp
 import numpy as np
 
-from ..program import DecisionVariables, EpochProgram, Solution
+from ..program import MARGIN_CAP, DecisionVariables, EpochProgram, Solution
 from .projection import projected_affine
 
 log = logging.getLogger(__name__)
@@ -55,6 +55,15 @@ class CvxpyDense:
             th_next = prog.headings + dth
         terms = {}
         obj = 0
+        margin = None
+        sep = prog.separation
+        if prog.maximize_margin:
+            margin = cp.Variable(name="s")
+            cons.append(margin <= MARGIN_CAP)
+            obj = obj - margin
+        if sep is not None and len(sep):
+            lhs = sep.G @ x - (margin if margin is not None else 0)
+            cons.append(lhs >= sep.h)
         if prog.smoothing_gain > 0:
             z_step = cp.Variable(name="z_step")
             cons.append(cp.sum(step_norms) <= z_step)
@@ -136,4 +145,5 @@ class CvxpyDense:
             build_ms=build_ms,
             solve_ms=solver_ms,
             message=str(problem.status),
+            margin=float(margin.value) if ok and margin is not None else None,
         )

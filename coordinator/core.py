@@ -1,0 +1,241 @@
+"""The coordinator's logic without transport: latest reports in, certified commands out.
+
+Pure: it imports neither zenoh nor msgpack. ``coordinator.node`` feeds it decoded reports and
+liveliness changes and publishes what :meth:`CoordinatorCore.solve` returns.
+
+Timing (README, "Real time"): epoch k is solved from every controlled robot's report of
+world tick k (time t_k). Its commands are valid for the window [t_k + L, t_k + L + dt], L the
+latency allowance; each report says what the robot's drive is committed to until then, and
+the controller plans from the poses that motion reaches.
+
+A robot whose agent's liveliness token goes away is *lost*: nothing commands it any more,
+and its drive finishes the command windows it already has, then holds (the world does
+exactly that). From its last report (tick j, pose q, committed velocity v until t_j + L) and
+the last command sent to it, it ends at A = q + v L, or at B = A + v_j dt if its drive took
+the command of epoch j: it is modelled as a static obstacle covering the segment A-B (centre
+its midpoint, radius half its length) with its own proximity tolerance. The others' plans
+are also safe with any robot holding instead of moving (the controller's hold-robust
+checks), so the epoch in which an agent dies is covered too.
+
+A lost robot whose agent is back rejoins once it has reported an observation of the team's
+tick, if every certificate holds with it in the team at that state; until then it stays an
+obstacle and the reason is logged once.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from sdpteam.errors import InvalidInput
+
+from .fusion import RobotReport, SensedItem, fuse
+from .model import Obstacles
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Reported:
+    """One robot's report, as the coordinator keeps it (the Report message's fields)."""
+
+    robot: str
+    seq: int
+    tick: int
+    t: float
+    pose: tuple[float, float, float]
+    obstacles: tuple[SensedItem, ...]
+    targets: tuple[SensedItem, ...]
+    drive_epoch: int = -1
+    drive_velocity: tuple[float, float] = (0.0, 0.0)
+    drive_turn_rate: float = 0.0
+
+
+@dataclass(frozen=True)
+class Order:
+    """One command to send: robot, epoch, seq, observation time t (s), velocity (m/s),
+    turn rate (rad/s), certified, status, and the world-time window [start, end) (s)."""
+
+    robot: str
+    epoch: int
+    seq: int
+    t: float
+    velocity: tuple[float, float]
+    turn_rate: float
+    certified: bool
+    status: str
+    window: tuple[float, float]
+
+
+class CoordinatorCore:
+    """Transport-free coordinator logic: latest reports -> certified commands."""
+
+    def __init__(self, scenario, formulation=None) -> None:
+        self.scenario = scenario
+        self.ids = scenario.robot_ids
+        self._formulation = formulation
+        self.latency = scenario.latency
+        self.active: tuple[str, ...] = self.ids  # robots under control, scenario order
+        self.lost: set[str] = set()
+        self._seen: set[str] = set()  # robots whose agents have been alive
+        self._live: set[str] = set()
+        self._lost_tick: dict[str, int] = {}  # newest tick a robot reported before its loss
+        self._refused: dict[str, str] = {}  # why a returning robot could not rejoin (logged once)
+        self._sent: dict[str, tuple[int, tuple[float, float]]] = {}  # last command: epoch, velocity
+        self.controller = scenario.make_controller(formulation)
+        self.reports: dict[str, Reported] = {}
+        self.epoch = -1
+        self.last_result = None  # the controller's EpochResult of the last solve
+        # sequence numbers start from the clock so a restarted coordinator outranks its past
+        self._seq = time.time_ns() // 1000
+
+    def offer(self, rep: Reported) -> bool:
+        """Keep the newest report per robot; False if it is older than the one held."""
+        old = self.reports.get(rep.robot)
+        if old is not None and (rep.tick, rep.seq) <= (old.tick, old.seq):
+            return False
+        self.reports[rep.robot] = rep
+        return True
+
+    def set_live(self, live: set[str]) -> bool:
+        """The robots whose agents are alive now. A robot seen alive before and not now is
+        lost (one never seen is not up yet). Returns True when robots were lost: the
+        controller is then rebuilt for the others. A lost robot whose agent is back
+        rejoins in :meth:`solve`, once it has reported and the team certifies with it."""
+        self._live = set(live) & set(self.ids)
+        self._seen |= self._live
+        gone = sorted(r for r in self._seen if r not in live and r not in self.lost)
+        if not gone:
+            return False
+        for r in gone:
+            self._lost_tick[r] = self.reports[r].tick if r in self.reports else -1
+        self.lost |= set(gone)
+        self._control(tuple(r for r in self.ids if r not in self.lost))
+        log.warning("coordinator: lost %s; controlling %d of %d robots", ", ".join(gone),
+                    len(self.active), len(self.ids))
+        return True
+
+    def _control(self, team: tuple[str, ...], controller=None) -> None:
+        self.active = team
+        if team:
+            self.controller = controller or self.scenario.make_controller(self._formulation, team)
+
+    def _rejoin(self) -> None:
+        """Let back lost robots whose agent is alive again and which have reported an
+        observation at least as new as the team's, when every certificate holds with them
+        in the team at the current state (else they stay obstacles and are tried again)."""
+        now = max(self.reports[r].tick for r in self.active)
+        for r in sorted(self.lost & self._live):
+            rep = self.reports.get(r)
+            if rep is None or rep.tick < now or rep.tick <= self._lost_tick[r]:
+                continue
+            team = tuple(x for x in self.ids if x in self.active or x == r)
+            try:
+                ctrl = self.scenario.make_controller(self._formulation, team)
+                state, obstacles, targets = self._fused(team, self.lost - {r})
+                report = ctrl.validate(state, obstacles, targets)
+            except InvalidInput as exc:
+                report = None
+                why = str(exc)
+            else:
+                why = "; ".join(map(str, report.violations[:3]))
+            if report is not None and report.ok:
+                self.lost.discard(r)
+                self._refused.pop(r, None)
+                self._control(team, ctrl)
+                log.warning("coordinator: %s is back and rejoins; controlling %d of %d robots",
+                            r, len(self.active), len(self.ids))
+            elif self._refused.get(r) != why:
+                self._refused[r] = why
+                log.warning("coordinator: %s is back but cannot rejoin yet: %s", r, why)
+
+    def ready_tick(self) -> int | None:
+        """The world tick every controlled robot has reported, when they agree and it is
+        unsolved."""
+        if not self.active or any(r not in self.reports for r in self.active):
+            return None
+        ticks = {self.reports[r].tick for r in self.active}
+        if len(ticks) == 1:
+            t = ticks.pop()
+            if t > self.epoch:
+                return t
+        return None
+
+    def lost_obstacles(self, lost) -> Obstacles:
+        """Lost robots as static obstacles covering every place they can stop at (module
+        docstring); a robot that never reported is at its scenario start."""
+        ids, pos, rad, prox = [], [], [], []
+        L, dt = self.latency, self.scenario.dt
+        for r in self.scenario.robots:
+            if r.id not in lost:
+                continue
+            rep = self.reports.get(r.id)
+            if rep is None:
+                a = b = np.array(r.position, float)
+            else:
+                a = np.array(rep.pose[:2], float) + L * np.array(rep.drive_velocity, float)
+                sent = self._sent.get(r.id)
+                b = a + dt * np.array(sent[1], float) if sent and sent[0] == rep.tick else a
+            ids.append(f"lost:{r.id}")
+            pos.append(0.5 * (a + b))
+            rad.append(0.5 * float(np.linalg.norm(b - a)))
+            prox.append(r.proximity)
+        m = len(ids)
+        return Obstacles(tuple(ids), np.array(pos, float).reshape(-1, 2), None, prox,
+                         np.zeros(m), np.zeros(m), rad)
+
+    def _fused(self, team, lost):
+        """(TeamState, Obstacles, Targets) from the reports of ``team``, with the robots
+        ``lost`` added as obstacles."""
+        reports = {
+            rid: RobotReport(self.reports[rid].pose, self.reports[rid].obstacles,
+                             self.reports[rid].targets, self.reports[rid].drive_velocity,
+                             self.reports[rid].drive_turn_rate)
+            for rid in team
+        }
+        state, obstacles, targets = fuse(team, reports, self.scenario.directional)
+        if lost:
+            obstacles = obstacles.joined(self.lost_obstacles(lost))
+        return state, obstacles, targets
+
+    def solve(self, epoch: int) -> tuple[list[Order], dict]:
+        """Solve epoch ``epoch`` (a world tick every controlled robot has reported) and
+        return one order per controlled robot and the diagnostics record."""
+        if self.lost & self._live:
+            self._rejoin()
+        t = max(self.reports[r].t for r in self.active)
+        lost = sorted(self.lost)
+        window = (t + self.latency, t + self.latency + self.scenario.dt)
+        base = {"lost": lost, "active": list(self.active), "window": list(window)}
+        try:
+            state, obstacles, targets = self._fused(self.active, self.lost)
+            res = self.controller.step(state, obstacles, targets, self.scenario.follow_waypoint(targets))
+        except InvalidInput as exc:  # reports that make no sense together: hold
+            log.error("coordinator: epoch %d refused: %s; commanding a hold", epoch, exc)
+            record = {"status": "invalid_input", "certified": False, "message": str(exc),
+                      "lambda2": {"proximity": None, "network": None, "coverage": None}, **base}
+            orders = [self._order(rid, epoch, t, (0.0, 0.0), 0.0, False, "invalid_input", window)
+                      for rid in self.active]
+            self.epoch = epoch
+            self.last_result = None
+            return orders, record
+        record = res.to_dict()
+        record["obstacles_sensed"] = list(obstacles.ids)
+        record.update(base)
+        orders = []
+        for i, rid in enumerate(self.active):
+            turn = float(res.turn_rates[i]) if res.turn_rates is not None else 0.0
+            v = res.velocities[i]
+            orders.append(self._order(rid, epoch, t, (float(v[0]), float(v[1])), turn,
+                                      res.certified, res.status, window))
+        self.epoch = epoch
+        self.last_result = res
+        return orders, record
+
+    def _order(self, rid, epoch, t, v, turn, certified, status, window) -> Order:
+        self._seq += 1
+        self._sent[rid] = (epoch, v)
+        return Order(rid, epoch, self._seq, t, v, turn, certified, status, window)

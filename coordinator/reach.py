@@ -1,0 +1,119 @@
+"""Where obstacles and targets can be during an epoch, and clearance bounds that hold for
+every motion within their declared bounds (DESIGN.md section 3).
+
+Timing: the observation is at time 0; the epoch's command is executed over the window
+[lead, lead + dt] (``lead`` is the latency allowance; 0 in lockstep). A body observed at o
+with velocity estimate v, declared speed bound V, acceleration bound A (inf: none) and an
+initial uncertainty radius r0 lies at time t in both discs
+
+    S(t): centre o,         radius r0 + V t          (speed bound)
+    A(t): centre o + v t,   radius r0 + A t^2 / 2    (acceleration bound, finite A only)
+
+so a robot clear of either disc is clear of the body. A robot moves in a straight line over
+the window: r(u) = s + u (step / dt), u = t - lead in [0, dt].
+
+Every function here returns a *lower bound* that is exact for the motions it covers:
+the distance from a moving point to the S disc minus its radius is convex in time and is
+minimized in closed form; the A disc's quadratic radius is bounded above by its chord on a
+few sub-intervals, which again leaves a convex function minimized in closed form.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+A_PIECES = 4  # sub-intervals of the window for the acceleration disc's chord bound
+
+
+def discs(positions: np.ndarray, velocities: np.ndarray, max_speed: np.ndarray,
+          max_accel: np.ndarray, radius: np.ndarray,
+          t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The smaller valid disc of each body at time ``t`` >= 0: centres (m, 2), radii (m,),
+    and which disc it is (m,) bool: True for the acceleration disc, whose centre moves with
+    the velocity estimate, False for the speed disc, whose centre stays at the position.
+
+    Both discs contain the body; the acceleration disc is taken where its radius is not
+    larger (always for a constant-velocity body, A = 0)."""
+    r_s = radius + max_speed * t
+    with np.errstate(invalid="ignore"):  # inf * 0 at t = 0
+        r_a = radius + 0.5 * max_accel * t * t
+    r_a = np.where(np.isfinite(max_accel), r_a, np.inf)
+    use_a = r_a <= r_s
+    centres = np.where(use_a[:, None], positions + t * velocities, positions)
+    return centres, np.where(use_a, r_a, r_s), use_a
+
+
+def min_norm_minus_linear(a: np.ndarray, b: np.ndarray, c: np.ndarray | float,
+                          lo: float, hi: float) -> np.ndarray:
+    """min over u in [lo, hi] of |a + b u| - c u, row by row: a, b (k, 2), c (k,) >= 0.
+
+    The function is convex in u (a norm of an affine map minus a linear term), so the
+    minimizer over the interval is the clipped stationary point: where (|b|^2 u + a.b) /
+    |a + b u| = c, i.e. |b|^2 u + a.b = c sqrt(D / (|b|^2 - c^2)), D = (a x b)^2, when
+    c < |b|; for c >= |b| the function does not increase and the minimum is at ``hi``."""
+    a = np.asarray(a, float)
+    b = np.asarray(b, float)
+    c = np.broadcast_to(np.asarray(c, float), a.shape[:1])
+    alpha = (b * b).sum(axis=1)
+    beta = (a * b).sum(axis=1)
+    cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    gap = alpha - c * c
+    moving = gap > 1e-300
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.where(moving, (c * np.abs(cross) / np.sqrt(np.where(moving, gap, 1.0)) - beta)
+                     / np.where(moving, alpha, 1.0), hi)
+    u = np.clip(u, lo, hi)
+    r = a + u[:, None] * b
+    return np.sqrt((r * r).sum(axis=1)) - c * u
+
+
+def segment_min_distance(r0: np.ndarray, dr: np.ndarray) -> np.ndarray:
+    """min over s in [0, 1] of |r0 + s dr| for arrays of relative positions (k, 2)."""
+    return min_norm_minus_linear(r0, dr, 0.0, 0.0, 1.0)
+
+
+def obstacle_clearance(start: np.ndarray, step: np.ndarray, lead: float, dt: float,
+                       positions: np.ndarray, velocities: np.ndarray, max_speed: np.ndarray,
+                       max_accel: np.ndarray, radius: np.ndarray,
+                       tolerance: np.ndarray) -> np.ndarray:
+    """A lower bound, exact for straight robot motion, on min over the window of
+    distance(robot, body) - tolerance, for every body motion within the declared bounds.
+
+    start, step (k, 2): each robot's position at the window start and its step over the
+    window; positions, velocities (k, 2), max_speed, max_accel, radius, tolerance (k,): the
+    body of each row at the observation. Rows are pairs (robot, body)."""
+    k = start.shape[0]
+    if k == 0:
+        return np.zeros(0)
+    b = step / dt
+    # speed disc: |s - o + b u| - (r0 + V (lead + u))
+    best = (min_norm_minus_linear(start - positions, b, max_speed, 0.0, dt)
+            - radius - max_speed * lead - tolerance)
+    finite = np.isfinite(max_accel)
+    if finite.any():
+        A = np.where(finite, max_accel, 0.0)
+        rel0 = start - positions - lead * velocities  # relative to the A disc's centre at u = 0
+        rel_v = b - velocities
+        edges = np.linspace(0.0, dt, A_PIECES + 1) if (A > 0).any() else np.array([0.0, dt])
+        acc = np.full(k, np.inf)
+        for u0, u1 in zip(edges[:-1], edges[1:]):
+            # A (lead + u)^2 / 2 <= chord on [u0, u1]: A (lead + u0)^2 / 2 + c (u - u0)
+            c = 0.5 * A * (2 * lead + u0 + u1)
+            piece = (min_norm_minus_linear(rel0, rel_v, c, u0, u1)
+                     - (0.5 * A * (lead + u0) ** 2 - c * u0))
+            acc = np.minimum(acc, piece)
+        best = np.where(finite, np.maximum(best, acc - radius - tolerance), best)
+    return best
+
+
+def start_margin(points: np.ndarray, positions: np.ndarray, velocities: np.ndarray,
+                 max_speed: np.ndarray, max_accel: np.ndarray, radius: np.ndarray,
+                 tolerance: np.ndarray, t: float) -> np.ndarray:
+    """distance(point, body) - tolerance at time ``t``, a lower bound over every body
+    position within the bounds (rows are pairs): a point clear of either disc is clear."""
+    d_s = np.sqrt(((points - positions) ** 2).sum(axis=1)) - radius - max_speed * t
+    rel = points - positions - t * velocities
+    with np.errstate(invalid="ignore"):
+        d_a = np.where(np.isfinite(max_accel),
+                       np.sqrt((rel * rel).sum(axis=1)) - radius - 0.5 * max_accel * t * t, -np.inf)
+    return np.maximum(d_s, d_a) - tolerance

@@ -1,0 +1,175 @@
+"""The world's bookkeeping without transport: ground truth, drives, audit and records.
+
+Pure: it imports neither zenoh nor msgpack; ``world.node`` feeds it the agents' command
+windows and the coordinator's diagnostics, and publishes its observations.
+
+Each epoch k covers world time [t_k, t_k + dt]. With a latency allowance L the robots'
+drives execute the window of epoch k - 1 over [t_k, t_k + L) and the window of epoch k over
+[t_k + L, t_k + dt) (L = 0: only epoch k's). The record of epoch k says which command each
+robot's drive executed, and it is logged ``certified`` only when the world executed what the
+coordinator certified: the coordinator certified epoch k, every robot it commanded executed
+epoch k's command as sent (not clipped), or held where the coordinator's checks covered it
+holding (``hold_covered``: a late command, an agent that died mid-epoch), and the same held
+for the part of the previous window that falls into this epoch (for epoch 0, the committed
+motion the coordinator checked). An epoch with an FCL contact that is logged certified would be a
+wrong certificate: it is logged as an error.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+
+import numpy as np
+
+from sdpteam.scenario import Scenario
+
+from .audit import CollisionAuditor
+from .record import summarize
+from .sim import Window, World
+
+log = logging.getLogger(__name__)
+
+AS_CERTIFIED = ("command",)  # drive reasons that execute the certified step as planned
+HELD = ("late", "lost", "none")  # the drive held for the window instead
+
+
+class WorldCore:
+    """Transport-free world bookkeeping: ground truth, drives, audit, records."""
+
+    def __init__(self, scenario: Scenario) -> None:
+        self.scenario = scenario
+        self.world = World(scenario)
+        self.latency = scenario.latency
+        self.auditor = CollisionAuditor(
+            scenario.robot_ids, [r.proximity for r in scenario.robots],
+            [o.id for o in scenario.obstacles], [o.proximity for o in scenario.obstacles],
+            margin=scenario.world.audit_margin)
+        self.contacts = 0
+        self.contact_log: list[dict] = []
+        self.min_sep = {"robot_robot": None, "robot_obstacle": None}
+        self.epochs: list[dict] = []
+        self._window_ok: dict[int, bool] = {}  # epoch -> its window executed as certified
+        self.late: Counter = Counter()  # robot -> windows it held for a late command
+        self.latencies: list[float] = []  # of every command executed, s
+        self.wrong_certificates = 0  # epochs with a contact logged certified (must stay 0)
+
+    # ------------------------------------------------------------------ inputs
+    def schedule(self, robot: str, epoch: int, velocity, turn_rate: float, reason: str,
+                 window: tuple[float, float], latency: float) -> Window | None:
+        """An agent hands its robot's drive a command window (reason as in Applied). A
+        'watchdog' stop cancels the windows that have not started; returns the window as
+        the drive executes it (None for a stop)."""
+        i = self.world.index(robot)
+        if reason == "watchdog":
+            self.world.drives[i] = [w for w in self.world.drives[i] if w.start <= self.world.t]
+            return None
+        if reason == "late":
+            velocity, turn_rate = (0.0, 0.0), 0.0
+        win = self.world.schedule(i, Window(epoch, window[0], window[1],
+                                            (float(velocity[0]), float(velocity[1])),
+                                            float(turn_rate), reason))
+        if win.reason in ("command", "limit"):
+            self.latencies.append(float(latency))
+        return win
+
+    def scheduled(self, robot: str, epoch: int) -> bool:
+        """Whether robot's drive has a window for ``epoch`` (commanded or refused late)."""
+        i = self.world.index(robot)
+        return any(w.epoch == epoch for w in self.world.drives[i])
+
+    # ------------------------------------------------------------------ outputs
+    def observation(self, i: int):
+        """What robot i senses now: (pose (x, y, theta), obstacles, targets, drive), drive
+        being the window its drive executes now (until the next epoch's window starts) or
+        None when it holds."""
+        obs, tgs = self.world.sense(i)
+        pose = tuple(float(v) for v in self.world.poses[i])
+        return pose, obs, tgs, self.world.drive_at(i, self.world.t)
+
+    def _audit(self, w: World) -> None:
+        res = self.auditor.audit(w.poses[:, :2], w.obstacles.positions)
+        self.contacts += len(res.contacts)
+        for c in res.contacts[:5]:
+            if len(self.contact_log) < 100:
+                self.contact_log.append({"t": w.t, "a": c.a, "b": c.b, "distance": c.distance,
+                                         "tolerance": c.tolerance})
+        for key, val in (("robot_robot", res.min_robot_robot), ("robot_obstacle", res.min_robot_obstacle)):
+            if val is not None and np.isfinite(val):
+                old = self.min_sep[key]
+                self.min_sep[key] = val if old is None else min(old, val)
+
+    def step(self, k: int, diag: dict | None, lost: set[str] = frozenset()) -> dict:
+        """Advance epoch k with the audit and return its record. ``diag`` is the
+        coordinator's record of epoch k (None if it never came); ``lost``: robots whose
+        agent is gone or which the coordinator does not control."""
+        w = self.world
+        truth = w.snapshot()
+        before = self.contacts
+        dt, L = self.scenario.dt, self.latency
+        t0 = w.tick * dt
+        w.advance(dt, self._audit)
+        reasons, late = [], []
+        for i, rid in enumerate(w.robot_ids):
+            ran = {e: r for e, r, _ in w.executed(i, t0 + L, t0 + dt)}
+            if k in ran:
+                reasons.append(ran[k])
+                if ran[k] == "late":
+                    late.append(rid)
+                    self.late[rid] += 1
+            elif rid in lost:
+                reasons.append("lost")
+            else:
+                reasons.append("none")
+        d = diag or {}
+        active = set(d.get("active") or ())
+        covered = set(d.get("hold_covered") or ())
+        claimed = bool(d.get("certified", False))
+        ok = claimed and all(reasons[i] in AS_CERTIFIED or (reasons[i] in HELD and rid in covered)
+                             for i, rid in enumerate(w.robot_ids) if rid in active)
+        self._window_ok[k] = ok
+        if L == 0:
+            head_ok = True
+        elif k == 0:
+            head_ok = bool((d.get("committed") or {}).get("passed", False))
+        else:
+            head_ok = self._window_ok.get(k - 1, False)
+        self._window_ok.pop(k - 2, None)
+        contacts = self.contacts - before
+        certified = ok and head_ok
+        if contacts and certified:
+            self.wrong_certificates += 1
+            log.error("world: epoch %d had %d contact(s) although it was executed as "
+                      "certified: a certificate was wrong", k, contacts)
+        rec = {
+            "k": k, **truth,
+            "lambda2": d.get("lambda2", {"proximity": None, "network": None, "coverage": None}),
+            "status": d.get("status", "no_diagnostics"),
+            "certified": certified,
+            "claimed_certified": claimed,
+            "solve_ms": d.get("solve_ms"),
+            "epoch_ms": d.get("epoch_ms"),
+            "terms": d.get("terms", {}),
+            "certificates": d.get("certificates", {}),
+            "contacts": contacts,
+            "applied": reasons,
+            "late": late,
+            "commanded": sorted(active),
+        }
+        self.epochs.append(rec)
+        return rec
+
+    def summary(self) -> dict:
+        s = summarize(self.scenario.header(), self.epochs, self.contacts, self.min_sep)
+        s["contacts"] = self.contact_log
+        lat = np.array(self.latencies)
+        s["latency_s"] = {
+            "allowance": self.latency,
+            "median": float(np.median(lat)) if len(lat) else None,
+            "p90": float(np.percentile(lat, 90)) if len(lat) else None,
+            "max": float(lat.max()) if len(lat) else None,
+        }
+        s["late_windows"] = dict(sorted(self.late.items()))
+        s["late_fraction"] = (sum(self.late.values()) / max(1, len(self.epochs) * len(self.world.robot_ids)))
+        s["wrong_certificates"] = self.wrong_certificates
+        return s
