@@ -13,8 +13,9 @@ check covers every obstacle and target motion within its declared bounds over th
 (coordinator.reach), with each robot-robot pair also safe if either robot holds instead.
 
 The decision, in order (every candidate is checked by the same exact certificates):
-1. the paper's program at each step scale of ``step_scales`` (all of them: the rungs'
-   feasible sets need not be nested), first certified wins: 'optimal' or 'reduced_step';
+1. the paper's program at each rung of :meth:`Controller.ladder` (the full step, then with
+   tightened LMIs, then smaller steps; all of them: the rungs' feasible sets need not be
+   nested), first certified wins: 'optimal' or 'reduced_step';
 2. the safety program, which maximizes the smallest certified pairwise margin within the
    speed limits, keeping the LMIs where it can (all, then proximity only, then none):
    'escape' when its step is certified;
@@ -43,7 +44,7 @@ from .graphs import wrap_angle
 from .model import ControllerParams, Goal, Obstacles, RobotSpec, Targets, TeamState, as_array
 from .program import LMI, EpochProgram, ShapeTerm, Solution
 from .reach import discs
-from .separation import Separation, separation
+from .separation import Separation, separation, standoff
 from .shape import fixed_orientation_target, shape_operator, validate_shape
 from sdpteam import limits
 from sdpteam.errors import InvalidInput
@@ -175,6 +176,7 @@ class _Epoch:
     waypoint: np.ndarray | None
     committed: Certificate | None  # clearance of the committed motion before the window
     obs_sweep: np.ndarray  # (m,) how far each obstacle disc's centre moves over the window
+    standoff: Separation | None  # the soft standoff rows of the nominal program
 
 
 class Controller:
@@ -334,6 +336,9 @@ class Controller:
         sep = separation(team.ids, team.proximity, start, team.max_speed * dt, obstacles,
                          self.latency, dt, 3 * team.n if heads is not None else 2 * team.n,
                          self.hold_robust)
+        soft = standoff(team.ids, team.proximity, start, team.max_speed * dt, obstacles,
+                        self.latency, dt, 3 * team.n if heads is not None else 2 * team.n,
+                        p.standoff_time) if p.standoff_gain > 0 else None
         committed = None
         if self.latency > 0 and team.n + len(obstacles) >= 2:
             # the motion the drives are committed to until the window starts: decided by the
@@ -343,7 +348,7 @@ class Controller:
             committed = Certificate("committed", committed.value, 0.0) if committed else None
         return _Epoch(state, obstacles, targets, start, heads, oc, orad, tc, trad, graphs,
                       cert.thresholds(p, graphs), sep, self.orientation_at(start, waypoint),
-                      self._waypoint(waypoint), committed, obs_sweep)
+                      self._waypoint(waypoint), committed, obs_sweep, soft)
 
     def _graphs(self, team, start, heads, oc, oprox, tc, orad, trad, obs_sweep, scale):
         """The linearized graphs for steps of ``scale`` times the speed limits."""
@@ -367,6 +372,18 @@ class Controller:
         (proximity by ``margin`` of its deficit budget of 1, the others by margin*threshold)."""
         obstacles, targets = self._check(state, obstacles, targets)
         return self._program(self._epoch(state, obstacles, targets, waypoint), step_scale, margin)
+
+    def ladder(self) -> list[tuple[float, float]]:
+        """The nominal program's rungs, (step scale, LMI margin) in order: the full step, the
+        full step with the LMIs tightened by retry_margin (a linearization error is usually
+        cured without slowing down, which matters against an obstacle that follows a
+        robot), then each smaller scale of step_scales with one more retry_margin."""
+        p = self.params
+        rungs = [(p.step_scales[0], 0.0)]
+        if p.retry_margin > 0:
+            rungs.append((p.step_scales[0], p.retry_margin))
+        rungs += [(s, p.retry_margin * (k + 1)) for k, s in enumerate(p.step_scales[1:], 1)]
+        return rungs
 
     def _lmis(self, ep: _Epoch, margin: float, keep=None, variable: bool = True,
               scale: float = 1.0) -> tuple[LMI, ...]:
@@ -405,22 +422,29 @@ class Controller:
             lmis=self._lmis(ep, margin, scale=step_scale),
             solver_options=p.solver_options,
             separation=ep.separation,
+            standoff=ep.standoff,
+            standoff_gain=p.standoff_gain,
         )
 
     def _escape_program(self, ep: _Epoch, keep) -> EpochProgram:
-        """The safety program: maximize the smallest half-plane margin of the pairs within
-        reach (plus ESCAPE_HORIZON) inside the speed limits, with the LMIs of ``keep``
-        (None: all) as constraints; a small smoothing term keeps robots that are not
-        threatened still."""
-        team, dt = self.team, self.dt
+        """The safety program: maximize the smallest half-plane margin to the obstacles
+        within reach (plus ESCAPE_HORIZON) inside the speed limits, robot-robot pairs kept
+        apart (and, in a recovery of robots inside each other's tolerance, their margins
+        maximized too), with the LMIs of ``keep`` (None: all) as constraints. The standoff
+        rows enter with a tenth of their gain, so that robots the smallest margin does not
+        involve still give way to movers; a small smoothing term keeps the others still."""
+        team, dt, p = self.team, self.dt, self.params
         sep = separation(team.ids, team.proximity, ep.start, team.max_speed * dt, ep.obstacles,
                          self.latency, dt, 3 * team.n if ep.start_headings is not None else 2 * team.n,
                          self.hold_robust, horizon=ESCAPE_HORIZON)
+        robots_inside = any("-lost:" not in a and a.count("-") == 1 and a.split("-")[1] in team.ids
+                            for a, _ in sep.inside)
         base = self._program(ep, 1.0, 0.0)
         return replace(base, shape=None, shape_gain=0.0, goal=None, goal_weights=None,
                        goal_gain=0.0, objective="none", smoothing_gain=1e-3,
                        lmis=self._lmis(ep, 0.0, keep, variable=False), separation=sep,
-                       maximize_margin=True)
+                       maximize_margin=True, margin_obstacles_only=not robots_inside,
+                       standoff=ep.standoff, standoff_gain=0.1 * p.standoff_gain)
 
     def _exact(self, ep: _Epoch, positions, headings) -> dict[str, Certificate]:
         """Exact certificates at the end of the step plus the swept checks over it, all for
@@ -501,8 +525,7 @@ class Controller:
             return prog, sol, x, pos_next, th_next, certs, failed
 
         if not inside:
-            for k, scale in enumerate(p.step_scales):
-                margin = p.retry_margin * k
+            for k, (scale, margin) in enumerate(self.ladder()):
                 got = run("nominal", self._program(ep, scale, margin), scale, margin)
                 if got is None:
                     continue
@@ -546,15 +569,18 @@ class Controller:
             log.warning(msg)
             return self._result("recovering", False, ep, hold, hold_h, hold_certs, {}, (), hold_failed,
                                 attempts, acc, t_start, None, msg, inside)
-        # nothing certified: the candidate with the largest exact clearance
-        options = [(g[5]["clearance"].value if "clearance" in g[5] else -np.inf, g)
-                   for g in fallbacks + escapes]
-        hold_clear = hold_certs["clearance"].value if "clearance" in hold_certs else -np.inf
-        best_step = max(options, key=lambda o: o[0], default=None)
-        if best_step is not None and best_step[0] > hold_clear:
-            got = best_step[1]
+        # nothing certified: the safest candidate: contact-free for every motion within the
+        # bounds first, then the fewest failed certificates, then the largest clearance
+        def safety(certs, failed):
+            c = certs["clearance"].value if "clearance" in certs else np.inf
+            return (c >= 0, -len(failed), c)
+
+        best_step = max(fallbacks + escapes, key=lambda g: safety(g[5], g[6]), default=None)
+        if best_step is not None and safety(best_step[5], best_step[6]) > safety(hold_certs, hold_failed):
+            got = best_step
+            clear = got[5]["clearance"].value if "clearance" in got[5] else np.inf
             msg = (f"no step certified ({self._reasons(attempts)}); taking the safest step "
-                   f"(clearance {best_step[0]:+.3f} m, failing {', '.join(got[6])})")
+                   f"(clearance {clear:+.3f} m, failing {', '.join(got[6])})")
             log.warning(msg)
             return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
         msg = (f"no step certified ({self._reasons(attempts)}); holding fails "

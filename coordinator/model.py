@@ -299,6 +299,10 @@ class ControllerParams:
     formulation: how the program is solved: "auto" (the default for the team's size, see
     coordinator.formulations.default_formulation), "cvxpy_dense" (the paper's form in
     cvxpy, the reference), "clarabel_dense" or "clarabel_sparse".
+    standoff_time (s), standoff_gain (1/m): the nominal program pays standoff_gain for each
+    metre a robot comes closer to a moving obstacle than its tolerance plus
+    standoff_time * the obstacle's max_speed, so the team gives way early; a planning aid
+    outside the certificate (0 turns it off).
     orientation: "free" (shape up to any rotation, Thm 4.1), "toward_goal" (fixed each epoch
     toward the waypoint, paper section VII), or a fixed angle in radians. Within
     ``orientation_hold_radius`` metres of the waypoint the toward-goal orientation is held
@@ -326,6 +330,10 @@ class ControllerParams:
     # on every retry (in units of the certificate's threshold)
     step_scales: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1)
     retry_margin: float = 0.02
+    # standoff from moving obstacles (s of each obstacle's declared max_speed; 0: none) and
+    # the cost of each metre of intrusion into it (coordinator.separation.standoff)
+    standoff_time: float = 2.0
+    standoff_gain: float = 10.0
     formulation: str = "auto"
     solver_options: dict = field(default_factory=dict)
 
@@ -333,6 +341,7 @@ class ControllerParams:
         for name in (
             "shape_gain", "goal_gain", "scale_gain", "coverage_objective_gain", "smoothing_gain",
             "network_offset", "coverage_offset_range", "orientation_hold_radius", "coverage_offset_angle", "retry_margin",
+            "standoff_time", "standoff_gain",
         ):
             _positive(getattr(self, name), f"controller.{name}", allow_zero=True)
         for name in ("proximity_gain", "network_gain", "network_epsilon", "coverage_gain",

@@ -85,9 +85,16 @@ class EpochProgram:
     solver_options: dict = field(default_factory=dict)
     # pairwise clearance rows G x >= h (coordinator.separation), or None
     separation: Separation | None = None
+    # soft standoff rows G x + slack >= h, slack >= 0, each metre of slack costing
+    # standoff_gain (coordinator.separation.standoff), or None
+    standoff: Separation | None = None
+    standoff_gain: float = 0.0
     # the safety program: maximize s with G x - s >= h (s <= MARGIN_CAP) instead of the
-    # objective; the LMIs stay constraints
+    # objective, on the robot-obstacle rows only when margin_obstacles_only (the robot-robot
+    # rows stay G x >= h: both robots obey, only obstacles need the margin); the LMIs stay
+    # constraints
     maximize_margin: bool = False
+    margin_obstacles_only: bool = False
 
     @property
     def n(self) -> int:
@@ -119,6 +126,8 @@ class Solution:
     # name); the controller computes the others
     linearized: dict = field(default_factory=dict)
     margin: float | None = None  # the safety program's s at the solution
+    # (metres) by which the standoff rows are violated at the solution, summed
+    standoff_violation: float | None = None
 
 
 @dataclass

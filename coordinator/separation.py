@@ -50,9 +50,14 @@ class Separation:
     h: np.ndarray
     labels: tuple[str, ...]
     inside: tuple[tuple[str, float], ...] = ()
+    obstacle: np.ndarray | None = None  # (k,) bool: the row is a robot-obstacle pair's
 
     def __len__(self) -> int:
         return len(self.h)
+
+    @property
+    def obstacle_rows(self) -> np.ndarray:
+        return np.zeros(len(self.h), bool) if self.obstacle is None else self.obstacle
 
 
 def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
@@ -96,6 +101,7 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
             h.append(need)
             labels += [f"{ids[a]}-{ids[b]}" + tag.format(a=ids[a], b=ids[b]) for a, b in zip(i, j)]
             count += k
+    robot_rows = count
     m = len(obstacles)
     if n and m:
         te = lead + dt
@@ -135,4 +141,80 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
         hh = np.concatenate(h)
     else:
         G, hh = sp.csr_matrix((0, nvar)), np.zeros(0)
-    return Separation(G, hh, tuple(labels), tuple(sorted(set(inside), key=lambda x: x[1])))
+    is_obstacle = np.zeros(count, bool)
+    is_obstacle[robot_rows:] = True
+    return Separation(G, hh, tuple(labels), tuple(sorted(set(inside), key=lambda x: x[1])),
+                      is_obstacle)
+
+
+def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
+             step_radius: np.ndarray, obstacles, lead: float, dt: float, nvar: int,
+             time: float) -> Separation:
+    """Soft rows that keep robots off where moving obstacles can be over the next ``time``
+    seconds after the window (a horizon T = lead + dt + time). For each moving obstacle the
+    smaller of its two reachable discs at T is used (coordinator.reach): the speed disc
+    (centre fixed, radius growing with max_speed: a mover that may turn at once, such as a
+    chaser, keeps robots max_speed * T away), or the acceleration disc, whose centre moves
+    along the velocity estimate (a predictable mover keeps robots off its path, not out of
+    a circle around it). The robot's end position must be clear of the disc's path over
+    [end of the window, T]: with one direction n (from the path's nearest point to the
+    robot), n . (x - c(t)) - radius(t) is concave in t, so the rows at both ends suffice.
+
+    The program pays ControllerParams.standoff_gain for every metre a row is violated, so
+    the team gives way to a mover while it still can, instead of letting it come to the edge
+    of its tolerance, where a mover that follows a robot, or movers on two sides, could
+    corner it. A planning aid only: the hard rows of :func:`separation` and the exact checks
+    are the certificate."""
+    m = len(obstacles)
+    n = start.shape[0]
+    empty = Separation(sp.csr_matrix((0, nvar)), np.zeros(0), (), obstacle=np.zeros(0, bool))
+    moving = np.flatnonzero((obstacles.max_speed > 0) | (obstacles.radius > 0)) if m else np.zeros(0, int)
+    if not (n and len(moving) and time > 0):
+        return empty
+    te, T = lead + dt, lead + dt + time
+    # the disc chosen at the horizon, and its centre and radius at both ends of the horizon
+    _, _, use_a = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
+                        obstacles.max_accel, obstacles.radius, T)
+    ends = []
+    for t in (te, T):
+        c = np.where(use_a[:, None], obstacles.positions + t * obstacles.velocities, obstacles.positions)
+        with np.errstate(invalid="ignore"):
+            r = np.where(use_a, obstacles.radius + 0.5 * np.where(use_a, obstacles.max_accel, 0.0) * t * t,
+                         obstacles.radius + obstacles.max_speed * t)
+        ends.append((c, r))
+    (c0, r0), (c1, r1) = ends
+    p_max = max(float(proximity.max()), float(obstacles.proximity.max()))
+    reach = float(step_radius.max())
+    # candidate pairs: robots near either end of the path (the path is a segment)
+    length = np.sqrt(((c1 - c0) ** 2).sum(axis=1))
+    mid = 0.5 * (c0 + c1)
+    radius = p_max + float((0.5 * length + np.maximum(r0, r1))[moving].max()) + reach + 1e-9
+    pr = cross_pairs_within(start, mid[moving], radius)
+    i, k = pr[:, 0], moving[pr[:, 1]]
+    if not len(i):
+        return empty
+    p = np.maximum(proximity[i], obstacles.proximity[k])
+    seg = c1[k] - c0[k]
+    ll = (seg * seg).sum(axis=1)
+    s_par = np.clip(((start[i] - c0[k]) * seg).sum(axis=1) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
+    near = c0[k] + s_par[:, None] * seg
+    rel = start[i] - near
+    d = np.sqrt((rel * rel).sum(axis=1))
+    keep = d < p + np.maximum(r0[k], r1[k]) + step_radius[i]
+    i, k, p, rel, d = i[keep], k[keep], p[keep], rel[keep], d[keep]
+    nv = _directions(rel, d, i + k)
+    rows, cols, vals, need, labels = [], [], [], [], []
+    count = 0
+    for c, r in ends:
+        # n . (start + dq - c(t)) >= p + r(t)
+        h = p + r[k] - (nv * (start[i] - c[k])).sum(axis=1)
+        rr = count + np.arange(len(i))
+        rows += [rr, rr]
+        cols += [2 * i, 2 * i + 1]
+        vals += [nv[:, 0], nv[:, 1]]
+        need.append(h)
+        labels += [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)]
+        count += len(i)
+    G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(count, nvar))
+    return Separation(G, np.concatenate(need), tuple(labels), obstacle=np.ones(count, bool))

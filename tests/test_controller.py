@@ -163,7 +163,7 @@ def test_solver_error_falls_back_to_a_certified_hold():
     r = ctrl.step(line(2))
     assert r.status == "fallback_hold" and r.certified
     kinds = [a.kind for a in r.attempts]
-    assert kinds == ["nominal"] * len(PARAMS.step_scales) + [
+    assert kinds == ["nominal"] * (len(PARAMS.step_scales) + 1) + [
         "escape:all", "escape:proximity", "escape:clearance", "hold"]
     assert all(a.solver_status == "error" for a in r.attempts[:-1])
     np.testing.assert_array_equal(r.velocities, 0.0)

@@ -25,7 +25,8 @@ FAST = {
 def objective(prog, sol):
     t = sol.terms
     return (prog.shape_gain * t.get("shape", 0.0) + prog.goal_gain * t.get("goal", 0.0)
-            + t.get("gamma", 0.0) + prog.smoothing_gain * t.get("step", 0.0))
+            + t.get("gamma", 0.0) + prog.smoothing_gain * t.get("step", 0.0)
+            + prog.standoff_gain * t.get("standoff", 0.0))
 
 
 def compare(ctrl_factory, state, obstacles=None, targets=None, rel=2e-4):

@@ -174,11 +174,27 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
         r, c, v = [G.row], [G.col], [-G.data]
         if prog.maximize_margin:
             k = len(sep)
-            r.append(np.arange(k))
-            c.append(np.full(k, out["s"]))
-            v.append(np.ones(k))
+            rows_s = (np.flatnonzero(sep.obstacle_rows) if prog.margin_obstacles_only
+                      else np.arange(k))
+            r.append(rows_s)
+            c.append(np.full(len(rows_s), out["s"]))
+            v.append(np.ones(len(rows_s)))
         B.block(clarabel.NonnegativeConeT(len(sep)),
                 (np.concatenate(r), np.concatenate(c), np.concatenate(v)), -sep.h)
+    soft = prog.standoff
+    if soft is not None and len(soft) and prog.standoff_gain > 0:
+        # G x + sigma >= h, sigma >= 0: slack = G x + sigma - h = b - A z
+        k = len(soft)
+        sig = B.add_var("sigma", k)
+        out["sigma"] = (sig, k)
+        G = sp.coo_matrix(soft.G)
+        idx_k = np.arange(k)
+        B.block(clarabel.NonnegativeConeT(k),
+                (np.concatenate([G.row, idx_k]), np.concatenate([G.col, sig + idx_k]),
+                 np.concatenate([-G.data, -np.ones(k)])), -soft.h)
+        B.block(clarabel.NonnegativeConeT(k), (idx_k, sig + idx_k, -np.ones(k)), np.zeros(k))
+        for j in range(k):
+            B.cost(sig + j, prog.standoff_gain)
     if prog.shape is not None and prog.shape_gain > 0:
         zs = B.add_var("z_s")
         B.cost(zs, prog.shape_gain)
@@ -339,6 +355,9 @@ def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="",
             terms["gamma"] = -prog.scale_gain * float(z[extras["alpha"]])
         if prog.objective == "max_coverage" and "t" in B.names:
             terms["gamma"] = -prog.coverage_objective_gain * float(z[B.names["t"]])
+        if "sigma" in extras:
+            start, k = extras["sigma"]
+            terms["standoff"] = float(z[start: start + k].sum())
     return Solution(
         status=status, x=z[: prog.nvar] if ok else None,
         alpha=float(z[extras["alpha"]]) if ok and "alpha" in extras else None,
@@ -346,6 +365,8 @@ def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="",
         terms=terms, iterations=iterations, build_ms=build_ms, solve_ms=solve_ms,
         message=message or str(sol.status), linearized=(linearized or {}) if ok else {},
         margin=float(z[extras["s"]]) if ok and "s" in extras else None,
+        standoff_violation=(float(z[extras["sigma"][0]: extras["sigma"][0] + extras["sigma"][1]].sum())
+                            if ok and "sigma" in extras else None),
     )
 
 

@@ -62,8 +62,18 @@ class CvxpyDense:
             cons.append(margin <= MARGIN_CAP)
             obj = obj - margin
         if sep is not None and len(sep):
-            lhs = sep.G @ x - (margin if margin is not None else 0)
+            lhs = sep.G @ x
+            if margin is not None:
+                mask = (sep.obstacle_rows if prog.margin_obstacles_only
+                        else np.ones(len(sep), bool)).astype(float)
+                lhs = lhs - margin * mask
             cons.append(lhs >= sep.h)
+        sigma = None
+        if prog.standoff is not None and len(prog.standoff) and prog.standoff_gain > 0:
+            sigma = cp.Variable(len(prog.standoff), nonneg=True, name="sigma")
+            cons.append(prog.standoff.G @ x + sigma >= prog.standoff.h)
+            obj = obj + prog.standoff_gain * cp.sum(sigma)
+            terms["standoff"] = cp.sum(sigma)
         if prog.smoothing_gain > 0:
             z_step = cp.Variable(name="z_step")
             cons.append(cp.sum(step_norms) <= z_step)
@@ -146,4 +156,5 @@ class CvxpyDense:
             solve_ms=solver_ms,
             message=str(problem.status),
             margin=float(margin.value) if ok and margin is not None else None,
+            standoff_violation=float(sigma.value.sum()) if ok and sigma is not None else None,
         )

@@ -1,0 +1,263 @@
+"""Seeded scenario classes that stress safety in a dynamic world (issue 8's classes).
+
+Each function returns the TOML text of a valid scenario (``sdpteam check`` accepts it):
+
+- :func:`chase`: a team driving to its goal past obstacles that chase the nearest robot at a
+  fraction of the robots' speed, starting on the goal's side (no encirclement);
+- :func:`cross`: obstacles crossing the team's path, possibly faster than the robots;
+- :func:`head_on`: two rows of robots that swap places, meeting head-on;
+- :func:`irregular`: a large team in an irregular shape (a star or random points) through
+  static obstacles and crossers;
+- :func:`patrol`: obstacles that patrol turning waypoint paths across the team's route;
+- :func:`lattice`: an n x n lattice with static and crossing obstacles (large teams, real
+  time).
+
+``mode`` is "lockstep" or "realtime"; the same classes are used by the tests, by
+``scenarios/generate_classes.py`` for the bundled examples, and can be used by anyone who
+wants more instances: every parameter is an argument.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+_HEAD = """# {title}
+# Written by sdpteam.classes.{fn}({args}).
+[scenario]
+name = "{name}"
+dt = {dt}
+epochs = {epochs}
+seed = {seed}
+goal_tolerance = 1.0
+
+[controller]
+objective = "none"
+orientation = {orientation}
+shape_gain = {shape_gain}
+goal_gain = 2.0
+smoothing_gain = 0.01
+proximity_gain = 10.0
+network_gain = {network_gain}
+network_offset = {network_offset}
+network_epsilon = {network_epsilon}
+
+[world]
+mode = "{mode}"
+substeps = 4
+
+[agent]
+watchdog = 1.0
+
+[goal]
+waypoint = [{gx:.3f}, {gy:.3f}]
+
+[robot_defaults]
+max_speed = {speed}
+proximity = 0.3
+comm_range = 3.0
+sensing_radius = {sensing}
+"""
+
+
+def _robots(points: np.ndarray) -> str:
+    out = []
+    for k, (x, y) in enumerate(points):
+        out.append(f'[[robots]]\nid = "r{k:02d}"\nposition = [{x:.4f}, {y:.4f}]\n')
+    return "\n".join(out)
+
+
+def _shape(points: np.ndarray) -> str:
+    pts = ", ".join(f"[{x:.4f}, {y:.4f}]" for x, y in points)
+    return f"[shape]\npoints = [{pts}]\n"
+
+
+def _obstacle(oid: str, pos, prox: float, **motion) -> str:
+    lines = [f'[[obstacles]]\nid = "{oid}"\nposition = [{pos[0]:.4f}, {pos[1]:.4f}]\nproximity = {prox}']
+    for k, v in motion.items():
+        if isinstance(v, str):
+            lines.append(f'{k} = "{v}"')
+        elif isinstance(v, bool):
+            lines.append(f"{k} = {'true' if v else 'false'}")
+        elif isinstance(v, (list, tuple)):
+            if v and isinstance(v[0], (list, tuple, np.ndarray)):
+                lines.append(f"{k} = [" + ", ".join(f"[{a:.4f}, {b:.4f}]" for a, b in v) + "]")
+            else:
+                lines.append(f"{k} = [{v[0]:.4f}, {v[1]:.4f}]")
+        elif isinstance(v, float) and math.isinf(v):
+            lines.append(f"{k} = inf")
+        else:
+            lines.append(f"{k} = {v}")
+    return "\n".join(lines) + "\n"
+
+
+def _grid(n: int, spacing: float, rng: np.random.Generator, jitter: float = 0.0) -> np.ndarray:
+    cols = int(math.ceil(math.sqrt(n)))
+    pts = np.array([(k % cols, k // cols) for k in range(n)], float) * spacing
+    pts += rng.uniform(-jitter, jitter, pts.shape)
+    return pts - pts.mean(axis=0)
+
+
+def _head(fn: str, args: str, name: str, title: str, *, mode: str, seed: int, goal, epochs: int,
+          dt: float = 0.1, speed: float = 1.0, sensing: float = 6.0, shape_gain: float = 1.0,
+          orientation: str = '"toward_goal"', network_gain: float = 6.0,
+          network_offset: float = 0.8, network_epsilon: float | None = None, n: int = 1) -> str:
+    if network_epsilon is None:
+        # the gain rule: eps > n sigma(-gain * offset), with a factor of two to spare
+        network_epsilon = round(max(0.02, 2.0 * n / (1.0 + math.exp(network_gain * network_offset))), 4)
+    return _HEAD.format(title=title, fn=fn, args=args, name=name, dt=dt, epochs=epochs, seed=seed,
+                        orientation=orientation, shape_gain=shape_gain, network_gain=network_gain,
+                        network_offset=network_offset, network_epsilon=network_epsilon, mode=mode,
+                        gx=goal[0], gy=goal[1], speed=speed, sensing=sensing)
+
+
+def chase(seed: int = 0, n: int = 6, chasers: int = 3, ratio: float = 0.8,
+          mode: str = "lockstep", epochs: int = 300, max_accel: float = math.inf) -> str:
+    """``n`` robots in a jittered grid drive 20 m to their goal; ``chasers`` obstacles
+    chase the nearest robot at ``ratio`` times the robots' speed (1 m/s), starting 5-12 m
+    ahead, in the half-plane of the goal (a way out stays behind the team)."""
+    rng = np.random.default_rng(seed)
+    pts = _grid(n, 1.0, rng, 0.1)
+    text = [_head("chase", f"seed={seed}, n={n}, chasers={chasers}, ratio={ratio}, mode={mode!r}",
+                  f"chase_{seed}", f"{n} robots, {chasers} chasers at {ratio:g} x robot speed",
+                  mode=mode, seed=seed, goal=(20.0, 0.0), epochs=epochs, n=n), _shape(pts), _robots(pts)]
+    for k in range(chasers):
+        ang = rng.uniform(-0.45 * math.pi, 0.45 * math.pi)
+        r = rng.uniform(5.0, 12.0)
+        text.append(_obstacle(f"c{k}", (r * math.cos(ang), r * math.sin(ang)), 0.4,
+                              motion="adversarial", speed=ratio, max_accel=max_accel))
+    return "\n".join(text)
+
+
+def cross(seed: int = 0, n: int = 8, crossers: int = 4, speed: float = 1.5,
+          mode: str = "lockstep", epochs: int = 300) -> str:
+    """``n`` robots drive 25 m along +x while ``crossers`` obstacles cross their path along
+    +-y at ``speed`` m/s (faster than the robots' 1 m/s for speed > 1), timed to meet the
+    team."""
+    rng = np.random.default_rng(seed)
+    pts = _grid(n, 1.1, rng, 0.1)
+    text = [_head("cross", f"seed={seed}, n={n}, crossers={crossers}, speed={speed}, mode={mode!r}",
+                  f"cross_{seed}", f"{n} robots, {crossers} obstacles crossing at {speed:g} m/s",
+                  mode=mode, seed=seed, goal=(25.0, 0.0), epochs=epochs, n=n,
+                  sensing=max(6.0, 2.5 * speed + 3)), _shape(pts), _robots(pts)]
+    for k in range(crossers):
+        x = rng.uniform(4.0, 20.0)
+        up = k % 2 == 0
+        lag = rng.uniform(-3.0, 3.0)  # where the team is when the crosser is on its path
+        y0 = -(x + lag) * speed if up else (x + lag) * speed
+        y0 = float(np.clip(y0, -40.0, 40.0))
+        if abs(y0) < 7.0:
+            y0 = math.copysign(7.0, y0 if y0 else (-1.0 if up else 1.0))
+        text.append(_obstacle(f"x{k}", (x, y0), 0.4, motion="constant",
+                              velocity=(0.0, speed if y0 < 0 else -speed)))
+    return "\n".join(text)
+
+
+def head_on(seed: int = 0, per_row: int = 4, gap: float = 2.6, mode: str = "lockstep",
+            epochs: int = 250) -> str:
+    """Two rows of ``per_row`` robots ``gap`` metres apart swap places: the shape is the
+    start with the rows exchanged at a fixed orientation, so every robot meets the other row
+    head-on."""
+    rng = np.random.default_rng(seed)
+    xs = (np.arange(per_row) - (per_row - 1) / 2) * 1.0 + rng.uniform(-0.05, 0.05, per_row)
+    a = np.column_stack([xs, np.full(per_row, -gap / 2)])
+    b = np.column_stack([xs[::-1] + rng.uniform(-0.05, 0.05, per_row), np.full(per_row, gap / 2)])
+    start = np.vstack([a, b])
+    swapped = np.vstack([a + [0.0, gap], b - [0.0, gap]])
+    text = [_head("head_on", f"seed={seed}, per_row={per_row}, gap={gap}, mode={mode!r}",
+                  f"head_on_{seed}", f"two rows of {per_row} robots swap places head-on",
+                  mode=mode, seed=seed, goal=tuple(start.mean(axis=0)), epochs=epochs,
+                  orientation="0.0", shape_gain=2.0, n=2 * per_row, network_gain=4.0,
+                  network_offset=1.0), _shape(swapped), _robots(start)]
+    return "\n".join(text)
+
+
+def irregular(seed: int = 0, n: int = 24, statics: int = 6, crossers: int = 3,
+              shape: str = "star", mode: str = "lockstep", epochs: int = 300) -> str:
+    """``n`` robots in an irregular ``shape`` ("star": a five-pointed star outline; "random":
+    random points at least 0.9 m apart) drive 25 m through ``statics`` static obstacles and
+    ``crossers`` crossing ones (0.6-0.9 m/s)."""
+    rng = np.random.default_rng(seed)
+    if shape == "star":
+        ang = np.linspace(0, 2 * math.pi, n, endpoint=False)
+        radius = np.where(np.arange(n) % 2 == 0, 4.0, 2.0)
+        pts = np.column_stack([radius * np.cos(ang), radius * np.sin(ang)])
+    else:
+        pts = []
+        while len(pts) < n:
+            c = rng.uniform(-3.5, 3.5, 2)
+            if all(np.linalg.norm(c - p) >= 0.9 for p in pts):
+                pts.append(c)
+        pts = np.array(pts)
+    start = pts + rng.uniform(-0.1, 0.1, pts.shape)
+    text = [_head("irregular", f"seed={seed}, n={n}, shape={shape!r}, mode={mode!r}",
+                  f"irregular_{seed}", f"{n} robots in a {shape} shape through obstacles",
+                  mode=mode, seed=seed, goal=(25.0, 0.0), epochs=epochs, shape_gain=0.5,
+                  network_gain=8.0, network_offset=1.0, n=n), _shape(pts), _robots(start)]
+    placed: list[np.ndarray] = []
+    while len(placed) < statics:
+        c = np.array([rng.uniform(8.0, 22.0), rng.uniform(-6.0, 6.0)])
+        if all(np.linalg.norm(c - p) >= 3.5 for p in placed):
+            placed.append(c)
+    for k, c in enumerate(placed):
+        text.append(_obstacle(f"s{k}", c, 0.5))
+    for k in range(crossers):
+        x = rng.uniform(10.0, 20.0)
+        v = rng.uniform(0.6, 0.9)
+        y0 = -x * v - 2.0 if k % 2 == 0 else x * v + 2.0
+        text.append(_obstacle(f"x{k}", (x, y0), 0.4, motion="constant",
+                              velocity=(0.0, v if y0 < 0 else -v)))
+    return "\n".join(text)
+
+
+def patrol(seed: int = 0, n: int = 6, patrols: int = 3, speed: float = 0.9,
+           max_accel: float = math.inf, mode: str = "lockstep", epochs: int = 300) -> str:
+    """``n`` robots drive 20 m while ``patrols`` obstacles patrol looping zig-zag waypoint
+    paths across the route at ``speed`` m/s, turning at every waypoint (at once, or within
+    ``max_accel``)."""
+    rng = np.random.default_rng(seed)
+    pts = _grid(n, 1.0, rng, 0.1)
+    text = [_head("patrol", f"seed={seed}, n={n}, patrols={patrols}, speed={speed}, mode={mode!r}",
+                  f"patrol_{seed}", f"{n} robots past {patrols} obstacles patrolling turning paths",
+                  mode=mode, seed=seed, goal=(20.0, 0.0), epochs=epochs, n=n), _shape(pts), _robots(pts)]
+    for k in range(patrols):
+        x0 = rng.uniform(5.0, 16.0)
+        path = [(x0 + rng.uniform(-2, 2), -5.0), (x0 + rng.uniform(-2, 2), 0.0),
+                (x0 + rng.uniform(-2, 2), 5.0), (x0 + rng.uniform(-2, 2), 0.0)]
+        text.append(_obstacle(f"p{k}", path[-1], 0.4, motion="waypoints", path=path, speed=speed,
+                              loop=True, max_accel=max_accel))
+    return "\n".join(text)
+
+
+def lattice(side: int = 8, statics: int = 8, crossers: int = 4, mode: str = "realtime",
+            epochs: int = 150, seed: int = 0) -> str:
+    """A side x side lattice of robots (1.5 m apart) drives 30 m through static obstacles
+    and crossers at 0.6 m/s (dt 0.2 s: large teams need more time per epoch)."""
+    rng = np.random.default_rng(seed)
+    n = side * side
+    pts = np.array([(k % side, k // side) for k in range(n)], float) * 1.5
+    pts -= pts.mean(axis=0)
+    span = 1.5 * (side - 1)
+    text = [_head("lattice", f"side={side}, mode={mode!r}", f"lattice_{n}",
+                  f"{n} robots in a lattice through obstacles", mode=mode, seed=seed,
+                  goal=(30.0 + span, 0.0), epochs=epochs, dt=0.2, shape_gain=0.3,
+                  network_gain=12.0, network_offset=1.2, network_epsilon=0.03, n=n),
+            _shape(pts), _robots(pts)]
+    placed: list[np.ndarray] = []
+    while len(placed) < statics:
+        c = np.array([rng.uniform(span / 2 + 6, span / 2 + 26), rng.uniform(-span / 2 - 4, span / 2 + 4)])
+        if all(np.linalg.norm(c - p) >= 4.0 for p in placed):
+            placed.append(c)
+    for k, c in enumerate(placed):
+        text.append(_obstacle(f"s{k}", c, 0.4))
+    for k in range(crossers):
+        x = span / 2 + 8 + 14 * k / max(crossers - 1, 1)
+        up = k % 2 == 0
+        y = -span / 2 - 8 - 3 * k if up else span / 2 + 8 + 3 * k
+        text.append(_obstacle(f"d{k}", (x, y), 0.4, motion="constant", velocity=(0.0, 0.6 if up else -0.6)))
+    return "\n".join(text)
+
+
+CLASSES = {"chase": chase, "cross": cross, "head_on": head_on, "irregular": irregular,
+           "patrol": patrol, "lattice": lattice}
