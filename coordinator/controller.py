@@ -17,11 +17,15 @@ The decision, in order (every candidate is checked by the same exact certificate
    tightened LMIs, then smaller steps; all of them: the rungs' feasible sets need not be
    nested), first certified wins: 'optimal' or 'reduced_step';
 2. the safety program, which maximizes the smallest certified pairwise margin within the
-   speed limits, keeping the LMIs where it can (all, then proximity only, then none):
-   'escape' when its step is certified;
+   speed limits, keeping the LMIs where it can (all, then proximity only, then none), then
+   re-linearized at its best step (sequential convex programming, the linearized LMIs
+   being wrong far from the start): 'escape' when its step is certified;
 3. holding, when that is certified: 'fallback_hold';
-4. nothing certified: the candidate with the largest exact clearance, reported as
-   'uncertified_step' or 'uncertified_hold' with the failing certificates named.
+4. a bounded search over steps near the candidates and at random, checked exactly
+   ('escape' when one certifies);
+5. nothing certified: the safest candidate (contact-free for every motion within the
+   bounds first, then the fewest failed certificates, then the largest clearance),
+   reported as 'uncertified_step' or 'uncertified_hold' with the failing certificates.
 A state that is already inside a tolerance is a recovery: the safety program steers the
 margins back up and the status is 'recovering', naming the pairs. A step is reported
 certified only when every exact check holds for every motion within the bounds.
@@ -57,6 +61,7 @@ CERTIFIED_STATUSES = ("optimal", "reduced_step", "escape", "fallback_hold")
 # the safety program's variants: which LMIs it keeps
 ESCAPE_VARIANTS = (("all", None), ("proximity", ("proximity",)), ("clearance", ()))
 ESCAPE_HORIZON = 0.5  # m: pairs within this much more than their reach enter the safety program
+REFINE_ROUNDS = 2  # re-linearizations of the safety program at its best uncertified step
 _NO_OBSTACLES = Obstacles()  # read-only arrays: safe to share
 _NO_TARGETS = Targets()
 _LIMIT_SHRINK = 1.0 - 1e-9  # solved steps are clipped this far inside the speed limits
@@ -446,6 +451,28 @@ class Controller:
                        maximize_margin=True, margin_obstacles_only=not robots_inside,
                        standoff=ep.standoff, standoff_gain=0.1 * p.standoff_gain)
 
+    def _refined_program(self, ep: _Epoch, x0: np.ndarray, keep) -> tuple[EpochProgram, EpochProgram]:
+        """The safety program re-linearized at the step x0: its graphs at start + x0, its
+        decision the change from x0 (the speed and turn limits still bound the whole step,
+        the separation rows still hold for it). Returns (program, the safety program from
+        the start, which judges the combined step)."""
+        team, n = self.team, self.team.n
+        centre = x0[: 2 * n].reshape(n, 2)
+        turn = x0[2 * n:] if ep.start_headings is not None else None
+        at = ep.start + centre
+        heads = None if turn is None else wrap_angle(ep.start_headings + turn)
+        graphs = self._graphs(team, at, heads, ep.obs_centre, ep.obstacles.proximity, ep.tgt_centre,
+                              ep.obs_radius, ep.tgt_radius, ep.obs_sweep, 1.0)
+        judge = self._escape_program(ep, keep)
+        lmis = tuple(LMI(k, g, ep.thr[k] + 1e-7) for k, g in graphs.items() if keep is None or k in keep)
+        sep = judge.separation
+        shifted = replace(sep, h=sep.h - sep.G @ x0) if len(sep) else sep
+        soft = judge.standoff
+        soft = replace(soft, h=soft.h - soft.G @ x0) if soft is not None and len(soft) else soft
+        prog = replace(judge, positions=at, headings=heads, lmis=lmis, separation=shifted,
+                       standoff=soft, step_centre=centre, turn_centre=turn)
+        return prog, judge
+
     def _exact(self, ep: _Epoch, positions, headings) -> dict[str, Certificate]:
         """Exact certificates at the end of the step plus the swept checks over it, all for
         every obstacle and target motion within the declared bounds."""
@@ -508,7 +535,7 @@ class Controller:
         fallbacks = []  # uncertified candidates: (clearance, order, record)
         inside = ep.separation.inside
 
-        def run(kind, prog, scale, margin):
+        def run(kind, prog, scale, margin, offset=None, judge=None):
             t1 = time.perf_counter()
             sol = self.formulation(prog)
             acc["build_ms"] += (time.perf_counter() - t1) * 1e3 - sol.solve_ms
@@ -518,6 +545,9 @@ class Controller:
             if sol.x is None:
                 attempts.append(Attempt(kind, scale, margin, sol.status, (), sol.iterations, sol.solve_ms))
                 return None
+            if offset is not None:  # a re-linearization solves for the change from offset
+                sol = replace(sol, x=offset + sol.x)
+                prog = judge
             x, pos_next, th_next, certs, failed = self._candidate(ep, prog, sol)
             clearance = certs["clearance"].value if "clearance" in certs else None
             attempts.append(Attempt(kind, scale, margin, sol.status, failed, sol.iterations,
@@ -543,6 +573,25 @@ class Controller:
             if not got[6] and not inside:
                 return self._solved("escape", ep, got, attempts, acc, t_start)
             escapes.append(got)
+        if not inside and (fallbacks or escapes):
+            # the linearized LMIs can be wrong far from the start: re-linearize the safety
+            # program at its best uncertified step and solve again (sequential convex
+            # programming), keeping all LMIs, then proximity only
+            def safety_key(g):
+                c = g[5]["clearance"].value if "clearance" in g[5] else np.inf
+                return (c >= 0, -len(g[6]), c)
+
+            base = max(fallbacks + escapes, key=safety_key)
+            for name, keep in (("all", None), ("proximity", ("proximity",))):
+                got = base
+                for _ in range(REFINE_ROUNDS):
+                    prog, judge = self._refined_program(ep, got[2], keep)
+                    got = run(f"refine:{name}", prog, 1.0, 0.0, offset=got[2], judge=judge)
+                    if got is None:
+                        break
+                    if not got[6]:
+                        return self._solved("escape", ep, got, attempts, acc, t_start)
+                    escapes.append(got)
         # holding
         hold = ep.start.copy()
         hold_h = None if ep.start_headings is None else ep.start_headings.copy()
@@ -554,6 +603,11 @@ class Controller:
             return self._result("fallback_hold", True, ep, hold, hold_h, hold_certs, {}, (), (),
                                 attempts, acc, t_start, None,
                                 f"no step certified ({self._reasons(attempts)}); holding is certified")
+        if not inside:  # holding is not safe either: search for a certified step
+            found = self._search(ep, fallbacks + escapes, attempts)
+            if found is not None:
+                return self._solved("escape", ep, found, attempts, acc, t_start,
+                                    "no program's step certified, nor holding; a searched step is")
         if inside:
             # a recovery: the safety program's step with the best margin, preferring the
             # variant that keeps more LMIs unless that costs more than a centimetre
@@ -589,6 +643,72 @@ class Controller:
         log.warning(msg)
         return self._result("uncertified_hold", False, ep, hold, hold_h, hold_certs, {}, (),
                             hold_failed, attempts, acc, t_start, None, msg)
+
+    def _search(self, ep: _Epoch, solved, attempts: list):
+        """When no program's step certifies (the linearized LMIs and the half-plane rows are
+        conservative, so a certified step can lie outside every program's feasible set),
+        try up to ``params.search_budget`` steps with the exact checks: the programs' steps
+        scaled down, each robot in a pair that failed moved alone in 16 directions (at the
+        full and half step, the others as in the best program step and holding), and random
+        team steps inside the speed limits (seeded, so decisions are reproducible). The
+        certified one with the largest clearance wins; None if none certifies."""
+        budget = self.params.search_budget
+        if budget <= 0:
+            return None
+        t0 = time.perf_counter()
+        n, team = self.team.n, self.team
+        radius = team.max_speed * self.dt * _LIMIT_SHRINK
+        heads = ep.start_headings
+        rng = np.random.default_rng(len(attempts) + n)
+        best_prog = max(solved, key=lambda g: g[5]["clearance"].value if "clearance" in g[5] else -np.inf,
+                        default=None)
+        bases = [np.zeros((n, 2))]
+        if best_prog is not None:
+            bases.insert(0, best_prog[3] - ep.start)
+
+        def candidates():
+            for g in solved:
+                for f in (0.75, 0.5, 0.25):
+                    yield f * (g[3] - ep.start)
+            threatened = sorted({team.ids.index(part) for g in solved for lab in ep.separation.labels
+                                 for part in lab.split("|")[0].split("-") if part in team.ids}
+                                or set(range(n)))
+            ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+            dirs = np.column_stack([np.cos(ang), np.sin(ang)])
+            for base in bases:
+                for i in threatened:
+                    for frac in (1.0, 0.5):
+                        for d in dirs:
+                            dq = base.copy()
+                            dq[i] = frac * radius[i] * d
+                            yield dq
+            while True:
+                a = rng.uniform(0, 2 * np.pi, n)
+                r = radius * np.sqrt(rng.uniform(0, 1, n))
+                yield np.column_stack([r * np.cos(a), r * np.sin(a)])
+
+        best = None
+        tried = 0
+        for dq in candidates():
+            if tried >= budget:
+                break
+            tried += 1
+            pos = ep.start + dq
+            certs = self._exact(ep, pos, heads)
+            if all(c.passed for c in certs.values()):
+                c = certs["clearance"].value if "clearance" in certs else np.inf
+                if best is None or c > best[0]:
+                    best = (c, pos, certs)
+        ms = (time.perf_counter() - t0) * 1e3
+        if best is None:
+            attempts.append(Attempt("search", 1.0, 0.0, "not_found", (), tried, ms))
+            return None
+        _, pos, certs = best
+        attempts.append(Attempt("search", 1.0, 0.0, "found", (), tried, ms,
+                                certs["clearance"].value if "clearance" in certs else None))
+        x = np.concatenate([(pos - ep.start).ravel(), np.zeros(n) if heads is not None else []])
+        prog = replace(self._program(ep, 1.0, 0.0), separation=None)
+        return (prog, Solution("optimal", x), x, pos, heads, certs, ())
 
     @staticmethod
     def _reasons(attempts) -> str:

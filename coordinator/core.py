@@ -89,6 +89,7 @@ class CoordinatorCore:
         self.reports: dict[str, Reported] = {}
         self.epoch = -1
         self.last_result = None  # the controller's EpochResult of the last solve
+        self.last_inputs = None  # (controller, state, obstacles, targets, waypoint) of it
         # sequence numbers start from the clock so a restarted coordinator outranks its past
         self._seq = time.time_ns() // 1000
 
@@ -212,7 +213,9 @@ class CoordinatorCore:
         base = {"lost": lost, "active": list(self.active), "window": list(window)}
         try:
             state, obstacles, targets = self._fused(self.active, self.lost)
-            res = self.controller.step(state, obstacles, targets, self.scenario.follow_waypoint(targets))
+            waypoint = self.scenario.follow_waypoint(targets)
+            self.last_inputs = (self.controller, state, obstacles, targets, waypoint)
+            res = self.controller.step(state, obstacles, targets, waypoint)
         except InvalidInput as exc:  # reports that make no sense together: hold
             log.error("coordinator: epoch %d refused: %s; commanding a hold", epoch, exc)
             record = {"status": "invalid_input", "certified": False, "message": str(exc),

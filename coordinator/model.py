@@ -334,6 +334,9 @@ class ControllerParams:
     # the cost of each metre of intrusion into it (coordinator.separation.standoff)
     standoff_time: float = 2.0
     standoff_gain: float = 10.0
+    # exact checks the decision may spend on a searched step when no program's step
+    # certifies (coordinator.controller.Controller._search; 0: no search)
+    search_budget: int = 200
     formulation: str = "auto"
     solver_options: dict = field(default_factory=dict)
 
@@ -363,6 +366,9 @@ class ControllerParams:
         if self.formulation not in ("auto", "cvxpy_dense", "clarabel_dense", "clarabel_sparse"):
             raise InvalidInput(f"controller.formulation: unknown {self.formulation!r}; use auto, "
                                "cvxpy_dense, clarabel_dense or clarabel_sparse")
+        if isinstance(self.search_budget, bool) or not isinstance(self.search_budget, int) \
+                or self.search_budget < 0:
+            raise InvalidInput(f"controller.search_budget must be an integer >= 0, got {self.search_budget!r}")
         scales = tuple(float(s) for s in self.step_scales)
         if not scales or any(not 0 < s <= 1 for s in scales):
             raise InvalidInput("controller.step_scales: need a non-empty list of values in (0, 1]")

@@ -95,6 +95,11 @@ class EpochProgram:
     # constraints
     maximize_margin: bool = False
     margin_obstacles_only: bool = False
+    # a re-linearization (sequential convex programming): ``positions`` is then the point
+    # start + c the graphs were linearized at, the decision is the change from it, and the
+    # speed and turn limits bound the whole step, |c_i + dq_i| <= step_radius_i
+    step_centre: np.ndarray | None = None  # (n, 2) m
+    turn_centre: np.ndarray | None = None  # (n,) rad
 
     @property
     def n(self) -> int:

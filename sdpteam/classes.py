@@ -168,7 +168,7 @@ def head_on(seed: int = 0, per_row: int = 4, gap: float = 2.6, mode: str = "lock
     text = [_head("head_on", f"seed={seed}, per_row={per_row}, gap={gap}, mode={mode!r}",
                   f"head_on_{seed}", f"two rows of {per_row} robots swap places head-on",
                   mode=mode, seed=seed, goal=tuple(start.mean(axis=0)), epochs=epochs,
-                  orientation="0.0", shape_gain=2.0, n=2 * per_row, network_gain=4.0,
+                  orientation="0.0", shape_gain=2.0, n=2 * per_row, network_gain=6.0,
                   network_offset=1.0), _shape(swapped), _robots(start)]
     return "\n".join(text)
 

@@ -52,6 +52,7 @@ class EpochLog:
     truth: dict
     result: object  # coordinator.EpochResult, or None when the coordinator did not solve
     record: dict  # the world's record of the epoch (what the run directory holds)
+    inputs: tuple | None = None  # (controller, state, obstacles, targets, waypoint) it solved
     substep_truth: list = field(default_factory=list)  # (robots (n,3), obstacles (m,2), targets) per substep
 
 
@@ -108,10 +109,11 @@ class Team:
                 rid, self._seq, k, t, pose, tuple(_item(s) for s in obs), tuple(_item(s) for s in tgs),
                 drive.epoch if drive else -1, drive.velocity if drive else (0.0, 0.0),
                 drive.turn_rate if drive else 0.0))
-        diag, result = None, None
+        diag, result, inputs = None, None, None
         if self.coordinator.ready_tick() == k:
             orders, diag = self.coordinator.solve(k)
             result = self.coordinator.last_result
+            inputs = self.coordinator.last_inputs
             self._faults(faults, k, "before_command")
             for o in orders:
                 if o.robot not in self.alive:
@@ -124,7 +126,7 @@ class Team:
                                applied.latency)
             self._faults(faults, k, "after_command")
         lost = (set(w.world.robot_ids) - self.alive) | set(self.coordinator.lost)
-        log_entry = EpochLog(k, w.world.snapshot(), result, {})
+        log_entry = EpochLog(k, w.world.snapshot(), result, {}, inputs=inputs)
         if keep_substeps:
             orig = w._audit
 

@@ -164,7 +164,7 @@ def test_solver_error_falls_back_to_a_certified_hold():
     assert r.status == "fallback_hold" and r.certified
     kinds = [a.kind for a in r.attempts]
     assert kinds == ["nominal"] * (len(PARAMS.step_scales) + 1) + [
-        "escape:all", "escape:proximity", "escape:clearance", "hold"]
+        "escape:all", "escape:proximity", "escape:clearance", "hold"]  # holding, before a search
     assert all(a.solver_status == "error" for a in r.attempts[:-1])
     np.testing.assert_array_equal(r.velocities, 0.0)
 
@@ -189,3 +189,112 @@ def test_result_record_is_json_ready():
     assert d["lambda2"]["coverage"] is None and d["lambda2"]["network"] > 0.1
     assert d["certificates"]["network"]["passed"] is True
     assert d["solver_status"] == "optimal" and d["iterations"] > 0
+
+
+class Scripted:
+    """A formulation that answers each nominal rung from a script (None: infeasible,
+    'solve': the real solve, or a step x) and solves the safety program for real."""
+
+    def __init__(self, script):
+        self.script = list(script)
+        self.inner = CvxpyDense()
+        self.calls = []
+
+    def __call__(self, prog):
+        self.calls.append("escape" if prog.maximize_margin else "nominal")
+        if prog.maximize_margin or not self.script:
+            return self.inner(prog)
+        what = self.script.pop(0)
+        if what is None:
+            return Solution("infeasible", None, iterations=1)
+        if isinstance(what, str):
+            return self.inner(prog)
+        return Solution("optimal", np.asarray(what(prog), float), iterations=1)
+
+
+def test_the_ladder_is_searched_fully_past_an_infeasible_rung():
+    """An infeasible rung does not end the search: later rungs are tried (their feasible
+    sets need not be nested)."""
+    form = Scripted([None, None, "solve"])
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=form)
+    r = ctrl.step(line(3))
+    assert r.status == "reduced_step" and r.certified
+    assert [a.solver_status for a in r.attempts] == ["infeasible", "infeasible", "optimal"]
+
+
+def _into_r1(prog):
+    x = np.zeros(prog.nvar)
+    x[0] = prog.step_radius[0]  # r0 straight at r1, 0.305 m ahead: inside its tolerance
+    return x
+
+
+def test_no_rung_is_accepted_without_its_certificate():
+    """Every rung returns a step that drives r0 into r1: the last rung too is checked, and
+    the decision goes on to the safety program, never returning the colliding step."""
+    ladder_len = len(Controller(team(2), None, PARAMS, 0.1).ladder())
+    form = Scripted([_into_r1] * ladder_len)
+    ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=form)
+    r = ctrl.step(line(2, spacing=0.305))
+    nominal = [a for a in r.attempts if a.kind == "nominal"]
+    assert len(nominal) == ladder_len and all("clearance" in a.failed for a in nominal)
+    assert r.status in ("escape", "fallback_hold") and r.certified
+    assert np.linalg.norm(r.positions[0] - r.positions[1]) >= 0.3
+
+
+def test_a_certified_escape_is_taken_before_holding():
+    """A chaser at 0.8 m/s (robots 1 m/s) is 0.35 m from r0; every nominal rung is
+    infeasible. Holding would let it in; the safety program's step away is certified."""
+    chaser = Obstacles(("c",), [[-0.35, 0.0]], [[0.8, 0.0]], [0.3], [0.8], [np.inf])
+    no_search = ControllerParams(network_offset=0.8, search_budget=0)
+    nothing = Controller(team(3), None, no_search, 0.1, goal=Goal([-5, 0]),
+                         formulation=lambda prog: Solution("infeasible", None))
+    held = nothing.step(line(3), chaser)
+    assert held.status == "uncertified_hold" and "clearance" in held.failed  # holding is not safe
+    # with no program at all, the search still finds a certified step away
+    searched = Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]),
+                          formulation=lambda prog: Solution("infeasible", None)).step(line(3), chaser)
+    assert searched.status == "escape" and searched.certified
+    assert searched.attempts[-1].kind == "search" and searched.velocities[0, 0] > 0
+    form = Scripted([None] * 8)
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]), formulation=form)
+    r = ctrl.step(line(3), chaser)
+    assert "hold" not in [a.kind for a in r.attempts]  # the escape came first
+    assert r.status == "escape" and r.certified and r.margin > 0
+    assert r.velocities[0, 0] > 0.7  # r0 runs away from the chaser
+
+
+def test_statuses_are_honest_over_random_epochs():
+    """certified is True exactly for the certified statuses with nothing failed, over
+    random teams with movers of every kind."""
+    rng = np.random.default_rng(11)
+    seen = set()
+    for trial in range(25):
+        n = int(rng.integers(2, 6))
+        pos = rng.uniform(0, 3, (n, 2))
+        st = TeamState(pos)
+        m = int(rng.integers(0, 4))
+        obs = Obstacles(tuple(f"o{k}" for k in range(m)), rng.uniform(-1, 4, (m, 2)),
+                        rng.uniform(-0.5, 0.5, (m, 2)), [0.3] * m, [1.5] * m,
+                        rng.choice([0.0, 2.0, np.inf], m))
+        r = Controller(team(n), None, PARAMS, 0.1, goal=Goal([6, 6]), latency=0.03).step(st, obs)
+        seen.add(r.status)
+        assert r.certified == (r.status in ("optimal", "reduced_step", "escape", "fallback_hold")
+                               and not r.failed)
+        assert r.certified == all(c.passed for c in r.certificates.values())
+        assert (np.linalg.norm(r.velocities, axis=1) <= 1.0 + 1e-9).all()
+    assert len(seen) >= 2
+
+
+def test_the_step_is_planned_from_the_window_start():
+    """With a latency allowance the robots first finish their committed motion: the step
+    starts where that motion ends, and the commands reach the planned positions from there."""
+    ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]), latency=0.05)
+    st = TeamState([[0, 0], [1, 0]], velocities=[[1.0, 0.0], [0.0, 1.0]])
+    r = ctrl.step(st)
+    np.testing.assert_allclose(r.start, [[0.05, 0.0], [1.0, 0.05]])
+    np.testing.assert_allclose(r.start + 0.1 * r.velocities, r.positions)
+    assert r.committed is not None and r.committed.passed
+    with pytest.raises(InvalidInput, match="committed to"):
+        ctrl.step(TeamState([[0, 0], [1, 0]], velocities=[[3.0, 0.0], [0.0, 0.0]]))
+    with pytest.raises(InvalidInput, match="latency"):
+        Controller(team(2), None, PARAMS, 0.1, latency=0.1)

@@ -138,13 +138,17 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
     q0 = prog.positions.reshape(-1)
     idx = np.arange(n)
     smoothing = prog.smoothing_gain > 0
+    # the step is centre + dq (centre 0 unless the program is a re-linearization)
+    centre = np.zeros((n, 2)) if prog.step_centre is None else prog.step_centre
     if smoothing:
         u = B.add_var("u", n)
-        # ||dq_i|| <= u_i  (SOC (u_i, dq_i)),  u_i <= r_i
+        # ||c_i + dq_i|| <= u_i  (SOC (u_i, c_i + dq_i)),  u_i <= r_i
         r = np.repeat(3 * idx, 3) + np.tile([0, 1, 2], n)
         c = np.column_stack([u + idx, 2 * idx, 2 * idx + 1]).ravel()
         v = np.tile([-1.0, -1.0, -1.0], n)
-        B.block(None, (r, c, v), np.zeros(3 * n))
+        b = np.zeros(3 * n)
+        b[3 * idx + 1], b[3 * idx + 2] = centre[:, 0], centre[:, 1]
+        B.block(None, (r, c, v), b)
         B.cones[-1] = [clarabel.SecondOrderConeT(3)] * n
         B.block(clarabel.NonnegativeConeT(n), (idx, u + idx, np.ones(n)), prog.step_radius)
         for i in range(n):
@@ -154,13 +158,15 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
         c = np.concatenate([2 * idx, 2 * idx + 1])
         b = np.zeros(3 * n)
         b[3 * idx] = prog.step_radius
+        b[3 * idx + 1], b[3 * idx + 2] = centre[:, 0], centre[:, 1]
         B.block(None, (r, c, -np.ones(2 * n)), b)
         B.cones[-1] = [clarabel.SecondOrderConeT(3)] * n
     if prog.headings is not None:
         th = 2 * n + idx
+        tc = np.zeros(n) if prog.turn_centre is None else prog.turn_centre
         B.block(clarabel.NonnegativeConeT(2 * n),
                 (np.arange(2 * n), np.concatenate([th, th]), np.concatenate([np.ones(n), -np.ones(n)])),
-                np.concatenate([prog.turn_radius, prog.turn_radius]))
+                np.concatenate([prog.turn_radius - tc, prog.turn_radius + tc]))
     out = {}
     sep = prog.separation
     if prog.maximize_margin:

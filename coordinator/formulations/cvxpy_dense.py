@@ -46,12 +46,15 @@ class CvxpyDense:
         q_next = prog.positions.reshape(-1) + x[: 2 * n]
         cons = []
         steps = cp.reshape(x[: 2 * n], (n, 2), order="C")
+        if prog.step_centre is not None:  # a re-linearization: the step is centre + dq
+            steps = steps + prog.step_centre
         step_norms = cp.norm(steps, 2, axis=1)
         cons.append(step_norms <= prog.step_radius)
         th_next = None
         if prog.headings is not None:
             dth = x[2 * n:]
-            cons.append(cp.abs(dth) <= prog.turn_radius)
+            turn = dth if prog.turn_centre is None else dth + prog.turn_centre
+            cons.append(cp.abs(turn) <= prog.turn_radius)
             th_next = prog.headings + dth
         terms = {}
         obj = 0

@@ -1,0 +1,224 @@
+"""Reachable sets and robust clearance (coordinator.reach, coordinator.separation,
+certificates.swept_certificates): every bound is checked against brute force written here,
+over obstacle motions sampled inside the declared bounds, including the worst ones (an
+obstacle heading straight for the robot at full speed, or accelerating at its bound)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from coordinator.certificates import TeamArrays, hold_clearance, swept_certificates
+from coordinator.model import Obstacles, RobotSpec
+from coordinator.reach import discs, min_norm_minus_linear, obstacle_clearance, start_margin
+from coordinator.separation import separation, standoff
+from sdpteam.errors import InvalidInput
+
+
+def test_min_norm_minus_linear_is_the_minimum_over_the_interval():
+    rng = np.random.default_rng(0)
+    k = 3000
+    a = rng.normal(size=(k, 2)) * rng.choice([0.01, 1.0, 5.0], (k, 1))
+    b = rng.normal(size=(k, 2)) * rng.choice([0.0, 0.1, 1.0, 5.0], (k, 1))
+    c = np.abs(rng.normal(size=k)) * rng.choice([0.0, 0.5, 3.0], k)
+    lo, hi = 0.2, 0.9
+    got = min_norm_minus_linear(a, b, c, lo, hi)
+    u = np.linspace(lo, hi, 4001)
+    brute = (np.linalg.norm(a[:, None] + u[None, :, None] * b[:, None], axis=2) - c[:, None] * u).min(axis=1)
+    assert (got <= brute + 1e-12).all()  # never above the true minimum
+    assert (brute - got).max() < 1e-5  # and equal to it (up to the grid)
+
+
+def _bodies(k, rng, accel):
+    pos = rng.uniform(-2, 2, (k, 2))
+    vmax = rng.uniform(0.1, 1.5, k)
+    ang = rng.uniform(0, 2 * np.pi, k)
+    vel = (vmax * rng.uniform(0, 1, k))[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+    amax = np.full(k, accel)
+    return pos, vel, vmax, amax
+
+
+def _worst_motions(pos, vel, vmax, amax, robot_at, times, rng, samples=24):
+    """Sampled body trajectories inside the bounds: straight at the robot at full speed,
+    random piecewise-constant accelerations at the bound (speed capped), and the velocity
+    estimate kept; positions (samples, len(times), 2) for one body."""
+    out = []
+    h = times[1] - times[0]
+    for s in range(samples):
+        p, v = pos.copy(), vel.copy()
+        traj = []
+        for t in times:
+            if s == 0 and not np.isfinite(amax):  # beeline for the robot's position at t
+                d = robot_at(t) - p
+                n = np.linalg.norm(d)
+                v = d / n * min(vmax, n / h) if n > 1e-12 else np.zeros(2)
+            elif np.isfinite(amax):
+                a = rng.normal(size=2)
+                a = a / np.linalg.norm(a) * amax * (1.0 if s % 2 else rng.uniform())
+                if s == 1:  # accelerate straight at the robot
+                    d = robot_at(t) - p
+                    a = d / max(np.linalg.norm(d), 1e-12) * amax
+                v_new = v + a * h
+                sp = np.linalg.norm(v_new)
+                if sp > vmax:
+                    v_new *= vmax / sp
+                p = p + 0.5 * (v + v_new) * h
+                v = v_new
+                traj.append(p.copy())
+                continue
+            else:
+                v = rng.normal(size=2)
+                v = v / np.linalg.norm(v) * vmax * rng.uniform(0.5, 1.0)
+            p = p + v * h
+            traj.append(p.copy())
+        out.append(traj)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("accel", [0.0, 0.5, 3.0, math.inf])
+def test_obstacle_clearance_is_a_lower_bound_over_every_motion_within_the_bounds(accel):
+    rng = np.random.default_rng(7)
+    lead, dt = 0.05, 0.1
+    k = 30
+    pos, vel, vmax, amax = _bodies(k, rng, accel)
+    start = rng.uniform(-2, 2, (k, 2))
+    step = rng.uniform(-0.1, 0.1, (k, 2))
+    tol = rng.uniform(0.2, 0.5, k)
+    bound = obstacle_clearance(start, step, lead, dt, pos, vel, vmax, amax, np.zeros(k), tol)
+    times = np.linspace(0, lead + dt, 151)[1:]
+    in_window = times >= lead - 1e-12
+    worst_gap = 0.0
+    for j in range(k):
+        robot_at = lambda t, j=j: start[j] + max(0.0, t - lead) / dt * step[j]
+        traj = _worst_motions(pos[j], vel[j], vmax[j], amax[j], robot_at, times, rng)
+        r = np.array([robot_at(t) for t in times])
+        d = np.linalg.norm(traj - r[None], axis=2)[:, in_window].min() - tol[j]
+        assert bound[j] <= d + 1e-9, (j, bound[j], d)
+        worst_gap = max(worst_gap, d - bound[j])
+    if accel == 0.0:  # constant velocity is known exactly: the bound is the true clearance
+        assert worst_gap < 1e-3
+
+
+def test_discs_contain_the_body_and_pick_the_smaller_one():
+    pos = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    vel = np.array([[1.0, 0.0], [0.0, 0.5], [0.0, 0.0]])
+    vmax = np.array([1.0, 0.5, 0.0])
+    amax = np.array([math.inf, 0.2, 0.0])
+    c, r, use_a = discs(pos, vel, vmax, amax, np.zeros(3), 0.4)
+    assert use_a.tolist() == [False, True, True]
+    np.testing.assert_allclose(r, [0.4, 0.5 * 0.2 * 0.16, 0.0])
+    np.testing.assert_allclose(c, [[0.0, 0.0], [1.0, 0.2], [0.0, 1.0]])
+    # large accelerations make the speed disc the smaller one
+    _, r2, use_a2 = discs(pos[1:2], vel[1:2], vmax[1:2], np.array([50.0]), np.zeros(1), 0.4)
+    assert not use_a2[0] and r2[0] == pytest.approx(0.2)
+
+
+def test_start_margin_is_the_larger_of_the_two_disc_margins():
+    m = start_margin(np.array([[2.0, 0.0]]), np.array([[0.0, 0.0]]), np.array([[1.0, 0.0]]),
+                     np.array([1.0]), np.array([0.0]), np.zeros(1), np.array([0.3]), 0.5)
+    # speed disc: 2 - 0.5 - 0.3 = 1.2; acceleration disc (centre at 0.5): 1.5 - 0.3 = 1.2
+    assert m[0] == pytest.approx(1.2)
+    m = start_margin(np.array([[0.0, 2.0]]), np.array([[0.0, 0.0]]), np.array([[1.0, 0.0]]),
+                     np.array([1.0]), np.array([0.0]), np.zeros(1), np.array([0.3]), 0.5)
+    assert m[0] == pytest.approx(np.hypot(0.5, 2.0) - 0.3)
+
+
+def _team(n, prox=0.3, speed=1.0):
+    return TeamArrays(tuple(RobotSpec(f"r{i}", speed, prox, 3.0) for i in range(n)))
+
+
+def _segment_clearance(a0, a1, b0, b1, tol, samples=2001):
+    s = np.linspace(0, 1, samples)[:, None]
+    return float(np.linalg.norm((a0 + s * (a1 - a0)) - (b0 + s * (b1 - b0)), axis=1).min() - tol)
+
+
+def test_hold_robust_clearance_covers_either_robot_holding():
+    team = _team(2)
+    start = np.array([[0.0, 0.0], [0.45, 0.0]])
+    end = np.array([[0.1, 0.0], [0.55, 0.0]])  # a convoy: the front one might hold
+    none = Obstacles()
+    robust = swept_certificates(team, start, end, none, 0.0, 0.1, True)["clearance"].value
+    plain = swept_certificates(team, start, end, none, 0.0, 0.1, False)["clearance"].value
+    assert plain == pytest.approx(0.15)
+    # the rear robot moving up to the front one holding at 0.45: 0.35 m apart
+    assert robust == pytest.approx(_segment_clearance(start[0], end[0], start[1], start[1], 0.3))
+    assert robust == pytest.approx(0.05)
+
+
+def test_a_nan_margin_fails_the_check_and_absurd_obstacles_are_refused():
+    team = _team(2)
+    start = np.array([[0.0, 0.0], [1.0, 0.0]])
+    end = np.array([[np.nan, 0.0], [1.0, 0.0]])
+    c = swept_certificates(team, start, end, Obstacles(), 0.0, 0.1)["clearance"]
+    assert c.value == -np.inf and not c.passed
+    with pytest.raises(InvalidInput, match="obstacles.velocities: entry .* beyond the physical bound"):
+        Obstacles(("o",), [[0.0, 0.0]], [[1e160, 0.0]], [0.3])
+    with pytest.raises(InvalidInput, match="obstacles.positions"):
+        Obstacles(("o",), [[1e7, 0.0]], None, [0.3])
+    with pytest.raises(InvalidInput, match="exceeds its declared max_speed"):
+        Obstacles(("o",), [[0.0, 0.0]], [[0.6, 0.8]], [0.3], max_speed=[0.9])
+
+
+def _obstacles(rng, m, accel):
+    pos = rng.uniform(-3, 3, (m, 2))
+    vmax = rng.uniform(0.2, 1.4, m)
+    ang = rng.uniform(0, 2 * np.pi, m)
+    vel = (vmax * rng.uniform(0, 1, m))[:, None] * np.column_stack([np.cos(ang), np.sin(ang)])
+    return Obstacles(tuple(f"o{k}" for k in range(m)), pos, vel, rng.uniform(0.2, 0.5, m), vmax,
+                     np.full(m, accel), rng.uniform(0, 0.1, m))
+
+
+@pytest.mark.parametrize("accel", [0.0, 1.0, math.inf])
+def test_a_step_within_the_separation_rows_passes_the_robust_swept_check(accel):
+    """The half-plane rows are sufficient conditions: any step that satisfies them (here
+    random steps, kept if they do) passes the exact robust clearance check."""
+    rng = np.random.default_rng(3)
+    n, lead, dt = 6, 0.05, 0.1
+    team = _team(n)
+    kept = 0
+    for trial in range(300):
+        start = rng.uniform(-2, 2, (n, 2))
+        if np.linalg.norm(start[:, None] - start[None], axis=2)[np.triu_indices(n, 1)].min() < 0.32:
+            continue
+        obs = _obstacles(rng, 3, accel)
+        sep = separation(team.ids, team.proximity, start, team.max_speed * dt, obs, lead, dt, 2 * n)
+        if sep.inside:
+            continue
+        step = rng.uniform(-0.1, 0.1, (n, 2))
+        if len(sep) and (sep.G @ step.ravel() < sep.h).any():
+            continue
+        kept += 1
+        c = swept_certificates(team, start, start + step, obs, lead, dt, True)["clearance"]
+        assert c.passed, (trial, c.value)
+    assert kept > 30
+
+
+def test_separation_rows_name_their_pairs_and_the_pairs_already_inside():
+    team = _team(3)
+    start = np.array([[0.0, 0.0], [0.25, 0.0], [3.0, 0.0]])
+    obs = Obstacles(("rock",), [[3.2, 0.0]], None, [0.4])
+    sep = separation(team.ids, team.proximity, start, team.max_speed * 0.1, obs, 0.0, 0.1, 6)
+    assert {"r0-r1", "r0-r1|r1 holds", "r0-r1|r0 holds", "r2-rock"} <= set(sep.labels)
+    assert dict(sep.inside) == pytest.approx({"r0-r1": -0.05, "r2-rock": -0.2})
+    assert sep.obstacle_rows.tolist() == [lab.endswith("rock") for lab in sep.labels]
+
+
+def test_hold_clearance_names_robots_a_mover_can_reach():
+    team = _team(2)
+    start = np.array([[0.0, 0.0], [5.0, 0.0]])
+    obs = Obstacles(("c",), [[0.6, 0.0]], [[-0.8, 0.0]], [0.4], [0.8], [math.inf])
+    held = hold_clearance(team, start, obs, 0.05, 0.1)
+    assert held[0] == pytest.approx(0.6 - 0.8 * 0.15 - 0.4)  # the speed disc at the window end
+    assert held[1] > 3.0
+
+
+def test_standoff_rows_cover_a_predictable_path_and_a_circle_around_a_chaser():
+    team = _team(2)
+    start = np.array([[2.0, 0.3], [-2.0, 0.3]])
+    crosser = Obstacles(("x",), [[0.0, 0.0]], [[1.0, 0.0]], [0.4], [1.0], [0.0])
+    soft = standoff(team.ids, team.proximity, start, team.max_speed * 0.1, crosser, 0.0, 0.1, 4, 2.0)
+    # the robot ahead of the crosser is on its path over the horizon, the one behind is not
+    assert {lab for lab in soft.labels} == {"r0-x"}
+    chaser = Obstacles(("c",), [[0.0, 0.0]], [[1.0, 0.0]], [0.4], [1.0], [math.inf])
+    soft = standoff(team.ids, team.proximity, start, team.max_speed * 0.1, chaser, 0.0, 0.1, 4, 2.0)
+    assert set(soft.labels) == {"r0-c", "r1-c"}  # a circle of 2.1 m around a chaser
