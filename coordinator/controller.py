@@ -520,11 +520,19 @@ class Controller:
         return x, pos_next, th_next, certs, failed
 
     def step(self, state: TeamState, obstacles: Obstacles | None = None,
-             targets: Targets | None = None, waypoint=None) -> EpochResult:
+             targets: Targets | None = None, waypoint=None,
+             deadline: float | None = None) -> EpochResult:
         """Decide one epoch (module docstring) and return the full record.
 
-        waypoint (2,) m overrides the goal for this epoch (e.g. a followed target)."""
+        waypoint (2,) m overrides the goal for this epoch (e.g. a followed target).
+        deadline: a time.perf_counter() value (real time: when the commands must leave to
+        reach the robots before their window starts). Past it no further candidate is
+        tried beyond the first rung; the decision is made among those tried and holding
+        (a late command would make the robots hold anyway)."""
         t_start = time.perf_counter()
+
+        def expired() -> bool:
+            return deadline is not None and time.perf_counter() > deadline
         obstacles, targets = self._check(state, obstacles, targets)
         p = self.params
         t0 = time.perf_counter()
@@ -556,6 +564,8 @@ class Controller:
 
         if not inside:
             for k, (scale, margin) in enumerate(self.ladder()):
+                if k and expired():
+                    break
                 got = run("nominal", self._program(ep, scale, margin), scale, margin)
                 if got is None:
                     continue
@@ -567,6 +577,8 @@ class Controller:
         for name, keep in ESCAPE_VARIANTS:
             if keep is None and len(ep.graphs) <= 1 and "proximity" in ep.graphs:
                 continue  # 'all' would be 'proximity'
+            if expired():
+                break
             got = run(f"escape:{name}", self._escape_program(ep, keep), 1.0, 0.0)
             if got is None:
                 continue
@@ -585,6 +597,8 @@ class Controller:
             for name, keep in (("all", None), ("proximity", ("proximity",))):
                 got = base
                 for _ in range(REFINE_ROUNDS):
+                    if expired():
+                        break
                     prog, judge = self._refined_program(ep, got[2], keep)
                     got = run(f"refine:{name}", prog, 1.0, 0.0, offset=got[2], judge=judge)
                     if got is None:
@@ -604,7 +618,7 @@ class Controller:
                                 attempts, acc, t_start, None,
                                 f"no step certified ({self._reasons(attempts)}); holding is certified")
         if not inside:  # holding is not safe either: search for a certified step
-            found = self._search(ep, fallbacks + escapes, attempts)
+            found = self._search(ep, fallbacks + escapes, attempts, deadline)
             if found is not None:
                 return self._solved("escape", ep, found, attempts, acc, t_start,
                                     "no program's step certified, nor holding; a searched step is")
@@ -644,7 +658,7 @@ class Controller:
         return self._result("uncertified_hold", False, ep, hold, hold_h, hold_certs, {}, (),
                             hold_failed, attempts, acc, t_start, None, msg)
 
-    def _search(self, ep: _Epoch, solved, attempts: list):
+    def _search(self, ep: _Epoch, solved, attempts: list, deadline: float | None = None):
         """When no program's step certifies (the linearized LMIs and the half-plane rows are
         conservative, so a certified step can lie outside every program's feasible set),
         try up to ``params.search_budget`` steps with the exact checks: the programs' steps
@@ -690,7 +704,7 @@ class Controller:
         best = None
         tried = 0
         for dq in candidates():
-            if tried >= budget:
+            if tried >= budget or (deadline is not None and time.perf_counter() > deadline):
                 break
             tried += 1
             pos = ep.start + dq

@@ -202,9 +202,10 @@ class CoordinatorCore:
             obstacles = obstacles.joined(self.lost_obstacles(lost))
         return state, obstacles, targets
 
-    def solve(self, epoch: int) -> tuple[list[Order], dict]:
+    def solve(self, epoch: int, deadline: float | None = None) -> tuple[list[Order], dict]:
         """Solve epoch ``epoch`` (a world tick every controlled robot has reported) and
-        return one order per controlled robot and the diagnostics record."""
+        return one order per controlled robot and the diagnostics record. deadline: a
+        time.perf_counter() value by which the decision must be made (Controller.step)."""
         if self.lost & self._live:
             self._rejoin()
         t = max(self.reports[r].t for r in self.active)
@@ -215,7 +216,7 @@ class CoordinatorCore:
             state, obstacles, targets = self._fused(self.active, self.lost)
             waypoint = self.scenario.follow_waypoint(targets)
             self.last_inputs = (self.controller, state, obstacles, targets, waypoint)
-            res = self.controller.step(state, obstacles, targets, waypoint)
+            res = self.controller.step(state, obstacles, targets, waypoint, deadline)
         except InvalidInput as exc:  # reports that make no sense together: hold
             log.error("coordinator: epoch %d refused: %s; commanding a hold", epoch, exc)
             record = {"status": "invalid_input", "certified": False, "message": str(exc),

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 
 import zenoh
 
@@ -26,6 +27,23 @@ from .core import CoordinatorCore, Order, Reported
 from .fusion import SensedItem
 
 log = logging.getLogger(__name__)
+
+
+class WorldClock:
+    """World time estimated from this process's clock (real time): the offset is the
+    smallest difference seen between a report's arrival and its observation time (the
+    fastest delivery), as the agents estimate it."""
+
+    def __init__(self) -> None:
+        self.offset: float | None = None
+
+    def observe(self, t: float, now: float) -> None:
+        off = now - t
+        self.offset = off if self.offset is None else min(self.offset, off)
+
+    def deadline(self, world_t: float, margin: float) -> float | None:
+        """The perf_counter time at which world time reaches ``world_t`` - ``margin``."""
+        return None if self.offset is None else world_t - margin + self.offset
 
 
 def _reported(rep: Report) -> Reported:
@@ -57,8 +75,12 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
     lock = threading.Lock()
     inbox = Inbox("coordinator", scenario.robot_ids)
 
+    clock = WorldClock()
+
     def on_report(rep: Report, _key: str) -> None:
+        now = time.perf_counter()
         with lock:
+            clock.observe(rep.t, now)
             core.offer(_reported(rep))
         wake.set()
 
@@ -97,7 +119,11 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                     epoch = core.ready_tick()
                     if epoch is None:
                         continue
-                    orders, record = core.solve(epoch)
+                    deadline = None
+                    if realtime:  # the commands must reach the robots before their window
+                        t_obs = core.reports[core.active[0]].t
+                        deadline = clock.deadline(t_obs + core.latency, 0.1 * core.latency + 0.002)
+                    orders, record = core.solve(epoch, deadline)
                 if stop.is_set():
                     break
                 for o in orders:  # commands first: their latency is what windows allow for

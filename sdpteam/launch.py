@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -25,6 +26,21 @@ log = logging.getLogger(__name__)
 
 def _cmd(*args: str) -> list[str]:
     return [sys.executable, "-m", "sdpteam", *args]
+
+
+# Every process of a team shares the machine's cores: BLAS thread pools in each of them
+# would oversubscribe it and delay commands past their windows (measured: 64 robots in real
+# time had 151 late windows of 6400 with the default pools, none with one thread each).
+SINGLE_THREADED = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+
+
+def child_env() -> dict[str, str]:
+    """The environment of a team's processes: this one's, with one BLAS thread per process
+    unless the user chose otherwise."""
+    env = dict(os.environ)
+    for k, v in SINGLE_THREADED.items():
+        env.setdefault(k, v)
+    return env
 
 
 def default_agents_per_process(n: int) -> int:
@@ -85,6 +101,17 @@ def _progress(out: Path, total: int, stop: threading.Event) -> None:
         print(file=sys.stderr)
 
 
+def _timing(s: dict) -> str:
+    """The latency part of the summary line (runs with a latency allowance)."""
+    lat = s.get("latency_s") or {}
+    if not lat.get("allowance"):
+        return ""
+    late = sum((s.get("late_windows") or {}).values())
+    med = lat.get("median")
+    return (f", command latency median {1e3 * med:.1f} ms (allowance {1e3 * lat['allowance']:.0f} ms)"
+            if med is not None else "") + f", {late} late window(s) ({100 * (s.get('late_fraction') or 0):.2f}%)"
+
+
 def run_team(scenario_path: str, out: str, epochs: int | None = None,
              agents_per_process: int | None = None, verbose: int = 0) -> int:
     """Run the scenario as a distributed team on localhost; return the world's exit code."""
@@ -122,7 +149,7 @@ def run_team(scenario_path: str, out: str, epochs: int | None = None,
         for name, argv in cmds.items():
             fh = (logs / f"{name}.log").open("w")
             procs[name] = subprocess.Popen(argv, stdout=fh, stderr=subprocess.STDOUT,
-                                           stdin=subprocess.DEVNULL)
+                                           stdin=subprocess.DEVNULL, env=child_env())
         progress.start()
         world = procs["world"]
         lost_agents: set[str] = set()
@@ -160,8 +187,11 @@ def run_team(scenario_path: str, out: str, epochs: int | None = None,
               f"{100 * (s['certified_fraction'] or 0):.1f}%, range graph connected "
               f"{100 * (s['range_connected_fraction'] or 0):.1f}%, goal error {s['goal_error']}, "
               f"shape error {s['shape_error']}, coverage {s['coverage_fraction']}"
-              + (f", lost robots {', '.join(s['lost_robots'])}" if s.get("lost_robots") else ""),
-              file=sys.stderr)
+              + (f", lost robots {', '.join(s['lost_robots'])}" if s.get("lost_robots") else "")
+              + _timing(s), file=sys.stderr)
+        if s.get("wrong_certificates"):
+            print(f"sdpteam run: {s['wrong_certificates']} epoch(s) had a contact although executed "
+                  "as certified: a certificate was wrong (see the world's log)", file=sys.stderr)
         print(f"sdpteam run: log, summary and figures in {out_dir}", file=sys.stderr)
     if interrupted:
         return 130

@@ -18,6 +18,7 @@ from pathlib import Path
 import zenoh
 
 from sdpteam import keys
+from sdpteam.launch import child_env
 from sdpteam.messages import decode
 from sdpteam.zsession import free_port, make_config
 
@@ -137,7 +138,8 @@ class Team:
     def start(self, name: str, *args: str, connect: bool = True) -> subprocess.Popen:
         argv = [sys.executable, "-m", "sdpteam", *args] + (["--connect", self.endpoint] if connect else [])
         log = (self.tmp / f"{name}.log").open("w")
-        p = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=self.cwd)
+        p = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                             cwd=self.cwd, env=child_env())
         self.procs[name] = p
         return p
 

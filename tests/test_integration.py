@@ -24,7 +24,7 @@ import pytest
 import yaml
 
 from sdpteam import keys
-from sdpteam.messages import Applied, Command, Diagnostics, Observation, Report, encode
+from sdpteam.messages import Applied, Command, Diagnostics, Observation, Report, Sensed, encode
 from sdpteam.scenario import load
 from sdpteam.zsession import make_config
 import zenoh
@@ -197,9 +197,18 @@ def test_coordinator_drops_bad_reports_and_counts_them(tmp_path):
                                                           pose=(50.0, 50.0, 0.0), obstacles=(), targets=())))
         team.session.put(keys.report("r1"), encode(Report(robot="r0", seq=9, tick=1, t=0.1,
                                                           pose=(0.0, 0.0, 0.0), obstacles=(), targets=())))
+        # decodable, but beyond physical bounds: an obstacle at 1e160 m/s next to r2
+        absurd = msgpack.unpackb(encode(Report(
+            robot="r2", seq=99, tick=1, t=0.1, pose=(0.5, 1.0, 0.0), targets=(),
+            obstacles=(Sensed(id="o", position=(0.5, 0.0), velocity=(1.0, 0.0), proximity=0.3,
+                              max_speed=1.0, max_accel=None),))), raw=False)
+        absurd["obstacles"][0]["velocity"] = [1e160, 0.0]
+        absurd["obstacles"][0]["max_speed"] = 1e160
+        team.session.put(keys.report("r2"), msgpack.packb(absurd))
         reports(1)
         d1 = diags.wait(lambda items: [m for _, _, m in items if m.epoch == 1])
-        assert d1[0].record["dropped_reports"] == 3
+        assert d1[0].record["dropped_reports"] == 4
+        assert d1[0].record["obstacles_sensed"] == []  # the absurd obstacle never reached the maths
         assert d1[0].record["certified"] is True
         c1 = cmds.wait(lambda items: [m for _, _, m in items if m.epoch == 1] if
                        len([m for _, _, m in items if m.epoch == 1]) == 3 else None)

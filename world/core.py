@@ -155,6 +155,7 @@ class WorldCore:
             "applied": reasons,
             "late": late,
             "commanded": sorted(active),
+            "diagnostics_epoch": d.get("epoch", k if diag is not None else None),
         }
         self.epochs.append(rec)
         return rec

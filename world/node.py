@@ -87,7 +87,7 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
     def on_diag(d: Diagnostics, _key: str) -> None:
         with lock:
             if d.epoch >= len(core.epochs):  # a record for an epoch already integrated is moot
-                diags[d.epoch] = d.record
+                diags[d.epoch] = {**d.record, "epoch": d.epoch}
             lock.notify_all()
 
     def notify():
@@ -119,14 +119,17 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                  n_epochs, scenario.name, "real-time" if realtime else "lockstep", core.latency, out)
         t_wall = time.monotonic()
         try:
-            for k in range(n_epochs):
-                if stop.is_set():
-                    code = 1
-                    break
+            def observe(k: int) -> None:
                 with lock:
                     observations = [encode(_observation(core, i, k)) for i in range(len(ids))]
                 for rid, payload in zip(ids, observations):
                     pubs[rid].put(payload)
+
+            observe(0)
+            for k in range(n_epochs):
+                if stop.is_set():
+                    code = 1
+                    break
                 with lock:
                     if realtime:
                         # the epoch runs in real time: the drives take whatever windows the
@@ -168,6 +171,8 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                     lost = held
                     ever_lost |= held
                     rec = core.step(k, diag, held)
+                if k + 1 < n_epochs and not stop.is_set():
+                    observe(k + 1)  # before the log is written: sensing latency is the budget
                 writer.write_epoch(rec)
                 if rec["contacts"]:
                     log.error("world: %d FCL contact(s) in epoch %d", rec["contacts"], k)

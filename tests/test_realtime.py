@@ -1,0 +1,154 @@
+"""Safety in real time and under faults, over real zenoh on 127.0.0.1 (real processes, free
+ports, waiting on liveliness or on the run's end, never on fixed sleeps).
+
+Every safety claim is recomputed here from the run directory's ground truth (and the
+world's FCL audit count): pairwise distances against the tolerances at every recorded
+epoch, and that no epoch with a contact is logged certified.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sdpteam import classes
+from sdpteam.scenario import load, loads
+
+from .conftest import pair_distances
+from .team import Team
+from .test_dynamic_world import TIGHT
+from .test_integration import read_run, start_tiny_team
+
+pytestmark = pytest.mark.integration
+REPO = Path(__file__).resolve().parent.parent
+
+
+def run(path: Path, out: Path, epochs: int | None = None, timeout: float = 600):
+    argv = [sys.executable, "-m", "sdpteam", "run", str(path), "--out", str(out)]
+    if epochs:
+        argv += ["--epochs", str(epochs)]
+    r = subprocess.run(argv, capture_output=True, text=True, timeout=timeout)
+    assert r.returncode == 0, r.stderr[-3000:]
+    header, recs = read_run(out)
+    summary = json.loads((out / "summary.json").read_text())
+    return r.stderr, header, recs, summary
+
+
+def check_ground_truth(header, recs, summary):
+    p_r = np.array([r["proximity"] for r in header["robots"]])
+    p_o = np.array([o["proximity"] for o in header["obstacles"]])
+    iu = np.triu_indices(len(p_r), 1)
+    need = np.maximum(p_r[:, None], p_r[None])[iu]
+    for e in recs:
+        q = np.array(e["robots"])[:, :2]
+        assert (pair_distances(q, q)[iu] >= need - 1e-9).all(), e["k"]
+        if len(p_o):
+            assert (pair_distances(q, np.array(e["obstacles"])) >= np.maximum(p_r[:, None], p_o[None]) - 1e-9).all()
+        assert not (e["contacts"] and e["certified"]), e["k"]
+        # the diagnostics of an epoch are its own, never another epoch's
+        assert e["diagnostics_epoch"] in (e["k"], None), e["k"]
+    assert summary["collisions"] == 0 and summary["wrong_certificates"] == 0
+    return float(np.mean([e["certified"] for e in recs]))
+
+
+def realtime_copy(name: str, tmp: Path) -> Path:
+    text = (REPO / "scenarios" / f"{name}.toml").read_text().replace('mode = "lockstep"', 'mode = "realtime"')
+    assert 'mode = "realtime"' in text
+    path = tmp / f"{name}_rt.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize("name, epochs", [("paper_formation", 300), ("paper_tracking", 200)])
+def test_paper_scenarios_in_real_time_are_safe_and_certified_like_lockstep(tmp_path, name, epochs):
+    _, h_ls, recs_ls, s_ls = run(REPO / "scenarios" / f"{name}.toml", tmp_path / "lockstep", epochs)
+    lockstep = check_ground_truth(h_ls, recs_ls, s_ls)
+    err, h_rt, recs_rt, s_rt = run(realtime_copy(name, tmp_path), tmp_path / "realtime", epochs)
+    realtime = check_ground_truth(h_rt, recs_rt, s_rt)
+    assert h_rt["mode"] == "realtime" and h_rt["latency"] > 0
+    assert realtime >= lockstep - 0.03, (realtime, lockstep)
+    assert s_rt["completed"] is True and len(recs_rt) == epochs
+    lat = s_rt["latency_s"]
+    assert lat["median"] is not None and 0 < lat["median"] < lat["allowance"]
+    assert s_rt["late_fraction"] < 0.02
+    assert "command latency median" in err and "late window" in err
+    if name == "paper_tracking":
+        assert s_rt["coverage_fraction"] >= s_ls["coverage_fraction"] - 0.03
+
+
+def test_chasers_in_real_time(tmp_path):
+    path = tmp_path / "chase.toml"
+    path.write_text(classes.chase(seed=12, n=8, chasers=3, mode="realtime", epochs=200))
+    _, header, recs, summary = run(path, tmp_path / "run")
+    assert check_ground_truth(header, recs, summary) >= 0.95
+    o = np.array([e["obstacles"] for e in recs])
+    q = np.array([e["robots"] for e in recs])[:, :, :2]
+    assert np.linalg.norm(q[:, :, None] - o[:, None], axis=3).min() < 2.5  # they did chase
+
+
+def test_64_robots_in_real_time(tmp_path):
+    path = tmp_path / "lattice.toml"
+    path.write_text(classes.lattice(side=8, mode="realtime", epochs=60))
+    _, header, recs, summary = run(path, tmp_path / "run")
+    assert len(header["robots"]) == 64
+    assert check_ground_truth(header, recs, summary) >= 0.95
+    assert summary["late_fraction"] < 0.05
+    moved = np.linalg.norm(np.array(recs[-1]["robots"])[:, :2] - np.array(recs[0]["robots"])[:, :2], axis=1)
+    assert moved.min() > 3.0
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_robot_lost_at_tolerance_spacing_over_zenoh(tmp_path, mode):
+    """Six robots 0.34 m apart (tolerance 0.3 m) drive together; r1's agent is SIGKILLed
+    mid-run. Its drive finishes the window it has and stops; the others drive on around it
+    without coming within the tolerance of it, checked from the recorded ground truth."""
+    text = TIGHT.format(gx=5.0, gy=0.2).replace("epochs = 60", "epochs = 80")
+    text = text.replace("[world]\nsubsteps = 5", f'[world]\nsubsteps = 5\nmode = "{mode}"')
+    scen = tmp_path / "tight.toml"
+    scen.write_text(text)
+    sc = loads(text)
+    assert sc.validate().ok and sc.world.mode == mode
+    with Team(tmp_path) as team:
+        team.start("coordinator", "coordinator", str(scen))
+        for rid in sc.robot_ids:
+            team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)
+        from sdpteam import keys
+        from sdpteam.messages import Diagnostics
+        from .team import Collector
+        diags = Collector(Diagnostics)
+        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+        team.start("world", "world", str(scen), "--out", str(tmp_path / "run"), "--no-figures")
+        diags.wait(lambda items: any(m.epoch >= 12 for _, _, m in items), timeout=90)
+        team.procs["agent-r1"].kill()
+        assert team.wait_exit("agent-r1", 20) == -signal.SIGKILL
+        assert team.wait_exit("world", 120) == 0, team.log("world")
+        sub.undeclare()
+    header, recs = read_run(tmp_path / "run")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["completed"] is True and summary["lost_robots"] == ["r1"]
+    check_ground_truth(header, recs, summary)
+    k_lost = next(e["k"] for e in recs if e["applied"][1] == "lost")
+    tail = [e["robots"][1] for e in recs[k_lost + 1:]]
+    assert all(p == tail[0] for p in tail)  # stopped after its last window
+    others = [0, 2, 3, 4, 5]
+    moved = np.linalg.norm(np.array(recs[-1]["robots"])[others, :2] - np.array(recs[k_lost]["robots"])[others, :2], axis=1)
+    assert moved.min() > 1.0
+    close = min(np.linalg.norm(np.array(e["robots"])[others, :2] - np.array(e["robots"])[1, :2], axis=1).min()
+                for e in recs[k_lost:])
+    assert close < 0.5  # they did pass it at close range
+
+
+def test_check_names_the_sensing_horizon_rule_robot_obstacle_and_fix(tmp_path):
+    text = classes.chase(seed=1, n=4, chasers=2, ratio=0.8).replace("sensing_radius = 6.0", "sensing_radius = 0.5")
+    path = tmp_path / "short_sight.toml"
+    path.write_text(text.replace("proximity = 0.3", "proximity = 0.2"))
+    r = subprocess.run([sys.executable, "-m", "sdpteam", "check", str(path)], capture_output=True, text=True)
+    assert r.returncode == 1
+    assert "sensing_horizon" in r.stderr and "r00" in r.stderr and "c0" in r.stderr
+    assert "max_speed 0.8 m/s" in r.stderr and "Raise sensing_radius to at least 0.58" in r.stderr
