@@ -222,3 +222,110 @@ def test_standoff_rows_cover_a_predictable_path_and_a_circle_around_a_chaser():
     chaser = Obstacles(("c",), [[0.0, 0.0]], [[1.0, 0.0]], [0.4], [1.0], [math.inf])
     soft = standoff(team.ids, team.proximity, start, team.max_speed * 0.1, chaser, 0.0, 0.1, 4, 2.0)
     assert set(soft.labels) == {"r0-c", "r1-c"}  # a circle of 2.1 m around a chaser
+
+
+def _bound_by_grid(start, step, lead, dt, o, v, vmax, amax, r0, tol, grid=20001):
+    """The same two discs' margins evaluated on a fine grid of the window (the functions'
+    closed forms must match it)."""
+    u = np.linspace(0, dt, grid)
+    robot = start[None] + u[:, None] * (step / dt)
+    s = np.linalg.norm(robot - o, axis=1) - r0 - vmax * (lead + u)
+    out = s.min()
+    if np.isfinite(amax):
+        a = np.linalg.norm(robot - (o + (lead + u)[:, None] * v), axis=1) - r0 - 0.5 * amax * (lead + u) ** 2
+        out = max(out, a.min())
+    return out - tol
+
+
+@pytest.mark.parametrize("accel", [0.0, 0.4, 3.0, math.inf])
+def test_obstacle_clearance_is_the_tight_closed_form_of_both_discs(accel):
+    """Rows one at a time (a single pair), with an initial uncertainty radius: the closed
+    form equals the grid minimum of the better disc's margin (the acceleration disc's chord
+    bound costs at most A (dt / 4)^2 / 8)."""
+    rng = np.random.default_rng(21)
+    lead, dt = 0.05, 0.1
+    for _ in range(40):
+        start = rng.uniform(-1, 1, (1, 2))
+        step = rng.uniform(-0.1, 0.1, (1, 2))
+        o = rng.uniform(-1, 1, (1, 2))
+        vmax = rng.uniform(0.1, 1.5, 1)
+        v = rng.uniform(-1, 1, (1, 2))
+        v *= min(1.0, vmax[0] / np.linalg.norm(v))
+        r0 = rng.uniform(0.0, 0.2, 1)
+        tol = rng.uniform(0.1, 0.4, 1)
+        got = obstacle_clearance(start, step, lead, dt, o, v, vmax, np.array([accel]), r0, tol)
+        assert got.shape == (1,)
+        ref = _bound_by_grid(start[0], step[0], lead, dt, o[0], v[0], vmax[0], accel, r0[0], tol[0])
+        slack = 0.5 * (accel if np.isfinite(accel) else 0.0) * (dt / 4) ** 2 / 4 + 1e-7
+        assert ref - slack <= got[0] <= ref + 1e-7, (got[0], ref)
+    assert obstacle_clearance(np.zeros((0, 2)), np.zeros((0, 2)), lead, dt, np.zeros((0, 2)),
+                              np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)).shape == (0,)
+
+
+def test_start_margin_of_accelerating_and_unbounded_bodies():
+    p = np.array([[1.0, 0.0]])
+    o = np.zeros((1, 2))
+    v = np.array([[0.5, 0.0]])
+    # acceleration disc at t = 0.4: centre 0.2, radius 0.5 * 2 * 0.16 = 0.16; speed disc 0.4
+    m = start_margin(p, o, v, np.array([1.0]), np.array([2.0]), np.array([0.05]), np.array([0.3]), 0.4)
+    assert m[0] == pytest.approx(max(1.0 - 0.05 - 0.4, 0.8 - 0.05 - 0.16) - 0.3)
+    # no acceleration bound: only the speed disc counts, and a robot inside it is inside
+    m = start_margin(np.array([[0.3, 0.0]]), o, v, np.array([1.0]), np.array([np.inf]), np.zeros(1),
+                     np.array([0.3]), 0.1)
+    assert m[0] == pytest.approx(0.3 - 0.1 - 0.3) and m[0] < 0
+
+
+def test_discs_with_an_initial_radius():
+    c, r, use_a = discs(np.array([[1.0, 1.0]]), np.array([[1.0, 0.0]]), np.array([1.0]),
+                        np.array([0.0]), np.array([0.25]), 0.5)
+    assert use_a[0] and r[0] == pytest.approx(0.25) and np.allclose(c, [[1.5, 1.0]])
+    c, r, use_a = discs(np.array([[1.0, 1.0]]), np.array([[1.0, 0.0]]), np.array([1.0]),
+                        np.array([np.inf]), np.array([0.25]), 0.5)
+    assert not use_a[0] and r[0] == pytest.approx(0.75) and np.allclose(c, [[1.0, 1.0]])
+
+
+def test_clearance_of_one_robot_and_one_lost_robot_disc():
+    """One pair only, against a static disc of radius 0.2 (a lost robot's): the margin is
+    the distance to the disc's centre minus both."""
+    team = _team(1)
+    lost = Obstacles(("lost:r9",), [[1.0, 0.0]], None, [0.3], [0.0], [0.0], [0.2])
+    c = swept_certificates(team, np.zeros((1, 2)), np.array([[0.1, 0.0]]), lost, 0.0, 0.1)
+    assert c["clearance"].value == pytest.approx(1.0 - 0.1 - 0.2 - 0.3)
+    far = Obstacles(("rock",), [[50.0, 0.0]], None, [0.3])
+    c = swept_certificates(team, np.zeros((1, 2)), np.array([[0.1, 0.0]]), far, 0.0, 0.1)
+    assert c["clearance"].value == pytest.approx(50.0 - 0.1 - 0.3)
+
+
+def test_separation_rows_are_the_half_planes_written_by_hand():
+    """r0 at the origin, r1 0.45 m along +x, a mover 0.55 m along +y moving toward r0 at
+    0.5 m/s (no acceleration bound): the rows are n . dq >= required - n . (start - centre)."""
+    team = _team(2)
+    start = np.array([[0.0, 0.0], [0.45, 0.0]])
+    mover = Obstacles(("m",), [[0.0, 0.55]], [[0.0, -0.5]], [0.4], [0.5], [np.inf])
+    lead, dt = 0.05, 0.1
+    sep = separation(team.ids, team.proximity, start, team.max_speed * dt, mover, lead, dt, 4)
+    rows = {lab: (sep.G[k].toarray().ravel(), sep.h[k]) for k, lab in enumerate(sep.labels)}
+    G, h = rows["r0-r1"]
+    np.testing.assert_allclose(G, [-1, 0, 1, 0])  # n = (r0 - r1) / |.| = (-1, 0)
+    assert h == pytest.approx(0.3 + 1e-6 - 0.45)
+    np.testing.assert_allclose(rows["r0-r1|r1 holds"][0], [-1, 0, 0, 0])
+    np.testing.assert_allclose(rows["r0-r1|r0 holds"][0], [0, 0, 1, 0])
+    G, h = rows["r0-m"]  # speed disc (no acceleration bound): centre fixed, radius 0.5 * 0.15
+    np.testing.assert_allclose(G, [0, -1, 0, 0])
+    assert h == pytest.approx(0.4 + 0.075 + 1e-6 - 0.55)
+    assert sep.obstacle_rows.tolist() == [lab == "r0-m" or lab == "r1-m" for lab in sep.labels]
+    # an accelerating mover: the acceleration disc's centre moves with it
+    acc = Obstacles(("a",), [[0.0, 0.55]], [[0.0, -0.5]], [0.4], [0.5], [0.2])
+    sep = separation(team.ids, team.proximity, start, team.max_speed * dt, acc, lead, dt, 4)
+    k = sep.labels.index("r0-a")
+    centre_end = 0.55 - 0.5 * 0.15
+    assert sep.h[k] == pytest.approx(0.4 + 0.5 * 0.2 * 0.15 ** 2 + 1e-6 - centre_end)
+
+
+def test_coincident_pairs_get_a_unit_direction_and_are_reported_inside():
+    team = _team(2)
+    start = np.array([[1.0, 1.0], [1.0, 1.0]])
+    sep = separation(team.ids, team.proximity, start, team.max_speed * 0.1, Obstacles(), 0.0, 0.1, 4)
+    G = sep.G.toarray()
+    assert np.allclose(np.linalg.norm(G[0, :2]), 1.0) and np.allclose(G[0, :2], -G[0, 2:])
+    assert sep.inside == (("r0-r1", pytest.approx(-0.3)),)
