@@ -442,13 +442,11 @@ class Controller:
         sep = separation(team.ids, team.proximity, ep.start, team.max_speed * dt, ep.obstacles,
                          self.latency, dt, 3 * team.n if ep.start_headings is not None else 2 * team.n,
                          self.hold_robust, horizon=ESCAPE_HORIZON)
-        robots_inside = any("-lost:" not in a and a.count("-") == 1 and a.split("-")[1] in team.ids
-                            for a, _ in sep.inside)
         base = self._program(ep, 1.0, 0.0)
         return replace(base, shape=None, shape_gain=0.0, goal=None, goal_weights=None,
                        goal_gain=0.0, objective="none", smoothing_gain=1e-3,
                        lmis=self._lmis(ep, 0.0, keep, variable=False), separation=sep,
-                       maximize_margin=True, margin_obstacles_only=not robots_inside,
+                       maximize_margin=True, margin_obstacles_only=not sep.robots_inside,
                        standoff=ep.standoff, standoff_gain=0.1 * p.standoff_gain)
 
     def _refined_program(self, ep: _Epoch, x0: np.ndarray, keep) -> tuple[EpochProgram, EpochProgram]:
@@ -684,9 +682,9 @@ class Controller:
             for g in solved:
                 for f in (0.75, 0.5, 0.25):
                     yield f * (g[3] - ep.start)
-            threatened = sorted({team.ids.index(part) for g in solved for lab in ep.separation.labels
-                                 for part in lab.split("|")[0].split("-") if part in team.ids}
-                                or set(range(n)))
+            sep = ep.separation
+            threatened = sorted(set(sep.robots.tolist()) if sep.robots is not None and len(sep)
+                                else range(n))
             ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
             dirs = np.column_stack([np.cos(ang), np.sin(ang)])
             for base in bases:

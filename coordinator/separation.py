@@ -40,17 +40,55 @@ def _directions(rel: np.ndarray, d: np.ndarray, salt: np.ndarray) -> np.ndarray:
     return np.where((d > 1e-12)[:, None], rel / safe, fixed)
 
 
+class _Rows:
+    """Accumulates half-plane rows n . (sum of sign * dq_robot) >= need, in COO form."""
+
+    def __init__(self, nvar: int) -> None:
+        self.nvar = nvar
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+        self.need: list[np.ndarray] = []
+        self.labels: list[str] = []
+        self.robots: list[np.ndarray] = []
+        self.count = 0
+
+    def add(self, nv: np.ndarray, need: np.ndarray, labels: list[str], *terms) -> None:
+        """One row per entry of ``need``; terms: (robot indices, sign) whose steps enter."""
+        r = self.count + np.arange(len(need))
+        for robot, sign in terms:
+            self.rows += [r, r]
+            self.cols += [2 * robot, 2 * robot + 1]
+            self.vals += [sign * nv[:, 0], sign * nv[:, 1]]
+        self.need.append(need)
+        self.labels += labels
+        self.robots.append(np.asarray(terms[0][0], int))
+        self.count += len(need)
+
+    def matrix(self) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
+        """(G, h, the robot of each row)."""
+        if not self.count:
+            return sp.csr_matrix((0, self.nvar)), np.zeros(0), np.zeros(0, int)
+        G = sp.csr_matrix((np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
+                          shape=(self.count, self.nvar))
+        return G, np.concatenate(self.need), np.concatenate(self.robots)
+
+
 @dataclass(frozen=True)
 class Separation:
     """G x >= h, one row per pair condition; labels name the pair of each row
-    ('r0-r1', 'r0-r1|r1 holds', 'r0-o2'). inside: the pairs already within their
-    tolerance at the window start, (label, margin m) with margin < 0."""
+    ('r0-r1', 'r0-r1|r1 holds', 'r0-o2'), robots (k,) the robot index of each row's pair
+    (its first robot). inside: the pairs already within their tolerance at the window
+    start, (label, margin m) with margin < 0; robots_inside: whether any of them is a
+    robot-robot pair."""
 
     G: sp.csr_matrix
     h: np.ndarray
     labels: tuple[str, ...]
     inside: tuple[tuple[str, float], ...] = ()
     obstacle: np.ndarray | None = None  # (k,) bool: the row is a robot-obstacle pair's
+    robots: np.ndarray | None = None
+    robots_inside: bool = False
 
     def __len__(self) -> int:
         return len(self.h)
@@ -67,13 +105,9 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     step (robots within ``step_radius`` of ``start``), plus those within ``horizon`` metres
     more. obstacles: coordinator.model.Obstacles as observed."""
     n = start.shape[0]
-    rows: list[np.ndarray] = []
-    cols: list[np.ndarray] = []
-    vals: list[np.ndarray] = []
-    h: list[np.ndarray] = []
-    labels: list[str] = []
+    out = _Rows(nvar)
     inside: list[tuple[str, float]] = []
-    count = 0
+    robots_inside = False
     r_max = float(step_radius.max(initial=0.0))
     if n >= 2:
         p_max = float(proximity.max())
@@ -86,22 +120,15 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
         i, j, rel, d, p = i[keep], j[keep], rel[keep], d[keep], p[keep]
         for a, b, dist, pp in zip(i[d < p], j[d < p], d[d < p], p[d < p]):
             inside.append((f"{ids[a]}-{ids[b]}", float(dist - pp)))
+        robots_inside = bool(inside)
         nv = _directions(rel, d, i + j)
         need = p + TIGHTEN - d
-        cases = [(True, True, "")] + ([(True, False, "|{b} holds"), (False, True, "|{a} holds")]
-                                      if hold_robust else [])
-        for mi, mj, tag in cases:
-            k = len(i)
-            r = count + np.arange(k)
-            for moves, robot, sign in ((mi, i, 1.0), (mj, j, -1.0)):
-                if moves:
-                    rows += [r, r]
-                    cols += [2 * robot, 2 * robot + 1]
-                    vals += [sign * nv[:, 0], sign * nv[:, 1]]
-            h.append(need)
-            labels += [f"{ids[a]}-{ids[b]}" + tag.format(a=ids[a], b=ids[b]) for a, b in zip(i, j)]
-            count += k
-    robot_rows = count
+        names = [f"{ids[a]}-{ids[b]}" for a, b in zip(i, j)]
+        out.add(nv, need, names, (i, 1.0), (j, -1.0))
+        if hold_robust:  # either robot holds instead of stepping
+            out.add(nv, need, [f"{x}|{ids[b]} holds" for x, b in zip(names, j)], (i, 1.0))
+            out.add(nv, need, [f"{x}|{ids[a]} holds" for x, a in zip(names, i)], (j, -1.0))
+    robot_rows = out.count
     m = len(obstacles)
     if n and m:
         te = lead + dt
@@ -128,23 +155,12 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
         nv = _directions(rel, d, i + k)
         # n . (start + dq - centre_end) >= p + radius_end
         need = p + rad_end[k] + TIGHTEN - (nv * (start[i] - centre_end[k])).sum(axis=1)
-        r = count + np.arange(len(i))
-        rows += [r, r]
-        cols += [2 * i, 2 * i + 1]
-        vals += [nv[:, 0], nv[:, 1]]
-        h.append(need)
-        labels += [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)]
-        count += len(i)
-    if count:
-        G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                          shape=(count, nvar))
-        hh = np.concatenate(h)
-    else:
-        G, hh = sp.csr_matrix((0, nvar)), np.zeros(0)
-    is_obstacle = np.zeros(count, bool)
+        out.add(nv, need, [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)], (i, 1.0))
+    G, hh, robots = out.matrix()
+    is_obstacle = np.zeros(out.count, bool)
     is_obstacle[robot_rows:] = True
-    return Separation(G, hh, tuple(labels), tuple(sorted(set(inside), key=lambda x: x[1])),
-                      is_obstacle)
+    return Separation(G, hh, tuple(out.labels), tuple(sorted(set(inside), key=lambda x: x[1])),
+                      is_obstacle, robots, robots_inside)
 
 
 def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
@@ -167,7 +183,8 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     are the certificate."""
     m = len(obstacles)
     n = start.shape[0]
-    empty = Separation(sp.csr_matrix((0, nvar)), np.zeros(0), (), obstacle=np.zeros(0, bool))
+    empty = Separation(sp.csr_matrix((0, nvar)), np.zeros(0), (), obstacle=np.zeros(0, bool),
+                       robots=np.zeros(0, int))
     moving = np.flatnonzero((obstacles.max_speed > 0) | (obstacles.radius > 0)) if m else np.zeros(0, int)
     if not (n and len(moving) and time > 0):
         return empty
@@ -203,18 +220,10 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     keep = d < p + np.maximum(r0[k], r1[k]) + step_radius[i]
     i, k, p, rel, d = i[keep], k[keep], p[keep], rel[keep], d[keep]
     nv = _directions(rel, d, i + k)
-    rows, cols, vals, need, labels = [], [], [], [], []
-    count = 0
+    out = _Rows(nvar)
+    names = [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)]
     for c, r in ends:
         # n . (start + dq - c(t)) >= p + r(t)
-        h = p + r[k] - (nv * (start[i] - c[k])).sum(axis=1)
-        rr = count + np.arange(len(i))
-        rows += [rr, rr]
-        cols += [2 * i, 2 * i + 1]
-        vals += [nv[:, 0], nv[:, 1]]
-        need.append(h)
-        labels += [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)]
-        count += len(i)
-    G = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                      shape=(count, nvar))
-    return Separation(G, np.concatenate(need), tuple(labels), obstacle=np.ones(count, bool))
+        out.add(nv, p + r[k] - (nv * (start[i] - c[k])).sum(axis=1), names, (i, 1.0))
+    G, need, robots = out.matrix()
+    return Separation(G, need, tuple(out.labels), obstacle=np.ones(out.count, bool), robots=robots)

@@ -152,3 +152,25 @@ def test_check_names_the_sensing_horizon_rule_robot_obstacle_and_fix(tmp_path):
     assert r.returncode == 1
     assert "sensing_horizon" in r.stderr and "r00" in r.stderr and "c0" in r.stderr
     assert "max_speed 0.8 m/s" in r.stderr and "Raise sensing_radius to at least 0.58" in r.stderr
+
+
+def test_forced_contacts_are_counted_logged_and_never_certified(tmp_path):
+    """Robots ten times slower than an obstacle aimed at them cannot get away: the FCL audit
+    counts the contacts, the world logs them, the epochs they happen in are not logged
+    certified, and the controller still took the safest step it had."""
+    text = TIGHT.format(gx=0.34, gy=0.17).replace("max_speed = 1.0", "max_speed = 0.1")
+    text = text.replace("proximity_gain = 40.0", "proximity_gain = 10.0").replace("0.34", "0.8").replace("0.68", "1.6")
+    text += ('[[obstacles]]\nid = "bullet"\nposition = [0.8, -6.0]\nproximity = 0.4\n'
+             'motion = "constant"\nvelocity = [0.0, 3.0]\n')
+    path = tmp_path / "bullet.toml"
+    path.write_text(text)
+    assert loads(text).validate().ok
+    _, header, recs, summary = run(path, tmp_path / "run", epochs=40)
+    assert summary["collisions"] > 0 and summary["contacts"]
+    assert {c["b"] for c in summary["contacts"]} == {"bullet"}
+    hit = [e for e in recs if e["contacts"]]
+    assert hit and not any(e["certified"] for e in hit)
+    assert sum(e["contacts"] for e in recs) == summary["collisions"]
+    assert summary["wrong_certificates"] == 0
+    assert "FCL contact" in (tmp_path / "run" / "logs" / "world.log").read_text()
+    assert {e["status"] for e in hit} <= {"uncertified_step", "uncertified_hold", "recovering"}

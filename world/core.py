@@ -109,8 +109,9 @@ class WorldCore:
         dt, L = self.scenario.dt, self.latency
         t0 = w.tick * dt
         w.advance(dt, self._audit)
-        reasons, late = [], []
+        reasons, late, executed = [], [], []
         for i, rid in enumerate(w.robot_ids):
+            executed.append([[e, r] for e, r, _ in w.executed(i, t0, t0 + dt)])
             ran = {e: r for e, r, _ in w.executed(i, t0 + L, t0 + dt)}
             if k in ran:
                 reasons.append(ran[k])
@@ -153,6 +154,7 @@ class WorldCore:
             "certificates": d.get("certificates", {}),
             "contacts": contacts,
             "applied": reasons,
+            "executed": executed,
             "late": late,
             "commanded": sorted(active),
             "diagnostics_epoch": d.get("epoch", k if diag is not None else None),
