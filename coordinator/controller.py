@@ -345,12 +345,13 @@ class Controller:
                         self.latency, dt, 3 * team.n if heads is not None else 2 * team.n,
                         p.standoff_time) if p.standoff_gain > 0 else None
         committed = None
-        if self.latency > 0 and team.n + len(obstacles) >= 2:
+        if self.latency > 0:
             # the motion the drives are committed to until the window starts: decided by the
-            # previous epoch, checked here again against the newer observation
-            committed = cert.swept_certificates(team, state.positions, start, obstacles, 0.0,
-                                                self.latency, False).get("clearance")
-            committed = Certificate("committed", committed.value, 0.0) if committed else None
+            # previous epoch, checked here again against the newer observation (nothing to
+            # check with no pair at all)
+            swept = cert.swept_certificates(team, state.positions, start, obstacles, 0.0,
+                                            self.latency, False).get("clearance")
+            committed = Certificate("committed", swept.value if swept else np.inf, 0.0)
         return _Epoch(state, obstacles, targets, start, heads, oc, orad, tc, trad, graphs,
                       cert.thresholds(p, graphs), sep, self.orientation_at(start, waypoint),
                       self._waypoint(waypoint), committed, obs_sweep, soft)

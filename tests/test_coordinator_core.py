@@ -152,3 +152,101 @@ def test_in_real_time_a_lost_robot_rejoins_too(request):
         core.offer(report(sc, rid, 1))
     core.solve(1)
     assert core.lost == set()
+
+
+def test_a_robot_lost_before_it_ever_reported_is_an_obstacle_at_its_start(core):
+    ids = core.scenario.robot_ids
+    core.set_live(set(ids))
+    core.set_live(set(ids) - {"r2"})  # r2 never reported
+    obs = core.lost_obstacles(core.lost)
+    assert np.allclose(obs.positions, [core.scenario.robot("r2").position]) and obs.radius[0] == 0.0
+
+
+def test_the_lost_robot_obstacle_follows_its_committed_motion_in_real_time(request):
+    """With a latency allowance the last report's drive commitment moves the obstacle: the
+    robot stops at A = q + v L (no command taken) or at B = A + v_j dt."""
+    text = (request.config.rootpath / FORMATION).read_text().replace('mode = "lockstep"', 'mode = "realtime"')
+    core = CoordinatorCore(loads(text))
+    L = core.latency
+    assert L > 0
+    sc, ids = team_up(core)
+    core.solve(0)
+    for rid in ids:
+        core.offer(report(sc, rid, 1, drive=(0.6, 0.0) if rid == "r5" else (0.0, 0.0)))
+    core.set_live(set(ids) - {"r5"})  # lost after reporting tick 1, before its command
+    obs = core.lost_obstacles(core.lost)
+    q = np.array(sc.robot("r5").position)
+    np.testing.assert_allclose(obs.positions[0], q + [0.6 * L, 0.0])
+    assert obs.radius[0] == 0.0
+
+
+class Marked:
+    """A formulation that must survive a rebuild of the controller."""
+
+    def __init__(self):
+        from coordinator.formulations import ClarabelSparse
+        self.inner = ClarabelSparse()
+
+    def __call__(self, prog):
+        return self.inner(prog)
+
+
+def test_rebuilt_controllers_keep_the_formulation_they_were_given(request):
+    form = Marked()
+    core = CoordinatorCore(load(request.config.rootpath / FORMATION), form)
+    sc, ids = team_up(core)
+    core.set_live(set(ids) - {"r9"})
+    assert core.controller.formulation is form
+    core.set_live(set(ids))
+    for rid in ids:
+        core.offer(report(sc, rid, 1))
+    core.solve(1)
+    assert core.lost == set() and core.controller.formulation is form
+
+
+def test_a_returning_robot_needs_a_report_newer_than_its_loss_and_the_team(core):
+    sc, ids = team_up(core)
+    core.solve(0)
+    core.set_live(set(ids) - {"r8", "r9"})
+    core.set_live(set(ids))  # both agents back
+    # the team reports tick 1; r8 only has its report from before the loss (tick 0), r9 a
+    # current one: r9 rejoins, r8 waits (a stale report says nothing about where it is)
+    for rid in ids:
+        if rid != "r8":
+            core.offer(report(sc, rid, 1))
+    core.solve(1)
+    assert core.lost == {"r8"}
+    # a report newer than the loss but older than the team's tick is not enough either
+    core.offer(report(sc, "r8", 1))
+    for rid in ids:
+        if rid != "r8":
+            core.offer(report(sc, rid, 2))
+    core.solve(2)
+    assert core.lost == {"r8"}
+    # a report as old as the loss itself does not count either, even with the team there
+    core2 = CoordinatorCore(core.scenario)
+    sc2, ids2 = team_up(core2)
+    core2.set_live(set(ids2) - {"r4"})
+    core2.set_live(set(ids2))
+    core2.solve(0)
+    assert core2.lost == {"r4"}
+
+
+def test_a_returning_robot_is_refused_inside_an_obstacle_or_another_lost_robot(core):
+    sc, ids = team_up(core)
+    core.solve(0)
+    core.set_live(set(ids) - {"r1", "r2"})
+    core.set_live(set(ids) - {"r2"})  # r1 is back, r2 still lost at (-2, 0)
+    for rid in ids:
+        if rid == "r1":
+            core.offer(report(sc, rid, 1, pose=(-1.8, 0.0)))  # 0.2 m from lost r2
+        elif rid != "r2":
+            core.offer(report(sc, rid, 1))
+    core.solve(1)
+    assert "r1" in core.lost and "lost:r2" in core._refused["r1"]
+    # once it is clear of r2 it rejoins, and its refusal is forgotten
+    for rid in ids:
+        if rid != "r2":
+            core.offer(report(sc, rid, 2, pose=(-1.0, 0.0) if rid == "r1" else None))
+    core.solve(2)
+    assert core.lost == {"r2"} and "r1" not in core._refused

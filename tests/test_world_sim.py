@@ -73,6 +73,9 @@ def test_motions_and_robot_integration():
         w.advance(0.5)  # patrol: reaches (1, -2) at t = 1, then loops back toward (0, -2)
     np.testing.assert_allclose(dict(zip(w.obstacles.ids, w.obstacles.positions))["patrol"], [0.0, -2.0], atol=1e-9)
     assert w.t == 2.0 and w.tick == 4
+    for _ in range(2):
+        w.advance(0.5)  # and round again: the loop starts over at its first waypoint
+    np.testing.assert_allclose(dict(zip(w.obstacles.ids, w.obstacles.positions))["patrol"], [1.0, -2.0], atol=1e-9)
 
 
 def test_drives_execute_windows_exactly_and_hold_outside_them():
@@ -198,6 +201,7 @@ def test_the_world_core_counts_and_logs_forced_contacts():
     assert core.contact_log[0]["a"] == "a" and core.contact_log[0]["b"] == "b"
     assert core.contact_log[0]["distance"] == pytest.approx(0.2)
     assert rec["certified"] is True and core.wrong_certificates == 1  # as executed: a wrong claim
+    assert core.summary()["wrong_certificates"] == 1 and len(core.summary()["contacts"]) == 1
     core.schedule("a", 1, (0.0, 3.0), 0.0, "limit", (0.5, 1.0), 0.0)  # clipped to 1 m/s
     rec = core.step(1, {"certified": True, "active": ["a", "b"], "status": "optimal"}, lost={"b"})
     assert rec["applied"] == ["limit", "lost"]
@@ -228,7 +232,24 @@ def test_an_epoch_is_certified_only_as_executed():
     assert rec["claimed_certified"] is True and rec["certified"] is False  # its head was window 1
     assert core.step(3, None)["status"] == "no_diagnostics"
     s = core.summary()
-    assert s["late_windows"] == {"b": 1} and s["latency_s"]["max"] == pytest.approx(0.02)
+    assert s["late_windows"] == {"b": 1}
+    # latencies of the executed commands only (the late one is counted apart)
+    assert s["latency_s"] == {"allowance": 0.1, "median": pytest.approx(0.02),
+                              "p90": pytest.approx(0.02), "max": pytest.approx(0.02)}
+    assert s["late_fraction"] == pytest.approx(1 / (4 * 2))
+    assert s["wrong_certificates"] == 0 and s["contacts"] == [] and s["collisions"] == 0
+    empty = WorldCore(sc).summary()
+    assert empty["latency_s"] == {"allowance": 0.1, "median": None, "p90": None, "max": None}
+    assert empty["late_fraction"] == 0.0
+
+
+def test_latency_percentiles_of_the_summary():
+    core = WorldCore(scenario.loads(CONTACT))
+    for k, lat in enumerate(np.linspace(0.0, 0.09, 10)):
+        core.schedule("a", k, (0.0, 0.0), 0.0, "command", (0.5 * k, 0.5 * k + 0.5), float(lat))
+    lat = core.summary()["latency_s"]
+    assert lat["median"] == pytest.approx(0.045) and lat["p90"] == pytest.approx(0.081)
+    assert lat["max"] == pytest.approx(0.09)
 
 
 def agent(**kw):
@@ -271,12 +292,74 @@ def test_agent_core_refuses_commands_that_miss_their_window_in_real_time():
 
 
 def test_agent_core_watchdog_stops_once_per_command():
+    from agents.core import AppliedCommand
     a = agent()
     assert a.watchdog_stop(0.0) is None  # no command yet: nothing to stop
-    cmd(a, 0, 1, (0.5, 0.0), now=0.0)
+    a.on_observation(2.0, now=0.0)
+    cmd(a, 3, 1, (0.5, 0.0), t=2.0, window=(2.0, 2.1), now=0.0)
     assert a.watchdog_stop(0.5) is None  # exactly the watchdog: still fresh
     stop = a.watchdog_stop(0.51)
-    assert stop.reason == "watchdog" and stop.velocity == (0.0, 0.0) and stop.seq == 1
+    # a full stop from the world time it knows, for one watchdog period, of the last command
+    assert stop == AppliedCommand((0.0, 0.0), 0.0, "watchdog", 3, 1, 2.0, 2.5, 0.0)
     assert a.watchdog_stop(0.9) is None  # announced once
-    cmd(a, 1, 2, (0.5, 0.0), now=1.0)
+    cmd(a, 4, 2, (0.5, 0.0), t=2.0, window=(2.1, 2.2), now=1.0)
     assert a.watchdog_stop(1.2) is None and a.watchdog_stop(1.6).seq == 2
+    rt = agent(realtime=True)
+    rt.on_observation(5.0, now=100.0)
+    cmd(rt, 0, 7, (0.5, 0.0), t=5.0, window=(5.05, 5.15), now=100.01)
+    assert rt.watchdog_stop(101.0) == AppliedCommand((0.0, 0.0), 0.0, "watchdog", 0, 7, 6.0, 6.5, 0.0)
+
+
+def _mover(text):
+    return scenario.loads(SC.split("[[obstacles]]")[0] + "[[obstacles]]\n" + text)
+
+
+def test_a_looping_patrol_visits_its_waypoints_in_order_lap_after_lap():
+    sc = _mover('id = "p"\nposition = [0.0, -2.0]\nproximity = 0.3\nmotion = "waypoints"\n'
+                'path = [[1.0, -2.0], [1.0, -1.0], [0.0, -2.0]]\nspeed = 1.0\nloop = true\n')
+    w = World(sc)
+    seen = []
+    for _ in range(40):  # every substep of 0.05 s
+        w.advance(0.25, lambda world: seen.append(tuple(np.round(world.obstacles.positions[0], 9))))
+    corners = [(1.0, -2.0), (1.0, -1.0), (0.0, -2.0)]
+    visits = [corners.index(p) for p in seen if p in corners]
+    assert len(visits) >= 6 and visits[:6] == [0, 1, 2, 0, 1, 2]
+
+
+def test_an_open_path_ends_on_its_last_waypoint_and_stops_within_the_bounds():
+    for accel in ("inf", "0.5"):
+        sc = _mover('id = "p"\nposition = [0.0, 0.0]\nproximity = 0.3\nmotion = "waypoints"\n'
+                    f'path = [[2.0, 0.0], [2.0, 2.0]]\nspeed = 1.0\nmax_accel = {accel}\n')
+        w = World(sc)
+        a = sc.obstacles[0].max_accel
+        prev_v = w.obstacles.velocities[0].copy()
+        for _ in range(200):
+            w.advance(0.1)
+            v = w.obstacles.velocities[0]
+            assert np.linalg.norm(v) <= 1.0 + 1e-12
+            if np.isfinite(a):
+                assert np.linalg.norm(v - prev_v) <= a * 0.1 / 5 * 5 + 1e-12
+            prev_v = v.copy()
+        np.testing.assert_allclose(w.obstacles.positions[0], [2.0, 2.0], atol=2e-3)
+        assert np.linalg.norm(w.obstacles.velocities[0]) < 2e-3  # it stopped there
+        assert w.obstacles.velocities.shape == (1, 2)
+
+
+def test_a_patrol_with_an_acceleration_bound_still_follows_its_path():
+    """With a finite acceleration bound a leg ends within one substep's travel of its
+    waypoint, and the mover turns along a curve toward the next: it passes close to every
+    waypoint, in order."""
+    sc = _mover('id = "p"\nposition = [0.0, 0.0]\nproximity = 0.3\nmotion = "waypoints"\n'
+                'path = [[3.0, 0.0], [3.0, 3.0], [0.0, 3.0], [0.0, 0.0]]\nspeed = 1.0\nloop = true\n'
+                'max_accel = 2.0\n')
+    w = World(sc)
+    track = []
+    for _ in range(100):
+        w.advance(0.5)
+        track.append(w.obstacles.positions[0].copy())
+    track = np.array(track)
+    corners = np.array([[3.0, 0.0], [3.0, 3.0], [0.0, 3.0], [0.0, 0.0]])
+    near = np.linalg.norm(track[:, None] - corners[None], axis=2).min(axis=0)
+    assert (near < 0.5).all(), near
+    first = [int(np.argmax(np.linalg.norm(track - c, axis=1) < 0.5)) for c in corners]
+    assert first == sorted(first)  # in order

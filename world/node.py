@@ -33,6 +33,8 @@ from .record import RunWriter
 
 log = logging.getLogger(__name__)
 
+DIAGNOSTICS_AHEAD = 2  # epochs ahead of the world a diagnostics record may be kept for
+
 
 def _observation(core: WorldCore, i: int, tick: int) -> Observation:
     pose, obs, tgs, drive = core.observation(i)
@@ -86,7 +88,9 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
 
     def on_diag(d: Diagnostics, _key: str) -> None:
         with lock:
-            if d.epoch >= len(core.epochs):  # a record for an epoch already integrated is moot
+            # a record for an epoch already integrated is moot, and one for an epoch far
+            # ahead cannot be the coordinator's (it solves the epoch the world observed)
+            if len(core.epochs) <= d.epoch <= len(core.epochs) + DIAGNOSTICS_AHEAD:
                 diags[d.epoch] = {**d.record, "epoch": d.epoch}
             lock.notify_all()
 
