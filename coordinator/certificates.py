@@ -288,7 +288,6 @@ def check_gain_rules(team: TeamArrays, params: ControllerParams, n_targets: int,
 
 def configuration_violations(
     team: TeamArrays,
-    params: ControllerParams,
     positions: np.ndarray,
     headings: np.ndarray | None,
     obstacle_ids: tuple[str, ...],

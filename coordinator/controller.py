@@ -306,11 +306,11 @@ class Controller:
         obstacles, targets = self._check(state, obstacles, targets)
         graphs = cert.build_graphs(self.team, self.params, state.positions, state.headings,
                                    obstacles.positions, obstacles.proximity, targets.positions,
-                                   gradients=False)
+                                   gradients=False)  # pragma: no mutate (speed only)
         certs = cert.exact_certificates(graphs, cert.thresholds(self.params, graphs))
         v = cert.check_gain_rules(self.team, self.params, len(targets), self._shape_norm())
         v += cert.configuration_violations(
-            self.team, self.params, state.positions, state.headings, obstacles.ids,
+            self.team, state.positions, state.headings, obstacles.ids,
             obstacles.positions, obstacles.proximity, targets.ids, targets.positions, graphs, certs,
         )
         return ValidationReport(tuple(v), certs)

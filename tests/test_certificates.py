@@ -197,3 +197,64 @@ def test_swept_clearance_of_a_spread_team_is_the_horizon_lower_bound():
     c = swept_certificates(team, s, e2, free, 0.0, 1.0, False)["clearance"].value
     assert c == pytest.approx(_sampled_clearance(np.full(len(s), 0.3), s, e2, none, none, np.zeros(0)), abs=1e-5)
     assert c < CLEARANCE_HORIZON
+
+
+def _rules(n, params, n_targets=0, shape_norm=None, fov=True):
+    from coordinator.certificates import TeamArrays, check_gain_rules
+    from coordinator.model import FieldOfView, RobotSpec
+    robots = tuple(RobotSpec(f"r{i}", 1.0, 0.3, 3.0, fov=FieldOfView(5.0, -0.3, 0.3) if fov else None)
+                   for i in range(n))
+    return [(v.kind, v.subject, v.message) for v in check_gain_rules(TeamArrays(robots), params,
+                                                                     n_targets, shape_norm)]
+
+
+def test_every_gain_rule_refuses_at_its_bound_and_accepts_above_it():
+    import math
+    from coordinator.model import ControllerParams
+    sig = lambda x: 1.0 / (1.0 + math.exp(-x))
+    # network: eps > n f_N(range) = n sigma(-gain * offset), refused at equality
+    bound = 3 * sig(-6.0 * 0.8)
+    at = _rules(3, ControllerParams(network_offset=0.8, network_epsilon=bound))
+    assert [(k, s) for k, s, _ in at] == [("gain_rule", "network_epsilon")]
+    assert f"{bound:.4g}" in at[0][2] and "network_gain*network_offset (now 4.8)" in at[0][2]
+    assert _rules(3, ControllerParams(network_offset=0.8, network_epsilon=bound * 1.001)) == []
+    # a single robot has no network to certify
+    assert _rules(1, ControllerParams(network_offset=0.0, network_epsilon=0.1)) == []
+    assert _rules(2, ControllerParams(network_offset=0.0, network_epsilon=0.1))[0][1] == "network_epsilon"
+    # coverage: eps > N n f_D(out) / (N - 1), N = n + targets, f_D(out) = sigma(-gain * min offset)
+    n, u = 4, 2
+    p = dict(network_offset=0.8, coverage_gain=40.0, coverage_offset_range=0.5, coverage_offset_angle=0.1)
+    cov = (n + u) * n * sig(-40.0 * 0.1) / (n + u - 1)
+    at = _rules(n, ControllerParams(**p, coverage_epsilon=cov), u)
+    assert [(k, s) for k, s, _ in at] == [("gain_rule", "coverage_epsilon")]
+    assert f"{cov:.4g}" in at[0][2] and "(now 4)" in at[0][2]
+    assert _rules(n, ControllerParams(**p, coverage_epsilon=cov * 1.001), u) == []
+    # targets and no sensor cone at all
+    got = _rules(n, ControllerParams(**p, coverage_epsilon=1.0), u, fov=False)
+    assert ("coverage", "robots", "targets given but no robot has a fov") in got
+    # max_scale needs a fixed orientation, and a scale gain below shape_gain * |shape|
+    got = _rules(2, ControllerParams(network_offset=0.8, objective="max_scale"), shape_norm=1.0)
+    assert [(k, s) for k, s, _ in got] == [("objective", "objective")] and "fixed orientation" in got[0][2]
+    grow = ControllerParams(network_offset=0.8, objective="max_scale", orientation=0.0, scale_gain=2.0)
+    got = _rules(2, grow, shape_norm=1.0)
+    assert [(k, s) for k, s, _ in got] == [("gain_rule", "scale_gain")] and "set max_scale" in got[0][2]
+    capped = ControllerParams(network_offset=0.8, objective="max_scale", orientation=0.0, scale_gain=2.0,
+                              max_scale=1.5)
+    assert _rules(2, capped, shape_norm=1.0) == []
+    assert _rules(2, ControllerParams(network_offset=0.8, objective="max_scale", orientation=0.0,
+                                      scale_gain=0.5), shape_norm=1.0) == []
+    # max_coverage needs a target
+    got = _rules(2, ControllerParams(network_offset=0.8, objective="max_coverage"))
+    assert ("objective", "objective", "max_coverage needs at least one target") in got
+
+
+def test_a_validation_report_prints_every_violation_or_the_certificates():
+    from coordinator.certificates import Certificate, ValidationReport, Violation
+    from sdpteam.errors import InvalidInput
+    ok = ValidationReport((), {"proximity": Certificate("proximity", 5.0, 4.0)})
+    assert str(ok) == "configuration valid: proximity lambda2=5 >= 4"
+    ok.raise_if_invalid()
+    bad = ValidationReport((Violation("proximity", "r0-r1", "too close"), Violation("network", "robots", "split")))
+    assert str(bad) == "proximity [r0-r1]: too close\nnetwork [robots]: split"
+    with pytest.raises(InvalidInput, match=r"configuration refused:\n  proximity \[r0-r1\]: too close\n  network"):
+        bad.raise_if_invalid()

@@ -298,3 +298,17 @@ def test_the_step_is_planned_from_the_window_start():
         ctrl.step(TeamState([[0, 0], [1, 0]], velocities=[[3.0, 0.0], [0.0, 0.0]]))
     with pytest.raises(InvalidInput, match="latency"):
         Controller(team(2), None, PARAMS, 0.1, latency=0.1)
+
+
+def test_validation_reports_certificates_and_the_scale_rule_of_an_off_centre_shape():
+    """The scale rule uses the norm of the centred shape: a shape far from its origin
+    (norm 14) but small (centred norm 1.4) with scale_gain 2 lets the scale grow."""
+    shape = np.array([[10.0, 10.0], [11.0, 10.0]])  # centred norm sqrt(0.5)
+    params = ControllerParams(network_offset=0.8, objective="max_scale", orientation=0.0, scale_gain=1.0)
+    ctrl = Controller(team(2), shape, params, 0.1, goal=Goal([5, 5]))
+    rep = ctrl.validate(line(2))
+    assert [v.subject for v in rep.violations] == ["scale_gain"]
+    assert f"{np.sqrt(0.5):.4g}" in rep.violations[0].message
+    fine = Controller(team(2), shape, ControllerParams(network_offset=0.8), 0.1).validate(line(2))
+    assert fine.ok and str(fine).startswith("configuration valid: proximity lambda2=")
+    assert set(fine.certificates) == {"proximity", "network"}
