@@ -1,0 +1,120 @@
+"""Runs seeded instances of the dynamic-world classes (sdpteam.classes) closed loop, without
+transport, in lockstep and with a 50 ms latency allowance, and checks each from ground truth.
+
+    python scenarios/sweep_classes.py            # the README's sweep; --json for the rows
+    python scenarios/sweep_classes.py --quick    # a few instances of each class
+
+Every row is recomputed from the world's ground truth at every integration substep (pairs
+inside their tolerance), with the world's FCL count and the epochs logged certified. The
+instances are drawn from a fixed seed, so the sweep is reproducible; none of them is in the
+test suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import random
+import sys
+import time
+from collections import Counter
+from multiprocessing import Pool
+
+import numpy as np
+
+from sdpteam import classes, inprocess, scenario
+
+
+def instances(quick: bool) -> list[tuple[str, dict, float | None]]:
+    rng = random.Random(2026)
+    k = 2 if quick else 1
+    out = []
+    for s in range(100, 100 + 16 // k):
+        out.append(("chase", {"seed": s, "n": rng.choice([5, 6, 7, 8, 9]), "chasers": rng.choice([1, 2, 3, 4]),
+                              "ratio": 0.8}, None))
+    for s in range(200, 200 + 8 // k):
+        out.append(("cross", {"seed": s, "speed": rng.choice([1.2, 1.5, 2.0]), "crossers": rng.choice([4, 6])}, None))
+    for s in range(300, 300 + 4 // k):
+        out.append(("head_on", {"seed": s, "per_row": rng.choice([3, 4, 5])}, None))
+    for s in range(400, 400 + 6 // k):
+        out.append(("patrol", {"seed": s, "speed": rng.choice([0.7, 0.9, 1.2]),
+                               "max_accel": rng.choice([1.0, 3.0, math.inf])}, None))
+    for s in range(500, 500 + 4 // k):
+        out.append(("irregular", {"seed": s, "n": 24, "shape": rng.choice(["star", "random"]), "epochs": 250}, None))
+    return [(c, kw, lat) for c, kw, _ in out for lat in (None, 0.05)]
+
+
+def run_one(job) -> dict:
+    cls, kw, latency = job
+    sc = scenario.loads(classes.CLASSES[cls](**kw), f"{cls}{kw}")
+    row = {"class": cls, "args": kw, "latency": latency or 0.0}
+    if not sc.validate().ok:
+        return {**row, "invalid": str(sc.validate())}
+    if latency is not None:
+        sc = dataclasses.replace(sc, world=dataclasses.replace(sc.world, latency=latency))
+    t0 = time.time()
+    logs = inprocess.run(sc, keep_substeps=True)
+    p_r = np.array([r.proximity for r in sc.robots])
+    p_o = np.array([o.proximity for o in sc.obstacles])
+    iu = np.triu_indices(len(p_r), 1)
+    need_rr = np.maximum(p_r[:, None], p_r[None])[iu]
+    inside = 0
+    worst = np.inf
+    for e in logs:
+        bad = False
+        for robots, obstacles, _ in e.substep_truth:
+            q = robots[:, :2]
+            m = (np.linalg.norm(q[:, None] - q[None], axis=2)[iu] - need_rr).min(initial=np.inf)
+            if len(p_o):
+                m = min(m, (np.linalg.norm(q[:, None] - obstacles[None], axis=2)
+                            - np.maximum(p_r[:, None], p_o[None])).min())
+            worst = min(worst, m)
+            bad |= m < -1e-9
+        inside += bad
+    statuses = Counter(e.record["status"] for e in logs)
+    return {**row, "epochs": len(logs), "seconds": round(time.time() - t0, 1),
+            "fcl_contacts": int(sum(e.record["contacts"] for e in logs)),
+            "epochs_inside": int(inside), "min_margin": float(worst),
+            "certified": float(np.mean([e.record["certified"] for e in logs])),
+            "contact_logged_certified": sum(1 for e in logs if e.record["contacts"] and e.record["certified"]),
+            "statuses": dict(statuses),
+            "epoch_ms_median": float(np.median([e.result.epoch_ms for e in logs if e.result]))}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="a few instances of each class")
+    ap.add_argument("--json", action="store_true", help="print the rows as JSON")
+    ap.add_argument("--processes", type=int, default=2)
+    args = ap.parse_args(argv)
+    jobs = instances(args.quick)
+    rows = []
+    with Pool(args.processes) as pool:
+        for k, row in enumerate(pool.imap_unordered(run_one, jobs), 1):
+            rows.append(row)
+            print(f"  {k}/{len(jobs)} {row['class']} {row['args']} latency {row['latency']}: "
+                  + (row.get("invalid") or f"{row['fcl_contacts']} contacts, certified {row['certified']:.3f}"),
+                  file=sys.stderr, flush=True)
+    if args.json:
+        print(json.dumps(rows, indent=1))
+        return 0
+    print(f"{'class':10} {'mode':9} {'runs':>4} {'epochs':>6} {'FCL contacts':>12} {'epochs inside':>13} "
+          f"{'certified':>9} {'contact+certified':>17}")
+    for cls in ("chase", "cross", "head_on", "patrol", "irregular"):
+        for lat in (0.0, 0.05):
+            rs = [r for r in rows if r["class"] == cls and r["latency"] == lat and "invalid" not in r]
+            if not rs:
+                continue
+            print(f"{cls:10} {'lockstep' if lat == 0 else 'L=50ms':9} {len(rs):4d} {sum(r['epochs'] for r in rs):6d} "
+                  f"{sum(r['fcl_contacts'] for r in rs):12d} {sum(r['epochs_inside'] for r in rs):13d} "
+                  f"{np.mean([r['certified'] for r in rs]):9.3f} {sum(r['contact_logged_certified'] for r in rs):17d}")
+    invalid = [r for r in rows if "invalid" in r]
+    if invalid:
+        print(f"{len(invalid)} instance(s) refused by validation", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
