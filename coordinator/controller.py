@@ -589,7 +589,7 @@ class Controller:
             # program at its best uncertified step and solve again (sequential convex
             # programming), keeping all LMIs, then proximity only
             def safety_key(g):
-                c = g[5]["clearance"].value if "clearance" in g[5] else np.inf
+                c = _clearance(g[5])
                 return (c >= 0, -len(g[6]), c)
 
             base = max(fallbacks + escapes, key=safety_key)
@@ -639,13 +639,13 @@ class Controller:
         # nothing certified: the safest candidate: contact-free for every motion within the
         # bounds first, then the fewest failed certificates, then the largest clearance
         def safety(certs, failed):
-            c = certs["clearance"].value if "clearance" in certs else np.inf
+            c = _clearance(certs)
             return (c >= 0, -len(failed), c)
 
         best_step = max(fallbacks + escapes, key=lambda g: safety(g[5], g[6]), default=None)
         if best_step is not None and safety(best_step[5], best_step[6]) > safety(hold_certs, hold_failed):
             got = best_step
-            clear = got[5]["clearance"].value if "clearance" in got[5] else np.inf
+            clear = _clearance(got[5])
             msg = (f"no step certified ({self._reasons(attempts)}); taking the safest step "
                    f"(clearance {clear:+.3f} m, failing {', '.join(got[6])})")
             log.warning(msg)
@@ -657,59 +657,64 @@ class Controller:
         return self._result("uncertified_hold", False, ep, hold, hold_h, hold_certs, {}, (),
                             hold_failed, attempts, acc, t_start, None, msg)
 
+    def search_candidates(self, ep: _Epoch, solved, seed: int = 0):
+        """The steps the search tries, (n, 2) each, in order: each program step scaled by
+        0.75, 0.5 and 0.25; each robot of a separation row (one that could meet another body)
+        moved alone in 16 directions at the full and at half its step, first with the
+        others as in the program step of the largest clearance, then with them holding;
+        then random team steps inside the speed limits (seeded: decisions are
+        reproducible), for ever."""
+        n, team = self.team.n, self.team
+        radius = team.max_speed * self.dt * _LIMIT_SHRINK
+        for g in solved:
+            for f in (0.75, 0.5, 0.25):
+                yield f * (g[3] - ep.start)
+        bases = [np.zeros((n, 2))]
+        best = max(solved, key=lambda g: _clearance(g[5]), default=None)
+        if best is not None:
+            bases.insert(0, best[3] - ep.start)
+        sep = ep.separation
+        threatened = sorted(set(sep.robots.tolist())) if len(sep) else list(range(n))
+        ang = 2 * np.pi * np.arange(16) / 16
+        dirs = np.column_stack([np.cos(ang), np.sin(ang)])
+        for base in bases:
+            for i in threatened:
+                for frac in (1.0, 0.5):
+                    for d in dirs:
+                        dq = base.copy()
+                        dq[i] = frac * radius[i] * d
+                        yield dq
+        rng = np.random.default_rng(seed)
+        while True:
+            a = rng.uniform(0, 2 * np.pi, n)
+            r = radius * np.sqrt(rng.uniform(0, 1, n))
+            yield np.column_stack([r * np.cos(a), r * np.sin(a)])
+
     def _search(self, ep: _Epoch, solved, attempts: list, deadline: float | None = None):
         """When no program's step certifies (the linearized LMIs and the half-plane rows are
         conservative, so a certified step can lie outside every program's feasible set),
-        try up to ``params.search_budget`` steps with the exact checks: the programs' steps
-        scaled down, each robot in a pair that failed moved alone in 16 directions (at the
-        full and half step, the others as in the best program step and holding), and random
-        team steps inside the speed limits (seeded, so decisions are reproducible). The
-        certified one with the largest clearance wins; None if none certifies."""
+        check up to ``params.search_budget`` steps of :meth:`search_candidates` exactly;
+        a step beyond the speed limits is never one of them. The certified one with the
+        largest clearance wins; None if none certifies (or past the deadline)."""
         budget = self.params.search_budget
         if budget <= 0:
             return None
         t0 = time.perf_counter()
-        n, team = self.team.n, self.team
-        radius = team.max_speed * self.dt * _LIMIT_SHRINK
+        n = self.team.n
+        limit = self.team.max_speed * self.dt
         heads = ep.start_headings
-        rng = np.random.default_rng(len(attempts) + n)
-        best_prog = max(solved, key=lambda g: g[5]["clearance"].value if "clearance" in g[5] else -np.inf,
-                        default=None)
-        bases = [np.zeros((n, 2))]
-        if best_prog is not None:
-            bases.insert(0, best_prog[3] - ep.start)
-
-        def candidates():
-            for g in solved:
-                for f in (0.75, 0.5, 0.25):
-                    yield f * (g[3] - ep.start)
-            sep = ep.separation
-            threatened = sorted(set(sep.robots.tolist()) if sep.robots is not None and len(sep)
-                                else range(n))
-            ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
-            dirs = np.column_stack([np.cos(ang), np.sin(ang)])
-            for base in bases:
-                for i in threatened:
-                    for frac in (1.0, 0.5):
-                        for d in dirs:
-                            dq = base.copy()
-                            dq[i] = frac * radius[i] * d
-                            yield dq
-            while True:
-                a = rng.uniform(0, 2 * np.pi, n)
-                r = radius * np.sqrt(rng.uniform(0, 1, n))
-                yield np.column_stack([r * np.cos(a), r * np.sin(a)])
-
         best = None
         tried = 0
-        for dq in candidates():
+        for dq in self.search_candidates(ep, solved, seed=len(attempts) + n):
             if tried >= budget or (deadline is not None and time.perf_counter() > deadline):
                 break
             tried += 1
+            if (np.sqrt((dq * dq).sum(axis=1)) > limit).any():
+                continue  # never a step the robots cannot make
             pos = ep.start + dq
             certs = self._exact(ep, pos, heads)
             if all(c.passed for c in certs.values()):
-                c = certs["clearance"].value if "clearance" in certs else np.inf
+                c = _clearance(certs)
                 if best is None or c > best[0]:
                     best = (c, pos, certs)
         ms = (time.perf_counter() - t0) * 1e3
@@ -764,6 +769,11 @@ class Controller:
             alpha=alpha, orientation=ep.theta, message=msg, start=start, inside=tuple(inside),
             margin=margin, committed=ep.committed, hold_covered=hold_covered,
         )
+
+
+def _clearance(certs: dict[str, Certificate]) -> float:
+    """The clearance certificate's value (m); +inf with no pair to check."""
+    return certs["clearance"].value if "clearance" in certs else np.inf
 
 
 def _lin_fiedler(lmi: LMI, x: np.ndarray) -> float:

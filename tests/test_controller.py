@@ -6,6 +6,7 @@ import pytest
 from coordinator import (
     Controller, ControllerParams, FieldOfView, Goal, Obstacles, RobotSpec, Targets, TeamState,
 )
+from coordinator.certificates import Certificate
 from coordinator.formulations import CvxpyDense
 from coordinator.program import Solution
 from sdpteam.errors import InvalidInput
@@ -312,3 +313,60 @@ def test_validation_reports_certificates_and_the_scale_rule_of_an_off_centre_sha
     fine = Controller(team(2), shape, ControllerParams(network_offset=0.8), 0.1).validate(line(2))
     assert fine.ok and str(fine).startswith("configuration valid: proximity lambda2=")
     assert set(fine.certificates) == {"proximity", "network"}
+
+
+def test_the_search_tries_its_documented_candidates_in_order():
+    """Program steps scaled down, then each robot of a separation row alone in 16 directions
+    at the full and half step (others as in the best program step, then holding), then
+    random steps within the limits; and a candidate beyond a speed limit is never taken."""
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 0]))
+    st = TeamState([[0.0, 0.0], [0.45, 0.0], [5.0, 0.0]])
+    obstacles, targets = ctrl._check(st, None, None)
+    ep = ctrl._epoch(st, obstacles, targets, None)
+    step = np.array([[0.05, 0.0], [0.0, 0.05], [0.02, 0.0]])
+    solved = [(None, None, None, ep.start + step, None, {"clearance": Certificate("clearance", 0.1, 0.0)}, ())]
+    gen = ctrl.search_candidates(ep, solved, seed=3)
+    first = [next(gen) for _ in range(3 + 2 * 2 * 2 * 16 + 5)]
+    for f, got in zip((0.75, 0.5, 0.25), first[:3]):
+        np.testing.assert_allclose(got, f * step)
+    moves = first[3:3 + 128]
+    r = 0.1 * (1 - 1e-9)
+    ang = 2 * np.pi * np.arange(16) / 16
+    dirs = np.column_stack([np.cos(ang), np.sin(ang)])
+    k = 0
+    for base in (step, np.zeros((3, 2))):
+        for i in (0, 1):  # r2 is in no separation row: far from everything
+            for frac in (1.0, 0.5):
+                for d in dirs:
+                    want = base.copy()
+                    want[i] = frac * r * d
+                    np.testing.assert_allclose(moves[k], want, atol=1e-15)
+                    k += 1
+    rand = first[-5:]
+    assert all((np.linalg.norm(x, axis=1) <= r + 1e-15).all() for x in rand)
+    again = ctrl.search_candidates(ep, solved, seed=3)
+    assert all(np.array_equal(a, next(again)) for a in first)  # seeded: reproducible
+    other = ctrl.search_candidates(ep, solved, seed=4)
+    assert not np.array_equal([next(other) for _ in first][-1], first[-1])
+
+
+class FastOnly:
+    """Solves nothing: every decision goes to the search."""
+
+    def __call__(self, prog):
+        return Solution("infeasible", None)
+
+
+def test_the_search_never_returns_a_step_beyond_the_limits(monkeypatch):
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]), formulation=FastOnly())
+    chaser = Obstacles(("c",), [[-0.35, 0.0]], [[0.8, 0.0]], [0.3], [0.8], [np.inf])
+    too_far = lambda ep, solved, seed=0: iter([np.full((3, 2), 0.2)] * 5)  # 0.28 m > 0.1 m
+    monkeypatch.setattr(ctrl, "search_candidates", too_far)
+    r = ctrl.step(line(3), chaser)
+    assert r.attempts[-1].kind == "search" and r.attempts[-1].solver_status == "not_found"
+    assert r.status == "uncertified_hold"
+    found = Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]), formulation=FastOnly()).step(line(3), chaser)
+    assert found.status == "escape" and (np.linalg.norm(found.velocities, axis=1) <= 1.0).all()
+    # the largest clearance among the certified candidates is taken
+    best = found.certificates["clearance"].value
+    assert best == pytest.approx(next(a.clearance for a in found.attempts if a.kind == "search"))
