@@ -370,3 +370,101 @@ def test_the_search_never_returns_a_step_beyond_the_limits(monkeypatch):
     # the largest clearance among the certified candidates is taken
     best = found.certificates["clearance"].value
     assert best == pytest.approx(next(a.clearance for a in found.attempts if a.kind == "search"))
+
+
+def _epoch(ctrl, st, obs=None, targets=None):
+    obstacles, targets = ctrl._check(st, obs, targets)
+    return ctrl._epoch(st, obstacles, targets, None)
+
+
+def test_the_safety_program_is_built_as_documented():
+    shape = np.array([[0, 0], [1, 0], [0.5, 1]])
+    params = ControllerParams(network_offset=0.8, smoothing_gain=0.2, standoff_gain=8.0)
+    ctrl = Controller(team(3, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2), shape, params,
+                      0.1, goal=Goal([3, 3]), latency=0.04)
+    st = TeamState([[0.0, 0.0], [0.45, 0.0], [0.2, 0.8]], [0.0, 1.0, 2.0])
+    chaser = Obstacles(("c",), [[-0.9, 0.0]], [[0.8, 0.0]], [0.3], [0.8], [np.inf])
+    ep = _epoch(ctrl, st, chaser, Targets(("t",), [[2.0, 0.0]]))
+    for keep, names in ((None, {"proximity", "network", "coverage"}), (("proximity",), {"proximity"}), ((), set())):
+        prog = ctrl._escape_program(ep, keep)
+        assert prog.maximize_margin and prog.margin_obstacles_only
+        assert prog.shape is None and prog.goal is None and prog.goal_weights is None
+        assert prog.shape_gain == 0.0 and prog.goal_gain == 0.0 and prog.objective == "none"
+        assert prog.smoothing_gain == pytest.approx(1e-3)
+        assert {l.name for l in prog.lmis} == names and not any(l.variable for l in prog.lmis)
+        for l in prog.lmis:
+            assert l.threshold == pytest.approx(ep.thr[l.name] + 1e-7)  # no margin, no scale
+        assert prog.standoff is ep.standoff and prog.standoff_gain == pytest.approx(0.8)
+        np.testing.assert_allclose(prog.step_radius, 0.1)  # the full step
+        np.testing.assert_allclose(prog.turn_radius, 0.02)
+        assert prog.nvar == 9 and prog.separation.G.shape == (len(prog.separation), 9)
+        # the rows reach further than the nominal program's, and hold-robust
+        assert set(ep.separation.labels) <= set(prog.separation.labels)
+        assert "r0-r1|r1 holds" in prog.separation.labels
+    # robots already inside each other: their own margins are maximized too
+    inside = _epoch(ctrl, TeamState([[0.0, 0.0], [0.2, 0.0], [0.2, 0.8]], [0.0, 1.0, 2.0]), chaser,
+                    Targets(("t",), [[2.0, 0.0]]))
+    assert not ctrl._escape_program(inside, None).margin_obstacles_only
+
+
+def test_the_refined_program_is_the_safety_program_linearized_at_its_step():
+    ctrl = Controller(team(3, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2), None, PARAMS,
+                      0.1, goal=Goal([3, 3]), latency=0.04)
+    st = TeamState([[0.0, 0.0], [0.45, 0.0], [0.2, 0.8]], [0.0, 1.0, 2.0])
+    chaser = Obstacles(("c",), [[-0.9, 0.0]], [[0.8, 0.0]], [0.3], [0.8], [np.inf])
+    ep = _epoch(ctrl, st, chaser, Targets(("t",), [[2.0, 0.0]]))
+    x0 = np.array([0.05, 0.01, -0.02, 0.03, 0.0, -0.04, 0.01, -0.015, 0.005])
+    prog, judge = ctrl._refined_program(ep, x0, None)
+    assert judge.maximize_margin and judge.positions is ep.start or np.array_equal(judge.positions, ep.start)
+    np.testing.assert_allclose(prog.positions, ep.start + x0[:6].reshape(3, 2))
+    np.testing.assert_allclose(prog.headings, ep.start_headings + x0[6:])
+    np.testing.assert_allclose(prog.step_centre, x0[:6].reshape(3, 2))
+    np.testing.assert_allclose(prog.turn_centre, x0[6:])
+    np.testing.assert_allclose(prog.separation.h, judge.separation.h - judge.separation.G @ x0)
+    np.testing.assert_allclose(prog.standoff.h, judge.standoff.h - judge.standoff.G @ x0)
+    assert {l.name for l in prog.lmis} == {"proximity", "network", "coverage"}
+    for l in prog.lmis:  # linearized at the new point, with the epoch's thresholds
+        assert l.threshold == pytest.approx(ep.thr[l.name] + 1e-7)
+        np.testing.assert_allclose(l.graph.weight[:1], ctrl._graphs(
+            ctrl.team, prog.positions, prog.headings, ep.obs_centre, ep.obstacles.proximity,
+            ep.tgt_centre, ep.obs_radius, ep.tgt_radius, ep.obs_sweep, 1.0)[l.name].weight[:1])
+    only = ctrl._refined_program(ep, x0, ("proximity",))[0]
+    assert [l.name for l in only.lmis] == ["proximity"]
+    # the same program shape minus the LMIs: the whole step stays inside the speed limits
+    sol = CvxpyDense()(prog)
+    assert sol.status == "optimal"
+    whole = x0 + sol.x
+    assert (np.linalg.norm(whole[:6].reshape(3, 2), axis=1) <= 0.1 + 1e-7).all()
+    assert (np.abs(whole[6:]) <= 0.02 + 1e-7).all()
+
+
+def test_refinement_certifies_what_the_linearization_alone_cannot():
+    """A state met in the chase class (8 robots, 4 chasers, 50 ms latency): every program is
+    infeasible or fails its exact check, the safety program re-linearized at its own step is
+    certified. No search allowed."""
+    import dataclasses
+    from sdpteam import classes, scenario as scenario_mod
+    sc = scenario_mod.loads(classes.chase(seed=4, n=8, chasers=4))
+    sc = dataclasses.replace(sc, world=dataclasses.replace(sc.world, latency=0.05),
+                             controller={**sc.controller, "search_budget": 0})
+    ctrl = sc.make_controller()
+    st = TeamState(
+        [[2.3192853939729106, -4.176466738085836], [1.9595704173301658, -3.8335158879628213],
+         [4.468193527071928, -1.0107260725571672], [0.8186097238376746, -2.6604012210840167],
+         [1.2452804275494427, -3.323870291698856], [3.123032195492935, -3.156696097111784],
+         [1.2114858096166599, -1.3578599316003266], [0.9665637675257444, -1.839903882939962]],
+        velocities=[[-0.19685977846108926, -0.45961530340520085], [-0.3160350654561417, -0.38745559345831015],
+                    [-0.4280740984964382, 0.25836517895502564], [0.1845268181216586, 0.31663951265020973],
+                    [-0.46752149931397646, -0.17726716328528624], [0.41255120338203444, -0.2824916000309319],
+                    [0.48514722233271357, -0.12096225530863425], [0.49415764373452187, 0.07621091412676195]])
+    chasers = Obstacles(
+        ("c0", "c1", "c2"),
+        [[4.627451624255065, -1.4345208330015569], [6.1132905192909375, 1.3937227401732055],
+         [2.97323052594972, -2.740207169203928]],
+        [[-0.28141776343619235, 0.7488685080990997], [-0.45173736998383296, -0.6602524884921599],
+         [0.2707606004096709, -0.752787285536754]], [0.4] * 3, [0.8] * 3, [np.inf] * 3)
+    r = ctrl.step(st, chasers)
+    assert r.status == "escape" and r.certified and r.attempts[-1].kind.startswith("refine")
+    before = [a for a in r.attempts if not a.kind.startswith("refine")]
+    assert all(a.failed or a.solver_status == "infeasible" for a in before)
+    assert (np.linalg.norm(r.velocities, axis=1) <= 1.0 + 1e-9).all()
