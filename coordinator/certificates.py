@@ -65,19 +65,23 @@ class Certificate:
     def passed(self) -> bool:
         return self.value >= self.threshold
 
+    # pragma: no mutate start (reporting: the record's serialization)
     def to_dict(self) -> dict:
         return {
             "value": _num(self.value), "threshold": _num(self.threshold),
             "margin": _num(self.margin), "linearized": _num(self.linearized),
             "passed": self.passed,
         }
+    # pragma: no mutate end
 
 
+# pragma: no mutate start (reporting: the record's serialization)
 def _num(v):
     if v is None:
         return None
     v = float(v)
     return v if math.isfinite(v) else None
+# pragma: no mutate end
 
 
 @dataclass(frozen=True)

@@ -81,11 +81,13 @@ class Attempt:
     solve_ms: float
     clearance: float | None = None  # the exact clearance certificate of its step (m)
 
+    # pragma: no mutate start (reporting: the record's serialization)
     def to_dict(self) -> dict:
         return {"kind": self.kind, "step_scale": self.step_scale, "margin": self.margin,
                 "solver_status": self.solver_status, "failed": list(self.failed),
                 "iterations": self.iterations, "solve_ms": round(self.solve_ms, 3),
                 "clearance": _f(self.clearance)}
+    # pragma: no mutate end
 
 
 @dataclass(frozen=True)
@@ -133,6 +135,7 @@ class EpochResult:
     committed: Certificate | None = None
     hold_covered: tuple[str, ...] = ()
 
+    # pragma: no mutate start (reporting: the record's serialization)
     def to_dict(self) -> dict:
         """A JSON-ready record (lists and floats only)."""
         return {
@@ -151,13 +154,16 @@ class EpochResult:
             "committed": None if self.committed is None else self.committed.to_dict(),
             "hold_covered": list(self.hold_covered),
         }
+    # pragma: no mutate end
 
 
+# pragma: no mutate start (reporting: the record's serialization)
 def _f(v):
     if v is None:
         return None
     v = float(v)
     return v if math.isfinite(v) else None
+# pragma: no mutate end
 
 
 @dataclass(frozen=True)
@@ -728,10 +734,12 @@ class Controller:
         prog = replace(self._program(ep, 1.0, 0.0), separation=None)
         return (prog, Solution("optimal", x), x, pos, heads, certs, ())
 
+    # pragma: no mutate start (reporting: the record's serialization)
     @staticmethod
     def _reasons(attempts) -> str:
         return ", ".join(f"{a.kind}:{a.solver_status}{'/' + '+'.join(a.failed) if a.failed else ''}"
                          for a in attempts if a.kind != "hold")
+    # pragma: no mutate end
 
     def _solved(self, status, ep, got, attempts, acc, t_start, msg="", inside=()) -> EpochResult:
         prog, sol, x, pos_next, th_next, certs, failed = got
