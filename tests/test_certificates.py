@@ -258,3 +258,56 @@ def test_a_validation_report_prints_every_violation_or_the_certificates():
     assert str(bad) == "proximity [r0-r1]: too close\nnetwork [robots]: split"
     with pytest.raises(InvalidInput, match=r"configuration refused:\n  proximity \[r0-r1\]: too close\n  network"):
         bad.raise_if_invalid()
+
+
+def _violations(positions, obstacles=None, targets=None, headings=None, fov=None, params=None, comm=3.0):
+    from coordinator import Controller, ControllerParams, FieldOfView, Obstacles, RobotSpec, Targets, TeamState
+    n = len(positions)
+    robots = [RobotSpec(f"r{i}", 1.0, 0.3, comm, max_turn_rate=1.0,
+                        fov=FieldOfView(*fov) if fov else None) for i in range(n)]
+    ctrl = Controller(robots, None, params or ControllerParams(network_offset=0.8), 0.1)
+    obs = None if obstacles is None else Obstacles(tuple(f"o{k}" for k in range(len(obstacles))),
+                                                   obstacles, None, [0.4] * len(obstacles))
+    tg = None if targets is None else Targets(tuple(f"t{k}" for k in range(len(targets))), targets)
+    rep = ctrl.validate(TeamState(positions, headings), obs, tg)
+    return [(v.kind, v.subject, v.message) for v in rep.violations]
+
+
+def test_every_validation_verdict_names_its_subject_exactly():
+    from coordinator import ControllerParams
+    # pairs: strictly below the tolerance is refused; exactly at it is not a pair violation
+    got = _violations([[0, 0], [0.25, 0], [2.5, 0], [0, 1.5]], obstacles=[[2.5, 0.35]])
+    assert ("proximity", "r0-r1", "robots 0.250 m apart, below tolerance 0.300 m") in got
+    assert ("proximity", "r2-o0", "robot and obstacle 0.350 m apart, below tolerance 0.400 m") in got
+    assert not [v for v in _violations([[0, 0], [0.3, 0], [3.0, 0.0], [1.5, 1.5]],
+                                       params=ControllerParams(network_offset=0.8, proximity_gain=200.0))
+                if v[1] == "r0-r1"]
+    # crowded: every pair apart, the robot in the middle of four neighbours at 0.4 m is named
+    ring = [[0, 0], [0.4, 0], [-0.4, 0], [0, 0.4], [0, -0.4]]
+    got = _violations(ring)
+    crowded = [v for v in got if v[0] == "proximity"]
+    assert len(crowded) == 1 and crowded[0][1] == "r0" and "crowded: lambda2(G_P)=" in crowded[0][2]
+    assert crowded[0][2].endswith("around r0 sum to 1.076 (lambda_max of the deficit Laplacian 1.345 > 1). "
+                                  "Spread the team or raise proximity_gain")
+    # the radio graph split into groups, named; a pair exactly at its range is linked
+    got = _violations([[0, 0], [1, 0], [6, 0], [9, 0]])
+    assert ("network", "robots",
+            "radio range graph is disconnected into 2 groups: {r0, r1}; {r2, r3}") in got
+    assert not [v for v in _violations([[0, 0], [3.0, 0]], params=ControllerParams(
+        network_offset=0.0, network_gain=1.0, network_epsilon=1e-9)) if v[0] == "network"]
+    # connected but lambda2 below epsilon
+    got = _violations([[0, 0], [2.9, 0]], params=ControllerParams(network_offset=0.8, network_epsilon=0.9))
+    assert [(k, s) for k, s, _ in got if k == "network"] == [("network", "robots")]
+    assert "lambda2(G_N)=" in got[0][2] and "< network_epsilon=0.9; bring robots closer" in got[0][2]
+    # coverage: a target outside every cone is named; one on the cone's edge is inside it
+    fov = (5.0, -0.3, 0.3)
+    pc = ControllerParams(network_offset=0.8, coverage_gain=40.0, coverage_offset_angle=0.1,
+                          coverage_epsilon=0.15)
+    got = _violations([[0, 0], [1, 0]], targets=[[0, 4.0]], headings=[0.0, 0.0], fov=fov, params=pc)
+    assert ("coverage", "t0", "target lies in no robot's sensing cone") in got
+    edge = [[5.0 * np.cos(0.3), 5.0 * np.sin(0.3)]]
+    got = _violations([[0, 0], [0, 1.0]], targets=edge, headings=[0.0, 1.5], fov=fov, params=pc)
+    assert not [v for v in got if v[1] == "t0"]
+    assert ("coverage", "targets") in [(k, s) for k, s, _ in got]  # inside, but at the edge
+    msg = next(m for k, s, m in got if s == "targets")
+    assert "< coverage_epsilon=0.15: targets sit too near the cone edges; aim the sensors" in msg

@@ -468,3 +468,22 @@ def test_refinement_certifies_what_the_linearization_alone_cannot():
     before = [a for a in r.attempts if not a.kind.startswith("refine")]
     assert all(a.failed or a.solver_status == "infeasible" for a in before)
     assert (np.linalg.norm(r.velocities, axis=1) <= 1.0 + 1e-9).all()
+
+
+def test_the_program_of_a_rung():
+    """Controller.program: the epoch's program at a step scale and an LMI margin (proximity
+    tightened within its deficit budget of 1, the others relative to their threshold)."""
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 0]))
+    st = line(3)
+    full = ctrl.program(st)
+    half = ctrl.program(st, step_scale=0.5, margin=0.1)
+    np.testing.assert_allclose(full.step_radius, 0.1)
+    np.testing.assert_allclose(half.step_radius, 0.05)
+    thr = {l.name: l.threshold for l in full.lmis}
+    tight = {l.name: l.threshold for l in half.lmis}
+    assert thr["proximity"] == pytest.approx(2.0 + 1e-7) and tight["proximity"] == pytest.approx(2.1 + 1e-7)
+    assert tight["network"] == pytest.approx(PARAMS.network_epsilon * 1.1 + 1e-7)
+    assert full.name == "cor6.1" and full.goal is not None and full.separation is not None
+    np.testing.assert_allclose(full.positions, st.positions)
+    with pytest.raises(InvalidInput, match="state has 2 robots"):
+        ctrl.program(line(2))

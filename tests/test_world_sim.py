@@ -363,3 +363,16 @@ def test_a_patrol_with_an_acceleration_bound_still_follows_its_path():
     assert (near < 0.5).all(), near
     first = [int(np.argmax(np.linalg.norm(track - c, axis=1) < 0.5)) for c in corners]
     assert first == sorted(first)  # in order
+
+
+def test_the_world_core_knows_which_windows_each_drive_has():
+    core = WorldCore(scenario.loads(CONTACT))
+    assert not core.scheduled("a", 0)
+    core.schedule("a", 0, (0.1, 0.0), 0.0, "command", (0.0, 0.5), 0.0)
+    core.schedule("b", 0, (0.0, 0.0), 0.0, "late", (0.0, 0.5), 0.3)  # a refusal is a window too
+    assert core.scheduled("a", 0) and core.scheduled("b", 0) and not core.scheduled("a", 1)
+    assert core.schedule("a", 1, (0.0, 0.0), 0.0, "watchdog", (0.1, 0.6), 0.0) is None
+    assert core.scheduled("a", 0)  # a watchdog stop cancels only windows not yet started
+    core.schedule("a", 2, (0.1, 0.0), 0.0, "command", (0.5, 1.0), 0.0)
+    core.schedule("a", 3, (0.0, 0.0), 0.0, "watchdog", (0.2, 0.7), 0.0)
+    assert not core.scheduled("a", 2) and core.scheduled("a", 0)
