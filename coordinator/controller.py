@@ -731,8 +731,7 @@ class Controller:
         attempts.append(Attempt("search", 1.0, 0.0, "found", (), tried, ms,
                                 certs["clearance"].value if "clearance" in certs else None))
         x = np.concatenate([(pos - ep.start).ravel(), np.zeros(n) if heads is not None else []])
-        prog = replace(self._program(ep, 1.0, 0.0), separation=None)
-        return (prog, Solution("optimal", x), x, pos, heads, certs, ())
+        return (self._program(ep, 1.0, 0.0), Solution("optimal", x), x, pos, heads, certs, ())
 
     # pragma: no mutate start (reporting: the record's serialization)
     @staticmethod

@@ -487,3 +487,53 @@ def test_the_program_of_a_rung():
     np.testing.assert_allclose(full.positions, st.positions)
     with pytest.raises(InvalidInput, match="state has 2 robots"):
         ctrl.program(line(2))
+
+
+def test_the_search_checks_its_budget_of_candidates_and_keeps_the_safest(monkeypatch):
+    fov = FieldOfView(5.0, -0.5, 0.5)
+    params = ControllerParams(network_offset=0.8, search_budget=4, coverage_gain=40,
+                              coverage_offset_angle=0.1, coverage_epsilon=0.2)
+    ctrl = Controller(team(2, fov=fov, max_turn_rate=0.5), None, params, 0.1, formulation=FastOnly())
+    st = TeamState([[0.0, 0.0], [1.0, 0.0]], [0.0, 0.0])
+    targets = Targets(("t",), [[3.0, 0.0]])
+    ep = _epoch(ctrl, st, None, targets)
+    seen = {}
+    steps = [np.array([[0.5, 0.0], [0.0, 0.0]]),   # beyond the limit: skipped, yet counted
+             np.array([[0.08, 0.0], [0.0, 0.0]]),  # certified: r0 0.08 m toward r1
+             np.array([[0.02, 0.0], [0.0, 0.0]]),  # certified, the largest clearance
+             np.array([[0.05, 0.0], [0.0, 0.0]]),  # certified
+             np.array([[0.0, 0.0], [0.0, 0.0]])]   # beyond the budget: never checked
+
+    def fake(ep_, solved, seed=0):
+        seen["seed"] = seed
+        return iter(steps)
+
+    monkeypatch.setattr(ctrl, "search_candidates", fake)
+    attempts = [None, None, None]
+    got = ctrl._search(ep, [], attempts)
+    assert seen["seed"] == 3 + 2  # seeded from the attempts so far and the team size
+    a = attempts[-1]
+    assert (a.kind, a.step_scale, a.margin, a.solver_status, a.iterations) == ("search", 1.0, 0.0, "found", 4)
+    prog, sol, x, pos, heads, certs, failed = got
+    np.testing.assert_allclose(pos, ep.start + steps[2])  # the largest clearance of the certified
+    assert certs["clearance"].value == pytest.approx(1.0 - 0.02 - 0.3)
+    np.testing.assert_allclose(x, np.concatenate([steps[2].ravel(), [0.0, 0.0]]))  # headings held
+    np.testing.assert_allclose(heads, ep.start_headings)
+    assert failed == () and all(c.passed for c in certs.values())
+    assert a.clearance == pytest.approx(certs["clearance"].value)
+    assert prog.name == "cor6.2" and sol.status == "optimal"
+    # nothing certifies: not found, every candidate of the budget tried
+    monkeypatch.setattr(ctrl, "search_candidates", lambda ep_, solved, seed=0: iter([steps[0]] * 9))
+    attempts = []
+    assert ctrl._search(ep, [], attempts) is None
+    assert (attempts[-1].solver_status, attempts[-1].iterations) == ("not_found", 4)
+    # past the deadline no candidate is checked
+    attempts = []
+    assert ctrl._search(ep, [], attempts, deadline=0.0) is None and attempts[-1].iterations == 0
+    # a budget of 0 is no search at all
+    none = Controller(team(2), None, ControllerParams(network_offset=0.8, search_budget=0), 0.1)
+    attempts = []
+    assert none._search(_epoch(none, line(2)), [], attempts) is None and attempts == []
+    one = Controller(team(2), None, ControllerParams(network_offset=0.8, search_budget=1), 0.1)
+    attempts = []
+    assert one._search(_epoch(one, line(2)), [], attempts) is not None and attempts[-1].iterations == 1
