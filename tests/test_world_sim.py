@@ -376,3 +376,70 @@ def test_the_world_core_knows_which_windows_each_drive_has():
     core.schedule("a", 2, (0.1, 0.0), 0.0, "command", (0.5, 1.0), 0.0)
     core.schedule("a", 3, (0.0, 0.0), 0.0, "watchdog", (0.2, 0.7), 0.0)
     assert not core.scheduled("a", 2) and core.scheduled("a", 0)
+
+
+def test_the_epoch_record_is_the_run_directorys_contract():
+    sc = scenario.loads(CONTACT.replace("substeps = 5", "substeps = 5\nlatency = 0.1"))
+    core = WorldCore(sc)
+    diag = {"certified": True, "active": ["a", "b"], "status": "optimal", "committed": {"passed": True},
+            "lambda2": {"proximity": 2.5, "network": 0.4, "coverage": None}, "solve_ms": 1.5,
+            "epoch_ms": 2.5, "terms": {"goal": 3.0}, "certificates": {"clearance": {"passed": True}},
+            "epoch": 0, "hold_covered": ["b"]}
+    core.schedule("a", 0, (0.0, 0.2), 0.0, "command", (0.1, 0.6), 0.01)
+    truth = core.world.snapshot()
+    rec = core.step(0, diag)
+    assert rec == {
+        "k": 0, **truth, "lambda2": diag["lambda2"], "status": "optimal", "certified": True,
+        "claimed_certified": True, "solve_ms": 1.5, "epoch_ms": 2.5, "terms": {"goal": 3.0},
+        "certificates": diag["certificates"], "contacts": 0, "applied": ["command", "none"],
+        "executed": [[[0, "command"]], []], "late": [], "commanded": ["a", "b"],
+        "diagnostics_epoch": 0,
+    }  # b held without a command, and holding b was covered: still certified
+    none = core.step(1, None)
+    assert none["lambda2"] == {"proximity": None, "network": None, "coverage": None}
+    assert (none["status"], none["certified"], none["claimed_certified"]) == ("no_diagnostics", False, False)
+    assert none["solve_ms"] is None and none["terms"] == {} and none["certificates"] == {}
+    assert none["diagnostics_epoch"] is None and none["commanded"] == []
+    assert none["executed"] == [[[0, "command"]], []]  # a's window 0 ran into epoch 1's head
+
+
+def test_certified_as_executed_in_every_case():
+    sc = scenario.loads(CONTACT.replace("substeps = 5", "substeps = 5\nlatency = 0.1"))
+    base = {"certified": True, "active": ["a", "b"], "status": "optimal", "committed": {"passed": True}}
+
+    def epoch0(reasons, covered=(), **diag):
+        core = WorldCore(sc)
+        for rid, reason in zip(("a", "b"), reasons):
+            if reason is not None:
+                core.schedule(rid, 0, (0.0, 0.0), 0.0, reason, (0.1, 0.6), 0.0)
+        return core.step(0, {**base, "hold_covered": list(covered), **diag})["certified"]
+
+    assert epoch0(["command", "command"])
+    assert not epoch0(["command", "limit"], covered=["b"])  # clipped: not what was certified
+    assert not epoch0(["command", "late"])  # held for a late command, not covered
+    assert epoch0(["command", "late"], covered=["b"])  # held, and holding was covered
+    assert epoch0(["command", None], covered=["b"])  # no command reached it: held, covered
+    assert not epoch0(["command", None])
+    assert not epoch0(["command", "command"], certified=False)
+    assert not epoch0(["command", "command"], committed={"passed": False})  # epoch 0's head
+    assert not epoch0(["command", "command"], committed=None)
+    no_claim = {k: v for k, v in base.items() if k != "certified"}
+    core = WorldCore(sc)
+    assert not core.step(0, no_claim)["certified"]  # no claim is no certificate
+    # a later epoch's head is the previous window: unknown before it was recorded
+    core = WorldCore(sc)
+    assert not core.step(1, base)["certified"]
+    # two late windows of one robot count twice; two wrong certificates twice
+    core = WorldCore(scenario.loads(CONTACT))
+    for k in range(2):
+        core.schedule("b", k, (0.0, 0.0), 0.0, "late", (0.5 * k, 0.5 * k + 0.5), 0.2)
+        core.schedule("a", k, (0.0, 0.0), 0.0, "command", (0.5 * k, 0.5 * k + 0.5), 0.0)
+        core.step(k, base)
+    assert core.late == {"b": 2}
+    wrong = WorldCore(scenario.loads(CONTACT))
+    for k in range(2):
+        for rid, v in (("a", 1.0), ("b", -1.0)):
+            wrong.schedule(rid, k, (0.0 if k else v, 0.0), 0.0, "command", (0.5 * k, 0.5 * k + 0.5), 0.0)
+        wrong.world.poses[:, :2] = [[0.0, 0.0], [0.1, 0.0]] if k else wrong.world.poses[:, :2]
+        wrong.step(k, {**base, "committed": None})
+    assert wrong.wrong_certificates == 2

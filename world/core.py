@@ -135,7 +135,7 @@ class WorldCore:
             head_ok = bool((d.get("committed") or {}).get("passed", False))
         else:
             head_ok = self._window_ok.get(k - 1, False)
-        self._window_ok.pop(k - 2, None)
+        self._window_ok.pop(k - 2, None)  # pragma: no mutate (memory only: k - 1 is all a later epoch reads)
         contacts = self.contacts - before
         certified = ok and head_ok
         if contacts and certified:
