@@ -60,10 +60,10 @@ class AgentCore:
         self.max_turn_rate = float(max_turn_rate)
         self.watchdog = float(watchdog)
         self.realtime = bool(realtime)
-        self.last_epoch = -1
-        self.last_seq = -1
+        # nothing accepted yet: any value below 0 is the same (epochs and seqs are >= 0)
+        self.last_epoch = -1  # pragma: no mutate
+        self.last_seq = -1  # pragma: no mutate
         self.last_time: float | None = None
-        self.last: AppliedCommand | None = None
         self._offset: float | None = None  # own clock - world time (real time)
         self._world_t: float | None = None  # latest observation's time (lockstep)
         self._stopped_for: int | None = None  # seq whose watchdog stop was announced
@@ -111,9 +111,7 @@ class AgentCore:
         late = self.realtime and (world_now is None or world_now > start + 1e-12)
         if late:
             self.dropped["late"] += 1
-            out = AppliedCommand((0.0, 0.0), 0.0, "late", epoch, seq, start, end, latency)
-            self.last = out
-            return "late", out
+            return "late", AppliedCommand((0.0, 0.0), 0.0, "late", epoch, seq, start, end, latency)
         self.last_time = now
         self.latencies.append(latency)
         v = np.array([vx, vy])
@@ -125,11 +123,8 @@ class AgentCore:
         if abs(w) > self.max_turn_rate:
             w = math.copysign(self.max_turn_rate, w)
             reason = "limit"
-        out = AppliedCommand((float(v[0]), float(v[1])), float(w), reason, epoch, seq, start, end,
-                             latency)
-        self.last = out
-        self._stopped_for = None
-        return "accepted", out
+        return "accepted", AppliedCommand((float(v[0]), float(v[1])), float(w), reason, epoch, seq,
+                                          start, end, latency)
 
     def watchdog_stop(self, now: float) -> AppliedCommand | None:
         """A stop to hand the drive when the last accepted command is older than the

@@ -443,3 +443,39 @@ def test_certified_as_executed_in_every_case():
         wrong.world.poses[:, :2] = [[0.0, 0.0], [0.1, 0.0]] if k else wrong.world.poses[:, :2]
         wrong.step(k, {**base, "committed": None})
     assert wrong.wrong_certificates == 2
+
+
+def test_agent_core_in_full():
+    from agents.core import AppliedCommand
+    with pytest.raises(ValueError, match="watchdog must be > 0 seconds"):
+        AgentCore("r0", 1.0, 0.1, watchdog=0.0)
+    a = agent()
+    for _ in range(2):
+        cmd(a, 0, 1, (0.1, 0.0), robot="r9")
+    assert a.dropped["wrong_robot"] == 2
+    # a command with no world clock yet, in lockstep: on time, no latency measured
+    verdict, out = cmd(a, 0, 0, (0.3, 0.4), t=0.0, window=(0.0, 0.1), w=0.05)
+    assert out == AppliedCommand((0.3, 0.4), 0.05, "command", 0, 0, 0.0, 0.1, 0.0)
+    # exactly at the limits is as commanded, not clipped
+    _, out = cmd(a, 1, 1, (0.6, 0.8), w=-0.1)
+    assert out.reason == "command" and out.velocity == (0.6, 0.8) and out.turn_rate == -0.1
+    _, out = cmd(a, 1, 2, (0.6, 0.81))  # a newer seq of the same epoch is taken
+    assert out.reason == "limit" and out.epoch == 1 and out.seq == 2
+    # the watchdog's stop after a command of seq 0 names it, from world time 0 without a clock
+    b = agent()
+    cmd(b, 0, 0, (0.1, 0.0))
+    assert b.watchdog_stop(1.0) == AppliedCommand((0.0, 0.0), 0.0, "watchdog", 0, 0, 0.0, 0.5, 0.0)
+    # real time: exactly at the window start is on time, a microsecond later is late
+    rt = agent(realtime=True)
+    rt.on_observation(1.0, now=50.0)
+    rt.on_observation(1.1, now=50.3)  # slower delivery: the offset keeps the fastest
+    rt.on_observation(0.9, now=50.4)  # an old observation out of order: world time keeps 1.1
+    assert rt.world_time(50.05) == pytest.approx(1.05)
+    assert cmd(rt, 0, 0, (0.1, 0.0), t=1.0, window=(1.05, 1.15), now=50.05)[0] == "accepted"
+    verdict, out = cmd(rt, 1, 1, (0.1, 0.0), t=1.0, window=(1.05, 1.15), now=50.050001)
+    assert verdict == "late"
+    assert out == AppliedCommand((0.0, 0.0), 0.0, "late", 1, 1, 1.05, 1.15, pytest.approx(0.050001))
+    lock = agent()
+    lock.on_observation(2.0, now=0.0)
+    lock.on_observation(1.5, now=1.0)
+    assert lock.world_time(99.0) == 2.0  # lockstep: the newest observation's time
