@@ -233,7 +233,7 @@ def test_every_gain_rule_refuses_at_its_bound_and_accepts_above_it():
     got = _rules(n, ControllerParams(**p, coverage_epsilon=1.0), u, fov=False)
     assert ("coverage", "robots", "targets given but no robot has a fov") in got
     # max_scale needs a fixed orientation, and a scale gain below shape_gain * |shape|
-    got = _rules(2, ControllerParams(network_offset=0.8, objective="max_scale"), shape_norm=1.0)
+    got = got_free = _rules(2, ControllerParams(network_offset=0.8, objective="max_scale"), shape_norm=1.0)
     assert [(k, s) for k, s, _ in got] == [("objective", "objective")] and "fixed orientation" in got[0][2]
     grow = ControllerParams(network_offset=0.8, objective="max_scale", orientation=0.0, scale_gain=2.0)
     got = _rules(2, grow, shape_norm=1.0)
@@ -241,6 +241,12 @@ def test_every_gain_rule_refuses_at_its_bound_and_accepts_above_it():
     capped = ControllerParams(network_offset=0.8, objective="max_scale", orientation=0.0, scale_gain=2.0,
                               max_scale=1.5)
     assert _rules(2, capped, shape_norm=1.0) == []
+    at_rule = ControllerParams(network_offset=0.8, objective="max_scale", orientation=0.0, scale_gain=1.0)
+    assert [s for _, s, _ in _rules(2, at_rule, shape_norm=1.0)] == ["scale_gain"]  # equality refused
+    assert _rules(2, at_rule, shape_norm=1.0)[0][2] == (
+        "scale_gain=1 >= shape_gain*|shape| = 1: the scale would grow without bound; "
+        "lower scale_gain or set max_scale")
+    assert got_free[0][2] == "max_scale needs a fixed orientation (toward_goal or an angle)"
     assert _rules(2, ControllerParams(network_offset=0.8, objective="max_scale", orientation=0.0,
                                       scale_gain=0.5), shape_norm=1.0) == []
     # max_coverage needs a target

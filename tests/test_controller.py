@@ -537,3 +537,14 @@ def test_the_search_checks_its_budget_of_candidates_and_keeps_the_safest(monkeyp
     one = Controller(team(2), None, ControllerParams(network_offset=0.8, search_budget=1), 0.1)
     attempts = []
     assert one._search(_epoch(one, line(2)), [], attempts) is not None and attempts[-1].iterations == 1
+
+
+def test_a_lone_robot_has_no_clearance_to_rank_by():
+    """One robot and nothing around it: no pair, no clearance certificate; a refused step
+    still leaves a decision (the hold, certified)."""
+    form = FirstStepCollides(0.95)
+    form.inner = lambda prog: Solution("infeasible", None)
+    ctrl = Controller(team(1), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=form)
+    r = ctrl.step(TeamState([[0.0, 0.0]]))
+    assert "clearance" not in r.certificates
+    assert r.status == "fallback_hold" and r.attempts[0].failed == ("speed_limit",)

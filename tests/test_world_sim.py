@@ -479,3 +479,65 @@ def test_agent_core_in_full():
     lock.on_observation(2.0, now=0.0)
     lock.on_observation(1.5, now=1.0)
     assert lock.world_time(99.0) == 2.0  # lockstep: the newest observation's time
+
+
+def test_snapshot_drive_and_sensing_boundaries():
+    w = World(scenario.loads(SC))
+    w.poses[0, :2] = [1.23456789, -0.5]
+    w.t = 0.1234567891234
+    snap = w.snapshot()
+    assert set(snap) == {"t", "robots", "obstacles", "targets"}
+    assert snap["t"] == 0.123456789 and snap["robots"][0][:2] == [1.234568, -0.5]
+    assert snap["obstacles"][0] == [2.0, 0.0] and snap["targets"] == []
+    w.obstacles.positions[0] = [2.0000004, 1e-7]
+    assert w.snapshot()["obstacles"][0] == [2.0, 0.0]
+    # a window covers [start, end): at its end the next one (or nothing) drives
+    w.schedule(1, window(0, 0.5, 1.0, (0.1, 0.0)))
+    w.schedule(1, window(1, 1.0, 1.5, (0.2, 0.0)))
+    assert w.drive_at(1, 0.5).epoch == 0 and w.drive_at(1, 1.0).epoch == 1
+    assert w.drive_at(1, 0.4999) is None and w.drive_at(1, 1.5) is None
+    # sensing includes an obstacle exactly at the sensing radius (3 m for robot a)
+    w.obstacles.positions[0] = [3.0, 0.0]
+    w.poses[0, :2] = [0.0, 0.0]
+    assert "still" in {s.id for s in w.sense(0)[0]}
+
+
+def test_an_open_path_keeps_its_speed_through_corners_and_never_overshoots_its_end():
+    sc = _mover('id = "p"\nposition = [0.0, 0.0]\nproximity = 0.3\nmotion = "waypoints"\n'
+                'path = [[3.0, 0.0], [3.0, 3.0], [0.0, 3.0]]\nspeed = 1.0\nmax_accel = 2.0\n')
+    w = World(sc)
+    speeds, track = [], []
+    for _ in range(150):
+        w.advance(0.1, lambda world: (speeds.append(float(np.linalg.norm(world.obstacles.velocities[0]))),
+                                      track.append(world.obstacles.positions[0].copy())))
+    track, speeds = np.array(track), np.array(speeds)
+    at_corner = int(np.argmin(np.linalg.norm(track - [3.0, 3.0], axis=1)))
+    assert speeds[at_corner] > 0.6  # no braking at an intermediate waypoint
+    # It brakes onto the final waypoint (0, 3): never more than 0.1 mm beyond it (the residue of
+    # turning the velocity onto the last leg) and at rest on it at the end.
+    assert (track[:, 0] >= -1e-4).all()
+    np.testing.assert_allclose(track[-1], [0.0, 3.0], atol=1e-9)
+    assert speeds[-1] == 0.0
+    first = np.flatnonzero(np.linalg.norm(track - [3.0, 0.0], axis=1) < 0.2)[0]
+    assert first * 0.02 < 4.0  # the first corner is reached at cruising speed, not orbited
+
+
+def test_the_audit_log_keeps_the_first_contacts_and_the_smallest_separations():
+    text = "[scenario]\nname = \"pile\"\ndt = 0.5\nepochs = 3\n[world]\nsubsteps = 5\n" + "".join(
+        f'[[robots]]\nid = "r{k}"\nposition = [{0.01 * k}, 0.0]\n' for k in range(8))
+    core = WorldCore(scenario.loads(text))
+    core.step(0, None)  # 28 pairs in contact at each of 5 substeps
+    assert core.contacts == 5 * 28
+    assert len(core.contact_log) == 5 * 5  # at most five per substep are logged
+    for k in range(4):
+        core.step(k + 1, None)
+    assert len(core.contact_log) == 100  # and at most a hundred in all
+    assert set(core.contact_log[0]) == {"t", "a", "b", "distance", "tolerance"}
+    assert core.contact_log[0]["tolerance"] == 0.3
+    assert core.min_sep["robot_robot"] == pytest.approx(0.01)
+    core.world.poses[1, :2] = [0.005, 0.0]
+    core.step(5, None)
+    assert core.min_sep["robot_robot"] == pytest.approx(0.005)
+    core.world.poses[:, 0] = np.arange(8) * 5.0
+    core.step(6, None)
+    assert core.min_sep["robot_robot"] == pytest.approx(0.005)  # the smallest is kept

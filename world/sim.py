@@ -92,7 +92,14 @@ class Movers:
             if dist > capture:
                 speed = min(c.speed, dist / h)
                 if last and np.isfinite(accel):
-                    speed = min(speed, float(np.sqrt(2.0 * accel * dist)))
+                    # Brake at b = half the bound (the other half turns the velocity onto
+                    # the leg): the largest v_new whose stopping distance v_new^2 / 2b is
+                    # what remains after this substep's trapezoidal travel
+                    # h (v_old + v_new) / 2, so the mover stops on the waypoint.
+                    b = 0.5 * accel
+                    along = float(self.velocities[k] @ delta) / dist
+                    rest = max(0.0, dist - 0.5 * h * along)
+                    speed = min(speed, float(np.sqrt((0.5 * b * h) ** 2 + 2.0 * b * rest) - 0.5 * b * h))
                 return delta / dist * speed
             self._leg[k] += 1
             if self._leg[k] == len(c.path) and c.loop:
