@@ -383,7 +383,8 @@ class Controller:
         the window end) and return the epoch's program. margin raises every LMI threshold
         (proximity by ``margin`` of its deficit budget of 1, the others by margin*threshold)."""
         obstacles, targets = self._check(state, obstacles, targets)
-        return self._program(self._epoch(state, obstacles, targets, waypoint), step_scale, margin)
+        ep = self._epoch(state, obstacles, targets, waypoint)
+        return self._program(ep, step_scale, self._lmis(ep, margin, scale=step_scale))
 
     def ladder(self) -> list[tuple[float, float]]:
         """The nominal program's rungs, (step scale, LMI margin) in order: the full step, the
@@ -406,7 +407,7 @@ class Controller:
             for k, g in self._rung_graphs(ep, scale).items() if keep is None or k in keep
         )
 
-    def _program(self, ep: _Epoch, step_scale: float, margin: float) -> EpochProgram:
+    def _program(self, ep: _Epoch, step_scale: float, lmis: tuple[LMI, ...]) -> EpochProgram:
         p, team, dt = self.params, self.team, self.dt
         shape_term = None
         if self.shape is not None and team.n >= 2:
@@ -431,7 +432,7 @@ class Controller:
             scale_gain=p.scale_gain,
             coverage_objective_gain=p.coverage_objective_gain,
             smoothing_gain=p.smoothing_gain,
-            lmis=self._lmis(ep, margin, scale=step_scale),
+            lmis=lmis,
             solver_options=p.solver_options,
             separation=ep.separation,
             standoff=ep.standoff,
@@ -449,12 +450,11 @@ class Controller:
         sep = separation(team.ids, team.proximity, ep.start, team.max_speed * dt, ep.obstacles,
                          self.latency, dt, 3 * team.n if ep.start_headings is not None else 2 * team.n,
                          self.hold_robust, horizon=ESCAPE_HORIZON)
-        base = self._program(ep, 1.0, 0.0)
+        base = self._program(ep, 1.0, self._lmis(ep, 0.0, keep, variable=False))
         return replace(base, shape=None, shape_gain=0.0, goal=None, goal_weights=None,
-                       goal_gain=0.0, objective="none", smoothing_gain=1e-3,
-                       lmis=self._lmis(ep, 0.0, keep, variable=False), separation=sep,
+                       goal_gain=0.0, objective="none", smoothing_gain=1e-3, separation=sep,
                        maximize_margin=True, margin_obstacles_only=not sep.robots_inside,
-                       standoff=ep.standoff, standoff_gain=0.1 * p.standoff_gain)
+                       standoff_gain=0.1 * p.standoff_gain)
 
     def _refined_program(self, ep: _Epoch, x0: np.ndarray, keep) -> tuple[EpochProgram, EpochProgram]:
         """The safety program re-linearized at the step x0: its graphs at start + x0, its
@@ -470,12 +470,11 @@ class Controller:
                               ep.obs_radius, ep.tgt_radius, ep.obs_sweep, 1.0)
         judge = self._escape_program(ep, keep)
         lmis = tuple(LMI(k, g, ep.thr[k] + 1e-7) for k, g in graphs.items() if keep is None or k in keep)
-        sep = judge.separation
-        shifted = replace(sep, h=sep.h - sep.G @ x0) if len(sep) else sep
-        soft = judge.standoff
-        soft = replace(soft, h=soft.h - soft.G @ x0) if soft is not None and len(soft) else soft
-        prog = replace(judge, positions=at, headings=heads, lmis=lmis, separation=shifted,
-                       standoff=soft, step_centre=centre, turn_centre=turn)
+        sep, soft = judge.separation, judge.standoff
+        prog = replace(judge, positions=at, headings=heads, lmis=lmis,
+                       separation=replace(sep, h=sep.h - sep.G @ x0),
+                       standoff=None if soft is None else replace(soft, h=soft.h - soft.G @ x0),
+                       step_centre=centre, turn_centre=turn)
         return prog, judge
 
     def _exact(self, ep: _Epoch, positions, headings) -> dict[str, Certificate]:
@@ -571,7 +570,7 @@ class Controller:
             for k, (scale, margin) in enumerate(self.ladder()):
                 if k and expired():
                     break
-                got = run("nominal", self._program(ep, scale, margin), scale, margin)
+                got = run("nominal", self._program(ep, scale, self._lmis(ep, margin, scale=scale)), scale, margin)
                 if got is None:
                     continue
                 if not got[6]:
@@ -663,7 +662,7 @@ class Controller:
         return self._result("uncertified_hold", False, ep, hold, hold_h, hold_certs, {}, (),
                             hold_failed, attempts, acc, t_start, None, msg)
 
-    def search_candidates(self, ep: _Epoch, solved, seed: int = 0):
+    def search_candidates(self, ep: _Epoch, solved, seed: int):
         """The steps the search tries, (n, 2) each, in order: each program step scaled by
         0.75, 0.5 and 0.25; each robot of a separation row (one that could meet another body)
         moved alone in 16 directions at the full and at half its step, first with the
@@ -731,7 +730,7 @@ class Controller:
         attempts.append(Attempt("search", 1.0, 0.0, "found", (), tried, ms,
                                 certs["clearance"].value if "clearance" in certs else None))
         x = np.concatenate([(pos - ep.start).ravel(), np.zeros(n) if heads is not None else []])
-        return (self._program(ep, 1.0, 0.0), Solution("optimal", x), x, pos, heads, certs, ())
+        return (self._program(ep, 1.0, self._lmis(ep, 0.0)), Solution("optimal", x), x, pos, heads, certs, ())
 
     # pragma: no mutate start (reporting: the record's serialization)
     @staticmethod

@@ -146,7 +146,7 @@ class CoordinatorCore:
             if report is not None and report.ok:
                 self.lost.discard(r)
                 self._refused.pop(r, None)
-                self._control(team, ctrl)
+                self._control(team, ctrl)  # pragma: no mutate (None: the same controller rebuilt)
                 log.warning("coordinator: %s is back and rejoins; controlling %d of %d robots",
                             r, len(self.active), len(self.ids))
             elif self._refused.get(r) != why:
@@ -175,18 +175,17 @@ class CoordinatorCore:
                 continue
             rep = self.reports.get(r.id)
             if rep is None:
-                a = b = np.array(r.position, float)
+                a = b = np.array(r.position)
             else:
-                a = np.array(rep.pose[:2], float) + L * np.array(rep.drive_velocity, float)
+                a = np.array(rep.pose[:2]) + L * np.array(rep.drive_velocity)
                 sent = self._sent.get(r.id)
-                b = a + dt * np.array(sent[1], float) if sent and sent[0] == rep.tick else a
+                b = a + dt * np.array(sent[1]) if sent and sent[0] == rep.tick else a
             ids.append(f"lost:{r.id}")
             pos.append(0.5 * (a + b))
             rad.append(0.5 * float(np.linalg.norm(b - a)))
             prox.append(r.proximity)
-        m = len(ids)
-        return Obstacles(tuple(ids), np.array(pos, float).reshape(-1, 2), None, prox,
-                         np.zeros(m), np.zeros(m), rad)
+        # static (no velocity, speed or acceleration): the disc already covers every stop
+        return Obstacles(tuple(ids), np.reshape(pos, (len(ids), 2)), proximity=prox, radius=rad)
 
     def _fused(self, team, lost):
         """(TeamState, Obstacles, Targets) from the reports of ``team``, with the robots

@@ -1,5 +1,7 @@
 """The certified step: programs, fallbacks, degenerate and bad input."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -348,6 +350,22 @@ def test_the_search_tries_its_documented_candidates_in_order():
     assert all(np.array_equal(a, next(again)) for a in first)  # seeded: reproducible
     other = ctrl.search_candidates(ep, solved, seed=4)
     assert not np.array_equal([next(other) for _ in first][-1], first[-1])
+    # the random steps fill each robot's speed disc uniformly: every direction, the inner
+    # half of its area half the time, each robot its own step
+    rand = np.array([next(gen) for _ in range(2000)])  # (2000, 3, 2)
+    ang = np.mod(np.arctan2(rand[..., 1], rand[..., 0]), 2 * np.pi).ravel()
+    share = np.histogram(ang, bins=8, range=(0, 2 * np.pi))[0] / ang.size
+    assert np.abs(share - 1 / 8).max() < 0.03
+    size = np.linalg.norm(rand, axis=2)
+    assert abs(np.mean(size < r / np.sqrt(2)) - 0.5) < 0.04
+    assert (np.ptp(size, axis=1) > 0).mean() > 0.99 and (np.ptp(rand[..., 0], axis=1) > 0).mean() > 0.99
+    # with no separation row at all, every robot is moved alone
+    apart = TeamState([[0.0, 0.0], [3.0, 0.0], [6.0, 0.0]])
+    e = ctrl._epoch(apart, *ctrl._check(apart, None, None), None)
+    assert not len(e.separation)
+    lone = list(itertools.islice(ctrl.search_candidates(e, [], seed=0), 3 * 2 * 16))
+    moved = [int(np.flatnonzero(np.linalg.norm(x, axis=1) > 0)[0]) for x in lone]
+    assert moved == [i for i in range(3) for _ in range(32)]
 
 
 class FastOnly:
@@ -391,7 +409,7 @@ def test_the_safety_program_is_built_as_documented():
         assert prog.shape is None and prog.goal is None and prog.goal_weights is None
         assert prog.shape_gain == 0.0 and prog.goal_gain == 0.0 and prog.objective == "none"
         assert prog.smoothing_gain == pytest.approx(1e-3)
-        assert {l.name for l in prog.lmis} == names and not any(l.variable for l in prog.lmis)
+        assert {l.name for l in prog.lmis} == names and all(l.variable is False for l in prog.lmis)
         for l in prog.lmis:
             assert l.threshold == pytest.approx(ep.thr[l.name] + 1e-7)  # no margin, no scale
         assert prog.standoff is ep.standoff and prog.standoff_gain == pytest.approx(0.8)
@@ -405,6 +423,23 @@ def test_the_safety_program_is_built_as_documented():
     inside = _epoch(ctrl, TeamState([[0.0, 0.0], [0.2, 0.0], [0.2, 0.8]], [0.0, 1.0, 2.0]), chaser,
                     Targets(("t",), [[2.0, 0.0]]))
     assert not ctrl._escape_program(inside, None).margin_obstacles_only
+    # its rows reach ESCAPE_HORIZON (0.5 m) beyond the full step: a static obstacle 0.6 m
+    # beyond r2's tolerance enters them (not the nominal program's), one 1.4 m beyond does not
+    for y, seen in ((1.7, True), (2.5, False)):
+        obs = Obstacles(("c", "o"), [[-0.9, 0.0], [0.2, y]], [[0.8, 0.0], [0.0, 0.0]], [0.3, 0.3],
+                        [0.8, 0.0], [np.inf, 0.0])
+        e = _epoch(ctrl, st, obs, Targets(("t",), [[2.0, 0.0]]))
+        assert "r2-o" not in e.separation.labels
+        assert ("r2-o" in ctrl._escape_program(e, None).separation.labels) == seen
+    # a coverage objective is dropped too (its LMI a constraint), and hold-robust rows follow
+    # the controller's setting
+    plain = Controller(team(3, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2), shape,
+                       ControllerParams(network_offset=0.8, objective="max_coverage"), 0.1,
+                       goal=Goal([3, 3]), latency=0.04, hold_robust=False)
+    prog = plain._escape_program(_epoch(plain, st, chaser, Targets(("t",), [[2.0, 0.0]])), None)
+    assert prog.objective == "none" and all(l.variable is False for l in prog.lmis)
+    assert "r0-r1" in prog.separation.labels
+    assert not any("holds" in label for label in prog.separation.labels)
 
 
 def test_the_refined_program_is_the_safety_program_linearized_at_its_step():
@@ -425,17 +460,22 @@ def test_the_refined_program_is_the_safety_program_linearized_at_its_step():
     assert {l.name for l in prog.lmis} == {"proximity", "network", "coverage"}
     for l in prog.lmis:  # linearized at the new point, with the epoch's thresholds
         assert l.threshold == pytest.approx(ep.thr[l.name] + 1e-7)
-        np.testing.assert_allclose(l.graph.weight[:1], ctrl._graphs(
+        np.testing.assert_allclose(l.graph.weight, ctrl._graphs(
             ctrl.team, prog.positions, prog.headings, ep.obs_centre, ep.obstacles.proximity,
-            ep.tgt_centre, ep.obs_radius, ep.tgt_radius, ep.obs_sweep, 1.0)[l.name].weight[:1])
-    only = ctrl._refined_program(ep, x0, ("proximity",))[0]
-    assert [l.name for l in only.lmis] == ["proximity"]
+            ep.tgt_centre, ep.obs_radius, ep.tgt_radius, ep.obs_sweep, 1.0)[l.name].weight)
+    only, only_judge = ctrl._refined_program(ep, x0, ("proximity",))
+    assert [l.name for l in only.lmis] == [l.name for l in only_judge.lmis] == ["proximity"]
     # the same program shape minus the LMIs: the whole step stays inside the speed limits
     sol = CvxpyDense()(prog)
     assert sol.status == "optimal"
     whole = x0 + sol.x
     assert (np.linalg.norm(whole[:6].reshape(3, 2), axis=1) <= 0.1 + 1e-7).all()
     assert (np.abs(whole[6:]) <= 0.02 + 1e-7).all()
+    # without standoff rows (standoff_gain 0) there are none to shift
+    bare = Controller(team(3, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2), None,
+                      ControllerParams(standoff_gain=0.0), 0.1, goal=Goal([3, 3]), latency=0.04)
+    e = _epoch(bare, st, chaser, Targets(("t",), [[2.0, 0.0]]))
+    assert bare._refined_program(e, x0, None)[0].standoff is None
 
 
 def test_refinement_certifies_what_the_linearization_alone_cannot():

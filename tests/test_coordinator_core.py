@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from coordinator.core import CoordinatorCore, Reported
+from coordinator.fusion import SensedItem
 from sdpteam.errors import InvalidInput
 from sdpteam.scenario import load, loads
 
@@ -250,3 +251,57 @@ def test_a_returning_robot_is_refused_inside_an_obstacle_or_another_lost_robot(c
             core.offer(report(sc, rid, 2, pose=(-1.0, 0.0) if rid == "r1" else None))
     core.solve(2)
     assert core.lost == {"r2"} and "r1" not in core._refused
+
+
+def test_a_refusal_names_its_first_three_violations_and_is_logged_once_per_reason(core, caplog):
+    sc, ids = team_up(core)
+    core.set_live(set(ids) - {"r9"})
+    core.solve(0)
+    assert core.ready_tick() is None  # tick 0 is solved: nothing new to solve
+    core.set_live(set(ids))
+    # r9 comes back 0.1 m from r0, with r1 and r2 crowded in too: six pairs below tolerance
+    crowd = {"r9": (0.0, 0.1), "r1": (0.1, 0.0), "r2": (0.0, -0.1)}
+    with caplog.at_level("WARNING", logger="coordinator.core"):
+        for tick in (1, 2):
+            for rid in ids:
+                core.offer(report(sc, rid, tick, crowd.get(rid)))
+            core.solve(tick)
+    why = core._refused["r9"].split("; ")
+    assert why == ["proximity [r0-r1]: robots 0.100 m apart, below tolerance 0.300 m",
+                   "proximity [r0-r2]: robots 0.100 m apart, below tolerance 0.300 m",
+                   "proximity [r0-r9]: robots 0.100 m apart, below tolerance 0.300 m"]
+    refusals = [m for m in caplog.messages if "r9 is back but cannot rejoin" in m]
+    assert len(refusals) == 1  # the same reason twice is logged once
+    # an input the controller refuses is a reason too (named), and the core keeps going
+    for rid in ids:
+        core.offer(report(sc, rid, 3, (2e6, 0.0) if rid == "r9" else None))
+    core.solve(3)
+    assert "r9" in core.lost and "beyond the physical bound" in core._refused["r9"]
+    assert "state.positions" in core._refused["r9"]
+
+
+def test_a_returning_robot_waits_while_a_target_is_outside_every_cone(request):
+    """Every certificate must hold with it, coverage included: a target no robot sees keeps
+    a returning robot out until the team sees it again."""
+    sc = load(request.config.rootpath / "scenarios/paper_tracking.toml")
+    core = CoordinatorCore(sc)
+    ids = sc.robot_ids
+
+    def offer_all(tick, target):
+        for rid in ids:
+            x, y = sc.robot(rid).position
+            seen = (SensedItem("t0", (target[0] - x, target[1] - y), (0.0, 0.0)),)
+            core.offer(Reported(rid, tick, tick, 0.1 * tick, (x, y, sc.robot(rid).heading), (), seen))
+
+    core.set_live(set(ids))
+    offer_all(0, (0.0, 0.0))
+    core.solve(0)
+    core.set_live(set(ids) - {"r3"})
+    assert core.lost == {"r3"}
+    core.set_live(set(ids))
+    offer_all(1, (0.0, -5.0))  # outside every robot's cone
+    core.solve(1)
+    assert core.lost == {"r3"} and "coverage" in core._refused["r3"]
+    offer_all(2, (0.0, 0.0))  # seen again: r3 rejoins
+    core.solve(2)
+    assert core.lost == set()

@@ -188,6 +188,20 @@ proximity = 0.5
 """
 
 
+def test_the_world_core_audits_with_the_scenario_margin_and_counts_a_lone_late_window():
+    """[world].audit_margin is what the FCL audit subtracts from a pair's tolerance; a single
+    robot's single late window is the whole late fraction."""
+    text = CONTACT.replace("substeps = 5", "substeps = 5\naudit_margin = 0.05").replace(
+        "position = [1.0, 0.0]", "position = [0.27, 0.0]")  # 0.27 m apart, tolerance 0.3 m
+    assert WorldCore(scenario.loads(text)).step(0, None)["contacts"] == 0  # 0.27 >= 0.3 - 0.05
+    assert WorldCore(scenario.loads(text.replace("0.05", "0.01"))).step(0, None)["contacts"] == 5  # each substep
+    lone = WorldCore(scenario.loads("[scenario]\nname = \"l\"\ndt = 0.5\nepochs = 1\n"
+                                    "[[robots]]\nid = \"a\"\nposition = [0.0, 0.0]\n"))
+    lone.schedule("a", 0, (0.0, 0.0), 0.0, "late", (0.0, 0.5), 0.6)
+    lone.step(0, None)
+    assert lone.summary()["late_fraction"] == 1.0
+
+
 def test_the_world_core_counts_and_logs_forced_contacts():
     """Two robots driven into each other and one into a rock: the audit counts every
     contact substep, logs the pairs, and an epoch with a contact is never logged certified

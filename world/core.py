@@ -173,6 +173,7 @@ class WorldCore:
             "max": float(lat.max()) if len(lat) else None,
         }
         s["late_windows"] = dict(sorted(self.late.items()))
-        s["late_fraction"] = (sum(self.late.values()) / max(1, len(self.epochs) * len(self.world.robot_ids)))
+        slots = len(self.epochs) * len(self.world.robot_ids)  # (epoch, robot) windows
+        s["late_fraction"] = sum(self.late.values()) / slots if slots else 0.0
         s["wrong_certificates"] = self.wrong_certificates
         return s
