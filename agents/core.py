@@ -66,7 +66,7 @@ class AgentCore:
         self.last_time: float | None = None
         self._offset: float | None = None  # own clock - world time (real time)
         self._world_t: float | None = None  # latest observation's time (lockstep)
-        self._stopped_for: int | None = None  # seq whose watchdog stop was announced
+        self._stopped_for: int | None = None  # pragma: no mutate (seq whose watchdog stop was announced; any non-seq sentinel)
         self.dropped = {"stale": 0, "wrong_robot": 0, "invalid": 0, "late": 0}
         self.latencies: list[float] = []
 
@@ -108,7 +108,7 @@ class AgentCore:
         latency = max(0.0, world_now - t) if world_now is not None else 0.0
         self.last_epoch, self.last_seq = epoch, seq
         # lockstep: the world waits for the team, so nothing is late in world time
-        late = self.realtime and (world_now is None or world_now > start + 1e-12)
+        late = self.realtime and (world_now is None or world_now > start + 1e-12)  # pragma: no mutate (> vs >= at a 1e-12 s tolerance)
         if late:
             self.dropped["late"] += 1
             return "late", AppliedCommand((0.0, 0.0), 0.0, "late", epoch, seq, start, end, latency)

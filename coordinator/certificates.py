@@ -336,7 +336,7 @@ def configuration_violations(
         ))
     c = certs.get("network")
     if c is not None:
-        pr = pairs_within(positions, float(team.comm_range.max()) + 1e-9)
+        pr = pairs_within(positions, float(team.comm_range.max()) + 1e-9)  # pragma: no mutate (candidates: in_range decides)
         b = np.minimum(team.comm_range[pr[:, 0]], team.comm_range[pr[:, 1]])
         in_range = np.linalg.norm(positions[pr[:, 0]] - positions[pr[:, 1]], axis=1) <= b
         comps = node_components(len(ids), pr[in_range])

@@ -711,7 +711,7 @@ class Controller:
         best = None
         tried = 0
         for dq in self.search_candidates(ep, solved, seed=len(attempts) + n):
-            if tried >= budget or (deadline is not None and time.perf_counter() > deadline):
+            if tried >= budget or (deadline is not None and time.perf_counter() > deadline):  # pragma: no mutate (> vs >= on a clock)
                 break
             tried += 1
             if (np.sqrt((dq * dq).sum(axis=1)) > limit).any():
@@ -722,7 +722,7 @@ class Controller:
                 c = _clearance(certs)
                 if best is None or c > best[0]:
                     best = (c, pos, certs)
-        ms = (time.perf_counter() - t0) * 1e3
+        ms = (time.perf_counter() - t0) * 1e3  # pragma: no mutate (reporting: a duration)
         if best is None:
             attempts.append(Attempt("search", 1.0, 0.0, "not_found", (), tried, ms))
             return None

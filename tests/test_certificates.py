@@ -259,6 +259,9 @@ def test_a_validation_report_prints_every_violation_or_the_certificates():
     from sdpteam.errors import InvalidInput
     ok = ValidationReport((), {"proximity": Certificate("proximity", 5.0, 4.0)})
     assert str(ok) == "configuration valid: proximity lambda2=5 >= 4"
+    two = ValidationReport((), {"proximity": Certificate("proximity", 5.0, 4.0),
+                                "network": Certificate("network", 0.5, 0.1)})
+    assert str(two) == "configuration valid: proximity lambda2=5 >= 4, network lambda2=0.5 >= 0.1"
     ok.raise_if_invalid()
     bad = ValidationReport((Violation("proximity", "r0-r1", "too close"), Violation("network", "robots", "split")))
     assert str(bad) == "proximity [r0-r1]: too close\nnetwork [robots]: split"
@@ -269,7 +272,7 @@ def test_a_validation_report_prints_every_violation_or_the_certificates():
 def _violations(positions, obstacles=None, targets=None, headings=None, fov=None, params=None, comm=3.0):
     from coordinator import Controller, ControllerParams, FieldOfView, Obstacles, RobotSpec, Targets, TeamState
     n = len(positions)
-    robots = [RobotSpec(f"r{i}", 1.0, 0.3, comm, max_turn_rate=1.0,
+    robots = [RobotSpec(f"r{i}", 1.0, 0.3, comm[i] if isinstance(comm, list) else comm, max_turn_rate=1.0,
                         fov=FieldOfView(*fov) if fov else None) for i in range(n)]
     ctrl = Controller(robots, None, params or ControllerParams(network_offset=0.8), 0.1)
     obs = None if obstacles is None else Obstacles(tuple(f"o{k}" for k in range(len(obstacles))),
@@ -285,15 +288,20 @@ def test_every_validation_verdict_names_its_subject_exactly():
     got = _violations([[0, 0], [0.25, 0], [2.5, 0], [0, 1.5]], obstacles=[[2.5, 0.35]])
     assert ("proximity", "r0-r1", "robots 0.250 m apart, below tolerance 0.300 m") in got
     assert ("proximity", "r2-o0", "robot and obstacle 0.350 m apart, below tolerance 0.400 m") in got
+    # with a pair named, the certificate's failure is not reported again as crowding
+    assert [s for k, s, _ in got if k == "proximity"] == ["r0-r1", "r2-o0"]
+    assert not [v for v in _violations([[0, 0], [3.0, 0.0]], obstacles=[[3.0, 0.4]],
+                                       params=ControllerParams(network_offset=0.8, proximity_gain=200.0))
+                if v[1] == "r1-o0"]
     assert not [v for v in _violations([[0, 0], [0.3, 0], [3.0, 0.0], [1.5, 1.5]],
                                        params=ControllerParams(network_offset=0.8, proximity_gain=200.0))
                 if v[1] == "r0-r1"]
     # crowded: every pair apart, the robot in the middle of four neighbours at 0.4 m is named
-    ring = [[0, 0], [0.4, 0], [-0.4, 0], [0, 0.4], [0, -0.4]]
+    ring = [[0.4, 0], [-0.4, 0], [0, 0.4], [0, -0.4], [0, 0]]
     got = _violations(ring)
     crowded = [v for v in got if v[0] == "proximity"]
-    assert len(crowded) == 1 and crowded[0][1] == "r0" and "crowded: lambda2(G_P)=" in crowded[0][2]
-    assert crowded[0][2].endswith("around r0 sum to 1.076 (lambda_max of the deficit Laplacian 1.345 > 1). "
+    assert len(crowded) == 1 and crowded[0][1] == "r4" and "crowded: lambda2(G_P)=" in crowded[0][2]
+    assert crowded[0][2].endswith("around r4 sum to 1.076 (lambda_max of the deficit Laplacian 1.345 > 1). "
                                   "Spread the team or raise proximity_gain")
     # the radio graph split into groups, named; a pair exactly at its range is linked
     got = _violations([[0, 0], [1, 0], [6, 0], [9, 0]])
@@ -301,6 +309,10 @@ def test_every_validation_verdict_names_its_subject_exactly():
             "radio range graph is disconnected into 2 groups: {r0, r1}; {r2, r3}") in got
     assert not [v for v in _violations([[0, 0], [3.0, 0]], params=ControllerParams(
         network_offset=0.0, network_gain=1.0, network_epsilon=1e-9)) if v[0] == "network"]
+    # a link needs both robots' ranges: 2.5 m apart with ranges 2 m and 3 m is no link
+    got = _violations([[0, 0], [2.5, 0]], comm=[2.0, 3.0])
+    assert ("network", "robots", "radio range graph is disconnected into 2 groups: {r0}; {r1}") in got
+    assert not [v for v in _violations([[0, 0], [2.5, 0]], comm=[3.0, 2.5]) if v[2].startswith("radio")]
     # connected but lambda2 below epsilon
     got = _violations([[0, 0], [2.9, 0]], params=ControllerParams(network_offset=0.8, network_epsilon=0.9))
     assert [(k, s) for k, s, _ in got if k == "network"] == [("network", "robots")]
@@ -311,6 +323,12 @@ def test_every_validation_verdict_names_its_subject_exactly():
                           coverage_epsilon=0.15)
     got = _violations([[0, 0], [1, 0]], targets=[[0, 4.0]], headings=[0.0, 0.0], fov=fov, params=pc)
     assert ("coverage", "t0", "target lies in no robot's sensing cone") in got
+    assert [s for k, s, _ in got if k == "coverage"] == ["t0"]  # named, not again as 'targets'
+    # exactly on either edge of the cone (bearings of exactly -0.5 and 0.5 rad) is inside it
+    both = [[2.0 * np.cos(0.5), 2.0 * np.sin(0.5)], [2.0 * np.cos(-0.5), 2.0 * np.sin(-0.5)]]
+    got = _violations([[0, 0], [0, 1.0]], targets=both, headings=[0.0, np.pi], fov=(5.0, -0.5, 0.5),
+                      params=pc)
+    assert not [v for v in got if v[1] in ("t0", "t1")]
     edge = [[5.0 * np.cos(0.3), 5.0 * np.sin(0.3)]]
     got = _violations([[0, 0], [0, 1.0]], targets=edge, headings=[0.0, 1.5], fov=fov, params=pc)
     assert not [v for v in got if v[1] == "t0"]

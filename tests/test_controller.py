@@ -358,7 +358,8 @@ def test_the_search_tries_its_documented_candidates_in_order():
     assert np.abs(share - 1 / 8).max() < 0.03
     size = np.linalg.norm(rand, axis=2)
     assert abs(np.mean(size < r / np.sqrt(2)) - 0.5) < 0.04
-    assert (np.ptp(size, axis=1) > 0).mean() > 0.99 and (np.ptp(rand[..., 0], axis=1) > 0).mean() > 0.99
+    heading = np.arctan2(rand[..., 1], rand[..., 0])
+    assert (np.ptp(size, axis=1) > 0).mean() > 0.99 and (np.ptp(heading, axis=1) > 0).mean() > 0.99
     # with no separation row at all, every robot is moved alone
     apart = TeamState([[0.0, 0.0], [3.0, 0.0], [6.0, 0.0]])
     e = ctrl._epoch(apart, *ctrl._check(apart, None, None), None)
@@ -527,6 +528,22 @@ def test_the_program_of_a_rung():
     np.testing.assert_allclose(full.positions, st.positions)
     with pytest.raises(InvalidInput, match="state has 2 robots"):
         ctrl.program(line(2))
+    # obstacles, targets and a waypoint all enter it; a smaller rung's graphs are swept over
+    # the smaller step
+    aim = Controller(team(3, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2), None, PARAMS,
+                     0.1, goal=Goal([3, 0]))
+    st2 = TeamState(st.positions, [0.0, 0.0, 0.0])
+    mover = Obstacles(("o",), [[1.0, 0.4]], [[0.0, -0.5]], [0.3])
+    seen = Targets(("t",), [[2.5, 0.0]])
+    prog = aim.program(st2, mover, seen, step_scale=0.5, waypoint=[0.0, 2.0])
+    lmis = {l.name: l for l in prog.lmis}
+    assert set(lmis) == {"proximity", "network", "coverage"}
+    assert lmis["proximity"].graph.n_nodes == 4  # three robots and the obstacle
+    assert "r1-o" in prog.separation.labels
+    np.testing.assert_allclose(prog.goal, [0.0, 2.0])
+    ep = aim._epoch(st2, *aim._check(st2, mover, seen), [0.0, 2.0])
+    np.testing.assert_allclose(lmis["proximity"].graph.weight, aim._rung_graphs(ep, 0.5)["proximity"].weight)
+    assert not np.allclose(lmis["proximity"].graph.weight, ep.graphs["proximity"].weight)
 
 
 def test_the_search_checks_its_budget_of_candidates_and_keeps_the_safest(monkeypatch):
@@ -562,11 +579,28 @@ def test_the_search_checks_its_budget_of_candidates_and_keeps_the_safest(monkeyp
     assert failed == () and all(c.passed for c in certs.values())
     assert a.clearance == pytest.approx(certs["clearance"].value)
     assert prog.name == "cor6.2" and sol.status == "optimal"
+    np.testing.assert_allclose(sol.x, x)
+    np.testing.assert_allclose(prog.step_radius, 0.1)  # the full step's program, no margin
+    assert all(l.threshold == pytest.approx(ep.thr[l.name] + 1e-7) for l in prog.lmis)
+    assert a.failed == () and a.solve_ms >= 0.0
+    # of equal clearances the first candidate is kept (mirror steps of r0)
+    mirror = [np.array([[0.0, 0.03], [0.0, 0.0]]), np.array([[0.0, -0.03], [0.0, 0.0]])]
+    monkeypatch.setattr(ctrl, "search_candidates", lambda ep_, solved, seed=0: iter(mirror))
+    got = ctrl._search(ep, [], [])
+    np.testing.assert_allclose(got[3], ep.start + mirror[0])
+    # a step exactly at the speed limit, every robot at it, is a step the robots can make
+    at_limit = [np.array([[0.1, 0.0], [0.0, 0.1]])]
+    monkeypatch.setattr(ctrl, "search_candidates", lambda ep_, solved, seed=0: iter(at_limit))
+    got = ctrl._search(ep, [], [])
+    assert got is not None
+    np.testing.assert_allclose(got[3], ep.start + at_limit[0])
     # nothing certifies: not found, every candidate of the budget tried
     monkeypatch.setattr(ctrl, "search_candidates", lambda ep_, solved, seed=0: iter([steps[0]] * 9))
     attempts = []
     assert ctrl._search(ep, [], attempts) is None
     assert (attempts[-1].solver_status, attempts[-1].iterations) == ("not_found", 4)
+    assert (attempts[-1].kind, attempts[-1].step_scale, attempts[-1].margin) == ("search", 1.0, 0.0)
+    assert attempts[-1].failed == () and attempts[-1].clearance is None
     # past the deadline no candidate is checked
     attempts = []
     assert ctrl._search(ep, [], attempts, deadline=0.0) is None and attempts[-1].iterations == 0
@@ -577,6 +611,11 @@ def test_the_search_checks_its_budget_of_candidates_and_keeps_the_safest(monkeyp
     one = Controller(team(2), None, ControllerParams(network_offset=0.8, search_budget=1), 0.1)
     attempts = []
     assert one._search(_epoch(one, line(2)), [], attempts) is not None and attempts[-1].iterations == 1
+    # a lone robot has no clearance to rank by: found, without one
+    lone = Controller(team(1), None, ControllerParams(search_budget=3), 0.1)
+    attempts = []
+    assert lone._search(_epoch(lone, TeamState([[0.0, 0.0]])), [], attempts) is not None
+    assert attempts[-1].solver_status == "found" and attempts[-1].clearance is None
 
 
 def test_a_lone_robot_has_no_clearance_to_rank_by():

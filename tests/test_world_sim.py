@@ -3,6 +3,7 @@ counters) and the agent core (windows, lateness, limits, order, watchdog), witho
 transport. Every expectation is computed here, not with the code under test."""
 
 import math
+import signal
 
 import numpy as np
 import pytest
@@ -200,6 +201,19 @@ def test_the_world_core_audits_with_the_scenario_margin_and_counts_a_lone_late_w
     lone.schedule("a", 0, (0.0, 0.0), 0.0, "late", (0.0, 0.5), 0.6)
     lone.step(0, None)
     assert lone.summary()["late_fraction"] == 1.0
+
+
+def test_a_late_window_holds_whatever_it_carries_and_a_clipped_one_counts_its_latency():
+    core = WorldCore(scenario.loads(CONTACT))
+    late = core.schedule("a", 0, (0.5, 0.2), 0.3, "late", (0.0, 0.5), 0.7)
+    assert (late.velocity, late.turn_rate, late.reason) == ((0.0, 0.0), 0.0, "late")
+    fast = core.schedule("b", 0, (0.0, 3.0), 0.0, "command", (0.0, 0.5), 0.04)  # 3 m/s > 1 m/s
+    assert fast.reason == "limit" and fast.velocity == pytest.approx((0.0, 1.0))
+    rec = core.step(0, None)
+    assert rec["applied"] == ["late", "limit"] and rec["late"] == ["a"]
+    assert core.world.poses[0, :2] == pytest.approx([0.0, 0.0])  # the late robot held
+    s = core.summary()
+    assert s["latency_s"]["median"] == pytest.approx(0.04)  # the clipped command's, not the late one's
 
 
 def test_the_world_core_counts_and_logs_forced_contacts():
@@ -461,7 +475,7 @@ def test_certified_as_executed_in_every_case():
 
 def test_agent_core_in_full():
     from agents.core import AppliedCommand
-    with pytest.raises(ValueError, match="watchdog must be > 0 seconds"):
+    with pytest.raises(ValueError, match=r"^watchdog must be > 0 seconds$"):
         AgentCore("r0", 1.0, 0.1, watchdog=0.0)
     a = agent()
     for _ in range(2):
@@ -518,22 +532,65 @@ def test_snapshot_drive_and_sensing_boundaries():
 
 def test_an_open_path_keeps_its_speed_through_corners_and_never_overshoots_its_end():
     sc = _mover('id = "p"\nposition = [0.0, 0.0]\nproximity = 0.3\nmotion = "waypoints"\n'
-                'path = [[3.0, 0.0], [3.0, 3.0], [0.0, 3.0]]\nspeed = 1.0\nmax_accel = 2.0\n')
+                'path = [[3.0, 0.0], [3.0, 3.0], [0.0, 3.0]]\nspeed = 1.0\nmax_accel = 3.0\n')
     w = World(sc)
     speeds, track = [], []
     for _ in range(150):
         w.advance(0.1, lambda world: (speeds.append(float(np.linalg.norm(world.obstacles.velocities[0]))),
                                       track.append(world.obstacles.positions[0].copy())))
     track, speeds = np.array(track), np.array(speeds)
+    h = 0.1 / 5
+    for corner in ([3.0, 0.0], [3.0, 3.0]):  # every waypoint is visited, none skipped
+        assert np.linalg.norm(track - corner, axis=1).min() < 0.05
     at_corner = int(np.argmin(np.linalg.norm(track - [3.0, 3.0], axis=1)))
     assert speeds[at_corner] > 0.6  # no braking at an intermediate waypoint
-    # It brakes onto the final waypoint (0, 3): never more than 0.1 mm beyond it (the residue of
-    # turning the velocity onto the last leg) and at rest on it at the end.
+    # It brakes onto the final waypoint (0, 3) at half the bound (1.5 m/s^2; the other half
+    # turns the velocity onto the leg): never more than 0.1 mm beyond it (the residue of
+    # turning onto the last leg) and at rest on it at the end.
+    decel = -np.diff(speeds) / h
+    braking = (track[1:, 1] > 2.99) & (track[1:, 0] < 1.0) & (speeds[1:] > 0) & (decel > 0.1)
+    assert decel[braking].max() <= 1.5 + 1e-6 and abs(np.median(decel[braking]) - 1.5) < 0.02
     assert (track[:, 0] >= -1e-4).all()
     np.testing.assert_allclose(track[-1], [0.0, 3.0], atol=1e-9)
     assert speeds[-1] == 0.0
     first = np.flatnonzero(np.linalg.norm(track - [3.0, 0.0], axis=1) < 0.2)[0]
-    assert first * 0.02 < 4.0  # the first corner is reached at cruising speed, not orbited
+    assert first * h < 4.0  # the first corner is reached at cruising speed, not orbited
+
+
+def test_a_loop_path_goes_round_every_waypoint_lap_after_lap():
+    sc = _mover('id = "p"\nposition = [0.0, 0.0]\nproximity = 0.3\nmotion = "waypoints"\n'
+                'path = [[2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [0.0, 0.0]]\nloop = true\n'
+                'speed = 1.0\nmax_accel = 3.0\n')
+    w = World(sc)
+    track, speeds = [], []
+    for _ in range(200):  # 20 s: two and a half laps of 8 m
+        w.advance(0.1, lambda world: (track.append(world.obstacles.positions[0].copy()),
+                                      speeds.append(float(np.linalg.norm(world.obstacles.velocities[0])))))
+    track = np.array(track)
+    for corner in ([2.0, 0.0], [2.0, 2.0], [0.0, 2.0], [0.0, 0.0]):
+        near = np.linalg.norm(track - corner, axis=1) < 0.05
+        visits = np.count_nonzero(np.diff(near.astype(int)) == 1)
+        assert visits >= 2, (corner, visits)  # passed on at least two laps
+    assert max(speeds) <= 1.0 + 1e-12 and min(speeds[100:]) > 0.5  # it keeps going
+
+
+def test_a_loop_smaller_than_a_substep_leaves_its_mover_at_rest_and_never_hangs_the_world():
+    def hung(signum, frame):
+        raise AssertionError("the world hung on a tiny loop")
+
+    old = signal.signal(signal.SIGALRM, hung)
+    signal.alarm(20)
+    try:
+        for extra in ("max_accel = 2.0\n", ""):  # the curved and the exact waypoint capture
+            for path in ("[[0.01, 0.0], [0.0, 0.01]]", "[[0.0, 0.0]]"):
+                w = World(_mover('id = "p"\nposition = [0.0, 0.0]\nproximity = 0.3\n'
+                                 f'motion = "waypoints"\npath = {path}\nloop = true\nspeed = 1.0\n' + extra))
+                for _ in range(5):
+                    w.advance(0.1)
+                assert np.linalg.norm(w.obstacles.positions[0]) < 0.02
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
 
 
 def test_the_audit_log_keeps_the_first_contacts_and_the_smallest_separations():

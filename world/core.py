@@ -111,8 +111,9 @@ class WorldCore:
         w.advance(dt, self._audit)
         reasons, late, executed = [], [], []
         for i, rid in enumerate(w.robot_ids):
-            executed.append([[e, r] for e, r, _ in w.executed(i, t0, t0 + dt)])
-            ran = {e: r for e, r, _ in w.executed(i, t0 + L, t0 + dt)}
+            runs = w.executed(i, t0, t0 + dt)
+            executed.append([[e, r] for e, r, _ in runs])
+            ran = {e: r for e, r, _ in runs}
             if k in ran:
                 reasons.append(ran[k])
                 if ran[k] == "late":
@@ -125,16 +126,16 @@ class WorldCore:
         d = diag or {}
         active = set(d.get("active") or ())
         covered = set(d.get("hold_covered") or ())
-        claimed = bool(d.get("certified", False))
+        claimed = d.get("certified") is True
         ok = claimed and all(reasons[i] in AS_CERTIFIED or (reasons[i] in HELD and rid in covered)
                              for i, rid in enumerate(w.robot_ids) if rid in active)
         self._window_ok[k] = ok
         if L == 0:
             head_ok = True
         elif k == 0:
-            head_ok = bool((d.get("committed") or {}).get("passed", False))
+            head_ok = (d.get("committed") or {}).get("passed") is True
         else:
-            head_ok = self._window_ok.get(k - 1, False)
+            head_ok = self._window_ok.get(k - 1) is True
         self._window_ok.pop(k - 2, None)  # pragma: no mutate (memory only: k - 1 is all a later epoch reads)
         contacts = self.contacts - before
         certified = ok and head_ok

@@ -82,14 +82,17 @@ class Movers:
         """Toward the current leg's waypoint. A leg ends when the waypoint is within one
         substep's travel (with a finite acceleration bound the mover then turns along a
         curve); the last waypoint of an open path is approached braking so that the
-        acceleration bound can stop the mover on it."""
+        acceleration bound can stop the mover on it. A loop with every waypoint within
+        capture of the mover (a loop smaller than one substep's travel) leaves it at rest."""
         accel = self.max_accel[k]
-        while self._leg[k] < len(c.path):
+        for _ in range(len(c.path)):  # each leg at most once per substep
+            if self._leg[k] >= len(c.path):
+                break
             delta = np.array(c.path[self._leg[k]]) - self.positions[k]
             dist = float(np.linalg.norm(delta))
             last = self._leg[k] == len(c.path) - 1 and not c.loop
             capture = 1e-9 if (last or not np.isfinite(accel)) else c.speed * h
-            if dist > capture:
+            if dist > capture:  # pragma: no mutate (> vs >= at the capture distance)
                 speed = min(c.speed, dist / h)
                 if last and np.isfinite(accel):
                     # Brake at b = half the bound (the other half turns the velocity onto
@@ -197,7 +200,7 @@ class World:
     def drive_at(self, i: int, t: float) -> Window | None:
         """The window robot i's drive executes at world time t, or None (holding)."""
         for w in self.drives[i]:
-            if w.start <= t + 1e-12 < w.end:
+            if w.start <= t + 1e-12 < w.end:  # pragma: no mutate (< vs <= at a 1e-12 s tolerance)
                 return w
         return None
 
