@@ -5,6 +5,7 @@
     sdpteam agent SCENARIO --id ID [--id ID ...] --connect ENDPOINT
     sdpteam coordinator SCENARIO --connect ENDPOINT
     sdpteam run SCENARIO --out DIR            # all of the above on localhost
+    sdpteam secrets SCENARIO --out DIR --connect ENDPOINT   # credentials + ACL, by hand
     sdpteam check SCENARIO                    # validate a scenario and its initial state
     sdpteam bench --sizes 10x5,30x10          # epoch time per formulation
     sdpteam plot DIR                          # redraw a run's figures
@@ -38,8 +39,8 @@ def _scenario(path: str):
 
 
 def cmd_router(args) -> int:
-    from .zsession import DEFAULT_ENDPOINT, run_router
-    run_router(args.listen or [DEFAULT_ENDPOINT])
+    from .zsession import config_from_args, run_router
+    run_router(config=config_from_args(args, "router"))
     return 0
 
 
@@ -66,7 +67,31 @@ def cmd_coordinator(args) -> int:
 def cmd_run(args) -> int:
     from .launch import run_team
     return run_team(args.scenario, args.out, epochs=args.epochs, agents_per_process=args.agents_per_process,
-                    verbose=args.verbose)
+                    verbose=args.verbose, secrets_dir=args.secrets)
+
+
+def cmd_secrets(args) -> int:
+    from .launch import agent_groups
+    from .security import write_secrets
+    sc = _scenario(args.scenario)
+    per = args.agents_per_process or 1
+    if per < 1:
+        raise SdpteamError(f"--agents-per-process must be >= 1, got {per}")
+    groups = agent_groups(sc.robot_ids, per)
+    files = write_secrets(args.out, groups, connect=args.connect, listen=args.listen or args.connect,
+                          prefix=args.prefix, passwords_path=args.passwords_path)
+    scen = args.scenario
+    print(f"{files.directory}: credentials and ACL for {sc.name} ({len(sc.robot_ids)} robots, "
+          f"{len(groups)} agent process(es)); keep it private, never commit it. Start:")
+    print(f"  sdpteam router --config {files.router}")
+    print(f"  sdpteam coordinator {scen} --config {files.clients['coordinator']}")
+    print(f"  sdpteam coordinator {scen} --standby --config {files.clients['standby']}   # optional")
+    for name, group in groups.items():
+        ids = " ".join(f"--id {r}" for r in group)
+        print(f"  sdpteam agent {scen} {ids} --config {files.agent(name)}")
+    print(f"  sdpteam world {scen} --out DIR --config {files.clients['world']}")
+    print(f"  (read-only tools: --config {files.clients['observer']})")
+    return 0
 
 
 def cmd_check(args) -> int:
@@ -133,7 +158,28 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--epochs", type=int, default=None)
     run.add_argument("--agents-per-process", type=int, default=None,
                      help="robots hosted per agent process (default: 1, or more for large teams)")
+    run.add_argument("--secrets", metavar="DIR", default=None,
+                     help="keep the run's credentials in DIR (new; e.g. DIR/observer.json5 lets a tool "
+                          "watch the run); default: a private temporary directory, deleted at the end")
     run.set_defaults(func=cmd_run)
+
+    se = sub.add_parser("secrets", help="credentials and an access-control list for a team started by hand",
+                        description="Write fresh per-process credentials (zenoh user/password) and the "
+                                    "router's access-control list for SCENARIO's team into --out: "
+                                    "only the coordinator may command, only the world may observe "
+                                    "and announce, each agent only for its own robots.")
+    se.add_argument("scenario")
+    se.add_argument("--out", required=True, help="directory to create (mode 0700; never commit it)")
+    se.add_argument("--connect", metavar="ENDPOINT", action="append", required=True,
+                    help="the router endpoint the clients connect to, e.g. tcp/10.0.0.1:7447")
+    se.add_argument("--listen", metavar="ENDPOINT", action="append", default=None,
+                    help="the endpoint the router listens on, e.g. tcp/0.0.0.0:7447 (default: --connect)")
+    se.add_argument("--agents-per-process", type=int, default=None,
+                    help="robots hosted per agent process (default 1)")
+    se.add_argument("--passwords-path", default=None,
+                    help="the password file's path as the router sees it (e.g. in a container)")
+    se.add_argument("--prefix", default="sdpteam", help="key expression prefix of this team")
+    se.set_defaults(func=cmd_secrets)
 
     ch = sub.add_parser("check", help="validate a scenario and its initial state")
     ch.add_argument("scenario")

@@ -25,6 +25,8 @@ from sdpteam.errors import InvalidInput
 
 __all__ = [
     "DEFAULT_PREFIX",
+    "DEFAULT_ENDPOINT",
+    "validate_endpoints",
     "ROBOT_CHANNELS",
     "validate_robot_id",
     "validate_prefix",
@@ -44,6 +46,8 @@ __all__ = [
 ]
 
 DEFAULT_PREFIX = "sdpteam"
+#: Where clients connect and the router listens unless told otherwise.
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 #: Middle segment of each per-robot channel, by channel name.
 ROBOT_CHANNELS: dict[str, str] = {
@@ -63,6 +67,22 @@ def _validate_chunk(value: object, what: str) -> str:
             f"invalid {what} {value!r}: must be a non-empty string of letters, digits, '_' or '-'"
         )
     return value
+
+
+def validate_endpoints(endpoints: object, what: str) -> list[str]:
+    """Return ``endpoints`` as a list if it is a list of zenoh endpoints (``proto/address``).
+
+    Raises:
+        InvalidInput: for a bare string (a common slip for a one-element list) or an
+            endpoint without a protocol, naming it and ``what`` (e.g. ``"connect"``).
+    """
+    if isinstance(endpoints, str) or not isinstance(endpoints, (list, tuple)):
+        raise InvalidInput(f"{what} must be a list of endpoints, got {endpoints!r}")
+    out = list(endpoints)
+    for ep in out:
+        if not isinstance(ep, str) or "/" not in ep:
+            raise InvalidInput(f"invalid {what} endpoint {ep!r}: expected e.g. '{DEFAULT_ENDPOINT}'")
+    return out
 
 
 def validate_robot_id(robot: object) -> str:

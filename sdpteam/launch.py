@@ -11,14 +11,17 @@ import json
 import logging
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
 
 from .scenario import load
+from .security import SecretFiles, agent_user, write_secrets
 from .zsession import free_port
 
 log = logging.getLogger(__name__)
@@ -48,18 +51,29 @@ def default_agents_per_process(n: int) -> int:
     return 1 if n <= 20 else math.ceil(n / 8)
 
 
-def team_commands(scenario_path: str, out: str, endpoint: str, robot_ids, epochs: int | None,
-                  agents_per_process: int) -> dict[str, list[str]]:
-    """The command line of every process of a team (name -> argv)."""
-    conn = ["--connect", endpoint]
-    cmds = {"router": _cmd("router", "--listen", endpoint),
-            "coordinator": _cmd("coordinator", scenario_path, *conn)}
+def agent_groups(robot_ids, agents_per_process: int) -> dict[str, list[str]]:
+    """Agent process name -> the robots it hosts: ``r0`` for one robot, ``r0..r7`` for several."""
     ids = list(robot_ids)
+    groups = {}
     for g in range(0, len(ids), agents_per_process):
         group = ids[g:g + agents_per_process]
-        name = "agent-" + (group[0] if len(group) == 1 else f"{group[0]}..{group[-1]}")
-        cmds[name] = _cmd("agent", scenario_path, *[a for r in group for a in ("--id", r)], *conn)
-    world = _cmd("world", scenario_path, "--out", out, *conn)
+        groups[group[0] if len(group) == 1 else f"{group[0]}..{group[-1]}"] = group
+    return groups
+
+
+def team_commands(scenario_path: str, out: str, endpoint: str, robot_ids, epochs: int | None,
+                  agents_per_process: int, secrets: SecretFiles | None = None) -> dict[str, list[str]]:
+    """The command line of every process of a team (name -> argv); with ``secrets``, each
+    process opens its own configuration (credentials) and the router the ACL."""
+    def conn(user: str) -> list[str]:
+        return ["--connect", endpoint] + (["--config", str(secrets.clients[user])] if secrets else [])
+
+    router = _cmd("router", "--listen", endpoint) + (["--config", str(secrets.router)] if secrets else [])
+    cmds = {"router": router, "coordinator": _cmd("coordinator", scenario_path, *conn("coordinator"))}
+    for name, group in agent_groups(robot_ids, agents_per_process).items():
+        cmds[f"agent-{name}"] = _cmd("agent", scenario_path, *[a for r in group for a in ("--id", r)],
+                                     *conn(agent_user(name)))
+    world = _cmd("world", scenario_path, "--out", out, *conn("world"))
     if epochs:
         world += ["--epochs", str(epochs)]
     cmds["world"] = world
@@ -113,8 +127,13 @@ def _timing(s: dict) -> str:
 
 
 def run_team(scenario_path: str, out: str, epochs: int | None = None,
-             agents_per_process: int | None = None, verbose: int = 0) -> int:
-    """Run the scenario as a distributed team on localhost; return the world's exit code."""
+             agents_per_process: int | None = None, verbose: int = 0,
+             secrets_dir: str | None = None) -> int:
+    """Run the scenario as a distributed team on localhost; return the world's exit code.
+
+    Every process gets fresh credentials of its role and the router the ACL
+    (sdpteam.security), in a private temporary directory deleted at the end, or in
+    ``secrets_dir`` (kept: e.g. its ``observer.json5`` lets a tool watch the run)."""
     sc = load(scenario_path)
     report = sc.validate()
     if not report.ok:
@@ -128,10 +147,14 @@ def run_team(scenario_path: str, out: str, epochs: int | None = None,
     out_dir.mkdir(parents=True, exist_ok=True)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     per = agents_per_process or default_agents_per_process(len(sc.robots))
-    cmds = team_commands(path, str(out_dir), endpoint, sc.robot_ids, epochs, per)
+    # fresh credentials for this run only, readable by this user only, deleted at the end
+    keep = secrets_dir is not None
+    secret_dir = Path(secrets_dir) if keep else Path(tempfile.mkdtemp(prefix="sdpteam-secrets-"))
+    secrets = write_secrets(secret_dir, agent_groups(sc.robot_ids, per), connect=[endpoint], listen=[endpoint])
+    cmds = team_commands(path, str(out_dir), endpoint, sc.robot_ids, epochs, per, secrets)
     total = epochs or sc.epochs
     print(f"sdpteam run: {sc.name}: {len(sc.robots)} robots in {math.ceil(len(sc.robots) / per)} agent "
-          f"process(es), router on {endpoint}, {total} epochs -> {out_dir}", file=sys.stderr)
+          f"process(es), router on {endpoint} (credentials and ACL for this run), {total} epochs -> {out_dir}", file=sys.stderr)
     logs = out_dir / "logs"
     logs.mkdir(exist_ok=True)
     procs: dict[str, subprocess.Popen] = {}
@@ -177,6 +200,8 @@ def run_team(scenario_path: str, out: str, epochs: int | None = None,
         if progress.is_alive():
             progress.join()
         stop_processes(procs)
+        if not keep:
+            shutil.rmtree(secret_dir, ignore_errors=True)
         for s, h in old.items():
             signal.signal(s, h)
     code = procs["world"].returncode if "world" in procs else 1

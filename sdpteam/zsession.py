@@ -19,17 +19,19 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import socket
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
+from pathlib import Path
 from types import FrameType
 
 import zenoh
 
 from sdpteam.errors import InvalidInput, SdpteamError
-from sdpteam.keys import DEFAULT_PREFIX, validate_prefix
+from sdpteam.keys import DEFAULT_ENDPOINT, DEFAULT_PREFIX, validate_endpoints, validate_prefix
 
 __all__ = [
     "DEFAULT_ENDPOINT",
@@ -39,13 +41,12 @@ __all__ = [
     "run_router",
     "add_common_args",
     "config_from_args",
+    "load_config",
     "free_port",
 ]
 
 log = logging.getLogger(__name__)
 
-#: Where clients connect and the router listens unless told otherwise.
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 MODES = ("client", "peer", "router")
 
 
@@ -54,17 +55,6 @@ def _insert(config: zenoh.Config, key: str, value: object) -> None:
         config.insert_json5(key, json.dumps(value))
     except zenoh.ZError as exc:
         raise InvalidInput(f"zenoh config {key}={value!r} rejected: {exc}") from None
-
-
-def _endpoints(endpoints: Sequence[str], what: str) -> list[str]:
-    if isinstance(endpoints, str):
-        raise InvalidInput(f"{what} must be a list of endpoints, got the string {endpoints!r}")
-    out = list(endpoints)
-    for ep in out:
-        if not isinstance(ep, str) or "/" not in ep:
-            raise InvalidInput(f"invalid {what} endpoint {ep!r}: expected e.g. "
-                               f"'{DEFAULT_ENDPOINT}'")
-    return out
 
 
 def make_config(
@@ -100,8 +90,8 @@ def make_config(
     """
     if mode not in MODES:
         raise InvalidInput(f"invalid zenoh mode {mode!r}: expected one of {MODES}")
-    connect_eps = _endpoints(connect, "connect")
-    listen_eps = _endpoints(listen, "listen")
+    connect_eps = validate_endpoints(connect, "connect")
+    listen_eps = validate_endpoints(listen, "listen")
     if mode == "client" and not connect_eps and not scouting_multicast:
         raise InvalidInput("a client needs connect endpoints (or multicast scouting)")
     if isinstance(connect_timeout_ms, bool) or not isinstance(connect_timeout_ms, int) \
@@ -122,6 +112,10 @@ def make_config(
                 len(connect_eps), connect_timeout_ms, connect_eps[0])
     if listen_eps:
         _insert(config, "listen/endpoints", listen_eps)
+    if mode == "router" and not scouting_multicast:
+        # A router opens 500 ms late by default (scouting/delay) although, with multicast off
+        # and nothing to connect to, it has nothing to wait for.
+        _insert(config, "scouting/delay", 0)
     if connect_retry_ms is not None:
         if isinstance(connect_retry_ms, bool) or not isinstance(connect_retry_ms, int) \
                 or connect_retry_ms <= 0:
@@ -173,41 +167,73 @@ def stop_on_signals(stop: threading.Event, name: str = "router") -> Iterator[Non
 
 
 def run_router(
-    listen: Sequence[str],
+    listen: Sequence[str] = (),
     stop_event: threading.Event | None = None,
     *,
     ready: threading.Event | None = None,
+    config: zenoh.Config | None = None,
 ) -> None:
     """Run a zenoh router in this process until ``stop_event`` is set or SIGINT/SIGTERM.
 
     The router is a Python session in mode ``"router"`` listening on ``listen`` (e.g.
-    ``["tcp/127.0.0.1:7447"]``) with multicast scouting off. Signal handlers are installed
-    (and restored on return) only when called from the main thread.
+    ``["tcp/127.0.0.1:7447"]``) with multicast scouting off, or opened from ``config`` (a
+    router configuration, e.g. one with credentials and an ACL from
+    :func:`sdpteam.security.write_secrets`; ``listen``, when given, overrides its
+    endpoints). Signal handlers are installed (and restored on return) only when called
+    from the main thread.
 
     Args:
-        listen: endpoints to listen on (at least one).
+        listen: endpoints to listen on (at least one unless ``config`` has some).
         stop_event: set it to stop the router; None: run until a signal.
         ready: set once the router is listening.
+        config: a zenoh configuration to open instead of the default one.
 
     Raises:
-        InvalidInput: for an empty or malformed ``listen``.
+        InvalidInput: for no or malformed ``listen`` endpoints, or a config of another mode.
         SdpteamError: if the router cannot open (e.g. the port is taken).
     """
-    if not _endpoints(listen, "listen"):
-        raise InvalidInput("run_router needs at least one listen endpoint")
+    listen = validate_endpoints(listen, "listen")
+    if config is None:
+        if not listen:
+            raise InvalidInput("run_router needs at least one listen endpoint")
+        config = make_config("router", listen=listen, scouting_multicast=False)
+    else:
+        if _get(config, "mode") != "router":
+            raise InvalidInput(f"run_router needs a router configuration, got mode {_get(config, 'mode')!r}")
+        if listen:
+            _insert(config, "listen/endpoints", listen)
+        listen = _get(config, "listen/endpoints") or []
+        if not listen:
+            raise InvalidInput("run_router: the configuration has no listen endpoint")
     stop = stop_event if stop_event is not None else threading.Event()
-    config = make_config("router", listen=listen, scouting_multicast=False)
-    # A router opens 500 ms late by default (scouting/delay) although, with multicast off and
-    # nothing to connect to, it has nothing to wait for.
-    _insert(config, "scouting/delay", 0)
     with stop_on_signals(stop), open_session(config) as session:
-        log.info("router %s listening on %s", session.zid(), ", ".join(listen))
+        log.info("router %s listening on %s%s", session.zid(), ", ".join(listen),
+                 " (access control on)" if (_get(config, "access_control") or {}).get("enabled") else "")
         if ready is not None:
             ready.set()
         # A bounded wait keeps the main thread responsive to signals on every platform.
         while not stop.wait(0.5):
             pass
         log.info("router %s stopping", session.zid())
+
+
+def _get(config: zenoh.Config, key: str) -> object:
+    return json.loads(config.get_json(key))
+
+
+def load_config(path: str | os.PathLike) -> zenoh.Config:
+    """A zenoh configuration from a JSON5 file (zenoh's own format).
+
+    Raises:
+        InvalidInput: naming the file, if it is missing or zenoh rejects it.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InvalidInput(f"zenoh config {p}: no such file")
+    try:
+        return zenoh.Config.from_file(str(p))
+    except zenoh.ZError as exc:
+        raise InvalidInput(f"zenoh config {p}: {exc}") from None
 
 
 def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -225,6 +251,12 @@ def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
              "for a router)",
     )
     parser.add_argument(
+        "--config", metavar="FILE", default=None,
+        help="zenoh configuration (JSON5) to open, e.g. one with this process's credentials "
+             "from `sdpteam secrets` (default: $ZENOH_CONFIG if set); --connect and --listen "
+             "override its endpoints",
+    )
+    parser.add_argument(
         "--prefix", default=DEFAULT_PREFIX,
         help=f"key expression prefix of this team (default {DEFAULT_PREFIX!r})",
     )
@@ -232,18 +264,34 @@ def add_common_args(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace, mode: str) -> zenoh.Config:
-    """The :func:`make_config` for parsed :func:`add_common_args` flags in ``mode``.
+    """The zenoh configuration for parsed :func:`add_common_args` flags in ``mode``.
 
-    Clients and peers connect to ``DEFAULT_ENDPOINT`` unless ``--connect`` is given, and
-    wait for it forever (connect timeout -1). A router listens on ``DEFAULT_ENDPOINT``
-    unless ``--listen`` is given and connects nowhere unless ``--connect`` is given.
+    With ``--config FILE`` (or, without it, the file named by ``$ZENOH_CONFIG``) that file
+    is loaded; ``--connect`` and ``--listen`` replace its endpoints, and its mode is set to
+    ``mode`` when the file leaves it out (a router role requires a router file). Without a
+    file, :func:`make_config` builds one: clients and peers connect to
+    ``DEFAULT_ENDPOINT`` unless ``--connect`` is given, and wait for it forever (connect
+    timeout -1); a router listens on ``DEFAULT_ENDPOINT`` unless ``--listen`` is given.
 
     Raises:
-        InvalidInput: for a bad ``--prefix``, mode or endpoint.
+        InvalidInput: for a bad ``--prefix``, mode, endpoint or configuration file.
     """
     validate_prefix(args.prefix)
-    connect = list(args.connect or [])
-    listen = list(args.listen or [])
+    connect = validate_endpoints(list(args.connect or []), "connect")
+    listen = validate_endpoints(list(args.listen or []), "listen")
+    path = getattr(args, "config", None) or os.environ.get(zenoh.Config.DEFAULT_CONFIG_PATH_ENV)
+    if path:
+        config = load_config(path)
+        file_mode = _get(config, "mode")
+        if file_mode is None:
+            _insert(config, "mode", mode)
+        elif (file_mode == "router") != (mode == "router"):
+            raise InvalidInput(f"zenoh config {path}: mode {file_mode!r} cannot run as a {mode}")
+        if connect:
+            _insert(config, "connect/endpoints", connect)
+        if listen:
+            _insert(config, "listen/endpoints", listen)
+        return config
     if mode == "router":
         listen = listen or [DEFAULT_ENDPOINT]
     else:

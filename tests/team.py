@@ -20,7 +20,8 @@ import zenoh
 from sdpteam import keys
 from sdpteam.launch import child_env
 from sdpteam.messages import decode
-from sdpteam.zsession import free_port, make_config
+from sdpteam.security import agent_user, write_secrets
+from sdpteam.zsession import free_port, load_config
 
 TINY = """
 [scenario]
@@ -120,23 +121,52 @@ class Collector:
 
 
 class Team:
-    """A router on a free port plus processes started on demand; cleans up on exit."""
+    """A router on a free port plus processes started on demand; cleans up on exit.
 
-    def __init__(self, tmp_path: Path, cwd: Path | None = None) -> None:
+    Secure like ``sdpteam run``: fresh credentials and the ACL for ``robots`` (one agent
+    process per robot unless ``groups`` says otherwise) in the test's directory; every process
+    started gets its role's configuration. ``session`` is an observer (it may subscribe to
+    everything and publish nothing); ``as_role(user)`` opens a session with a role's
+    credentials, to send what that role may (or try what it may not)."""
+
+    def __init__(self, tmp_path: Path, cwd: Path | None = None, robots=("r0", "r1", "r2"),
+                 groups: dict[str, list[str]] | None = None) -> None:
         self.tmp = tmp_path
         self.cwd = cwd
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.procs: dict[str, subprocess.Popen] = {}
         self.session: zenoh.Session | None = None
+        self._roles: dict[str, zenoh.Session] = {}
+        self.groups = groups or {r: [r] for r in robots}
+        self.secrets = write_secrets(tmp_path / "secrets", self.groups, connect=[self.endpoint],
+                                     listen=[self.endpoint])
 
     def __enter__(self) -> "Team":
-        self.start("router", "router", "--listen", self.endpoint, connect=False)
-        cfg = make_config("client", [self.endpoint], connect_timeout_ms=30000)
-        self.session = zenoh.open(cfg)
+        self.start("router", "router", connect=False)
+        self.session = self.as_role("observer")
         return self
 
-    def start(self, name: str, *args: str, connect: bool = True) -> subprocess.Popen:
-        argv = [sys.executable, "-m", "sdpteam", *args] + (["--connect", self.endpoint] if connect else [])
+    def as_role(self, user: str) -> zenoh.Session:
+        """A session (kept until the team exits) with ``user``'s credentials."""
+        if user not in self._roles:
+            cfg = load_config(self.secrets.clients[user])
+            cfg.insert_json5("connect/timeout_ms", "30000")
+            self._roles[user] = zenoh.open(cfg)
+        return self._roles[user]
+
+    def _user(self, args: tuple[str, ...]) -> str:
+        if args[0] == "agent":
+            ids = [args[i + 1] for i, a in enumerate(args) if a == "--id"]
+            name = next(n for n, g in self.groups.items() if g[0] == ids[0])
+            return agent_user(name)
+        return "standby" if "--standby" in args else args[0]
+
+    def start(self, name: str, *args: str, connect: bool = True, user: str | None = None) -> subprocess.Popen:
+        if args[0] == "router":
+            cfg = ["--config", str(self.secrets.router)]
+        else:
+            cfg = ["--config", str(self.secrets.clients[user or self._user(args)])]
+        argv = [sys.executable, "-m", "sdpteam", *args, *cfg] + (["--connect", self.endpoint] if connect else [])
         log = (self.tmp / f"{name}.log").open("w")
         p = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                              cwd=self.cwd, env=child_env())
@@ -187,8 +217,8 @@ class Team:
             raise AssertionError(f"{name} did not exit in {timeout} s; logs: {self._logs()}") from None
 
     def __exit__(self, *exc) -> None:
-        if self.session is not None:
-            self.session.close()
+        for session in self._roles.values():
+            session.close()
         for p in self.procs.values():
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)

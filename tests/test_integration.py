@@ -26,7 +26,7 @@ import yaml
 from sdpteam import keys
 from sdpteam.messages import Applied, Command, Diagnostics, Observation, Report, Sensed, encode
 from sdpteam.scenario import load
-from sdpteam.zsession import make_config
+from sdpteam.zsession import load_config
 import zenoh
 
 from .conftest import connected, in_cone, pair_distances
@@ -113,19 +113,21 @@ def test_compose_file_runs_real_commands():
 def test_formation_scenario_by_hand_processes(tmp_path):
     """The processes as a user starts them in separate terminals (world first: the others
     come up after it), with the very commands of docker-compose.yml, plus a stranger's
-    malformed messages during the run, which are counted and dropped."""
+    malformed messages from a credentialed agent during the run, which are counted and
+    dropped."""
     sc = load("paper_formation")
     epochs = 30
     out = tmp_path / "run"
     cmds = compose_commands()
-    with Team(tmp_path, cwd=REPO) as team:
+    with Team(tmp_path, cwd=REPO, robots=sc.robot_ids) as team:
         world = cmds.pop("world")
         world[world.index("--out") + 1] = str(out)
         team.start("world", *world, "--epochs", str(epochs))
         team.wait_alive("world", "main")
         # garbage on the world's inputs before the team is complete
-        team.session.put(keys.applied("r0"), b"\x93not msgpack")
-        team.session.put(keys.applied("r0"), msgpack.packb({"schema": "sdpteam/applied", "v": 99}))
+        r0 = team.as_role("agent-r0")
+        r0.put(keys.applied("r0"), b"\x93not msgpack")
+        r0.put(keys.applied("r0"), msgpack.packb({"schema": "sdpteam/applied", "v": 99}))
         for name, argv in cmds.items():
             team.start(name, *argv)
         assert team.wait_exit("world", 300) == 0
@@ -144,7 +146,8 @@ def test_agent_drops_malformed_and_replayed_commands(tmp_path):
         sub = team.session.declare_subscriber(keys.applied("r0"), applied)
         team.start("agent", "agent", str(scen), "--id", "r0")
         team.wait_alive("agent", "r0")
-        put = lambda payload: team.session.put(keys.command("r0"), payload)
+        coordinator = team.as_role("coordinator")  # a credentialed coordinator gone wrong
+        put = lambda payload: coordinator.put(keys.command("r0"), payload)
 
         def cmd(epoch, seq, vx, robot="r0"):
             return encode(Command(robot=robot, epoch=epoch, seq=seq, t=0.0, velocity=(vx, 0.0),
@@ -187,16 +190,18 @@ def test_coordinator_drops_bad_reports_and_counts_them(tmp_path):
 
         def reports(tick):
             for i, (rid, pose) in enumerate(poses.items()):
-                team.session.put(keys.report(rid), encode(Report(
+                team.as_role(f"agent-{rid}").put(keys.report(rid), encode(Report(
                     robot=rid, seq=tick + 1, tick=tick, t=0.1 * tick, pose=pose, obstacles=(), targets=())))
 
         reports(0)
         diags.wait(lambda items: any(m.epoch == 0 for _, _, m in items))
-        team.session.put(keys.report("r0"), b"\x00\x01")
-        team.session.put(keys.report("zz"), encode(Report(robot="zz", seq=1, tick=1, t=0.1,
-                                                          pose=(50.0, 50.0, 0.0), obstacles=(), targets=())))
-        team.session.put(keys.report("r1"), encode(Report(robot="r0", seq=9, tick=1, t=0.1,
-                                                          pose=(0.0, 0.0, 0.0), obstacles=(), targets=())))
+        agent = {rid: team.as_role(f"agent-{rid}") for rid in poses}
+        agent["r0"].put(keys.report("r0"), b"\x00\x01")
+        # no one may report for an unknown robot: the router's ACL refuses it (not counted)
+        agent["r0"].put(keys.report("zz"), encode(Report(robot="zz", seq=1, tick=1, t=0.1,
+                                                         pose=(50.0, 50.0, 0.0), obstacles=(), targets=())))
+        agent["r1"].put(keys.report("r1"), encode(Report(robot="r0", seq=9, tick=1, t=0.1,
+                                                         pose=(0.0, 0.0, 0.0), obstacles=(), targets=())))
         # decodable, but beyond physical bounds: an obstacle at 1e160 m/s next to r2
         absurd = msgpack.unpackb(encode(Report(
             robot="r2", seq=99, tick=1, t=0.1, pose=(0.5, 1.0, 0.0), targets=(),
@@ -204,10 +209,10 @@ def test_coordinator_drops_bad_reports_and_counts_them(tmp_path):
                               max_speed=1.0, max_accel=None),))), raw=False)
         absurd["obstacles"][0]["velocity"] = [1e160, 0.0]
         absurd["obstacles"][0]["max_speed"] = 1e160
-        team.session.put(keys.report("r2"), msgpack.packb(absurd))
+        agent["r2"].put(keys.report("r2"), msgpack.packb(absurd))
         reports(1)
         d1 = diags.wait(lambda items: [m for _, _, m in items if m.epoch == 1])
-        assert d1[0].record["dropped_reports"] == 4
+        assert d1[0].record["dropped_reports"] == 3
         assert d1[0].record["obstacles_sensed"] == []  # the absurd obstacle never reached the maths
         assert d1[0].record["certified"] is True
         c1 = cmds.wait(lambda items: [m for _, _, m in items if m.epoch == 1] if
@@ -359,7 +364,7 @@ def test_a_restarted_agent_rejoins_a_team_that_certifies_with_it(tmp_path):
 
 def test_every_process_exits_cleanly_on_sigint_and_sigterm(tmp_path):
     scen = tiny_scenario(tmp_path, epochs=100000)
-    with Team(tmp_path) as team:
+    with Team(tmp_path, groups={"r0..r2": ["r0", "r1", "r2"]}) as team:
         team.start("coordinator", "coordinator", str(scen))
         team.start("agents", "agent", str(scen), "--id", "r0", "--id", "r1", "--id", "r2")
         team.start("world", "world", str(scen), "--out", str(tmp_path / "run"), "--no-figures")
@@ -384,7 +389,8 @@ def test_every_process_exits_cleanly_on_sigint_and_sigterm(tmp_path):
 @contextlib.contextmanager
 def sdpteam_run(scen: Path, out: Path):
     """``sdpteam run`` as a child process: (process, its router's endpoint)."""
-    p = subprocess.Popen([sys.executable, "-m", "sdpteam", "run", str(scen), "--out", str(out)],
+    p = subprocess.Popen([sys.executable, "-m", "sdpteam", "run", str(scen), "--out", str(out),
+                          "--secrets", str(out.parent / "secrets")],
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         first = p.stderr.readline()  # "sdpteam run: ... router on tcp/127.0.0.1:PORT, ..."
@@ -395,9 +401,11 @@ def sdpteam_run(scen: Path, out: Path):
             p.wait()
 
 
-def wait_for_diagnostics(endpoint: str, until, timeout: float = 120) -> None:
-    """Wait, as a client of the run's router, until the diagnostics seen satisfy ``until``."""
-    with zenoh.open(make_config("client", [endpoint], connect_timeout_ms=30000)) as s:
+def wait_for_diagnostics(secrets: Path, until, timeout: float = 120) -> None:
+    """Wait, as an observer of the run (its credentials in ``secrets``), until the
+    diagnostics seen satisfy ``until``."""
+    # written before the run announces its router (sdpteam_run read that line)
+    with zenoh.open(load_config(secrets / "observer.json5")) as s:
         diags = Collector(Diagnostics)
         sub = s.declare_subscriber(keys.diagnostics(), diags)
         diags.wait(until, timeout=timeout)
@@ -407,7 +415,7 @@ def wait_for_diagnostics(endpoint: str, until, timeout: float = 120) -> None:
 def test_sdpteam_run_stops_every_child_on_sigint(tmp_path):
     out = tmp_path / "run"
     with sdpteam_run(tiny_scenario(tmp_path, epochs=100000), out) as (p, endpoint):
-        wait_for_diagnostics(endpoint, lambda items: len(items) >= 3)  # the team is stepping
+        wait_for_diagnostics(out.parent / "secrets", lambda items: len(items) >= 3)  # the team is stepping
         kids = children_of(p.pid)
         assert len(kids) == 6  # router, coordinator, 3 agents, world
         p.send_signal(signal.SIGINT)
@@ -419,7 +427,7 @@ def test_sdpteam_run_stops_every_child_on_sigint(tmp_path):
 def test_sdpteam_run_goes_on_when_an_agent_process_dies(tmp_path):
     out = tmp_path / "run"
     with sdpteam_run(tiny_scenario(tmp_path, epochs=300), out) as (p, endpoint):
-        wait_for_diagnostics(endpoint, lambda items: any(m.epoch >= 20 for _, _, m in items))
+        wait_for_diagnostics(out.parent / "secrets", lambda items: any(m.epoch >= 20 for _, _, m in items))
 
         def argv(pid):
             return Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")

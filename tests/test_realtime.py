@@ -114,7 +114,7 @@ def test_a_robot_lost_at_tolerance_spacing_over_zenoh(tmp_path, mode):
     scen.write_text(text)
     sc = loads(text)
     assert sc.validate().ok and sc.world.mode == mode
-    with Team(tmp_path) as team:
+    with Team(tmp_path, robots=sc.robot_ids) as team:
         team.start("coordinator", "coordinator", str(scen))
         for rid in sc.robot_ids:
             team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)

@@ -1,0 +1,256 @@
+"""Who may publish what: per-role credentials and the router's access-control list.
+
+Every process of a team authenticates to the router with its own user name and password
+(zenoh's ``transport/auth/usrpwd``), and the router's ``access_control`` (default *deny*)
+lets each name publish, subscribe and declare liveliness only on the keys of its role:
+
+=================  ==========================================  =================================
+role (user name)   may publish                                 may subscribe to
+=================  ==========================================  =================================
+``coordinator``,   ``cmd/*``, ``diag``, own liveliness token   ``report/*``, ``control``,
+``standby``                                                    liveliness, ``state`` queries
+``world``          ``obs/*``, ``control``, ``state`` replies,  ``applied/*``, ``diag``,
+                   own liveliness token                        liveliness
+``agent-<name>``   ``report/<r>``, ``applied/<r>`` and the     ``obs/<r>``, ``cmd/<r>``,
+                   liveliness token of each robot r it hosts   ``control``
+``observer``       nothing                                     everything under the prefix
+=================  ==========================================  =================================
+
+A session without credentials, or with a wrong password, is refused by the router before it
+can send anything; a session with another role's credentials is refused by the ACL on every
+key that role may not use. This module is pure (no zenoh import): it builds the
+configurations as JSON documents, and :func:`write_secrets` writes them for a run, with
+fresh random passwords, into a directory only its owner can read.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import secrets
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from sdpteam import keys
+from sdpteam.errors import InvalidInput
+
+__all__ = [
+    "COORDINATOR_USERS",
+    "Credential",
+    "agent_user",
+    "access_control",
+    "router_config",
+    "client_config",
+    "write_secrets",
+    "SecretFiles",
+]
+
+#: User names that hold the coordinator's role: the primary and a standby.
+COORDINATOR_USERS: tuple[str, ...] = ("coordinator", "standby")
+WORLD_USER = "world"
+OBSERVER_USER = "observer"
+PASSWORDS_FILE = "passwords.txt"
+
+
+@dataclass(frozen=True)
+class Credential:
+    """One process's user name and password (zenoh usrpwd)."""
+
+    user: str
+    password: str
+
+
+_NAME_RE = re.compile(r"[A-Za-z0-9_.-]+")
+
+
+def agent_user(name: str) -> str:
+    """The user name of the agent process ``name``: ``"agent-r0"`` for a process hosting r0,
+    ``"agent-r0..r7"`` for one hosting r0 to r7.
+
+    Raises:
+        InvalidInput: unless ``name`` is letters, digits, ``_``, ``.`` or ``-``.
+    """
+    if not isinstance(name, str) or _NAME_RE.fullmatch(name) is None:
+        raise InvalidInput(f"invalid agent process name {name!r}: use letters, digits, '_', '.' or '-'")
+    return f"agent-{name}"
+
+
+def _rule(rid: str, messages: Sequence[str], key_exprs: Sequence[str], flow: str) -> dict:
+    return {"id": rid, "permission": "allow", "flows": [flow], "messages": list(messages),
+            "key_exprs": list(key_exprs)}
+
+
+def access_control(agent_groups: Mapping[str, Sequence[str]], prefix: str = keys.DEFAULT_PREFIX) -> dict:
+    """The router's ``access_control`` section (default deny) for a team.
+
+    Args:
+        agent_groups: agent process name -> the robot ids it hosts (one robot each for
+            teams started by hand: ``{"r0": ["r0"], ...}``).
+        prefix: the team's key prefix.
+
+    Raises:
+        InvalidInput: for a bad prefix, name or robot id, or a robot hosted twice.
+    """
+    P = keys.validate_prefix(prefix)
+    seen: dict[str, str] = {}
+    for name, robots in agent_groups.items():
+        agent_user(name)
+        if not robots:
+            raise InvalidInput(f"agent process {name!r} hosts no robot")
+        for r in robots:
+            keys.validate_robot_id(r)
+            if r in seen:
+                raise InvalidInput(f"robot {r!r} is hosted by both agent processes {seen[r]!r} and {name!r}")
+            seen[r] = name
+    alive = f"{P}/alive/**"
+    # every member of the team may watch liveliness (tokens flow out to it)
+    rules = [
+        _rule("watch-liveliness", ["declare_liveliness_subscriber", "liveliness_query"], [alive], "ingress"),
+        _rule("see-liveliness", ["liveliness_token", "declare_liveliness_subscriber", "liveliness_query", "reply"],
+              [alive], "egress"),
+        # a declared publisher sends only where it has heard of a subscriber: every member
+        # may learn which keys are subscribed (nothing else flows with it)
+        _rule("see-subscribers", ["declare_subscriber"], [f"{P}/**"], "egress"),
+        _rule("coordinator-in", ["put"], [keys.commands_all(P), keys.diagnostics(P)], "ingress"),
+        _rule("coordinator-sub", ["declare_subscriber"], [keys.reports_all(P), keys.control(P)], "ingress"),
+        _rule("coordinator-out", ["put"], [keys.reports_all(P), keys.control(P)], "egress"),
+        _rule("coordinator-query", ["query"], [f"{P}/state/**"], "ingress"),
+        _rule("coordinator-replies", ["reply"], [f"{P}/state/**"], "egress"),
+        _rule("coordinator-token", ["liveliness_token"], [keys.alive_all("coordinator", P)], "ingress"),
+        _rule("world-in", ["put"], [keys.observations_all(P), keys.control(P)], "ingress"),
+        _rule("world-sub", ["declare_subscriber"], [keys.applied_all(P), keys.diagnostics(P)], "ingress"),
+        _rule("world-out", ["put"], [keys.applied_all(P), keys.diagnostics(P)], "egress"),
+        _rule("world-queryable", ["declare_queryable", "reply"], [f"{P}/state/**"], "ingress"),
+        _rule("world-queries", ["query"], [f"{P}/state/**"], "egress"),
+        _rule("world-token", ["liveliness_token"], [keys.alive("world", "main", P)], "ingress"),
+        _rule("observer-sub", ["declare_subscriber"], [f"{P}/**"], "ingress"),
+        _rule("observer-out", ["put"], [f"{P}/**"], "egress"),
+        _rule("observer-query", ["query"], [f"{P}/state/**"], "ingress"),
+        _rule("observer-replies", ["reply"], [f"{P}/state/**"], "egress"),
+        _rule("agents-control", ["declare_subscriber"], [keys.control(P)], "ingress"),
+        _rule("agents-control-out", ["put"], [keys.control(P)], "egress"),
+    ]
+    coord = {"id": "coordinators", "usernames": list(COORDINATOR_USERS)}
+    subjects = [coord, {"id": "world", "usernames": [WORLD_USER]},
+                {"id": "observer", "usernames": [OBSERVER_USER]}]
+    everyone = [s["id"] for s in subjects]
+    policies = [
+        {"id": "coordinators", "subjects": ["coordinators"],
+         "rules": ["coordinator-in", "coordinator-sub", "coordinator-out", "coordinator-query",
+                   "coordinator-replies", "coordinator-token"]},
+        {"id": "world", "subjects": ["world"],
+         "rules": ["world-in", "world-sub", "world-out", "world-queryable", "world-queries", "world-token"]},
+        {"id": "observer", "subjects": ["observer"],
+         "rules": ["observer-sub", "observer-out", "observer-query", "observer-replies"]},
+    ]
+    agents = []
+    for name, robots in agent_groups.items():
+        sid = f"agent-{name}"
+        agents.append(sid)
+        subjects.append({"id": sid, "usernames": [agent_user(name)]})
+        own = [f"agent-{name}-in", f"agent-{name}-sub", f"agent-{name}-out", f"agent-{name}-token"]
+        rules += [
+            _rule(own[0], ["put"], [k for r in robots for k in (keys.report(r, P), keys.applied(r, P))], "ingress"),
+            _rule(own[1], ["declare_subscriber"],
+                  [k for r in robots for k in (keys.observation(r, P), keys.command(r, P))], "ingress"),
+            _rule(own[2], ["put"], [k for r in robots for k in (keys.observation(r, P), keys.command(r, P))],
+                  "egress"),
+            _rule(own[3], ["liveliness_token"], [keys.alive("agent", r, P) for r in robots], "ingress"),
+        ]
+        policies.append({"id": sid, "subjects": [sid], "rules": own})
+    if agents:
+        policies.append({"id": "agents-control", "subjects": agents,
+                         "rules": ["agents-control", "agents-control-out"]})
+    policies.append({"id": "liveliness", "subjects": everyone + agents,
+                     "rules": ["watch-liveliness", "see-liveliness", "see-subscribers"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def _base(mode: str, scouting: bool = False) -> dict:
+    return {"mode": mode, "scouting": {"multicast": {"enabled": scouting}}}
+
+
+def router_config(listen: Sequence[str], passwords_file: str | Path, acl: dict) -> dict:
+    """The router's zenoh configuration: listen endpoints, multicast scouting off, the
+    password dictionary (``user:password`` lines) and the ACL."""
+    cfg = _base("router")
+    cfg["listen"] = {"endpoints": list(listen)}
+    cfg["scouting"]["delay"] = 0
+    cfg["transport"] = {"auth": {"usrpwd": {"dictionary_file": str(passwords_file)}}}
+    cfg["access_control"] = acl
+    return cfg
+
+
+def client_config(connect: Sequence[str], cred: Credential) -> dict:
+    """A client's zenoh configuration: connect endpoints (waiting for the router), multicast
+    scouting off and its credentials."""
+    cfg = _base("client")
+    cfg["connect"] = {"endpoints": list(connect), "timeout_ms": -1}
+    cfg["transport"] = {"auth": {"usrpwd": {"user": cred.user, "password": cred.password}}}
+    return cfg
+
+
+@dataclass(frozen=True)
+class SecretFiles:
+    """Where :func:`write_secrets` put a team's configurations."""
+
+    directory: Path
+    router: Path
+    clients: dict[str, Path]  # user name -> its client configuration
+
+    def agent(self, name: str) -> Path:
+        return self.clients[agent_user(name)]
+
+
+def _write_private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+
+
+def write_secrets(directory: str | Path, agent_groups: Mapping[str, Sequence[str]], *,
+                  connect: Sequence[str], listen: Sequence[str], prefix: str = keys.DEFAULT_PREFIX,
+                  passwords_path: str | Path | None = None) -> SecretFiles:
+    """Write a team's zenoh configurations with fresh random passwords into ``directory``.
+
+    Creates ``router.json5`` (with the ACL), ``passwords.txt`` (the router's dictionary),
+    and one ``<user>.json5`` per client: ``coordinator``, ``standby``, ``world``,
+    ``observer`` and ``agent-<name>`` for each agent process. The directory is created with
+    mode 0700 and every file with 0600. Never commit it.
+
+    Args:
+        directory: where to write (created; must not already hold a ``router.json5``).
+        agent_groups: agent process name -> robot ids it hosts.
+        connect: the router endpoints clients connect to (e.g. ``["tcp/10.0.0.1:7447"]``).
+        listen: the endpoints the router listens on (e.g. ``["tcp/0.0.0.0:7447"]``).
+        prefix: the team's key prefix.
+        passwords_path: the dictionary's path as the router will see it (default: its path
+            here; give e.g. ``/secrets/passwords.txt`` when the router runs in a container).
+
+    Raises:
+        InvalidInput: for bad names, endpoints or prefix, or a directory already holding secrets.
+    """
+    connect = keys.validate_endpoints(connect, "connect")
+    listen = keys.validate_endpoints(listen, "listen")
+    if not connect or not listen:
+        raise InvalidInput("write_secrets needs at least one connect and one listen endpoint")
+    acl = access_control(agent_groups, prefix)
+    d = Path(directory)
+    if (d / "router.json5").exists():
+        raise InvalidInput(f"{d}: already holds a team's secrets; choose another directory")
+    d.mkdir(parents=True, exist_ok=True, mode=0o700)
+    os.chmod(d, 0o700)
+    users = [*COORDINATOR_USERS, WORLD_USER, OBSERVER_USER, *(agent_user(n) for n in agent_groups)]
+    creds = {u: Credential(u, secrets.token_urlsafe(24)) for u in users}
+    _write_private(d / PASSWORDS_FILE, "".join(f"{c.user}:{c.password}\n" for c in creds.values()))
+    pw_path = passwords_path if passwords_path is not None else (d / PASSWORDS_FILE).resolve()
+    router = d / "router.json5"
+    _write_private(router, json.dumps(router_config(listen, pw_path, acl), indent=2) + "\n")
+    clients = {}
+    for u, c in creds.items():
+        clients[u] = d / f"{u}.json5"
+        _write_private(clients[u], json.dumps(client_config(connect, c), indent=2) + "\n")
+    return SecretFiles(d, router, clients)
