@@ -79,7 +79,7 @@ def cmd_secrets(args) -> int:
         raise SdpteamError(f"--agents-per-process must be >= 1, got {per}")
     groups = agent_groups(sc.robot_ids, per)
     files = write_secrets(args.out, groups, connect=args.connect, listen=args.listen or args.connect,
-                          prefix=args.prefix, passwords_path=args.passwords_path)
+                          prefix=args.prefix, passwords_path=args.passwords_path, replace=args.replace)
     scen = args.scenario
     print(f"{files.directory}: credentials and ACL for {sc.name} ({len(sc.robot_ids)} robots, "
           f"{len(groups)} agent process(es)); keep it private, never commit it. Start:")
@@ -178,6 +178,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="robots hosted per agent process (default 1)")
     se.add_argument("--passwords-path", default=None,
                     help="the password file's path as the router sees it (e.g. in a container)")
+    se.add_argument("--replace", action="store_true",
+                    help="overwrite secrets already in --out with fresh ones")
     se.add_argument("--prefix", default="sdpteam", help="key expression prefix of this team")
     se.set_defaults(func=cmd_secrets)
 

@@ -213,7 +213,7 @@ def _write_private(path: Path, text: str) -> None:
 
 def write_secrets(directory: str | Path, agent_groups: Mapping[str, Sequence[str]], *,
                   connect: Sequence[str], listen: Sequence[str], prefix: str = keys.DEFAULT_PREFIX,
-                  passwords_path: str | Path | None = None) -> SecretFiles:
+                  passwords_path: str | Path | None = None, replace: bool = False) -> SecretFiles:
     """Write a team's zenoh configurations with fresh random passwords into ``directory``.
 
     Creates ``router.json5`` (with the ACL), ``passwords.txt`` (the router's dictionary),
@@ -229,6 +229,8 @@ def write_secrets(directory: str | Path, agent_groups: Mapping[str, Sequence[str
         prefix: the team's key prefix.
         passwords_path: the dictionary's path as the router will see it (default: its path
             here; give e.g. ``/secrets/passwords.txt`` when the router runs in a container).
+        replace: overwrite secrets already in ``directory`` (fresh passwords; the old ones
+            stop working at the router's next start).
 
     Raises:
         InvalidInput: for bad names, endpoints or prefix, or a directory already holding secrets.
@@ -239,8 +241,9 @@ def write_secrets(directory: str | Path, agent_groups: Mapping[str, Sequence[str
         raise InvalidInput("write_secrets needs at least one connect and one listen endpoint")
     acl = access_control(agent_groups, prefix)
     d = Path(directory)
-    if (d / "router.json5").exists():
-        raise InvalidInput(f"{d}: already holds a team's secrets; choose another directory")
+    if (d / "router.json5").exists() and not replace:
+        raise InvalidInput(f"{d}: already holds a team's secrets; choose another directory "
+                           "(or replace them)")
     d.mkdir(parents=True, exist_ok=True, mode=0o700)
     os.chmod(d, 0o700)
     users = [*COORDINATOR_USERS, WORLD_USER, OBSERVER_USER, *(agent_user(n) for n in agent_groups)]

@@ -85,13 +85,14 @@ def compose_commands() -> dict[str, list[str]]:
     doc = yaml.safe_load((REPO / "docker-compose.yml").read_text())
     out = {}
     for name, svc in doc["services"].items():
-        if name == "router":
+        if name in ("router", "secrets"):
             continue
         argv = list(svc["command"])
         assert argv[0] == "sdpteam"
-        i = argv.index("--connect")
-        assert argv[i + 1] == "tcp/router:7447"
-        del argv[i:i + 2]
+        for flag, value in (("--connect", "tcp/router:7447"), ("--config", f"/secrets/team/{name}.json5")):
+            i = argv.index(flag)
+            assert argv[i + 1] == value, (name, flag, argv[i + 1])
+            del argv[i:i + 2]
         out[name] = argv[1:]
     return out
 
@@ -108,6 +109,17 @@ def test_compose_file_runs_real_commands():
     for argv in cmds.values():
         build_parser().parse_args(argv + ["--connect", "tcp/127.0.0.1:7447"])
         assert (REPO / argv[1]).is_file()
+    # secure by default: the secrets service writes every file the others read, and the
+    # router opens the ACL configuration it writes
+    secrets = doc["services"]["secrets"]["command"]
+    assert secrets[:2] == ["sdpteam", "secrets"]
+    args = build_parser().parse_args(secrets[1:])
+    assert args.out == "/secrets/team" and args.connect == ["tcp/router:7447"]
+    assert doc["services"]["router"]["command"] == ["-c", "/secrets/team/router.json5"]
+    for name, svc in doc["services"].items():
+        if name != "secrets":
+            assert "secrets:/secrets:ro" in svc["volumes"], name
+            assert svc["depends_on"]["secrets"]["condition"] == "service_completed_successfully"
 
 
 def test_formation_scenario_by_hand_processes(tmp_path):
