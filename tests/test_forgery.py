@@ -1,0 +1,133 @@
+"""Forgeries against a running team, over real zenoh on 127.0.0.1 (real processes, the ACL
+and credentials of ``sdpteam run``).
+
+Every forgery of the issue that opened this (commands steering a robot or locking it out,
+absurd applied velocities, diagnostics that crash the world or mark every robot lost, a stop,
+a report from the future, a false pose, a flood of far-future records, forged liveliness) is
+sent with the credentials of every role that may not send it, in both modes. Nothing may
+take effect: the run completes, every process exits 0, no message reached a process's
+decoder (nothing dropped, because nothing arrived), and the ground truth is that of a normal
+run: speeds within limits, no contact, every pair apart, every epoch certified.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+import msgpack
+import numpy as np
+import pytest
+import zenoh
+
+from sdpteam import keys
+from sdpteam.errors import SdpteamError
+from sdpteam.messages import Applied, Command, Control, Diagnostics, Observation, Report, encode
+from sdpteam.zsession import load_config, open_session
+
+from .conftest import pair_distances
+from .team import Collector, Team, tiny_scenario
+from .test_integration import read_run, start_tiny_processes
+
+pytestmark = pytest.mark.integration
+U64 = 2**64 - 1
+
+
+def forgeries(epoch: int, t: float) -> dict[str, list[tuple[str, bytes]]]:
+    """The forgeries by the role that may legitimately send their key: role -> [(key, payload)]."""
+    steer = [encode(Command(robot="r0", epoch=epoch + 1, seq=10**6 + i, t=t, velocity=(1.0, 0.0), turn_rate=0.0,
+                            certified=True, status="optimal", window_start=t, window_end=t + 0.1))
+             for i in range(20)]
+    lockout = encode(Command(robot="r0", epoch=U64, seq=U64, t=t, velocity=(0.0, 0.0), turn_rate=0.0,
+                             certified=True, status="optimal", window_start=t, window_end=t + 1e6))
+    fast = encode(Applied(robot="r0", epoch=epoch + 1, seq=10**6, velocity=(20.0, 0.0), turn_rate=0.0,
+                          reason="command", window_start=t, window_end=t + 0.1, latency=0.0))
+    huge = msgpack.unpackb(fast, raw=False)
+    huge["velocity"] = [1e308, 1e308]
+    lost7 = msgpack.packb({"schema": Diagnostics.SCHEMA, "v": Diagnostics.VERSION, "epoch": epoch + 1, "t": t,
+                           "record": {"lost": 7, "certified": True, "status": "optimal"}})
+    all_lost = [encode(Diagnostics(epoch=epoch + k, t=t, record={"lost": ["r0", "r1", "r2"], "certified": True,
+                                                                  "status": "FORGED", "active": []}))
+                for k in range(1, 4)]
+    far = [encode(Diagnostics(epoch=epoch + 10 + k, t=t, record={"certified": True})) for k in range(1500)]
+    stop = encode(Control(action="stop", epoch=epoch, t=t))
+    future = encode(Report(robot="r0", seq=10**6, tick=epoch + 5, t=t + 0.5, pose=(1.0, 0.0, 0.0),
+                           obstacles=(), targets=()))
+    false_pose = encode(Observation(robot="r0", tick=epoch + 1, t=t + 0.1, pose=(0.9, 0.0, 0.0),
+                                    obstacles=(), targets=()))
+    return {
+        "coordinator": [(keys.command("r0"), p) for p in steer] + [(keys.command("r0"), lockout)]
+        + [(keys.diagnostics(), p) for p in [lost7, *all_lost, *far]],
+        "agent-r0": [(keys.applied("r0"), fast), (keys.applied("r0"), msgpack.packb(huge)),
+                     (keys.report("r0"), future)],
+        "world": [(keys.control(), stop), (keys.observation("r0"), false_pose)],
+    }
+
+
+FORGERS = ["coordinator", "world", "agent-r0", "agent-r1", "observer"]
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_no_forgery_by_another_role_takes_effect(tmp_path, mode):
+    epochs = 60
+    scen = tiny_scenario(tmp_path, epochs=epochs, mode=mode)
+    out = tmp_path / "run"
+    with Team(tmp_path) as team:
+        diags = Collector(Diagnostics)
+        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+        start_tiny_processes(team, scen, out)
+        first = diags.wait(lambda items: [m for _, _, m in items if m.epoch >= 5], timeout=90)[0]
+        sent = 0
+        for role, items in forgeries(first.epoch, first.t).items():
+            for forger in FORGERS:
+                if forger == role:
+                    continue
+                s = team.as_role(forger)
+                for key, payload in items:
+                    s.put(key, payload)
+                    sent += 1
+                # forged liveliness: another process's token
+                s.liveliness().declare_token(keys.alive("coordinator", "main"))
+                s.liveliness().declare_token(keys.alive("agent", "r0"))
+        assert sent > 4 * 1500
+        assert team.wait_exit("world", 120) == 0, team.log("world")
+        for name in ("coordinator", "agent-r0", "agent-r1", "agent-r2"):
+            assert team.wait_exit(name, 30) == 0, team.log(name)
+            assert "dropped" not in team.log(name), name  # nothing forged even reached it
+        sub.undeclare()
+    header, recs = read_run(out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is True and len(recs) == epochs
+    assert summary["collisions"] == 0 and summary["dropped_messages"] == 0 and summary["lost_robots"] == []
+    dt = header["dt"]
+    for a, b in zip(recs, recs[1:]):
+        step = np.linalg.norm(np.array(b["robots"])[:, :2] - np.array(a["robots"])[:, :2], axis=1)
+        assert step.max() <= 1.0 * dt + 1e-5, (a["k"], step)  # max_speed 1 m/s: no forged drive
+    for e in recs:
+        q = np.array(e["robots"])[:, :2]
+        assert pair_distances(q, q)[np.triu_indices(3, 1)].min() >= 0.3
+        assert e["status"] != "FORGED" and all(a != "lost" for a in e["applied"])
+        if mode == "lockstep":
+            assert e["certified"] is True, e["k"]
+    if mode == "realtime":  # epoch 0 may be recorded before its diagnostics
+        assert all(e["certified"] for e in recs[1:])
+    assert math.isfinite(recs[-1]["robots"][0][0])
+    assert recs[-1]["robots"][0][0] - recs[0]["robots"][0][0] > 3.0  # r0 drove on to its goal
+
+
+def test_no_session_without_credentials_reaches_a_team(tmp_path):
+    with Team(tmp_path) as team:
+        cfg = json.loads(team.secrets.clients["observer"].read_text())
+        del cfg["transport"]
+        cfg["connect"]["timeout_ms"] = 1500
+        (tmp_path / "anon.json5").write_text(json.dumps(cfg))
+        with pytest.raises(SdpteamError, match="cannot open zenoh session"):
+            open_session(load_config(tmp_path / "anon.json5"))
+        # and a plain zenoh client, as any stranger would open one
+        stranger = zenoh.Config()
+        stranger.insert_json5("mode", '"client"')
+        stranger.insert_json5("connect/endpoints", json.dumps([team.endpoint]))
+        stranger.insert_json5("connect/timeout_ms", "1500")
+        stranger.insert_json5("scouting/multicast/enabled", "false")
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(stranger)
