@@ -4,9 +4,11 @@ No transport here: the node feeds it decoded observations and commands and the c
 (seconds, any monotonic clock), and publishes what it returns.
 
 Every command is valid for a world-time window [start, end) (the epoch's observation time
-plus the latency allowance, and dt more). The agent accepts a command only if it is newer
-than the last one it accepted (sequence number, then epoch) and arrives before its window
-starts; it hands it to the robot's drive, which executes it exactly over the window and holds
+plus the latency allowance, and dt more). The agent accepts a command only if it is for an
+epoch next to the world tick it last observed (one before to one after: no counter far
+ahead can lock the coordinator out), from the coordinator term it follows or a newer one
+at most TERM_WINDOW above it, newer than the last one it accepted within that term (epoch,
+then sequence number), and arrives before its window starts; it hands it to the robot's drive, which executes it exactly over the window and holds
 outside every window. A command that arrives after its window has started is refused as
 'late': the robot holds for that window (and the agent says so, so the world records it).
 
@@ -43,6 +45,11 @@ class AppliedCommand:
     latency: float
 
 
+#: How far above the term it follows a command's term may be (a newer coordinator takes
+#: the term after the highest it has seen; a counter far ahead cannot lock anyone out).
+TERM_WINDOW = 4
+
+
 class AgentCore:
     """Accepts commands in order and in time, applies them within the robot's own limits,
     and stops the robot when commands go stale.
@@ -67,11 +74,15 @@ class AgentCore:
         self._offset: float | None = None  # own clock - world time (real time)
         self._world_t: float | None = None  # latest observation's time (lockstep)
         self._stopped_for: int | None = None  # pragma: no mutate (seq whose watchdog stop was announced; any non-seq sentinel)
-        self.dropped = {"stale": 0, "wrong_robot": 0, "invalid": 0, "late": 0}
+        self.tick: int | None = None  # the latest world tick observed
+        self.term = 0  # the coordinator term followed (0: none yet)
+        self.dropped = {"stale": 0, "wrong_robot": 0, "invalid": 0, "late": 0, "out_of_window": 0}
         self.latencies: list[float] = []
 
-    def on_observation(self, t: float, now: float) -> None:
-        """An observation of world time ``t`` arrived at own time ``now``."""
+    def on_observation(self, t: float, now: float, tick: int | None = None) -> None:
+        """An observation of world time ``t`` (world tick ``tick``) arrived at own time ``now``."""
+        if tick is not None:
+            self.tick = tick if self.tick is None else max(self.tick, tick)
         self._world_t = t if self._world_t is None else max(self._world_t, t)
         off = now - t
         self._offset = off if self._offset is None else min(self._offset, off)
@@ -84,17 +95,23 @@ class AgentCore:
         return self._world_t
 
     def on_command(self, robot: str, epoch: int, seq: int, velocity, turn_rate: float,
-                   t: float, window: tuple[float, float], now: float
+                   t: float, window: tuple[float, float], now: float, term: int = 1
                    ) -> tuple[str, AppliedCommand | None]:
-        """Offer a command computed from the observation of world time ``t``. Returns
-        (verdict, what to hand the drive): 'accepted' with the window's command, 'late'
-        with a hold for the window, or 'wrong_robot', 'stale' (sequence or epoch not newer
-        than the last accepted), 'invalid' (non-finite, or a window that does not follow its
-        observation) with None."""
+        """Offer a command of coordinator term ``term`` computed from the observation of world
+        time ``t``. Returns (verdict, what to hand the drive): 'accepted' with the window's
+        command, 'late' with a hold for the window, or 'wrong_robot', 'out_of_window' (no
+        observation yet, an epoch not next to the observed tick, or a term more than
+        TERM_WINDOW above the one followed), 'stale' (an older term, or within the term not
+        newer than the last accepted), 'invalid' (non-finite, or a window that does not
+        follow its observation) with None."""
         if robot != self.robot_id:
             self.dropped["wrong_robot"] += 1
             return "wrong_robot", None
-        if seq <= self.last_seq or epoch < self.last_epoch:
+        if (self.tick is None or not self.tick - 1 <= epoch <= self.tick + 1
+                or term > self.term + TERM_WINDOW):
+            self.dropped["out_of_window"] += 1
+            return "out_of_window", None
+        if term < self.term or (term == self.term and (epoch, seq) <= (self.last_epoch, self.last_seq)):
             self.dropped["stale"] += 1
             return "stale", None
         vx, vy = float(velocity[0]), float(velocity[1])
@@ -106,7 +123,7 @@ class AgentCore:
             return "invalid", None
         world_now = self.world_time(now)
         latency = max(0.0, world_now - t) if world_now is not None else 0.0
-        self.last_epoch, self.last_seq = epoch, seq
+        self.term, self.last_epoch, self.last_seq = term, epoch, seq
         # lockstep: the world waits for the team, so nothing is late in world time
         late = self.realtime and (world_now is None or world_now > start + 1e-12)  # pragma: no mutate (> vs >= at a 1e-12 s tolerance)
         if late:

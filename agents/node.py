@@ -23,6 +23,7 @@ import time
 import zenoh
 
 from sdpteam import keys
+from sdpteam.logs import Throttle
 from sdpteam.messages import Applied, Command, Control, Observation, Report, encode
 from sdpteam.node import Inbox, stop_on_signals
 from sdpteam.scenario import Scenario
@@ -45,6 +46,7 @@ class RobotAgent:
         self.inbox = Inbox(f"agent {robot_id}", [robot_id])
         self._lock = threading.Lock()
         self._report_seq = 0
+        self._throttle = Throttle()
         self._pub_report = session.declare_publisher(keys.report(robot_id, prefix))
         self._pub_applied = session.declare_publisher(keys.applied(robot_id, prefix))
         self._subs = [
@@ -53,28 +55,45 @@ class RobotAgent:
             session.declare_subscriber(keys.command(robot_id, prefix),
                                        self.inbox.handler(Command, self._on_command, check_key=True)),
         ]
+        self._last_report: bytes | None = None
+        # a coordinator that starts or takes over mid-run asks for the latest report
+        self._state = session.declare_queryable(keys.state_report(robot_id, prefix), self._on_query)
         self._token = session.liveliness().declare_token(keys.alive("agent", robot_id, prefix))
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        with self._lock:
+            payload = self._last_report
+        if payload is not None:
+            query.reply(keys.state_report(self.id, self.prefix), payload)
 
     def _on_observation(self, obs: Observation, _key: str) -> None:
         now = time.monotonic()
         with self._lock:
-            self.core.on_observation(obs.t, now)
+            self.core.on_observation(obs.t, now, obs.tick)
             self._report_seq += 1
             rep = Report(robot=self.id, seq=self._report_seq, tick=obs.tick, t=obs.t, pose=obs.pose,
                          obstacles=obs.obstacles, targets=obs.targets, drive_epoch=obs.drive_epoch,
-                         drive_velocity=obs.drive_velocity, drive_turn_rate=obs.drive_turn_rate)
-        self._pub_report.put(encode(rep))
+                         drive_velocity=obs.drive_velocity, drive_turn_rate=obs.drive_turn_rate,
+                         term=self.core.term)
+            payload = encode(rep)
+            self._last_report = payload
+        self._pub_report.put(payload)
 
     def _on_command(self, cmd: Command, _key: str) -> None:
         now = time.monotonic()
         with self._lock:
             verdict, a = self.core.on_command(cmd.robot, cmd.epoch, cmd.seq, cmd.velocity,
-                                              cmd.turn_rate, cmd.t, (cmd.window_start, cmd.window_end), now)
+                                              cmd.turn_rate, cmd.t, (cmd.window_start, cmd.window_end), now,
+                                              cmd.term)
         if verdict == "late":
             log.warning("agent %s: command of epoch %d arrived %.3f s after its observation, after "
                         "its window started: holding for that window", self.id, cmd.epoch, a.latency)
         elif verdict != "accepted":
-            log.warning("agent %s: dropped %s command epoch=%d seq=%d", self.id, verdict, cmd.epoch, cmd.seq)
+            held = self._throttle(verdict)
+            if held is not None:
+                log.warning("agent %s: dropped %s command term=%d epoch=%d seq=%d (observed tick %s, "
+                            "term %d)%s", self.id, verdict, cmd.term, cmd.epoch, cmd.seq, self.core.tick,
+                            self.core.term, f" ({held} more like it not logged)" if held else "")
         if a is not None:
             self._publish(a)
 
@@ -101,6 +120,7 @@ class RobotAgent:
 
     def close(self) -> None:
         self._token.undeclare()
+        self._state.undeclare()
         for s in self._subs:
             s.undeclare()
 

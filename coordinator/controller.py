@@ -52,11 +52,10 @@ from .separation import Separation, separation, standoff
 from .shape import fixed_orientation_target, shape_operator, validate_shape
 from sdpteam import limits
 from sdpteam.errors import InvalidInput
+from sdpteam.messages import STATUSES  # noqa: F401  (the protocol's list; documented here)
 
 log = logging.getLogger(__name__)
 
-STATUSES = ("optimal", "reduced_step", "escape", "fallback_hold", "recovering",
-            "uncertified_step", "uncertified_hold")
 CERTIFIED_STATUSES = ("optimal", "reduced_step", "escape", "fallback_hold")
 # the safety program's variants: which LMIs it keeps
 ESCAPE_VARIANTS = (("all", None), ("proximity", ("proximity",)), ("clearance", ()))

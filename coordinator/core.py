@@ -52,6 +52,7 @@ class Reported:
     drive_epoch: int = -1
     drive_velocity: tuple[float, float] = (0.0, 0.0)
     drive_turn_rate: float = 0.0
+    term: int = 0
 
 
 @dataclass(frozen=True)
@@ -92,14 +93,29 @@ class CoordinatorCore:
         self.last_inputs = None  # (controller, state, obstacles, targets, waypoint) of it
         # sequence numbers start from the clock so a restarted coordinator outranks its past
         self._seq = time.time_ns() // 1000
+        self.term = 1  # this coordinator's authority (coordinator.node raises it on takeover)
+        self.world_tick: int | None = None  # the latest tick the world announced
 
-    def offer(self, rep: Reported) -> bool:
-        """Keep the newest report per robot; False if it is older than the one held."""
+    def announce(self, tick: int) -> None:
+        """The world announced tick ``tick``: reports of later ticks are refused, and any
+        held report of a later tick (none the world sent) is dropped."""
+        self.world_tick = tick if self.world_tick is None else max(self.world_tick, tick)
+        for r in [r for r, rep in self.reports.items() if rep.tick > self.world_tick]:
+            del self.reports[r]
+
+    def offer(self, rep: Reported) -> str | None:
+        """Keep the newest report per robot. Returns None when kept, else why not: 'old'
+        (not newer than the one held), 'ahead' (of the tick the world announced), 'time'
+        (its time is not its tick's)."""
+        if self.world_tick is not None and rep.tick > self.world_tick:
+            return "ahead"
+        if abs(rep.t - rep.tick * self.scenario.dt) > 1e-6 * max(1.0, rep.t):
+            return "time"
         old = self.reports.get(rep.robot)
         if old is not None and (rep.tick, rep.seq) <= (old.tick, old.seq):
-            return False
+            return "old"
         self.reports[rep.robot] = rep
-        return True
+        return None
 
     def set_live(self, live: set[str]) -> bool:
         """The robots whose agents are alive now. A robot seen alive before and not now is

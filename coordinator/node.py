@@ -8,6 +8,15 @@ controlled robot (``cmd/<id>``), valid for the window [t_k + L, t_k + L + dt]. T
 coordinator never reads ground truth: it sees only the agents' reports.
 
 Lost robots, and their return, are handled by coordinator.core.CoordinatorCore.
+
+Authority comes from a term number, as a Raft leader's: every command and diagnostics record
+carries the coordinator's term, agents follow the newest term (within a small window above
+theirs), and a coordinator that hears another's diagnostics of a higher term steps down. A
+coordinator that starts, restarts or takes over mid-run asks every agent for its latest
+report (the agents' ``state/report/<id>`` queryables), so it need not wait for messages
+sent once, and takes the term after the highest it hears of. A standby
+(``sdpteam coordinator --standby``) waits for the primary's liveliness token to go and then
+takes over in this way; in between, the robots are stopped by their agents' watchdogs.
 """
 
 from __future__ import annotations
@@ -19,7 +28,8 @@ import time
 import zenoh
 
 from sdpteam import keys
-from sdpteam.messages import Command, Control, Diagnostics, Report, encode
+from sdpteam.errors import InvalidInput, ProtocolError
+from sdpteam.messages import Command, Control, Diagnostics, Report, decode, encode
 from sdpteam.node import Inbox, Liveliness, stop_on_signals
 from sdpteam.scenario import Scenario
 
@@ -52,19 +62,40 @@ def _reported(rep: Report) -> Reported:
                                 x.max_speed, x.max_accel) for x in seq)
 
     return Reported(rep.robot, rep.seq, rep.tick, rep.t, rep.pose, items(rep.obstacles, False),
-                    items(rep.targets, True), rep.drive_epoch, rep.drive_velocity, rep.drive_turn_rate)
+                    items(rep.targets, True), rep.drive_epoch, rep.drive_velocity, rep.drive_turn_rate,
+                    rep.term)
 
 
-def _command(o: Order) -> Command:
+def _command(o: Order, term: int) -> Command:
     return Command(robot=o.robot, epoch=o.epoch, seq=o.seq, t=o.t, velocity=o.velocity,
                    turn_rate=o.turn_rate, certified=o.certified, status=o.status,
-                   window_start=o.window[0], window_end=o.window[1])
+                   window_start=o.window[0], window_end=o.window[1], term=term)
+
+
+def current_reports(session: zenoh.Session, prefix: str, ids, timeout: float = 0.5) -> list[Report]:
+    """Every agent's latest report, asked of their queryables (those that answer within
+    ``timeout`` s); replies that do not decode, or name another robot than their key, are
+    skipped."""
+    out = []
+    for reply in session.get(keys.state_reports_all(prefix), timeout=timeout):
+        if reply.ok is None:
+            continue
+        try:
+            rep = decode(reply.ok.payload.to_bytes(), Report)
+            if rep.robot not in ids or keys.robot_from_key(str(reply.ok.key_expr).replace("/state/report/", "/report/"),
+                                                           prefix) != rep.robot:
+                continue
+        except (ProtocolError, InvalidInput):
+            continue
+        out.append(rep)
+    return out
 
 
 def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PREFIX,
-         stop: threading.Event | None = None, formulation=None) -> int:
-    """Run the coordinator until SIGINT/SIGTERM or the world's stop. Returns 0, or 2 when the
-    scenario's initial state fails validation."""
+         stop: threading.Event | None = None, formulation=None, standby: bool = False) -> int:
+    """Run the coordinator until SIGINT/SIGTERM, the world's stop, or a coordinator of a
+    newer term taking over. standby: wait for the primary's liveliness token to go first
+    (module docstring). Returns 0, or 2 when the scenario's initial state fails validation."""
     report = scenario.validate()
     if not report.ok:
         log.error("coordinator: scenario %s refused:\n%s", scenario.name, report)
@@ -77,11 +108,21 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
 
     clock = WorldClock()
 
-    def on_report(rep: Report, _key: str) -> None:
+    seen_term = [0]  # the highest term heard of in diagnostics
+    repeat = threading.Event()  # a solved tick was reported again
+    last_sent: list = []  # the last epoch's (key, payload) messages, commands then diagnostics
+
+    def on_report(rep: Report, key: str) -> None:
         now = time.perf_counter()
         with lock:
-            clock.observe(rep.t, now)
-            core.offer(_reported(rep))
+            why = core.offer(_reported(rep))
+            if why is None:
+                clock.observe(rep.t, now)
+                if rep.tick == core.epoch:  # the world said the solved tick again: it still waits
+                    repeat.set()
+        if why in ("ahead", "time"):
+            inbox.drop(f"report {why}", key, f"{rep.robot}: tick {rep.tick} at t={rep.t:.6g} s "
+                       f"({'ahead of the world tick ' + str(core.world_tick) if why == 'ahead' else 'not its tick time'})")
         wake.set()
 
     def on_control(msg: Control, _key: str) -> None:
@@ -89,6 +130,32 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
             log.info("coordinator: world announced stop")
             stop.set()
             wake.set()
+        elif msg.action == "tick":
+            with lock:
+                core.announce(msg.epoch)
+
+    def on_diag(d: Diagnostics, _key: str) -> None:
+        with lock:
+            seen_term[0] = max(seen_term[0], d.term)
+            if active[0] and d.term > core.term:
+                log.warning("coordinator: a coordinator of term %d took over (epoch %d); term %d "
+                            "steps down", d.term, d.epoch, core.term)
+                stop.set()
+                wake.set()
+
+    active = [False]  # commanding (a standby is not until it takes over)
+
+    def take_over(session: zenoh.Session) -> None:
+        """Ask the agents for their latest reports and take the term after any heard of."""
+        reps = current_reports(session, prefix, scenario.robot_ids)
+        with lock:
+            for rep in reps:
+                core.offer(_reported(rep))
+            core.term = max([seen_term[0], *(r.term for r in reps)]) + 1
+            active[0] = True
+        log.info("coordinator: term %d, %d of %d agents answered with their latest report%s", core.term,
+                 len(reps), len(scenario.robot_ids),
+                 f" (tick {max(r.tick for r in reps)})" if reps else "")
 
     live_changed = threading.Event()
 
@@ -104,10 +171,35 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
         subs = [
             session.declare_subscriber(keys.reports_all(prefix), inbox.handler(Report, on_report, check_key=True)),
             session.declare_subscriber(keys.control(prefix), Inbox("coordinator control").handler(Control, on_control)),
+            session.declare_subscriber(keys.diagnostics(prefix), Inbox("coordinator diag").handler(Diagnostics, on_diag)),
         ]
+        if standby:
+            token = session.liveliness().declare_token(keys.alive("coordinator", "standby", prefix))
+            primary = Liveliness(session, "coordinator", prefix, wake.set)
+            log.info("coordinator: standby for %s, waiting for the primary to go", scenario.name)
+            seen_primary = False
+            while not stop.is_set():
+                up = "main" in primary.snapshot()
+                seen_primary |= up
+                if seen_primary and not up:
+                    break
+                wake.wait(0.5)
+                wake.clear()
+            primary.undeclare()
+            if stop.is_set():
+                token.undeclare()
+                for s in subs:
+                    s.undeclare()
+                agents.undeclare()
+                return 0
+            token.undeclare()
+            log.warning("coordinator: the primary is gone; the standby takes over")
+        take_over(session)
         token = session.liveliness().declare_token(keys.alive("coordinator", "main", prefix))
-        log.info("coordinator up for %s (%d robots, %s)", scenario.name, len(scenario.robot_ids),
-                 "real-time" if realtime else "lockstep")
+        log.info("coordinator up for %s (%d robots, %s, term %d)", scenario.name, len(scenario.robot_ids),
+                 "real-time" if realtime else "lockstep", core.term)
+        live_changed.set()
+        wake.set()
         try:
             while not stop.is_set():
                 wake.wait(0.5)
@@ -118,6 +210,13 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                         core.set_live(agents.snapshot())
                     epoch = core.ready_tick()
                     if epoch is None:
+                        if repeat.is_set() and last_sent:
+                            # messages sent while the router was down are lost: send the
+                            # solved epoch again (agents drop what they already have)
+                            repeat.clear()
+                            for pub, payload in last_sent:
+                                pub.put(payload)
+                            log.info("coordinator: epoch %d sent again (its tick was announced again)", core.epoch)
                         continue
                     deadline = None
                     if realtime:  # the commands must reach the robots before their window
@@ -126,10 +225,14 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                     orders, record = core.solve(epoch, deadline)
                 if stop.is_set():
                     break
-                for o in orders:  # commands first: their latency is what windows allow for
-                    pubs[o.robot].put(encode(_command(o)))
                 record["dropped_reports"] = inbox.total_dropped
-                diag.put(encode(Diagnostics(epoch=epoch, t=orders[0].t if orders else 0.0, record=record)))
+                sent = [(pubs[o.robot], encode(_command(o, core.term))) for o in orders]
+                sent.append((diag, encode(Diagnostics(epoch=epoch, t=orders[0].t if orders else 0.0,
+                                                      record=record, term=core.term))))
+                for pub, payload in sent:  # commands first: their latency is what windows allow for
+                    pub.put(payload)
+                last_sent[:] = sent
+                repeat.clear()
                 if not record.get("certified", False):
                     log.warning("coordinator: epoch %d %s: %s", epoch, record.get("status"), record.get("message"))
         finally:

@@ -61,7 +61,7 @@ def cmd_agent(args) -> int:
 def cmd_coordinator(args) -> int:
     from coordinator.node import main
     from .zsession import config_from_args
-    return main(config_from_args(args, "client"), _scenario(args.scenario), args.prefix)
+    return main(config_from_args(args, "client"), _scenario(args.scenario), args.prefix, standby=args.standby)
 
 
 def cmd_run(args) -> int:
@@ -149,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("coordinator", help="collects reports and solves the certified SDP each epoch")
     c.add_argument("scenario")
+    c.add_argument("--standby", action="store_true",
+                   help="wait for the primary coordinator's liveliness to go, then take over with a newer term")
     add_common_args(c)
     c.set_defaults(func=cmd_coordinator)
 

@@ -14,6 +14,7 @@ applied         ``<prefix>/applied/<robot>``     agent -> world
 diagnostics     ``<prefix>/diag``                coordinator -> anyone
 control         ``<prefix>/control``             world -> anyone
 alive           ``<prefix>/alive/<role>/<name>`` liveliness tokens
+state           ``<prefix>/state/report/<robot>`` queryable: the agent's latest report
 ==============  ===============================  ===========================
 """
 
@@ -43,6 +44,8 @@ __all__ = [
     "applied_all",
     "alive_all",
     "robot_from_key",
+    "state_report",
+    "state_reports_all",
 ]
 
 DEFAULT_PREFIX = "sdpteam"
@@ -189,6 +192,18 @@ def alive_all(role: str | None = None, prefix: str = DEFAULT_PREFIX) -> str:
     if role is None:
         return f"{base}/**"
     return f"{base}/{_validate_chunk(role, 'role')}/*"
+
+
+def state_report(robot: str, prefix: str = DEFAULT_PREFIX) -> str:
+    """Key of ``robot``'s agent's queryable answering its latest report:
+    ``<prefix>/state/report/<robot>`` (a coordinator that starts or takes over mid-run asks it
+    instead of waiting for messages sent once)."""
+    return f"{validate_prefix(prefix)}/state/report/{validate_robot_id(robot)}"
+
+
+def state_reports_all(prefix: str = DEFAULT_PREFIX) -> str:
+    """Wildcard over every agent's report queryable: ``<prefix>/state/report/*``."""
+    return f"{validate_prefix(prefix)}/state/report/*"
 
 
 def robot_from_key(key: str, prefix: str = DEFAULT_PREFIX) -> str:

@@ -42,13 +42,24 @@ __all__ = [
     "MESSAGE_TYPES",
     "APPLIED_REASONS",
     "CONTROL_ACTIONS",
+    "PROTOCOL_VERSION",
+    "STATUSES",
+    "DIAGNOSTIC_STATUSES",
     "encode",
     "decode",
     "validate_robot",
 ]
 
+#: The wire protocol's version, carried by every message as ``v``; a decoder refuses any other.
+#: 3: coordinator terms (Command, Report, Diagnostics).
+PROTOCOL_VERSION = 3
 #: Values of :attr:`Applied.reason`.
 APPLIED_REASONS: tuple[str, ...] = ("command", "watchdog", "limit", "late")
+#: The controller's epoch statuses (coordinator.controller), and those a Diagnostics record
+#: may carry (plus the coordinator's refusal of reports that make no sense together).
+STATUSES: tuple[str, ...] = ("optimal", "reduced_step", "escape", "fallback_hold", "recovering",
+                             "uncertified_step", "uncertified_hold")
+DIAGNOSTIC_STATUSES: tuple[str, ...] = STATUSES + ("invalid_input",)
 #: Values of :attr:`Control.action`.
 CONTROL_ACTIONS: tuple[str, ...] = ("start", "stop", "tick")
 
@@ -347,7 +358,7 @@ class Observation:
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/observation"
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = PROTOCOL_VERSION
 
     robot: str
     tick: int
@@ -382,10 +393,11 @@ class Report:
         obstacles: sensed obstacles, positions relative to the robot (as sensed).
         targets: sensed targets, positions relative to the robot (as sensed).
         drive_epoch, drive_velocity, drive_turn_rate: as in the Observation.
+        term: the highest coordinator term the agent has accepted a command of (0: none).
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/report"
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = PROTOCOL_VERSION
 
     robot: str
     seq: int
@@ -397,13 +409,14 @@ class Report:
     drive_epoch: int = -1
     drive_velocity: tuple[float, float] = (0.0, 0.0)
     drive_turn_rate: float = 0.0
+    term: int = 0
 
     __post_init__ = _post_init
 
     @staticmethod
     def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
         yield from _rule_robot(v)
-        yield from _rule_counters(v, "seq", "tick")
+        yield from _rule_counters(v, "seq", "tick", "term")
         yield from _rule_time(v)
         yield from _rule_pose_and_drive(v)
 
@@ -427,7 +440,7 @@ class Command:
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/command"
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = PROTOCOL_VERSION
 
     robot: str
     epoch: int
@@ -439,13 +452,14 @@ class Command:
     status: str
     window_start: float
     window_end: float
+    term: int = 1
 
     __post_init__ = _post_init
 
     @staticmethod
     def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
         yield from _rule_robot(v)
-        yield from _rule_counters(v, "epoch", "seq")
+        yield from _rule_counters(v, "epoch", "seq", "term")
         yield from _rule_time(v)
         yield from _rule_bounds(v, t="time", velocity="speed", turn_rate="turn_rate")
         yield from _rule_window(v)
@@ -471,7 +485,7 @@ class Applied:
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/applied"
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = PROTOCOL_VERSION
 
     robot: str
     epoch: int
@@ -505,20 +519,22 @@ class Diagnostics:
         record: str-keyed dict of None/bool/int/finite float/str/list/dict values
             (λ2 values, margins, objective terms, solve time in seconds, status ...).
             Stored as a normalised deep copy (tuples become lists).
+        term: the term of the coordinator that solved it.
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/diagnostics"
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = PROTOCOL_VERSION
 
     epoch: int
     t: float
     record: dict[str, Any]
+    term: int = 1
 
     __post_init__ = _post_init
 
     @staticmethod
     def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
-        yield from _rule_counters(v, "epoch")
+        yield from _rule_counters(v, "epoch", "term")
         yield from _rule_time(v)
 
 
@@ -533,7 +549,7 @@ class Control:
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/control"
-    VERSION: ClassVar[int] = 2
+    VERSION: ClassVar[int] = PROTOCOL_VERSION
 
     action: str
     epoch: int

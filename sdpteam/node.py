@@ -16,6 +16,7 @@ import zenoh
 
 from . import keys
 from .errors import ProtocolError
+from .logs import Throttle, clip
 from .messages import decode
 from .zsession import stop_on_signals  # noqa: F401  (re-exported for the nodes)
 
@@ -24,7 +25,11 @@ log = logging.getLogger(__name__)
 
 class Inbox:
     """Strict decoding for subscriber callbacks: a malformed, wrong-schema or unknown-robot
-    message is counted under ``dropped[reason]``, logged, and never raised into zenoh."""
+    message is counted under ``dropped[reason]``, logged (throttled and clipped: a flood of
+    bad messages cannot flood the log), and never raised into zenoh.
+
+    ``check``, when given, is a further check of a decoded message: it returns what is
+    wrong with it (the message is then dropped like a malformed one) or None."""
 
     def __init__(self, name: str, known_robots: Iterable[str] | None = None) -> None:
         self.name = name
@@ -32,9 +37,19 @@ class Inbox:
         self.dropped: Counter = Counter()
         self.received: Counter = Counter()
         self._lock = threading.Lock()
+        self._throttle = Throttle()
 
-    def handler(self, expect: type, deliver: Callable,
-                check_key: bool = False) -> Callable[[zenoh.Sample], None]:
+    def drop(self, reason: str, key: str, detail: object) -> None:
+        """Count a refused message under ``reason`` and log it (throttled per reason)."""
+        with self._lock:
+            self.dropped[reason] += 1
+            held = self._throttle(reason)
+        if held is not None:
+            log.warning("%s: dropped message on %s: %s%s", self.name, clip(key, 80), clip(detail),
+                        f" ({held} more like it not logged)" if held else "")
+
+    def handler(self, expect: type, deliver: Callable, check_key: bool = False,
+                check: Callable[[object], str | None] | None = None) -> Callable[[zenoh.Sample], None]:
         """A zenoh callback that decodes ``expect`` and calls ``deliver(msg, key)``.
 
         check_key: the key's last chunk must be the message's robot (per-robot channels)."""
@@ -47,11 +62,12 @@ class Inbox:
                 if robot is not None and self.known is not None and robot not in self.known:
                     raise ProtocolError(f"{expect.SCHEMA}: unknown robot {robot!r}")
                 if check_key and key.rsplit("/", 1)[-1] != robot:
-                    raise ProtocolError(f"{expect.SCHEMA}: robot {robot!r} does not match key {key}")
+                    raise ProtocolError(f"{expect.SCHEMA}: robot {robot!r} does not match key {clip(key, 80)}")
+                problem = check(msg) if check is not None else None
+                if problem is not None:
+                    raise ProtocolError(f"{expect.SCHEMA}: {problem}")
             except ProtocolError as exc:
-                with self._lock:
-                    self.dropped[str(exc).split(":")[0]] += 1
-                log.warning("%s: dropped message on %s: %s", self.name, key, exc)
+                self.drop(str(exc).split(":")[0], key, exc)
                 return
             with self._lock:
                 self.received[expect.SCHEMA] += 1

@@ -8,11 +8,13 @@ lets each name publish, subscribe and declare liveliness only on the keys of its
 role (user name)   may publish                                 may subscribe to
 =================  ==========================================  =================================
 ``coordinator``,   ``cmd/*``, ``diag``, own liveliness token   ``report/*``, ``control``,
-``standby``                                                    liveliness, ``state`` queries
+``standby``                                                    ``diag``, liveliness, ``state``
+                                                               queries
 ``world``          ``obs/*``, ``control``, ``state`` replies,  ``applied/*``, ``diag``,
                    own liveliness token                        liveliness
-``agent-<name>``   ``report/<r>``, ``applied/<r>`` and the     ``obs/<r>``, ``cmd/<r>``,
-                   liveliness token of each robot r it hosts   ``control``
+``agent-<name>``   ``report/<r>``, ``applied/<r>``, answers    ``obs/<r>``, ``cmd/<r>``,
+                   on ``state/report/<r>`` and the liveliness  ``control``
+                   token of each robot r it hosts
 ``observer``       nothing                                     everything under the prefix
 =================  ==========================================  =================================
 
@@ -114,16 +116,18 @@ def access_control(agent_groups: Mapping[str, Sequence[str]], prefix: str = keys
         # may learn which keys are subscribed (nothing else flows with it)
         _rule("see-subscribers", ["declare_subscriber"], [f"{P}/**"], "egress"),
         _rule("coordinator-in", ["put"], [keys.commands_all(P), keys.diagnostics(P)], "ingress"),
-        _rule("coordinator-sub", ["declare_subscriber"], [keys.reports_all(P), keys.control(P)], "ingress"),
-        _rule("coordinator-out", ["put"], [keys.reports_all(P), keys.control(P)], "egress"),
+        # coordinators hear each other's diagnostics: a newer term makes an older one step down
+        _rule("coordinator-sub", ["declare_subscriber"], [keys.reports_all(P), keys.control(P), keys.diagnostics(P)],
+              "ingress"),
+        _rule("coordinator-out", ["put"], [keys.reports_all(P), keys.control(P), keys.diagnostics(P)], "egress"),
         _rule("coordinator-query", ["query"], [f"{P}/state/**"], "ingress"),
         _rule("coordinator-replies", ["reply"], [f"{P}/state/**"], "egress"),
         _rule("coordinator-token", ["liveliness_token"], [keys.alive_all("coordinator", P)], "ingress"),
         _rule("world-in", ["put"], [keys.observations_all(P), keys.control(P)], "ingress"),
         _rule("world-sub", ["declare_subscriber"], [keys.applied_all(P), keys.diagnostics(P)], "ingress"),
         _rule("world-out", ["put"], [keys.applied_all(P), keys.diagnostics(P)], "egress"),
-        _rule("world-queryable", ["declare_queryable", "reply"], [f"{P}/state/**"], "ingress"),
-        _rule("world-queries", ["query"], [f"{P}/state/**"], "egress"),
+        _rule("world-queryable", ["declare_queryable", "reply"], [f"{P}/state/world"], "ingress"),
+        _rule("world-queries", ["query"], [f"{P}/state/world"], "egress"),
         _rule("world-token", ["liveliness_token"], [keys.alive("world", "main", P)], "ingress"),
         _rule("observer-sub", ["declare_subscriber"], [f"{P}/**"], "ingress"),
         _rule("observer-out", ["put"], [f"{P}/**"], "egress"),
@@ -150,7 +154,8 @@ def access_control(agent_groups: Mapping[str, Sequence[str]], prefix: str = keys
         sid = f"agent-{name}"
         agents.append(sid)
         subjects.append({"id": sid, "usernames": [agent_user(name)]})
-        own = [f"agent-{name}-in", f"agent-{name}-sub", f"agent-{name}-out", f"agent-{name}-token"]
+        own = [f"agent-{name}-in", f"agent-{name}-sub", f"agent-{name}-out", f"agent-{name}-token",
+               f"agent-{name}-state", f"agent-{name}-queries"]
         rules += [
             _rule(own[0], ["put"], [k for r in robots for k in (keys.report(r, P), keys.applied(r, P))], "ingress"),
             _rule(own[1], ["declare_subscriber"],
@@ -158,6 +163,8 @@ def access_control(agent_groups: Mapping[str, Sequence[str]], prefix: str = keys
             _rule(own[2], ["put"], [k for r in robots for k in (keys.observation(r, P), keys.command(r, P))],
                   "egress"),
             _rule(own[3], ["liveliness_token"], [keys.alive("agent", r, P) for r in robots], "ingress"),
+            _rule(own[4], ["declare_queryable", "reply"], [keys.state_report(r, P) for r in robots], "ingress"),
+            _rule(own[5], ["query"], [keys.state_report(r, P) for r in robots], "egress"),
         ]
         policies.append({"id": sid, "subjects": [sid], "rules": own})
     if agents:

@@ -21,7 +21,7 @@ def core(request):
 def report(sc, rid, tick, pose=None, seq=None, drive=(0.0, 0.0)):
     r = sc.robot(rid)
     x, y = pose if pose is not None else r.position
-    return Reported(robot=rid, seq=seq if seq is not None else tick, tick=tick, t=0.1 * tick,
+    return Reported(robot=rid, seq=seq if seq is not None else tick, tick=tick, t=sc.dt * tick,
                     pose=(float(x), float(y), 0.0), obstacles=(), targets=(),
                     drive_epoch=tick - 1 if any(drive) else -1, drive_velocity=drive)
 
@@ -291,7 +291,7 @@ def test_a_returning_robot_waits_while_a_target_is_outside_every_cone(request):
         for rid in ids:
             x, y = sc.robot(rid).position
             seen = (SensedItem("t0", (target[0] - x, target[1] - y), (0.0, 0.0)),)
-            core.offer(Reported(rid, tick, tick, 0.1 * tick, (x, y, sc.robot(rid).heading), (), seen))
+            core.offer(Reported(rid, tick, tick, sc.dt * tick, (x, y, sc.robot(rid).heading), (), seen))
 
     core.set_live(set(ids))
     offer_all(0, (0.0, 0.0))

@@ -160,6 +160,13 @@ def test_agent_drops_malformed_and_replayed_commands(tmp_path):
         team.wait_alive("agent", "r0")
         coordinator = team.as_role("coordinator")  # a credentialed coordinator gone wrong
         put = lambda payload: coordinator.put(keys.command("r0"), payload)
+        # the world's observation of tick 2: commands are taken for epochs 1 to 3 only
+        reports = Collector(Report)
+        rsub = team.session.declare_subscriber(keys.report("r0"), reports)
+        team.as_role("world").put(keys.observation("r0"), encode(Observation(
+            robot="r0", tick=2, t=0.2, pose=(0.0, 0.0, 0.0), obstacles=(), targets=())))
+        reports.wait(lambda items: items)
+        rsub.undeclare()
 
         def cmd(epoch, seq, vx, robot="r0"):
             return encode(Command(robot=robot, epoch=epoch, seq=seq, t=0.0, velocity=(vx, 0.0),
@@ -175,7 +182,9 @@ def test_agent_drops_malformed_and_replayed_commands(tmp_path):
         put(msgpack.packb({"schema": "sdpteam/command", "v": 2}))  # wrong version
         put(cmd(2, 12, 0.9, robot="r1"))                           # another robot's command
         put(cmd(1, 10, 0.9))                                       # replayed
-        put(cmd(3, 9, 0.9))                                        # older sequence number
+        put(cmd(1, 9, 0.9))                                        # older sequence number
+        put(cmd(9, 99, 0.9))                                       # an epoch far from the tick
+        put(cmd(2**64 - 1, 2**64 - 1, 0.9))                        # a lock-out attempt
         put(cmd(2, 13, 0.2))                                       # valid: the barrier
         items = applied.wait(lambda items: len(items) >= 2 and items)
         got = [(m.seq, m.velocity[0], m.reason) for _, _, m in items]
@@ -186,7 +195,7 @@ def test_agent_drops_malformed_and_replayed_commands(tmp_path):
         assert items[2][2].velocity == (1.0, 0.0) and items[2][2].reason == "limit"
         sub.undeclare()
         assert team.procs["agent"].poll() is None  # still running
-        assert team.log("agent").count("dropped") >= 6
+        assert team.log("agent").count("dropped") >= 8
 
 
 def test_coordinator_drops_bad_reports_and_counts_them(tmp_path):

@@ -273,8 +273,10 @@ def test_an_epoch_is_certified_only_as_executed():
 
 def test_latency_percentiles_of_the_summary():
     core = WorldCore(scenario.loads(CONTACT))
+    dt = core.scenario.dt
     for k, lat in enumerate(np.linspace(0.0, 0.09, 10)):
-        core.schedule("a", k, (0.0, 0.0), 0.0, "command", (0.5 * k, 0.5 * k + 0.5), float(lat))
+        core.schedule("a", k, (0.0, 0.0), 0.0, "command", (dt * k, dt * (k + 1)), float(lat))
+        core.step(k, None)
     lat = core.summary()["latency_s"]
     assert lat["median"] == pytest.approx(0.045) and lat["p90"] == pytest.approx(0.081)
     assert lat["max"] == pytest.approx(0.09)
@@ -284,8 +286,12 @@ def agent(**kw):
     return AgentCore("r0", max_speed=1.0, max_turn_rate=0.1, watchdog=0.5, **kw)
 
 
-def cmd(a, epoch, seq, v, t=0.0, window=(0.0, 0.1), now=0.0, robot="r0", w=0.0):
-    return a.on_command(robot, epoch, seq, v, w, t, window, now)
+def cmd(a, epoch, seq, v, t=0.0, window=(0.0, 0.1), now=0.0, robot="r0", w=0.0, term=1, observed=True):
+    """Offer a command; observed: the agent has observed the epoch's world tick (as it has
+    whenever the coordinator could compute the command), else its tick is left alone."""
+    if observed:
+        a.tick = max(a.tick if a.tick is not None else epoch, epoch)
+    return a.on_command(robot, epoch, seq, v, w, t, window, now, term)
 
 
 def test_agent_core_limits_order_and_invalid_commands():
@@ -295,14 +301,44 @@ def test_agent_core_limits_order_and_invalid_commands():
     np.testing.assert_allclose(out.velocity, (0.6, 0.8))
     assert out.turn_rate == 0.1 and (out.window_start, out.window_end) == (0.0, 0.1)
     assert cmd(a, 0, 5, (0.1, 0.0))[0] == "stale"  # same sequence number: a replay
-    assert cmd(a, 1, 4, (0.1, 0.0))[0] == "stale"  # older sequence number
+    assert cmd(a, 0, 4, (0.1, 0.0))[0] == "stale"  # older sequence number of the same epoch
     assert cmd(a, 2, 9, (0.1, 0.0), robot="r1")[0] == "wrong_robot"
     assert cmd(a, 2, 6, (float("nan"), 0.0))[0] == "invalid"
     assert cmd(a, 2, 7, (0.1, 0.0), t=0.2, window=(0.1, 0.3))[0] == "invalid"  # window before its observation
     assert cmd(a, 2, 8, (0.1, 0.0), t=0.2, window=(0.3, 0.3))[0] == "invalid"  # empty window
     verdict, out = cmd(a, 2, 9, (0.1, 0.0), t=0.2, window=(0.2, 0.3))
     assert verdict == "accepted" and out.reason == "command" and out.velocity == (0.1, 0.0)
-    assert a.dropped == {"stale": 2, "wrong_robot": 1, "invalid": 3, "late": 0}
+    assert a.dropped == {"stale": 2, "wrong_robot": 1, "invalid": 3, "late": 0, "out_of_window": 0}
+
+
+def test_agent_core_accepts_epochs_only_next_to_the_observed_tick():
+    a = agent()
+    assert cmd(a, 0, 1, (0.1, 0.0), observed=False)[0] == "out_of_window"  # nothing observed yet
+    a.on_observation(0.5, now=0.0, tick=5)
+    assert cmd(a, 7, 2, (0.1, 0.0), observed=False)[0] == "out_of_window"  # two ahead
+    assert cmd(a, 2**64 - 1, 2**64 - 1, (0.1, 0.0), observed=False)[0] == "out_of_window"
+    assert cmd(a, 3, 3, (0.1, 0.0), observed=False)[0] == "out_of_window"  # two behind
+    assert cmd(a, 4, 4, (0.1, 0.0), t=0.4, window=(0.5, 0.6), observed=False)[0] == "accepted"
+    assert cmd(a, 6, 5, (0.1, 0.0), t=0.6, window=(0.6, 0.7), observed=False)[0] == "accepted"
+    # a huge seq within an epoch blocks that epoch only: the next epoch is newer
+    assert cmd(a, 6, 2**64 - 1, (0.1, 0.0), t=0.6, window=(0.6, 0.7), observed=False)[0] == "accepted"
+    a.on_observation(0.6, now=0.1, tick=6)
+    assert cmd(a, 7, 1, (0.2, 0.0), t=0.7, window=(0.7, 0.8), observed=False)[0] == "accepted"
+    a.on_observation(0.4, now=0.2, tick=4)  # an old observation does not move the tick back
+    assert a.tick == 6 and a.dropped["out_of_window"] == 4
+
+
+def test_agent_core_follows_the_newest_term_within_its_window():
+    a = agent()
+    assert cmd(a, 10, 100, (0.1, 0.0), term=1)[0] == "accepted" and a.term == 1
+    # a newer coordinator (term 2) restarts its counters: accepted though its seq is lower
+    assert cmd(a, 10, 1, (0.2, 0.0), term=2)[0] == "accepted" and a.term == 2
+    assert cmd(a, 11, 101, (0.3, 0.0), term=1)[0] == "stale"  # the old coordinator is out
+    assert cmd(a, 11, 2, (0.3, 0.0), term=2 + 5)[0] == "out_of_window"  # a term far ahead
+    assert cmd(a, 11, 2, (0.3, 0.0), term=2 + 4)[0] == "accepted" and a.term == 6
+    assert cmd(a, 11, 3, (0.3, 0.0), term=2**64 - 1)[0] == "out_of_window"
+    assert a.term == 6 and a.dropped == {"stale": 1, "wrong_robot": 0, "invalid": 0, "late": 0,
+                                          "out_of_window": 2}
 
 
 def test_agent_core_refuses_commands_that_miss_their_window_in_real_time():

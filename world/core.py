@@ -18,10 +18,13 @@ wrong certificate: it is logged as an error.
 from __future__ import annotations
 
 import logging
+import math
 from collections import Counter
 
 import numpy as np
 
+from sdpteam.logs import Throttle
+from sdpteam.messages import DIAGNOSTIC_STATUSES
 from sdpteam.scenario import Scenario
 
 from .audit import CollisionAuditor
@@ -30,8 +33,45 @@ from .sim import Window, World
 
 log = logging.getLogger(__name__)
 
+DIAGNOSTICS_AHEAD = 2  # epochs ahead of the world a diagnostics record or window may be for
 AS_CERTIFIED = ("command",)  # drive reasons that execute the certified step as planned
 HELD = ("late", "lost", "none")  # the drive held for the window instead
+
+
+def _finite_number(x: object) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and x == x and abs(x) != float("inf")
+
+
+def diagnostics_problem(record: dict, robot_ids) -> str | None:
+    """What is wrong with a coordinator's diagnostics record for the world's bookkeeping
+    (None if nothing): the fields the world acts on must have their types and name known
+    robots; everything else is only logged."""
+    ids = set(robot_ids)
+    for name in ("lost", "active", "hold_covered"):
+        v = record.get(name)
+        if v is None:
+            continue
+        if not isinstance(v, list) or not all(isinstance(r, str) for r in v):
+            return f"field '{name}' must be a list of robot ids, got {type(v).__name__}"
+        unknown = sorted(set(v) - ids)
+        if unknown:
+            return f"field '{name}' names unknown robot(s) {', '.join(map(repr, unknown[:3]))}"
+    if "certified" in record and not isinstance(record["certified"], bool):
+        return f"field 'certified' must be a bool, got {type(record['certified']).__name__}"
+    status = record.get("status")
+    if status is not None and status not in DIAGNOSTIC_STATUSES:
+        return f"field 'status': unknown status {str(status)[:40]!r}"
+    committed = record.get("committed")
+    if committed is not None and not (isinstance(committed, dict) and isinstance(committed.get("passed", False), bool)):
+        return "field 'committed' must be a map with a boolean 'passed'"
+    l2 = record.get("lambda2")
+    if l2 is not None and not (isinstance(l2, dict) and all(v is None or _finite_number(v) for v in l2.values())):
+        return "field 'lambda2' must map certificates to finite numbers or null"
+    for name in ("solve_ms", "epoch_ms"):
+        v = record.get(name)
+        if v is not None and not (_finite_number(v) and v >= 0):
+            return f"field '{name}' must be a finite number >= 0"
+    return None
 
 
 class WorldCore:
@@ -53,6 +93,9 @@ class WorldCore:
         self.late: Counter = Counter()  # robot -> windows it held for a late command
         self.latencies: list[float] = []  # of every command executed, s
         self.wrong_certificates = 0  # epochs with a contact logged certified (must stay 0)
+        self.refused: Counter = Counter()  # robot -> command windows refused as implausible
+        self.clamped: Counter = Counter()  # robot -> windows the world cut to physics
+        self._throttle = Throttle()
 
     # ------------------------------------------------------------------ inputs
     def schedule(self, robot: str, epoch: int, velocity, turn_rate: float, reason: str,
@@ -66,9 +109,32 @@ class WorldCore:
             return None
         if reason == "late":
             velocity, turn_rate = (0.0, 0.0), 0.0
-        win = self.world.schedule(i, Window(epoch, window[0], window[1],
+        # the world trusts physics, not agents: a window for an epoch that is not near, or
+        # one that starts far ahead, is refused; one longer than an epoch ends after dt
+        current, dt = len(self.epochs), self.scenario.dt
+        start, end = float(window[0]), float(window[1])
+        if not (current - 1 <= epoch <= current + DIAGNOSTICS_AHEAD
+                and start <= self.world.t + (DIAGNOSTICS_AHEAD + 1) * dt + self.latency):
+            self.refused[robot] += 1
+            if self._throttle(("refused", robot)) is not None:
+                log.warning("world: refused %s's window of epoch %d over [%.3f, %.3f) s at epoch %d, "
+                            "t=%.3f s: not a window of a near epoch (%d refused)", robot, epoch, start, end,
+                            current, self.world.t, self.refused[robot])
+            return None
+        if end - start > dt * (1 + 1e-9):
+            self.clamped[robot] += 1
+            if self._throttle(("long", robot)) is not None:
+                log.warning("world: %s's window of epoch %d lasts %.3g s, longer than an epoch: it "
+                            "ends after dt = %.3f s", robot, epoch, end - start, dt)
+            end = start + dt
+        win = self.world.schedule(i, Window(epoch, start, end,
                                             (float(velocity[0]), float(velocity[1])),
                                             float(turn_rate), reason))
+        if win.reason == "limit" and reason == "command":
+            self.clamped[robot] += 1
+            if self._throttle(("limit", robot)) is not None:
+                log.warning("world: %s's window of epoch %d asked for %.3g m/s, %.3g rad/s: executed "
+                            "within the robot's limits", robot, epoch, math.hypot(*velocity), turn_rate)
         if win.reason in ("command", "limit"):
             self.latencies.append(float(latency))
         return win
@@ -177,4 +243,6 @@ class WorldCore:
         slots = len(self.epochs) * len(self.world.robot_ids)  # (epoch, robot) windows
         s["late_fraction"] = sum(self.late.values()) / slots if slots else 0.0
         s["wrong_certificates"] = self.wrong_certificates
+        s["refused_windows"] = dict(sorted(self.refused.items()))
+        s["clamped_windows"] = dict(sorted(self.clamped.items()))
         return s

@@ -28,12 +28,13 @@ from sdpteam.messages import Applied, Control, Diagnostics, Observation, Sensed,
 from sdpteam.node import Inbox, Liveliness, stop_on_signals
 from sdpteam.scenario import Scenario
 
-from .core import WorldCore
+from .core import DIAGNOSTICS_AHEAD, WorldCore, diagnostics_problem
 from .record import RunWriter
 
 log = logging.getLogger(__name__)
 
-DIAGNOSTICS_AHEAD = 2  # epochs ahead of the world a diagnostics record may be kept for
+RESEND_S = 1.0  # lockstep: a tick still waited for after this long is announced again
+
 
 
 def _observation(core: WorldCore, i: int, tick: int) -> Observation:
@@ -66,6 +67,8 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
     lost: set[str] = set()  # robots uncontrolled this epoch: agent gone, or not commanded
     ever_lost: set[str] = set()
     inbox = Inbox("world", ids)
+    diag_inbox = Inbox("world diag")
+    handovers: list[dict] = []
 
     def uncontrolled(diag: dict | None) -> set[str]:
         """Robots nothing commands: those whose agent is gone and those the coordinator's
@@ -86,12 +89,23 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                           (a.window_start, a.window_end), a.latency)
             lock.notify_all()
 
-    def on_diag(d: Diagnostics, _key: str) -> None:
+    term = [0]  # the newest coordinator term heard of
+
+    def on_diag(d: Diagnostics, key: str) -> None:
         with lock:
+            if d.term < term[0]:
+                diag_inbox.drop("diagnostics of an older term", key, f"term {d.term} < {term[0]}, epoch {d.epoch}")
+                return
+            if d.term > term[0]:
+                if term[0]:
+                    log.warning("world: coordinator term %d took over from term %d at epoch %d", d.term,
+                                term[0], d.epoch)
+                handovers.append({"term": d.term, "epoch": d.epoch, "after_term": term[0] or None})
+                term[0] = d.term
             # a record for an epoch already integrated is moot, and one for an epoch far
             # ahead cannot be the coordinator's (it solves the epoch the world observed)
             if len(core.epochs) <= d.epoch <= len(core.epochs) + DIAGNOSTICS_AHEAD:
-                diags[d.epoch] = {**d.record, "epoch": d.epoch}
+                diags[d.epoch] = {**d.record, "epoch": d.epoch, "term": d.term}
             lock.notify_all()
 
     def notify():
@@ -105,7 +119,8 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
         control = session.declare_publisher(keys.control(prefix))
         subs = [
             session.declare_subscriber(keys.applied_all(prefix), inbox.handler(Applied, on_applied, check_key=True)),
-            session.declare_subscriber(keys.diagnostics(prefix), Inbox("world diag").handler(Diagnostics, on_diag)),
+            session.declare_subscriber(keys.diagnostics(prefix), diag_inbox.handler(
+                Diagnostics, on_diag, check=lambda d: diagnostics_problem(d.record, ids))),
         ]
         agents = Liveliness(session, "agent", prefix, notify)
         coord = Liveliness(session, "coordinator", prefix, notify)
@@ -125,7 +140,9 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
         try:
             def observe(k: int) -> None:
                 with lock:
+                    tick = encode(Control(action="tick", epoch=k, t=core.world.t))
                     observations = [encode(_observation(core, i, k)) for i in range(len(ids))]
+                control.put(tick)  # first: the coordinator refuses reports of unannounced ticks
                 for rid, payload in zip(ids, observations):
                     pubs[rid].put(payload)
 
@@ -146,12 +163,22 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                             break
                     else:
                         deadline = time.monotonic() + stall_timeout
+                        resend = time.monotonic() + RESEND_S
                         while not stop.is_set():
                             if k in diags and not waiting_for(k):
                                 break
                             if time.monotonic() > deadline:
                                 break
-                            lock.wait(min(0.5, max(0.0, deadline - time.monotonic())))
+                            if time.monotonic() > resend:
+                                # messages sent while a coordinator or the router was down
+                                # are lost: say the tick again (a duplicate changes nothing)
+                                lock.release()
+                                try:
+                                    observe(k)
+                                finally:
+                                    lock.acquire()
+                                resend = time.monotonic() + RESEND_S
+                            lock.wait(min(0.5, max(0.0, deadline - time.monotonic()), RESEND_S))
                         else:
                             code = 1
                             break
@@ -191,7 +218,9 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
                 summary = core.summary()
             summary["completed"] = code == 0 and len(core.epochs) == n_epochs
             summary["lost_robots"] = sorted(ever_lost)
-            summary["dropped_messages"] = inbox.total_dropped
+            summary["coordinator_terms"] = handovers
+            summary["dropped_messages"] = inbox.total_dropped + diag_inbox.total_dropped
+            summary["dropped_by_reason"] = dict(sorted((inbox.dropped + diag_inbox.dropped).items()))
             writer.close(summary)
             token.undeclare()
             for s in subs:
