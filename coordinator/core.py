@@ -95,22 +95,35 @@ class CoordinatorCore:
         self._seq = time.time_ns() // 1000
         self.term = 1  # this coordinator's authority (coordinator.node raises it on takeover)
         self.world_tick: int | None = None  # the latest tick the world announced
+        self._early: dict[str, Reported] = {}  # reports of the next tick, before its announcement
 
     def announce(self, tick: int) -> None:
-        """The world announced tick ``tick``: reports of later ticks are refused, and any
-        held report of a later tick (none the world sent) is dropped."""
+        """The world announced tick ``tick``: reports of later ticks are refused, any held
+        report of a later tick (none the world sent) is dropped, and a report of this tick
+        that came before the announcement is taken."""
         self.world_tick = tick if self.world_tick is None else max(self.world_tick, tick)
         for r in [r for r, rep in self.reports.items() if rep.tick > self.world_tick]:
             del self.reports[r]
+        early = [rep for rep in self._early.values() if rep.tick <= self.world_tick]
+        self._early = {r: rep for r, rep in self._early.items() if rep.tick > self.world_tick}
+        for rep in early:
+            self.offer(rep)
 
     def offer(self, rep: Reported) -> str | None:
         """Keep the newest report per robot. Returns None when kept, else why not: 'old'
-        (not newer than the one held), 'ahead' (of the tick the world announced), 'time'
+        (not newer than the one held), 'early' (of the tick after the one the world
+        announced: held, one per robot, until it is announced; messages on different keys
+        may overtake each other), 'ahead' (of the tick the world announced, by more), 'time'
         (its time is not its tick's)."""
-        if self.world_tick is not None and rep.tick > self.world_tick:
-            return "ahead"
         if abs(rep.t - rep.tick * self.scenario.dt) > 1e-6 * max(1.0, rep.t):
             return "time"
+        if self.world_tick is not None and rep.tick > self.world_tick:
+            if rep.tick > self.world_tick + 1:
+                return "ahead"
+            held = self._early.get(rep.robot)
+            if held is None or rep.seq > held.seq:
+                self._early[rep.robot] = rep
+            return "early"
         old = self.reports.get(rep.robot)
         if old is not None and (rep.tick, rep.seq) <= (old.tick, old.seq):
             return "old"

@@ -114,7 +114,7 @@ def access_control(agent_groups: Mapping[str, Sequence[str]], prefix: str = keys
               [alive], "egress"),
         # a declared publisher sends only where it has heard of a subscriber: every member
         # may learn which keys are subscribed (nothing else flows with it)
-        _rule("see-subscribers", ["declare_subscriber"], [f"{P}/**"], "egress"),
+        _rule("see-subscribers", ["declare_subscriber", "declare_queryable"], [f"{P}/**"], "egress"),
         _rule("coordinator-in", ["put"], [keys.commands_all(P), keys.diagnostics(P)], "ingress"),
         # coordinators hear each other's diagnostics: a newer term makes an older one step down
         _rule("coordinator-sub", ["declare_subscriber"], [keys.reports_all(P), keys.control(P), keys.diagnostics(P)],
@@ -164,7 +164,9 @@ def access_control(agent_groups: Mapping[str, Sequence[str]], prefix: str = keys
                   "egress"),
             _rule(own[3], ["liveliness_token"], [keys.alive("agent", r, P) for r in robots], "ingress"),
             _rule(own[4], ["declare_queryable", "reply"], [keys.state_report(r, P) for r in robots], "ingress"),
-            _rule(own[5], ["query"], [keys.state_report(r, P) for r in robots], "egress"),
+            # a query reaches a queryable under the asker's key expression (a wildcard):
+            # receiving queries reveals nothing, answering is limited by own[4]
+            _rule(own[5], ["query"], [f"{P}/state/report/**"], "egress"),
         ]
         policies.append({"id": sid, "subjects": [sid], "rules": own})
     if agents:
