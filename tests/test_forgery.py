@@ -165,6 +165,7 @@ def test_a_new_coordinator_takes_over_with_a_newer_term(tmp_path, mode, how):
         if how == "restart":
             team.start("coordinator-again", "coordinator", str(scen))
         first = cmds.wait(lambda items: [t for t, _, m in items if m.term == 2], timeout=60)[0]
+        print(f"{how} {mode}: term 2 commanded {first - t_kill:.3f} s after the kill")
         if how == "standby":
             assert first - t_kill <= 1.0, first - t_kill
         assert team.wait_exit("world", 120) == 0, team.log("world")
