@@ -99,11 +99,12 @@ class Team:
         w = self.world
         t = w.world.t
         self._faults(faults, k, "before_report")
+        self.coordinator.announce(k)  # the world's tick announcement, as over zenoh
         for i, rid in enumerate(w.world.robot_ids):
             if rid not in self.alive:
                 continue
             pose, obs, tgs, drive = w.observation(i)
-            self.agents[rid].on_observation(t, t)
+            self.agents[rid].on_observation(t, t, k)
             self._seq += 1
             self.coordinator.offer(Reported(
                 rid, self._seq, k, t, pose, tuple(_item(s) for s in obs), tuple(_item(s) for s in tgs),
@@ -119,7 +120,7 @@ class Team:
                 if o.robot not in self.alive:
                     continue
                 verdict, applied = self.agents[o.robot].on_command(
-                    o.robot, o.epoch, o.seq, o.velocity, o.turn_rate, o.t, o.window, t)
+                    o.robot, o.epoch, o.seq, o.velocity, o.turn_rate, o.t, o.window, t, self.coordinator.term)
                 if applied is not None:
                     w.schedule(o.robot, applied.epoch, applied.velocity, applied.turn_rate,
                                applied.reason, (applied.window_start, applied.window_end),
