@@ -185,3 +185,41 @@ def test_a_new_coordinator_takes_over_with_a_newer_term(tmp_path, mode, how):
         q = np.array(e["robots"])[:, :2]
         assert pair_distances(q, q)[np.triu_indices(3, 1)].min() >= 0.3
     assert recs[-1]["robots"][0][0] - recs[0]["robots"][0][0] > 3.0  # the team went on
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_credentialed_coordinator_gone_wrong_cannot_crash_or_lock_out(tmp_path, mode):
+    """With the coordinator's own credentials: diagnostics the world cannot act on (lost: 7,
+    unknown robots, a forged status, far-future epochs) and commands with counters at 2⁶⁴−1.
+    The world drops and counts them without crashing, the agents refuse the commands as out
+    of their window, and the real coordinator's run completes."""
+    epochs = 60
+    scen = tiny_scenario(tmp_path, epochs=epochs, mode=mode)
+    out = tmp_path / "run"
+    with Team(tmp_path) as team:
+        diags = Collector(Diagnostics)
+        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+        start_tiny_processes(team, scen, out)
+        first = diags.wait(lambda items: [m for _, _, m in items if m.epoch >= 5], timeout=90)[0]
+        rogue = team.as_role("standby")  # valid coordinator credentials, another process
+        k, t = first.epoch, first.t
+        bad = [{"lost": 7}, {"active": ["zz"]}, {"status": "FORGED", "certified": True},
+               {"lambda2": {"proximity": "x"}}, {"committed": []}]
+        for j, rec in enumerate(bad):
+            rogue.put(keys.diagnostics(), msgpack.packb({"schema": Diagnostics.SCHEMA, "v": Diagnostics.VERSION,
+                                                         "epoch": k + 1 + j % 2, "t": t, "record": rec, "term": 1}))
+        for r in ("r0", "r1", "r2"):
+            rogue.put(keys.command(r), encode(Command(
+                robot=r, epoch=U64, seq=U64, t=t, velocity=(1.0, 0.0), turn_rate=0.0, certified=True,
+                status="optimal", window_start=t, window_end=t + 0.1, term=U64)))
+        assert team.wait_exit("world", 120) == 0, team.log("world")
+        for name in ("coordinator", "agent-r0", "agent-r1", "agent-r2"):
+            assert team.wait_exit(name, 30) == 0, team.log(name)
+        assert "out_of_window" in team.log("agent-r0")
+        sub.undeclare()
+    header, recs = read_run(out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is True and summary["collisions"] == 0 and len(recs) == epochs
+    assert summary["dropped_by_reason"].get("sdpteam/diagnostics", 0) == len(bad)
+    assert all(e["status"] != "FORGED" for e in recs)
+    assert recs[-1]["robots"][0][0] - recs[0]["robots"][0][0] > 3.0

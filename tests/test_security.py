@@ -267,12 +267,14 @@ def test_liveliness_tokens_only_for_ones_own_name(team):
             seen.append(str(sample.key_expr))
             cond.notify_all()
 
-    sub = team["sessions"]["watch"].liveliness().declare_subscriber(f"{P}/alive/**", cb)
     s = team["sessions"]["agent-r0"]
     forged = [s.liveliness().declare_token(keys.alive("agent", "r1", P)),
               s.liveliness().declare_token(keys.alive("coordinator", "main", P)),
               s.liveliness().declare_token(keys.alive("world", "main", P))]
     own = s.liveliness().declare_token(keys.alive("agent", "r0", P))
+    # subscribed after the tokens, with history: the router answers with every token it
+    # holds, forged ones included had it taken them
+    sub = team["sessions"]["watch"].liveliness().declare_subscriber(f"{P}/alive/**", cb, history=True)
     with cond:
         assert cond.wait_for(lambda: keys.alive("agent", "r0", P) in seen, TIMEOUT_S)
     assert seen == [keys.alive("agent", "r0", P)]

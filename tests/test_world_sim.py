@@ -648,3 +648,67 @@ def test_the_audit_log_keeps_the_first_contacts_and_the_smallest_separations():
     core.world.poses[:, 0] = np.arange(8) * 5.0
     core.step(6, None)
     assert core.min_sep["robot_robot"] == pytest.approx(0.005)  # the smallest is kept
+
+
+# ----------------------------------------------------------- the world trusts physics
+
+@pytest.mark.parametrize("record, problem", [
+    ({"lost": 7}, "field 'lost' must be a list of robot ids, got int"),
+    ({"lost": ["a", 3]}, "field 'lost' must be a list of robot ids"),
+    ({"active": ["a", "zz"]}, "field 'active' names unknown robot(s) 'zz'"),
+    ({"hold_covered": "a"}, "field 'hold_covered' must be a list"),
+    ({"certified": 1}, "field 'certified' must be a bool, got int"),
+    ({"status": "FORGED"}, "field 'status': unknown status 'FORGED'"),
+    ({"committed": {"passed": "yes"}}, "field 'committed' must be a map with a boolean 'passed'"),
+    ({"committed": []}, "field 'committed'"),
+    ({"lambda2": {"proximity": "big"}}, "field 'lambda2'"),
+    ({"lambda2": {"proximity": float("inf")}}, "field 'lambda2'"),
+    ({"solve_ms": -1.0}, "field 'solve_ms' must be a finite number >= 0"),
+    ({"epoch_ms": True}, "field 'epoch_ms'"),
+])
+def test_a_diagnostics_record_the_world_cannot_act_on_is_named(record, problem):
+    from world.core import diagnostics_problem
+    assert diagnostics_problem(record, ["a", "b"]).startswith(problem)
+
+
+def test_a_sound_diagnostics_record_passes():
+    from world.core import diagnostics_problem
+    rec = {"lost": ["b"], "active": ["a"], "hold_covered": [], "certified": True, "status": "optimal",
+           "committed": {"passed": True}, "lambda2": {"proximity": 2.0, "network": None}, "solve_ms": 1.5,
+           "epoch_ms": None, "terms": {"anything": "logged only"}}
+    assert diagnostics_problem(rec, ["a", "b"]) is None
+    assert diagnostics_problem({}, ["a"]) is None
+
+
+def test_the_world_refuses_far_windows_cuts_long_ones_and_counts_clamps():
+    core = WorldCore(scenario.loads(CONTACT))  # dt 0.5, lockstep (latency 0)
+    dt = core.scenario.dt
+    assert core.schedule("a", 3, (0.1, 0.0), 0.0, "command", (0.0, dt), 0.0) is None  # epoch 3 at 0
+    assert core.schedule("a", 2**64 - 1, (0.1, 0.0), 0.0, "command", (0.0, dt), 0.0) is None
+    assert core.schedule("a", 0, (0.1, 0.0), 0.0, "command", (100.0, 100.5), 0.0) is None  # far ahead
+    assert core.refused == {"a": 3}
+    win = core.schedule("a", 0, (0.1, 0.0), 0.0, "command", (0.0, 1e6), 0.0)
+    assert (win.start, win.end) == (0.0, dt) and core.clamped == {"a": 1}
+    win = core.schedule("b", 0, (20.0, 0.0), 0.0, "command", (0.0, dt), 0.0)
+    assert win.reason == "limit" and math.hypot(*win.velocity) == pytest.approx(1.0)
+    win = core.schedule("b", 0, (1e308, 1e308), 0.0, "command", (0.0, dt), 0.0)
+    assert all(math.isfinite(v) for v in win.velocity) and math.hypot(*win.velocity) <= 1.0
+    assert core.clamped == {"a": 1, "b": 2}
+    assert core.schedule("a", 1, (0.1, 0.0), 0.0, "command", (dt, 2 * dt), 0.0) is not None  # next epoch
+    rec = core.step(0, None)
+    assert all(math.isfinite(x) for p in rec["robots"] for x in p)
+    s = core.summary()
+    assert s["refused_windows"] == {"a": 3} and s["clamped_windows"] == {"a": 1, "b": 2}
+
+
+def test_throttle_logs_a_burst_then_one_per_period_with_the_count_held_back():
+    from sdpteam.logs import Throttle, clip
+    now = [0.0]
+    th = Throttle(burst=2, period=10.0, clock=lambda: now[0])
+    assert [th("x") for _ in range(5)] == [0, 0, None, None, None]
+    assert th("y") == 0  # per key
+    now[0] = 10.0
+    assert th("x") == 3 and th("x") is None
+    assert clip("a" * 200, 10) == "aaaaaaaaaa... (190 more characters)" and clip("short") == "short"
+    with pytest.raises(ValueError):
+        Throttle(burst=-1)
