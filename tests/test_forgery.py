@@ -69,16 +69,21 @@ def forgeries(epoch: int, t: float) -> dict[str, list[tuple[str, bytes]]]:
 FORGERS = ["coordinator", "world", "agent-r0", "agent-r1", "observer"]
 
 
+def running_tiny_team(team: Team, scen, out):
+    """Start the tiny team and wait until it has solved epoch 5; returns that epoch's
+    diagnostics and the subscriber that saw it (undeclare it)."""
+    diags = Collector(Diagnostics)
+    sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+    start_tiny_processes(team, scen, out)
+    return diags.wait(lambda items: [m for _, _, m in items if m.epoch >= 5], timeout=90)[0], sub
+
+
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_no_forgery_by_another_role_takes_effect(tmp_path, mode):
     epochs = 60
-    scen = tiny_scenario(tmp_path, epochs=epochs, mode=mode)
     out = tmp_path / "run"
     with Team(tmp_path) as team:
-        diags = Collector(Diagnostics)
-        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
-        start_tiny_processes(team, scen, out)
-        first = diags.wait(lambda items: [m for _, _, m in items if m.epoch >= 5], timeout=90)[0]
+        first, sub = running_tiny_team(team, tiny_scenario(tmp_path, epochs=epochs, mode=mode), out)
         sent = 0
         for role, items in forgeries(first.epoch, first.t).items():
             for forger in FORGERS:
@@ -194,13 +199,9 @@ def test_a_credentialed_coordinator_gone_wrong_cannot_crash_or_lock_out(tmp_path
     The world drops and counts them without crashing, the agents refuse the commands as out
     of their window, and the real coordinator's run completes."""
     epochs = 60
-    scen = tiny_scenario(tmp_path, epochs=epochs, mode=mode)
     out = tmp_path / "run"
     with Team(tmp_path) as team:
-        diags = Collector(Diagnostics)
-        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
-        start_tiny_processes(team, scen, out)
-        first = diags.wait(lambda items: [m for _, _, m in items if m.epoch >= 5], timeout=90)[0]
+        first, sub = running_tiny_team(team, tiny_scenario(tmp_path, epochs=epochs, mode=mode), out)
         rogue = team.as_role("standby")  # valid coordinator credentials, another process
         k, t = first.epoch, first.t
         bad = [{"lost": 7}, {"active": ["zz"]}, {"status": "FORGED", "certified": True},
