@@ -82,13 +82,31 @@ def current_reports(session: zenoh.Session, prefix: str, ids, timeout: float = 0
             continue
         try:
             rep = decode(reply.ok.payload.to_bytes(), Report)
-            if rep.robot not in ids or keys.robot_from_key(str(reply.ok.key_expr).replace("/state/report/", "/report/"),
-                                                           prefix) != rep.robot:
+            if rep.robot not in ids or str(reply.ok.key_expr) != keys.state_report(rep.robot, prefix):
                 continue
         except (ProtocolError, InvalidInput):
             continue
         out.append(rep)
     return out
+
+
+def wait_for_primary_to_go(session: zenoh.Session, prefix: str, stop: threading.Event,
+                           wake: threading.Event) -> bool:
+    """A standby's wait: until the primary's token (``alive/coordinator/main``), once seen,
+    is gone (True), or until ``stop`` (False)."""
+    primary = Liveliness(session, "coordinator", prefix, wake.set)
+    try:
+        seen = False
+        while not stop.is_set():
+            up = "main" in primary.snapshot()
+            seen |= up
+            if seen and not up:
+                return True
+            wake.wait(0.5)
+            wake.clear()
+        return False
+    finally:
+        primary.undeclare()
 
 
 def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PREFIX,
@@ -109,6 +127,7 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
     clock = WorldClock()
 
     seen_term = [0]  # the highest term heard of in diagnostics
+    active = [False]  # commanding (a standby is not until it takes over)
     repeat = threading.Event()  # a solved tick was reported again
     last_sent: list = []  # the last epoch's (key, payload) messages, commands then diagnostics
 
@@ -118,7 +137,7 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
             why = core.offer(_reported(rep))
             if why is None:
                 clock.observe(rep.t, now)
-                if rep.tick == core.epoch:  # the world said the solved tick again: it still waits
+                if not realtime and rep.tick == core.epoch:  # lockstep: the world said the solved tick again
                     repeat.set()
         if why in ("ahead", "time"):
             inbox.drop(f"report {why}", key, f"{rep.robot}: tick {rep.tick} at t={rep.t:.6g} s "
@@ -142,8 +161,6 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                             "steps down", d.term, d.epoch, core.term)
                 stop.set()
                 wake.set()
-
-    active = [False]  # commanding (a standby is not until it takes over)
 
     def take_over(session: zenoh.Session) -> None:
         """Ask the agents for their latest reports and take the term after any heard of."""
@@ -173,34 +190,22 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
             session.declare_subscriber(keys.control(prefix), Inbox("coordinator control").handler(Control, on_control)),
             session.declare_subscriber(keys.diagnostics(prefix), Inbox("coordinator diag").handler(Diagnostics, on_diag)),
         ]
-        if standby:
-            token = session.liveliness().declare_token(keys.alive("coordinator", "standby", prefix))
-            primary = Liveliness(session, "coordinator", prefix, wake.set)
-            log.info("coordinator: standby for %s, waiting for the primary to go", scenario.name)
-            seen_primary = False
-            while not stop.is_set():
-                up = "main" in primary.snapshot()
-                seen_primary |= up
-                if seen_primary and not up:
-                    break
-                wake.wait(0.5)
-                wake.clear()
-            primary.undeclare()
-            if stop.is_set():
-                token.undeclare()
-                for s in subs:
-                    s.undeclare()
-                agents.undeclare()
-                return 0
-            token.undeclare()
-            log.warning("coordinator: the primary is gone; the standby takes over")
-        take_over(session)
-        token = session.liveliness().declare_token(keys.alive("coordinator", "main", prefix))
-        log.info("coordinator up for %s (%d robots, %s, term %d)", scenario.name, len(scenario.robot_ids),
-                 "real-time" if realtime else "lockstep", core.term)
-        live_changed.set()
-        wake.set()
+        token = None
         try:
+            if standby:
+                token = session.liveliness().declare_token(keys.alive("coordinator", "standby", prefix))
+                log.info("coordinator: standby for %s, waiting for the primary to go", scenario.name)
+                if not wait_for_primary_to_go(session, prefix, stop, wake):
+                    return 0
+                token.undeclare()
+                token = None
+                log.warning("coordinator: the primary is gone; the standby takes over")
+            take_over(session)
+            token = session.liveliness().declare_token(keys.alive("coordinator", "main", prefix))
+            log.info("coordinator up for %s (%d robots, %s, term %d)", scenario.name, len(scenario.robot_ids),
+                     "real-time" if realtime else "lockstep", core.term)
+            live_changed.set()
+            wake.set()
             while not stop.is_set():
                 wake.wait(0.5)
                 wake.clear()
@@ -236,7 +241,8 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                 if not record.get("certified", False):
                     log.warning("coordinator: epoch %d %s: %s", epoch, record.get("status"), record.get("message"))
         finally:
-            token.undeclare()
+            if token is not None:
+                token.undeclare()
             for s in subs:
                 s.undeclare()
             agents.undeclare()

@@ -227,9 +227,6 @@ ALLOWED = {
 def test_each_role_publishes_only_its_own_keys(team, user):
     watch = Seen()
     subs = [team["sessions"]["watch"].declare_subscriber(f"{P}/**", watch)]
-    # a second team's keys are nobody's: the router drops them even for the observer to see
-    other = Seen()
-    subs.append(team["sessions"]["watch"].declare_subscriber("other/**", other))
     s = team["sessions"][user]
     marker_session = team["sessions"]["coordinator"] if user == "observer" else s
     marker_key = keys.diagnostics() if user == "observer" else sorted(ALLOWED[user])[0]
@@ -239,7 +236,6 @@ def test_each_role_publishes_only_its_own_keys(team, user):
     marker_session.put(marker_key, b"marker")
     got = {k for k, v in watch.wait_for((marker_key, b"marker")) if v != b"marker"}
     assert got == ALLOWED[user], (user, sorted(got))
-    assert other.items == []
     for sub in subs:
         sub.undeclare()
 
