@@ -157,7 +157,11 @@ class CoordinatorCore:
         """Let back lost robots whose agent is alive again and which have reported an
         observation at least as new as the team's, when every certificate holds with them
         in the team at the current state (else they stay obstacles and are tried again)."""
-        now = max(self.reports[r].tick for r in self.active)
+        back = [r for r in self.active or self.lost & self._live if r in self.reports]
+        if not back:
+            return
+        # with every robot lost (a router outage) the returning robots form the team anew
+        now = max(self.reports[r].tick for r in back)
         for r in sorted(self.lost & self._live):
             rep = self.reports.get(r)
             if rep is None or rep.tick < now or rep.tick <= self._lost_tick[r]:
@@ -184,10 +188,12 @@ class CoordinatorCore:
 
     def ready_tick(self) -> int | None:
         """The world tick every controlled robot has reported, when they agree and it is
-        unsolved."""
-        if not self.active or any(r not in self.reports for r in self.active):
+        unsolved; with no robot under control, the tick every returning robot (lost, its
+        agent alive again) has reported, so that they can rejoin."""
+        team = self.active or tuple(r for r in self.ids if r in self.lost & self._live)
+        if not team or any(r not in self.reports for r in team):
             return None
-        ticks = {self.reports[r].tick for r in self.active}
+        ticks = {self.reports[r].tick for r in team}
         if len(ticks) == 1:
             t = ticks.pop()
             if t > self.epoch:
@@ -236,6 +242,14 @@ class CoordinatorCore:
         time.perf_counter() value by which the decision must be made (Controller.step)."""
         if self.lost & self._live:
             self._rejoin()
+        if not self.active:  # every robot lost, and none can rejoin yet: nothing to command
+            self.epoch = epoch
+            self.last_result = None
+            rep_t = max(self.reports[r].t for r in self.lost & self._live)
+            return [], {"status": "uncertified_hold", "certified": False, "lost": sorted(self.lost),
+                        "active": [], "message": "no robot under control",
+                        "lambda2": {"proximity": None, "network": None, "coverage": None},
+                        "window": [rep_t + self.latency, rep_t + self.latency + self.scenario.dt]}
         t = max(self.reports[r].t for r in self.active)
         lost = sorted(self.lost)
         window = (t + self.latency, t + self.latency + self.scenario.dt)

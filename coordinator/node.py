@@ -225,7 +225,7 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                         continue
                     deadline = None
                     if realtime:  # the commands must reach the robots before their window
-                        t_obs = core.reports[core.active[0]].t
+                        t_obs = epoch * scenario.dt  # the tick's world time
                         deadline = clock.deadline(t_obs + core.latency, 0.1 * core.latency + 0.002)
                     orders, record = core.solve(epoch, deadline)
                 if stop.is_set():

@@ -194,10 +194,13 @@ def router_config(listen: Sequence[str], passwords_file: str | Path, acl: dict) 
 
 
 def client_config(connect: Sequence[str], cred: Credential) -> dict:
-    """A client's zenoh configuration: connect endpoints (waiting for the router), multicast
-    scouting off and its credentials."""
+    """A client's zenoh configuration: connect endpoints (waiting for the router, retrying
+    every 0.25-1 s), multicast scouting off and its credentials."""
     cfg = _base("client")
-    cfg["connect"] = {"endpoints": list(connect), "timeout_ms": -1}
+    # wait for the router forever, and after it restarts reconnect within a second (zenoh's
+    # own backoff grows to 4 s)
+    cfg["connect"] = {"endpoints": list(connect), "timeout_ms": -1,
+                      "retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2.0}}
     cfg["transport"] = {"auth": {"usrpwd": {"user": cred.user, "password": cred.password}}}
     return cfg
 

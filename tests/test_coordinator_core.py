@@ -305,3 +305,39 @@ def test_a_returning_robot_waits_while_a_target_is_outside_every_cone(request):
     offer_all(2, (0.0, 0.0))  # seen again: r3 rejoins
     core.solve(2)
     assert core.lost == set()
+
+
+def test_a_team_that_lost_every_robot_rejoins_them_when_they_are_back(core):
+    """A router outage takes every liveliness token: every robot is lost, nothing is
+    commanded, and when the agents are back and report, the team is formed anew."""
+    sc, ids = team_up(core)
+    core.solve(0)
+    assert core.set_live(set()) is True and core.lost == set(ids) and core.active == ()
+    for rid in ids:
+        core.offer(report(sc, rid, 1))
+    assert core.ready_tick() is None  # nobody live: nothing to solve
+    core.set_live(set(ids) - {"r4"})  # back, all but r4
+    assert core.ready_tick() == 1
+    cmds, rec = core.solve(1)
+    assert set(core.active) == set(ids) - {"r4"} and core.lost == {"r4"}
+    assert {c.robot for c in cmds} == set(ids) - {"r4"} and rec["certified"] is True
+    core.set_live(set(ids))
+    for rid in ids:
+        core.offer(report(sc, rid, 2))
+    cmds, rec = core.solve(core.ready_tick())
+    assert core.lost == set() and len(cmds) == len(ids)
+
+
+def test_with_every_robot_lost_and_none_able_to_rejoin_nothing_is_commanded(core):
+    sc, ids = team_up(core)
+    core.solve(0)
+    for rid in ids:
+        core.offer(report(sc, rid, 1))
+    core.set_live(set())  # lost after reporting tick 1
+    core.set_live({"r0"})
+    core.offer(report(sc, "r0", 1, seq=99))  # back, but no newer observation than at its loss
+    assert core.ready_tick() == 1
+    cmds, rec = core.solve(1)
+    assert cmds == [] and rec["certified"] is False and rec["message"] == "no robot under control"
+    assert rec["active"] == [] and rec["lost"] == sorted(ids) and core.epoch == 1
+    assert rec["window"] == [1 * sc.dt, 2 * sc.dt]

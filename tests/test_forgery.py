@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import signal
+import threading
 import time
 
 import msgpack
@@ -224,3 +225,41 @@ def test_a_credentialed_coordinator_gone_wrong_cannot_crash_or_lock_out(tmp_path
     assert summary["dropped_by_reason"].get("sdpteam/diagnostics", 0) == len(bad)
     assert all(e["status"] != "FORGED" for e in recs)
     assert recs[-1]["robots"][0][0] - recs[0]["robots"][0][0] > 3.0
+
+
+# ------------------------------------------------------------------ router restart
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_the_team_resumes_after_a_router_restart(tmp_path, mode):
+    """The router is SIGKILLed mid-run and started again 1 s later on the same endpoint.
+    Every client reconnects, robots marked lost in the outage rejoin, the run completes
+    with 0 contacts and nothing recorded is lost."""
+    epochs = 200 if mode == "lockstep" else 150
+    out = tmp_path / "run"
+    with Team(tmp_path) as team:
+        first, sub = running_tiny_team(team, tiny_scenario(tmp_path, epochs=epochs, mode=mode), out)
+        sub.undeclare()
+        diags = Collector(Diagnostics)  # the observer's session reconnects too
+        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+        team.procs["router"].kill()
+        assert team.wait_exit("router", 20) == -signal.SIGKILL
+        threading.Event().wait(1.0)  # the outage: its length is part of the fault, not a sync
+        t_up = time.monotonic()
+        team.start("router-again", "router", connect=False)
+        back = diags.wait(lambda items: [t for t, _, m in items if t > t_up and m.record.get("active")
+                                          and len(m.record["active"]) == 3], timeout=60)[0]
+        print(f"router restart {mode}: the whole team commanded again {back - t_up:.2f} s after the router")
+        assert team.wait_exit("world", 180) == 0, team.log("world")
+        for name in ("coordinator", "agent-r0", "agent-r1", "agent-r2"):
+            assert team.wait_exit(name, 30) == 0, team.log(name)
+        sub.undeclare()
+    header, recs = read_run(out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is True and summary["collisions"] == 0 and len(recs) == epochs
+    assert [e["k"] for e in recs] == list(range(epochs))
+    for e in recs:
+        q = np.array(e["robots"])[:, :2]
+        assert pair_distances(q, q)[np.triu_indices(3, 1)].min() >= 0.3
+    # after the outage the team is commanded again, every robot of it
+    assert all(a in ("command", "limit") for a in recs[-1]["applied"]), recs[-1]["applied"]
+    assert recs[-1]["robots"][0][0] - recs[first.epoch]["robots"][0][0] > 2.0
