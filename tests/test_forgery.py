@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import random
 import signal
 import threading
 import time
@@ -24,8 +25,8 @@ import pytest
 import zenoh
 
 from sdpteam import keys
-from sdpteam.errors import SdpteamError
-from sdpteam.messages import Applied, Command, Control, Diagnostics, Observation, Report, encode
+from sdpteam.errors import ProtocolError, SdpteamError
+from sdpteam.messages import Applied, Command, Control, Diagnostics, Observation, Report, decode, encode
 from sdpteam.zsession import load_config, open_session
 
 from .conftest import pair_distances
@@ -263,3 +264,83 @@ def test_the_team_resumes_after_a_router_restart(tmp_path, mode):
     # after the outage the team is commanded again, every robot of it
     assert all(a in ("command", "limit") for a in recs[-1]["applied"]), recs[-1]["applied"]
     assert recs[-1]["robots"][0][0] - recs[first.epoch]["robots"][0][0] > 2.0
+
+
+# ------------------------------------------------------------------ malformed flood
+
+def malformed(rng: random.Random, n: int) -> list[bytes]:
+    """``n`` payloads the decoder refuses: random bytes, valid messages with bytes flipped,
+    cut or inserted, wrong types, NaN, deep nesting, oversized fields, wrong versions."""
+    from .test_messages import SAMPLES
+    valid = [encode(s) for s in SAMPLES.values()]
+    wires = [msgpack.unpackb(v, raw=False) for v in valid]
+    nested: object = 0.0
+    for _ in range(200):
+        nested = [nested]
+    out: list[bytes] = []
+    while len(out) < n:
+        kind = rng.randrange(6)
+        if kind == 0:
+            blob = bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 80)))
+        elif kind == 1:
+            b = bytearray(rng.choice(valid))
+            for _ in range(rng.randint(1, 4)):
+                pos = rng.randrange(len(b))
+                op = rng.randrange(3)
+                if op == 0:
+                    b[pos] = rng.getrandbits(8)
+                elif op == 1:
+                    del b[pos]
+                else:
+                    b.insert(pos, rng.getrandbits(8))
+            blob = bytes(b)
+        else:
+            w = dict(rng.choice(wires))
+            field = rng.choice([k for k in w if k not in ("schema",)])
+            w[field] = [lambda: float("nan"), lambda: "x" * 50_000, lambda: nested, lambda: -1,
+                        lambda: {"a": 1}, lambda: 2**64 - 1, lambda: None][rng.randrange(7)]()
+            if kind == 5:
+                w["v"] = rng.choice([0, 1, 2, 4, 2**40, "3", True])
+            blob = msgpack.packb(w)
+        try:
+            decode(blob)
+        except ProtocolError:
+            out.append(blob)  # only what no decoder may take: a valid one could be obeyed
+    return out
+
+
+def test_ten_thousand_malformed_messages_crash_nothing(tmp_path):
+    """Every role floods every key it may publish with messages the decoder refuses. No
+    process crashes, the counts add up, and the run is that of a normal run."""
+    epochs = 300
+    out = tmp_path / "run"
+    rng = random.Random(20261215)
+    with Team(tmp_path) as team:
+        first, sub = running_tiny_team(team, tiny_scenario(tmp_path, epochs=epochs), out)
+        sub.undeclare()
+        plan = {"agent-r0": [keys.report("r0"), keys.applied("r0")], "agent-r1": [keys.report("r1"), keys.applied("r1")],
+                "coordinator": [keys.command("r0"), keys.command("r2"), keys.diagnostics()],
+                "world": [keys.observation("r1"), keys.control()]}
+        sent: dict[str, int] = {}
+        for user, targets in plan.items():
+            s = team.as_role(user)
+            for key in targets:
+                for payload in malformed(rng, 1300):  # blocking: none lost in the flood
+                    s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
+                sent[key] = 1300
+        assert sum(sent.values()) >= 10_000
+        assert team.wait_exit("world", 180) == 0, team.log("world")
+        for name in ("coordinator", "agent-r0", "agent-r1", "agent-r2"):
+            assert team.wait_exit(name, 30) == 0, team.log(name)
+            log = team.log(name)
+            assert "Traceback" not in log and "handler failed" not in log, name
+            assert max(map(len, log.splitlines())) < 600, name  # clipped: no 50 kB lines
+        assert "Traceback" not in team.log("world")
+    header, recs = read_run(out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is True and summary["collisions"] == 0 and len(recs) == epochs
+    # the world counted every one it received (applied and diagnostics), none were obeyed
+    world_keys = sent[keys.applied("r0")] + sent[keys.applied("r1")] + sent[keys.diagnostics()]
+    assert summary["dropped_messages"] == world_keys, (summary["dropped_messages"], summary["dropped_by_reason"])
+    assert all(e["certified"] for e in recs)
+    assert recs[-1]["robots"][0][0] - recs[0]["robots"][0][0] > 3.0
