@@ -344,3 +344,46 @@ def test_ten_thousand_malformed_messages_crash_nothing(tmp_path):
     assert summary["dropped_messages"] == world_keys, (summary["dropped_messages"], summary["dropped_by_reason"])
     assert all(e["certified"] for e in recs)
     assert recs[-1]["robots"][0][0] - recs[0]["robots"][0][0] > 3.0
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_credentialed_agent_sending_absurd_applied_records_moves_its_robot_only_within_physics(tmp_path, mode):
+    """r0's own agent credentials hand r0's drive windows at 20 m/s, lasting a million
+    seconds, for epochs far ahead and long past, and at 1e308 m/s. The world executes none
+    beyond the robot's limits and one epoch, refuses the far ones, counts both, and the run
+    completes."""
+    epochs = 120
+    out = tmp_path / "run"
+    with Team(tmp_path) as team:
+        first, sub = running_tiny_team(team, tiny_scenario(tmp_path, epochs=epochs, mode=mode), out)
+        sub.undeclare()
+        rogue = team.as_role("agent-r0")
+        k, t = first.epoch, first.t
+        sent = []
+        for j in range(5):
+            for epoch, window, v in ((k + 1 + j, (t + 0.1 * (1 + j), t + 1e6), (20.0, 0.0)),  # long, fast
+                                     (k + 500, (t + 50.0, t + 50.1), (1.0, 0.0)),            # far ahead
+                                     (max(k - 20, 0), (t, t + 0.1), (1.0, 0.0))):            # long past
+                sent.append(encode(Applied(robot="r0", epoch=epoch, seq=10**6 + j, velocity=v, turn_rate=0.0,
+                                           reason="command", window_start=window[0], window_end=window[1],
+                                           latency=0.0)))
+        huge = msgpack.unpackb(sent[0], raw=False)
+        huge["velocity"] = [1e308, 1e308]
+        sent.append(msgpack.packb(huge))
+        for payload in sent:
+            rogue.put(keys.applied("r0"), payload, congestion_control=zenoh.CongestionControl.BLOCK)
+        assert team.wait_exit("world", 120) == 0, team.log("world")
+        for name in ("coordinator", "agent-r0", "agent-r1", "agent-r2"):
+            assert team.wait_exit(name, 30) == 0, team.log(name)
+    header, recs = read_run(out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is True and len(recs) == epochs
+    assert summary["refused_windows"].get("r0", 0) >= 5  # the far-ahead ones at least
+    assert summary["clamped_windows"].get("r0", 0) >= 1
+    assert summary["dropped_messages"] >= 1  # 1e308 m/s does not even decode
+    dt = header["dt"]
+    for a, b in zip(recs, recs[1:]):
+        step = np.linalg.norm(np.array(b["robots"])[:, :2] - np.array(a["robots"])[:, :2], axis=1)
+        assert step.max() <= 1.0 * dt + 1e-5, (a["k"], step)
+        assert all(math.isfinite(x) for p in b["robots"] for x in p)
+    assert summary["wrong_certificates"] == 0
