@@ -67,7 +67,7 @@ def cmd_coordinator(args) -> int:
 def cmd_run(args) -> int:
     from .launch import run_team
     return run_team(args.scenario, args.out, epochs=args.epochs, agents_per_process=args.agents_per_process,
-                    verbose=args.verbose, secrets_dir=args.secrets)
+                    verbose=args.verbose, secrets_dir=args.secrets, tls=args.tls)
 
 
 def cmd_secrets(args) -> int:
@@ -79,7 +79,8 @@ def cmd_secrets(args) -> int:
         raise SdpteamError(f"--agents-per-process must be >= 1, got {per}")
     groups = agent_groups(sc.robot_ids, per)
     files = write_secrets(args.out, groups, connect=args.connect, listen=args.listen or args.connect,
-                          prefix=args.prefix, passwords_path=args.passwords_path, replace=args.replace)
+                          prefix=args.prefix, passwords_path=args.passwords_path, replace=args.replace,
+                          tls=args.tls)
     scen = args.scenario
     print(f"{files.directory}: credentials and ACL for {sc.name} ({len(sc.robot_ids)} robots, "
           f"{len(groups)} agent process(es)); keep it private, never commit it. Start:")
@@ -163,6 +164,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--secrets", metavar="DIR", default=None,
                      help="keep the run's credentials in DIR (new; e.g. DIR/observer.json5 lets a tool "
                           "watch the run); default: a private temporary directory, deleted at the end")
+    run.add_argument("--tls", action="store_true",
+                     help="run the team over mutual TLS too (a CA and certificates for the run; needs openssl)")
     run.set_defaults(func=cmd_run)
 
     se = sub.add_parser("secrets", help="credentials and an access-control list for a team started by hand",
@@ -180,6 +183,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="robots hosted per agent process (default 1)")
     se.add_argument("--passwords-path", default=None,
                     help="the password file's path as the router sees it (e.g. in a container)")
+    se.add_argument("--tls", action="store_true",
+                    help="also mutual TLS: a private CA and certificates for the router and every process "
+                         "(endpoints must be tls/HOST:PORT; needs openssl)")
     se.add_argument("--replace", action="store_true",
                     help="overwrite secrets already in --out with fresh ones")
     se.add_argument("--prefix", default="sdpteam", help="key expression prefix of this team")

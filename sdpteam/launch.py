@@ -128,12 +128,13 @@ def _timing(s: dict) -> str:
 
 def run_team(scenario_path: str, out: str, epochs: int | None = None,
              agents_per_process: int | None = None, verbose: int = 0,
-             secrets_dir: str | None = None) -> int:
+             secrets_dir: str | None = None, tls: bool = False) -> int:
     """Run the scenario as a distributed team on localhost; return the world's exit code.
 
     Every process gets fresh credentials of its role and the router the ACL
     (sdpteam.security), in a private temporary directory deleted at the end, or in
-    ``secrets_dir`` (kept: e.g. its ``observer.json5`` lets a tool watch the run)."""
+    ``secrets_dir`` (kept: e.g. its ``observer.json5`` lets a tool watch the run); with
+    ``tls``, over mutual TLS as well."""
     sc = load(scenario_path)
     report = sc.validate()
     if not report.ok:
@@ -145,12 +146,13 @@ def run_team(scenario_path: str, out: str, epochs: int | None = None,
         print(f"{out}: already holds a run; choose another --out", file=sys.stderr)
         return 1
     out_dir.mkdir(parents=True, exist_ok=True)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    endpoint = f"{'tls' if tls else 'tcp'}/127.0.0.1:{free_port()}"
     per = agents_per_process or default_agents_per_process(len(sc.robots))
     # fresh credentials for this run only, readable by this user only, deleted at the end
     keep = secrets_dir is not None
     secret_dir = Path(secrets_dir) if keep else Path(tempfile.mkdtemp(prefix="sdpteam-secrets-"))
-    secrets = write_secrets(secret_dir, agent_groups(sc.robot_ids, per), connect=[endpoint], listen=[endpoint])
+    secrets = write_secrets(secret_dir, agent_groups(sc.robot_ids, per), connect=[endpoint], listen=[endpoint],
+                            tls=tls)
     cmds = team_commands(path, str(out_dir), endpoint, sc.robot_ids, epochs, per, secrets)
     total = epochs or sc.epochs
     print(f"sdpteam run: {sc.name}: {len(sc.robots)} robots in {math.ceil(len(sc.robots) / per)} agent "

@@ -27,10 +27,12 @@ fresh random passwords, into a directory only its owner can read.
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import os
 import re
 import secrets
+import subprocess
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +48,7 @@ __all__ = [
     "router_config",
     "client_config",
     "write_secrets",
+    "write_tls",
     "SecretFiles",
 ]
 
@@ -182,15 +185,73 @@ def _base(mode: str, scouting: bool = False) -> dict:
     return {"mode": mode, "scouting": {"multicast": {"enabled": scouting}}}
 
 
-def router_config(listen: Sequence[str], passwords_file: str | Path, acl: dict) -> dict:
+def router_config(listen: Sequence[str], passwords_file: str | Path, acl: dict,
+                  tls: dict | None = None) -> dict:
     """The router's zenoh configuration: listen endpoints, multicast scouting off, the
-    password dictionary (``user:password`` lines) and the ACL."""
+    password dictionary (``user:password`` lines), the ACL and, with ``tls`` (zenoh's
+    ``transport/link/tls`` section), mutual TLS."""
     cfg = _base("router")
     cfg["listen"] = {"endpoints": list(listen)}
     cfg["scouting"]["delay"] = 0
     cfg["transport"] = {"auth": {"usrpwd": {"dictionary_file": str(passwords_file)}}}
+    if tls is not None:
+        cfg["transport"]["link"] = {"tls": tls}
     cfg["access_control"] = acl
     return cfg
+
+
+def _host(endpoint: str) -> str:
+    """The host of ``proto/host:port`` (IPv6 in brackets)."""
+    addr = endpoint.split("/", 1)[1].rsplit(":", 1)[0]
+    return addr.strip("[]")
+
+
+def _openssl(cwd: Path, *args: str) -> None:
+    try:
+        subprocess.run(["openssl", *args], cwd=cwd, check=True, capture_output=True, text=True)
+    except FileNotFoundError:
+        raise InvalidInput("mutual TLS needs the openssl command, which is not installed") from None
+    except subprocess.CalledProcessError as exc:
+        raise InvalidInput(f"openssl {args[0]} failed: {exc.stderr.strip()[:300]}") from None
+
+
+def write_tls(directory: Path, users: Sequence[str], router_hosts: Sequence[str], days: int = 365) -> dict:
+    """A private certificate authority and a certificate for the router (its names: every
+    host the clients connect to) and one per user (common name: the user name), with EC
+    P-256 keys, in ``directory`` (created 0700; keys 0600). Returns the paths:
+    ``{"ca": ..., "router": (key, cert), user: (key, cert), ...}``.
+
+    Raises:
+        InvalidInput: when openssl is missing or fails.
+    """
+    d = Path(directory)
+    d.mkdir(mode=0o700, exist_ok=True)
+    ec = ("-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes")
+    _openssl(d, "req", "-x509", *ec, "-keyout", "ca.key", "-out", "ca.pem", "-days", str(days),
+             "-subj", "/CN=sdpteam team CA")
+    out: dict = {"ca": d / "ca.pem"}
+    sans = ",".join(("IP:" if _is_ip(h) else "DNS:") + h for h in dict.fromkeys(router_hosts))
+    for name, usage, san in [("router", "serverAuth,clientAuth", sans), *((u, "clientAuth", None) for u in users)]:
+        _openssl(d, "req", *ec, "-keyout", f"{name}.key", "-out", f"{name}.csr", "-subj", f"/CN={name}")
+        ext = d / f"{name}.ext"
+        ext.write_text(f"basicConstraints=CA:FALSE\nextendedKeyUsage={usage}\n"
+                       + (f"subjectAltName={san}\n" if san else ""))
+        _openssl(d, "x509", "-req", "-in", f"{name}.csr", "-CA", "ca.pem", "-CAkey", "ca.key",
+                 "-CAcreateserial", "-out", f"{name}.pem", "-days", str(days), "-extfile", ext.name)
+        (d / f"{name}.csr").unlink()
+        ext.unlink()
+        out[name] = (d / f"{name}.key", d / f"{name}.pem")
+    for p in d.iterdir():
+        os.chmod(p, 0o600 if p.suffix == ".key" else 0o644)
+    return out
+
+
+def _is_ip(host: str) -> bool:
+    try:
+        ipaddress.ip_address(host)
+    except ValueError:
+        return False
+    return True
 
 
 def client_config(connect: Sequence[str], cred: Credential) -> dict:
@@ -225,7 +286,8 @@ def _write_private(path: Path, text: str) -> None:
 
 def write_secrets(directory: str | Path, agent_groups: Mapping[str, Sequence[str]], *,
                   connect: Sequence[str], listen: Sequence[str], prefix: str = keys.DEFAULT_PREFIX,
-                  passwords_path: str | Path | None = None, replace: bool = False) -> SecretFiles:
+                  passwords_path: str | Path | None = None, replace: bool = False,
+                  tls: bool = False) -> SecretFiles:
     """Write a team's zenoh configurations with fresh random passwords into ``directory``.
 
     Creates ``router.json5`` (with the ACL), ``passwords.txt`` (the router's dictionary),
@@ -243,6 +305,9 @@ def write_secrets(directory: str | Path, agent_groups: Mapping[str, Sequence[str
             here; give e.g. ``/secrets/passwords.txt`` when the router runs in a container).
         replace: overwrite secrets already in ``directory`` (fresh passwords; the old ones
             stop working at the router's next start).
+        tls: also mutual TLS (every endpoint must be ``tls/``): a private CA and
+            certificates for the router and every user in ``directory/tls`` (:func:`write_tls`);
+            traffic is then encrypted and only holders of a team certificate can connect.
 
     Raises:
         InvalidInput: for bad names, endpoints or prefix, or a directory already holding secrets.
@@ -251,6 +316,10 @@ def write_secrets(directory: str | Path, agent_groups: Mapping[str, Sequence[str
     listen = keys.validate_endpoints(listen, "listen")
     if not connect or not listen:
         raise InvalidInput("write_secrets needs at least one connect and one listen endpoint")
+    if tls:
+        plain = [ep for ep in [*connect, *listen] if not ep.startswith("tls/")]
+        if plain:
+            raise InvalidInput(f"with mutual TLS every endpoint must be tls/..., got {plain[0]!r}")
     acl = access_control(agent_groups, prefix)
     d = Path(directory)
     if (d / "router.json5").exists() and not replace:
@@ -262,10 +331,23 @@ def write_secrets(directory: str | Path, agent_groups: Mapping[str, Sequence[str
     creds = {u: Credential(u, secrets.token_urlsafe(24)) for u in users}
     _write_private(d / PASSWORDS_FILE, "".join(f"{c.user}:{c.password}\n" for c in creds.values()))
     pw_path = passwords_path if passwords_path is not None else (d / PASSWORDS_FILE).resolve()
+    certs = write_tls(d / "tls", users, [_host(ep) for ep in connect]) if tls else None
+    router_tls = client_tls = None
+    if certs:
+        ca = str(certs["ca"].resolve())
+        key, cert = (str(p.resolve()) for p in certs["router"])
+        router_tls = {"root_ca_certificate": ca, "listen_private_key": key, "listen_certificate": cert,
+                      "enable_mtls": True}
     router = d / "router.json5"
-    _write_private(router, json.dumps(router_config(listen, pw_path, acl), indent=2) + "\n")
+    _write_private(router, json.dumps(router_config(listen, pw_path, acl, router_tls), indent=2) + "\n")
     clients = {}
     for u, c in creds.items():
+        cfg = client_config(connect, c)
+        if certs:
+            key, cert = (str(p.resolve()) for p in certs[u])
+            cfg["transport"]["link"] = {"tls": {"root_ca_certificate": ca, "connect_private_key": key,
+                                                "connect_certificate": cert, "enable_mtls": True,
+                                                "verify_name_on_connect": True}}
         clients[u] = d / f"{u}.json5"
-        _write_private(clients[u], json.dumps(client_config(connect, c), indent=2) + "\n")
+        _write_private(clients[u], json.dumps(cfg, indent=2) + "\n")
     return SecretFiles(d, router, clients)

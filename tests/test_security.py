@@ -9,6 +9,7 @@ earlier message that was going to arrive has.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import stat
 import threading
@@ -22,7 +23,7 @@ import zenoh
 from sdpteam import keys
 from sdpteam.cli import build_parser
 from sdpteam.errors import InvalidInput, SdpteamError
-from sdpteam.security import COORDINATOR_USERS, access_control, agent_user, write_secrets
+from sdpteam.security import COORDINATOR_USERS, access_control, agent_user, write_secrets, write_tls
 from sdpteam.zsession import add_common_args, config_from_args, free_port, load_config, open_session, run_router
 
 REPO = Path(__file__).resolve().parents[1]
@@ -152,11 +153,24 @@ def test_config_flag_and_environment(tmp_path, monkeypatch):
 
 # ----------------------------------------------------------------------- over real zenoh
 
+@pytest.fixture(params=["tcp", "tls"])
+def team(tmp_path, request) -> Iterator[dict]:
+    """A router with the ACL for ROBOTS in a thread, and a session per role; over TCP with
+    user/password, and over mutual TLS as well."""
+    with running_team(tmp_path, request.param) as t:
+        yield t
+
+
 @pytest.fixture
-def team(tmp_path) -> Iterator[dict]:
-    """A router with the ACL for ROBOTS in a thread, and a session per role."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    files = write_secrets(tmp_path / "s", ROBOTS, connect=[ep], listen=[ep])
+def tls_team(tmp_path) -> Iterator[dict]:
+    with running_team(tmp_path, "tls") as t:
+        yield t
+
+
+@contextlib.contextmanager
+def running_team(tmp_path, proto: str) -> Iterator[dict]:
+    ep = f"{proto}/127.0.0.1:{free_port()}"
+    files = write_secrets(tmp_path / "s", ROBOTS, connect=[ep], listen=[ep], tls=proto == "tls")
     stop, ready = threading.Event(), threading.Event()
     errors: list[BaseException] = []
 
@@ -293,6 +307,70 @@ def test_a_session_without_valid_credentials_is_refused(team, tmp_path, how):
     path.write_text(json.dumps(cfg))
     with pytest.raises(SdpteamError, match="cannot open zenoh session"):
         open_session(load_config(path))
+
+
+def _tls_client(team, tmp_path, **tls) -> Path:
+    cfg = json.loads(team["files"].clients["agent-r0"].read_text())
+    cfg["connect"]["timeout_ms"] = 1500
+    cfg["transport"]["link"]["tls"].update(tls)
+    for k in [k for k, v in tls.items() if v is None]:
+        del cfg["transport"]["link"]["tls"][k]
+    path = tmp_path / "tls-stranger.json5"
+    path.write_text(json.dumps(cfg))
+    return path
+
+
+def test_over_tls_a_session_without_a_team_certificate_is_refused(tls_team, tmp_path):
+    team = tls_team
+    # the right password, but no client certificate
+    with pytest.raises(SdpteamError, match="cannot open zenoh session"):
+        open_session(load_config(_tls_client(team, tmp_path, connect_private_key=None, connect_certificate=None)))
+    # a certificate of another authority, named like a team member
+    other = write_tls(tmp_path / "other", ["agent-r0"], ["127.0.0.1"])
+    key, cert = other["agent-r0"]
+    with pytest.raises(SdpteamError, match="cannot open zenoh session"):
+        open_session(load_config(_tls_client(team, tmp_path, connect_private_key=str(key),
+                                             connect_certificate=str(cert))))
+    # and the team's own certificate opens it
+    open_session(load_config(_tls_client(team, tmp_path))).close()
+
+
+def test_tls_secrets_need_tls_endpoints(tmp_path):
+    with pytest.raises(InvalidInput, match="every endpoint must be tls/"):
+        write_secrets(tmp_path / "s", ROBOTS, connect=["tcp/127.0.0.1:7447"], listen=["tls/127.0.0.1:7447"],
+                      tls=True)
+
+
+def test_tls_certificates_name_their_users_and_the_router_its_hosts(tmp_path):
+    files = write_secrets(tmp_path / "s", ROBOTS, connect=["tls/10.0.0.5:7447", "tls/router.example:7447"],
+                          listen=["tls/0.0.0.0:7447"], tls=True)
+    d = tmp_path / "s" / "tls"
+    assert stat.S_IMODE(d.stat().st_mode) == 0o700
+    assert all(stat.S_IMODE(p.stat().st_mode) == 0o600 for p in d.glob("*.key"))
+    import subprocess
+    text = subprocess.run(["openssl", "x509", "-in", str(d / "router.pem"), "-noout", "-text"],
+                          capture_output=True, text=True, check=True).stdout
+    assert "IP Address:10.0.0.5" in text and "DNS:router.example" in text
+    for user, path in files.clients.items():
+        tls = json.loads(path.read_text())["transport"]["link"]["tls"]
+        subj = subprocess.run(["openssl", "x509", "-in", tls["connect_certificate"], "-noout", "-subject"],
+                              capture_output=True, text=True, check=True).stdout
+        assert subj.strip().endswith(f"CN = {user}"), (user, subj)
+        assert tls["enable_mtls"] is True and tls["verify_name_on_connect"] is True
+
+
+@pytest.mark.integration
+def test_sdpteam_run_over_mutual_tls(tmp_path):
+    import subprocess
+    import sys
+    from .team import tiny_scenario
+    scen = tiny_scenario(tmp_path, epochs=30)
+    r = subprocess.run([sys.executable, "-m", "sdpteam", "run", str(scen), "--out", str(tmp_path / "run"), "--tls"],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "router on tls/127.0.0.1:" in r.stderr
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["completed"] is True and summary["collisions"] == 0 and summary["certified_fraction"] == 1.0
 
 
 def test_agent_user_names():
