@@ -207,8 +207,12 @@ def run_router(
             raise InvalidInput("run_router: the configuration has no listen endpoint")
     stop = stop_event if stop_event is not None else threading.Event()
     with stop_on_signals(stop), open_session(config) as session:
-        log.info("router %s listening on %s%s", session.zid(), ", ".join(listen),
-                 " (access control on)" if (_get(config, "access_control") or {}).get("enabled") else "")
+        if (_get(config, "access_control") or {}).get("enabled"):
+            log.info("router %s listening on %s (access control on)", session.zid(), ", ".join(listen))
+        else:
+            log.warning("router %s listening on %s with no access control: anyone who reaches it can "
+                        "command the team (give it the router.json5 of `sdpteam secrets`)",
+                        session.zid(), ", ".join(listen))
         if ready is not None:
             ready.set()
         # A bounded wait keeps the main thread responsive to signals on every platform.
