@@ -25,6 +25,7 @@ obstacle and the reason is logged once.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import dataclass
 
@@ -96,6 +97,8 @@ class CoordinatorCore:
         self.term = 1  # this coordinator's authority (coordinator.node raises it on takeover)
         self.world_tick: int | None = None  # the latest tick the world announced
         self._early: dict[str, Reported] = {}  # reports of the next tick, before its announcement
+        self._max_speed = {r.id: r.max_speed for r in scenario.robots}
+        self.implausible: str | None = None  # why the last report was refused as implausible
 
     def announce(self, tick: int) -> None:
         """The world announced tick ``tick``: reports of later ticks are refused, any held
@@ -114,7 +117,8 @@ class CoordinatorCore:
         (not newer than the one held), 'early' (of the tick after the one the world
         announced: held, one per robot, until it is announced; messages on different keys
         may overtake each other), 'ahead' (of the tick the world announced, by more), 'time'
-        (its time is not its tick's)."""
+        (its time is not its tick's), 'implausible' (its pose is farther from the robot's last
+        report than it can drive: the robot is then lost, see :meth:`_distrust`)."""
         if abs(rep.t - rep.tick * self.scenario.dt) > 1e-6 * max(1.0, rep.t):
             return "time"
         if self.world_tick is not None and rep.tick > self.world_tick:
@@ -127,8 +131,38 @@ class CoordinatorCore:
         old = self.reports.get(rep.robot)
         if old is not None and (rep.tick, rep.seq) <= (old.tick, old.seq):
             return "old"
+        why = self._implausible(rep, old)
+        if why is not None:
+            self.implausible = why
+            self._distrust(rep.robot, old.tick, why)
+            return "implausible"
         self.reports[rep.robot] = rep
         return None
+
+    def _implausible(self, rep: Reported, old: Reported | None) -> str | None:
+        """Why ``rep``'s pose cannot follow ``old``'s (None if it can): no robot moves faster
+        than its max_speed (the world executes nothing beyond it), whatever its agent says."""
+        if old is None:
+            return None
+        v = self._max_speed[rep.robot]
+        moved = math.hypot(rep.pose[0] - old.pose[0], rep.pose[1] - old.pose[1])
+        elapsed = max(rep.t - old.t, 0.0)  # a second report of the same tick must agree
+        if moved > v * elapsed * (1 + 1e-6) + 1e-6:
+            return (f"{rep.robot} reported a move of {moved:.4g} m in {elapsed:.4g} s (ticks {old.tick} to "
+                    f"{rep.tick}), beyond its {v:g} m/s")
+        return None
+
+    def _distrust(self, r: str, tick: int, why: str) -> None:
+        """A robot whose report breaks physics is controlled no more: it is lost (an obstacle
+        from its last plausible report on), and rejoins like any returning robot once its
+        reports are plausible again and the team certifies with it."""
+        if r in self.lost:
+            return
+        self._lost_tick[r] = tick
+        self.lost.add(r)
+        self._control(tuple(x for x in self.ids if x not in self.lost))
+        log.warning("coordinator: %s; it is treated as lost (controlling %d of %d robots)", why,
+                    len(self.active), len(self.ids))
 
     def set_live(self, live: set[str]) -> bool:
         """The robots whose agents are alive now. A robot seen alive before and not now is

@@ -95,18 +95,19 @@ def test_a_returning_robot_rejoins_only_when_the_team_certifies_with_it(core):
     assert core.set_live(set(ids)) is False  # both agents restarted: nobody newly lost
     # r9 reports from 50 m away (out of radio range), r0 from where it was; a stale report
     # of r0 (tick 0, before its loss) would not count
+    # (observed 100 s later: a robot can drive 50 m in that time; see the physics check below)
     far = (sc.robot("r9").position[0] + 50.0, sc.robot("r9").position[1])
     for rid in ids:
-        core.offer(report(sc, rid, 1, far if rid == "r9" else None))
-    assert core.ready_tick() == 1
-    cmds, rec = core.solve(1)
+        core.offer(report(sc, rid, 1000, far if rid == "r9" else None))
+    assert core.ready_tick() == 1000
+    cmds, rec = core.solve(1000)
     assert "r0" in core.active and core.lost == {"r9"} and rec["lost"] == ["r9"]
     assert {c.robot for c in cmds} == set(ids) - {"r9"} and rec["certified"] is True
     assert "network" in core._refused["r9"]  # why it could not rejoin
-    # back in range at the next observation: it rejoins
+    # back in range at a later observation: it rejoins
     for rid in ids:
-        core.offer(report(sc, rid, 2, None))
-    cmds, rec = core.solve(2)
+        core.offer(report(sc, rid, 2000, None))
+    cmds, rec = core.solve(2000)
     assert core.lost == set() and rec["lost"] == [] and len(cmds) == len(ids)
     assert core.controller.team.n == len(ids)
 
@@ -240,16 +241,16 @@ def test_a_returning_robot_is_refused_inside_an_obstacle_or_another_lost_robot(c
     core.set_live(set(ids) - {"r2"})  # r1 is back, r2 still lost at (-2, 0)
     for rid in ids:
         if rid == "r1":
-            core.offer(report(sc, rid, 1, pose=(-1.8, 0.0)))  # 0.2 m from lost r2
+            core.offer(report(sc, rid, 100, pose=(-1.8, 0.0)))  # 0.2 m from lost r2
         elif rid != "r2":
-            core.offer(report(sc, rid, 1))
-    core.solve(1)
+            core.offer(report(sc, rid, 100))
+    core.solve(100)
     assert "r1" in core.lost and "lost:r2" in core._refused["r1"]
     # once it is clear of r2 it rejoins, and its refusal is forgotten
     for rid in ids:
         if rid != "r2":
-            core.offer(report(sc, rid, 2, pose=(-1.0, 0.0) if rid == "r1" else None))
-    core.solve(2)
+            core.offer(report(sc, rid, 200, pose=(-1.0, 0.0) if rid == "r1" else None))
+    core.solve(200)
     assert core.lost == {"r2"} and "r1" not in core._refused
 
 
@@ -262,7 +263,7 @@ def test_a_refusal_names_its_first_three_violations_and_is_logged_once_per_reaso
     # r9 comes back 0.1 m from r0, with r1 and r2 crowded in too: six pairs below tolerance
     crowd = {"r9": (0.0, 0.1), "r1": (0.1, 0.0), "r2": (0.0, -0.1)}
     with caplog.at_level("WARNING", logger="coordinator.core"):
-        for tick in (1, 2):
+        for tick in (100, 101):  # 10 s after tick 0: time enough to drive there
             for rid in ids:
                 core.offer(report(sc, rid, tick, crowd.get(rid)))
             core.solve(tick)
@@ -273,9 +274,10 @@ def test_a_refusal_names_its_first_three_violations_and_is_logged_once_per_reaso
     refusals = [m for m in caplog.messages if "r9 is back but cannot rejoin" in m]
     assert len(refusals) == 1  # the same reason twice is logged once
     # an input the controller refuses is a reason too (named), and the core keeps going
+    tick = 30_000_000  # 3e6 s later: 2e6 m is drivable, but beyond every coordinate bound
     for rid in ids:
-        core.offer(report(sc, rid, 3, (2e6, 0.0) if rid == "r9" else None))
-    core.solve(3)
+        core.offer(report(sc, rid, tick, (2e6, 0.0) if rid == "r9" else crowd.get(rid)))
+    core.solve(tick)
     assert "r9" in core.lost and "beyond the physical bound" in core._refused["r9"]
     assert "state.positions" in core._refused["r9"]
 
@@ -341,3 +343,32 @@ def test_with_every_robot_lost_and_none_able_to_rejoin_nothing_is_commanded(core
     assert cmds == [] and rec["certified"] is False and rec["message"] == "no robot under control"
     assert rec["active"] == [] and rec["lost"] == sorted(ids) and core.epoch == 1
     assert rec["window"] == [1 * sc.dt, 2 * sc.dt]
+
+
+def test_a_report_beyond_the_robots_reach_is_refused_and_the_robot_lost_until_plausible(core):
+    """An agent that lies about its robot's pose (it cannot have driven there at its
+    max_speed since its last report) is not believed: the report is refused, the robot is
+    an obstacle from its last plausible report, and it rejoins once its reports are
+    plausible again."""
+    sc, ids = team_up(core)
+    core.solve(0)
+    x, y = sc.robot("r5").position
+    v = sc.robot("r5").max_speed
+    for rid in ids:  # 0.1 s later r5 claims to be 2 m away
+        assert core.offer(report(sc, rid, 1, (x + 2.0, y) if rid == "r5" else None)) == (
+            "implausible" if rid == "r5" else None)
+    assert "r5 reported a move of 2 m in 0.1 s (ticks 0 to 1), beyond its" in core.implausible
+    assert core.lost == {"r5"} and "r5" not in core.active
+    assert core.reports["r5"].tick == 0  # the last plausible report is kept
+    cmds, rec = core.solve(core.ready_tick())
+    assert "r5" not in {c.robot for c in cmds} and "lost:r5" in rec["obstacles_sensed"]
+    # exactly at its reach is plausible (and a tiny bit beyond it is not)
+    at = (x + v * sc.dt * 2, y)
+    assert core.offer(report(sc, "r5", 2, (x + v * sc.dt * 2 * 1.001, y))) == "implausible"
+    for rid in ids:
+        assert core.offer(report(sc, rid, 2, at if rid == "r5" else None)) is None
+    cmds, rec = core.solve(core.ready_tick())
+    assert core.lost == set() and "r5" in {c.robot for c in cmds}
+    # a second report of the same tick must say the same pose
+    assert core.offer(report(sc, "r5", 2, (at[0] + 0.01, at[1]), seq=50)) == "implausible"
+    assert core.offer(report(sc, "r5", 2, at, seq=51)) is None

@@ -387,3 +387,36 @@ def test_a_credentialed_agent_sending_absurd_applied_records_moves_its_robot_onl
         assert step.max() <= 1.0 * dt + 1e-5, (a["k"], step)
         assert all(math.isfinite(x) for p in b["robots"] for x in p)
     assert summary["wrong_certificates"] == 0
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_credentialed_agent_lying_about_its_pose_is_not_believed(tmp_path, mode):
+    """With r0's own credentials, reports put r0 3 m from where it is. The coordinator
+    refuses them (no robot drives that fast), treats r0 as lost meanwhile (an obstacle
+    where it last plausibly was), takes it back once its real agent's reports are plausible
+    again, and the run completes."""
+    epochs = 120
+    out = tmp_path / "run"
+    with Team(tmp_path) as team:
+        diags = Collector(Diagnostics)
+        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+        start_tiny_processes(team, tiny_scenario(tmp_path, epochs=epochs, mode=mode), out)
+        first = diags.wait(lambda items: [m for _, _, m in items if m.epoch >= 5], timeout=90)[0]
+        rogue = team.as_role("agent-r0")
+        for j in range(1, 4):
+            rogue.put(keys.report("r0"), encode(Report(
+                robot="r0", seq=10**9 + j, tick=first.epoch + j, t=0.1 * (first.epoch + j),
+                pose=(first.epoch * 0.1 + 3.0, 3.0, 0.0), obstacles=(), targets=())))
+        assert team.wait_exit("world", 120) == 0, team.log("world")
+        sub.undeclare()
+        log = team.log("coordinator")
+    assert log.count("beyond its 1 m/s; it is treated as lost") >= 1
+    assert "r0 is back and rejoins" in log
+    header, recs = read_run(out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["completed"] is True and summary["collisions"] == 0 and len(recs) == epochs
+    for e in recs:
+        q = np.array(e["robots"])[:, :2]
+        assert pair_distances(q, q)[np.triu_indices(3, 1)].min() >= 0.3
+    assert recs[-1]["commanded"] == ["r0", "r1", "r2"]  # r0 is back under control
+    assert summary["dropped_messages"] == 0  # the world saw nothing of it
