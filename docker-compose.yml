@@ -46,6 +46,13 @@ services:
               "--config", "/secrets/team/coordinator.json5"]
     volumes: ["secrets:/secrets:ro"]
 
+  # takes over with a newer term if the coordinator goes (README, "Coordinator failover")
+  standby:
+    <<: *sdpteam
+    command: ["sdpteam", "coordinator", "scenarios/paper_formation.toml", "--standby", "--connect",
+              "tcp/router:7447", "--config", "/secrets/team/standby.json5"]
+    volumes: ["secrets:/secrets:ro"]
+
   agent-r0:
     <<: *sdpteam
     command: ["sdpteam", "agent", "scenarios/paper_formation.toml", "--id", "r0", "--connect", "tcp/router:7447",
