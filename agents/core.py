@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sdpteam.protocol import TERM_WINDOW
+
 
 @dataclass(frozen=True)
 class AppliedCommand:
@@ -45,9 +47,6 @@ class AppliedCommand:
     latency: float
 
 
-#: How far above the term it follows a command's term may be (a newer coordinator takes
-#: the term after the highest it has seen; a counter far ahead cannot lock anyone out).
-TERM_WINDOW = 4
 
 
 class AgentCore:

@@ -52,7 +52,7 @@ from .separation import Separation, separation, standoff
 from .shape import fixed_orientation_target, shape_operator, validate_shape
 from sdpteam import limits
 from sdpteam.errors import InvalidInput
-from sdpteam.messages import STATUSES  # noqa: F401  (the protocol's list; documented here)
+from sdpteam.protocol import STATUSES  # noqa: F401  (the protocol's list; documented here)
 
 log = logging.getLogger(__name__)
 

@@ -28,6 +28,7 @@ import msgpack
 
 from sdpteam import limits
 from sdpteam.errors import InvalidInput, ProtocolError
+from sdpteam.protocol import DIAGNOSTIC_STATUSES, PROTOCOL_VERSION, STATUSES, TERM_WINDOW  # noqa: F401
 from sdpteam.keys import validate_robot_id
 
 __all__ = [
@@ -43,6 +44,7 @@ __all__ = [
     "APPLIED_REASONS",
     "CONTROL_ACTIONS",
     "PROTOCOL_VERSION",
+    "TERM_WINDOW",
     "STATUSES",
     "DIAGNOSTIC_STATUSES",
     "encode",
@@ -50,16 +52,8 @@ __all__ = [
     "validate_robot",
 ]
 
-#: The wire protocol's version, carried by every message as ``v``; a decoder refuses any other.
-#: 3: coordinator terms (Command, Report, Diagnostics).
-PROTOCOL_VERSION = 3
 #: Values of :attr:`Applied.reason`.
 APPLIED_REASONS: tuple[str, ...] = ("command", "watchdog", "limit", "late")
-#: The controller's epoch statuses (coordinator.controller), and those a Diagnostics record
-#: may carry (plus the coordinator's refusal of reports that make no sense together).
-STATUSES: tuple[str, ...] = ("optimal", "reduced_step", "escape", "fallback_hold", "recovering",
-                             "uncertified_step", "uncertified_hold")
-DIAGNOSTIC_STATUSES: tuple[str, ...] = STATUSES + ("invalid_input",)
 #: Values of :attr:`Control.action`.
 CONTROL_ACTIONS: tuple[str, ...] = ("start", "stop", "tick")
 

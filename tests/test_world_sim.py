@@ -712,3 +712,16 @@ def test_throttle_logs_a_burst_then_one_per_period_with_the_count_held_back():
     assert clip("a" * 200, 10) == "aaaaaaaaaa... (190 more characters)" and clip("short") == "short"
     with pytest.raises(ValueError):
         Throttle(burst=-1)
+
+
+def test_the_role_cores_import_neither_transport_nor_codec():
+    """world.core, agents.core and coordinator.core are pure (STYLE.md): the protocol
+    constants they share come from sdpteam.protocol, not from the msgpack codec."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    code = ("import sys, world.core, agents.core, coordinator.core; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('zenoh', 'msgpack')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         cwd=Path(__file__).resolve().parents[1], check=True)
+    assert out.stdout.strip() == "[]"

@@ -24,7 +24,7 @@ from collections import Counter
 import numpy as np
 
 from sdpteam.logs import Throttle
-from sdpteam.messages import DIAGNOSTIC_STATUSES
+from sdpteam.protocol import DIAGNOSTIC_STATUSES
 from sdpteam.scenario import Scenario
 
 from .audit import CollisionAuditor

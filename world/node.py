@@ -24,7 +24,7 @@ from pathlib import Path
 import zenoh
 
 from sdpteam import keys
-from sdpteam.messages import Applied, Control, Diagnostics, Observation, Sensed, encode
+from sdpteam.messages import TERM_WINDOW, Applied, Control, Diagnostics, Observation, Sensed, encode
 from sdpteam.node import Inbox, Liveliness, stop_on_signals
 from sdpteam.scenario import Scenario
 
@@ -34,7 +34,6 @@ from .record import RunWriter
 log = logging.getLogger(__name__)
 
 RESEND_S = 1.0  # lockstep: a tick still waited for after this long is announced again
-
 
 
 def _observation(core: WorldCore, i: int, tick: int) -> Observation:
@@ -95,6 +94,10 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
         with lock:
             if d.term < term[0]:
                 diag_inbox.drop("diagnostics of an older term", key, f"term {d.term} < {term[0]}, epoch {d.epoch}")
+                return
+            if term[0] and d.term > term[0] + TERM_WINDOW:
+                diag_inbox.drop("diagnostics of a term far ahead", key,
+                                f"term {d.term} > {term[0]} + {TERM_WINDOW}, epoch {d.epoch}")
                 return
             if d.term > term[0]:
                 if term[0]:
