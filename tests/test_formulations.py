@@ -19,6 +19,9 @@ FAST = {
     "clarabel_sparse": FORMULATIONS["clarabel_sparse"],
     # small components and LMIs as explicit PSD cones instead of lazy cuts
     "clarabel_sparse_cones": lambda: ClarabelSparse(dense_limit=24),
+    # lazy cuts only, never switched to a cone; switched after the first round
+    "clarabel_sparse_cuts": lambda: ClarabelSparse(switch_limit=0),
+    "clarabel_sparse_switch": lambda: ClarabelSparse(switch_rounds=1),
 }
 
 
@@ -152,6 +155,35 @@ def test_large_team_certified_and_matches_a_dense_check():
     L_N = network_graph(r.positions, np.full(150, 3.0), 12.0, 1.2, 300).laplacian()
     assert fiedler(L_N) >= team.params.network_epsilon
     assert abs(fiedler(L_N) - r.certificates["network"].value) < 1e-9
+
+
+def _rounds(sol) -> int:
+    return int(sol.message.split("rounds=")[1].split(";")[0])
+
+
+def test_cut_loops_that_do_not_converge_switch_to_the_exact_cone():
+    """A binding five-node deficit component whose cuts need three rounds: after
+    ``switch_rounds`` it is written as its PSD cone (same optimum as cuts alone), stays a
+    cone for ``switch_calls`` solves (one round each), then cuts are tried again."""
+    params = ControllerParams(proximity_gain=3.0, network_offset=0.8)
+    ring = [[0.6 * np.cos(a), 0.6 * np.sin(a)] for a in np.linspace(0, 2 * np.pi, 5, endpoint=False)]
+    specs = [RobotSpec("r0", 1.0, 0.3, 3.0)] + [RobotSpec(f"r{i}", 0.0, 0.3, 3.0) for i in range(1, 5)]
+    prog = Controller(specs, None, params, 0.1, goal=Goal([-0.4, 0.0], weights=[1, 0, 0, 0, 0]),
+                      formulation=ClarabelSparse()).program(TeamState(ring))
+    cuts = ClarabelSparse(switch_limit=0)(prog)
+    assert _rounds(cuts) >= 3 and "to_cone" not in cuts.message
+    form = ClarabelSparse(switch_rounds=2, switch_calls=2)
+    first = form(prog)
+    assert "to_cone=1" in first.message and _rounds(first) == 3
+    assert abs(objective(prog, first) - objective(prog, cuts)) <= 1e-6 * max(1.0, abs(objective(prog, cuts)))
+    second = form(prog)  # written as the cone from the start: one solve
+    assert _rounds(second) == 1 and "cuts=0" in second.message and "to_cone" not in second.message
+    assert abs(objective(prog, second) - objective(prog, cuts)) <= 1e-6 * max(1.0, abs(objective(prog, cuts)))
+    third = form(prog)  # switch_calls spent: cuts again
+    assert _rounds(third) >= 2
+    # a component larger than switch_limit stays with its cuts
+    big = ClarabelSparse(switch_limit=4)(prog)
+    assert "to_cone" not in big.message and _rounds(big) == _rounds(cuts)
 
 
 def test_solver_reuse_matches_fresh_solves():

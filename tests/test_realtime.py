@@ -82,11 +82,6 @@ def test_paper_scenarios_in_real_time_are_safe_and_certified_like_lockstep(tmp_p
         assert s_rt["coverage_fraction"] >= s_ls["coverage_fraction"] - 0.03
 
 
-@pytest.mark.xfail(strict=False, reason=(
-    "known defect, issue 8 (open): on a busy 2-core machine some epochs' commands miss the "
-    "50 ms latency allowance; every robot then holds for the window, a hold that is not "
-    "certified against chasers, and contacts follow (measured 2026-12-15: 0, 227, 0, 54 and "
-    "368 contacts in five runs of this scenario, on this commit and the one before issue 9)"))
 def test_chasers_in_real_time(tmp_path):
     path = tmp_path / "chase.toml"
     path.write_text(classes.chase(seed=12, n=8, chasers=3, mode="realtime", epochs=200))

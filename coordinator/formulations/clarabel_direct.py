@@ -441,6 +441,7 @@ class _CutLMI:
     level: float  # thr (laplacian) or cap (deficit)
     tvar: int | None = None
     cuts: list = field(default_factory=list)
+    source: LMI | None = None  # the LMI itself (laplacian), to write it as one PSD cone
 
 
 def _without_ones(vals: np.ndarray, vecs: np.ndarray):
@@ -455,16 +456,29 @@ def _without_ones(vals: np.ndarray, vecs: np.ndarray):
 class ClarabelSparse:
     """Same optimum as the paper's form, scalable (see the module docstring).
 
-    dense_limit: largest PSD cone written explicitly; bigger LMIs (and deficit components)
-    get lazy cuts. truncation_budget: deficit mass (in units of the budget of 1) that may be
-    dropped per step and charged as a margin. max_rounds: cutting-plane rounds per solve.
+    dense_limit: largest PSD cone always written explicitly; bigger LMIs (and deficit
+    components) get lazy cuts. truncation_budget: deficit mass (in units of the budget of 1)
+    that may be dropped per step and charged as a margin. max_rounds: cutting-plane rounds
+    per solve.
+
+    Cuts are cheap when an LMI is slack or its binding eigenvectors change slowly (one or
+    two rounds, with the cuts carried over); near degenerate binding eigenvalues they can
+    take many rounds, each a full solve. An LMI of at most ``switch_limit`` nodes whose cuts
+    have not converged after ``switch_rounds`` rounds is therefore written as its exact PSD
+    cone (the cuts already added are implied by it, so the optimum is unchanged), and stays a
+    cone for the next ``switch_calls`` solves before cuts are tried again.
     """
 
     name = "clarabel_sparse"
 
     def __init__(self, dense_limit: int = 0, truncation_budget: float = 1e-4,
-                 max_rounds: int = 30, cuts_per_round: int = 6, **solver_options) -> None:
+                 max_rounds: int = 30, cuts_per_round: int = 6, switch_limit: int = 24,
+                 switch_rounds: int = 2, switch_calls: int = 50, **solver_options) -> None:
         self.dense_limit = dense_limit
+        self.switch_limit = switch_limit
+        self.switch_rounds = switch_rounds
+        self.switch_calls = switch_calls
+        self._as_cone: dict[str, int] = {}  # LMI name -> solves left written as a PSD cone
         self.truncation_budget = truncation_budget
         self.max_rounds = max_rounds
         self.cuts_per_round = cuts_per_round
@@ -507,11 +521,12 @@ class ClarabelSparse:
                 B.block(clarabel.NonnegativeConeT(1),
                         (np.zeros(len(nz), int), nz, 2.0 * coeff[nz]),
                         [cap - 2.0 * float(sub.weight.sum())])
-            elif sub.n_nodes <= self.dense_limit:
-                self._deficit_cone(B, sub, cap)
             else:
-                first = int(g.edges[kept[sel]].min())
-                cut_lmis.append(_CutLMI(f"proximity:{first}:{sub.n_nodes}", "deficit", sub, cap))
+                name = f"proximity:{int(g.edges[kept[sel]].min())}:{sub.n_nodes}"
+                if sub.n_nodes <= self.dense_limit or name in self._as_cone:
+                    self._deficit_cone(B, sub, cap)
+                else:
+                    cut_lmis.append(_CutLMI(name, "deficit", sub, cap))
         return info
 
     def _deficit_cone(self, B: Builder, g: LinearGraph, cap: float) -> None:
@@ -605,9 +620,22 @@ class ClarabelSparse:
             bad = np.flatnonzero(vals > cl.level + tol)
         return [vecs[:, k] for k in bad[:count]], float(vals[0])
 
+    def _to_cone(self, B: Builder, cl: _CutLMI) -> bool:
+        """Write a small cut LMI as its exact PSD cone from now on (see the class doc)."""
+        size = cl.graph.n_nodes - (cl.kind == "laplacian")
+        if size > self.switch_limit:
+            return False
+        if cl.kind == "laplacian":
+            _dense_lmi(B, cl.source, cl.tvar)
+        else:
+            self._deficit_cone(B, cl.graph, cl.level)
+        self._as_cone[cl.name] = self.switch_calls
+        return True
+
     # -------------------------------------------------------------- solve
     def __call__(self, prog: EpochProgram) -> Solution:
         t0 = time.perf_counter()
+        self._as_cone = {k: v - 1 for k, v in self._as_cone.items() if v > 1}
         B, extras, t = _start(prog)
         cut_lmis: list[_CutLMI] = []
         info: dict = {}
@@ -616,11 +644,11 @@ class ClarabelSparse:
                 info.update(self._proximity(B, prog, lmi, cut_lmis))
             elif lmi.graph.n_nodes <= 400 and _redundant_laplacian(lmi, prog):
                 info[f"{lmi.name}_redundant"] = True
-            elif lmi.graph.n_nodes - 1 <= self.dense_limit:
+            elif lmi.graph.n_nodes - 1 <= self.dense_limit or lmi.name in self._as_cone:
                 _dense_lmi(B, lmi, t if lmi.variable else None)
             else:
                 cut_lmis.append(_CutLMI(lmi.name, "laplacian", lmi.graph, lmi.threshold,
-                                        t if lmi.variable else None))
+                                        t if lmi.variable else None, source=lmi))
         for cl in cut_lmis:
             key = (cl.name, cl.graph.n_nodes)
             pool = self._pool.get(key, [])
@@ -631,7 +659,7 @@ class ClarabelSparse:
                 _, vecs = self._extreme(cl, np.zeros(prog.nvar))
                 self._add_cuts(B, cl, list(vecs[:, :2].T))
         build_ms = (time.perf_counter() - t0) * 1e3
-        solve_ms, iterations, rounds = 0.0, 0, 0
+        solve_ms, iterations, rounds, switched = 0.0, 0, 0, 0
         opts = {**self.solver_options, **prog.solver_options}
         linearized: dict[str, float] = {}
         while True:
@@ -648,10 +676,14 @@ class ClarabelSparse:
             tc = time.perf_counter()
             added = 0
             linearized = {}  # values at this round's x, the one returned if it is the last
-            for cl in cut_lmis:
+            for cl in list(cut_lmis):
                 tol = 1e-7 * max(1.0, abs(cl.level))
                 vecs, top = self._violations(cl, x, t_val, self.cuts_per_round, tol)
-                if vecs:
+                if vecs and rounds >= self.switch_rounds and self._to_cone(B, cl):
+                    cut_lmis.remove(cl)
+                    switched += 1
+                    added += 1
+                elif vecs:
                     self._add_cuts(B, cl, vecs)
                     added += len(vecs)
                 elif cl.kind == "laplacian":
@@ -666,6 +698,8 @@ class ClarabelSparse:
         for cl in cut_lmis:  # keep the most recent cuts for the next epoch
             self._pool[(cl.name, cl.graph.n_nodes)] = cl.cuts[-self.pool_size:]
         msg = f"{sol.status}; rounds={rounds}; cuts={sum(len(c.cuts) for c in cut_lmis)}"
+        if switched:
+            msg += f"; to_cone={switched}"
         if info:
             msg += "; " + " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                                    for k, v in info.items())
