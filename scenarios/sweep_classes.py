@@ -3,6 +3,7 @@ transport, in lockstep and with a 50 ms latency allowance, and checks each from 
 
     python scenarios/sweep_classes.py            # the README's sweep; --json for the rows
     python scenarios/sweep_classes.py --quick    # a few instances of each class
+    python scenarios/sweep_classes.py --chase 200  # only chases: seeds 0-199, 5-9 robots, 1-4 chasers
 
 Every row is recomputed from the world's ground truth at every integration substep (pairs
 inside their tolerance), with the world's FCL count and the epochs logged certified. The
@@ -43,6 +44,14 @@ def instances(quick: bool) -> list[tuple[str, dict, float | None]]:
                                "max_accel": rng.choice([1.0, 3.0, math.inf])}, None))
     for s in range(500, 500 + 4 // k):
         out.append(("irregular", {"seed": s, "n": 24, "shape": rng.choice(["star", "random"]), "epochs": 250}, None))
+    return [(c, kw, lat) for c, kw, _ in out for lat in (None, 0.05)]
+
+
+def chase_instances(count: int) -> list[tuple[str, dict, float | None]]:
+    """``count`` chases, seed s with 5 + s % 5 robots and 1 + s % 4 chasers at 0.8 x the
+    robots' speed, 200 epochs, in lockstep and with the latency allowance."""
+    out = [("chase", {"seed": s, "n": 5 + s % 5, "chasers": 1 + s % 4, "ratio": 0.8, "epochs": 200}, None)
+           for s in range(count)]
     return [(c, kw, lat) for c, kw, _ in out for lat in (None, 0.05)]
 
 
@@ -87,9 +96,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true", help="a few instances of each class")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
+    ap.add_argument("--chase", type=int, metavar="N", help="only N chase instances (seeds 0 to N-1)")
     ap.add_argument("--processes", type=int, default=2)
     args = ap.parse_args(argv)
-    jobs = instances(args.quick)
+    if args.chase is not None and args.chase < 1:
+        ap.error(f"--chase must be at least 1, got {args.chase}")
+    jobs = chase_instances(args.chase) if args.chase else instances(args.quick)
     rows = []
     with Pool(args.processes) as pool:
         for k, row in enumerate(pool.imap_unordered(run_one, jobs), 1):
@@ -100,19 +112,23 @@ def main(argv=None) -> int:
     if args.json:
         print(json.dumps(rows, indent=1))
         return 0
-    print(f"{'class':10} {'mode':9} {'runs':>4} {'epochs':>6} {'FCL contacts':>12} {'epochs inside':>13} "
-          f"{'certified':>9} {'contact+certified':>17}")
+    print(f"{'class':10} {'mode':9} {'runs':>4} {'epochs':>6} {'FCL contacts':>12} {'runs w/ contact':>15} "
+          f"{'epochs inside':>13} {'certified':>9} {'contact+certified':>17}")
     for cls in ("chase", "cross", "head_on", "patrol", "irregular"):
         for lat in (0.0, 0.05):
             rs = [r for r in rows if r["class"] == cls and r["latency"] == lat and "invalid" not in r]
             if not rs:
                 continue
             print(f"{cls:10} {'lockstep' if lat == 0 else 'L=50ms':9} {len(rs):4d} {sum(r['epochs'] for r in rs):6d} "
-                  f"{sum(r['fcl_contacts'] for r in rs):12d} {sum(r['epochs_inside'] for r in rs):13d} "
+                  f"{sum(r['fcl_contacts'] for r in rs):12d} {sum(1 for r in rs if r['fcl_contacts']):15d} "
+                  f"{sum(r['epochs_inside'] for r in rs):13d} "
                   f"{np.mean([r['certified'] for r in rs]):9.3f} {sum(r['contact_logged_certified'] for r in rs):17d}")
     invalid = [r for r in rows if "invalid" in r]
     if invalid:
         print(f"{len(invalid)} instance(s) refused by validation", file=sys.stderr)
+    for r in sorted((r for r in rows if r.get("fcl_contacts")), key=lambda r: (r["class"], r["latency"])):
+        print(f"  contacts: {r['class']} {r['args']} latency {r['latency']}: {r['fcl_contacts']}, "
+              f"certified {r['certified']:.3f}")
     return 0
 
 

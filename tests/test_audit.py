@@ -155,6 +155,56 @@ def test_invalid_input_is_rejected():
         auditor.audit(np.array([[0.0, 0.0], [math.nan, 1.0]]))
 
 
+def test_a_pair_exactly_at_its_tolerance_is_not_a_contact_even_with_no_margin():
+    auditor = CollisionAuditor(["a", "b"], 0.5, ["o"], 0.25, margin=0.0)
+    res = auditor.audit([[0.0, 0.0], [0.5, 0.0]], [[0.0, -0.5]])  # both pairs exactly at 0.5
+    assert res.contacts == [] and res.min_margin == 0.0
+    res = auditor.audit([[0.0, 0.0], [0.4999, 0.0]], [[0.0, -0.5]])
+    assert [(c.a, c.b) for c in res.contacts] == [("a", "b")]
+
+
+def test_contacts_list_robot_pairs_before_obstacle_pairs():
+    """Robot-robot contacts come first, then robot-obstacle ones, each in construction
+    order, also when an obstacle pair's indices sort before a robot pair's."""
+    auditor = CollisionAuditor(["r0", "r1", "r2"], 0.3, ["o0", "o1"], 0.3)
+    q = np.array([[0.0, 0.0], [5.0, 0.0], [5.1, 0.0]])  # r1-r2 in contact
+    o = np.array([[0.1, 0.0], [5.0, 5.0]])  # o0 (the first obstacle) touches r0
+    res = auditor.audit(q, o)
+    assert [(c.a, c.b) for c in res.contacts] == [("r1", "r2"), ("r0", "o0")]
+
+
+def test_two_robots_and_robotless_auditors():
+    """The smallest robot team with a pair (two robots), and an auditor with obstacles but
+    no robots (nothing to audit: no contact, no minimum)."""
+    two = CollisionAuditor(["a", "b"], 0.3)
+    res = two.audit([[0.0, 0.0], [0.1, 0.0]])
+    assert [(c.a, c.b) for c in res.contacts] == [("a", "b")] and res.min_robot_robot == pytest.approx(0.1)
+    none = CollisionAuditor([], 0.3, ["o"], 0.5)
+    res = none.audit(np.zeros((0, 2)), [[0.0, 0.0]])
+    assert res.contacts == [] and res.min_robot_robot is None and res.min_robot_obstacle is None
+    assert res.min_margin is None
+    # an empty list stands for no obstacles
+    assert two.audit([[0.0, 0.0], [1.0, 0.0]], []).contacts == []
+
+
+def test_invalid_positions_and_tolerances_name_the_field():
+    auditor = CollisionAuditor(["a", "b"], 0.3, ["o"], 0.5)
+    with pytest.raises(InvalidInput, match=r"^robot_positions: expected shape \(2, 2\)"):
+        auditor.audit(np.zeros((0, 2)), [[0.0, 0.0]])  # no robots given for two
+    with pytest.raises(InvalidInput, match=r"^obstacle_positions: expected shape \(1, 2\)"):
+        auditor.audit([[0.0, 0.0], [1.0, 0.0]])
+    with pytest.raises(InvalidInput, match=r"^obstacle_positions: expected shape \(1, 2\)"):
+        auditor.audit([[0.0, 0.0], [1.0, 0.0]], np.zeros((0, 2)))
+    with pytest.raises(InvalidInput, match=r"^robot_positions: positions must be finite"):
+        auditor.audit([[0.0, None], [1.0, 0.0]], [[3.0, 3.0]])
+    with pytest.raises(InvalidInput, match=r"^obstacle_positions: positions must be finite"):
+        auditor.audit([[0.0, 0.0], [1.0, 0.0]], [[math.inf, 3.0]])
+    with pytest.raises(InvalidInput, match=r"^robot_radius\['a'\]: tolerance must be finite"):
+        CollisionAuditor(["a", "b"], [None, 0.3])
+    with pytest.raises(InvalidInput, match=r"^obstacle_radius\['o'\]: tolerance must be finite"):
+        CollisionAuditor(["a"], 0.3, ["o"], None)
+
+
 def test_fast_at_100_robots_and_20_obstacles():
     rng = np.random.default_rng(11)
     n, m = 100, 20
