@@ -142,8 +142,10 @@ def test_far_apart_minima_are_exact():
 
 
 def test_invalid_input_is_rejected():
-    with pytest.raises(InvalidInput, match="unique"):
-        CollisionAuditor(["a", "a"], 0.3)
+    with pytest.raises(InvalidInput, match=r"unique over robots and obstacles; repeated: \['a'\]$"):
+        CollisionAuditor(["a", "b"], 0.3, ["a", "o"], 0.5)
+    with pytest.raises(InvalidInput, match=r"^margin must be finite, got nan"):
+        CollisionAuditor(["a", "b"], 0.3, margin=math.nan)
     with pytest.raises(InvalidInput, match="robot_radius"):
         CollisionAuditor(["a", "b"], [0.3, -1.0])
     with pytest.raises(InvalidInput, match="obstacle_radius"):
@@ -183,8 +185,13 @@ def test_two_robots_and_robotless_auditors():
     res = none.audit(np.zeros((0, 2)), [[0.0, 0.0]])
     assert res.contacts == [] and res.min_robot_robot is None and res.min_robot_obstacle is None
     assert res.min_margin is None
-    # an empty list stands for no obstacles
-    assert two.audit([[0.0, 0.0], [1.0, 0.0]], []).contacts == []
+    # an empty list stands for no obstacles; two robots far apart still have their minimum
+    far = two.audit([[0.0, 0.0], [5.0, 0.0]], [])
+    assert far.contacts == [] and far.min_robot_robot == pytest.approx(5.0)
+    assert far.min_margin == pytest.approx(4.7)
+    # a zero tolerance is allowed: only coincident bodies... and not even they (d < 0 - margin)
+    point = CollisionAuditor(["a", "b"], 0.0, margin=-0.01)
+    assert len(point.audit([[0.0, 0.0], [0.005, 0.0]]).contacts) == 1
 
 
 def test_invalid_positions_and_tolerances_name_the_field():

@@ -107,6 +107,45 @@ def test_the_drive_clips_commands_to_physics_and_a_window_that_started_runs_late
     assert late.reason == "late" and late.start == 0.5
 
 
+def test_the_drive_keeps_the_direction_it_clips_and_the_windows_it_still_needs():
+    text = SC.replace('id = "a"\n', 'id = "a"\nmax_turn_rate = 0.5\n', 1)
+    w = World(scenario.loads(text))
+    got = w.schedule(0, window(0, 0.0, 0.5, (-30.0, 40.0), -2.0))
+    assert got.velocity == pytest.approx((-0.6, 0.8)) and got.turn_rate == -0.5  # same direction, sign
+    assert got.reason == "limit" and (got.start, got.end, got.epoch) == (0.0, 0.5, 0)
+    # within the limits (speed exactly 1 m/s, turn 0.5 rad/s): executed as commanded
+    same = w.schedule(0, window(1, 0.5, 1.0, (0.6, -0.8), 0.5))
+    assert same.reason == "command" and same.velocity == (0.6, -0.8) and same.turn_rate == 0.5
+    only_turn = w.schedule(0, window(2, 1.0, 1.5, (0.0, 0.0), 3.0))
+    assert only_turn.reason == "limit" and only_turn.velocity == (0.0, 0.0) and only_turn.turn_rate == 0.5
+    # a late window that is also too fast stays 'late' (it holds), and keeps its own clip
+    late = w.schedule(1, window(0, 0.0, 0.5, (0.0, 5.0), 0.0, "late"))
+    assert late.reason == "late" and late.velocity == pytest.approx((0.0, 1.0))
+    # a window of an epoch the drive already has replaces it; the drive keeps them by start
+    w.schedule(0, window(1, 0.5, 1.0, (0.0, 0.3)))
+    assert [(x.epoch, x.velocity) for x in w.drives[0]] == [(0, (-0.6, 0.8)), (1, (0.0, 0.3)), (2, (0.0, 0.0))]
+    w.advance(0.5)
+    w.advance(0.5)  # world time 1.0: window 0 is over and dropped at the next schedule
+    assert w.t == pytest.approx(1.0)
+    w.schedule(0, window(4, 2.0, 2.5, (0.1, 0.0)))
+    w.schedule(0, window(3, 1.5, 2.0, (0.2, 0.0)))
+    assert [x.epoch for x in w.drives[0]] == [1, 2, 3, 4]
+    # a window already marked late keeps its start (it is recorded as it was sent)
+    assert w.schedule(1, window(1, 0.5, 1.0, (0.0, 0.0), 0.0, "late")).start == 0.5
+    # starting within a nanosecond of now is on time
+    assert w.schedule(1, window(2, 1.0 - 1e-10, 1.5, (0.1, 0.0))).reason == "command"
+    assert w.schedule(1, window(3, 1.0 - 1e-8, 1.5, (0.1, 0.0))).reason == "late"
+    # a late window turning too fast stays 'late' too
+    assert w.schedule(0, window(5, 2.5, 3.0, (0.0, 0.0), 9.0, "late")).reason == "late"
+
+
+def test_the_drive_clips_to_each_robots_own_speed():
+    w = World(scenario.loads(SC.replace('id = "b"\n', 'id = "b"\nmax_speed = 2.0\n', 1)))
+    got = w.schedule(1, window(0, 0.0, 0.5, (6.0, -8.0)))
+    assert got.reason == "limit" and got.velocity == pytest.approx((1.2, -1.6))
+    assert w.schedule(0, window(0, 0.0, 0.5, (6.0, -8.0))).velocity == pytest.approx((0.6, -0.8))
+
+
 def _bounded(text):
     return scenario.loads(SC.split("[[obstacles]]")[0] + text)
 
@@ -725,3 +764,27 @@ def test_the_role_cores_import_neither_transport_nor_codec():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=Path(__file__).resolve().parents[1], check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_physical_bounds_at_their_edges():
+    from sdpteam.limits import BOUNDS, beyond
+    bound, _ = BOUNDS["speed"]
+    assert beyond(bound, "speed") is None and beyond(-bound, "speed") is None  # at the bound
+    assert "beyond the physical bound" in beyond(bound * (1 + 1e-12), "speed")
+    assert beyond(math.inf, "speed") is not None  # inf only where allowed
+    assert beyond(math.inf, "speed", allow_inf=True) is None
+    assert beyond(-math.inf, "speed", allow_inf=True) is not None
+    assert beyond(math.nan, "speed", allow_inf=True) is not None
+    assert beyond(0.0, "speed", allow_inf=True) is None and beyond(0.5, "speed") is None
+
+
+def test_the_world_core_observation_is_the_robots_truth_and_its_drive():
+    core = WorldCore(scenario.loads(SC))
+    core.schedule("a", 0, (0.5, 0.0), 0.0, "command", (0.0, 0.5), 0.0)
+    pose, obs, tgs, drive = core.observation(0)
+    assert pose == (0.0, 0.0, 0.0) and all(isinstance(v, float) for v in pose)
+    assert {o.id for o in obs} == {"still", "patrol"}  # the two within its 3 m sensing radius
+    assert tgs == [] or tgs == ()
+    assert drive.epoch == 0 and drive.velocity == (0.5, 0.0)
+    b_pose, b_obs, _, b_drive = core.observation(1)
+    assert b_pose[:2] == (10.0, 0.0) and b_drive is None
