@@ -788,3 +788,30 @@ def test_the_world_core_observation_is_the_robots_truth_and_its_drive():
     assert drive.epoch == 0 and drive.velocity == (0.5, 0.0)
     b_pose, b_obs, _, b_drive = core.observation(1)
     assert b_pose[:2] == (10.0, 0.0) and b_drive is None
+
+
+def test_the_world_core_refuses_far_windows_and_cuts_long_ones_at_their_edges(caplog):
+    """At epoch 0 (t = 0, dt = 0.5 s, no latency): windows of epochs -1 to DIAGNOSTICS_AHEAD
+    are taken, starting at most (DIAGNOSTICS_AHEAD + 1) dt ahead; a window longer than dt
+    is cut to dt and counted; each kind of refusal is logged for its own robot."""
+    from world.core import DIAGNOSTICS_AHEAD as AHEAD
+    core = WorldCore(scenario.loads(SC))
+    assert core.latency == 0.0
+    far = (AHEAD + 1) * 0.5
+    ok = lambda epoch, start=0.0, end=0.5, robot="a": core.schedule(
+        robot, epoch, (0.1, 0.0), 0.0, "command", (start, end), 0.01)
+    assert ok(-1) is not None and ok(AHEAD) is not None
+    assert ok(AHEAD, far, far + 0.5) is not None  # starts exactly at the limit
+    with caplog.at_level("WARNING", logger="world.core"):
+        assert ok(-2, robot="b") is None and ok(AHEAD + 1, robot="b") is None
+        assert ok(AHEAD, far + 1e-6, far + 0.5, robot="b") is None
+        assert core.refused == {"b": 3}
+        exact = ok(1, 0.5, 1.0)  # exactly one epoch long: as sent
+        assert exact.end == 1.0 and core.clamped["a"] == 0
+        cut = ok(0, 0.0, 0.75, robot="b")
+        assert cut.end == 0.5 and core.clamped["b"] == 1
+        fast = core.schedule("b", 1, (5.0, 0.0), 0.0, "command", (0.5, 1.0), 0.01)
+        assert fast.reason == "limit" and core.clamped["b"] == 2
+    text = caplog.text
+    assert "refused b's window of epoch -2" in text and "lasts 0.75 s" in text
+    assert "asked for 5 m/s" in text
