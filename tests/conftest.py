@@ -39,3 +39,19 @@ def in_cone(robot_pose: np.ndarray, fov, target: np.ndarray) -> bool:
     d = np.hypot(*rel)
     bearing = (np.arctan2(rel[1], rel[0]) - robot_pose[2] + np.pi) % (2 * np.pi) - np.pi
     return d <= fov.range and fov.theta_min <= bearing <= fov.theta_max
+
+
+def corrupt(rng, blob: bytes) -> bytes:
+    """``blob`` with 1 to 4 random byte edits (overwrite, delete or insert), drawn from the
+    ``random.Random`` ``rng``: what a fuzzer sends to a decoder."""
+    b = bytearray(blob)
+    for _ in range(rng.randint(1, 4)):
+        op = rng.randrange(3)
+        pos = rng.randrange(len(b))
+        if op == 0:
+            b[pos] = rng.getrandbits(8)
+        elif op == 1:
+            del b[pos]
+        else:
+            b.insert(pos, rng.getrandbits(8))
+    return bytes(b)

@@ -29,7 +29,7 @@ from sdpteam.errors import ProtocolError, SdpteamError
 from sdpteam.messages import Applied, Command, Control, Diagnostics, Observation, Report, decode, encode
 from sdpteam.zsession import load_config, open_session
 
-from .conftest import pair_distances
+from .conftest import corrupt, pair_distances
 from .team import Collector, Team, tiny_scenario
 from .test_integration import read_run, start_tiny_processes
 
@@ -283,17 +283,7 @@ def malformed(rng: random.Random, n: int) -> list[bytes]:
         if kind == 0:
             blob = bytes(rng.getrandbits(8) for _ in range(rng.randint(0, 80)))
         elif kind == 1:
-            b = bytearray(rng.choice(valid))
-            for _ in range(rng.randint(1, 4)):
-                pos = rng.randrange(len(b))
-                op = rng.randrange(3)
-                if op == 0:
-                    b[pos] = rng.getrandbits(8)
-                elif op == 1:
-                    del b[pos]
-                else:
-                    b.insert(pos, rng.getrandbits(8))
-            blob = bytes(b)
+            blob = corrupt(rng, rng.choice(valid))
         else:
             w = dict(rng.choice(wires))
             field = rng.choice([k for k in w if k not in ("schema",)])

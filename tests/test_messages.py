@@ -15,6 +15,8 @@ import pytest
 from sdpteam import messages as m
 from sdpteam.errors import InvalidInput, ProtocolError
 
+from .conftest import corrupt
+
 OBSTACLE = m.Sensed(id="o1", position=(1.5, -2.0), velocity=(0.1, 0.0), proximity=0.4,
                     max_speed=0.5, max_accel=None)
 TARGET = m.Sensed(id="t1", position=(3, 4), velocity=(0, 0), proximity=0, max_speed=0.4,
@@ -254,18 +256,9 @@ def test_fuzz_random_and_mutated_bytes_raise_only_protocol_error() -> None:
             pass
     decoded_ok = 0
     for _ in range(5000):
-        blob = bytearray(rng.choice(valid))
-        for _ in range(rng.randint(1, 4)):
-            op = rng.randrange(3)
-            pos = rng.randrange(len(blob))
-            if op == 0:
-                blob[pos] = rng.getrandbits(8)
-            elif op == 1:
-                del blob[pos]
-            else:
-                blob.insert(pos, rng.getrandbits(8))
+        blob = corrupt(rng, rng.choice(valid))
         try:
-            msg = m.decode(bytes(blob))
+            msg = m.decode(blob)
         except ProtocolError:
             continue
         decoded_ok += 1
