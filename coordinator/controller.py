@@ -29,6 +29,13 @@ The decision, in order (every candidate is checked by the same exact certificate
 A state that is already inside a tolerance is a recovery: the safety program steers the
 margins back up and the status is 'recovering', naming the pairs. A step is reported
 certified only when every exact check holds for every motion within the bounds.
+
+Safety before connectivity: when an obstacle that moves and may turn is at the window start within
+``ControllerParams.threat_time`` seconds of its max_speed of a robot's tolerance, the paper's
+program runs without its network LMI, and a step that fails only the connectivity
+certificates (CONNECTIVITY) is taken as 'uncertified_step', the failing certificates named:
+a team held together by its radio links can be cornered by movers that come at it from
+two sides, while robots faster than the movers can always get away if they may spread.
 """
 
 from __future__ import annotations
@@ -57,6 +64,8 @@ from sdpteam.protocol import STATUSES  # noqa: F401  (the protocol's list; docum
 log = logging.getLogger(__name__)
 
 CERTIFIED_STATUSES = ("optimal", "reduced_step", "escape", "fallback_hold")
+# the certificates that safety may give up when a mover threatens a robot (module docstring)
+CONNECTIVITY = ("network", "range_links")
 # the safety program's variants: which LMIs it keeps
 ESCAPE_VARIANTS = (("all", None), ("proximity", ("proximity",)), ("clearance", ()))
 ESCAPE_HORIZON = 0.5  # m: pairs within this much more than their reach enter the safety program
@@ -397,6 +406,21 @@ class Controller:
         rungs += [(s, p.retry_margin * (k + 1)) for k, s in enumerate(p.step_scales[1:], 1)]
         return rungs
 
+    def _threat(self, ep: _Epoch) -> str | None:
+        """The closest robot-mover pair ('r0-c1') when an obstacle that moves and may turn is
+        at the window start within its tolerance plus threat_time x its max_speed of a
+        robot, else None."""
+        o, T = ep.obstacles, self.params.threat_time
+        # movers that may turn (a chaser, a patrol): a constant-velocity one is stepped around
+        moving = np.flatnonzero((o.max_speed > 0) & (o.max_accel > 0)) if len(o.ids) else np.zeros(0, int)
+        if T <= 0 or not len(moving):
+            return None
+        d = np.linalg.norm(ep.start[:, None] - o.positions[None, moving], axis=2)
+        slack = d - np.maximum(self.team.proximity[:, None], o.proximity[None, moving]) \
+            - o.max_speed[None, moving] * T
+        i, j = np.unravel_index(int(np.argmin(slack)), slack.shape)
+        return f"{self.team.ids[i]}-{o.ids[moving[j]]}" if slack[i, j] < 0 else None
+
     def _lmis(self, ep: _Epoch, margin: float, keep=None, variable: bool = True,
               scale: float = 1.0) -> tuple[LMI, ...]:
         p = self.params
@@ -565,16 +589,24 @@ class Controller:
                                     sol.solve_ms, clearance))
             return prog, sol, x, pos_next, th_next, certs, failed
 
+        threat = self._threat(ep)
+        keep = None if threat is None else tuple(k for k in ep.graphs if k != "network")
         if not inside:
             for k, (scale, margin) in enumerate(self.ladder()):
                 if k and expired():
                     break
-                got = run("nominal", self._program(ep, scale, self._lmis(ep, margin, scale=scale)), scale, margin)
+                got = run("nominal", self._program(ep, scale, self._lmis(ep, margin, keep, scale=scale)),
+                          scale, margin)
                 if got is None:
                     continue
                 if not got[6]:
                     status = "optimal" if k == 0 else "reduced_step"
                     return self._solved(status, ep, got, attempts, acc, t_start)
+                if threat is not None and set(got[6]) <= set(CONNECTIVITY):
+                    msg = (f"safety before connectivity: {threat} within {self.params.threat_time:g} s "
+                           f"of its tolerance; the step fails {', '.join(got[6])}")
+                    log.info(msg)
+                    return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
                 fallbacks.append(got)
         escapes = []
         for name, keep in ESCAPE_VARIANTS:

@@ -482,12 +482,15 @@ def test_the_refined_program_is_the_safety_program_linearized_at_its_step():
 def test_refinement_certifies_what_the_linearization_alone_cannot():
     """A state met in the chase class (8 robots, 4 chasers, 50 ms latency): every program is
     infeasible or fails its exact check, the safety program re-linearized at its own step is
-    certified. No search allowed."""
+    certified. No search allowed, and connectivity always kept (threat_time 0: a chaser is
+    within the threat distance here, see the end of the test)."""
     import dataclasses
     from sdpteam import classes, scenario as scenario_mod
     sc = scenario_mod.loads(classes.chase(seed=4, n=8, chasers=4))
     sc = dataclasses.replace(sc, world=dataclasses.replace(sc.world, latency=0.05),
                              controller={**sc.controller, "search_budget": 0})
+    default = sc.make_controller()
+    sc = dataclasses.replace(sc, controller={**sc.controller, "threat_time": 0.0})
     ctrl = sc.make_controller()
     st = TeamState(
         [[2.3192853939729106, -4.176466738085836], [1.9595704173301658, -3.8335158879628213],
@@ -508,6 +511,14 @@ def test_refinement_certifies_what_the_linearization_alone_cannot():
     assert r.status == "escape" and r.certified and r.attempts[-1].kind.startswith("refine")
     before = [a for a in r.attempts if not a.kind.startswith("refine")]
     assert all(a.failed or a.solver_status == "infeasible" for a in before)
+    # with the default threat_time, safety comes first: the first program's step, without
+    # the network LMI, keeps every clearance and proximity certificate and gives up only
+    # connectivity, and the record says why
+    r = default.step(st, chasers)
+    assert r.status == "uncertified_step" and not r.certified
+    assert set(r.failed) <= {"network", "range_links"} and r.failed
+    assert r.certificates["clearance"].passed and r.certificates["proximity"].passed
+    assert r.message.startswith("safety before connectivity: r") and "c2" in r.message
     assert (np.linalg.norm(r.velocities, axis=1) <= 1.0 + 1e-9).all()
 
 

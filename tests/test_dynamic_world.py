@@ -74,9 +74,13 @@ def check(sc, logs, min_certified: float):
 @pytest.mark.parametrize("mode", sorted(MODES))
 @pytest.mark.parametrize("seed, n, chasers", [(12, 8, 3), (4, 8, 4), (30, 6, 2)])
 def test_chasers_at_80_percent_of_the_robots_speed(mode, seed, n, chasers):
+    """No contact, checked at every substep. Where chasers come within threat_time of a
+    robot the team may give up its radio network to get away (safety before connectivity):
+    those epochs are uncertified, so the floor is lower with four chasers (measured: 0.81
+    with the 50 ms latency, 0.99 in lockstep; every other case 1.0)."""
     sc = load(classes.chase(seed=seed, n=n, chasers=chasers, ratio=0.8), MODES[mode])
     logs = inprocess.run(sc, keep_substeps=True)
-    rr, ro, _ = check(sc, logs, 0.95)
+    rr, ro, _ = check(sc, logs, 0.95 if chasers < 4 else 0.75)
     assert ro < 2.0  # the chasers did engage the team (the standoff keeps them about 1.6 m off)
 
 
@@ -233,10 +237,18 @@ def test_every_hold_was_necessary(case):
     uncertified step) is replayed: a search over per-robot moves and random team steps finds
     no step that passes every exact check, so no certified step was missed. (A certified
     hold is a safe decision of its own; a recovery starts inside a tolerance, where nothing
-    can be certified.)"""
+    can be certified.) A step taken under the safety-before-connectivity rule is deliberate:
+    it fails only the connectivity certificates, every clearance and proximity one holds."""
+    from coordinator.controller import CONNECTIVITY
     sc = scenario.loads(text)
     logs = inprocess.run(sc)
-    held = [e for e in logs if e.result is not None and e.result.status in
+    chosen = [e for e in logs if e.result is not None
+              and e.result.message.startswith("safety before connectivity")]
+    for e in chosen:
+        assert e.result.status == "uncertified_step" and e.result.failed, e.k
+        assert set(e.result.failed) <= set(CONNECTIVITY), (e.k, e.result.failed)
+        assert e.result.certificates["clearance"].passed and e.result.certificates["proximity"].passed
+    held = [e for e in logs if e.result is not None and e not in chosen and e.result.status in
             ("uncertified_hold", "uncertified_step")]
     rng = np.random.default_rng(0)
     for e in held:
