@@ -51,7 +51,7 @@ import scipy.sparse as sp
 
 from . import certificates as cert
 from .certificates import Certificate, TeamArrays, ValidationReport
-from .graphs import wrap_angle
+from .graphs import cross_pairs_within, wrap_angle
 from .model import ControllerParams, Goal, Obstacles, RobotSpec, Targets, TeamState, as_array
 from .program import LMI, EpochProgram, ShapeTerm, Solution
 from .reach import discs
@@ -415,11 +415,16 @@ class Controller:
         moving = np.flatnonzero((o.max_speed > 0) & (o.max_accel > 0)) if len(o.ids) else np.zeros(0, int)
         if T <= 0 or not len(moving):
             return None
-        d = np.linalg.norm(ep.start[:, None] - o.positions[None, moving], axis=2)
-        slack = d - np.maximum(self.team.proximity[:, None], o.proximity[None, moving]) \
-            - o.max_speed[None, moving] * T
-        i, j = np.unravel_index(int(np.argmin(slack)), slack.shape)
-        return f"{self.team.ids[i]}-{o.ids[moving[j]]}" if slack[i, j] < 0 else None
+        reach = max(float(self.team.proximity.max()), float(o.proximity[moving].max())) \
+            + float(o.max_speed[moving].max()) * T
+        pr = cross_pairs_within(ep.start, o.positions[moving], reach)  # not n x m: large teams
+        if not len(pr):
+            return None
+        i, k = pr[:, 0], moving[pr[:, 1]]
+        slack = (np.linalg.norm(ep.start[i] - o.positions[k], axis=1)
+                 - np.maximum(self.team.proximity[i], o.proximity[k]) - o.max_speed[k] * T)
+        a = int(np.argmin(slack))
+        return f"{self.team.ids[i[a]]}-{o.ids[k[a]]}" if slack[a] < 0 else None
 
     def _lmis(self, ep: _Epoch, margin: float, keep=None, variable: bool = True,
               scale: float = 1.0) -> tuple[LMI, ...]:

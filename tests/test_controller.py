@@ -638,3 +638,22 @@ def test_a_lone_robot_has_no_clearance_to_rank_by():
     r = ctrl.step(TeamState([[0.0, 0.0]]))
     assert "clearance" not in r.certificates
     assert r.status == "fallback_hold" and r.attempts[0].failed == ("speed_limit",)
+
+
+def test_a_threat_is_a_mover_that_may_turn_within_threat_time_of_a_tolerance():
+    """r0 at the origin (tolerance 0.3 m), a mover 0.45 m away at 0.8 m/s: within
+    0.3 + 0.8 x 0.25 = 0.5 m when it may turn; a constant-velocity mover at the same place,
+    a farther turning one, or threat_time 0 is no threat."""
+    specs = [RobotSpec(f"r{i}", 1.0, 0.3, 3.0) for i in range(2)]
+    st = TeamState([[0.0, 0.0], [1.0, 0.0]])
+
+    def threat(x, accel, **params):
+        ctrl = Controller(specs, None, ControllerParams(network_offset=0.8, **params), 0.1)
+        obs = Obstacles(("o",), [[x, -0.0]], [[0.0, 0.8]], [0.2], [0.8], [accel])
+        o, t = ctrl._check(st, obs, None)
+        return ctrl._threat(ctrl._epoch(st, o, t, None))
+
+    assert threat(-0.45, np.inf) == "r0-o" and threat(-0.45, 2.0) == "r0-o"
+    assert threat(-0.45, 0.0) is None  # constant velocity: stepped around, not fled from
+    assert threat(-0.55, np.inf) is None and threat(-0.45, np.inf, threat_time=0.0) is None
+    assert threat(1.4, np.inf) == "r1-o"  # the closest pair is named
