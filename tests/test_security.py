@@ -260,6 +260,8 @@ def test_an_agent_cannot_listen_to_another_robots_commands(team):
     s = team["sessions"]["agent-r0"]
     subs = [s.declare_subscriber(keys.command("r2"), spy), s.declare_subscriber(keys.command("r0"), own)]
     coordinator = team["sessions"]["coordinator"]
+    # both declarations went out in order: once the second is in place the first was decided
+    own.until_seen(coordinator, keys.command("r0"))
     coordinator.put(keys.command("r2"), b"for r2")
     coordinator.put(keys.command("r0"), b"for r0")
     own.wait_for((keys.command("r0"), b"for r0"))
