@@ -196,6 +196,7 @@ class _Epoch:
     committed: Certificate | None  # clearance of the committed motion before the window
     obs_sweep: np.ndarray  # (m,) how far each obstacle disc's centre moves over the window
     standoff: Separation | None  # the soft standoff rows of the nominal program
+    formation: tuple | None = None  # (shape (n, 2), orientation rad, scale cap) replacing the shape
 
 
 class Controller:
@@ -338,8 +339,20 @@ class Controller:
                  else wrap_angle(state.headings + self.latency * state.turn_rates))
         return start, heads
 
-    def _epoch(self, state: TeamState, obstacles: Obstacles, targets: Targets, waypoint) -> _Epoch:
+    def _epoch(self, state: TeamState, obstacles: Obstacles, targets: Targets, waypoint,
+               formation=None) -> _Epoch:
         p, team, dt = self.params, self.team, self.dt
+        if formation is not None:
+            pts, theta, cap = (tuple(formation) + (None,))[:3]
+            pts = validate_shape(pts, team.n)
+            if theta is None:
+                theta = self.orientation_at(state.positions + self.latency * state.velocities, waypoint)
+            if theta is None or not math.isfinite(theta):
+                raise InvalidInput("formation: needs a finite orientation (the team's is free)")
+            cap = p.max_scale if cap is None else min(float(cap), p.max_scale)
+            if not cap > 0:
+                raise InvalidInput(f"formation: the scale cap must be > 0, got {cap}")
+            formation = (pts, float(theta), cap)
         start, heads = self.window_start(state)
         end = self.latency + dt
         oc, orad, _ = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
@@ -367,8 +380,9 @@ class Controller:
                                             self.latency, False).get("clearance")
             committed = Certificate("committed", swept.value if swept else np.inf, 0.0)
         return _Epoch(state, obstacles, targets, start, heads, oc, orad, tc, trad, graphs,
-                      cert.thresholds(p, graphs), sep, self.orientation_at(start, waypoint),
-                      self._waypoint(waypoint), committed, obs_sweep, soft)
+                      cert.thresholds(p, graphs), sep,
+                      self.orientation_at(start, waypoint) if formation is None else formation[1],
+                      self._waypoint(waypoint), committed, obs_sweep, soft, formation)
 
     def _graphs(self, team, start, heads, oc, oprox, tc, orad, trad, obs_sweep, scale):
         """The linearized graphs for steps of ``scale`` times the speed limits."""
@@ -438,7 +452,11 @@ class Controller:
     def _program(self, ep: _Epoch, step_scale: float, lmis: tuple[LMI, ...]) -> EpochProgram:
         p, team, dt = self.params, self.team, self.dt
         shape_term = None
-        if self.shape is not None and team.n >= 2:
+        if ep.formation is not None and team.n >= 2:
+            pts, theta, cap = ep.formation
+            shape_term = ShapeTerm(free=False, c=fixed_orientation_target(pts, theta), theta=theta,
+                                   max_scale=cap)
+        elif self.shape is not None and team.n >= 2:
             if ep.theta is None:
                 shape_term = self._free_shape
             else:
@@ -553,14 +571,18 @@ class Controller:
 
     def step(self, state: TeamState, obstacles: Obstacles | None = None,
              targets: Targets | None = None, waypoint=None,
-             deadline: float | None = None) -> EpochResult:
+             deadline: float | None = None, formation=None) -> EpochResult:
         """Decide one epoch (module docstring) and return the full record.
 
         waypoint (2,) m overrides the goal for this epoch (e.g. a followed target).
         deadline: a time.perf_counter() value (real time: when the commands must leave to
         reach the robots before their window starts). Past it no further candidate is
         tried beyond the first rung; the decision is made among those tried and holding
-        (a late command would make the robots hold anyway)."""
+        (a late command would make the robots hold anyway). formation: (shape (n, 2),
+        orientation rad or None for the controller's own, optionally a cap on the scale
+        alpha) replacing the shape term for this epoch at that fixed orientation
+        (coordinator.liveness: a shrunk formation or a column through a narrow passage);
+        the certificates are the same."""
         t_start = time.perf_counter()
 
         def expired() -> bool:
@@ -568,7 +590,7 @@ class Controller:
         obstacles, targets = self._check(state, obstacles, targets)
         p = self.params
         t0 = time.perf_counter()
-        ep = self._epoch(state, obstacles, targets, waypoint)
+        ep = self._epoch(state, obstacles, targets, waypoint, formation)
         acc = {"build_ms": (time.perf_counter() - t0) * 1e3, "solve_ms": 0.0, "iterations": 0,
                "solver": "not_run"}
         attempts: list[Attempt] = []

@@ -34,6 +34,7 @@ import numpy as np
 from sdpteam.errors import InvalidInput
 
 from .fusion import RobotReport, SensedItem, fuse
+from .liveness import Liveness
 from .model import Obstacles
 
 log = logging.getLogger(__name__)
@@ -91,7 +92,7 @@ class CoordinatorCore:
         self.reports: dict[str, Reported] = {}
         self.epoch = -1
         self.last_result = None  # the controller's EpochResult of the last solve
-        self.last_inputs = None  # (controller, state, obstacles, targets, waypoint) of it
+        self.last_inputs = None  # (controller, state, obstacles, targets, waypoint, formation) of it
         # sequence numbers start from the clock so a restarted coordinator outranks its past
         self._seq = time.time_ns() // 1000
         self.term = 1  # this coordinator's authority (coordinator.node raises it on takeover)
@@ -99,6 +100,7 @@ class CoordinatorCore:
         self._early: dict[str, Reported] = {}  # reports of the next tick, before its announcement
         self._max_speed = {r.id: r.max_speed for r in scenario.robots}
         self.implausible: str | None = None  # why the last report was refused as implausible
+        self.liveness = Liveness(scenario)  # progress, stalls, the route and the relaxation
 
     def announce(self, tick: int) -> None:
         """The world announced tick ``tick``: reports of later ticks are refused, any held
@@ -291,8 +293,14 @@ class CoordinatorCore:
         try:
             state, obstacles, targets = self._fused(self.active, self.lost)
             waypoint = self.scenario.follow_waypoint(targets)
-            self.last_inputs = (self.controller, state, obstacles, targets, waypoint)
-            res = self.controller.step(state, obstacles, targets, waypoint, deadline)
+            ctrl = self.controller
+            start = ctrl.window_start(state)[0]
+            weights = ctrl._weights()
+            plan = self.liveness.plan(self.active, start, obstacles, weights)
+            if waypoint is None and plan.waypoint is not None:
+                waypoint = plan.waypoint
+            self.last_inputs = (ctrl, state, obstacles, targets, waypoint, plan.formation)
+            res = ctrl.step(state, obstacles, targets, waypoint, deadline, plan.formation)
         except InvalidInput as exc:  # reports that make no sense together: hold
             log.error("coordinator: epoch %d refused: %s; commanding a hold", epoch, exc)
             record = {"status": "invalid_input", "certified": False, "message": str(exc),
@@ -304,6 +312,9 @@ class CoordinatorCore:
             return orders, record
         record = res.to_dict()
         record["obstacles_sensed"] = list(obstacles.ids)
+        record["waypoint"] = None if waypoint is None else [float(v) for v in waypoint]
+        record["progress"] = self.liveness.observe(t, self.active, start, res, obstacles,
+                                                   self.controller.team, weights)
         record.update(base)
         orders = []
         for i, rid in enumerate(self.active):

@@ -10,7 +10,10 @@ Each function returns the TOML text of a valid scenario (``sdpteam check`` accep
   static obstacles and crossers;
 - :func:`patrol`: obstacles that patrol turning waypoint paths across the team's route;
 - :func:`lattice`: an n x n lattice with static and crossing obstacles (large teams, real
-  time).
+  time);
+- :func:`gap`: a block of robots meets a wall with one gap (issue 10: liveness);
+- :func:`cup`: a cup of static obstacles opens toward the team, the waypoint behind it;
+- :func:`enclosed`: the waypoint inside a closed ring of obstacles (truly blocked).
 
 ``mode`` is "lockstep" or "realtime"; the same classes are used by the tests, by
 ``scenarios/generate_classes.py`` for the bundled examples, and can be used by anyone who
@@ -259,5 +262,82 @@ def lattice(side: int = 8, statics: int = 8, crossers: int = 4, mode: str = "rea
     return "\n".join(text)
 
 
+def _wall(points: list[tuple[float, float]], prefix: str, prox: float) -> list[str]:
+    return [_obstacle(f"{prefix}{k}", p, prox) for k, p in enumerate(points)]
+
+
+def gap(seed: int = 0, rows: int = 2, cols: int = 3, width: float = 1.0, wall_x: float = 6.0,
+        mode: str = "lockstep", epochs: int = 300) -> str:
+    """A rows x cols block of robots (1 m apart) drives 14 m along +x through a wall of
+    static obstacles (tolerance 0.3 m, centres 0.4 m apart) across x = ``wall_x`` with one
+    opening whose clear width between the tolerance discs is ``width`` metres, placed at a
+    seeded offset across the route. A robot (tolerance 0.3 m) passes where the clear width
+    exceeds 0, two abreast where it exceeds 0.3 m (robot-robot tolerance): single file passes
+    any width > 0."""
+    rng = np.random.default_rng(seed)
+    pts = np.array([(c, r) for r in range(rows) for c in range(cols)], float) * 1.0
+    pts -= pts.mean(axis=0)
+    pts = pts[:, ::-1] * [1.0, 1.0]  # cols across the route (y), rows along it (x)
+    pts = np.column_stack([pts[:, 0], pts[:, 1]])
+    start = pts + rng.uniform(-0.05, 0.05, pts.shape)
+    prox = 0.3
+    centre = rng.uniform(-1.5, 1.5)
+    half = width / 2 + prox  # from the opening's centre to the nearest wall centre
+    ys = [y for y in np.arange(-8.0, 8.0 + 1e-9, 0.4) if abs(y - centre) >= half]
+    lo = [y for y in ys if y < centre]
+    hi = [y for y in ys if y > centre]
+    wall = [(wall_x, centre - half - 0.4 * k) for k in range(len(lo))][::-1] + \
+        [(wall_x, centre + half + 0.4 * k) for k in range(len(hi))]
+    n = len(start)
+    text = [_head("gap", f"seed={seed}, rows={rows}, cols={cols}, width={width}, mode={mode!r}",
+                  f"gap_{seed}", f"a {rows} x {cols} block through a {width:g} m gap in a wall",
+                  mode=mode, seed=seed, goal=(14.0, 0.0), epochs=epochs, n=n, orientation='"free"',
+                  sensing=6.0), _shape(pts), _robots(start)]
+    text += _wall(wall, "w", prox)
+    return "\n".join(text)
+
+
+def cup(seed: int = 0, n: int = 6, depth: float = 3.0, opening: float = 5.0,
+        mode: str = "lockstep", epochs: int = 400) -> str:
+    """``n`` robots drive 18 m along +x toward a waypoint behind a cup of static obstacles
+    (tolerance 0.3 m, centres 0.4 m apart): a U ``opening`` metres wide and ``depth`` deep
+    whose mouth faces the team, its bottom across the straight line to the waypoint."""
+    rng = np.random.default_rng(seed)
+    pts = _grid(n, 1.0, rng, 0.05)
+    prox = 0.3
+    x0 = 8.0 + rng.uniform(-1.0, 1.0)  # the cup's bottom
+    y0 = rng.uniform(-0.5, 0.5)
+    half = opening / 2
+    wall = [(x0, y) for y in np.arange(y0 - half, y0 + half + 1e-9, 0.4)]
+    for side in (-1, 1):
+        wall += [(x, y0 + side * half) for x in np.arange(x0 - 0.4, x0 - depth - 1e-9, -0.4)]
+    text = [_head("cup", f"seed={seed}, n={n}, depth={depth}, opening={opening}, mode={mode!r}",
+                  f"cup_{seed}", f"{n} robots, a cup {opening:g} m wide in front of the waypoint",
+                  mode=mode, seed=seed, goal=(18.0, 0.0), epochs=epochs, n=n, orientation='"free"'),
+            _shape(pts), _robots(pts)]
+    text += _wall(wall, "u", prox)
+    return "\n".join(text)
+
+
+def enclosed(seed: int = 0, n: int = 4, radius: float = 2.5, mode: str = "lockstep",
+             epochs: int = 150) -> str:
+    """``n`` robots drive toward a waypoint inside a closed ring of static obstacles
+    (tolerance 0.3 m, centres 0.4 m apart) of ``radius`` metres: truly blocked, a run that
+    must end stalled, never reached."""
+    rng = np.random.default_rng(seed)
+    pts = _grid(n, 1.0, rng, 0.05)
+    goal = (10.0 + rng.uniform(-1, 1), rng.uniform(-1, 1))
+    k = int(math.ceil(2 * math.pi * radius / 0.4))
+    ring = [(goal[0] + radius * math.cos(a), goal[1] + radius * math.sin(a))
+            for a in np.linspace(0, 2 * math.pi, k, endpoint=False)]
+    text = [_head("enclosed", f"seed={seed}, n={n}, radius={radius}, mode={mode!r}",
+                  f"enclosed_{seed}", f"{n} robots toward a waypoint inside a closed ring",
+                  mode=mode, seed=seed, goal=goal, epochs=epochs, n=n, orientation='"free"'),
+            _shape(pts), _robots(pts)]
+    text += _wall(ring, "o", 0.3)
+    return "\n".join(text)
+
+
 CLASSES = {"chase": chase, "cross": cross, "head_on": head_on, "irregular": irregular,
-           "patrol": patrol, "lattice": lattice}
+           "patrol": patrol, "lattice": lattice, "gap": gap, "cup": cup,
+           "enclosed": enclosed}

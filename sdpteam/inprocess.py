@@ -52,7 +52,7 @@ class EpochLog:
     truth: dict
     result: object  # coordinator.EpochResult, or None when the coordinator did not solve
     record: dict  # the world's record of the epoch (what the run directory holds)
-    inputs: tuple | None = None  # (controller, state, obstacles, targets, waypoint) it solved
+    inputs: tuple | None = None  # (controller, state, obstacles, targets, waypoint, formation) it solved
     substep_truth: list = field(default_factory=list)  # (robots (n,3), obstacles (m,2), targets) per substep
 
 

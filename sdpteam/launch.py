@@ -215,7 +215,11 @@ def run_team(scenario_path: str, out: str, epochs: int | None = None,
               f"{100 * (s['range_connected_fraction'] or 0):.1f}%, goal error {s['goal_error']}, "
               f"shape error {s['shape_error']}, coverage {s['coverage_fraction']}"
               + (f", lost robots {', '.join(s['lost_robots'])}" if s.get("lost_robots") else "")
-              + _timing(s), file=sys.stderr)
+              + _timing(s) + f"; outcome: {s.get('outcome')}"
+              + (f" (stalled since t={s['stalled']['since']:.1f} s"
+                 + (f", blocking {', '.join(b['pair'] for b in s['stalled'].get('blocking', [])[:3])}"
+                    if s["stalled"].get("blocking") else "") + ")" if s.get("stalled") else ""),
+              file=sys.stderr)
         if s.get("wrong_certificates"):
             print(f"sdpteam run: {s['wrong_certificates']} epoch(s) had a contact although executed "
                   "as certified: a certificate was wrong (see the world's log)", file=sys.stderr)

@@ -3,7 +3,7 @@ nothing (sdpteam.messages, which encodes with msgpack, re-exports them)."""
 
 from __future__ import annotations
 
-__all__ = ["PROTOCOL_VERSION", "TERM_WINDOW", "STATUSES", "DIAGNOSTIC_STATUSES"]
+__all__ = ["PROTOCOL_VERSION", "TERM_WINDOW", "STATUSES", "DIAGNOSTIC_STATUSES", "OUTCOMES"]
 
 #: The wire protocol's version, carried by every message as ``v``; a decoder refuses any other.
 #: 3: coordinator terms (Command, Report, Diagnostics).
@@ -17,3 +17,7 @@ TERM_WINDOW = 4
 STATUSES: tuple[str, ...] = ("optimal", "reduced_step", "escape", "fallback_hold", "recovering",
                              "uncertified_step", "uncertified_hold")
 DIAGNOSTIC_STATUSES: tuple[str, ...] = STATUSES + ("invalid_input",)
+#: A run's outcome (summary.json ``outcome``) and the exit code of ``sdpteam world`` and
+#: ``sdpteam run`` for it (codes 1-3 are failures of the run itself: interrupted, a stalled
+#: lockstep epoch, a team that did not come up; 2 is a refused command line or scenario).
+OUTCOMES: dict[str, int] = {"reached": 0, "unfinished": 4, "stalled": 5, "unsafe": 6}

@@ -7,6 +7,7 @@ documented in README.md ("Scenario format"); in short::
     [controller] any field of coordinator.ControllerParams
     [world]      substeps, mode ("lockstep" | "realtime"), audit_margin (m)
     [agent]      watchdog (s)
+    [liveness]   any field of coordinator.liveness.LivenessParams (stall_time, route, relax, ...)
     [shape]      points = [[x, y], ...]     (one per robot, shape frame)
     [goal]       waypoint = [x, y] | follow = "target id", weights = [...]
     [robot_defaults] any robot field, applied to every [[robots]] entry
@@ -167,6 +168,7 @@ class Scenario:
     world: WorldConfig = field(default_factory=WorldConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     source: str = "<string>"
+    liveness: dict = field(default_factory=dict)  # coordinator.liveness.LivenessParams fields
 
     # ------------------------------------------------------------------ derived
     @property
@@ -204,6 +206,10 @@ class Scenario:
             raise InvalidInput(f"unknown robot id(s) {', '.join(unknown)}; scenario {self.name} "
                                f"has {', '.join(self.robot_ids)}")
         return [k for k, rid in enumerate(self.robot_ids) if rid in set(robot_ids)]
+
+    def liveness_params(self):
+        from coordinator.liveness import LivenessParams
+        return LivenessParams(**self.liveness)
 
     def controller_params(self):
         from coordinator.model import ControllerParams
@@ -275,6 +281,7 @@ class Scenario:
             "goal": (list(self.goal.waypoint) if self.goal and self.goal.waypoint else None),
             "follow": self.goal.follow if self.goal else None,
             "goal_tolerance": self.goal_tolerance,
+            "liveness": dataclasses.asdict(self.liveness_params()),
             "controller": {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
                            for k, v in self.controller.items() if k != "solver_options"},
         }
@@ -472,7 +479,7 @@ def _build(data: dict, source: str) -> Scenario:
     from coordinator.model import ControllerParams
 
     _keys(data, {"scenario", "controller", "world", "agent", "shape", "goal", "robot_defaults",
-                 "robots", "obstacles", "targets"}, "top level", ("scenario", "robots"))
+                 "robots", "obstacles", "targets", "liveness"}, "top level", ("scenario", "robots"))
     sc = data["scenario"]
     _keys(sc, {"name", "dt", "epochs", "seed", "goal_tolerance", "description"}, "[scenario]",
           ("name", "dt", "epochs"))
@@ -530,6 +537,13 @@ def _build(data: dict, source: str) -> Scenario:
         ControllerParams(**ctrl)
     except InvalidInput as exc:
         raise ScenarioError(f"[controller]: {exc}") from None
+    live = dict(data.get("liveness", {}))
+    from coordinator.liveness import LivenessParams
+    _keys(live, {f.name for f in dataclasses.fields(LivenessParams)}, "[liveness]")
+    try:
+        LivenessParams(**live)
+    except InvalidInput as exc:
+        raise ScenarioError(f"[liveness]: {exc}") from None
     world = data.get("world", {})
     _keys(world, {"substeps", "mode", "audit_margin", "latency"}, "[world]")
     subs = world.get("substeps", 5)
@@ -553,5 +567,5 @@ def _build(data: dict, source: str) -> Scenario:
         name=str(sc["name"]), dt=dt, epochs=epochs, seed=seed,
         goal_tolerance=_num(sc.get("goal_tolerance", 0.5), "[scenario].goal_tolerance", positive=True),
         robots=robots, obstacles=obstacles, targets=targets, shape=shape, goal=goal,
-        controller=ctrl, world=wc, agent=ac, source=source,
+        controller=ctrl, world=wc, agent=ac, source=source, liveness=live,
     )

@@ -252,7 +252,7 @@ def test_every_hold_was_necessary(case):
             ("uncertified_hold", "uncertified_step")]
     rng = np.random.default_rng(0)
     for e in held:
-        ctrl, state, obstacles, targets, _ = e.inputs
+        ctrl, state, obstacles, targets, *_ = e.inputs
         for dq in _candidate_steps(ctrl, state, rng):
             assert not _certified(ctrl, state, obstacles, targets, dq), (e.k, e.result.status)
     if case == "overrun":

@@ -25,6 +25,7 @@ import yaml
 
 from sdpteam import keys
 from sdpteam.messages import Applied, Command, Diagnostics, Observation, Report, Sensed, encode
+from sdpteam.protocol import OUTCOMES
 from sdpteam.scenario import load
 from sdpteam.zsession import load_config
 import zenoh
@@ -67,7 +68,9 @@ def test_tracking_scenario_end_to_end_with_sdpteam_run(tmp_path):
     epochs = 40
     r = subprocess.run([sys.executable, "-m", "sdpteam", "run", "paper_tracking", "--out", str(out),
                         "--epochs", str(epochs)], capture_output=True, text=True, timeout=600)
+    # a tracked target covered in every epoch: the outcome is 'reached', exit code 0
     assert r.returncode == 0, r.stderr[-3000:]
+    assert "outcome: reached" in r.stderr
     sc = load("paper_tracking")
     header, recs, summary = check_run_from_ground_truth(sc, out, epochs)
     assert summary["coverage_fraction"] == 1.0
@@ -473,7 +476,9 @@ def test_swarm_100_over_zenoh_with_shared_agent_processes(tmp_path):
     epochs = 12
     r = subprocess.run([sys.executable, "-m", "sdpteam", "run", "swarm_100", "--out", str(out),
                         "--epochs", str(epochs)], capture_output=True, text=True, timeout=600)
-    assert r.returncode == 0, r.stderr[-3000:]
+    # twelve epochs do not reach the goal: the outcome is 'unfinished' (exit code 4)
+    assert r.returncode == OUTCOMES["unfinished"], r.stderr[-3000:]
+    assert json.loads((out / "summary.json").read_text())["outcome"] == "unfinished"
     assert "100 robots in 8 agent process(es)" in r.stderr
     sc = load("swarm_100")
     check_run_from_ground_truth(sc, out, epochs)

@@ -22,6 +22,8 @@ from sdpteam.scenario import load, loads
 
 from .conftest import pair_distances
 from .team import Team
+from sdpteam.protocol import OUTCOMES
+
 from .test_dynamic_world import TIGHT
 from .test_integration import read_run, start_tiny_team
 
@@ -34,9 +36,10 @@ def run(path: Path, out: Path, epochs: int | None = None, timeout: float = 600):
     if epochs:
         argv += ["--epochs", str(epochs)]
     r = subprocess.run(argv, capture_output=True, text=True, timeout=timeout)
-    assert r.returncode == 0, r.stderr[-3000:]
-    header, recs = read_run(out)
     summary = json.loads((out / "summary.json").read_text())
+    # the exit code is the outcome's (reached, unfinished, stalled or unsafe)
+    assert r.returncode == OUTCOMES[summary["outcome"]], (summary["outcome"], r.stderr[-3000:])
+    header, recs = read_run(out)
     return r.stderr, header, recs, summary
 
 

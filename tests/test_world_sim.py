@@ -487,7 +487,8 @@ def test_the_epoch_record_is_the_run_directorys_contract():
     diag = {"certified": True, "active": ["a", "b"], "status": "optimal", "committed": {"passed": True},
             "lambda2": {"proximity": 2.5, "network": 0.4, "coverage": None}, "solve_ms": 1.5,
             "epoch_ms": 2.5, "terms": {"goal": 3.0}, "certificates": {"clearance": {"passed": True}},
-            "epoch": 0, "hold_covered": ["b"]}
+            "epoch": 0, "hold_covered": ["b"], "waypoint": [3.0, 4.0],
+            "progress": {"stalled": False, "mode": "formation"}}
     core.schedule("a", 0, (0.0, 0.2), 0.0, "command", (0.1, 0.6), 0.01)
     truth = core.world.snapshot()
     rec = core.step(0, diag)
@@ -496,13 +497,14 @@ def test_the_epoch_record_is_the_run_directorys_contract():
         "claimed_certified": True, "solve_ms": 1.5, "epoch_ms": 2.5, "terms": {"goal": 3.0},
         "certificates": diag["certificates"], "contacts": 0, "applied": ["command", "none"],
         "executed": [[[0, "command"]], []], "late": [], "commanded": ["a", "b"],
-        "diagnostics_epoch": 0,
+        "diagnostics_epoch": 0, "progress": diag["progress"], "waypoint": [3.0, 4.0],
     }  # b held without a command, and holding b was covered: still certified
     none = core.step(1, None)
     assert none["lambda2"] == {"proximity": None, "network": None, "coverage": None}
     assert (none["status"], none["certified"], none["claimed_certified"]) == ("no_diagnostics", False, False)
     assert none["solve_ms"] is None and none["terms"] == {} and none["certificates"] == {}
     assert none["diagnostics_epoch"] is None and none["commanded"] == []
+    assert none["progress"] is None and none["waypoint"] is None
     assert none["executed"] == [[[0, "command"]], []]  # a's window 0 ran into epoch 1's head
 
 
@@ -704,6 +706,10 @@ def test_the_audit_log_keeps_the_first_contacts_and_the_smallest_separations():
     ({"lambda2": {"proximity": float("inf")}}, "field 'lambda2'"),
     ({"solve_ms": -1.0}, "field 'solve_ms' must be a finite number >= 0"),
     ({"epoch_ms": True}, "field 'epoch_ms'"),
+    ({"progress": "stalled"}, "field 'progress' must be a map with a boolean 'stalled'"),
+    ({"progress": {"stalled": 1}}, "field 'progress'"),
+    ({"waypoint": [1.0]}, "field 'waypoint' must be [x, y] of finite numbers or null"),
+    ({"waypoint": [1.0, float("nan")]}, "field 'waypoint'"),
 ])
 def test_a_diagnostics_record_the_world_cannot_act_on_is_named(record, problem):
     from world.core import diagnostics_problem
@@ -714,7 +720,8 @@ def test_a_sound_diagnostics_record_passes():
     from world.core import diagnostics_problem
     rec = {"lost": ["b"], "active": ["a"], "hold_covered": [], "certified": True, "status": "optimal",
            "committed": {"passed": True}, "lambda2": {"proximity": 2.0, "network": None}, "solve_ms": 1.5,
-           "epoch_ms": None, "terms": {"anything": "logged only"}}
+           "epoch_ms": None, "terms": {"anything": "logged only"},
+           "progress": {"stalled": True, "since": 2.0}, "waypoint": [1.0, -2.0]}
     assert diagnostics_problem(rec, ["a", "b"]) is None
     assert diagnostics_problem({}, ["a"]) is None
 

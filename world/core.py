@@ -28,7 +28,7 @@ from sdpteam.protocol import DIAGNOSTIC_STATUSES
 from sdpteam.scenario import Scenario
 
 from .audit import CollisionAuditor
-from .record import summarize
+from .record import outcome, summarize
 from .sim import Window, World
 
 log = logging.getLogger(__name__)
@@ -71,6 +71,14 @@ def diagnostics_problem(record: dict, robot_ids) -> str | None:
         v = record.get(name)
         if v is not None and not (_finite_number(v) and v >= 0):
             return f"field '{name}' must be a finite number >= 0"
+    progress = record.get("progress")
+    if progress is not None and not (isinstance(progress, dict)
+                                     and isinstance(progress.get("stalled", False), bool)):
+        return "field 'progress' must be a map with a boolean 'stalled'"
+    waypoint = record.get("waypoint")
+    if waypoint is not None and not (isinstance(waypoint, list) and len(waypoint) == 2
+                                     and all(_finite_number(v) for v in waypoint)):
+        return "field 'waypoint' must be [x, y] of finite numbers or null"
     return None
 
 
@@ -225,6 +233,10 @@ class WorldCore:
             "late": late,
             "commanded": sorted(active),
             "diagnostics_epoch": d.get("epoch", k if diag is not None else None),
+            # the coordinator's liveness record and waypoint (its claims; the summary judges
+            # progress from the ground truth)
+            "progress": d.get("progress"),
+            "waypoint": d.get("waypoint"),
         }
         self.epochs.append(rec)
         return rec
@@ -243,6 +255,7 @@ class WorldCore:
         slots = len(self.epochs) * len(self.world.robot_ids)  # (epoch, robot) windows
         s["late_fraction"] = sum(self.late.values()) / slots if slots else 0.0
         s["wrong_certificates"] = self.wrong_certificates
+        s["outcome"] = outcome(s)
         s["refused_windows"] = dict(sorted(self.refused.items()))
         s["clamped_windows"] = dict(sorted(self.clamped.items()))
         return s

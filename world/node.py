@@ -26,6 +26,7 @@ import zenoh
 from sdpteam import keys
 from sdpteam.messages import TERM_WINDOW, Applied, Control, Diagnostics, Observation, Sensed, encode
 from sdpteam.node import Inbox, Liveliness, stop_on_signals
+from sdpteam.protocol import OUTCOMES
 from sdpteam.scenario import Scenario
 
 from .core import DIAGNOSTICS_AHEAD, WorldCore, diagnostics_problem
@@ -236,6 +237,9 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
             plot_run(out)
         except Exception:  # figures are a convenience; the log and summary are already safe
             log.exception("world: figures failed")
-    log.info("world: done: %d epochs, %d contacts, certified %.0f%%", len(core.epochs), core.contacts,
-             100 * (summary.get("certified_fraction") or 0))
+    log.info("world: done: %d epochs, %d contacts, certified %.0f%%, outcome %s%s", len(core.epochs),
+             core.contacts, 100 * (summary.get("certified_fraction") or 0), summary.get("outcome"),
+             f" (stalled since t={summary['stalled']['since']:.1f} s)" if summary.get("stalled") else "")
+    if code == 0:
+        code = OUTCOMES[summary["outcome"]]
     return code

@@ -320,7 +320,8 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
     - ``coverage_fraction``: fraction of epochs with every target inside some robot's cone
       (:func:`targets_covered`); null without targets or without any robot with a fov;
     - ``solve_ms``: {``median``, ``p90``, ``max``} over epochs with a number (null if none);
-    - ``statuses``: number of epochs per ``status``.
+    - ``statuses``: number of epochs per ``status``;
+    - ``reached``, ``stalled``: see :func:`_progress` (liveness, from the ground truth).
 
     Fractions are null for a run of 0 epochs.
     """
@@ -373,6 +374,7 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
             raise InvalidInput(f"header: shape has {len(s)} points for {len(last)} robots")
         shape_err = shape_error(last[on, :2], s[on, :2]) if on.sum() >= 2 else None
 
+    reached, stalled = _progress(header, epochs, goal_error, shape_err)
     return {
         "epochs": len(epochs),
         "collisions": int(audit_contacts),
@@ -392,4 +394,83 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
             "max": float(np.max(solve)) if solve else None,
         },
         "statuses": dict(statuses),
+        "reached": reached,
+        "stalled": stalled,
     }
+
+
+#: a tracked target counts as reached when covered in at least this fraction of the epochs
+COVERAGE_REACHED = 0.95
+
+
+def _progress(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
+              goal_error: float | None, shape_err: float | None) -> tuple[bool | None, dict | None]:
+    """(reached, stalled) from the ground truth (README, "Liveness").
+
+    reached: at the last epoch the centroid of the robots under control is within the
+    header's ``goal_tolerance`` of ``goal`` and the shape error is at most the liveness
+    ``shape_tolerance`` (None with neither a goal nor a shape). stalled: None, or since when
+    (``since``, s) neither the centroid's distance to the goal nor the formation's residual
+    (shape error times RMS radius, m) dropped by ``min_progress`` until the end, for at
+    least ``stall_time``, the goal not reached; with the coordinator's account of its last
+    stalled epoch (``tight`` constraints and ``blocking`` pairs) where it gave one.
+    """
+    live = header.get("liveness") or {}
+    tol = float(header.get("goal_tolerance") or 0.5)
+    shape_tol = float(live.get("shape_tolerance", 0.1))
+    goal, shape = header.get("goal"), header.get("shape")
+    if (goal is None and shape is None) or header.get("follow"):
+        return None, None  # nothing to reach, or a tracked target: judged by its coverage
+    reached = None
+    if goal_error is not None or shape_err is not None:
+        reached = (goal_error is None or goal_error <= tol) and (shape_err is None or shape_err <= shape_tol)
+    if reached or not epochs:
+        return reached, None
+    stall_time = float(live.get("stall_time", 5.0))
+    step = float(live.get("min_progress", 0.25))
+    g_arr = None if goal is None else np.asarray(goal, float)
+    s_arr = None if shape is None else _points(shape, "header: shape")
+    best_g = best_s = math.inf
+    best_t = None
+    for e in epochs:
+        q = _points(e.get("robots"), "robots")
+        on = _controlled(e, len(q))
+        if not on.any():
+            continue
+        p = q[on, :2]
+        g = float(np.linalg.norm(p.mean(axis=0) - g_arr)) if g_arr is not None else math.inf
+        r = math.inf
+        if s_arr is not None and on.sum() >= 2:
+            err = shape_error(p, s_arr[on, :2])
+            if err is not None:
+                r = err * float(np.sqrt(((p - p.mean(axis=0)) ** 2).sum(axis=1).mean()))
+        t = float(e.get("t", 0.0))
+        if best_t is None or g < best_g - step or r < best_s - step:
+            best_g, best_s, best_t = g, r, t
+    t_end = float(epochs[-1].get("t", 0.0)) + float(header.get("dt") or 0.0)
+    if best_t is None or t_end - best_t < stall_time - 1e-9:
+        return reached, None
+    stalled: dict[str, Any] = {"since": best_t, "for_s": t_end - best_t}
+    claim = next((e.get("progress") for e in reversed(epochs)
+                  if isinstance(e.get("progress"), dict) and e["progress"].get("stalled") is True), None)
+    if claim is not None:
+        stalled["tight"] = claim.get("tight") or []
+        stalled["blocking"] = claim.get("blocking") or []
+        stalled["coordinator_since"] = claim.get("since")
+    return reached, stalled
+
+
+def outcome(summary: Mapping[str, Any]) -> str:
+    """One of sdpteam.protocol.OUTCOMES for a summary: 'unsafe' with any contact or wrong
+    certificate; else 'reached' (the goal and shape reached; with a tracked target and no
+    waypoint: covered in at least COVERAGE_REACHED of the epochs); else 'stalled' (no
+    progress for the liveness stall_time until the end); else 'unfinished'."""
+    if summary.get("collisions") or summary.get("wrong_certificates"):
+        return "unsafe"
+    reached = summary.get("reached")
+    cov = summary.get("coverage_fraction")
+    if reached is None and cov is not None:
+        reached = cov >= COVERAGE_REACHED
+    if reached:
+        return "reached"
+    return "stalled" if summary.get("stalled") else "unfinished"

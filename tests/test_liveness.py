@@ -1,0 +1,286 @@
+"""Liveness (README, "Liveness"): the route around static obstacles, the shrunk formation
+and the column through narrow passages, stall detection, and the run's outcome.
+
+Closed-loop cases run the three pure cores (sdpteam.inprocess) in lockstep and with the
+real-time latency allowance; safety is recomputed from the world's ground truth at every
+substep (tests.test_dynamic_world.check), progress from the recorded positions with
+geometry written here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from coordinator.liveness import Liveness, LivenessParams, blocking_pairs, shape_residual
+from coordinator.route import Route
+from sdpteam import classes, inprocess, scenario
+from sdpteam.errors import InvalidInput, ScenarioError
+from world.core import WorldCore
+from world.record import outcome
+
+from .test_dynamic_world import MODES, check, load
+
+
+def _clearance(points, centres, tol):
+    """Ground truth, written here: each point's distance to the nearest obstacle centre
+    minus that obstacle's tolerance."""
+    d = np.linalg.norm(np.asarray(points)[:, None, :] - np.asarray(centres)[None], axis=2)
+    return (d - np.asarray(tol)[None]).min(axis=1)
+
+
+def _wall_with_gap(gap_centre_distance: float):
+    """A wall across x = 5 from y = -6 to 6: obstacles of tolerance 0.3 m, 0.4 m apart, the
+    two beside the opening at y = +-gap_centre_distance / 2."""
+    half = np.arange(gap_centre_distance / 2, 6.0, 0.4)
+    ys = np.concatenate([-half[::-1], half])
+    return np.column_stack([np.full(len(ys), 5.0), ys]), np.full(len(ys), 0.3)
+
+
+# ---------------------------------------------------------------------------- route
+
+def test_the_route_goes_through_the_gap_and_keeps_clear_of_every_obstacle():
+    centres, tol = _wall_with_gap(1.2)  # a 0.6 m clear opening at y = 0
+    r = Route(centres, tol, (10.0, 0.0), [(0.0, 3.0)], footprint=0.5)
+    path = r.path((0.0, 3.0))
+    assert np.linalg.norm(path[-1] - [10.0, 0.0]) <= r.h
+    assert (_clearance(path, centres, tol) > 0).all()
+    crossing = path[np.argmin(np.abs(path[:, 0] - 5.0))]
+    assert abs(crossing[1]) < 0.3  # through the opening, not round the wall's end at |y| = 6
+    # the cost is a length: at least the straight distance, near the path's own length
+    length = float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum())
+    assert np.hypot(10.0, 3.0) <= r.cost((0.0, 3.0)) <= (1 + 1.0) * length + r.h
+    # the waypoint is seen in a straight line from the leader, and is on the way
+    wp = r.waypoint((0.0, 3.0), 4.0)
+    seg = np.linspace((0.0, 3.0), wp, 200)
+    assert (_clearance(seg, centres, tol) > 0).all()
+    assert r.cost(wp) < r.cost((0.0, 3.0)) - 1.0
+
+
+def test_the_waypoint_is_the_goal_when_the_straight_line_is_clear():
+    centres, tol = _wall_with_gap(1.2)
+    r = Route(centres, tol, (10.0, 0.0), [(0.0, 0.0)])
+    assert np.allclose(r.waypoint((7.0, 2.0), 4.0), (10.0, 0.0))
+    assert not np.allclose(r.waypoint((0.0, 3.0), 4.0), (10.0, 0.0))
+
+
+def test_width_ahead_measures_the_opening():
+    for centre_distance in (1.0, 1.6, 2.4):
+        centres, tol = _wall_with_gap(centre_distance)
+        r = Route(centres, tol, (10.0, 0.0), [(0.0, 0.0)], resolution=0.05)
+        # half the clear stretch for robot centres: centre_distance / 2 - tolerance
+        want = centre_distance / 2 - 0.3
+        assert r.width_ahead((0.0, 0.0), 12.0) == pytest.approx(want, abs=0.08), centre_distance
+        assert r.width_ahead((0.0, 0.0), 2.0) > 2.0  # the wall is farther than 2 m ahead
+
+
+def test_a_goal_inside_a_closed_ring_is_unreachable():
+    a = np.linspace(0, 2 * math.pi, 40, endpoint=False)
+    centres = np.column_stack([10 + 2.5 * np.cos(a), 2.5 * np.sin(a)])
+    r = Route(centres, np.full(40, 0.3), (10.0, 0.0), [(0.0, 0.0)])
+    assert not r.reachable((0.0, 0.0)) and math.isinf(r.cost((0.0, 0.0)))
+    assert r.reachable((10.5, 0.5))
+
+
+# ---------------------------------------------------------------------------- stalls
+
+def _liveness(text: str, **params) -> tuple[Liveness, scenario.Scenario]:
+    sc = scenario.loads(text)
+    return Liveness(sc, LivenessParams(**params)), sc
+
+
+def test_a_team_that_does_not_move_is_stalled_after_stall_time_and_not_before():
+    lv, sc = _liveness(classes.gap(width=1.0), stall_time=2.0, min_progress=0.25)
+    q = sc.initial_state().positions
+    ids = sc.robot_ids
+    recs = [lv.observe(0.1 * k, ids, q) for k in range(31)]
+    stalled = [k for k, r in enumerate(recs) if r["stalled"]]
+    assert stalled and stalled[0] == 20  # 2.0 s after the first observation
+    assert recs[20]["since"] == 0.0 and not recs[19]["stalled"]
+    assert all(recs[k]["stalled"] for k in range(20, 31))  # it stays stalled
+
+
+def test_a_team_that_moves_toward_the_goal_is_not_stalled():
+    lv, sc = _liveness(classes.gap(width=1.0), stall_time=2.0)
+    q = sc.initial_state().positions
+    recs = [lv.observe(0.1 * k, sc.robot_ids, q + [0.05 * k, 0.0]) for k in range(60)]
+    assert not any(r["stalled"] for r in recs)
+
+
+def test_a_team_at_its_goal_in_shape_is_reached_not_stalled():
+    lv, sc = _liveness(classes.gap(width=1.0), stall_time=1.0)
+    q = np.array(sc.shape) + np.array(sc.goal.waypoint)
+    recs = [lv.observe(0.1 * k, sc.robot_ids, q) for k in range(30)]
+    assert all(r["reached"] and not r["stalled"] for r in recs)
+    # at the goal but out of shape: not reached
+    bent = q.copy()
+    bent[0] += [0.0, 0.8]
+    assert not lv.observe(3.0, sc.robot_ids, bent)["reached"]
+
+
+def test_progress_in_shape_alone_counts():
+    lv, sc = _liveness(classes.gap(width=1.0), stall_time=1.0, min_progress=0.1)
+    goal = np.array(sc.goal.waypoint) + [3.0, 0.0]  # the leader stays 3 m off the goal
+    shape = np.array(sc.shape)
+    bent = shape.copy()
+    bent[:, 1] *= 3.0
+    recs = []
+    for k in range(40):  # the formation straightens out over 4 s, the leader does not move
+        f = k / 39
+        recs.append(lv.observe(0.1 * k, sc.robot_ids, goal + (1 - f) * bent + f * shape))
+    assert not any(r["stalled"] for r in recs[:35])
+
+
+def test_blocking_pairs_name_the_pairs_at_their_tolerance():
+    from coordinator.certificates import TeamArrays
+    from coordinator.model import Obstacles, RobotSpec
+    robots = [RobotSpec(f"r{i}", 1.0, 0.3, 3.0) for i in range(3)]
+    q = np.array([[0.0, 0.0], [0.35, 0.0], [5.0, 0.0]])
+    obs = Obstacles(("w1", "w2"), [[5.0, 0.4], [9.0, 9.0]], proximity=[0.3, 0.3])
+    got = blocking_pairs(("r0", "r1", "r2"), q, obs, TeamArrays(robots))
+    assert [g["pair"] for g in got] == ["r0-r1", "r2-w1"]
+    assert got[0]["slack"] == pytest.approx(0.05) and got[1]["slack"] == pytest.approx(0.1)
+
+
+def test_shape_residual_is_zero_for_a_similar_configuration():
+    s = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 2.0]])
+    rot = np.array([[0.6, -0.8], [0.8, 0.6]])
+    assert shape_residual(3 * s @ rot.T + [4.0, -1.0], s) < 1e-12
+    assert shape_residual(s[[1, 0, 2]], s) > 0.3
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("stall_time", 0, "stall_time"), ("min_progress", -1, "min_progress"),
+    ("relax", "zigzag", "relax"), ("route", "yes", "route"), ("lookahead", math.inf, "lookahead"),
+])
+def test_bad_liveness_settings_are_refused_with_their_name(field, value, message):
+    with pytest.raises(InvalidInput, match=message):
+        LivenessParams(**{field: value})
+    text = classes.gap() + f"\n[liveness]\n{field} = {value!r}\n".replace("'", '"').replace("inf", "inf")
+    with pytest.raises(ScenarioError, match=rf"\[liveness\].*{message}"):
+        scenario.loads(text)
+
+
+def test_an_unknown_liveness_key_is_refused():
+    with pytest.raises(ScenarioError, match=r"\[liveness\]: unknown key\(s\) stall"):
+        scenario.loads(classes.gap() + "\n[liveness]\nstall = 3.0\n")
+
+
+# ---------------------------------------------------------------------------- closed loop
+
+def _truth_progress(sc, logs):
+    """(goal distance of the centroid, shape error) at the last epoch, from ground truth."""
+    q = np.array(logs[-1].record["robots"])[:, :2]
+    return (float(np.linalg.norm(q.mean(axis=0) - np.array(sc.goal.waypoint))),
+            shape_residual(q, np.array(sc.shape)))
+
+
+def _summary(sc, logs):
+    core = WorldCore(sc)
+    core.epochs = [e.record for e in logs]
+    core.contacts = sum(e.record["contacts"] for e in logs)
+    return core.summary()
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
+@pytest.mark.parametrize("text", [
+    pytest.param(classes.gap(seed=0, width=0.2), id="gap-single-file"),
+    pytest.param(classes.gap(seed=3, rows=3, cols=2, width=0.25), id="gap-3x2"),
+    pytest.param(classes.cup(seed=0), id="cup"),
+    pytest.param(classes.cup(seed=2, n=5, depth=4.0), id="cup-deep"),
+])
+def test_the_team_reaches_its_goal_past_walls_and_cups(mode, text):
+    sc = load(text, MODES[mode])
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, min_certified=1.0)
+    dist, err = _truth_progress(sc, logs)
+    assert dist <= sc.goal_tolerance and err <= 0.1, (dist, err)
+    s = _summary(sc, logs)
+    assert s["outcome"] == "reached" and s["stalled"] is None
+
+
+def test_the_column_is_used_only_through_the_gap_and_the_shape_restored():
+    sc = load(classes.gap(seed=1, width=0.2))
+    logs = inprocess.run(sc)
+    modes = [e.record["progress"]["mode"] for e in logs]
+    assert "column" in modes
+    first, last = modes.index("column"), len(modes) - 1 - modes[::-1].index("column")
+    x = [np.mean(np.array(e.record["robots"])[:, 0]) for e in logs]
+    wall = 6.0
+    assert x[first] < wall < x[last] + 1.0  # switched before the wall, kept until through
+    assert modes[-1] == "formation"
+
+
+def test_a_truly_blocked_team_is_reported_stalled_with_the_blocking_pairs():
+    sc = load(classes.enclosed(seed=0))
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, min_certified=1.0)
+    stall_time = sc.liveness_params().stall_time
+    first = next(e for e in logs if e.record["progress"]["stalled"])
+    # the team stopped at the ring: reported within stall_time of its last progress
+    assert first.record["t"] - first.record["progress"]["since"] <= stall_time + sc.dt + 1e-9
+    blocking = first.record["progress"]["blocking"]
+    assert blocking and all(b["slack"] <= 0.15 for b in blocking)
+    ring = {o.id for o in sc.obstacles}
+    assert any(b["pair"].split("-")[1] in ring for b in blocking)
+    s = _summary(sc, logs)
+    assert s["outcome"] == "stalled" and not s["reached"]
+    assert s["stalled"]["since"] <= first.record["progress"]["since"] + 1.0
+    assert s["stalled"]["blocking"]
+
+
+def test_outcomes_tell_reached_stalled_unsafe_and_unfinished_apart():
+    assert outcome({"collisions": 1, "reached": True}) == "unsafe"
+    assert outcome({"collisions": 0, "wrong_certificates": 1, "reached": True}) == "unsafe"
+    assert outcome({"collisions": 0, "reached": True, "stalled": None}) == "reached"
+    assert outcome({"collisions": 0, "reached": False, "stalled": {"since": 3.0}}) == "stalled"
+    assert outcome({"collisions": 0, "reached": False, "stalled": None}) == "unfinished"
+    assert outcome({"collisions": 0, "reached": None, "coverage_fraction": 0.97}) == "reached"
+    assert outcome({"collisions": 0, "reached": None, "coverage_fraction": 0.5}) == "unfinished"
+
+
+def test_without_the_route_the_cup_stalls_and_says_so():
+    """The route is what gets the team out: with it off the same cup is a stall (and the
+    report names it), which is also what the issue saw before the route existed."""
+    sc = load(classes.cup(seed=0) + "\n[liveness]\nroute = false\n")
+    logs = inprocess.run(sc)
+    s = _summary(sc, logs)
+    assert s["outcome"] == "stalled", s["outcome"]
+    assert any(e.record["progress"]["stalled"] for e in logs)
+
+
+# ---------------------------------------------------------------------------- over zenoh
+
+@pytest.mark.integration
+def test_over_zenoh_in_real_time_a_gap_in_single_file_is_passed(tmp_path):
+    """The whole team as processes over zenoh (`sdpteam run`), in real time: the block goes
+    through the single-file gap, and the ground truth says so."""
+    from .test_realtime import run
+    path = tmp_path / "gap.toml"
+    path.write_text(classes.gap(seed=0, width=0.2, mode="realtime", epochs=260))
+    sc = scenario.load(str(path))
+    err, header, recs, summary = run(path, tmp_path / "run")
+    assert summary["outcome"] == "reached" and "outcome: reached" in err
+    assert summary["collisions"] == 0
+    q = np.array(recs[-1]["robots"])[:, :2]
+    assert np.linalg.norm(q.mean(axis=0) - np.array(sc.goal.waypoint)) <= sc.goal_tolerance
+    assert any(r["progress"]["mode"] == "column" for r in recs if r.get("progress"))
+    centres = np.array([o.position for o in sc.obstacles])
+    for r in recs:  # every robot clear of every wall obstacle, recomputed
+        q = np.array(r["robots"])[:, :2]
+        assert (_clearance(q, centres, np.full(len(centres), 0.3)) >= -1e-9).all(), r["k"]
+
+
+@pytest.mark.integration
+def test_over_zenoh_a_blocked_team_ends_stalled_with_its_exit_code(tmp_path):
+    from sdpteam.protocol import OUTCOMES
+
+    from .test_realtime import run
+    path = tmp_path / "enclosed.toml"
+    path.write_text(classes.enclosed(seed=1, epochs=120))
+    err, header, recs, summary = run(path, tmp_path / "run")
+    assert summary["outcome"] == "stalled" and OUTCOMES["stalled"] == 5
+    assert "outcome: stalled (stalled since t=" in err and "blocking r" in err
+    assert summary["stalled"]["blocking"] and summary["collisions"] == 0
