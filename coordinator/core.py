@@ -101,6 +101,8 @@ class CoordinatorCore:
         self._max_speed = {r.id: r.max_speed for r in scenario.robots}
         self.implausible: str | None = None  # why the last report was refused as implausible
         self.liveness = Liveness(scenario)  # progress, stalls, the route and the relaxation
+        # plan the route now, before the first epoch's deadline (a grid search takes 0.1-0.4 s)
+        self.liveness.plan(self.ids, scenario.initial_state().positions, Obstacles())
 
     def announce(self, tick: int) -> None:
         """The world announced tick ``tick``: reports of later ticks are refused, any held

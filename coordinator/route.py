@@ -49,6 +49,7 @@ class Route:
         self.centres = np.asarray(centres, float).reshape(-1, 2)
         self.tolerances = np.asarray(tolerances, float).reshape(-1)
         self.goal = np.asarray(goal, float).reshape(2)
+        self._tree = None
         pts = np.vstack([np.asarray(extent, float).reshape(-1, 2), self.goal[None], self.centres])
         lo, hi = pts.min(axis=0) - pad, pts.max(axis=0) + pad
         h = float(resolution)
@@ -68,18 +69,30 @@ class Route:
         self.cost_to_go, self._next = self._solve(cost)
 
     # ------------------------------------------------------------------ building
-    def clearance_at(self, points) -> np.ndarray:
+    def clearance_at(self, points, exact: bool = True) -> np.ndarray:
         """Clearance (m) of a robot centred at each of ``points`` (k, 2) from the static
-        obstacles: min_j |p - o_j| - tol_j (+inf with none)."""
-        return self._clearance(np.asarray(points, float).reshape(-1, 2))
+        obstacles: min_j |p - o_j| - tol_j (+inf with none). exact=False reads the grid's
+        nearest cell inside it (within half a cell's diagonal of the exact value), for the
+        per-epoch queries."""
+        pts = np.asarray(points, float).reshape(-1, 2)
+        if exact or not len(self.centres):
+            return self._clearance(pts)
+        idx = np.rint((pts - self.origin) / self.h).astype(int)
+        inside = ((idx >= 0) & (idx < np.array(self.shape))).all(axis=1)
+        out = np.empty(len(pts))
+        out[inside] = self.clearance[idx[inside, 0], idx[inside, 1]]
+        if not inside.all():
+            out[~inside] = self._clearance(pts[~inside])
+        return out
 
     def _clearance(self, cells: np.ndarray) -> np.ndarray:
         m = len(self.centres)
         if m == 0:
             return np.full(len(cells), np.inf)
         k = min(m, 16)
-        tree = cKDTree(self.centres)
-        dist, idx = tree.query(cells, k=k)
+        if self._tree is None:
+            self._tree = cKDTree(self.centres)
+        dist, idx = self._tree.query(cells, k=k)
         dist, idx = dist.reshape(len(cells), k), idx.reshape(len(cells), k)
         out = (dist - self.tolerances[idx]).min(axis=1)
         if k < m:
@@ -169,13 +182,14 @@ class Route:
         return np.array(out)
 
     def visible(self, a, b) -> bool:
-        """Whether the straight segment a-b keeps clear of every static obstacle."""
+        """Whether the straight segment a-b keeps clear of every static obstacle (read from
+        the grid: within half a cell's diagonal)."""
         a, b = np.asarray(a, float), np.asarray(b, float)
         if not len(self.centres):
             return True
         k = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * self.h))) + 1)
         pts = a + np.linspace(0.0, 1.0, k)[:, None] * (b - a)
-        return bool((self.clearance_at(pts) > 0).all())
+        return bool((self.clearance_at(pts, exact=False) > 0).all())
 
     def waypoint(self, p, lookahead: float) -> np.ndarray:
         """The leader's waypoint from ``p``: the goal when the straight line to it is clear,
@@ -204,10 +218,10 @@ class Route:
         d = np.gradient(path, axis=0)[idx]
         d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
         normal = np.column_stack([-d[:, 1], d[:, 0]])
-        m = int(math.ceil(cap / (0.5 * self.h)))
+        m = int(math.ceil(cap / self.h))
         offs = np.linspace(-cap, cap, 2 * m + 1)
         pts = path[idx][:, None, :] + offs[None, :, None] * normal[:, None, :]
-        free = (self.clearance_at(pts.reshape(-1, 2)) > 0).reshape(len(idx), len(offs))
+        free = (self.clearance_at(pts.reshape(-1, 2), exact=False) > 0).reshape(len(idx), len(offs))
         widths = []
         for row in free:
             if not row[m]:

@@ -18,6 +18,7 @@ from pathlib import Path
 import zenoh
 
 from sdpteam import keys
+from sdpteam.protocol import OUTCOMES
 from sdpteam.launch import child_env
 from sdpteam.messages import decode
 from sdpteam.security import agent_user, write_secrets
@@ -58,6 +59,11 @@ position = [1.0, 0.0]
 id = "r2"
 position = [0.5, 1.0]
 """
+
+
+#: a world that ran all its epochs without a contact or a stall exits with one of these: its
+#: goal reached, or still on the way (the tiny team's goal is 30 m off)
+COMPLETED = (OUTCOMES["reached"], OUTCOMES["unfinished"])
 
 
 def tiny_scenario(tmp_path: Path, epochs: int = 20, mode: str = "lockstep", watchdog: float = 0.5) -> Path:

@@ -30,7 +30,7 @@ from sdpteam.messages import Applied, Command, Control, Diagnostics, Observation
 from sdpteam.zsession import load_config, open_session
 
 from .conftest import corrupt, pair_distances
-from .team import Collector, Team, tiny_scenario
+from .team import COMPLETED, Collector, Team, tiny_scenario
 from .test_integration import read_run, start_tiny_processes
 
 pytestmark = pytest.mark.integration
@@ -99,7 +99,7 @@ def test_no_forgery_by_another_role_takes_effect(tmp_path, mode):
                 s.liveliness().declare_token(keys.alive("coordinator", "main"))
                 s.liveliness().declare_token(keys.alive("agent", "r0"))
         assert sent > 4 * 1500
-        assert team.wait_exit("world", 120) == 0, team.log("world")
+        assert team.wait_exit("world", 120) in COMPLETED, team.log("world")
         for name in ("coordinator", "agent-r0", "agent-r1", "agent-r2"):
             assert team.wait_exit(name, 30) == 0, team.log(name)
             assert "dropped" not in team.log(name), name  # nothing forged even reached it
@@ -175,7 +175,7 @@ def test_a_new_coordinator_takes_over_with_a_newer_term(tmp_path, mode, how):
         print(f"{how} {mode}: term 2 commanded {first - t_kill:.3f} s after the kill")
         if how == "standby":
             assert first - t_kill <= 1.0, first - t_kill
-        assert team.wait_exit("world", 120) == 0, team.log("world")
+        assert team.wait_exit("world", 120) in COMPLETED, team.log("world")
         for s in subs:
             s.undeclare()
     # between the kill and the new term's first command, every robot that was moving got a
@@ -215,7 +215,7 @@ def test_a_credentialed_coordinator_gone_wrong_cannot_crash_or_lock_out(tmp_path
             rogue.put(keys.command(r), encode(Command(
                 robot=r, epoch=U64, seq=U64, t=t, velocity=(1.0, 0.0), turn_rate=0.0, certified=True,
                 status="optimal", window_start=t, window_end=t + 0.1, term=U64)))
-        assert team.wait_exit("world", 120) == 0, team.log("world")
+        assert team.wait_exit("world", 120) in COMPLETED, team.log("world")
         for name in ("coordinator", "agent-r0", "agent-r1", "agent-r2"):
             assert team.wait_exit(name, 30) == 0, team.log(name)
         assert "out_of_window" in team.log("agent-r0")
@@ -250,7 +250,7 @@ def test_the_team_resumes_after_a_router_restart(tmp_path, mode):
         back = diags.wait(lambda items: [t for t, _, m in items if t > t_up and m.record.get("active")
                                           and len(m.record["active"]) == 3], timeout=60)[0]
         print(f"router restart {mode}: the whole team commanded again {back - t_up:.2f} s after the router")
-        assert team.wait_exit("world", 180) == 0, team.log("world")
+        assert team.wait_exit("world", 180) in COMPLETED, team.log("world")
         for name in ("coordinator", "agent-r0", "agent-r1", "agent-r2"):
             assert team.wait_exit(name, 30) == 0, team.log(name)
         sub.undeclare()
@@ -319,7 +319,7 @@ def test_ten_thousand_malformed_messages_crash_nothing(tmp_path):
                     s.put(key, payload, congestion_control=zenoh.CongestionControl.BLOCK)
                 sent[key] = 1300
         assert sum(sent.values()) >= 10_000
-        assert team.wait_exit("world", 180) == 0, team.log("world")
+        assert team.wait_exit("world", 180) in COMPLETED, team.log("world")
         for name in ("coordinator", "agent-r0", "agent-r1", "agent-r2"):
             assert team.wait_exit(name, 30) == 0, team.log(name)
             log = team.log(name)
@@ -362,7 +362,7 @@ def test_a_credentialed_agent_sending_absurd_applied_records_moves_its_robot_onl
         sent.append(msgpack.packb(huge))
         for payload in sent:
             rogue.put(keys.applied("r0"), payload, congestion_control=zenoh.CongestionControl.BLOCK)
-        assert team.wait_exit("world", 120) == 0, team.log("world")
+        assert team.wait_exit("world", 120) in COMPLETED, team.log("world")
         for name in ("coordinator", "agent-r0", "agent-r1", "agent-r2"):
             assert team.wait_exit(name, 30) == 0, team.log(name)
     header, recs = read_run(out)
@@ -397,7 +397,7 @@ def test_a_credentialed_agent_lying_about_its_pose_is_not_believed(tmp_path, mod
             rogue.put(keys.report("r0"), encode(Report(
                 robot="r0", seq=10**9 + j, tick=first.epoch + j, t=0.1 * (first.epoch + j),
                 pose=(first.epoch * 0.1 + 3.0, 3.0, 0.0), obstacles=(), targets=())))
-        assert team.wait_exit("world", 120) == 0, team.log("world")
+        assert team.wait_exit("world", 120) in COMPLETED, team.log("world")
         sub.undeclare()
         log = team.log("coordinator")
     assert log.count("beyond its 1 m/s; it is treated as lost") >= 1

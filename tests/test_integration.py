@@ -31,7 +31,7 @@ from sdpteam.zsession import load_config
 import zenoh
 
 from .conftest import connected, in_cone, pair_distances
-from .team import Collector, Team, children_of, pid_alive, tiny_scenario
+from .team import COMPLETED, Collector, Team, children_of, pid_alive, tiny_scenario
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parent.parent
@@ -145,9 +145,9 @@ def test_formation_scenario_by_hand_processes(tmp_path):
         r0.put(keys.applied("r0"), msgpack.packb({"schema": "sdpteam/applied", "v": 99}))
         for name, argv in cmds.items():
             team.start(name, *argv)
-        assert team.wait_exit("world", 300) == 0
+        assert team.wait_exit("world", 300) in COMPLETED
         for name in list(team.procs):
-            if name != "router":
+            if name not in ("router", "world"):
                 assert team.wait_exit(name, 30) == 0, team.log(name)
     header, recs, summary = check_run_from_ground_truth(sc, out, epochs)
     assert summary["dropped_messages"] == 2
@@ -318,7 +318,7 @@ def test_a_killed_agent_is_held_as_an_obstacle_and_the_run_goes_on(tmp_path, mod
         team.start("agent-r2-again", "agent", str(scen), "--id", "r2")
         team.wait_alive("agent", "r2")
         back_at = max(m.epoch for _, _, m in diags.items)
-        assert team.wait_exit("world", 120) == 0, team.log("world")
+        assert team.wait_exit("world", 120) in COMPLETED, team.log("world")
         sub.undeclare()
     header, recs = read_run(tmp_path / "run")
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())

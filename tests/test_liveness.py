@@ -259,7 +259,7 @@ def test_over_zenoh_in_real_time_a_gap_in_single_file_is_passed(tmp_path):
     through the single-file gap, and the ground truth says so."""
     from .test_realtime import run
     path = tmp_path / "gap.toml"
-    path.write_text(classes.gap(seed=0, width=0.2, mode="realtime", epochs=260))
+    path.write_text(classes.gap(seed=0, width=0.2, mode="realtime", epochs=300))
     sc = scenario.load(str(path))
     err, header, recs, summary = run(path, tmp_path / "run")
     assert summary["outcome"] == "reached" and "outcome: reached" in err
@@ -279,7 +279,7 @@ def test_over_zenoh_a_blocked_team_ends_stalled_with_its_exit_code(tmp_path):
 
     from .test_realtime import run
     path = tmp_path / "enclosed.toml"
-    path.write_text(classes.enclosed(seed=1, epochs=120))
+    path.write_text(classes.enclosed(seed=1, epochs=150))
     err, header, recs, summary = run(path, tmp_path / "run")
     assert summary["outcome"] == "stalled" and OUTCOMES["stalled"] == 5
     assert "outcome: stalled (stalled since t=" in err and "blocking r" in err

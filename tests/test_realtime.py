@@ -21,7 +21,7 @@ from sdpteam import classes
 from sdpteam.scenario import load, loads
 
 from .conftest import pair_distances
-from .team import Team
+from .team import COMPLETED, Team
 from sdpteam.protocol import OUTCOMES
 
 from .test_dynamic_world import TIGHT
@@ -132,7 +132,7 @@ def test_a_robot_lost_at_tolerance_spacing_over_zenoh(tmp_path, mode):
         diags.wait(lambda items: any(m.epoch >= 12 for _, _, m in items), timeout=90)
         team.procs["agent-r1"].kill()
         assert team.wait_exit("agent-r1", 20) == -signal.SIGKILL
-        assert team.wait_exit("world", 120) == 0, team.log("world")
+        assert team.wait_exit("world", 120) in COMPLETED, team.log("world")
         sub.undeclare()
     header, recs = read_run(tmp_path / "run")
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
