@@ -196,7 +196,7 @@ class _Epoch:
     committed: Certificate | None  # clearance of the committed motion before the window
     obs_sweep: np.ndarray  # (m,) how far each obstacle disc's centre moves over the window
     standoff: Separation | None  # the soft standoff rows of the nominal program
-    formation: tuple | None = None  # (shape (n, 2), orientation rad, scale cap) replacing the shape
+    formation: tuple | None = None  # (shape (n, 2), orientation rad, scale cap, floor) replacing the shape
 
 
 class Controller:
@@ -343,7 +343,7 @@ class Controller:
                formation=None) -> _Epoch:
         p, team, dt = self.params, self.team, self.dt
         if formation is not None:
-            pts, theta, cap = (tuple(formation) + (None,))[:3]
+            pts, theta, cap, floor = (tuple(formation) + (None, None))[:4]
             pts = validate_shape(pts, team.n)
             if theta is None:
                 theta = self.orientation_at(state.positions + self.latency * state.velocities, waypoint)
@@ -352,7 +352,10 @@ class Controller:
             cap = p.max_scale if cap is None else min(float(cap), p.max_scale)
             if not cap > 0:
                 raise InvalidInput(f"formation: the scale cap must be > 0, got {cap}")
-            formation = (pts, float(theta), cap)
+            floor = 0.0 if floor is None else float(floor)
+            if not 0 <= floor <= cap:
+                raise InvalidInput(f"formation: the scale floor must be in [0, {cap:g}], got {floor}")
+            formation = (pts, float(theta), cap, floor)
         start, heads = self.window_start(state)
         end = self.latency + dt
         oc, orad, _ = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
@@ -453,9 +456,9 @@ class Controller:
         p, team, dt = self.params, self.team, self.dt
         shape_term = None
         if ep.formation is not None and team.n >= 2:
-            pts, theta, cap = ep.formation
+            pts, theta, cap, floor = ep.formation
             shape_term = ShapeTerm(free=False, c=fixed_orientation_target(pts, theta), theta=theta,
-                                   max_scale=cap)
+                                   max_scale=cap, min_scale=floor)
         elif self.shape is not None and team.n >= 2:
             if ep.theta is None:
                 shape_term = self._free_shape
@@ -579,8 +582,8 @@ class Controller:
         reach the robots before their window starts). Past it no further candidate is
         tried beyond the first rung; the decision is made among those tried and holding
         (a late command would make the robots hold anyway). formation: (shape (n, 2),
-        orientation rad or None for the controller's own, optionally a cap on the scale
-        alpha) replacing the shape term for this epoch at that fixed orientation
+        orientation rad or None for the controller's own, optionally a cap and a floor on
+        the scale alpha) replacing the shape term for this epoch at that fixed orientation
         (coordinator.liveness: a shrunk formation or a column through a narrow passage);
         the certificates are the same."""
         t_start = time.perf_counter()

@@ -16,11 +16,14 @@ formation, and :meth:`Liveness.observe` measures progress from the epoch's state
   obstacles (the scenario's and any sensed obstacle declared static) that it sees, within
   ``lookahead`` metres; the goal itself when the straight line is clear. A stall re-plans
   with the place the team stalled at made costlier, so that another way is tried.
-- **formation relaxation** (``relax``): "column" lets the team pass a passage narrower
-  than the formation: while the route ahead is narrower than the formation's half-width,
-  the shape is a column along the route (robots in the order they have along it), at a
-  fixed orientation, restored once the narrow part is behind the last robot; "none" keeps
-  the shape always.
+- **formation relaxation**: where the formation at its present scale is wider than the
+  passage ahead, its scale is capped to fit (the paper's shrinking, Fig. 2(c)-(d)). With
+  ``relax = "shape"`` (the default) the shape may change too: where even the smallest
+  formation does not fit, it is a column along the route (robots in the order they have
+  along it), at a fixed orientation, until the narrow part is behind the last robot; and
+  where robots on straight lines to their places would meet (rows swapping head-on), each
+  place is shifted to the right of its robot's way (lanes) with the scale held, until the
+  ways are clear. ``relax = "none"`` keeps the shape always.
 
 Only the waypoint and the shape term change; every certificate is checked as before.
 """
@@ -39,7 +42,10 @@ from .route import Route
 
 log = logging.getLogger(__name__)
 
-RELAX = ("column", "none")
+RELAX = ("shape", "none")
+LANE_WIDTH = 0.8  # m: how far right of its way a robot's place is shifted in lanes mode
+LANE_FADE = 1.5  # m: the shift fades over this last stretch of a robot's way
+LANE_HOLD = 1.0  # s: ways clear for this long end lanes mode
 SHRINK_SPACING = 0.2  # m beyond the tolerance between the closest robots of a shrunk formation
 BLOCK_SLACK = 0.15  # m: pairs this close to their tolerance are "blocking"
 
@@ -54,7 +60,7 @@ class LivenessParams:
     route: plan the leader's waypoint around the static obstacles.
     lookahead [m]: how far along the route the waypoint may lie.
     resolution [m]: the route grid's cell size.
-    relax: "column" (the default) or "none" (module docstring).
+    relax: "shape" (the default: the column and lanes) or "none" (module docstring).
     """
 
     stall_time: float = 5.0
@@ -63,7 +69,7 @@ class LivenessParams:
     route: bool = True
     lookahead: float = 4.0
     resolution: float = 0.1
-    relax: str = "column"
+    relax: str = "shape"
 
     def __post_init__(self) -> None:
         for name in ("stall_time", "min_progress", "shape_tolerance", "lookahead", "resolution"):
@@ -83,7 +89,7 @@ class Plan:
 
     waypoint: np.ndarray | None
     formation: tuple[np.ndarray, float] | None
-    mode: str  # "formation" or "column"
+    mode: str  # "formation", "shrunk", "column" or "lanes"
 
 
 @dataclass
@@ -138,6 +144,8 @@ class Liveness:
         self._formation: np.ndarray | None = None  # the column asked for this epoch, or None
         self.shrunk: float | None = None  # the scale cap of this epoch's shrunk formation
         self.unreachable = False  # no route from the leader to the goal
+        self._clock = 0.0  # the time of the last observation (s)
+        self._clear_since: float | None = None  # lanes: since when no two ways meet
         self._reset = False  # the formation changed: its residual starts afresh
 
     # ------------------------------------------------------------------ the route
@@ -209,21 +217,34 @@ class Liveness:
         p = self.params
         w = np.full(len(q), 1.0 / len(q)) if weights is None else weights / weights.sum()
         leader = w @ q
-        foot = self._footprint(ids, q)
-        # the route keeps the radius of the shape as written from obstacles where there is room
-        radius = (float(np.linalg.norm(self._shape_of(ids), axis=1).max())
-                  if self.shape is not None and len(q) >= 2 else 0.0)
+        formation, waypoint, self.shrunk = None, None, None
+        route = None
+        if self.shape is not None and len(q) >= 2:
+            # the route keeps the radius of the shape as written from obstacles where there is room
+            radius = float(np.linalg.norm(self._shape_of(ids), axis=1).max())
+        else:
+            radius = 0.0
         route = self.route(q, radius + SHRINK_SPACING, obstacles)
-        if route is None:
-            return Plan(None, None, "formation")
-        if not route.reachable(leader):
-            # no way round the static obstacles: the paper's waypoint (a stall will say so)
-            self.unreachable = True
-            return Plan(None, None, self.mode)
-        self.unreachable = False
+        self.unreachable = route is not None and not route.reachable(leader)
+        if route is not None and not self.unreachable:
+            waypoint, formation = self._along_route(ids, q, leader, route)
+        elif self.mode == "column":
+            self._switch("formation", "no route to follow")
+        if p.relax == "shape" and self.mode != "column" and self.shape is not None and len(q) >= 2:
+            lanes = self._lanes(ids, q, leader, waypoint)
+            if lanes is not None:
+                formation, self.shrunk = lanes, None
+        self._formation = formation[0] if formation is not None and self.mode == "column" else None
+        return Plan(waypoint, formation, "shrunk" if self.shrunk is not None else self.mode)
+
+    def _along_route(self, ids, q, leader, route):
+        """(waypoint, formation or None) along the route: the shrunk formation or the column
+        where the passage ahead is narrower than the formation."""
+        p = self.params
+        foot = self._footprint(ids, q)
         waypoint = route.waypoint(leader, p.lookahead)
         width = route.width_ahead(leader, p.lookahead)
-        if p.relax == "column" and len(q) >= 2:
+        if p.relax == "shape" and len(q) >= 2 and self.mode != "lanes":
             # narrow ahead of the leader, or still around any robot: the column
             rear = q[int(np.argmax([route.cost(x) for x in q]))]
             behind = route.width_ahead(rear, p.lookahead + float(np.linalg.norm(rear - leader)))
@@ -232,17 +253,78 @@ class Liveness:
                              f"needs {2 * foot:.2f} m")
             elif self.mode == "column" and min(behind, width) >= foot + SHRINK_SPACING:
                 self._switch("formation", "the narrow part is behind the team")
-        formation, self.shrunk = None, None
         u = route.direction_at(leader, 1.0)
-        if self.mode == "formation" and self.shape is not None and len(q) >= 2:
-            formation = self._shrunk(ids, q, u, width)
         if self.mode == "column":
             order = np.argsort(-(q @ u), kind="stable")  # the front robot first
             column = np.zeros((len(q), 2))
             column[order, 0] = -np.arange(len(q), dtype=float)
-            formation = (column, float(math.atan2(u[1], u[0])))
-        self._formation = formation[0] if self.mode == "column" else None
-        return Plan(waypoint, formation, "shrunk" if self.shrunk is not None else self.mode)
+            return waypoint, (column, float(math.atan2(u[1], u[0])))
+        if self.mode == "formation" and self.shape is not None and len(q) >= 2:
+            return waypoint, self._shrunk(ids, q, u, width)
+        return waypoint, None
+
+    def _orientation(self, s: np.ndarray, q: np.ndarray, leader, waypoint) -> float:
+        """The shape's orientation this epoch (rad), as the controller will fix it: toward
+        the waypoint, the scenario's angle, or (free) the best fit to ``q``."""
+        o = self.scenario.controller_params().orientation
+        if o == "toward_goal":
+            to = (waypoint if waypoint is not None else self.goal) - leader
+            if np.linalg.norm(to) > 1e-9:
+                return float(math.atan2(to[1], to[0]))
+            return 0.0
+        if o != "free":
+            return float(o)
+        return float(np.angle(np.vdot(s[:, 0] + 1j * s[:, 1], (q - q.mean(axis=0)) @ [1, 1j])))
+
+    def _lanes(self, ids, q: np.ndarray, leader, waypoint):
+        """Lanes (relax = shape): when robots on straight lines to their places in the
+        formation would meet (two rows swapping head-on), each robot's place is shifted to
+        the right of its way by LANE_WIDTH, fading over the last LANE_FADE metres, and the
+        scale is held at the formation's (the shape term would otherwise shrink it to a
+        knot). Returns the formation override, or None outside lanes mode."""
+        s = self._shape_of(ids)
+        theta = self._orientation(s, q, leader, waypoint)
+        cap = self.scenario.controller_params().max_scale
+        scale = min(1.0, cap)
+        rot = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+        slots = q.mean(axis=0) + scale * s @ rot.T
+        meet = self._meeting(ids, q, slots)
+        if self.mode == "formation" and meet:
+            self._switch("lanes", f"{meet} would meet on their ways to the formation")
+            self._clear_since = None
+        if self.mode != "lanes":
+            return None
+        if meet:
+            self._clear_since = None
+        elif self._clear_since is None:
+            self._clear_since = self._clock
+        if not meet and self._clock - self._clear_since >= LANE_HOLD:
+            self._switch("formation", "the robots' ways to the formation are clear")
+            return None
+        v = slots - q
+        d = np.linalg.norm(v, axis=1)
+        right = np.column_stack([v[:, 1], -v[:, 0]]) / np.maximum(d, 1e-9)[:, None]
+        target = slots + LANE_WIDTH * np.minimum(1.0, d / LANE_FADE)[:, None] * right
+        shape = (target - target.mean(axis=0)) @ rot / scale  # back to the shape frame
+        return (shape, theta, scale, scale)
+
+    def _meeting(self, ids, q: np.ndarray, slots: np.ndarray) -> str | None:
+        """The first pair ('r0-r5') of robots that, moving on straight lines to their
+        ``slots`` and arriving together, would come within their tolerance plus 0.1 m of
+        each other; None if no pair would."""
+        v = slots - q
+        n = len(q)
+        i, j = np.triu_indices(n, 1)
+        r0 = q[i] - q[j]
+        dv = v[i] - v[j]
+        tau = np.clip(-(r0 * dv).sum(axis=1) / np.maximum((dv * dv).sum(axis=1), 1e-12), 0.0, 1.0)
+        closest = np.linalg.norm(r0 + tau[:, None] * dv, axis=1)
+        tol = np.array([self.scenario.robot(r).proximity for r in ids])
+        bad = np.flatnonzero((closest < np.maximum(tol[i], tol[j]) + 0.1) & (tau > 0) & (tau < 1))
+        if not len(bad):
+            return None
+        k = bad[np.argmin(closest[bad])]
+        return f"{ids[i[k]]}-{ids[j[k]]}"
 
     def _shrunk(self, ids, q: np.ndarray, u: np.ndarray, width: float):
         """The scenario's shape with its scale capped so that it fits the passage ahead
@@ -307,6 +389,7 @@ class Liveness:
         EpochResult (its tight constraints); obstacles, team (TeamArrays): to name the
         blocking pairs."""
         p, s = self.params, self.stall
+        self._clock = t
         along, dist, err, resid = self.objective(ids, q, weights)
         reached = self.reached(dist, err)
         if self._reset:

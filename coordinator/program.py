@@ -55,6 +55,7 @@ class ShapeTerm:
     c: np.ndarray | None = None
     theta: float | None = None
     max_scale: float = np.inf
+    min_scale: float = 0.0  # a floor on alpha (coordinator.liveness: lanes keep the formation's size)
 
     @cached_property
     def triplets(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

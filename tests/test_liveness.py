@@ -153,7 +153,7 @@ def test_shape_residual_is_zero_for_a_similar_configuration():
 
 @pytest.mark.parametrize("field, value, message", [
     ("stall_time", 0, "stall_time"), ("min_progress", -1, "min_progress"),
-    ("relax", "zigzag", "relax"), ("route", "yes", "route"), ("lookahead", math.inf, "lookahead"),
+    ("relax", "column", "relax"), ("route", "yes", "route"), ("lookahead", math.inf, "lookahead"),
 ])
 def test_bad_liveness_settings_are_refused_with_their_name(field, value, message):
     with pytest.raises(InvalidInput, match=message):
@@ -199,6 +199,34 @@ def test_the_team_reaches_its_goal_past_walls_and_cups(mode, text):
     assert dist <= sc.goal_tolerance and err <= 0.1, (dist, err)
     s = _summary(sc, logs)
     assert s["outcome"] == "reached" and s["stalled"] is None
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
+@pytest.mark.parametrize("args", [dict(seed=0), dict(seed=2, per_row=3), dict(seed=3, per_row=5),
+                                  dict(seed=4, gap=2.0)], ids=["4x2", "3x2", "5x2", "4x2-close"])
+def test_two_rows_swap_places_head_on(mode, args):
+    sc = load(classes.head_on(**args), MODES[mode])
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, min_certified=1.0)
+    q = np.array(logs[-1].record["robots"])[:, :2]
+    assert shape_residual(q, np.array(sc.shape)) <= 0.1
+    # every robot is in the other row now, on the far side of the start's centre line
+    start = sc.initial_state().positions
+    centre = start[:, 1].mean()
+    assert ((q[:, 1] - centre) * (start[:, 1] - centre) < 0).all()
+    modes = [e.record["progress"]["mode"] for e in logs]
+    assert "lanes" in modes and modes[-1] == "formation"
+    assert _summary(sc, logs)["outcome"] == "reached"
+
+
+def test_without_relaxation_the_rows_knot_and_the_stall_is_reported():
+    sc = load(classes.head_on(seed=0) + '\n[liveness]\nrelax = "none"\n')
+    logs = inprocess.run(sc)
+    s = _summary(sc, logs)
+    assert s["outcome"] == "stalled" and s["shape_error"] > 0.5
+    stalled = [e for e in logs if e.record["progress"]["stalled"]]
+    assert stalled and any("-" in b["pair"] and b["pair"].count("r") == 2
+                           for b in stalled[0].record["progress"]["blocking"])  # robot-robot
 
 
 def test_the_column_is_used_only_through_the_gap_and_the_shape_restored():
@@ -284,3 +312,21 @@ def test_over_zenoh_a_blocked_team_ends_stalled_with_its_exit_code(tmp_path):
     assert summary["outcome"] == "stalled" and OUTCOMES["stalled"] == 5
     assert "outcome: stalled (stalled since t=" in err and "blocking r" in err
     assert summary["stalled"]["blocking"] and summary["collisions"] == 0
+
+
+def test_the_formation_shrinks_to_pass_and_recovers_like_the_papers_fig_2():
+    """paper_formation: the delta's scale alpha drops well below its cap while the team
+    passes the obstacles and comes back near it at the goal (Fig. 2(c)-(d)), every epoch
+    certified, the goal reached in shape."""
+    sc = scenario.load("paper_formation")
+    assert sc.validate().ok
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, min_certified=1.0)
+    cap = sc.controller_params().max_scale
+    alpha = np.array([e.record["terms"]["scale"] for e in logs])
+    low = int(np.argmin(alpha))
+    assert alpha.max() >= 0.85 * cap and alpha[low] <= 0.6 * cap, (alpha.max(), alpha[low])
+    assert 0.2 * len(logs) < low < 0.9 * len(logs)  # in the passage, not at the start or end
+    assert alpha[-10:].min() >= 0.85 * cap  # recovered
+    dist, err = _truth_progress(sc, logs)
+    assert dist <= sc.goal_tolerance and err <= 0.1

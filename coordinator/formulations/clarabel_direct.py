@@ -231,11 +231,11 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
             cols = np.concatenate([[zs], np.arange(k), mvar + np.tile([0, 1], n), np.full(k, al)])
             vals = np.concatenate([[-1.0], -np.ones(k), np.ones(k), c])
             B.block(clarabel.SecondOrderConeT(k + 1), (rows, cols, vals), np.concatenate([[0.0], q0]))
-            hi = prog.shape.max_scale
+            hi, lo = prog.shape.max_scale, prog.shape.min_scale
             if np.isfinite(hi):
-                B.block(clarabel.NonnegativeConeT(2), ([0, 1], [al, al], [-1.0, 1.0]), [0.0, hi])
+                B.block(clarabel.NonnegativeConeT(2), ([0, 1], [al, al], [-1.0, 1.0]), [-lo, hi])
             else:
-                B.block(clarabel.NonnegativeConeT(1), ([0], [al], [-1.0]), [0.0])
+                B.block(clarabel.NonnegativeConeT(1), ([0], [al], [-1.0]), [-lo])
         out["shape"] = zs
     if prog.goal is not None and prog.goal_gain > 0:
         zg = B.add_var("z_g")

@@ -97,6 +97,8 @@ class CvxpyDense:
                 cons.append(cp.norm(cp.vec(centred, order="C") - alpha * prog.shape.c) <= z_s)
                 if np.isfinite(prog.shape.max_scale):
                     cons.append(alpha <= prog.shape.max_scale)
+                if prog.shape.min_scale > 0:
+                    cons.append(alpha >= prog.shape.min_scale)
             obj = obj + prog.shape_gain * z_s
             terms["shape"] = z_s
         if prog.goal is not None and prog.goal_gain > 0:
