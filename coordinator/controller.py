@@ -505,6 +505,15 @@ class Controller:
                        maximize_margin=True, margin_obstacles_only=not sep.robots_inside,
                        standoff_gain=0.1 * p.standoff_gain)
 
+    def _reacquire_program(self, ep: _Epoch, threat) -> EpochProgram:
+        """The paper's program with its coverage LMI soft: lambda_2 of the linearized
+        coverage Laplacian >= t >= 0, t maximized (coverage_objective_gain), so the team
+        turns and moves toward covering a target it has lost; the other LMIs stay (the
+        network one only without a threat, see the module)."""
+        keep = tuple(k for k in ep.graphs if k != "coverage" and (threat is None or k != "network"))
+        lmis = self._lmis(ep, 0.0, keep) + (LMI("coverage", ep.graphs["coverage"], 0.0, variable=True),)
+        return replace(self._program(ep, 1.0, lmis), objective="max_coverage")
+
     def _refined_program(self, ep: _Epoch, x0: np.ndarray, keep) -> tuple[EpochProgram, EpochProgram]:
         """The safety program re-linearized at the step x0: its graphs at start + x0, its
         decision the change from x0 (the speed and turn limits still bound the whole step,
@@ -687,6 +696,18 @@ class Controller:
             if found is not None:
                 return self._solved("escape", ep, found, attempts, acc, t_start,
                                     "no program's step certified, nor holding; a searched step is")
+        if not inside and len(ep.targets) and "coverage" in ep.graphs and not expired():
+            # the target is lost (no step keeps it covered): move to regain it, everything
+            # else certified
+            got = run("reacquire", self._reacquire_program(ep, threat), 1.0, 0.0)
+            allowed = {"coverage"} | (set(CONNECTIVITY) if threat is not None else set())
+            if got is not None and got[6] and set(got[6]) <= allowed:
+                msg = (f"re-acquiring: no step keeps {', '.join(ep.targets.ids)} covered; moving "
+                       f"to regain it (the step fails {', '.join(got[6])})")
+                log.info(msg)
+                return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
+            if got is not None:
+                fallbacks.append(got)
         if inside:
             # a recovery: the safety program's step with the best margin, preferring the
             # variant that keeps more LMIs unless that costs more than a centimetre

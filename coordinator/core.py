@@ -294,7 +294,7 @@ class CoordinatorCore:
         base = {"lost": lost, "active": list(self.active), "window": list(window)}
         try:
             state, obstacles, targets = self._fused(self.active, self.lost)
-            waypoint = self.scenario.follow_waypoint(targets)
+            waypoint = self.liveness.follow(t, targets)
             ctrl = self.controller
             start = ctrl.window_start(state)[0]
             weights = ctrl._weights()

@@ -46,6 +46,7 @@ RELAX = ("shape", "none")
 LANE_WIDTH = 0.8  # m: how far right of its way a robot's place is shifted in lanes mode
 LANE_FADE = 1.5  # m: the shift fades over this last stretch of a robot's way
 LANE_HOLD = 1.0  # s: ways clear for this long end lanes mode
+PREDICT_S = 3.0  # s: how far a lost target's last sighting is extrapolated
 SHRINK_SPACING = 0.2  # m beyond the tolerance between the closest robots of a shrunk formation
 BLOCK_SLACK = 0.15  # m: pairs this close to their tolerance are "blocking"
 
@@ -146,6 +147,8 @@ class Liveness:
         self.unreachable = False  # no route from the leader to the goal
         self._clock = 0.0  # the time of the last observation (s)
         self._clear_since: float | None = None  # lanes: since when no two ways meet
+        self._sighting = None  # (t, position, velocity) of the followed target's last sighting
+        self._uncovered_since: float | None = None  # since when no step kept the targets covered
         self._reset = False  # the formation changed: its residual starts afresh
 
     # ------------------------------------------------------------------ the route
@@ -347,6 +350,23 @@ class Liveness:
         self.shrunk = max(width / max(half, 1e-9), self._min_scale(s))
         return (self.shape[[self.scenario.robot_ids.index(r) for r in ids]], theta, self.shrunk)
 
+    def follow(self, t: float, targets) -> np.ndarray | None:
+        """This epoch's waypoint for a goal that follows a target: its predicted position
+        while some robot senses it (Scenario.follow_waypoint), else where its last sighting
+        predicts it (position + velocity x the time since, at most PREDICT_S): the team
+        heads there to re-acquire it. None without a followed target or any sighting."""
+        wp = self.scenario.follow_waypoint(targets)
+        goal = self.scenario.goal
+        if wp is not None:
+            k = targets.ids.index(goal.follow)
+            self._sighting = (t, np.array(targets.positions[k]), np.array(targets.velocities[k]))
+            return wp
+        if goal is None or goal.follow is None or self._sighting is None:
+            return None
+        t0, p, v = self._sighting
+        ahead = min(t - t0 + self.scenario.latency + self.scenario.dt, PREDICT_S)
+        return p + ahead * v
+
     def _switch(self, mode: str, why: str) -> None:
         log.info("liveness: %s -> %s: %s", self.mode, mode, why)
         self.mode = mode
@@ -402,7 +422,16 @@ class Liveness:
             if s.since is not None:
                 log.info("liveness: progress again at t=%.2f s (stalled since %.2f s)", t, s.since)
             s.since = None
-        record = {"route_cost": along if math.isfinite(along) else None, "goal_distance": dist,
+        cov = None if result is None else result.certificates.get("coverage")
+        if cov is not None and not cov.passed:
+            if self._uncovered_since is None:
+                self._uncovered_since = t
+                log.warning("liveness: coverage lost at t=%.2f s; re-acquiring", t)
+        elif cov is not None and self._uncovered_since is not None:
+            log.info("liveness: coverage regained at t=%.2f s after %.2f s", t, t - self._uncovered_since)
+            self._uncovered_since = None
+        record = {"coverage_lost_since": self._uncovered_since,
+                  "route_cost": along if math.isfinite(along) else None, "goal_distance": dist,
                   "shape_error": err, "reached": reached, "mode": self.mode,
                   "shrunk": self.shrunk, "route": None if self._route is None else
                   ("unreachable" if self.unreachable else "planned"),

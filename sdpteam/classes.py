@@ -13,7 +13,9 @@ Each function returns the TOML text of a valid scenario (``sdpteam check`` accep
   time);
 - :func:`gap`: a block of robots meets a wall with one gap (issue 10: liveness);
 - :func:`cup`: a cup of static obstacles opens toward the team, the waypoint behind it;
-- :func:`enclosed`: the waypoint inside a closed ring of obstacles (truly blocked).
+- :func:`enclosed`: the waypoint inside a closed ring of obstacles (truly blocked);
+- :func:`track`: four robots with directional sensors cage a target faster than they are
+  that turns, then stops.
 
 ``mode`` is "lockstep" or "realtime"; the same classes are used by the tests, by
 ``scenarios/generate_classes.py`` for the bundled examples, and can be used by anyone who
@@ -338,6 +340,90 @@ def enclosed(seed: int = 0, n: int = 4, radius: float = 2.5, mode: str = "lockst
     return "\n".join(text)
 
 
+_TRACK = """# {title}
+# Written by sdpteam.classes.track({args}).
+[scenario]
+name = "track_{seed}"
+dt = 0.2
+epochs = {epochs}
+seed = {seed}
+goal_tolerance = 1.0
+
+[controller]
+objective = "max_coverage"
+orientation = "free"
+shape_gain = 1.0
+goal_gain = 2.0
+coverage_objective_gain = 0.5
+smoothing_gain = 0.05
+proximity_gain = 10.0
+network_gain = 4.0
+network_offset = 1.0
+network_epsilon = 0.1
+coverage_gain = 40.0
+coverage_offset_range = 0.5
+coverage_offset_angle = 0.1
+coverage_epsilon = 0.15
+
+[world]
+mode = "{mode}"
+substeps = 5
+
+[agent]
+watchdog = 1.0
+
+[shape]
+points = [[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-2.0, 2.0]]
+
+[goal]
+follow = "t0"
+
+[robot_defaults]
+max_speed = 1.0
+max_turn_rate = {turn}
+proximity = 0.3
+comm_range = 6.0
+sensing_radius = 8.0
+fov = {{ range = 5.0, theta_min = -0.3490658503988659, theta_max = 0.3490658503988659 }}
+
+[[robots]]
+id = "r0"
+position = [-2.0, -2.0]
+heading = 0.7853981633974483
+[[robots]]
+id = "r1"
+position = [2.0, -2.0]
+heading = 2.356194490192345
+[[robots]]
+id = "r2"
+position = [2.0, 2.0]
+heading = -2.356194490192345
+[[robots]]
+id = "r3"
+position = [-2.0, 2.0]
+heading = -0.7853981633974483
+"""
+
+
+def track(seed: int = 0, speed: float = 1.45, legs: int = 3, turn: float = 0.5,
+          mode: str = "lockstep", epochs: int = 200) -> str:
+    """Four robots with directional sensors (1 m/s, turning at ``turn`` rad/s) cage a
+    target that moves at ``speed`` m/s (faster than the robots for speed > 1) along
+    ``legs`` straight legs of 4-7 m with seeded turns of 45-120 degrees, then stops."""
+    rng = np.random.default_rng(seed)
+    pts, heading, p = [], 0.0, np.zeros(2)
+    for _ in range(legs):
+        heading += rng.choice([-1, 1]) * rng.uniform(math.pi / 4, 2 * math.pi / 3)
+        p = p + rng.uniform(4.0, 7.0) * np.array([math.cos(heading), math.sin(heading)])
+        pts.append(p.copy())
+    args = f"seed={seed}, speed={speed}, legs={legs}, turn={turn}, mode={mode!r}"
+    text = [_TRACK.format(title=f"caging a target at {speed:g} m/s that turns, then stops",
+                          args=args, seed=seed, epochs=epochs, mode=mode, turn=turn)]
+    text.append(f'[[targets]]\nid = "t0"\nposition = [0.0, 0.0]\nmotion = "waypoints"\n'
+                f"path = [{', '.join(f'[{a:.3f}, {b:.3f}]' for a, b in pts)}]\nspeed = {speed}\n")
+    return "\n".join(text)
+
+
 CLASSES = {"chase": chase, "cross": cross, "head_on": head_on, "irregular": irregular,
            "patrol": patrol, "lattice": lattice, "gap": gap, "cup": cup,
-           "enclosed": enclosed}
+           "enclosed": enclosed, "track": track}

@@ -330,3 +330,61 @@ def test_the_formation_shrinks_to_pass_and_recovers_like_the_papers_fig_2():
     assert alpha[-10:].min() >= 0.85 * cap  # recovered
     dist, err = _truth_progress(sc, logs)
     assert dist <= sc.goal_tolerance and err <= 0.1
+
+
+# ---------------------------------------------------------------------------- targets
+
+def _coverage(sc, logs):
+    from world.record import targets_covered
+    fovs = [{"range": r.fov.range, "theta_min": r.fov.theta_min, "theta_max": r.fov.theta_max}
+            for r in sc.robots]
+    return np.array([targets_covered(np.array(e.record["robots"]), fovs, np.array(e.record["targets"]))
+                     for e in logs])
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
+@pytest.mark.parametrize("args", [dict(seed=2, legs=4, speed=1.45), dict(seed=0, speed=1.45),
+                                  dict(seed=5, speed=1.3, legs=4)], ids=["1.45-4legs", "1.45", "1.3"])
+def test_a_target_faster_than_the_robots_that_turns_and_stops_stays_covered(mode, args):
+    sc = load(classes.track(**args), MODES[mode])
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, min_certified=0.9)
+    covered = _coverage(sc, logs)
+    assert covered.mean() >= 0.95 and covered[-20:].all(), covered.mean()
+    s = _summary(sc, logs)
+    assert s["outcome"] == "reached" and s["coverage_fraction"] == pytest.approx(covered.mean())
+    # every uncertified step is a re-acquiring one, failing only the coverage certificate
+    for e in logs:
+        if not e.record["certified"] and e.result is not None and e.result.status == "uncertified_step":
+            assert e.result.message.startswith("re-acquiring") and set(e.result.failed) <= {"coverage"}
+
+
+@pytest.mark.parametrize("args", [dict(seed=0, speed=1.45, turn=0.025), dict(seed=3, speed=1.8)],
+                         ids=["slow-turning-robots", "1.8-m-per-s"])
+def test_a_lost_target_is_re_acquired_and_the_loss_reported(args):
+    """Robots that turn at the paper's 0.025 rad/s, or a target at 1.8 m/s: coverage is lost
+    while the target runs; the team moves to regain it instead of holding, and does."""
+    sc = load(classes.track(**args))
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, min_certified=0.5)
+    covered = _coverage(sc, logs)
+    assert not covered.all() and covered[-40:].all()  # lost, then regained for good
+    lost = [e for e in logs if e.record["progress"]["coverage_lost_since"] is not None]
+    assert lost and all(e.result.status != "uncertified_hold" for e in lost)
+    assert any(e.result.message.startswith("re-acquiring") for e in lost)
+    s = _summary(sc, logs)
+    spans = s["coverage_lost"]["spans"]
+    assert spans and s["coverage_lost"]["total_s"] == pytest.approx((~covered).sum() * sc.dt)
+    assert spans[-1][1] <= logs[-40].record["t"] + 1e-9
+
+
+def test_a_target_out_of_sensing_range_is_followed_to_its_predicted_place():
+    from coordinator.model import Targets
+    lv, sc = _liveness(classes.track(seed=0))
+    seen = Targets(("t0",), [[1.0, 2.0]], [[1.0, 0.0]], max_speed=[1.5])
+    assert np.allclose(lv.follow(0.0, seen), [1.0 + sc.dt, 2.0])  # the sensed prediction
+    gone = Targets()
+    assert np.allclose(lv.follow(1.0, gone), [1.0 + 1.0 + sc.dt, 2.0])  # from the last sighting
+    assert np.allclose(lv.follow(60.0, gone), [1.0 + 3.0, 2.0])  # at most PREDICT_S ahead
+    lv2, _ = _liveness(classes.track(seed=0))
+    assert lv2.follow(0.0, gone) is None  # never seen: the controller's goal

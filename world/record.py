@@ -321,7 +321,9 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
       (:func:`targets_covered`); null without targets or without any robot with a fov;
     - ``solve_ms``: {``median``, ``p90``, ``max``} over epochs with a number (null if none);
     - ``statuses``: number of epochs per ``status``;
-    - ``reached``, ``stalled``: see :func:`_progress` (liveness, from the ground truth).
+    - ``reached``, ``stalled``: see :func:`_progress` (liveness, from the ground truth);
+    - ``coverage_lost``: with targets, the spans [t0, t1] (s) in which some target was in no
+      robot's cone, their total and the longest (s); null without targets.
 
     Fractions are null for a run of 0 epochs.
     """
@@ -375,6 +377,17 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
         shape_err = shape_error(last[on, :2], s[on, :2]) if on.sum() >= 2 else None
 
     reached, stalled = _progress(header, epochs, goal_error, shape_err)
+    lost_spans: list[list[float]] = []
+    if has_targets and has_fov:
+        step = float(header.get("dt") or 0.0)
+        for e, ok in zip(epochs, covered):
+            t = float(e.get("t", 0.0))
+            if ok:
+                continue
+            if lost_spans and abs(lost_spans[-1][1] - t) <= 1e-6 * max(1.0, t):
+                lost_spans[-1][1] = t + step
+            else:
+                lost_spans.append([t, t + step])
     return {
         "epochs": len(epochs),
         "collisions": int(audit_contacts),
@@ -396,6 +409,9 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
         "statuses": dict(statuses),
         "reached": reached,
         "stalled": stalled,
+        "coverage_lost": None if not (has_targets and has_fov) else {
+            "spans": lost_spans, "total_s": sum(b - a for a, b in lost_spans),
+            "longest_s": max((b - a for a, b in lost_spans), default=0.0)},
     }
 
 
