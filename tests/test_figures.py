@@ -156,3 +156,25 @@ def test_run_without_diagnostics_or_epochs(tmp_path):
     RunWriter(empty, header).close()
     for p in plot_run(empty):
         assert png_size(p)[0] > 0
+
+
+def test_the_progress_panel_marks_the_relaxed_modes_and_stalls(tmp_path):
+    from matplotlib.figure import Figure
+
+    from world.figures import _draw_timeseries
+    from world.record import read_run
+    run = tracking_run(tmp_path / "run", epochs=40, obstacles=False, targets=False, fov=False, goal=True)
+    header, epochs = read_run(run)
+    for k, e in enumerate(epochs):  # the coordinator's liveness records, as a run holds them
+        e["progress"] = {"mode": "column" if 10 <= k < 20 else "formation",
+                         "shrunk": 1.2 if 25 <= k < 28 else None, "stalled": k >= 35}
+    fig = Figure()
+    _draw_timeseries(fig, header, epochs)
+    ax = next(a for a in fig.axes if a.get_ylabel().startswith("goal"))
+    labels = ax.get_legend_handles_labels()[1]
+    assert {"goal distance [m]", "column", "shrunk", "stalled"} <= set(labels)
+    # the goal distance is recomputed from the recorded positions
+    line = next(ln for ln in ax.lines if ln.get_label() == "goal distance [m]")
+    q = np.array(epochs[0]["robots"])[:, :2]
+    assert line.get_ydata()[0] == pytest.approx(np.linalg.norm(q.mean(axis=0) - [14.0, 0.0]))
+    check_figures(plot_run(run), run)

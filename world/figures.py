@@ -9,7 +9,9 @@
   radius p_j (the keep-out zone of robot centres when p_j >= p_i), targets as crosses.
 - ``timeseries.png``: the objective terms and the Fiedler values lambda2 of the proximity,
   network and coverage graphs against time, in stacked panels, with the thresholds
-  (proximity: n + m - 1; network / coverage: the header's ``controller`` epsilons).
+  (proximity: n + m - 1; network / coverage: the header's ``controller`` epsilons), and
+  with a goal or shape a progress panel: the goal distance and shape error from ground
+  truth, the coordinator's relaxed modes (shrunk, column, lanes) and its stalls.
 
 Matplotlib is used through :class:`matplotlib.figure.Figure` and the Agg canvas only, so no
 global state (pyplot, the backend) is touched.
@@ -230,6 +232,55 @@ def _uncertified_spans(ax: Axes, t: np.ndarray, epochs: Sequence[Mapping[str, An
     return any_bad
 
 
+_MODE_COLOURS = {"shrunk": "tab:olive", "column": "tab:green", "lanes": "tab:purple"}
+
+
+def _progress_series(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]]) -> dict:
+    """The ground truth's distance of the centroid from the goal (m) and shape error per
+    epoch, where the header has a goal or a shape; {} otherwise."""
+    from world.record import shape_error
+    out: dict[str, np.ndarray] = {}
+    goal, shape = header.get("goal"), header.get("shape")
+    poses = _stack(epochs, "robots", 3)[:, :, :2]
+    if goal is not None and poses.shape[1]:
+        out["goal distance [m]"] = np.linalg.norm(np.nanmean(poses, axis=1) - np.asarray(goal, float), axis=1)
+    if shape is not None and poses.shape[1] >= 2 and len(shape) == poses.shape[1]:
+        s = np.asarray(shape, float)
+        out["shape error"] = np.array([np.nan if not np.isfinite(q).all() else (shape_error(q, s) or 0.0)
+                                       for q in poses])
+    return out
+
+
+def _draw_progress(ax: Axes, t: np.ndarray, dt: float, epochs: Sequence[Mapping[str, Any]],
+                   series: Mapping[str, np.ndarray]) -> None:
+    """Liveness: the goal distance and shape error from ground truth; the spans of the
+    coordinator's relaxed modes (shrunk, column, lanes) as coloured bands along the top and
+    its stalls hatched."""
+    for label, v in series.items():
+        if label == "shape error":
+            ax2 = ax.twinx()
+            ax2.plot(t, v, color="tab:gray", lw=1.0, ls="--", label=label)
+            ax2.set_ylabel("shape error", fontsize=8)
+            ax2.set_ylim(0, 1.05)
+        else:
+            ax.plot(t, v, color="tab:blue", lw=1.2, label=label)
+    ax.set_ylabel("goal\ndistance [m]" if "goal distance [m]" in series else "progress")
+    prog = [e.get("progress") if isinstance(e.get("progress"), Mapping) else {} for e in epochs]
+    modes = ["shrunk" if p.get("shrunk") else p.get("mode") for p in prog]
+    seen = set()
+    for k, m in enumerate(modes):
+        if m in _MODE_COLOURS:
+            ax.axvspan(t[k], t[k] + dt, ymin=0.92, ymax=1.0, color=_MODE_COLOURS[m], lw=0,
+                       label=None if m in seen else m)
+            seen.add(m)
+        if prog[k].get("stalled"):
+            ax.axvspan(t[k], t[k] + dt, color="tab:orange", alpha=0.15, lw=0,
+                       label=None if "stalled" in seen else "stalled")
+            seen.add("stalled")
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper right", fontsize=7, ncol=4)
+
+
 def _draw_timeseries(fig: Figure, header: Mapping[str, Any],
                      epochs: Sequence[Mapping[str, Any]]) -> None:
     t = _series(epochs, "t")
@@ -249,7 +300,8 @@ def _draw_timeseries(fig: Figure, header: Mapping[str, Any],
                   "network": controller.get("network_epsilon"),
                   "coverage": controller.get("coverage_epsilon")}
 
-    panels = (["terms"] if terms else []) + list(lam)
+    progress = _progress_series(header, epochs)
+    panels = (["terms"] if terms else []) + list(lam) + (["progress"] if progress else [])
     if not panels:
         ax = fig.add_subplot(1, 1, 1)
         ax.text(0.5, 0.5, "no objective terms or lambda2 recorded", ha="center", va="center",
@@ -261,7 +313,9 @@ def _draw_timeseries(fig: Figure, header: Mapping[str, Any],
     shaded = False
     style = {"marker": "o", "ms": 3} if len(epochs) < 3 else {}
     for ax, panel in zip(axes, panels):
-        if panel == "terms":
+        if panel == "progress":
+            _draw_progress(ax, t, dt, epochs, progress)
+        elif panel == "terms":
             for key in terms:
                 ax.plot(t, _series(epochs, "terms", key), lw=1.2, label=key, **style)
             ax.set_ylabel("objective\nterms")
