@@ -302,7 +302,16 @@ class CoordinatorCore:
             if waypoint is None and plan.waypoint is not None:
                 waypoint = plan.waypoint
             self.last_inputs = (ctrl, state, obstacles, targets, waypoint, plan.formation)
-            res = ctrl.step(state, obstacles, targets, waypoint, deadline, plan.formation)
+            try:
+                res = ctrl.step(state, obstacles, targets, waypoint, deadline, plan.formation)
+            except InvalidInput as exc:
+                if plan.formation is None:
+                    raise
+                # the liveness layer's formation is a planning aid: never a reason to hold
+                log.warning("coordinator: epoch %d: liveness formation refused (%s); the "
+                            "scenario's shape is used", epoch, exc)
+                self.last_inputs = (ctrl, state, obstacles, targets, waypoint, None)
+                res = ctrl.step(state, obstacles, targets, waypoint, deadline)
         except InvalidInput as exc:  # reports that make no sense together: hold
             log.error("coordinator: epoch %d refused: %s; commanding a hold", epoch, exc)
             record = {"status": "invalid_input", "certified": False, "message": str(exc),

@@ -46,6 +46,7 @@ RELAX = ("shape", "none")
 LANE_WIDTH = 0.8  # m: how far right of its way a robot's place is shifted in lanes mode
 LANE_FADE = 1.5  # m: the shift fades over this last stretch of a robot's way
 LANE_HOLD = 1.0  # s: ways clear for this long end lanes mode
+STRAGGLER_PULL = 1.0  # m: how far along its own route a robot left behind is asked to go
 PREDICT_S = 3.0  # s: how far a lost target's last sighting is extrapolated
 SHRINK_SPACING = 0.2  # m beyond the tolerance between the closest robots of a shrunk formation
 BLOCK_SLACK = 0.15  # m: pairs this close to their tolerance are "blocking"
@@ -149,6 +150,7 @@ class Liveness:
         self._clear_since: float | None = None  # lanes: since when no two ways meet
         self._sighting = None  # (t, position, velocity) of the followed target's last sighting
         self._uncovered_since: float | None = None  # since when no step kept the targets covered
+        self.stragglers: tuple[str, ...] = ()  # robots led along their own route this epoch
         self._reset = False  # the formation changed: its residual starts afresh
 
     # ------------------------------------------------------------------ the route
@@ -237,6 +239,10 @@ class Liveness:
             lanes = self._lanes(ids, q, leader, waypoint)
             if lanes is not None:
                 formation, self.shrunk = lanes, None
+        self.stragglers = ()
+        if route is not None and not self.unreachable and self.shape is not None and len(q) >= 2 \
+                and self.mode in ("formation", "lanes", "column"):
+            formation = self._via_route(ids, q, leader, waypoint, route, formation)
         self._formation = formation[0] if formation is not None and self.mode == "column" else None
         return Plan(waypoint, formation, "shrunk" if self.shrunk is not None else self.mode)
 
@@ -245,12 +251,15 @@ class Liveness:
         where the passage ahead is narrower than the formation."""
         p = self.params
         foot = self._footprint(ids, q)
-        waypoint = route.waypoint(leader, p.lookahead)
+        waypoint = route.waypoint(leader, p.lookahead, foot)
         width = route.width_ahead(leader, p.lookahead)
-        if p.relax == "shape" and len(q) >= 2 and self.mode != "lanes":
-            # narrow ahead of the leader, or still around any robot: the column
+        if len(q) >= 2:
+            # the narrowest passage still ahead of any robot: from the rearmost one on
             rear = q[int(np.argmax([route.cost(x) for x in q]))]
             behind = route.width_ahead(rear, p.lookahead + float(np.linalg.norm(rear - leader)))
+        else:
+            behind = width
+        if p.relax == "shape" and len(q) >= 2 and self.mode != "lanes":
             if self.mode == "formation" and width < foot + SHRINK_SPACING:
                 self._switch("column", f"the route ahead is {2 * width:.2f} m wide, the formation "
                              f"needs {2 * foot:.2f} m")
@@ -263,8 +272,43 @@ class Liveness:
             column[order, 0] = -np.arange(len(q), dtype=float)
             return waypoint, (column, float(math.atan2(u[1], u[0])))
         if self.mode == "formation" and self.shape is not None and len(q) >= 2:
-            return waypoint, self._shrunk(ids, q, u, width)
+            return waypoint, self._shrunk(ids, q, u, min(width, behind))
         return waypoint, None
+
+    def _via_route(self, ids, q, leader, waypoint, route, formation):
+        """Robots whose straight way to their place in this epoch's formation crosses a
+        static obstacle (a robot left behind a wall) are given the point of their own
+        route to the goal they see instead (within the lookahead), the others keep their
+        places, the scale held at what it is: nobody is pulled into a wall. Returns the
+        formation override (unchanged when every way is clear)."""
+        if formation is not None:
+            shape, theta, cap, floor = (tuple(formation) + (None, None))[:4]
+            if theta is None:
+                theta = self._orientation(self._shape_of(ids), q, leader, waypoint)
+        else:
+            shape, cap = self._shape_of(ids), None
+            theta = self._orientation(shape, q, leader, waypoint)
+        shape = np.asarray(shape, float)
+        shape = shape - shape.mean(axis=0)
+        rot = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+        # the scale the formation has now (within the override's cap)
+        turned = shape @ rot.T
+        fit = float(((q - q.mean(axis=0)) * turned).sum() / max((turned * turned).sum(), 1e-12))
+        # the formation's present scale (within the caps)
+        scale = min(max(fit, 1e-3), cap if cap is not None else math.inf,
+                    self.scenario.controller_params().max_scale)
+        slots = q.mean(axis=0) + scale * turned
+        blocked = [i for i in range(len(q)) if not route.visible(q[i], slots[i])]
+        if not blocked:
+            return formation
+        target = slots.copy()
+        for i in blocked:
+            # a metre along the way to the point of its route it sees (distinct robots keep
+            # distinct places)
+            way = route.waypoint(q[i], self.params.lookahead) - q[i]
+            target[i] = q[i] + way * min(1.0, STRAGGLER_PULL / max(float(np.linalg.norm(way)), 1e-9))
+        self.stragglers = tuple(ids[i] for i in blocked)
+        return ((target - target.mean(axis=0)) @ rot / scale, theta, scale, scale)
 
     def _orientation(self, s: np.ndarray, q: np.ndarray, leader, waypoint) -> float:
         """The shape's orientation this epoch (rad), as the controller will fix it: toward
@@ -433,7 +477,8 @@ class Liveness:
         record = {"coverage_lost_since": self._uncovered_since,
                   "route_cost": along if math.isfinite(along) else None, "goal_distance": dist,
                   "shape_error": err, "reached": reached, "mode": self.mode,
-                  "shrunk": self.shrunk, "route": None if self._route is None else
+                  "shrunk": self.shrunk, "stragglers": list(self.stragglers),
+                  "route": None if self._route is None else
                   ("unreachable" if self.unreachable else "planned"),
                   "stalled": False, "since": None}
         if not reached and (s.since is not None or t - s.best_t >= p.stall_time - 1e-9):

@@ -181,22 +181,24 @@ class Route:
             out.append(q)
         return np.array(out)
 
-    def visible(self, a, b) -> bool:
-        """Whether the straight segment a-b keeps clear of every static obstacle (read from
-        the grid: within half a cell's diagonal)."""
+    def visible(self, a, b, margin: float = 0.0) -> bool:
+        """Whether the straight segment a-b keeps more than ``margin`` metres of clearance
+        from every static obstacle (read from the grid: within half a cell's diagonal)."""
         a, b = np.asarray(a, float), np.asarray(b, float)
         if not len(self.centres):
             return True
         k = max(2, int(math.ceil(np.linalg.norm(b - a) / (0.5 * self.h))) + 1)
         pts = a + np.linspace(0.0, 1.0, k)[:, None] * (b - a)
-        return bool((self.clearance_at(pts, exact=False) > 0).all())
+        return bool((self.clearance_at(pts, exact=False) > margin).all())
 
-    def waypoint(self, p, lookahead: float) -> np.ndarray:
-        """The leader's waypoint from ``p``: the goal when the straight line to it is clear,
-        else the farthest point of the route within ``lookahead`` metres that ``p`` sees in a
-        straight line (at least the route's next cell)."""
+    def waypoint(self, p, lookahead: float, margin: float = 0.0) -> np.ndarray:
+        """The leader's waypoint from ``p``: the goal when the straight line to it keeps
+        ``margin`` metres clear (the team's smallest half-width: a line through a gap only
+        one robot fits is no way for a formation), else the farthest point of the route
+        within ``lookahead`` metres that ``p`` sees in a straight line (at least the
+        route's next cell)."""
         p = np.asarray(p, float)
-        if self.visible(p, self.goal):
+        if self.visible(p, self.goal, margin):
             return self.goal.copy()
         path = self.path(p, lookahead)
         for q in path[::-1]:

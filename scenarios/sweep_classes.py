@@ -4,6 +4,8 @@ transport, in lockstep and with a 50 ms latency allowance, and checks each from 
     python scenarios/sweep_classes.py            # the README's sweep; --json for the rows
     python scenarios/sweep_classes.py --quick    # a few instances of each class
     python scenarios/sweep_classes.py --chase 200  # only chases: seeds 0-199, 5-9 robots, 1-4 chasers
+    python scenarios/sweep_classes.py --liveness 10  # gaps, cups, head-on rows, fast targets,
+                                                     # enclosed goals: 10 seeds of each
 
 Every row is recomputed from the world's ground truth at every integration substep (pairs
 inside their tolerance), with the world's FCL count and the epochs logged certified. The
@@ -55,6 +57,32 @@ def chase_instances(count: int) -> list[tuple[str, dict, float | None]]:
     return [(c, kw, lat) for c, kw, _ in out for lat in (None, 0.05)]
 
 
+def liveness_instances(count: int) -> list[tuple[str, dict, float | None]]:
+    """``count`` instances of each liveness class (issue 10), parameters drawn from a fixed
+    seed, in lockstep and with the latency allowance."""
+    rng = random.Random(2027)
+    out = []
+    for s in range(600, 600 + count):
+        rows, cols = rng.choice([(2, 3), (3, 2), (2, 2), (3, 3)])
+        out.append(("gap", {"seed": s, "rows": rows, "cols": cols, "width": rng.choice([0.1, 0.2, 0.4, 0.8])}, None))
+        out.append(("cup", {"seed": s, "n": rng.choice([4, 5, 6, 8]), "depth": rng.choice([2.0, 3.0, 4.0]),
+                            "opening": rng.choice([4.0, 5.0, 6.0])}, None))
+        out.append(("head_on", {"seed": s, "per_row": rng.choice([2, 3, 4, 5]), "gap": rng.choice([2.0, 2.6])}, None))
+        out.append(("track", {"seed": s, "speed": rng.choice([1.1, 1.3, 1.45, 1.6]), "legs": rng.choice([2, 3, 4])}, None))
+        out.append(("enclosed", {"seed": s, "n": rng.choice([3, 4, 6])}, None))
+    return [(c, kw, lat) for c, kw, _ in out for lat in (None, 0.05)]
+
+
+def _outcome(sc, logs) -> tuple[str, float | None]:
+    """The world's outcome of an in-process run, and its coverage fraction."""
+    from world.core import WorldCore
+    core = WorldCore(sc)
+    core.epochs = [e.record for e in logs]
+    core.contacts = sum(e.record["contacts"] for e in logs)
+    s = core.summary()
+    return s["outcome"], s["coverage_fraction"]
+
+
 def run_one(job) -> dict:
     cls, kw, latency = job
     sc = scenario.loads(classes.CLASSES[cls](**kw), f"{cls}{kw}")
@@ -83,7 +111,8 @@ def run_one(job) -> dict:
             bad |= m < -1e-9
         inside += bad
     statuses = Counter(e.record["status"] for e in logs)
-    return {**row, "epochs": len(logs), "seconds": round(time.time() - t0, 1),
+    outcome, coverage = _outcome(sc, logs)
+    return {**row, "epochs": len(logs), "outcome": outcome, "coverage": coverage, "seconds": round(time.time() - t0, 1),
             "fcl_contacts": int(sum(e.record["contacts"] for e in logs)),
             "epochs_inside": int(inside), "min_margin": float(worst),
             "certified": float(np.mean([e.record["certified"] for e in logs])),
@@ -97,24 +126,27 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="a few instances of each class")
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     ap.add_argument("--chase", type=int, metavar="N", help="only N chase instances (seeds 0 to N-1)")
+    ap.add_argument("--liveness", type=int, metavar="N", help="only N instances of each liveness class")
     ap.add_argument("--processes", type=int, default=2)
     args = ap.parse_args(argv)
-    if args.chase is not None and args.chase < 1:
-        ap.error(f"--chase must be at least 1, got {args.chase}")
-    jobs = chase_instances(args.chase) if args.chase else instances(args.quick)
+    for name in ("chase", "liveness"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            ap.error(f"--{name} must be at least 1, got {getattr(args, name)}")
+    jobs = (chase_instances(args.chase) if args.chase else
+            liveness_instances(args.liveness) if args.liveness else instances(args.quick))
     rows = []
     with Pool(args.processes) as pool:
         for k, row in enumerate(pool.imap_unordered(run_one, jobs), 1):
             rows.append(row)
             print(f"  {k}/{len(jobs)} {row['class']} {row['args']} latency {row['latency']}: "
-                  + (row.get("invalid") or f"{row['fcl_contacts']} contacts, certified {row['certified']:.3f}"),
-                  file=sys.stderr, flush=True)
+                  + (row.get("invalid") or f"{row['fcl_contacts']} contacts, certified {row['certified']:.3f}, "
+                     f"{row['outcome']}"), file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(rows, indent=1))
         return 0
     print(f"{'class':10} {'mode':9} {'runs':>4} {'epochs':>6} {'FCL contacts':>12} {'runs w/ contact':>15} "
-          f"{'epochs inside':>13} {'certified':>9} {'contact+certified':>17}")
-    for cls in ("chase", "cross", "head_on", "patrol", "irregular"):
+          f"{'epochs inside':>13} {'certified':>9} {'contact+certified':>17}  outcomes")
+    for cls in dict.fromkeys(r["class"] for r in rows):
         for lat in (0.0, 0.05):
             rs = [r for r in rows if r["class"] == cls and r["latency"] == lat and "invalid" not in r]
             if not rs:
@@ -122,7 +154,8 @@ def main(argv=None) -> int:
             print(f"{cls:10} {'lockstep' if lat == 0 else 'L=50ms':9} {len(rs):4d} {sum(r['epochs'] for r in rs):6d} "
                   f"{sum(r['fcl_contacts'] for r in rs):12d} {sum(1 for r in rs if r['fcl_contacts']):15d} "
                   f"{sum(r['epochs_inside'] for r in rs):13d} "
-                  f"{np.mean([r['certified'] for r in rs]):9.3f} {sum(r['contact_logged_certified'] for r in rs):17d}")
+                  f"{np.mean([r['certified'] for r in rs]):9.3f} {sum(r['contact_logged_certified'] for r in rs):17d}  "
+                  + ", ".join(f"{o} {c}" for o, c in sorted(Counter(r["outcome"] for r in rs).items())))
     invalid = [r for r in rows if "invalid" in r]
     if invalid:
         print(f"{len(invalid)} instance(s) refused by validation", file=sys.stderr)

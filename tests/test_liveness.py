@@ -188,6 +188,7 @@ def _summary(sc, logs):
 @pytest.mark.parametrize("text", [
     pytest.param(classes.gap(seed=0, width=0.2), id="gap-single-file"),
     pytest.param(classes.gap(seed=3, rows=3, cols=2, width=0.25), id="gap-3x2"),
+    pytest.param(classes.gap(seed=600, width=0.8), id="gap-two-abreast"),
     pytest.param(classes.cup(seed=0), id="cup"),
     pytest.param(classes.cup(seed=2, n=5, depth=4.0), id="cup-deep"),
 ])
@@ -388,3 +389,41 @@ def test_a_target_out_of_sensing_range_is_followed_to_its_predicted_place():
     assert np.allclose(lv.follow(60.0, gone), [1.0 + 3.0, 2.0])  # at most PREDICT_S ahead
     lv2, _ = _liveness(classes.track(seed=0))
     assert lv2.follow(0.0, gone) is None  # never seen: the controller's goal
+
+
+def test_a_robot_left_behind_a_wall_is_led_along_its_own_route():
+    """Five robots past a wall, one behind it: its straight way to its place crosses the
+    wall, so it is a straggler: the formation is held at its scale and its place moved, the
+    others' places keep the shape."""
+    from coordinator.model import Obstacles
+    lv, sc = _liveness(classes.gap(seed=0, width=0.8))
+    wall = np.array([o.position for o in sc.obstacles])
+    opening_y = wall[np.argmax(np.diff(wall[:, 1])), 1] + 0.5 * np.diff(wall[:, 1]).max()
+    q = np.array(sc.shape) + [9.0, 0.0]
+    q[3] = [wall[0, 0] - 0.6, opening_y - 2.0]  # behind the wall, 2 m beside the opening
+    plan = lv.plan(sc.robot_ids, q, Obstacles())
+    assert lv.stragglers == (sc.robot_ids[3],)
+    shape, theta, cap, floor = plan.formation
+    assert cap == floor  # the scale is held
+    others = [i for i in range(len(q)) if i != 3]
+    s0 = np.array(sc.shape)[others]
+    assert shape_residual(shape[others], s0) < 1e-9  # the others keep the shape
+    assert shape_residual(shape, np.array(sc.shape)) > 0.05  # the straggler's place moved
+    # nobody behind a wall: no straggler, no override
+    lv2, _ = _liveness(classes.gap(seed=0, width=0.8))
+    assert lv2.plan(sc.robot_ids, np.array(sc.shape) + [9.0, 0.0], Obstacles()).formation is None
+    assert lv2.stragglers == ()
+
+
+def test_an_invalid_liveness_formation_never_stops_the_team(monkeypatch):
+    """The coordinator uses the scenario's shape when the layer's formation is refused."""
+    from coordinator.core import CoordinatorCore
+    from coordinator.liveness import Plan
+    sc = load(classes.gap(seed=0, width=1.0))
+    team = inprocess.Team(sc)
+    bad = np.zeros((len(sc.robots), 2))  # every point the same: refused by validate_shape
+    monkeypatch.setattr(team.coordinator.liveness, "plan",
+                        lambda *a, **k: Plan(None, (bad, 0.0), "column"))
+    e = team.epoch(0)
+    assert isinstance(team.coordinator, CoordinatorCore)
+    assert e.record["status"] == "optimal" and e.record["certified"]
