@@ -240,8 +240,8 @@ class Liveness:
             if lanes is not None:
                 formation, self.shrunk = lanes, None
         self.stragglers = ()
-        if route is not None and not self.unreachable and self.shape is not None and len(q) >= 2 \
-                and self.mode in ("formation", "lanes", "column"):
+        if p.relax == "shape" and route is not None and not self.unreachable and self.shape is not None \
+                and len(q) >= 2:
             formation = self._via_route(ids, q, leader, waypoint, route, formation)
         self._formation = formation[0] if formation is not None and self.mode == "column" else None
         return Plan(waypoint, formation, "shrunk" if self.shrunk is not None else self.mode)

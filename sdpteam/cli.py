@@ -7,6 +7,7 @@
     sdpteam run SCENARIO --out DIR            # all of the above on localhost
     sdpteam secrets SCENARIO --out DIR --connect ENDPOINT   # credentials + ACL, by hand
     sdpteam check SCENARIO                    # validate a scenario and its initial state
+    sdpteam check RUN_DIR                     # a run's outcome, as its exit code
     sdpteam bench --sizes 10x5,30x10          # epoch time per formulation
     sdpteam plot DIR                          # redraw a run's figures
 
@@ -95,7 +96,38 @@ def cmd_secrets(args) -> int:
     return 0
 
 
+def _check_run(path) -> int:
+    """A run directory's outcome (summary.json), printed and returned as its exit code
+    (sdpteam.protocol.OUTCOMES)."""
+    import json
+    from pathlib import Path
+    from .protocol import OUTCOMES
+    f = Path(path) / "summary.json"
+    if not f.is_file():
+        raise SdpteamError(f"{path}: a directory but no run summary in it (summary.json)")
+    try:
+        s = json.loads(f.read_text())
+        outcome = s["outcome"]
+        code = OUTCOMES[outcome]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise SdpteamError(f"{f}: not a run summary with a known outcome ({exc!r})") from None
+    stalled = s.get("stalled") or {}
+    detail = ""
+    if outcome == "stalled":
+        pairs = ", ".join(b.get("pair", "?") for b in (stalled.get("blocking") or [])[:3])
+        detail = f" since t={stalled.get('since')} s" + (f", blocking {pairs}" if pairs else "")
+    elif outcome == "unsafe":
+        detail = f": {s.get('collisions')} FCL contact(s), {s.get('wrong_certificates')} wrong certificate(s)"
+    print(f"{path}: {outcome}{detail} (goal error {s.get('goal_error')}, shape error "
+          f"{s.get('shape_error')}, coverage {s.get('coverage_fraction')}, certified "
+          f"{s.get('certified_fraction')})")
+    return code
+
+
 def cmd_check(args) -> int:
+    from pathlib import Path
+    if Path(args.scenario).is_dir():
+        return _check_run(args.scenario)
     sc = _scenario(args.scenario)
     report = sc.validate()
     if report.ok:
@@ -191,8 +223,10 @@ def build_parser() -> argparse.ArgumentParser:
     se.add_argument("--prefix", default="sdpteam", help="key expression prefix of this team")
     se.set_defaults(func=cmd_secrets)
 
-    ch = sub.add_parser("check", help="validate a scenario and its initial state")
-    ch.add_argument("scenario")
+    ch = sub.add_parser("check", help="validate a scenario and its initial state, or report a "
+                                      "run directory's outcome (exit code 0 reached, 4 unfinished, "
+                                      "5 stalled, 6 unsafe)")
+    ch.add_argument("scenario", help="a scenario (path or bundled name) or a run directory")
     ch.set_defaults(func=cmd_check)
 
     b = sub.add_parser("bench", help="epoch time of each formulation on random feasible teams")

@@ -427,3 +427,56 @@ def test_an_invalid_liveness_formation_never_stops_the_team(monkeypatch):
     e = team.epoch(0)
     assert isinstance(team.coordinator, CoordinatorCore)
     assert e.record["status"] == "optimal" and e.record["certified"]
+
+
+@pytest.mark.integration
+def test_over_zenoh_in_real_time_rows_swap_head_on(tmp_path):
+    from .test_realtime import check_ground_truth, run
+    path = tmp_path / "head_on.toml"
+    path.write_text(classes.head_on(seed=7, per_row=4, mode="realtime", epochs=120))
+    sc = scenario.load(str(path))
+    err, header, recs, summary = run(path, tmp_path / "run")
+    assert check_ground_truth(header, recs, summary) >= 0.95
+    assert summary["outcome"] == "reached" and summary["shape_error"] <= 0.1
+    assert any(r["progress"]["mode"] == "lanes" for r in recs if r.get("progress"))
+    start, q = sc.initial_state().positions, np.array(recs[-1]["robots"])[:, :2]
+    centre = start[:, 1].mean()
+    assert ((q[:, 1] - centre) * (start[:, 1] - centre) < 0).all()  # every robot crossed
+
+
+@pytest.mark.integration
+def test_over_zenoh_in_real_time_a_fast_target_stays_covered(tmp_path):
+    from .test_realtime import check_ground_truth, run
+    path = tmp_path / "track.toml"
+    path.write_text(classes.track(seed=2, legs=4, speed=1.45, mode="realtime", epochs=150))
+    err, header, recs, summary = run(path, tmp_path / "run")
+    assert check_ground_truth(header, recs, summary) >= 0.9
+    assert summary["coverage_fraction"] >= 0.95 and summary["outcome"] == "reached"
+    assert summary["coverage_lost"] is not None
+
+
+@pytest.mark.parametrize("summary, code, text", [
+    ({"outcome": "reached"}, 0, "reached"),
+    ({"outcome": "unfinished"}, 4, "unfinished"),
+    ({"outcome": "stalled", "stalled": {"since": 7.0, "blocking": [{"pair": "r1-o3", "slack": 0.01}]}},
+     5, "stalled since t=7.0 s, blocking r1-o3"),
+    ({"outcome": "unsafe", "collisions": 3, "wrong_certificates": 0}, 6, "unsafe: 3 FCL contact(s)"),
+])
+def test_sdpteam_check_tells_a_runs_outcome_by_its_exit_code(tmp_path, capsys, summary, code, text):
+    import json
+
+    from sdpteam.cli import main
+    (tmp_path / "summary.json").write_text(json.dumps(summary))
+    assert main(["check", str(tmp_path)]) == code
+    assert text in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("content, message", [
+    (None, "no run summary"), ("{not json", "not a run summary"), ('{"outcome": "won"}', "not a run summary"),
+])
+def test_sdpteam_check_names_a_directory_that_is_no_run(tmp_path, capsys, content, message):
+    from sdpteam.cli import main
+    if content is not None:
+        (tmp_path / "summary.json").write_text(content)
+    assert main(["check", str(tmp_path)]) == 2
+    assert message in capsys.readouterr().err
