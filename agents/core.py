@@ -74,7 +74,7 @@ class AgentCore:
         self._world_t: float | None = None  # latest observation's time (lockstep)
         self._stopped_for: int | None = None  # pragma: no mutate (seq whose watchdog stop was announced; any non-seq sentinel)
         self.tick: int | None = None  # the latest world tick observed
-        self.term = 0  # the coordinator term followed (0: none yet)
+        self.term = 0  # the coordinator term followed (0: none yet)  # pragma: no mutate (terms start at 1)
         self.dropped = {"stale": 0, "wrong_robot": 0, "invalid": 0, "late": 0, "out_of_window": 0}
         self.latencies: list[float] = []
 
@@ -94,7 +94,7 @@ class AgentCore:
         return self._world_t
 
     def on_command(self, robot: str, epoch: int, seq: int, velocity, turn_rate: float,
-                   t: float, window: tuple[float, float], now: float, term: int = 1
+                   t: float, window: tuple[float, float], now: float, term: int = 1  # pragma: no mutate (callers pass the term)
                    ) -> tuple[str, AppliedCommand | None]:
         """Offer a command of coordinator term ``term`` computed from the observation of world
         time ``t``. Returns (verdict, what to hand the drive): 'accepted' with the window's

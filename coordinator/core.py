@@ -195,7 +195,7 @@ class CoordinatorCore:
         """Let back lost robots whose agent is alive again and which have reported an
         observation at least as new as the team's, when every certificate holds with them
         in the team at the current state (else they stay obstacles and are tried again)."""
-        back = [r for r in self.active or self.lost & self._live if r in self.reports]
+        back = [r for r in self.active or self.lost & self._live if r in self.reports]  # pragma: no mutate (with no robot active every live robot is lost)
         if not back:
             return
         # with every robot lost (a router outage) the returning robots form the team anew
@@ -258,7 +258,7 @@ class CoordinatorCore:
             rad.append(0.5 * float(np.linalg.norm(b - a)))
             prox.append(r.proximity)
         # static (no velocity, speed or acceleration): the disc already covers every stop
-        return Obstacles(tuple(ids), np.reshape(pos, (len(ids), 2)), proximity=prox, radius=rad)
+        return Obstacles(tuple(ids), np.reshape(pos, (len(ids), 2)), proximity=prox, radius=rad)  # pragma: no mutate (Obstacles shapes an empty list)
 
     def _fused(self, team, lost):
         """(TeamState, Obstacles, Targets) from the reports of ``team``, with the robots

@@ -372,3 +372,24 @@ def test_a_report_beyond_the_robots_reach_is_refused_and_the_robot_lost_until_pl
     # a second report of the same tick must say the same pose
     assert core.offer(report(sc, "r5", 2, (at[0] + 0.01, at[1]), seq=50)) == "implausible"
     assert core.offer(report(sc, "r5", 2, at, seq=51)) is None
+
+
+def test_announcements_never_roll_the_world_tick_back_and_keep_this_ticks_reports(core):
+    """The world's tick announcements: an old one arriving late changes nothing; a report
+    of exactly the announced tick is kept, one of the next tick is held until announced,
+    and a held report of the tick then announced is taken."""
+    sc = core.scenario
+    core.announce(5)
+    core.announce(3)  # a late duplicate of an old announcement
+    assert core.world_tick == 5
+    assert core.offer(report(sc, "r0", 5)) is None and core.reports["r0"].tick == 5
+    assert core.offer(report(sc, "r1", 6)) == "early" and "r1" not in core.reports
+    assert core.offer(report(sc, "r2", 7)) == "ahead"
+    core.announce(5)  # the same tick again: the report of tick 5 stays, r1's stays held
+    assert core.reports["r0"].tick == 5 and "r1" not in core.reports
+    core.announce(6)
+    assert core.reports["r1"].tick == 6  # held, then taken at its announcement
+    assert core.reports["r0"].tick == 5  # not ahead of the world: kept
+    assert core.offer(report(sc, "r1", 7, seq=100)) == "early"
+    core.announce(7)
+    assert core.reports["r1"].seq == 100 and not core._early

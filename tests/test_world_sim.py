@@ -822,3 +822,144 @@ def test_the_world_core_refuses_far_windows_and_cuts_long_ones_at_their_edges(ca
     text = caplog.text
     assert "refused b's window of epoch -2" in text and "lasts 0.75 s" in text
     assert "asked for 5 m/s" in text
+
+
+# ----------------------------------------------------------- mutation-testing survivors
+
+TURNING = """
+[scenario]
+name = "turning"
+dt = 0.5
+epochs = 4
+[world]
+substeps = 5
+[[robots]]
+id = "a"
+position = [0.0, 0.0]
+heading = 3.0
+max_turn_rate = 2.0
+fov = { range = 3.0, theta_min = -0.5, theta_max = 0.5 }
+[[robots]]
+id = "b"
+position = [5.0, 0.0]
+heading = 0.0
+fov = { range = 3.0, theta_min = -0.5, theta_max = 0.5 }
+[[targets]]
+id = "t"
+position = [0.0, 3.0]
+motion = "constant"
+velocity = [0.4, 0.0]
+"""
+
+
+def test_headings_integrate_the_turn_rate_and_wrap_into_minus_pi_pi():
+    w = World(scenario.loads(TURNING))
+    # two windows inside one epoch (a late one after an early one): both count
+    w.schedule(0, window(0, 0.0, 0.2, (0.0, 1.0), 1.0))
+    w.schedule(0, window(1, 0.2, 0.5, (0.0, -1.0), 1.5))
+    w.advance(0.5)
+    want = 3.0 + 1.0 * 0.2 + 1.5 * 0.3  # 3.65 rad, beyond pi: wrapped
+    assert w.poses[0, 2] == pytest.approx(want - 2 * math.pi)
+    assert -math.pi <= w.poses[0, 2] < math.pi
+    np.testing.assert_allclose(w.poses[0, :2], [0.0, 0.2 - 0.3])  # +0.2 then -0.3 along y
+    assert w.poses[1, 2] == 0.0  # no window: b holds its heading
+    # turning back by 1 rad crosses -pi the other way: 3.65 - 1.0 = 2.65 rad
+    w.schedule(0, window(2, 0.5, 1.0, (0.0, 0.0), -2.0))
+    w.advance(0.5)
+    assert w.poses[0, 2] == pytest.approx(2.65)
+
+
+def test_targets_move_every_substep_and_the_clock_advances():
+    w = World(scenario.loads(TURNING))
+    w.advance(0.5)
+    np.testing.assert_allclose(w.targets.positions[0], [0.2, 3.0])
+    assert w.t == pytest.approx(0.5) and w.tick == 1
+    w.advance(0.5)
+    np.testing.assert_allclose(w.targets.positions[0], [0.4, 3.0])
+    assert w.t == pytest.approx(1.0)
+
+
+def test_the_world_caps_a_motion_at_its_declared_max_speed_in_its_own_direction():
+    """A mover whose motion model asks for more than its declared max_speed (the scenario
+    refuses such files; the world enforces the bound anyway) moves at max_speed, in the
+    direction asked."""
+    from sdpteam.scenario import MoverConfig
+    from world.sim import Movers
+    fast = MoverConfig("f", (0.0, 0.0), motion="constant", velocity=(3.0, 4.0), proximity=0.3,
+                       max_speed=1.0, max_accel=math.inf)
+    m = Movers((fast,))
+    m.start(np.zeros((0, 2)), 0.1)
+    np.testing.assert_allclose(m.velocities[0], [0.6, 0.8])
+    m.advance(0.1, np.zeros((0, 2)))
+    np.testing.assert_allclose(m.positions[0], [0.06, 0.08])
+
+
+def test_only_adversarial_movers_chase_and_they_chase_when_close():
+    from sdpteam.scenario import MoverConfig
+    from world.sim import Movers
+    patrol = MoverConfig("p", (0.0, 0.0), motion="waypoints", path=((0.0, 5.0),), speed=1.0,
+                         proximity=0.3, max_speed=1.0, max_accel=math.inf)
+    chaser = MoverConfig("c", (3.0, 0.0), motion="adversarial", speed=1.0, proximity=0.3,
+                         max_speed=1.0, max_accel=math.inf)
+    m = Movers((patrol, chaser))
+    robot = np.array([[3.5, 0.0]])  # 0.5 m from the chaser, 3.5 m from the patrol
+    m.start(robot, 0.1)
+    np.testing.assert_allclose(m.velocities[0], [0.0, 1.0])  # the patrol keeps to its path
+    np.testing.assert_allclose(m.velocities[1], [1.0, 0.0])  # the chaser goes for the robot
+    m.advance(0.1, robot)
+    np.testing.assert_allclose(m.positions[1], [3.1, 0.0])
+
+
+def test_the_epoch_record_names_the_diagnostics_epoch_it_carries():
+    core = WorldCore(scenario.loads(SC))
+    assert core.step(0, {"status": "optimal"})["diagnostics_epoch"] == 0  # no epoch field: its own
+    assert core.step(1, {"status": "optimal", "epoch": 7})["diagnostics_epoch"] == 7
+    assert core.step(2, None)["diagnostics_epoch"] is None
+
+
+def test_the_summary_carries_the_outcome_judged_from_ground_truth():
+    core = WorldCore(scenario.loads(SC))
+    core.step(0, {"status": "optimal", "certified": True})
+    s = core.summary()
+    assert s["outcome"] == "unfinished" and s["collisions"] == 0  # no goal reached, no contact
+    core.contacts = 1
+    assert core.summary()["outcome"] == "unsafe"
+
+
+def test_diagnostics_problems_name_at_most_three_robots_and_forty_characters():
+    from world.core import diagnostics_problem
+    got = diagnostics_problem({"active": ["w", "x", "y", "z"]}, ["a"])
+    assert got == "field 'active' names unknown robot(s) 'w', 'x', 'y'"
+    got = diagnostics_problem({"status": "S" * 60}, ["a"])
+    assert got == f"field 'status': unknown status {'S' * 40!r}"
+    for ms in (0.0, 0.5, 3):
+        assert diagnostics_problem({"solve_ms": ms, "epoch_ms": ms}, ["a"]) is None
+
+
+def test_the_world_core_accepts_windows_up_to_its_latency_allowance_ahead():
+    """A window may start as far as (DIAGNOSTICS_AHEAD + 1) epochs plus the latency allowance
+    ahead of the world's time, no farther."""
+    from world.core import DIAGNOSTICS_AHEAD
+    sc = scenario.loads(SC.replace("substeps = 5", "substeps = 5\nlatency = 0.2"))
+    core = WorldCore(sc)
+    edge = (DIAGNOSTICS_AHEAD + 1) * sc.dt + 0.2
+    assert core.schedule("a", 0, (0.0, 0.0), 0.0, "command", (edge - 0.01, edge + 0.3), 0.0) is not None
+    assert core.schedule("a", 1, (0.0, 0.0), 0.0, "command", (edge + 0.01, edge + 0.3), 0.0) is None
+    assert core.refused["a"] == 1
+
+
+def test_the_world_core_counts_every_clamp_and_logs_each_robot(caplog):
+    import logging
+    core = WorldCore(scenario.loads(SC))
+    with caplog.at_level(logging.WARNING, logger="world.core"):
+        for rid in ("a", "b"):
+            core.schedule(rid, 0, (0.0, 0.0), 0.0, "command", (0.0, 2.0), 0.0)  # too long
+            core.schedule(rid, 0, (9.0, 0.0), 0.0, "command", (0.0, 0.5), 0.0)  # too fast
+            core.schedule(rid, 0, (9.0, 0.0), 0.0, "command", (0.0, 0.5), 0.0)
+            core.schedule(rid, 9, (0.0, 0.0), 0.0, "command", (0.0, 0.5), 0.0)  # far epoch
+    assert core.clamped == {"a": 3, "b": 3} and core.refused == {"a": 1, "b": 1}
+    text = caplog.text
+    for rid in ("a", "b"):  # each robot's first of each kind is logged, not hidden by another's
+        assert f"world: {rid}'s window of epoch 0 lasts" in text
+        assert f"world: {rid}'s window of epoch 0 asked for" in text
+        assert f"world: refused {rid}'s window of epoch 9" in text

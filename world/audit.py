@@ -192,7 +192,7 @@ class CollisionAuditor:
         self._p_ro = (float(max(p_r.max(), p_o.max()))
                       if self.n_robots and self.n_obstacles else 0.0)  # pragma: no mutate (see above)
         p_max = max(self._p_rr, self._p_ro)
-        reach = max(p_max - self.margin, 0.0)  # the largest contact distance (m)
+        reach = max(p_max - self.margin, 0.0)  # the largest contact distance (m)  # pragma: no mutate (see above)
         # any radius at least reach / 2 gives the same audit (candidates are evaluated exactly);
         # the slack only guards pairs within fcl's rounding (1e-9) of their tolerance
         self._radius = reach / 2.0 * (1.0 + _SLACK) + _SLACK * max(p_max, 1.0)  # pragma: no mutate (see above)
@@ -251,7 +251,7 @@ class CollisionAuditor:
             self._robots.collide(None, acc.on_collide)
         if self._robots is not None and self._obstacles is not None:
             self._robots.collide(self._obstacles, None, acc.on_collide)
-        if self._robots is not None and self.n_robots >= 2:
+        if self._robots is not None and self.n_robots >= 2:  # pragma: no mutate (see above)
             self._robots.distance(None, acc.on_distance_rr)
         if self._robots is not None and self._obstacles is not None:
             self._robots.distance(self._obstacles, None, acc.on_distance_ro)

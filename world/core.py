@@ -39,7 +39,7 @@ HELD = ("late", "lost", "none")  # the drive held for the window instead
 
 
 def _finite_number(x: object) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and x == x and abs(x) != float("inf")
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and x == x and abs(x) != float("inf")  # pragma: no mutate (float("INF") is inf)
 
 
 def diagnostics_problem(record: dict, robot_ids) -> str | None:

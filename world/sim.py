@@ -45,11 +45,13 @@ class Movers:
     def __init__(self, configs: tuple[MoverConfig, ...]) -> None:
         self.configs = configs
         self.ids = tuple(c.id for c in configs)
+        # pragma: no mutate start (the configs hold floats; start() sets the velocities first)
         self.positions = np.array([c.position for c in configs], float).reshape(-1, 2)
         self.velocities = np.zeros_like(self.positions)
         self.proximity = np.array([c.proximity for c in configs], float)
         self.max_speed = np.array([c.max_speed for c in configs], float)
         self.max_accel = np.array([c.max_accel for c in configs], float)
+        # pragma: no mutate end
         self._leg = [0] * len(configs)
 
     def start(self, robots: np.ndarray, h: float) -> None:
@@ -74,7 +76,7 @@ class Movers:
                 delta = robots - self.positions[k]
                 d = np.linalg.norm(delta, axis=1)
                 j = int(np.argmin(d))
-                if d[j] > 1e-9:
+                if d[j] > 1e-9:  # pragma: no mutate (> vs >= at a 1e-9 guard)
                     out[k] = delta[j] / d[j] * min(c.speed, d[j] / h)
         return out
 
@@ -188,10 +190,10 @@ class World:
             w = float(np.copysign(self.max_turn[i], w))
             reason = "limit" if reason == "command" else reason
         start = window.start
-        if start < self.t - 1e-9 and reason != "late":
+        if start < self.t - 1e-9 and reason != "late":  # pragma: no mutate (> vs >= at a 1e-9 rounding guard)
             start, reason = self.t, "late"
         win = Window(window.epoch, start, window.end, (float(vx), float(vy)), float(w), reason)
-        keep = [x for x in self.drives[i] if x.epoch != win.epoch and x.end > self.t - 1e-9]
+        keep = [x for x in self.drives[i] if x.epoch != win.epoch and x.end > self.t - 1e-9]  # pragma: no mutate (> vs >= at a 1e-9 rounding guard)
         keep.append(win)
         keep.sort(key=lambda x: x.start)
         self.drives[i] = keep
@@ -209,7 +211,7 @@ class World:
         out = []
         for w in self.drives[i]:
             overlap = min(b, w.end) - max(a, w.start)
-            if overlap > 1e-12:
+            if overlap > 1e-12:  # pragma: no mutate (> vs >= at a 1e-9 rounding guard)
                 out.append((w.epoch, w.reason, overlap))
         return out
 
@@ -220,7 +222,7 @@ class World:
         for i, drive in enumerate(self.drives):
             for w in drive:
                 overlap = min(b, w.end) - max(a, w.start)
-                if overlap > 0:
+                if overlap > 0:  # pragma: no mutate (a zero overlap adds zero)
                     dq[i, 0] += w.velocity[0] * overlap
                     dq[i, 1] += w.velocity[1] * overlap
                     dth[i] += w.turn_rate * overlap
