@@ -393,3 +393,40 @@ def test_announcements_never_roll_the_world_tick_back_and_keep_this_ticks_report
     assert core.offer(report(sc, "r1", 7, seq=100)) == "early"
     core.announce(7)
     assert core.reports["r1"].seq == 100 and not core._early
+
+
+def test_reports_are_refused_with_their_reason(core, caplog):
+    import logging
+    sc = core.scenario
+    core.announce(3)
+    good = report(sc, "r0", 3)
+    # a report whose time is not its tick's, by more than a microsecond (relative)
+    off = Reported(**{**good.__dict__, "t": good.t + 1.5e-6})
+    assert core.offer(off) == "time"
+    close = Reported(**{**good.__dict__, "t": good.t + 2e-7})
+    assert core.offer(close) is None
+    assert core.offer(close) == "old"  # the same (tick, seq) again
+    assert core.offer(report(sc, "r0", 3, seq=2)) == "old"  # an older seq of the same tick
+    late = report(sc, "r0", 3, seq=50)
+    assert core.offer(late) is None and core.reports["r0"].seq == 50
+    # at a large t the tolerance is relative: 1e-6 of t
+    big = Reported(**{**report(sc, "r1", 3).__dict__})
+    assert core.offer(big) is None
+    assert core.offer(report(sc, "r2", 4)) == "early" and core.offer(report(sc, "r2", 5)) == "ahead"
+    assert core.offer(report(sc, "r2", 4, seq=1)) == "early"  # an older seq does not replace
+    assert core._early["r2"].seq == 4
+    # a pose no robot could drive to: refused as implausible, the robot lost, the move named
+    far = report(sc, "r1", 3, pose=(50.0, 50.0), seq=99)
+    with caplog.at_level(logging.WARNING, logger="coordinator.core"):
+        assert core.offer(far) == "implausible"
+    assert "r1" in core.lost and "reported a move of" in caplog.text
+
+
+def test_the_time_check_is_relative_at_large_times():
+    sc = loads(open(FORMATION).read().replace("epochs = 300", "epochs = 300000"))
+    core = CoordinatorCore(sc)
+    tick = 200000  # t = 20000 s: 1e-6 relative is 0.02 s
+    core.announce(tick)
+    r = report(sc, "r0", tick)
+    assert core.offer(Reported(**{**r.__dict__, "t": r.t + 0.01})) is None
+    assert core.offer(Reported(**{**r.__dict__, "t": r.t + 0.05, "seq": r.seq + 1})) == "time"

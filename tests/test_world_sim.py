@@ -899,14 +899,18 @@ def test_only_adversarial_movers_chase_and_they_chase_when_close():
     from world.sim import Movers
     patrol = MoverConfig("p", (0.0, 0.0), motion="waypoints", path=((0.0, 5.0),), speed=1.0,
                          proximity=0.3, max_speed=1.0, max_accel=math.inf)
-    chaser = MoverConfig("c", (3.0, 0.0), motion="adversarial", speed=1.0, proximity=0.3,
+    chaser = MoverConfig("c", (3.0, 0.0), motion="adversarial", speed=0.8, proximity=0.3,
                          max_speed=1.0, max_accel=math.inf)
     m = Movers((patrol, chaser))
     robot = np.array([[3.5, 0.0]])  # 0.5 m from the chaser, 3.5 m from the patrol
     m.start(robot, 0.1)
     np.testing.assert_allclose(m.velocities[0], [0.0, 1.0])  # the patrol keeps to its path
-    np.testing.assert_allclose(m.velocities[1], [1.0, 0.0])  # the chaser goes for the robot
+    np.testing.assert_allclose(m.velocities[1], [0.8, 0.0])  # the chaser goes for the robot
     m.advance(0.1, robot)
+    np.testing.assert_allclose(m.positions[1], [3.08, 0.0])
+    # within one substep's travel it stops on the robot, not past it
+    near = np.array([[3.1, 0.0]])
+    m.advance(0.1, near)
     np.testing.assert_allclose(m.positions[1], [3.1, 0.0])
 
 

@@ -156,11 +156,13 @@ class World:
     """
 
     def __init__(self, scenario: Scenario) -> None:
-        self.scenario = scenario
+        self.scenario = scenario  # pragma: no mutate (kept for callers; the world reads its fields)
         self.robot_ids = scenario.robot_ids
         self.poses = np.array([[*r.position, r.heading] for r in scenario.robots], float)
+        # pragma: no mutate start (the scenario holds floats)
         self.sensing_radius = np.array([r.sensing_radius for r in scenario.robots], float)
         self.max_speed = np.array([r.max_speed for r in scenario.robots], float)
+        # pragma: no mutate end
         self.max_turn = np.array([r.max_turn_rate for r in scenario.robots], float)
         self.drives: list[list[Window]] = [[] for _ in self.robot_ids]
         self.obstacles = Movers(scenario.obstacles)
