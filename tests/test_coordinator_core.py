@@ -430,3 +430,28 @@ def test_the_time_check_is_relative_at_large_times():
     r = report(sc, "r0", tick)
     assert core.offer(Reported(**{**r.__dict__, "t": r.t + 0.01})) is None
     assert core.offer(Reported(**{**r.__dict__, "t": r.t + 0.05, "seq": r.seq + 1})) == "time"
+
+
+def test_with_every_robot_lost_the_record_says_so_and_nothing_is_commanded(core):
+    sc, ids = team_up(core)
+    core.solve(0)
+    for rid in ids:
+        core.offer(report(sc, rid, 1))
+    core.set_live(set())  # a router outage: every agent gone
+    core.set_live({"r0"})  # r0's agent is back, its report is held
+    orders, rec = core.solve(1)
+    assert orders == [] and core.last_result is None
+    assert rec["status"] == "uncertified_hold" and rec["certified"] is False
+    assert rec["active"] == [] and rec["lost"] == sorted(ids)
+    assert rec["lambda2"] == {"proximity": None, "network": None, "coverage": None}
+    t = sc.dt * 1
+    assert rec["window"] == pytest.approx([t + core.latency, t + core.latency + sc.dt])
+
+
+def test_a_sideways_jump_is_implausible_too(core):
+    sc, ids = team_up(core)
+    x, y = sc.robot("r0").position
+    # 0.5 m straight along y in one tick of 0.1 s at 1 m/s: twice what it can drive
+    assert core.offer(report(sc, "r0", 1, pose=(x, y + 0.5))) == "implausible"
+    assert "r0" in core.lost
+    assert core.offer(report(sc, "r1", 1, pose=(sc.robot("r1").position[0], sc.robot("r1").position[1] + 0.099))) is None
