@@ -455,3 +455,19 @@ def test_a_sideways_jump_is_implausible_too(core):
     assert core.offer(report(sc, "r0", 1, pose=(x, y + 0.5))) == "implausible"
     assert "r0" in core.lost
     assert core.offer(report(sc, "r1", 1, pose=(sc.robot("r1").position[0], sc.robot("r1").position[1] + 0.099))) is None
+
+
+def test_the_drive_each_report_names_is_the_team_states_commitment(request):
+    """Velocity and turn rate a robot's drive is committed to, as reported, are what the
+    controller plans the window start from."""
+    sc = load(request.config.rootpath / "scenarios/paper_tracking.toml")
+    core = CoordinatorCore(sc)
+    core.set_live(set(sc.robot_ids))
+    for k, rid in enumerate(sc.robot_ids):
+        r = report(sc, rid, 0)
+        core.offer(Reported(**{**r.__dict__, "pose": (*r.pose[:2], sc.robot(rid).heading),
+                               "drive_epoch": 0, "drive_velocity": (0.1 * k, 0.0),
+                               "drive_turn_rate": 0.01 * (k + 1)}))
+    state, _, _ = core._fused(sc.robot_ids, set())
+    np.testing.assert_allclose(state.turn_rates, [0.01, 0.02, 0.03, 0.04])
+    np.testing.assert_allclose(state.velocities[:, 0], [0.0, 0.1, 0.2, 0.3])
