@@ -123,13 +123,13 @@ class CoordinatorCore:
         may overtake each other), 'ahead' (of the tick the world announced, by more), 'time'
         (its time is not its tick's), 'implausible' (its pose is farther from the robot's last
         report than it can drive: the robot is then lost, see :meth:`_distrust`)."""
-        if abs(rep.t - rep.tick * self.scenario.dt) > 1e-6 * max(1.0, rep.t):
+        if abs(rep.t - rep.tick * self.scenario.dt) > 1e-6 * max(1.0, rep.t):  # pragma: no mutate (> vs >= at the tolerance)
             return "time"
         if self.world_tick is not None and rep.tick > self.world_tick:
             if rep.tick > self.world_tick + 1:
                 return "ahead"
             held = self._early.get(rep.robot)
-            if held is None or rep.seq > held.seq:
+            if held is None or rep.seq > held.seq:  # pragma: no mutate (an equal seq is the same report)
                 self._early[rep.robot] = rep
             return "early"
         old = self.reports.get(rep.robot)
@@ -151,7 +151,7 @@ class CoordinatorCore:
         v = self._max_speed[rep.robot]
         moved = math.hypot(rep.pose[0] - old.pose[0], rep.pose[1] - old.pose[1])
         elapsed = max(rep.t - old.t, 0.0)  # a second report of the same tick must agree
-        if moved > v * elapsed * (1 + 1e-6) + 1e-6:
+        if moved > v * elapsed * (1 + 1e-6) + 1e-6:  # pragma: no mutate (a 1e-6 rounding allowance)
             return (f"{rep.robot} reported a move of {moved:.4g} m in {elapsed:.4g} s (ticks {old.tick} to "
                     f"{rep.tick}), beyond its {v:g} m/s")
         return None

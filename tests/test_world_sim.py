@@ -855,18 +855,24 @@ velocity = [0.4, 0.0]
 def test_headings_integrate_the_turn_rate_and_wrap_into_minus_pi_pi():
     w = World(scenario.loads(TURNING))
     # two windows inside one epoch (a late one after an early one): both count
-    w.schedule(0, window(0, 0.0, 0.2, (0.0, 1.0), 1.0))
-    w.schedule(0, window(1, 0.2, 0.5, (0.0, -1.0), 1.5))
+    # (the switch at 0.25 s falls inside the substep [0.2, 0.3): both windows move it there)
+    w.schedule(0, window(0, 0.0, 0.25, (0.0, 1.0), 1.0))
+    w.schedule(0, window(1, 0.25, 0.5, (0.0, -1.0), 1.4))
     w.advance(0.5)
-    want = 3.0 + 1.0 * 0.2 + 1.5 * 0.3  # 3.65 rad, beyond pi: wrapped
+    want = 3.0 + 1.0 * 0.25 + 1.4 * 0.25  # 3.6 rad, beyond pi: wrapped
     assert w.poses[0, 2] == pytest.approx(want - 2 * math.pi)
     assert -math.pi <= w.poses[0, 2] < math.pi
-    np.testing.assert_allclose(w.poses[0, :2], [0.0, 0.2 - 0.3])  # +0.2 then -0.3 along y
+    np.testing.assert_allclose(w.poses[0, :2], [0.0, 0.25 - 0.25], atol=1e-12)  # +0.25 then -0.25 along y
+    w2 = World(scenario.loads(TURNING))
+    w2.schedule(0, window(0, 0.0, 0.25, (0.0, 1.0), 1.0))
+    w2.schedule(0, window(1, 0.25, 0.5, (0.0, 0.6), 1.4))
+    w2.advance(0.5)
+    np.testing.assert_allclose(w2.poses[0, :2], [0.0, 0.25 + 0.15])
     assert w.poses[1, 2] == 0.0  # no window: b holds its heading
-    # turning back by 1 rad crosses -pi the other way: 3.65 - 1.0 = 2.65 rad
+    # turning back by 1 rad crosses -pi the other way: 3.6 - 1.0 = 2.6 rad
     w.schedule(0, window(2, 0.5, 1.0, (0.0, 0.0), -2.0))
     w.advance(0.5)
-    assert w.poses[0, 2] == pytest.approx(2.65)
+    assert w.poses[0, 2] == pytest.approx(2.6)
 
 
 def test_targets_move_every_substep_and_the_clock_advances():
@@ -957,9 +963,9 @@ def test_the_world_core_counts_every_clamp_and_logs_each_robot(caplog):
     core = WorldCore(scenario.loads(SC))
     with caplog.at_level(logging.WARNING, logger="world.core"):
         for rid in ("a", "b"):
-            core.schedule(rid, 0, (0.0, 0.0), 0.0, "command", (0.0, 2.0), 0.0)  # too long
             core.schedule(rid, 0, (9.0, 0.0), 0.0, "command", (0.0, 0.5), 0.0)  # too fast
             core.schedule(rid, 0, (9.0, 0.0), 0.0, "command", (0.0, 0.5), 0.0)
+            core.schedule(rid, 0, (0.0, 0.0), 0.0, "command", (0.0, 2.0), 0.0)  # too long
             core.schedule(rid, 9, (0.0, 0.0), 0.0, "command", (0.0, 0.5), 0.0)  # far epoch
     assert core.clamped == {"a": 3, "b": 3} and core.refused == {"a": 1, "b": 1}
     text = caplog.text
@@ -967,3 +973,19 @@ def test_the_world_core_counts_every_clamp_and_logs_each_robot(caplog):
         assert f"world: {rid}'s window of epoch 0 lasts" in text
         assert f"world: {rid}'s window of epoch 0 asked for" in text
         assert f"world: refused {rid}'s window of epoch 9" in text
+
+
+def test_static_movers_stay_and_adversarial_targets_chase_the_robots():
+    from sdpteam.scenario import MoverConfig
+    from world.sim import Movers
+    still = MoverConfig("s", (1.0, 0.0), proximity=0.3)  # static, a robot right beside it
+    m = Movers((still,))
+    robot = np.array([[1.5, 0.0]])
+    m.start(robot, 0.1)
+    m.advance(0.1, robot)
+    np.testing.assert_allclose(m.positions[0], [1.0, 0.0]) and not m.velocities.any()
+    sc = scenario.loads(TURNING.replace('motion = "constant"\nvelocity = [0.4, 0.0]',
+                                        'motion = "adversarial"\nspeed = 0.5'))
+    w = World(sc)
+    w.advance(0.5)  # the target at (0, 3) goes for the nearest robot, a at (0, 0)
+    np.testing.assert_allclose(w.targets.positions[0], [0.0, 2.75])

@@ -124,14 +124,14 @@ class WorldCore:
         if not (current - 1 <= epoch <= current + DIAGNOSTICS_AHEAD
                 and start <= self.world.t + (DIAGNOSTICS_AHEAD + 1) * dt + self.latency):
             self.refused[robot] += 1
-            if self._throttle(("refused", robot)) is not None:
+            if self._throttle(("refused", robot)) is not None:  # pragma: no mutate (a log throttle key)
                 log.warning("world: refused %s's window of epoch %d over [%.3f, %.3f) s at epoch %d, "
                             "t=%.3f s: not a window of a near epoch (%d refused)", robot, epoch, start, end,
                             current, self.world.t, self.refused[robot])
             return None
-        if end - start > dt * (1 + 1e-9):
+        if end - start > dt * (1 + 1e-9):  # pragma: no mutate (> vs >= at a 1e-9 guard)
             self.clamped[robot] += 1
-            if self._throttle(("long", robot)) is not None:
+            if self._throttle(("long", robot)) is not None:  # pragma: no mutate (a log throttle key)
                 log.warning("world: %s's window of epoch %d lasts %.3g s, longer than an epoch: it "
                             "ends after dt = %.3f s", robot, epoch, end - start, dt)
             end = start + dt
@@ -140,7 +140,7 @@ class WorldCore:
                                             float(turn_rate), reason))
         if win.reason == "limit" and reason == "command":
             self.clamped[robot] += 1
-            if self._throttle(("limit", robot)) is not None:
+            if self._throttle(("limit", robot)) is not None:  # pragma: no mutate (a log throttle key)
                 log.warning("world: %s's window of epoch %d asked for %.3g m/s, %.3g rad/s: executed "
                             "within the robot's limits", robot, epoch, math.hypot(*velocity), turn_rate)
         if win.reason in ("command", "limit"):

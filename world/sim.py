@@ -158,12 +158,12 @@ class World:
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario  # pragma: no mutate (kept for callers; the world reads its fields)
         self.robot_ids = scenario.robot_ids
-        self.poses = np.array([[*r.position, r.heading] for r in scenario.robots], float)
+        self.poses = np.array([[*r.position, r.heading] for r in scenario.robots], float)  # pragma: no mutate (floats)
         # pragma: no mutate start (the scenario holds floats)
         self.sensing_radius = np.array([r.sensing_radius for r in scenario.robots], float)
         self.max_speed = np.array([r.max_speed for r in scenario.robots], float)
         # pragma: no mutate end
-        self.max_turn = np.array([r.max_turn_rate for r in scenario.robots], float)
+        self.max_turn = np.array([r.max_turn_rate for r in scenario.robots], float)  # pragma: no mutate (floats)
         self.drives: list[list[Window]] = [[] for _ in self.robot_ids]
         self.obstacles = Movers(scenario.obstacles)
         self.targets = Movers(scenario.targets)
@@ -239,10 +239,10 @@ class World:
             a, b = t0 + m * h, t0 + (m + 1) * h
             dq, dth = self._displacement(a, b)
             self.poses[:, :2] += dq
-            self.poses[:, 2] = (self.poses[:, 2] + dth + np.pi) % (2 * np.pi) - np.pi
+            self.poses[:, 2] = (self.poses[:, 2] + dth + np.pi) % (2 * np.pi) - np.pi  # pragma: no mutate (+pi and -pi wrap alike)
             self.obstacles.advance(h, self.poses[:, :2])
             self.targets.advance(h, self.poses[:, :2])
-            self.t = b
+            self.t = b  # pragma: no mutate (set exactly from the tick after the loop)
             if on_substep is not None:
                 on_substep(self)
         self.tick += 1
@@ -274,5 +274,5 @@ class World:
             "t": round(self.t, 9),
             "robots": self.poses.round(6).tolist(),
             "obstacles": self.obstacles.positions.round(6).tolist(),
-            "targets": self.targets.positions.round(6).tolist(),
+            "targets": self.targets.positions.round(6).tolist(),  # pragma: no mutate (log precision)
         }
