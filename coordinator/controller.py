@@ -23,6 +23,9 @@ The decision, in order (every candidate is checked by the same exact certificate
 3. holding, when that is certified: 'fallback_hold';
 4. a bounded search over steps near the candidates and at random, checked exactly
    ('escape' when one certifies);
+Between 1 and 2, when no rung kept the targets covered and holding is not certified either,
+the program with a soft coverage LMI moves the team to regain them ('uncertified_step',
+'re-acquiring', failing only coverage; coordinator.liveness);
 5. nothing certified: the safest candidate (contact-free for every motion within the
    bounds first, then the fewest failed certificates, then the largest clearance),
    reported as 'uncertified_step' or 'uncertified_hold' with the failing certificates.
@@ -647,6 +650,24 @@ class Controller:
                     log.info(msg)
                     return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
                 fallbacks.append(got)
+        if not inside and len(ep.targets) and "coverage" in ep.graphs \
+                and all("coverage" in g[6] for g in fallbacks) and not expired():
+            # no step of the paper's program keeps the targets covered (each failed coverage
+            # or was infeasible): unless holding is certified, move to regain them, everything
+            # else certified. Tried before the safety programs: under a deadline (real time)
+            # the search would leave no time for it
+            early_hold = self._exact(ep, ep.start.copy(),
+                                     None if ep.start_headings is None else ep.start_headings.copy())
+            if not all(c.passed for c in early_hold.values()):
+                got = run("reacquire", self._reacquire_program(ep, threat), 1.0, 0.0)
+                allowed = {"coverage"} | (set(CONNECTIVITY) if threat is not None else set())
+                if got is not None and got[6] and set(got[6]) <= allowed:
+                    msg = (f"re-acquiring: no step keeps {', '.join(ep.targets.ids)} covered; moving "
+                           f"to regain it (the step fails {', '.join(got[6])})")
+                    log.info(msg)
+                    return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
+                if got is not None:
+                    fallbacks.append(got)
         escapes = []
         for name, keep in ESCAPE_VARIANTS:
             if keep is None and len(ep.graphs) <= 1 and "proximity" in ep.graphs:
@@ -696,18 +717,6 @@ class Controller:
             if found is not None:
                 return self._solved("escape", ep, found, attempts, acc, t_start,
                                     "no program's step certified, nor holding; a searched step is")
-        if not inside and len(ep.targets) and "coverage" in ep.graphs and not expired():
-            # the target is lost (no step keeps it covered): move to regain it, everything
-            # else certified
-            got = run("reacquire", self._reacquire_program(ep, threat), 1.0, 0.0)
-            allowed = {"coverage"} | (set(CONNECTIVITY) if threat is not None else set())
-            if got is not None and got[6] and set(got[6]) <= allowed:
-                msg = (f"re-acquiring: no step keeps {', '.join(ep.targets.ids)} covered; moving "
-                       f"to regain it (the step fails {', '.join(got[6])})")
-                log.info(msg)
-                return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
-            if got is not None:
-                fallbacks.append(got)
         if inside:
             # a recovery: the safety program's step with the best margin, preferring the
             # variant that keeps more LMIs unless that costs more than a centimetre
