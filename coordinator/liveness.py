@@ -223,7 +223,6 @@ class Liveness:
         w = np.full(len(q), 1.0 / len(q)) if weights is None else weights / weights.sum()
         leader = w @ q
         formation, waypoint, self.shrunk = None, None, None
-        route = None
         if self.shape is not None and len(q) >= 2:
             # the route keeps the radius of the shape as written from obstacles where there is room
             radius = float(np.linalg.norm(self._shape_of(ids), axis=1).max())
