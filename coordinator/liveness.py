@@ -134,6 +134,9 @@ class Liveness:
                      if scenario.goal is not None and scenario.goal.waypoint is not None else None)
         self.shape = None if scenario.shape is None else np.array(scenario.shape, float)
         self.robot_tol = max(r.proximity for r in scenario.robots)
+        self._index = {rid: k for k, rid in enumerate(scenario.robot_ids)}
+        self._cparams = scenario.controller_params()
+        self._rows_key, self._rows_val = None, None
         self._static: dict[str, tuple[tuple[float, float], float]] = {
             o.id: (tuple(o.position), o.proximity) for o in scenario.obstacles if o.motion == "static"}
         self._avoid: list[tuple[np.ndarray, float]] = []  # (centre, radius) made costlier by stalls
@@ -154,8 +157,16 @@ class Liveness:
         self._reset = False  # the formation changed: its residual starts afresh
 
     # ------------------------------------------------------------------ the route
+    def _rows(self, ids) -> np.ndarray:
+        """The scenario shape's rows of the robots ``ids`` (kept for the last team asked)."""
+        key = tuple(ids)
+        if self._rows_key != key:
+            self._rows_key = key
+            self._rows_val = self.shape[[self._index[r] for r in key]]
+        return self._rows_val
+
     def _shape_of(self, ids) -> np.ndarray:
-        s = self.shape[[self.scenario.robot_ids.index(r) for r in ids]]
+        s = self._rows(ids)
         return s - s.mean(axis=0)
 
     def _min_scale(self, s: np.ndarray) -> float:
@@ -254,7 +265,7 @@ class Liveness:
         width = route.width_ahead(leader, p.lookahead)
         if len(q) >= 2:
             # the narrowest passage still ahead of any robot: from the rearmost one on
-            rear = q[int(np.argmax([route.cost(x) for x in q]))]
+            rear = q[int(np.argmax(np.where(np.isfinite(c := route.costs(q)), c, -1.0)))]
             behind = route.width_ahead(rear, p.lookahead + float(np.linalg.norm(rear - leader)))
         else:
             behind = width
@@ -295,9 +306,9 @@ class Liveness:
         fit = float(((q - q.mean(axis=0)) * turned).sum() / max((turned * turned).sum(), 1e-12))
         # the formation's present scale (within the caps)
         scale = min(max(fit, 1e-3), cap if cap is not None else math.inf,
-                    self.scenario.controller_params().max_scale)
+                    self._cparams.max_scale)
         slots = q.mean(axis=0) + scale * turned
-        blocked = [i for i in range(len(q)) if not route.visible(q[i], slots[i])]
+        blocked = np.flatnonzero(~route.visible_each(q, slots)).tolist()
         if not blocked:
             return formation
         target = slots.copy()
@@ -312,7 +323,7 @@ class Liveness:
     def _orientation(self, s: np.ndarray, q: np.ndarray, leader, waypoint) -> float:
         """The shape's orientation this epoch (rad), as the controller will fix it: toward
         the waypoint, the scenario's angle, or (free) the best fit to ``q``."""
-        o = self.scenario.controller_params().orientation
+        o = self._cparams.orientation
         if o == "toward_goal":
             to = (waypoint if waypoint is not None else self.goal) - leader
             if np.linalg.norm(to) > 1e-9:
@@ -330,7 +341,7 @@ class Liveness:
         knot). Returns the formation override, or None outside lanes mode."""
         s = self._shape_of(ids)
         theta = self._orientation(s, q, leader, waypoint)
-        cap = self.scenario.controller_params().max_scale
+        cap = self._cparams.max_scale
         scale = min(1.0, cap)
         rot = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
         slots = q.mean(axis=0) + scale * s @ rot.T
@@ -377,7 +388,7 @@ class Liveness:
         (half-width ``width`` m along the route direction ``u``), or None when it fits as
         it is: the paper's shrinking formation (Fig. 2(c)-(d))."""
         s = self._shape_of(ids)
-        o = self.scenario.controller_params().orientation
+        o = self._cparams.orientation
         if o == "free":
             direction = None  # the narrowest direction: the formation turns to it
             theta = float(np.angle(np.vdot(s[:, 0] + 1j * s[:, 1], (q - q.mean(axis=0)) @ [1, 1j])))
@@ -391,7 +402,7 @@ class Liveness:
         if width >= now * half:
             return None
         self.shrunk = max(width / max(half, 1e-9), self._min_scale(s))
-        return (self.shape[[self.scenario.robot_ids.index(r) for r in ids]], theta, self.shrunk)
+        return (self._rows(ids), theta, self.shrunk)
 
     def follow(self, t: float, targets) -> np.ndarray | None:
         """This epoch's waypoint for a goal that follows a target: its predicted position
@@ -431,7 +442,7 @@ class Liveness:
             along = c if math.isfinite(c) else dist
         err, resid = None, 0.0
         if self.shape is not None and len(q) >= 2:
-            s = self.shape[[self.scenario.robot_ids.index(r) for r in ids]]
+            s = self._rows(ids)
             err = shape_residual(q, s)
             target = s if self._formation is None else self._formation
             resid = (err if self._formation is None else shape_residual(q, target)) * _rms_radius(q)

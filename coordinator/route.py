@@ -163,6 +163,26 @@ class Route:
             return math.inf
         return float(self.cost_to_go[c] + np.linalg.norm(np.asarray(p, float) - self._point(c)))
 
+    def costs(self, points) -> np.ndarray:
+        """:meth:`cost` of each of ``points`` (k, 2), from their grid cells (free cells only;
+        a point on a blocked cell counts as unreachable here, inf)."""
+        pts = np.asarray(points, float).reshape(-1, 2)
+        idx = np.clip(np.rint((pts - self.origin) / self.h).astype(int), 0, np.array(self.shape) - 1)
+        flat = idx[:, 0] * self.shape[1] + idx[:, 1]
+        cell = self.origin + self.h * idx
+        out = self.cost_to_go[flat] + np.linalg.norm(pts - cell, axis=1)
+        return np.where(self.free[idx[:, 0], idx[:, 1]], out, np.inf)
+
+    def visible_each(self, a, b, margin: float = 0.0) -> np.ndarray:
+        """:meth:`visible` for each pair of rows of ``a`` and ``b`` (k, 2), as a (k,) bool."""
+        a, b = np.asarray(a, float).reshape(-1, 2), np.asarray(b, float).reshape(-1, 2)
+        if not len(self.centres) or not len(a):
+            return np.ones(len(a), bool)
+        k = max(2, int(math.ceil(float(np.linalg.norm(b - a, axis=1).max()) / (0.5 * self.h))) + 1)
+        f = np.linspace(0.0, 1.0, k)
+        pts = a[:, None, :] + f[None, :, None] * (b - a)[:, None, :]
+        return (self.clearance_at(pts.reshape(-1, 2), exact=False).reshape(len(a), k) > margin).all(axis=1)
+
     def path(self, p, length: float = math.inf) -> np.ndarray:
         """The route's points (k, 2) from ``p`` toward the goal, at most ``length`` metres of
         it (the first point is ``p``'s nearest free cell); just ``p`` when the goal is not

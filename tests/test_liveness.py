@@ -483,3 +483,18 @@ def test_sdpteam_check_names_a_directory_that_is_no_run(tmp_path, capsys, conten
         (tmp_path / "summary.json").write_text(content)
     assert main(["check", str(tmp_path)]) == 2
     assert message in capsys.readouterr().err
+
+
+def test_the_vectorized_route_queries_agree_with_the_single_ones():
+    centres, tol = _wall_with_gap(1.2)
+    r = Route(centres, tol, (10.0, 0.0), [(0.0, 0.0)])
+    rng = np.random.default_rng(3)
+    pts = rng.uniform([-3.0, -5.0], [12.0, 5.0], (200, 2))
+    costs = r.costs(pts)
+    for p, c in zip(pts, costs):
+        if np.isfinite(c):  # on a free cell: the same as the single query
+            assert c == pytest.approx(r.cost(p))
+        else:
+            assert not r.free[r._cell(p)]
+    ends = rng.uniform([-3.0, -5.0], [12.0, 5.0], (200, 2))
+    assert (r.visible_each(pts, ends) == np.array([r.visible(a, b) for a, b in zip(pts, ends)])).mean() > 0.97
