@@ -983,7 +983,8 @@ def test_static_movers_stay_and_adversarial_targets_chase_the_robots():
     robot = np.array([[1.5, 0.0]])
     m.start(robot, 0.1)
     m.advance(0.1, robot)
-    np.testing.assert_allclose(m.positions[0], [1.0, 0.0]) and not m.velocities.any()
+    np.testing.assert_allclose(m.positions[0], [1.0, 0.0])
+    assert not m.velocities.any()
     sc = scenario.loads(TURNING.replace('motion = "constant"\nvelocity = [0.4, 0.0]',
                                         'motion = "adversarial"\nspeed = 0.5'))
     w = World(sc)
