@@ -39,6 +39,7 @@ import numpy as np
 from sdpteam.errors import InvalidInput
 
 from .route import Route
+from .shape import shape_error
 
 log = logging.getLogger(__name__)
 
@@ -108,17 +109,9 @@ def _rms_radius(q: np.ndarray) -> float:
 
 
 def shape_residual(q: np.ndarray, shape: np.ndarray) -> float:
-    """The shape error of ``q`` (n, 2) against ``shape`` (n, 2): the residual of the best
-    similarity fit over the RMS radius, dimensionless in [0, 1] (0 for a single robot)."""
-    if len(q) < 2:
-        return 0.0
-    z = (q[:, 0] - q[:, 0].mean()) + 1j * (q[:, 1] - q[:, 1].mean())
-    w = (shape[:, 0] - shape[:, 0].mean()) + 1j * (shape[:, 1] - shape[:, 1].mean())
-    nz = float(np.linalg.norm(z))
-    if nz == 0.0:
-        return 1.0
-    a = np.vdot(w, z) / np.vdot(w, w) if np.vdot(w, w).real > 0 else 0.0
-    return float(np.linalg.norm(z - a * w) / nz)
+    """The shape error of ``q`` (n, 2) against ``shape`` (n, 2) (coordinator.shape.shape_error:
+    the best similarity fit's residual over the RMS radius, in [0, 1]); 0 for one robot."""
+    return 0.0 if len(q) < 2 else shape_error(q, shape)
 
 
 class Liveness:
