@@ -111,11 +111,10 @@ def _check_run(path) -> int:
         code = OUTCOMES[outcome]
     except (ValueError, KeyError, TypeError) as exc:
         raise SdpteamError(f"{f}: not a run summary with a known outcome ({exc!r})") from None
-    stalled = s.get("stalled") or {}
     detail = ""
     if outcome == "stalled":
-        pairs = ", ".join(b.get("pair", "?") for b in (stalled.get("blocking") or [])[:3])
-        detail = f" since t={stalled.get('since')} s" + (f", blocking {pairs}" if pairs else "")
+        from world.record import stall_detail
+        detail = f" ({stall_detail(s)})"
     elif outcome == "unsafe":
         detail = f": {s.get('collisions')} FCL contact(s), {s.get('wrong_certificates')} wrong certificate(s)"
     print(f"{path}: {outcome}{detail} (goal error {s.get('goal_error')}, shape error "

@@ -209,6 +209,7 @@ def run_team(scenario_path: str, out: str, epochs: int | None = None,
     code = procs["world"].returncode if "world" in procs else 1
     summary_file = out_dir / "summary.json"
     if summary_file.exists():
+        from world.record import stall_detail
         s = json.loads(summary_file.read_text())
         print(f"sdpteam run: {s['epochs']} epochs, {s['collisions']} FCL contacts, certified "
               f"{100 * (s['certified_fraction'] or 0):.1f}%, range graph connected "
@@ -216,9 +217,7 @@ def run_team(scenario_path: str, out: str, epochs: int | None = None,
               f"shape error {s['shape_error']}, coverage {s['coverage_fraction']}"
               + (f", lost robots {', '.join(s['lost_robots'])}" if s.get("lost_robots") else "")
               + _timing(s) + f"; outcome: {s.get('outcome')}"
-              + (f" (stalled since t={s['stalled']['since']:.1f} s"
-                 + (f", blocking {', '.join(b['pair'] for b in s['stalled'].get('blocking', [])[:3])}"
-                    if s["stalled"].get("blocking") else "") + ")" if s.get("stalled") else ""),
+              + (f" ({stall_detail(s)})" if s.get("stalled") else ""),
               file=sys.stderr)
         if s.get("wrong_certificates"):
             print(f"sdpteam run: {s['wrong_certificates']} epoch(s) had a contact although executed "

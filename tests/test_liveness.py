@@ -120,6 +120,27 @@ def test_a_team_at_its_goal_in_shape_is_reached_not_stalled():
     assert not lv.observe(3.0, sc.robot_ids, bent)["reached"]
 
 
+@pytest.mark.parametrize("late_every, cause", [(None, "blocked"), (1, "late commands"), (3, "blocked")])
+def test_the_world_puts_a_stall_down_to_late_commands_only_when_most_windows_were_late(late_every, cause):
+    """From the ground truth: a team that stands still while its commands arrive late is a
+    timing stall (with the late fraction and the measured latency in words), not a
+    blocked way; a few late windows do not make it one."""
+    from world.record import _progress, stall_detail
+    sc = scenario.loads(classes.gap(width=1.0))
+    header = sc.header()
+    q = sc.initial_state().positions
+    ids = list(sc.robot_ids)
+    epochs = [{"t": 0.1 * k, "robots": q.tolist(), "commanded": ids,
+               "late": ids if late_every and k % late_every == 0 else []} for k in range(80)]
+    reached, stalled = _progress(header, epochs, 14.0, 0.0)
+    assert reached is False and stalled["since"] == 0.0 and stalled["cause"] == cause
+    assert stalled["late_fraction"] == pytest.approx(0.0 if not late_every else 1.0 / late_every, abs=0.01)
+    text = stall_detail({"stalled": stalled, "latency_s": {"allowance": 0.05, "p90": 0.061}})
+    assert text.startswith("stalled since t=0.0 s")
+    assert ("100% of the windows since late: command latency p90 61 ms against an allowance of 50 ms"
+            in text) == (cause == "late commands")
+
+
 def test_progress_in_shape_alone_counts():
     lv, sc = _liveness(classes.gap(width=1.0), stall_time=1.0, min_progress=0.1)
     goal = np.array(sc.goal.waypoint) + [3.0, 0.0]  # the leader stays 3 m off the goal
@@ -288,10 +309,16 @@ def test_over_zenoh_in_real_time_a_gap_in_single_file_is_passed(tmp_path):
     through the single-file gap, and the ground truth says so."""
     from .test_realtime import run
     path = tmp_path / "gap.toml"
-    path.write_text(classes.gap(seed=0, width=0.2, mode="realtime", epochs=300))
+    # the allowance is declared above this machine's command latency under load (median
+    # 23 ms alone, 45 ms with both cores busy): at the default dt/2 = 50 ms a loaded machine
+    # made most windows late and the team stood in the gap, a timing stall (reported as
+    # one), not the liveness this test is about
+    path.write_text(classes.gap(seed=0, width=0.2, mode="realtime", epochs=300)
+                    .replace('mode = "realtime"', 'mode = "realtime"\nlatency = 0.08'))
     sc = scenario.load(str(path))
+    assert sc.latency == 0.08
     err, header, recs, summary = run(path, tmp_path / "run")
-    assert summary["outcome"] == "reached" and "outcome: reached" in err
+    assert summary["outcome"] == "reached" and "outcome: reached" in err, (summary["stalled"], err[-2000:])
     assert summary["collisions"] == 0
     q = np.array(recs[-1]["robots"])[:, :2]
     assert np.linalg.norm(q.mean(axis=0) - np.array(sc.goal.waypoint)) <= sc.goal_tolerance
@@ -463,6 +490,10 @@ def test_over_zenoh_in_real_time_a_fast_target_stays_covered(tmp_path):
     ({"outcome": "unfinished"}, 4, "unfinished"),
     ({"outcome": "stalled", "stalled": {"since": 7.0, "blocking": [{"pair": "r1-o3", "slack": 0.01}]}},
      5, "stalled since t=7.0 s, blocking r1-o3"),
+    ({"outcome": "stalled", "stalled": {"since": 2.5, "cause": "late commands", "late_fraction": 0.9},
+      "latency_s": {"allowance": 0.05, "p90": 0.07}}, 5,
+     "stalled since t=2.5 s, 90% of the windows since late: command latency p90 70 ms against an "
+     "allowance of 50 ms; raise [world] latency"),
     ({"outcome": "unsafe", "collisions": 3, "wrong_certificates": 0}, 6, "unsafe: 3 FCL contact(s)"),
 ])
 def test_sdpteam_check_tells_a_runs_outcome_by_its_exit_code(tmp_path, capsys, summary, code, text):

@@ -242,7 +242,7 @@ def test_the_world_core_audits_with_the_scenario_margin_and_counts_a_lone_late_w
     assert lone.summary()["late_fraction"] == 1.0
 
 
-def test_a_late_window_holds_whatever_it_carries_and_a_clipped_one_counts_its_latency():
+def test_a_late_window_holds_whatever_it_carries_and_both_count_their_latency():
     core = WorldCore(scenario.loads(CONTACT))
     late = core.schedule("a", 0, (0.5, 0.2), 0.3, "late", (0.0, 0.5), 0.7)
     assert (late.velocity, late.turn_rate, late.reason) == ((0.0, 0.0), 0.0, "late")
@@ -252,7 +252,9 @@ def test_a_late_window_holds_whatever_it_carries_and_a_clipped_one_counts_its_la
     assert rec["applied"] == ["late", "limit"] and rec["late"] == ["a"]
     assert core.world.poses[0, :2] == pytest.approx([0.0, 0.0])  # the late robot held
     s = core.summary()
-    assert s["latency_s"]["median"] == pytest.approx(0.04)  # the clipped command's, not the late one's
+    # a late command's latency is measured too: leaving it out would hide what made it late
+    assert s["latency_s"]["median"] == pytest.approx((0.7 + 0.04) / 2)
+    assert s["latency_s"]["max"] == pytest.approx(0.7)
 
 
 def test_the_world_core_counts_and_logs_forced_contacts():
@@ -300,9 +302,10 @@ def test_an_epoch_is_certified_only_as_executed():
     assert core.step(3, None)["status"] == "no_diagnostics"
     s = core.summary()
     assert s["late_windows"] == {"b": 1}
-    # latencies of the executed commands only (the late one is counted apart)
+    # latencies of every delivered command, the late one's (0.2 s) included
+    lat = np.array([0.01, 0.01, 0.02, 0.2, 0.02, 0.02])
     assert s["latency_s"] == {"allowance": 0.1, "median": pytest.approx(0.02),
-                              "p90": pytest.approx(0.02), "max": pytest.approx(0.02)}
+                              "p90": pytest.approx(np.percentile(lat, 90)), "max": pytest.approx(0.2)}
     assert s["late_fraction"] == pytest.approx(1 / (4 * 2))
     assert s["wrong_certificates"] == 0 and s["contacts"] == [] and s["collisions"] == 0
     empty = WorldCore(sc).summary()

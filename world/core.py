@@ -99,7 +99,7 @@ class WorldCore:
         self.epochs: list[dict] = []
         self._window_ok: dict[int, bool] = {}  # epoch -> its window executed as certified
         self.late: Counter = Counter()  # robot -> windows it held for a late command
-        self.latencies: list[float] = []  # of every command executed, s
+        self.latencies: list[float] = []  # of every command delivered (late ones too), s
         self.wrong_certificates = 0  # epochs with a contact logged certified (must stay 0)
         self.refused: Counter = Counter()  # robot -> command windows refused as implausible
         self.clamped: Counter = Counter()  # robot -> windows the world cut to physics
@@ -143,7 +143,7 @@ class WorldCore:
             if self._throttle(("limit", robot)) is not None:  # pragma: no mutate (a log throttle key)
                 log.warning("world: %s's window of epoch %d asked for %.3g m/s, %.3g rad/s: executed "
                             "within the robot's limits", robot, epoch, math.hypot(*velocity), turn_rate)
-        if win.reason in ("command", "limit"):
+        if win.reason in ("command", "limit", "late"):  # every command that reached its agent
             self.latencies.append(float(latency))
         return win
 

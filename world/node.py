@@ -30,7 +30,7 @@ from sdpteam.protocol import OUTCOMES
 from sdpteam.scenario import Scenario
 
 from .core import DIAGNOSTICS_AHEAD, WorldCore, diagnostics_problem
-from .record import RunWriter
+from .record import RunWriter, stall_detail
 
 log = logging.getLogger(__name__)
 
@@ -239,7 +239,7 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
             log.exception("world: figures failed")
     log.info("world: done: %d epochs, %d contacts, certified %.0f%%, outcome %s%s", len(core.epochs),
              core.contacts, 100 * (summary.get("certified_fraction") or 0), summary.get("outcome"),
-             f" (stalled since t={summary['stalled']['since']:.1f} s)" if summary.get("stalled") else "")
+             f" ({stall_detail(summary)})" if summary.get("stalled") else "")
     if code == 0:
         code = OUTCOMES[summary["outcome"]]
     return code

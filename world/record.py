@@ -467,6 +467,12 @@ def _progress(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
     if best_t is None or t_end - best_t < stall_time - 1e-9:
         return reached, None
     stalled: dict[str, Any] = {"since": best_t, "for_s": t_end - best_t}
+    # windows the robots held for a late command since then (real time): a team the
+    # commands do not reach in time stands still however free its way is
+    span = [e for e in epochs if float(e.get("t", 0.0)) >= best_t - 1e-9]
+    slots = sum(len(e.get("commanded") or ()) for e in span)
+    stalled["late_fraction"] = sum(len(e.get("late") or ()) for e in span) / slots if slots else 0.0
+    stalled["cause"] = "late commands" if stalled["late_fraction"] >= LATE_STALL else "blocked"
     claim = next((e.get("progress") for e in reversed(epochs)
                   if isinstance(e.get("progress"), dict) and e["progress"].get("stalled") is True), None)
     if claim is not None:
@@ -474,6 +480,28 @@ def _progress(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
         stalled["blocking"] = claim.get("blocking") or []
         stalled["coordinator_since"] = claim.get("since")
     return reached, stalled
+
+
+#: a stall during which at least this fraction of the windows was late is put down to timing
+LATE_STALL = 0.5
+
+
+def stall_detail(summary: Mapping[str, Any]) -> str:
+    """The stall of a summary in words (empty without one): since when, and why: the
+    blocking pairs, or the late commands with the measured latency against the allowance
+    (the printed outcome lines of `sdpteam run`, the world and `sdpteam check`)."""
+    st = summary.get("stalled")
+    if not st:
+        return ""
+    out = f"stalled since t={float(st.get('since') or 0.0):.1f} s"
+    if st.get("cause") == "late commands":
+        lat = summary.get("latency_s") or {}
+        measured = "" if lat.get("p90") is None or lat.get("allowance") is None else (
+            f": command latency p90 {1e3 * lat['p90']:.0f} ms against an allowance of "
+            f"{1e3 * lat['allowance']:.0f} ms; raise [world] latency or lighten the machine")
+        return out + f", {100 * float(st.get('late_fraction') or 0.0):.0f}% of the windows since late{measured}"
+    pairs = ", ".join(str(b.get("pair", "?")) for b in (st.get("blocking") or [])[:3])
+    return out + (f", blocking {pairs}" if pairs else "")
 
 
 def outcome(summary: Mapping[str, Any]) -> str:
