@@ -59,6 +59,27 @@ def test_the_route_goes_through_the_gap_and_keeps_clear_of_every_obstacle():
     assert r.cost(wp) < r.cost((0.0, 3.0)) - 1.0
 
 
+def test_the_waypoint_cuts_no_corner_the_formation_would_sweep_into():
+    """Round a wall's end the farthest point the leader sees lies past the corner, on a
+    chord that grazes it (0.12 m here): with ``keep`` = the formation's radius the chord keeps
+    that much clear, or as much as its two ends have, recomputed from the obstacles; and
+    the waypoint still moves on along the route."""
+    ys = np.arange(-6.0, 0.0 + 1e-9, 0.4)
+    centres, tol = np.column_stack([np.full(len(ys), 5.0), ys]), np.full(len(ys), 0.3)
+    r = Route(centres, tol, (10.0, -3.0), [(0.0, -3.0)], footprint=1.2)
+    grazing = []
+    for p in r.path((0.0, -3.0))[::4]:
+        free = r.waypoint(p, 4.0)
+        grazing.append(_clearance(np.linspace(p, free, 200), centres, tol).min())
+        wp = r.waypoint(p, 4.0, keep=1.0)
+        chord = _clearance(np.linspace(p, wp, 200), centres, tol).min()
+        ends = _clearance(np.array([p, wp]), centres, tol)
+        if not np.allclose(wp, r.goal):
+            assert chord >= min(1.0, *ends) - 2 * r.h, (p, wp, chord)
+            assert r.cost(wp) < r.cost(p) - r.h  # on along the route
+    assert min(grazing) < 0.3  # without keep the chord grazes the corner
+
+
 def test_the_waypoint_is_the_goal_when_the_straight_line_is_clear():
     centres, tol = _wall_with_gap(1.2)
     r = Route(centres, tol, (10.0, 0.0), [(0.0, 0.0)])
@@ -212,6 +233,9 @@ def _summary(sc, logs):
     pytest.param(classes.gap(seed=600, width=0.8), id="gap-two-abreast"),
     pytest.param(classes.cup(seed=0), id="cup"),
     pytest.param(classes.cup(seed=2, n=5, depth=4.0), id="cup-deep"),
+    # the leader's chord cut the cup's rim and its lower row ended inside the cup, held
+    # there by the network LMI (stalled 8.2 m short before the waypoint cut no corner)
+    pytest.param(classes.cup(seed=607, n=6, depth=4.0, opening=5.0), id="cup-deep-rim"),
 ])
 def test_the_team_reaches_its_goal_past_walls_and_cups(mode, text):
     sc = load(text, MODES[mode])
