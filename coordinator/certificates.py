@@ -472,7 +472,7 @@ def hold_clearance(team: TeamArrays, start: np.ndarray, obstacles, lead: float,
     out = np.full(n, np.inf)
     if not (n and m):
         return out
-    p_max = max(team.proximity.max(initial=0.0), obstacles.proximity.max(initial=0.0))
+    p_max = max(team.proximity.max(initial=0.0), obstacles.proximity.max(initial=0.0))  # pragma: no mutate (both non-empty here; a larger p only adds candidates)
     reach = float((obstacles.radius + obstacles.max_speed * (lead + dt)).max())
     (i, k), _ = _clearance_pairs(start, obstacles.positions, p_max + reach)
     if len(i):
@@ -480,7 +480,8 @@ def hold_clearance(team: TeamArrays, start: np.ndarray, obstacles, lead: float,
                                obstacles.velocities[k], obstacles.max_speed[k],
                                obstacles.max_accel[k], obstacles.radius[k],
                                np.maximum(team.proximity[i], obstacles.proximity[k]))
-        np.minimum.at(out, i, np.where(np.isnan(c), -np.inf, c))
+        # a NaN (no valid bound gives one: Obstacles refuses infinite speeds) counts as contact
+        np.minimum.at(out, i, np.where(np.isnan(c), -np.inf, c))  # pragma: no mutate (a guard no valid input reaches)
     return out
 
 

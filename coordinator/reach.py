@@ -35,7 +35,7 @@ def discs(positions: np.ndarray, velocities: np.ndarray, max_speed: np.ndarray,
     Both discs contain the body; the acceleration disc is taken where its radius is not
     larger (always for a constant-velocity body, A = 0)."""
     r_s = radius + max_speed * t
-    with np.errstate(invalid="ignore"):  # inf * 0 at t = 0
+    with np.errstate(invalid="ignore"):  # pragma: no mutate (warnings only: inf * 0 at t = 0)
         r_a = radius + 0.5 * max_accel * t * t
     r_a = np.where(np.isfinite(max_accel), r_a, np.inf)
     use_a = r_a <= r_s
@@ -113,7 +113,7 @@ def start_margin(points: np.ndarray, positions: np.ndarray, velocities: np.ndarr
     position within the bounds (rows are pairs): a point clear of either disc is clear."""
     d_s = np.sqrt(((points - positions) ** 2).sum(axis=1)) - radius - max_speed * t
     rel = points - positions - t * velocities
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"):  # pragma: no mutate (warnings only)
         d_a = np.where(np.isfinite(max_accel),
                        np.sqrt((rel * rel).sum(axis=1)) - radius - 0.5 * max_accel * t * t, -np.inf)
     return np.maximum(d_s, d_a) - tolerance

@@ -181,11 +181,12 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     of its tolerance, where a mover that follows a robot, or movers on two sides, could
     corner it. A planning aid only: the hard rows of :func:`separation` and the exact checks
     are the certificate."""
-    m = len(obstacles)
-    n = start.shape[0]
+    n = start.shape[0]  # pragma: no mutate (shape[1] is 2: only n = 0 differs, and finds no pair)
     empty = Separation(sp.csr_matrix((0, nvar)), np.zeros(0), (), obstacle=np.zeros(0, bool),
                        robots=np.zeros(0, int))
-    moving = np.flatnonzero((obstacles.max_speed > 0) | (obstacles.radius > 0)) if m else np.zeros(0, int)
+    if not len(obstacles):
+        return empty
+    moving = np.flatnonzero((obstacles.max_speed > 0) | (obstacles.radius > 0))
     if not (n and len(moving) and time > 0):
         return empty
     te, T = lead + dt, lead + dt + time
@@ -195,7 +196,7 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     ends = []
     for t in (te, T):
         c = np.where(use_a[:, None], obstacles.positions + t * obstacles.velocities, obstacles.positions)
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore"):  # pragma: no mutate (warnings only)
             r = np.where(use_a, obstacles.radius + 0.5 * np.where(use_a, obstacles.max_accel, 0.0) * t * t,
                          obstacles.radius + obstacles.max_speed * t)
         ends.append((c, r))

@@ -335,3 +335,115 @@ def test_every_validation_verdict_names_its_subject_exactly():
     assert ("coverage", "targets") in [(k, s) for k, s, _ in got]  # inside, but at the edge
     msg = next(m for k, s, m in got if s == "targets")
     assert "< coverage_epsilon=0.15: targets sit too near the cone edges; aim the sensors" in msg
+
+
+# ------------------------------------------------------------------ standoff (soft rows)
+
+def _standoff_world():
+    from coordinator.model import Obstacles
+    inf = np.inf
+    obs = Obstacles(("chaser", "cruiser", "rock", "lost:r9"),
+                    [[2.0, 0.0], [-0.5, 1.2], [0.0, -1.5], [-0.55, 0.0]],
+                    [[-0.5, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
+                    [0.3, 0.4, 0.3, 0.3],
+                    [0.8, 2.0, 0.0, 0.0], [inf, 0.5, 0.0, 0.0], [0.0, 0.0, 0.0, 0.2])
+    start = np.array([[0.0, 0.0], [1.5, 0.2], [8.0, 8.0]])
+    return obs, start, np.array([0.3, 0.3, 0.3]), np.array([0.1, 0.1, 0.1])
+
+
+def _standoff_expected(obs, start, prox, step, lead, dt, time):
+    """The rows recomputed from their definition: per moving obstacle (speed > 0 or a
+    radius) the smaller disc at the horizon, its centre and radius at the window's end and
+    at the horizon; a row pair for every robot within p + the larger radius + its step of
+    the disc's path, the direction from the path's nearest point."""
+    te, T = lead + dt, lead + dt + time
+    rows = {}
+    for k, oid in enumerate(obs.ids):
+        if not (obs.max_speed[k] > 0 or obs.radius[k] > 0):
+            continue
+        acc = np.isfinite(obs.max_accel[k]) and obs.radius[k] + 0.5 * obs.max_accel[k] * T * T <= \
+            obs.radius[k] + obs.max_speed[k] * T
+        ends = []
+        for t in (te, T):
+            c = obs.positions[k] + (t * obs.velocities[k] if acc else 0.0)
+            r = obs.radius[k] + (0.5 * obs.max_accel[k] * t * t if acc else obs.max_speed[k] * t)
+            ends.append((c, r))
+        (c0, r0), (c1, r1) = ends
+        for i in range(len(start)):
+            seg = c1 - c0
+            s = np.clip((start[i] - c0) @ seg / (seg @ seg), 0.0, 1.0) if seg @ seg > 0 else 0.0
+            rel = start[i] - (c0 + s * seg)
+            p = max(prox[i], obs.proximity[k])
+            if np.linalg.norm(rel) >= p + max(r0, r1) + step[i]:
+                continue
+            n = rel / np.linalg.norm(rel)
+            rows[(i, oid)] = (n, [p + r - n @ (start[i] - c) for c, r in ends])
+    return rows
+
+
+@pytest.mark.parametrize("lead, dt, time", [(0.0, 0.1, 2.0), (0.05, 0.2, 1.0), (0.1, 0.1, 3.0)])
+def test_standoff_rows_are_the_discs_paths_recomputed(lead, dt, time):
+    from coordinator.separation import standoff
+    obs, start, prox, step = _standoff_world()
+    ids = ("r0", "r1", "r2")
+    sep = standoff(ids, prox, start, step, obs, lead, dt, 2 * len(start), time)
+    want = _standoff_expected(obs, start, prox, step, lead, dt, time)
+    assert want and len(sep) == 2 * len(want)  # both ends of every near pair
+    assert sep.obstacle_rows.all() and sep.G.shape == (len(sep), 6)
+    G = sep.G.toarray()
+    half = len(sep) // 2
+    for row in range(len(sep)):
+        i = int(sep.robots[row])
+        a, oid = sep.labels[row].split("-", 1)
+        assert a == ids[i]
+        n, need = want[(i, oid)]
+        assert np.allclose(G[row, 2 * i:2 * i + 2], n) and np.count_nonzero(G[row]) <= 2
+        assert sep.h[row] == pytest.approx(need[0 if row < half else 1])
+    assert {(int(sep.robots[r]), sep.labels[r].split("-", 1)[1]) for r in range(len(sep))} == set(want)
+    assert "rock" not in " ".join(sep.labels)  # a static obstacle is the hard rows' job
+
+
+def test_standoff_keeps_a_robot_at_the_edge_and_drops_one_beyond_it():
+    """A robot a hair inside p + disc radius + its step of a mover's path gets rows, one a
+    hair outside gets none: the pre-filter around the path never drops a pair the exact
+    test keeps."""
+    from coordinator.model import Obstacles
+    from coordinator.separation import standoff
+    lead, dt, time = 0.0, 0.1, 2.0
+    T = lead + dt + time
+    obs = Obstacles(("c",), [[0.0, 0.0]], [[0.0, 0.0]], [0.3], [0.8], [np.inf])
+    edge = 0.3 + 0.8 * T + 0.5  # p + radius at the horizon + the robot's step
+    for off, rows in ((-1e-6, 2), (1e-6, 0)):
+        start = np.array([[edge + off, 0.0]])
+        sep = standoff(("r0",), np.array([0.3]), start, np.array([0.5]), obs, lead, dt, 2, time)
+        assert len(sep) == rows, off
+    # nothing to keep off: no mover, no horizon, no robot
+    empty = [standoff(("r0",), np.array([0.3]), np.zeros((1, 2)), np.array([0.5]),
+                      Obstacles(("s",), [[1.0, 0.0]], None, [0.3]), lead, dt, 2, time),
+             standoff(("r0",), np.array([0.3]), np.zeros((1, 2)), np.array([0.5]), obs, lead, dt, 2, 0.0),
+             standoff((), np.zeros(0), np.zeros((0, 2)), np.zeros(0), obs, lead, dt, 0, time),
+             standoff(("r0",), np.array([0.3]), np.zeros((1, 2)), np.array([0.5]), Obstacles(), lead, dt, 2, time)]
+    for sep in empty:
+        assert len(sep) == 0 and sep.G.shape[0] == 0 and sep.labels == ()
+        assert len(sep.obstacle_rows) == 0 and sep.robots is not None and len(sep.robots) == 0
+        assert sep.obstacle_rows.dtype == bool and sep.robots.dtype.kind == "i"
+
+
+def test_graph_value_takes_the_weights_it_is_given():
+    """The linearized lambda_2 at a step (Controller: weights_at(x)) is the value at those
+    weights, not at the graph's own: network lambda_2 of the Laplacian, proximity N - the
+    deficit bound, both recomputed densely."""
+    from coordinator.certificates import graph_value
+    from coordinator.graphs import laplacian
+    rng = np.random.default_rng(4)
+    pos = rng.uniform(0, 2, (5, 2))
+    g = network_graph(pos, np.full(5, 2.0), 6.0, 0.8, 10)
+    w = g.weight * rng.uniform(0.2, 0.9, len(g.weight))
+    want = np.linalg.eigvalsh(laplacian(5, g.edges, w))[1]
+    assert graph_value("network", g, w) == pytest.approx(want)
+    assert abs(graph_value("network", g) - want) > 1e-3
+    p = proximity_graph(pos, np.full(5, 0.3), rng.uniform(0, 2, (2, 2)), np.full(2, 0.3), 6.0, 10)
+    d = p.weight * 0.5
+    lam = np.linalg.eigvalsh(laplacian(p.n_nodes, p.edges, d))[-1]
+    assert graph_value("proximity", p, d) == pytest.approx(p.n_nodes - lam, abs=1e-6)
+    assert abs(graph_value("proximity", p) - graph_value("proximity", p, d)) > 1e-6

@@ -657,3 +657,29 @@ def test_a_threat_is_a_mover_that_may_turn_within_threat_time_of_a_tolerance():
     assert threat(-0.45, 0.0) is None  # constant velocity: stepped around, not fled from
     assert threat(-0.55, np.inf) is None and threat(-0.45, np.inf, threat_time=0.0) is None
     assert threat(1.4, np.inf) == "r1-o"  # the closest pair is named
+
+
+@pytest.mark.parametrize("threat", [None, "c0"])
+def test_the_re_acquisition_program_is_the_papers_with_coverage_soft(request, threat):
+    """Controller._reacquire_program: full speed, coverage maximized as a variable
+    lambda_2 >= t >= 0, every other LMI at its own threshold, the network one left out
+    under a threat (safety before connectivity)."""
+    from sdpteam import inprocess
+    from sdpteam.scenario import load
+    sc = load(request.config.rootpath / "scenarios" / "paper_tracking.toml")
+    team = inprocess.Team(sc)
+    team.epoch(0)
+    ctrl, state, obstacles, targets, waypoint, formation = team.coordinator.last_inputs
+    ep = ctrl._epoch(state, obstacles, targets, waypoint, formation)
+    assert "coverage" in ep.graphs and "network" in ep.graphs
+    prog = ctrl._reacquire_program(ep, threat)
+    assert prog.objective == "max_coverage"
+    assert np.allclose(prog.step_radius, ctrl.team.max_speed * ctrl.dt)
+    names = [lmi.name for lmi in prog.lmis]
+    want = [k for k in ep.graphs if k != "coverage" and (threat is None or k != "network")]
+    assert names == want + ["coverage"]
+    for lmi in prog.lmis:
+        if lmi.name == "coverage":
+            assert lmi.variable is True and lmi.threshold == 0.0
+        else:
+            assert lmi.variable is False and lmi.threshold == pytest.approx(ep.thr[lmi.name] + 1e-7, abs=1e-12)

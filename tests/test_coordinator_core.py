@@ -471,3 +471,127 @@ def test_the_drive_each_report_names_is_the_team_states_commitment(request):
     state, _, _ = core._fused(sc.robot_ids, set())
     np.testing.assert_allclose(state.turn_rates, [0.01, 0.02, 0.03, 0.04])
     np.testing.assert_allclose(state.velocities[:, 0], [0.0, 0.1, 0.2, 0.3])
+
+
+# ------------------------------------------------------------------ solve: what it hands on
+
+def _core_with_latency(request, latency=0.05):
+    text = (request.config.rootpath / FORMATION).read_text()
+    text = text.replace("[world]\n", f"[world]\nlatency = {latency}\n", 1)
+    core = CoordinatorCore(loads(text))
+    assert core.latency == latency
+    return core
+
+
+def test_with_every_robot_lost_the_window_is_the_latency_allowance_after_the_report(request):
+    core = _core_with_latency(request)
+    sc, ids = team_up(core)
+    core.solve(0)
+    for rid in ids:
+        core.offer(report(sc, rid, 1))
+    core.set_live(set())
+    core.set_live({"r0"})
+    orders, rec = core.solve(1)
+    assert orders == [] and rec["active"] == []
+    assert rec["window"] == pytest.approx([sc.dt + 0.05, 2 * sc.dt + 0.05])
+
+
+def test_inputs_the_controller_refuses_make_an_uncertified_hold_of_every_robot(request, monkeypatch):
+    """Reports that make no sense together (the controller raises InvalidInput): every
+    robot under control is commanded to hold, uncertified, in its window, and the record
+    says why; the core is left at that epoch with no result to build on."""
+    core = _core_with_latency(request)
+    sc, ids = team_up(core)
+
+    def refuse(*a, **k):
+        raise InvalidInput("r1: position and its report disagree")
+    monkeypatch.setattr(core.controller, "step", refuse)
+    orders, rec = core.solve(0)
+    assert rec["status"] == "invalid_input" and rec["certified"] is False
+    assert rec["message"] == "r1: position and its report disagree"
+    assert rec["lambda2"] == {"proximity": None, "network": None, "coverage": None}
+    assert rec["active"] == list(ids) and rec["lost"] == []
+    assert rec["window"] == pytest.approx([0.05, 0.05 + sc.dt])
+    assert [o.robot for o in orders] == list(ids)
+    for o in orders:
+        assert o.epoch == 0 and o.t == 0.0 and o.velocity == (0.0, 0.0) and o.turn_rate == 0.0
+        assert o.certified is False and o.status == "invalid_input"
+        assert o.window == pytest.approx((0.05, 0.05 + sc.dt))
+    assert core.epoch == 0 and core.last_result is None
+
+
+def test_solve_hands_the_controller_the_deadline_and_the_layers_plan(request, monkeypatch):
+    """The wiring of one epoch: the liveness layer plans from the window's start poses with
+    the controller's leader weights, a target's waypoint (follow, at the epoch's time) wins
+    over the route's, and the controller gets the deadline and the planned formation."""
+    from coordinator.liveness import Plan
+    core = _core_with_latency(request)
+    sc, ids = team_up(core)
+    ctrl, calls = core.controller, {}
+    step = ctrl.step
+
+    def spy_step(*a, **k):
+        calls["step"] = a
+        return step(*a, **k)
+    shape = np.array(sc.shape, float)
+    monkeypatch.setattr(ctrl, "step", spy_step)
+    def follow(t, targets):
+        calls["follow"] = t  # no followed target: None
+
+    def plan(*a):
+        calls["plan"] = a
+        return Plan(np.array([3.0, 1.0]), (shape, 0.25), "shrunk")
+    monkeypatch.setattr(core.liveness, "follow", follow)
+    monkeypatch.setattr(core.liveness, "plan", plan)
+    deadline = 1e12
+    orders, rec = core.solve(0, deadline)
+    state = calls["step"][0]
+    assert calls["step"][4] == deadline and calls["step"][3] == pytest.approx([3.0, 1.0])
+    assert calls["step"][5][1] == 0.25 and np.allclose(calls["step"][5][0], shape)
+    active, start, _, weights = calls["plan"]
+    assert list(active) == list(ids)
+    assert np.allclose(start, ctrl.window_start(state)[0]) and np.allclose(weights, ctrl._weights())
+    assert calls["follow"] == 0.0  # the epoch's time
+    assert rec["waypoint"] == pytest.approx([3.0, 1.0])
+    assert core.last_inputs[5] is not None and core.last_inputs[4] == pytest.approx([3.0, 1.0])
+    # a followed target's waypoint is kept over the route's
+    for rid in ids:
+        core.offer(report(sc, rid, 1))
+    monkeypatch.setattr(core.liveness, "follow", lambda t, targets: np.array([t, -2.0]))
+    orders, rec = core.solve(1, deadline)
+    assert calls["step"][3] == pytest.approx([sc.dt, -2.0]) and rec["waypoint"] == pytest.approx([sc.dt, -2.0])
+
+
+def test_a_refused_liveness_formation_falls_back_to_the_scenarios_shape(request, monkeypatch, caplog):
+    from coordinator.liveness import Plan
+    core = _core_with_latency(request)
+    sc, ids = team_up(core)
+    ctrl, calls = core.controller, []
+    step = ctrl.step
+
+    def spy_step(*a, **k):
+        calls.append(a)
+        return step(*a, **k)
+    monkeypatch.setattr(ctrl, "step", spy_step)
+    bad = np.zeros((len(ids), 2))  # every point the same: refused
+    monkeypatch.setattr(core.liveness, "plan", lambda *a: Plan(np.array([2.0, 0.0]), (bad, 0.0), "column"))
+    with caplog.at_level("WARNING", logger="coordinator.core"):
+        orders, rec = core.solve(0, 1e12)
+    assert len(calls) == 2 and calls[1][5:] == () and calls[1][4] == 1e12
+    assert calls[1][3] == pytest.approx([2.0, 0.0]) and calls[1][0] is calls[0][0]
+    assert calls[1][1] is calls[0][1] and calls[1][2] is calls[0][2]
+    assert rec["status"] != "invalid_input" and core.last_inputs[5] is None
+    assert core.last_result is not None and len(orders) == len(ids)
+    assert "liveness formation refused" in caplog.text
+    # the controller refusing the scenario's own inputs is not retried
+    monkeypatch.setattr(core.liveness, "plan", lambda *a: Plan(None, None, "formation"))
+
+    def refuse(*a, **k):
+        calls.append(a)
+        raise InvalidInput("bad")
+    monkeypatch.setattr(ctrl, "step", refuse)
+    for rid in ids:
+        core.offer(report(sc, rid, 1))
+    n = len(calls)
+    orders, rec = core.solve(1)
+    assert rec["status"] == "invalid_input" and len(calls) == n + 1

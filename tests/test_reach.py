@@ -212,6 +212,57 @@ def test_hold_clearance_names_robots_a_mover_can_reach():
     assert held[1] > 3.0
 
 
+@pytest.mark.parametrize("lead, dt", [(0.0, 0.1), (0.05, 0.1), (0.1, 0.3)])
+def test_hold_clearance_is_the_worst_of_every_motion_within_the_bounds_recomputed(lead, dt):
+    """Each held robot's clearance against a chaser (speed disc), a cruiser whose
+    acceleration disc moves along its path, and a lost robot (a radius and no speed),
+    evaluated on a fine grid of [0, lead + dt] from the bounds' definition; a robot that
+    no obstacle can come near gets +inf, one a hair inside the farthest reach is counted."""
+    team = _team(4)
+    obs = Obstacles(("chaser", "cruiser", "lost:r9"), [[1.5, 0.0], [-1.0, 1.0], [0.0, -1.2]],
+                    [[-0.5, 0.0], [1.0, 0.0], [0.0, 0.0]], [0.4, 0.3, 0.3],
+                    [0.8, 2.0, 0.0], [math.inf, 0.5, 0.0], [0.0, 0.0, 0.25])
+    T = lead + dt
+    edge = 0.4 + 0.8 * T  # the chaser's reach with the pair's tolerance
+    start = np.array([[0.0, 0.0], [0.2, 1.1], [1.5 + edge + 1e-3, 0.0], [30.0, 30.0]])
+    held = hold_clearance(team, start, obs, lead, dt)
+    t = np.linspace(0.0, T, 20001)
+    for i in range(3):
+        want = math.inf
+        for k in range(3):
+            p = max(team.proximity[i], obs.proximity[k])
+            speed = np.linalg.norm(start[i] - obs.positions[k]) - obs.radius[k] - obs.max_speed[k] * t - p
+            worst = speed
+            if np.isfinite(obs.max_accel[k]):
+                moving = np.linalg.norm(start[i] - (obs.positions[k] + t[:, None] * obs.velocities[k]), axis=1)
+                worst = np.maximum(speed, moving - obs.radius[k] - 0.5 * obs.max_accel[k] * t ** 2 - p)
+            want = min(want, worst.min())
+        assert held[i] == pytest.approx(want, abs=1e-6), i
+    assert 0 < held[2] < 2e-3  # a hair outside the chaser's reach: counted, barely clear
+    assert held[3] > 30.0
+
+
+def test_hold_clearance_of_a_large_team_looks_as_far_as_the_fastest_reach():
+    """Past 4096 pairs only pairs within the largest reach + the tolerance + the horizon
+    are evaluated: a robot 2 m from an obstacle that covers 1 m in the window is 0.6 m
+    clear (not dropped as far), one that nothing can come near is +inf."""
+    from coordinator.certificates import CLEARANCE_HORIZON
+    team = _team(70)
+    xs = np.arange(70, dtype=float)
+    start = np.column_stack([xs, np.full(70, 100.0)])  # a line far above the obstacles
+    start[0] = [0.0, 0.0]
+    pos = np.column_stack([np.arange(60, dtype=float) * 2.0 + 50.0, np.zeros(60)])
+    pos[0] = [2.0, 0.0]
+    speed = np.full(60, 0.1)
+    speed[0] = 5.0  # 1 m over lead + dt = 0.2 s
+    obs = Obstacles(tuple(f"o{k}" for k in range(60)), pos, None, np.full(60, 0.4), speed,
+                    np.full(60, math.inf))
+    assert 70 * 60 > 4096 and 2.0 > 0.4 - 1.0 + CLEARANCE_HORIZON
+    held = hold_clearance(team, start, obs, 0.1, 0.1)
+    assert held[0] == pytest.approx(2.0 - 0.4 - 5.0 * 0.2)
+    assert held[1] == math.inf and np.isinf(held[1:]).all()
+
+
 def test_standoff_rows_cover_a_predictable_path_and_a_circle_around_a_chaser():
     team = _team(2)
     start = np.array([[2.0, 0.3], [-2.0, 0.3]])
@@ -329,3 +380,26 @@ def test_coincident_pairs_get_a_unit_direction_and_are_reported_inside():
     G = sep.G.toarray()
     assert np.allclose(np.linalg.norm(G[0, :2]), 1.0) and np.allclose(G[0, :2], -G[0, 2:])
     assert sep.inside == (("r0-r1", pytest.approx(-0.3)),)
+
+
+@pytest.mark.parametrize("radius, sweep, reach", [(0.0, None, 0.0), (0.5, None, 0.0), (0.0, 1.5, 0.0),
+                                                  (0.3, 1.2, 0.4)])
+def test_the_proximity_graph_keeps_every_pair_that_can_come_within_the_truncation(radius, sweep, reach):
+    """build_graphs keeps a robot-obstacle pair that starts a hair inside the cutoff (the
+    largest tolerance raised by the disc radius and twice the sweep, twice the reach,
+    and the truncation distance) and drops one a hair outside; one robot and one
+    obstacle make a graph, one robot alone none."""
+    from coordinator import ControllerParams
+    from coordinator.certificates import _LOG_TRUNC, build_graphs
+    params = ControllerParams()
+    team = _team(1)
+    cutoff = 0.4 + radius + 2 * (sweep or 0.0) + 2 * reach + _LOG_TRUNC / params.proximity_gain
+    for off, kept in ((-1e-3, True), (1e-3, False)):
+        obs = np.array([[cutoff + off, 0.0]])
+        sw = None if sweep is None else np.array([sweep, sweep])
+        g = build_graphs(team, params, np.zeros((1, 2)), None, obs, np.array([0.4]), np.zeros((0, 2)),
+                         reach, np.array([radius]), None, sw)
+        assert "proximity" in g and g["proximity"].n_nodes == 2
+        assert (len(g["proximity"].weight) == 1) == kept, off
+    alone = build_graphs(team, params, np.zeros((1, 2)), None, np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)))
+    assert "proximity" not in alone and "network" not in alone
