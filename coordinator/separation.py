@@ -34,10 +34,10 @@ TIGHTEN = 1e-6  # m added to every row's requirement, against the solver's toler
 def _directions(rel: np.ndarray, d: np.ndarray, salt: np.ndarray) -> np.ndarray:
     """Unit vectors along ``rel`` (k, 2); a coincident pair gets a fixed direction of its
     own (any unit vector gives a valid row; the golden angle spreads them apart)."""
-    angle = 2.399963229728653 * salt
+    angle = 2.399963229728653 * salt  # pragma: no mutate (any angle gives a valid row)
     fixed = np.column_stack([np.cos(angle), np.sin(angle)])
-    safe = np.where(d > 1e-12, d, 1.0)[:, None]
-    return np.where((d > 1e-12)[:, None], rel / safe, fixed)
+    safe = np.where(d > 1e-12, d, 1.0)[:, None]  # pragma: no mutate (the value is replaced where d <= 1e-12)
+    return np.where((d > 1e-12)[:, None], rel / safe, fixed)  # pragma: no mutate (> vs >= at a 1e-12 guard)
 
 
 class _Rows:
@@ -62,7 +62,7 @@ class _Rows:
             self.vals += [sign * nv[:, 0], sign * nv[:, 1]]
         self.need.append(need)
         self.labels += labels
-        self.robots.append(np.asarray(terms[0][0], int))
+        self.robots.append(np.asarray(terms[0][0], int))  # pragma: no mutate (indices are ints already)
         self.count += len(need)
 
     def matrix(self) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
@@ -104,10 +104,10 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     """The half-plane rows of every pair that could come within its tolerance during the
     step (robots within ``step_radius`` of ``start``), plus those within ``horizon`` metres
     more. obstacles: coordinator.model.Obstacles as observed."""
-    n = start.shape[0]
+    n = start.shape[0]  # pragma: no mutate (shape[1] is 2: only n < 2 differs, and has no robot pair)
     out = _Rows(nvar)
     inside: list[tuple[str, float]] = []
-    robots_inside = False
+    robots_inside = False  # pragma: no mutate (None and False are both falsy to every reader)
     r_max = float(step_radius.max(initial=0.0))
     if n >= 2:
         p_max = float(proximity.max())

@@ -447,3 +447,65 @@ def test_graph_value_takes_the_weights_it_is_given():
     lam = np.linalg.eigvalsh(laplacian(p.n_nodes, p.edges, d))[-1]
     assert graph_value("proximity", p, d) == pytest.approx(p.n_nodes - lam, abs=1e-6)
     assert abs(graph_value("proximity", p) - graph_value("proximity", p, d)) > 1e-6
+
+
+def _pairs_graph(k: int):
+    """A proximity deficit graph of k robot-obstacle pairs 0.5 m apart, 10 m from each other
+    (N = 2k nodes, one edge per pair), and a triangle of robots in the first pair's place."""
+    robots = np.column_stack([10.0 * np.arange(k), np.zeros(k)])
+    robots = np.vstack([robots, [[0.2, -0.4], [-0.2, -0.4]]])
+    obstacles = np.column_stack([10.0 * np.arange(k), np.full(k, 0.5)])
+    from coordinator.graphs import proximity_deficits
+    return proximity_deficits(robots, np.full(len(robots), 0.3), obstacles, np.full(k, 0.3), 6.0,
+                              2 * len(robots), cutoff=1.5)
+
+
+def _dense_top(g, w):
+    from coordinator.graphs import laplacian
+    return float(np.linalg.eigvalsh(laplacian(g.n_nodes, g.edges, w))[-1])
+
+
+@pytest.mark.parametrize("k", [4, 199])
+def test_the_deficit_bound_is_the_exact_lambda_max_plus_the_charge_up_to_the_dense_limit(k):
+    """Up to DENSE_EIG_LIMIT nodes (a 400-node graph included) the bound is lambda_max of the
+    deficits it is given, plus exactly 2 N TRUNCATION (for the pairs too weak to keep)."""
+    from coordinator.certificates import DENSE_EIG_LIMIT, TRUNCATION, deficit_lambda_max
+    g = _pairs_graph(k)
+    assert g.n_nodes <= DENSE_EIG_LIMIT and (k < 100 or g.n_nodes == DENSE_EIG_LIMIT)
+    rng = np.random.default_rng(k)
+    w = rng.uniform(0.05, 0.4, len(g.weight))
+    w[::3] = 5e-4  # below the split: Gershgorin would be looser than exact
+    charge = 2.0 * g.n_nodes * TRUNCATION
+    assert deficit_lambda_max(g, w) - _dense_top(g, w) == pytest.approx(charge, abs=1e-13)
+    assert deficit_lambda_max(g) - _dense_top(g, g.weight) == pytest.approx(charge, abs=1e-13)
+    from coordinator.graphs import proximity_deficits
+    empty = proximity_deficits(np.zeros((1, 2)), np.array([0.3]), np.array([[50.0, 0.0]]), np.array([0.3]),
+                               6.0, 2, cutoff=1.0)
+    assert len(empty.weight) == 0 and deficit_lambda_max(empty) == 2.0 * 2 * TRUNCATION
+
+
+def test_beyond_the_dense_limit_the_deficit_bound_is_blocks_plus_gershgorin_plus_the_charge():
+    """Past DENSE_EIG_LIMIT: the strong deficits' components exactly, the weak ones (at most
+    ``split``) by 2 x their largest weighted degree, added (Weyl), plus the charge: sound
+    (never below the exact value) and, recomputed here from the definition, exactly that."""
+    from coordinator.certificates import DENSE_EIG_LIMIT, TRUNCATION, deficit_lambda_max
+    from coordinator.graphs import laplacian
+    g = _pairs_graph(230)
+    N = g.n_nodes
+    assert N > DENSE_EIG_LIMIT
+    rng = np.random.default_rng(7)
+    w = rng.uniform(0.05, 0.4, len(g.weight))
+    weak = np.zeros(len(w), bool)
+    weak[1::4] = True
+    w[weak] = rng.uniform(1e-4, 1e-3, weak.sum())
+    strong_top = _dense_top(g, np.where(weak, 0.0, w))  # disjoint blocks: the largest block's
+    rows = np.zeros(N)
+    np.add.at(rows, g.edges[weak].ravel(), np.repeat(w[weak], 2))
+    want = strong_top + 2.0 * rows.max() + 2.0 * N * TRUNCATION
+    got = deficit_lambda_max(g, w)
+    assert got == pytest.approx(want, abs=1e-12)
+    assert got >= float(np.linalg.eigvalsh(laplacian(N, g.edges, w))[-1])
+    assert strong_top < 1.0  # a pair's block is 2 w < 1: the blocks' maximum starts at 0
+    # the deficits given are used, not the graph's own
+    assert deficit_lambda_max(g, 0.5 * w) == pytest.approx(0.5 * (want - 2.0 * N * TRUNCATION)
+                                                           + 2.0 * N * TRUNCATION, abs=1e-12)

@@ -403,3 +403,34 @@ def test_the_proximity_graph_keeps_every_pair_that_can_come_within_the_truncatio
         assert (len(g["proximity"].weight) == 1) == kept, off
     alone = build_graphs(team, params, np.zeros((1, 2)), None, np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)))
     assert "proximity" not in alone and "network" not in alone
+
+
+def test_build_graphs_passes_on_disc_radii_the_gradients_choice_and_the_network_cutoff():
+    """The proximity deficits see each obstacle's disc radius (its tolerance raised by it),
+    a weights-only build refuses to linearize (network and proximity alike), and the
+    network graph keeps a pair a hair inside comm_range - offset + 2 reach + the truncation
+    distance, not one a hair outside."""
+    from coordinator import ControllerParams
+    from coordinator.certificates import _LOG_TRUNC, build_graphs
+    from coordinator.graphs import proximity_deficits
+    params = ControllerParams()
+    team = _team(2)
+    pos = np.array([[0.0, 0.0], [1.0, 0.0]])
+    obs, oprox, rad = np.array([[0.0, 0.9]]), np.array([0.3]), np.array([0.2])
+    g = build_graphs(team, params, pos, None, obs, oprox, np.zeros((0, 2)), 0.0, rad)
+    raised = proximity_deficits(pos, team.proximity, obs, oprox, params.proximity_gain, 4, np.inf, rad)
+    plain = proximity_deficits(pos, team.proximity, obs, oprox, params.proximity_gain, 4)
+    ro = [e for e, (a, b) in enumerate(g["proximity"].edges) if b == 2 and a == 0]
+    assert ro and g["proximity"].weight[ro[0]] == pytest.approx(raised.weight[ro[0]])
+    assert raised.weight[ro[0]] > plain.weight[ro[0]] + 1e-6
+    flat = build_graphs(team, params, pos, None, obs, oprox, np.zeros((0, 2)), gradients=False)
+    for name in ("proximity", "network"):
+        with pytest.raises(ValueError, match="weights only"):
+            flat[name].weights_at(np.zeros(4))
+        g[name].weights_at(np.zeros(4))  # the default build has its model
+    for reach in (0.0, 0.3):
+        cut = float(team.comm_range.max()) - params.network_offset + 2 * reach + _LOG_TRUNC / params.network_gain
+        for off, kept in ((-1e-3, True), (1e-3, False)):
+            far = np.array([[0.0, 0.0], [cut + off, 0.0]])
+            net = build_graphs(team, params, far, None, np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), reach)
+            assert (len(net["network"].weight) == 1) == kept, (reach, off)
