@@ -107,8 +107,8 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     n = start.shape[0]  # pragma: no mutate (shape[1] is 2: only n < 2 differs, and has no robot pair)
     out = _Rows(nvar)
     inside: list[tuple[str, float]] = []
-    robots_inside = False  # pragma: no mutate (None and False are both falsy to every reader)
-    r_max = float(step_radius.max(initial=0.0))
+    robots_inside = False
+    r_max = float(step_radius.max(initial=0.0))  # pragma: no mutate (never empty here; a larger r only adds candidates)
     if n >= 2:
         p_max = float(proximity.max())
         pr = pairs_within(start, p_max + 2 * r_max + horizon + 1e-9)

@@ -434,3 +434,33 @@ def test_build_graphs_passes_on_disc_radii_the_gradients_choice_and_the_network_
             far = np.array([[0.0, 0.0], [cut + off, 0.0]])
             net = build_graphs(team, params, far, None, np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), reach)
             assert (len(net["network"].weight) == 1) == kept, (reach, off)
+
+
+def test_separation_of_one_robot_has_no_robot_pair_inside_and_faces_the_moving_disc():
+    """A lone robot: no robot pair, so robots_inside is False (the safety program's margin
+    then covers every row); its row against a predictable mover points from where the
+    mover's acceleration disc is at the window's start (position + lead x velocity)."""
+    team = _team(1)
+    lead, dt = 0.1, 0.1
+    cruiser = Obstacles(("x",), [[0.0, 1.0]], [[2.0, 0.0]], [0.3], [3.0], [0.5])
+    start = np.array([[0.4, 0.5]])
+    sep = separation(team.ids, team.proximity, start, team.max_speed * dt, cruiser, lead, dt, 2)
+    assert sep.robots_inside is False and sep.labels == ("r0-x",)
+    c0 = np.array([0.0, 1.0]) + lead * np.array([2.0, 0.0])
+    n = (start[0] - c0) / np.linalg.norm(start[0] - c0)
+    assert np.allclose(sep.G.toarray()[0], n)
+    te = lead + dt  # n . (start + dq - c(te)) >= p + r(te) + TIGHTEN
+    from coordinator.separation import TIGHTEN
+    c1 = np.array([0.0, 1.0]) + te * np.array([2.0, 0.0])
+    assert sep.h[0] == pytest.approx(0.3 + 0.5 * 0.5 * te ** 2 + TIGHTEN - n @ (start[0] - c1))
+
+
+def test_separation_finds_pairs_as_far_as_twice_a_large_step():
+    """Robots that may each move 2 m are paired from up to p + 4 m apart (a hair inside),
+    not beyond."""
+    team = _team(2, speed=2.0)
+    step = np.array([2.0, 2.0])
+    for off, rows in ((-1e-3, 3), (1e-3, 0)):
+        start = np.array([[0.0, 0.0], [0.3 + 4.0 + off, 0.0]])
+        sep = separation(team.ids, team.proximity, start, step, Obstacles(), 0.0, 1.0, 4)
+        assert len(sep) == rows, off
