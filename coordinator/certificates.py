@@ -382,7 +382,7 @@ def _clearance_pairs(a: np.ndarray, b: np.ndarray | None, reach: float):
 def _link_components(team: TeamArrays, start: np.ndarray, end: np.ndarray) -> int:
     """Connected components of the links in range at both ``start`` and ``end``."""
     n = start.shape[0]
-    if n <= 64:
+    if n <= 64:  # pragma: no mutate (either side of the switch is exact)
         b2 = np.minimum(team.comm_range[:, None], team.comm_range[None]) ** 2
         d0 = start[:, None] - start[None]
         d1 = end[:, None] - end[None]

@@ -354,6 +354,27 @@ def test_over_zenoh_in_real_time_a_gap_in_single_file_is_passed(tmp_path):
 
 
 @pytest.mark.integration
+def test_over_zenoh_in_real_time_a_deep_cup_is_walked_round(tmp_path):
+    """A 4 m deep cup across the way, in real time over zenoh (the allowance declared above
+    this machine's latency under load, as for the gap): reached round the cup from the
+    ground truth, no robot ever inside a wall obstacle's tolerance."""
+    from .test_realtime import run
+    path = tmp_path / "cup.toml"
+    path.write_text(classes.cup(seed=607, n=6, depth=4.0, opening=5.0, mode="realtime", epochs=300)
+                    .replace('mode = "realtime"', 'mode = "realtime"\nlatency = 0.08'))
+    sc = scenario.load(str(path))
+    err, header, recs, summary = run(path, tmp_path / "run")
+    assert summary["outcome"] == "reached", (summary["stalled"], err[-2000:])
+    assert summary["collisions"] == 0 and summary["late_fraction"] < 0.2
+    q = np.array(recs[-1]["robots"])[:, :2]
+    assert np.linalg.norm(q.mean(axis=0) - np.array(sc.goal.waypoint)) <= sc.goal_tolerance
+    centres = np.array([o.position for o in sc.obstacles])
+    for r in recs:
+        q = np.array(r["robots"])[:, :2]
+        assert (_clearance(q, centres, np.full(len(centres), 0.3)) >= -1e-9).all(), r["k"]
+
+
+@pytest.mark.integration
 def test_over_zenoh_a_blocked_team_ends_stalled_with_its_exit_code(tmp_path):
     from sdpteam.protocol import OUTCOMES
 

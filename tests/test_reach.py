@@ -464,3 +464,66 @@ def test_separation_finds_pairs_as_far_as_twice_a_large_step():
         start = np.array([[0.0, 0.0], [0.3 + 4.0 + off, 0.0]])
         sep = separation(team.ids, team.proximity, start, step, Obstacles(), 0.0, 1.0, 4)
         assert len(sep) == rows, off
+
+
+def _components_bfs(start, end, comm):
+    """Connected components of the links within range (inclusive) at both ends, by BFS."""
+    n = len(start)
+    b = np.minimum(comm[:, None], comm[None])
+    link = (np.linalg.norm(start[:, None] - start[None], axis=2) <= b) & \
+        (np.linalg.norm(end[:, None] - end[None], axis=2) <= b)
+    seen, count = np.zeros(n, bool), 0
+    for s in range(n):
+        if seen[s]:
+            continue
+        count += 1
+        stack = [s]
+        seen[s] = True
+        while stack:
+            a = stack.pop()
+            for c in np.flatnonzero(link[a] & ~seen):
+                seen[c] = True
+                stack.append(c)
+    return count
+
+
+@pytest.mark.parametrize("n", [5, 64, 65, 90])
+def test_link_components_count_the_links_in_range_at_both_ends(n):
+    """The range_links certificate's count, on both sides of its 64-robot switch, against
+    a BFS of its own: links in range at the start but not at the end (or the reverse) do
+    not join, links exactly at range do, and ranges differ per robot (the smaller counts)."""
+    from coordinator.certificates import TeamArrays, _link_components
+    rng = np.random.default_rng(n)
+    comm = rng.choice([1.5, 2.5], n)
+    team = TeamArrays(tuple(RobotSpec(f"r{i}", 1.0, 0.3, float(comm[i])) for i in range(n)))
+    side = 2.0 * math.sqrt(n)
+    start = rng.uniform(0, side, (n, 2))
+    end = start + rng.normal(0, 0.6, (n, 2))
+    # away from the rest: a pair exactly at the largest range at both ends, and a pair in
+    # range only at the start
+    comm[:2] = 2.5
+    team = TeamArrays(tuple(RobotSpec(f"r{i}", 1.0, 0.3, float(comm[i])) for i in range(n)))
+    start[0], end[0] = [-50.0, -50.0], [-50.0, -49.0]
+    start[1], end[1] = start[0] + [2.5, 0.0], end[0] + [0.0, 2.5]
+    start[2] = end[2] = [-80.0, 0.0]
+    start[3], end[3] = start[2] + [0.5, 0.0], end[2] + [9.0, 0.0]
+    for s, e in ((start, end), (end, start), (start, start)):
+        assert _link_components(team, s, e) == _components_bfs(s, e, comm), n
+
+
+def test_separation_names_the_pairs_inside_most_inside_first_and_types_its_rows():
+    """Pairs already inside their tolerance are named with their own margin, the deepest
+    first, whatever order the pairs come in; a pair near but clear of its tolerance is not
+    named; rows say which are obstacle rows (a bool mask) and a team with no pair has an
+    empty (0, nvar) matrix."""
+    team = _team(3)
+    obs = Obstacles(("rockA", "rockB"), [[10.0, 0.0], [0.0, 0.0]], None, [0.4, 0.4])
+    # r0 0.05 m clear of rockB (within its step), r1 0.05 m inside rockA, r2 0.2 m inside it
+    start = np.array([[0.0, 0.45], [10.35, 0.0], [9.8, 0.0]])
+    sep = separation(team.ids, team.proximity, start, team.max_speed * 0.1, obs, 0.0, 0.1, 6)
+    assert sep.inside == (("r2-rockA", pytest.approx(-0.2)), ("r1-rockA", pytest.approx(-0.05)))
+    assert "r0-rockB" in sep.labels and sep.obstacle.dtype == bool
+    assert sep.obstacle.tolist() == [lab.split("-")[1].startswith("rock") for lab in sep.labels]
+    far = separation(team.ids[:2], team.proximity[:2], np.array([[0.0, 0.0], [50.0, 0.0]]),
+                     team.max_speed[:2] * 0.1, Obstacles(), 0.0, 0.1, 4)
+    assert len(far) == 0 and far.G.shape == (0, 4) and far.robots.dtype.kind == "i"
