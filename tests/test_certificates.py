@@ -509,3 +509,58 @@ def test_beyond_the_dense_limit_the_deficit_bound_is_blocks_plus_gershgorin_plus
     # the deficits given are used, not the graph's own
     assert deficit_lambda_max(g, 0.5 * w) == pytest.approx(0.5 * (want - 2.0 * N * TRUNCATION)
                                                            + 2.0 * N * TRUNCATION, abs=1e-12)
+
+
+def _grid_team(n, spacing=3.0, prox=0.3):
+    from coordinator.certificates import TeamArrays
+    from coordinator.model import RobotSpec
+    side = int(np.ceil(np.sqrt(n)))
+    s = np.array([(i % side, i // side) for i in range(n)], float) * spacing
+    return TeamArrays(tuple(RobotSpec(f"r{i}", 1.0, prox, 4.0) for i in range(n))), s
+
+
+def test_swept_clearance_of_large_teams_finds_pairs_that_start_far_and_close_in():
+    """Past 4096 pairs the KD-tree pre-filter must look as far as the largest moves (two
+    robots 4.5 m apart closing to 0.5 m) and an obstacle's reach over lead + dt (one covering
+    1 m, 2 m away), recomputed by hand; a team a grid apart keeps the horizon bound."""
+    from coordinator.certificates import CLEARANCE_HORIZON, swept_certificates
+    from coordinator.model import Obstacles
+    team, s = _grid_team(100)
+    e = s.copy()
+    s[0], s[1] = [-20.0, 0.0], [-15.5, 0.0]  # 4.5 m apart, each moving 2 m toward the other
+    e[0], e[1] = [-18.0, 0.0], [-17.5, 0.0]
+    none = Obstacles()
+    c = swept_certificates(team, s, e, none, 0.0, 1.0, False)["clearance"].value
+    assert c == pytest.approx(0.5 - 0.3, abs=1e-9)
+    # static robots and 50 obstacles, one of them fast (5 m/s over lead + dt = 0.2 s)
+    team, s = _grid_team(100)
+    m = 50
+    pos = np.column_stack([np.arange(m) * 3.0 + 100.0, np.full(m, 100.0)])
+    pos[0] = s[0] + [-2.0, 0.0]  # 2 m left of r0, the grid corner
+    speed = np.zeros(m)
+    speed[0] = 5.0
+    obs = Obstacles(tuple(f"o{k}" for k in range(m)), pos, None, np.full(m, 0.4), speed,
+                    np.where(speed > 0, np.inf, 0.0))
+    assert 100 * m > 4096
+    c = swept_certificates(team, s, s.copy(), obs, 0.1, 0.1)["clearance"].value
+    d = np.linalg.norm(s - pos[0], axis=1).min()
+    assert d == pytest.approx(2.0) and c == pytest.approx(d - 0.4 - 5.0 * 0.2, abs=1e-9)
+    assert c < CLEARANCE_HORIZON
+
+
+def test_swept_certificates_are_hold_robust_by_default_and_named():
+    """Two robots moving the same way 2.5 m apart stay apart, but if the front one holds
+    the rear one comes to 0.5 m: the default check covers that hold (clearance 0.2 m), the
+    plain one does not; the certificates carry their names, range_links from two robots."""
+    from coordinator.certificates import TeamArrays, swept_certificates
+    from coordinator.model import Obstacles, RobotSpec
+    team = TeamArrays(tuple(RobotSpec(f"r{i}", 2.0, 0.3, 1.0) for i in range(2)))
+    s = np.array([[0.0, 0.0], [2.5, 0.0]])
+    e = s + [2.0, 0.0]
+    out = swept_certificates(team, s, e, Obstacles(), 0.0, 1.0)
+    assert out["clearance"].value == pytest.approx(0.2, abs=1e-9)
+    assert swept_certificates(team, s, e, Obstacles(), 0.0, 1.0, False)["clearance"].value == \
+        pytest.approx(2.2, abs=1e-9)
+    assert set(out) == {"clearance", "range_links"}
+    assert out["clearance"].name == "clearance" and out["range_links"].name == "range_links"
+    assert out["range_links"].value == -1.0  # 2.5 m apart with a 1 m range: two components
