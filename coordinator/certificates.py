@@ -135,7 +135,8 @@ class TeamArrays:
             [[r.fov.range, r.fov.theta_min, r.fov.theta_max] if r.fov else [np.nan] * 3
              for r in robots]
         ).reshape(self.n, 3)
-        self.directional = bool(np.isfinite(self.fov[:, 0]).any())
+        # any robot with a cone, whatever its range (an unlimited range is a cone too)
+        self.directional = any(r.fov is not None for r in robots)
 
 
 def build_graphs(

@@ -51,15 +51,15 @@ def min_norm_minus_linear(a: np.ndarray, b: np.ndarray, c: np.ndarray | float,
     minimizer over the interval is the clipped stationary point: where (|b|^2 u + a.b) /
     |a + b u| = c, i.e. |b|^2 u + a.b = c sqrt(D / (|b|^2 - c^2)), D = (a x b)^2, when
     c < |b|; for c >= |b| the function does not increase and the minimum is at ``hi``."""
-    a = np.asarray(a, float)
-    b = np.asarray(b, float)
-    c = np.broadcast_to(np.asarray(c, float), a.shape[:1])
+    a = np.asarray(a, float)  # pragma: no mutate (callers pass floats)
+    b = np.asarray(b, float)  # pragma: no mutate (callers pass floats)
+    c = np.broadcast_to(np.asarray(c, float), a.shape[:1])  # pragma: no mutate (callers pass floats)
     alpha = (b * b).sum(axis=1)
     beta = (a * b).sum(axis=1)
     cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
     gap = alpha - c * c
-    moving = gap > 1e-300
-    with np.errstate(divide="ignore", invalid="ignore"):
+    moving = gap > 1e-300  # pragma: no mutate (> vs >= at a 1e-300 guard)
+    with np.errstate(divide="ignore", invalid="ignore"):  # pragma: no mutate (warnings only)
         u = np.where(moving, (c * np.abs(cross) / np.sqrt(np.where(moving, gap, 1.0)) - beta)
                      / np.where(moving, alpha, 1.0), hi)
     u = np.clip(u, lo, hi)

@@ -44,7 +44,7 @@ def beyond(value: float, kind: str, *, allow_inf: bool = False) -> str | None:
     """Why ``value`` is not a physical ``kind`` (magnitude above its bound), or None."""
     bound, unit = BOUNDS[kind]
     v = float(value)
-    if math.isinf(v) and allow_inf and v > 0:
+    if math.isinf(v) and allow_inf and v > 0:  # pragma: no mutate (v is +-inf here: > 0, >= 0 and > 1 agree)
         return None
     if not math.isfinite(v) or abs(v) > bound:
         return f"{value!r} is beyond the physical bound of {bound:g} {unit}"

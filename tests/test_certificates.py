@@ -564,3 +564,18 @@ def test_swept_certificates_are_hold_robust_by_default_and_named():
     assert set(out) == {"clearance", "range_links"}
     assert out["clearance"].name == "clearance" and out["range_links"].name == "range_links"
     assert out["range_links"].value == -1.0  # 2.5 m apart with a 1 m range: two components
+
+
+def test_team_arrays_name_the_duplicate_and_see_a_cone_of_unlimited_range():
+    """A duplicate id is named (not the first robot's); a team whose only cone has an
+    unlimited range is directional (mutation testing found it taken for no cone at all)."""
+    import math
+
+    from coordinator.certificates import TeamArrays
+    from coordinator.model import RobotSpec
+    from sdpteam.errors import InvalidInput
+    with pytest.raises(InvalidInput, match="robot id 'b' appears twice"):
+        TeamArrays(tuple(RobotSpec(i, 1.0, 0.3, 3.0) for i in ("a", "b", "c", "b")))
+    cone = FieldOfView(math.inf, -0.5, 0.5)
+    team = TeamArrays((RobotSpec("a", 1.0, 0.3, 3.0, fov=cone), RobotSpec("b", 1.0, 0.3, 3.0)))
+    assert team.directional is True and not TeamArrays((RobotSpec("a", 1.0, 0.3, 3.0),)).directional
