@@ -278,12 +278,12 @@ class CoordinatorCore:
         """Solve epoch ``epoch`` (a world tick every controlled robot has reported) and
         return one order per controlled robot and the diagnostics record. deadline: a
         time.perf_counter() value by which the decision must be made (Controller.step)."""
-        if self.lost & self._live:
+        if self.lost & self._live:  # pragma: no mutate (_rejoin looks at lost & live only)
             self._rejoin()
         if not self.active:  # every robot lost, and none can rejoin yet: nothing to command
             self.epoch = epoch
             self.last_result = None
-            rep_t = max(self.reports[r].t for r in self.lost & self._live)
+            rep_t = max(self.reports[r].t for r in self.lost & self._live)  # pragma: no mutate (a recorded window: no order is sent)
             return [], {"status": "uncertified_hold", "certified": False, "lost": sorted(self.lost),
                         "active": [], "message": "no robot under control",
                         "lambda2": {"proximity": None, "network": None, "coverage": None},

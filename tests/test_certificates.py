@@ -342,13 +342,16 @@ def test_every_validation_verdict_names_its_subject_exactly():
 def _standoff_world():
     from coordinator.model import Obstacles
     inf = np.inf
-    obs = Obstacles(("chaser", "cruiser", "rock", "lost:r9"),
-                    [[2.0, 0.0], [-0.5, 1.2], [0.0, -1.5], [-0.55, 0.0]],
-                    [[-0.5, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
-                    [0.3, 0.4, 0.3, 0.3],
-                    [0.8, 2.0, 0.0, 0.0], [inf, 0.5, 0.0, 0.0], [0.0, 0.0, 0.0, 0.2])
-    start = np.array([[0.0, 0.0], [1.5, 0.2], [8.0, 8.0]])
-    return obs, start, np.array([0.3, 0.3, 0.3]), np.array([0.1, 0.1, 0.1])
+    # a chaser (speed disc), a cruiser (acceleration disc), a rock within a step of r0 (the
+    # hard rows' job, not the standoff's), a lost robot (a radius, no speed) and a slow
+    # cruiser backing up (a short path going -x, with r3 behind its start and r4 past its end)
+    obs = Obstacles(("chaser", "cruiser", "rock", "lost:r9", "backer"),
+                    [[2.0, 0.0], [-0.5, 1.2], [0.0, -0.38], [-0.55, 0.0], [3.0, 0.6]],
+                    [[-0.5, 0.0], [1.0, 0.0], [0.0, 0.0], [0.0, 0.0], [-0.3, 0.0]],
+                    [0.3, 0.4, 0.3, 0.3, 0.3],
+                    [0.8, 2.0, 0.0, 0.0, 0.3], [inf, 0.5, 0.0, 0.0, 0.2], [0.0, 0.0, 0.0, 0.2, 0.0])
+    start = np.array([[0.0, 0.0], [1.5, 0.2], [8.0, 8.0], [3.5, 0.6], [1.9, 0.6], [2.7, 0.95]])
+    return obs, start, np.full(6, 0.3), np.full(6, 0.1)
 
 
 def _standoff_expected(obs, start, prox, step, lead, dt, time):
@@ -385,11 +388,11 @@ def _standoff_expected(obs, start, prox, step, lead, dt, time):
 def test_standoff_rows_are_the_discs_paths_recomputed(lead, dt, time):
     from coordinator.separation import standoff
     obs, start, prox, step = _standoff_world()
-    ids = ("r0", "r1", "r2")
+    ids = ("r0", "r1", "r2", "r3", "r4", "r5")
     sep = standoff(ids, prox, start, step, obs, lead, dt, 2 * len(start), time)
     want = _standoff_expected(obs, start, prox, step, lead, dt, time)
     assert want and len(sep) == 2 * len(want)  # both ends of every near pair
-    assert sep.obstacle_rows.all() and sep.G.shape == (len(sep), 6)
+    assert sep.obstacle_rows.all() and sep.G.shape == (len(sep), 12)
     G = sep.G.toarray()
     half = len(sep) // 2
     for row in range(len(sep)):
@@ -401,6 +404,7 @@ def test_standoff_rows_are_the_discs_paths_recomputed(lead, dt, time):
         assert sep.h[row] == pytest.approx(need[0 if row < half else 1])
     assert {(int(sep.robots[r]), sep.labels[r].split("-", 1)[1]) for r in range(len(sep))} == set(want)
     assert "rock" not in " ".join(sep.labels)  # a static obstacle is the hard rows' job
+    assert any(lab.endswith("backer") for lab in sep.labels)
 
 
 def test_standoff_keeps_a_robot_at_the_edge_and_drops_one_beyond_it():
@@ -417,6 +421,10 @@ def test_standoff_keeps_a_robot_at_the_edge_and_drops_one_beyond_it():
         start = np.array([[edge + off, 0.0]])
         sep = standoff(("r0",), np.array([0.3]), start, np.array([0.5]), obs, lead, dt, 2, time)
         assert len(sep) == rows, off
+    # a long path whose midpoint is far from its end: a robot near the end is found
+    mover = Obstacles(("m",), [[-2.2, 0.0]], [[2.0, 0.0]], [0.3], [2.5], [0.1])
+    sep = standoff(("r0",), np.array([0.3]), np.array([[2.2, 0.3]]), np.array([0.1]), mover, 0.0, 0.1, 2, 2.0)
+    assert len(sep) == 2
     # nothing to keep off: no mover, no horizon, no robot
     empty = [standoff(("r0",), np.array([0.3]), np.zeros((1, 2)), np.array([0.5]),
                       Obstacles(("s",), [[1.0, 0.0]], None, [0.3]), lead, dt, 2, time),

@@ -659,14 +659,17 @@ def test_a_threat_is_a_mover_that_may_turn_within_threat_time_of_a_tolerance():
     assert threat(1.4, np.inf) == "r1-o"  # the closest pair is named
 
 
+@pytest.mark.parametrize("objective", ["max_coverage", "none"])
 @pytest.mark.parametrize("threat", [None, "c0"])
-def test_the_re_acquisition_program_is_the_papers_with_coverage_soft(request, threat):
+def test_the_re_acquisition_program_is_the_papers_with_coverage_soft(request, threat, objective):
     """Controller._reacquire_program: full speed, coverage maximized as a variable
-    lambda_2 >= t >= 0, every other LMI at its own threshold, the network one left out
-    under a threat (safety before connectivity)."""
+    lambda_2 >= t >= 0 whatever the scenario's own objective, every other LMI at its own
+    threshold, the network one left out under a threat (safety before connectivity)."""
     from sdpteam import inprocess
-    from sdpteam.scenario import load
-    sc = load(request.config.rootpath / "scenarios" / "paper_tracking.toml")
+    from sdpteam.scenario import loads
+    text = (request.config.rootpath / "scenarios" / "paper_tracking.toml").read_text()
+    sc = loads(text.replace('objective = "max_coverage"', f'objective = "{objective}"'))
+    assert sc.controller_params().objective == objective
     team = inprocess.Team(sc)
     team.epoch(0)
     ctrl, state, obstacles, targets, waypoint, formation = team.coordinator.last_inputs

@@ -595,3 +595,34 @@ def test_a_refused_liveness_formation_falls_back_to_the_scenarios_shape(request,
     n = len(calls)
     orders, rec = core.solve(1)
     assert rec["status"] == "invalid_input" and len(calls) == n + 1
+
+
+@pytest.mark.parametrize("name", ["paper_formation", "paper_tracking"])
+def test_orders_carry_the_steps_velocity_turn_rate_certificate_and_status(request, name, monkeypatch):
+    """Each order is the controller's result for its robot (turn rate 0 without headings),
+    and the layer's progress record is judged with the obstacles, team and leader weights
+    the epoch was planned with."""
+    core = CoordinatorCore(load(request.config.rootpath / "scenarios" / f"{name}.toml"))
+    sc, ids = team_up(core)
+    seen = {}
+    observe, step = core.liveness.observe, core.controller.step
+
+    def spy_observe(*a):
+        seen["observe"] = a
+        return observe(*a)
+
+    def spy_step(*a, **k):
+        seen["step"] = a
+        return step(*a, **k)
+    monkeypatch.setattr(core.liveness, "observe", spy_observe)
+    monkeypatch.setattr(core.controller, "step", spy_step)
+    orders, rec = core.solve(0)
+    res = core.last_result
+    for i, o in enumerate(orders):
+        assert o.velocity == pytest.approx(tuple(res.velocities[i]))
+        assert o.turn_rate == (0.0 if res.turn_rates is None else pytest.approx(float(res.turn_rates[i])))
+        assert o.certified is res.certified and o.status == res.status
+    assert (res.turn_rates is None) == (name == "paper_formation")
+    t, active, start, got, obstacles, team, weights = seen["observe"]
+    assert got is res and obstacles is seen["step"][1] and team is core.controller.team
+    assert np.allclose(weights, core.controller._weights()) and rec["progress"] is not None

@@ -261,6 +261,12 @@ def test_hold_clearance_of_a_large_team_looks_as_far_as_the_fastest_reach():
     held = hold_clearance(team, start, obs, 0.1, 0.1)
     assert held[0] == pytest.approx(2.0 - 0.4 - 5.0 * 0.2)
     assert held[1] == math.inf and np.isinf(held[1:]).all()
+    # a long window (lead + dt = 2.5 s) at 0.5 m/s: the obstacle covers 1.25 m
+    speed[0] = 0.5
+    pos[0] = [2.5, 0.0]
+    slow = Obstacles(tuple(f"o{k}" for k in range(60)), pos, None, np.full(60, 0.4), speed,
+                     np.full(60, math.inf))
+    assert hold_clearance(team, start, slow, 0.5, 2.0)[0] == pytest.approx(2.5 - 0.4 - 0.5 * 2.5)
 
 
 def test_standoff_rows_cover_a_predictable_path_and_a_circle_around_a_chaser():
