@@ -220,7 +220,7 @@ def deficit_lambda_max(g: LinearGraph, deficits: np.ndarray | None = None,
         if len(w) == 0:
             return charge
         return float(np.linalg.eigvalsh(laplacian(N, g.edges, w))[-1]) + charge
-    big = w > split
+    big = w > split  # pragma: no mutate (> vs >= at the split: either side is exact or bounded)
     rest = gershgorin(N, g.edges[~big], w[~big])
     top = 0.0
     big_idx = np.flatnonzero(big)

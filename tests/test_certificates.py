@@ -392,7 +392,7 @@ def test_standoff_rows_are_the_discs_paths_recomputed(lead, dt, time):
     sep = standoff(ids, prox, start, step, obs, lead, dt, 2 * len(start), time)
     want = _standoff_expected(obs, start, prox, step, lead, dt, time)
     assert want and len(sep) == 2 * len(want)  # both ends of every near pair
-    assert sep.obstacle_rows.all() and sep.G.shape == (len(sep), 12)
+    assert sep.obstacle_rows.all() and sep.obstacle.dtype == bool and sep.G.shape == (len(sep), 12)
     G = sep.G.toarray()
     half = len(sep) // 2
     for row in range(len(sep)):

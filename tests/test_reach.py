@@ -533,3 +533,22 @@ def test_separation_names_the_pairs_inside_most_inside_first_and_types_its_rows(
     far = separation(team.ids[:2], team.proximity[:2], np.array([[0.0, 0.0], [50.0, 0.0]]),
                      team.max_speed[:2] * 0.1, Obstacles(), 0.0, 0.1, 4)
     assert len(far) == 0 and far.G.shape == (0, 4) and far.robots.dtype.kind == "i"
+
+
+def test_build_graphs_shrinks_the_cones_by_the_targets_disc_radii():
+    """The coverage graph sees each target's disc radius (a cone shrunk by it): the weights
+    are those of directional_graph with the radii, lower than without them."""
+    from coordinator import ControllerParams, FieldOfView
+    from coordinator.certificates import TeamArrays, build_graphs
+    from coordinator.graphs import directional_graph
+    params = ControllerParams()
+    team = TeamArrays(tuple(RobotSpec(f"r{i}", 1.0, 0.3, 3.0, fov=FieldOfView(2.0, -0.6, 0.6))
+                            for i in range(2)))
+    pos, heads = np.array([[0.0, 0.0], [0.0, 1.0]]), np.array([0.0, 0.2])
+    tgt, rad = np.array([[1.2, 0.3]]), np.array([0.25])
+    g = build_graphs(team, params, pos, heads, np.zeros((0, 2)), np.zeros(0), tgt, 0.0, None, rad)
+    args = (pos, heads, team.fov, tgt, params.coverage_gain, params.coverage_offset_range,
+            params.coverage_offset_angle, 6)
+    want = directional_graph(*args, rad)
+    assert np.allclose(g["coverage"].weight, want.weight)
+    assert (g["coverage"].weight < directional_graph(*args).weight - 1e-6).any()
