@@ -554,6 +554,18 @@ def test_swept_clearance_of_large_teams_finds_pairs_that_start_far_and_close_in(
     d = np.linalg.norm(s - pos[0], axis=1).min()
     assert d == pytest.approx(2.0) and c == pytest.approx(d - 0.4 - 5.0 * 0.2, abs=1e-9)
     assert c < CLEARANCE_HORIZON
+    # a long window (lead + dt = 2.5 s) at 0.5 m/s: 1.25 m, from 2.5 m away
+    speed[0], pos[0] = 0.5, s[0] + [-2.5, 0.0]
+    slow = Obstacles(obs.ids, pos, None, np.full(m, 0.4), speed, np.where(speed > 0, np.inf, 0.0))
+    c = swept_certificates(team, s, s.copy(), slow, 0.5, 2.0)["clearance"].value
+    assert c == pytest.approx(2.5 - 0.4 - 0.5 * 2.5, abs=1e-9)
+    # a robot driving 2 m toward a static obstacle 3.2 m away ends 1.2 m from it
+    speed[0], pos[0] = 0.0, s[0] + [-3.2, 0.0]
+    rock = Obstacles(obs.ids, pos, None, np.full(m, 0.4), speed, np.zeros(m))
+    e = s.copy()
+    e[0] = s[0] + [-2.0, 0.0]
+    c = swept_certificates(team, s, e, rock, 0.0, 1.0)["clearance"].value
+    assert c == pytest.approx(1.2 - 0.4, abs=1e-9)
 
 
 def test_swept_certificates_are_hold_robust_by_default_and_named():

@@ -532,7 +532,7 @@ def test_separation_names_the_pairs_inside_most_inside_first_and_types_its_rows(
     assert sep.obstacle.tolist() == [lab.split("-")[1].startswith("rock") for lab in sep.labels]
     far = separation(team.ids[:2], team.proximity[:2], np.array([[0.0, 0.0], [50.0, 0.0]]),
                      team.max_speed[:2] * 0.1, Obstacles(), 0.0, 0.1, 4)
-    assert len(far) == 0 and far.G.shape == (0, 4) and far.robots.dtype.kind == "i"
+    assert len(far) == 0 and far.G.shape == (0, 4) and far.robots.dtype.kind == "i" and len(far.robots) == 0
 
 
 def test_build_graphs_shrinks_the_cones_by_the_targets_disc_radii():
