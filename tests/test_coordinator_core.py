@@ -1,6 +1,8 @@
 """The coordinator's transport-free core: lost robots become obstacles covering every place
 their drive can stop at; a returning robot rejoins when the team certifies with it."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -613,14 +615,17 @@ def test_orders_carry_the_steps_velocity_turn_rate_certificate_and_status(reques
 
     def spy_step(*a, **k):
         seen["step"] = a
-        return step(*a, **k)
+        res = step(*a, **k)
+        if res.turn_rates is not None:  # turn rates of its own, so that each order must carry its robot's
+            res = dataclasses.replace(res, turn_rates=0.01 * (1.0 + np.arange(len(res.turn_rates))))
+        return res
     monkeypatch.setattr(core.liveness, "observe", spy_observe)
     monkeypatch.setattr(core.controller, "step", spy_step)
     orders, rec = core.solve(0)
     res = core.last_result
     for i, o in enumerate(orders):
         assert o.velocity == pytest.approx(tuple(res.velocities[i]))
-        assert o.turn_rate == (0.0 if res.turn_rates is None else pytest.approx(float(res.turn_rates[i])))
+        assert o.turn_rate == (0.0 if res.turn_rates is None else pytest.approx(0.01 * (1 + i)))
         assert o.certified is res.certified and o.status == res.status
     assert (res.turn_rates is None) == (name == "paper_formation")
     t, active, start, got, obstacles, team, weights = seen["observe"]
