@@ -33,9 +33,11 @@ from sdpteam.protocol import TERM_WINDOW
 class AppliedCommand:
     """What the agent hands the drive: velocity (vx, vy) m/s and turn rate rad/s over the
     world-time window [window_start, window_end) s, and why: 'command' (as commanded),
-    'limit' (clipped to the robot's limits), 'late' (refused, the robot holds for the
-    window) or 'watchdog' (stopped: no fresh command). latency: seconds from the command's
-    observation to its arrival, by the agent's world clock."""
+    'limit' (clipped to the robot's limits), 'late' (refused: the drive runs the previous
+    command's contingency for the window) or 'watchdog' (stopped: no fresh command).
+    latency: seconds from the command's observation to its arrival, by the agent's world
+    clock. then: the command's contingency for the next window ('hold' or 'continue',
+    messages.Command.then)."""
 
     velocity: tuple[float, float]
     turn_rate: float
@@ -45,6 +47,7 @@ class AppliedCommand:
     window_start: float
     window_end: float
     latency: float
+    then: str = "hold"
 
 
 
@@ -94,8 +97,8 @@ class AgentCore:
         return self._world_t
 
     def on_command(self, robot: str, epoch: int, seq: int, velocity, turn_rate: float,
-                   t: float, window: tuple[float, float], now: float, term: int = 1  # pragma: no mutate (callers pass the term)
-                   ) -> tuple[str, AppliedCommand | None]:
+                   t: float, window: tuple[float, float], now: float, term: int = 1,  # pragma: no mutate (callers pass the term)
+                   then: str = "hold") -> tuple[str, AppliedCommand | None]:
         """Offer a command of coordinator term ``term`` computed from the observation of world
         time ``t``. Returns (verdict, what to hand the drive): 'accepted' with the window's
         command, 'late' with a hold for the window, or 'wrong_robot', 'out_of_window' (no
@@ -140,7 +143,7 @@ class AgentCore:
             w = math.copysign(self.max_turn_rate, w)
             reason = "limit"
         return "accepted", AppliedCommand((float(v[0]), float(v[1])), float(w), reason, epoch, seq,
-                                          start, end, latency)
+                                          start, end, latency, then)
 
     def watchdog_stop(self, now: float) -> AppliedCommand | None:
         """A stop to hand the drive when the last accepted command is older than the

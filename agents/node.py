@@ -84,10 +84,10 @@ class RobotAgent:
         with self._lock:
             verdict, a = self.core.on_command(cmd.robot, cmd.epoch, cmd.seq, cmd.velocity,
                                               cmd.turn_rate, cmd.t, (cmd.window_start, cmd.window_end), now,
-                                              cmd.term)
+                                              cmd.term, cmd.then)
         if verdict == "late":
             log.warning("agent %s: command of epoch %d arrived %.3f s after its observation, after "
-                        "its window started: holding for that window", self.id, cmd.epoch, a.latency)
+                        "its window started: the drive runs its contingency for that window", self.id, cmd.epoch, a.latency)
         elif verdict != "accepted":
             held = self._throttle(verdict)
             if held is not None:
@@ -100,7 +100,8 @@ class RobotAgent:
     def _publish(self, a) -> None:
         self._pub_applied.put(encode(Applied(
             robot=self.id, epoch=a.epoch, seq=a.seq, velocity=a.velocity, turn_rate=a.turn_rate,
-            reason=a.reason, window_start=a.window_start, window_end=a.window_end, latency=a.latency)))
+            reason=a.reason, window_start=a.window_start, window_end=a.window_end, latency=a.latency,
+            then=a.then)))
 
     def check_watchdog(self) -> None:
         """Stop the robot (and say so) once its last command is older than the watchdog."""

@@ -43,7 +43,7 @@ TRUNCATION = 1e-12
 _LOG_TRUNC = float(np.log(1.0 / TRUNCATION))
 DENSE_EIG_LIMIT = 400  # exact dense eigenvalues up to this many nodes; certified bounds beyond
 from .model import ControllerParams, RobotSpec
-from .reach import obstacle_clearance, segment_min_distance
+from .reach import obstacle_clearance, segment_min_distance, start_margin
 from sdpteam.errors import InvalidInput
 
 
@@ -484,6 +484,68 @@ def hold_clearance(team: TeamArrays, start: np.ndarray, obstacles, lead: float,
         # a NaN (no valid bound gives one: Obstacles refuses infinite speeds) counts as contact
         np.minimum.at(out, i, np.where(np.isnan(c), -np.inf, c))  # pragma: no mutate (a guard no valid input reaches)
     return out
+
+
+def extension_clearance(team: TeamArrays, start: np.ndarray, end: np.ndarray, obstacles,
+                        lead: float, dt: float) -> np.ndarray:
+    """Each robot's clearance (n,) m if its drive continues its step for one window more
+    (its next command late): the straight motion from ``end`` by ``end - start`` over
+    [lead + dt, lead + 2 dt] after the observation, against every obstacle for every motion
+    within the bounds, and against every other robot j anywhere within max_speed_j (dt + u)
+    of its window ``start`` (u: time into that window): j's next window starts within its
+    reach of this one's start, whatever it does (steps, holds or continues), so the bound
+    holds for every other robot's choice. +inf where no body can come within
+    CLEARANCE_HORIZON."""
+    n = start.shape[0]
+    out = np.full(n, np.inf)
+    if not n:
+        return out
+    move = end - start
+    p_max = max(team.proximity.max(initial=0.0), obstacles.proximity.max(initial=0.0) if len(obstacles) else 0.0)
+    reach = float(np.sqrt((move * move).sum(axis=1)).max(initial=0.0))
+    if n >= 2:
+        v = team.max_speed
+        (i, j), _ = _clearance_pairs(end, start, p_max + reach + 2 * dt * float(v.max()))
+        keep = i != j
+        i, j = i[keep], j[keep]
+        if len(i):
+            c = obstacle_clearance(end[i], move[i], 0.0, dt, start[j], np.zeros((len(i), 2)), v[j],
+                                   np.full(len(i), np.inf), v[j] * dt,
+                                   np.maximum(team.proximity[i], team.proximity[j]))
+            np.minimum.at(out, i, np.where(np.isnan(c), -np.inf, c))  # pragma: no mutate (a guard no valid input reaches)
+    if len(obstacles):
+        obs_reach = float((obstacles.radius + obstacles.max_speed * (lead + 2 * dt)).max())
+        (i, k), _ = _clearance_pairs(end, obstacles.positions, p_max + reach + obs_reach)
+        if len(i):
+            c = obstacle_clearance(end[i], move[i], lead + dt, dt, obstacles.positions[k],
+                                   obstacles.velocities[k], obstacles.max_speed[k],
+                                   obstacles.max_accel[k], obstacles.radius[k],
+                                   np.maximum(team.proximity[i], obstacles.proximity[k]))
+            np.minimum.at(out, i, np.where(np.isnan(c), -np.inf, c))  # pragma: no mutate (a guard no valid input reaches)
+    return out
+
+
+def start_room(team: TeamArrays, start: np.ndarray, obstacles, lead: float,
+               most: np.ndarray) -> np.ndarray:
+    """Each obstacle's (m,) smallest margin, over the robots at their window ``start``, to its
+    disc at the window start (``lead`` after the observation), clipped to [0, most]: how
+    much it can be grown with no robot inside it. Static obstacles (max_speed 0) get 0."""
+    m, n = len(obstacles), start.shape[0]
+    out = np.zeros(m)
+    moving = np.flatnonzero(obstacles.max_speed > 0) if m else np.zeros(0, int)
+    if not (n and len(moving)):
+        return out
+    out[moving] = most[moving]
+    p_max = max(team.proximity.max(), obstacles.proximity[moving].max())
+    reach = float((obstacles.radius[moving] + obstacles.max_speed[moving] * lead + most[moving]).max())
+    (i, k), _ = _clearance_pairs(start, obstacles.positions[moving], p_max + reach)
+    if len(i):
+        o = moving[k]
+        margin = start_margin(start[i], obstacles.positions[o], obstacles.velocities[o],
+                              obstacles.max_speed[o], obstacles.max_accel[o], obstacles.radius[o],
+                              np.maximum(team.proximity[i], obstacles.proximity[o]), lead)
+        np.minimum.at(out, o, np.where(np.isnan(margin), 0.0, margin))  # pragma: no mutate (a guard no valid input reaches)
+    return np.clip(out, 0.0, None)
 
 
 def reach_margin(r0: np.ndarray, dr: np.ndarray, tolerance: np.ndarray) -> np.ndarray:

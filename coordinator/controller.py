@@ -46,7 +46,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -71,6 +71,7 @@ CERTIFIED_STATUSES = ("optimal", "reduced_step", "escape", "fallback_hold")
 CONNECTIVITY = ("network", "range_links")
 # the safety program's variants: which LMIs it keeps
 ESCAPE_VARIANTS = (("all", None), ("proximity", ("proximity",)), ("clearance", ()))
+MAX_LATE_WINDOWS = 20  # holds covered after a step (each grows a mover's reach by its speed * dt)
 ESCAPE_HORIZON = 0.5  # m: pairs within this much more than their reach enter the safety program
 REFINE_ROUNDS = 2  # re-linearizations of the safety program at its best uncertified step
 _NO_OBSTACLES = Obstacles()  # read-only arrays: safe to share
@@ -118,6 +119,13 @@ class EpochResult:
     hold_covered: the robots for which holding instead of stepping (a late command, an agent
     dying mid-epoch) is covered by this epoch's checks too: clear of every obstacle, and
     every robot-robot pair was checked with either robot holding.
+    continues: for a certified step, the robots whose drive continues the step for one more
+    window if the next command is late (its ``then``: 'continue'; the others hold): that
+    motion is clear of every obstacle and of wherever every other robot can be.
+    holds_after: for a certified step, how many windows each robot may then hold (after the
+    step, or after its continuation) and stay clear of every obstacle (robots with none left
+    out; continuation and holds together at most the controller's late_windows). With the
+    hold-robust robot-robot checks of the epochs that follow, such holds stay certified.
     """
 
     status: str
@@ -145,6 +153,8 @@ class EpochResult:
     margin: float | None = None
     committed: Certificate | None = None
     hold_covered: tuple[str, ...] = ()
+    holds_after: dict[str, int] = field(default_factory=dict)
+    continues: tuple[str, ...] = ()
 
     # pragma: no mutate start (reporting: the record's serialization)
     def to_dict(self) -> dict:
@@ -164,6 +174,7 @@ class EpochResult:
             "inside": [[pair, _f(m)] for pair, m in self.inside], "margin": _f(self.margin),
             "committed": None if self.committed is None else self.committed.to_dict(),
             "hold_covered": list(self.hold_covered),
+            "holds_after": dict(self.holds_after), "continues": list(self.continues),
         }
     # pragma: no mutate end
 
@@ -200,6 +211,7 @@ class _Epoch:
     obs_sweep: np.ndarray  # (m,) how far each obstacle disc's centre moves over the window
     standoff: Separation | None  # the soft standoff rows of the nominal program
     formation: tuple | None = None  # (shape (n, 2), orientation rad, scale cap, floor) replacing the shape
+    observed: Obstacles | None = None  # the obstacles as observed (``obstacles`` may be them grown, see step)
 
 
 class Controller:
@@ -215,6 +227,11 @@ class Controller:
     [latency, latency + dt] after their observation.
     hold_robust: every robot-robot pair must also be safe with either robot holding
     instead of stepping (a late command or a lost agent makes a robot hold).
+    late_windows: how many command windows after this step a robot may hold (its next
+    commands late, or its agent lost) with the step still certified against obstacles: every
+    obstacle's reachable disc is grown by max_speed * late_windows * dt, so the step's end
+    stays clear of where the obstacle can be until those windows end (0: only this window).
+    Robot-robot pairs need no growth: hold_robust covers a hold in any later epoch too.
     """
 
     def __init__(
@@ -227,6 +244,7 @@ class Controller:
         formulation: Callable[[EpochProgram], Solution] | None = None,
         latency: float = 0.0,
         hold_robust: bool = True,
+        late_windows: int = 0,
     ) -> None:
         self.robots = tuple(robots)
         if not self.robots:
@@ -239,6 +257,9 @@ class Controller:
         self.dt = float(dt)
         self.latency = float(latency)
         self.hold_robust = bool(hold_robust)
+        if isinstance(late_windows, bool) or not isinstance(late_windows, int) or not 0 <= late_windows <= MAX_LATE_WINDOWS:
+            raise InvalidInput(f"late_windows must be an integer in [0, {MAX_LATE_WINDOWS}], got {late_windows!r}")
+        self.late_windows = late_windows
         self.params = params
         n = self.team.n
         self.shape = None if shape is None else validate_shape(shape, n)
@@ -343,7 +364,7 @@ class Controller:
         return start, heads
 
     def _epoch(self, state: TeamState, obstacles: Obstacles, targets: Targets, waypoint,
-               formation=None) -> _Epoch:
+               formation=None, grow: np.ndarray | None = None) -> _Epoch:
         p, team, dt = self.params, self.team, self.dt
         if formation is not None:
             pts, theta, cap, floor = (tuple(formation) + (None, None))[:4]
@@ -360,6 +381,9 @@ class Controller:
                 raise InvalidInput(f"formation: the scale floor must be in [0, {cap:g}], got {floor}")
             formation = (pts, float(theta), cap, floor)
         start, heads = self.window_start(state)
+        observed = obstacles
+        if grow is not None:
+            obstacles = replace(obstacles, radius=obstacles.radius + grow)
         end = self.latency + dt
         oc, orad, _ = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
                             obstacles.max_accel, obstacles.radius, end)
@@ -382,13 +406,13 @@ class Controller:
             # the motion the drives are committed to until the window starts: decided by the
             # previous epoch, checked here again against the newer observation (nothing to
             # check with no pair at all)
-            swept = cert.swept_certificates(team, state.positions, start, obstacles, 0.0,
+            swept = cert.swept_certificates(team, state.positions, start, observed, 0.0,
                                             self.latency, False).get("clearance")
             committed = Certificate("committed", swept.value if swept else np.inf, 0.0)
         return _Epoch(state, obstacles, targets, start, heads, oc, orad, tc, trad, graphs,
                       cert.thresholds(p, graphs), sep,
                       self.orientation_at(start, waypoint) if formation is None else formation[1],
-                      self._waypoint(waypoint), committed, obs_sweep, soft, formation)
+                      self._waypoint(waypoint), committed, obs_sweep, soft, formation, observed)
 
     def _graphs(self, team, start, heads, oc, oprox, tc, orad, trad, obs_sweep, scale):
         """The linearized graphs for steps of ``scale`` times the speed limits."""
@@ -429,8 +453,10 @@ class Controller:
     def _threat(self, ep: _Epoch) -> str | None:
         """The closest robot-mover pair ('r0-c1') when an obstacle that moves and may turn is
         at the window start within its tolerance plus threat_time x its max_speed of a
-        robot, else None."""
-        o, T = ep.obstacles, self.params.threat_time
+        robot, else None. With late_windows K the time is longer by K (latency + dt): the
+        contingency a late command leaves a robot with needs that much more room."""
+        o = ep.obstacles
+        T = self.params.threat_time + (self.late_windows * (self.latency + self.dt) if self.params.threat_time > 0 else 0.0)
         # movers that may turn (a chaser, a patrol): a constant-velocity one is stepped around
         moving = np.flatnonzero((o.max_speed > 0) & (o.max_accel > 0)) if len(o.ids) else np.zeros(0, int)
         if T <= 0 or not len(moving):
@@ -597,15 +623,40 @@ class Controller:
         orientation rad or None for the controller's own, optionally a cap and a floor on
         the scale alpha) replacing the shape term for this epoch at that fixed orientation
         (coordinator.liveness: a shrunk formation or a column through a narrow passage);
-        the certificates are the same."""
+        the certificates are the same.
+
+        With late_windows K > 0 the step is first decided against the moving obstacles
+        grown by as much of their reach over K windows of holding after it (max_speed K dt)
+        as no robot's window start is already inside of: the margin each keeps for a late
+        command's contingency never shrinks, and grows back to the full reach as the robots
+        can. If that step is not certified, it is decided against the obstacles as observed
+        (EpochResult.continues and holds_after say what the chosen step covers)."""
+        obstacles, targets = self._check(state, obstacles, targets)
+        grow = self._growth(state, obstacles)
+        result = self._decide(state, obstacles, targets, waypoint, deadline, formation, grow)
+        if grow is None or result.certified or (deadline is not None and time.perf_counter() > deadline):
+            return result
+        return self._decide(state, obstacles, targets, waypoint, deadline, formation, None)
+
+    def _growth(self, state: TeamState, obstacles: Obstacles) -> np.ndarray | None:
+        """How far (m,) each obstacle is grown for the contingency of a late command (see
+        step), or None for none."""
+        if not self.late_windows or not len(obstacles) or not (obstacles.max_speed > 0).any():
+            return None
+        start, _ = self.window_start(state)
+        grow = cert.start_room(self.team, start, obstacles, self.latency,
+                               obstacles.max_speed * (self.late_windows * self.dt))
+        return grow if grow.any() else None
+
+    def _decide(self, state: TeamState, obstacles: Obstacles, targets: Targets, waypoint,
+                deadline: float | None, formation, grow: np.ndarray | None) -> EpochResult:
         t_start = time.perf_counter()
 
         def expired() -> bool:
             return deadline is not None and time.perf_counter() > deadline
-        obstacles, targets = self._check(state, obstacles, targets)
         p = self.params
         t0 = time.perf_counter()
-        ep = self._epoch(state, obstacles, targets, waypoint, formation)
+        ep = self._epoch(state, obstacles, targets, waypoint, formation, grow)
         acc = {"build_ms": (time.perf_counter() - t0) * 1e3, "solve_ms": 0.0, "iterations": 0,
                "solver": "not_run"}
         attempts: list[Attempt] = []
@@ -853,8 +904,11 @@ class Controller:
         vel = (pos_next - ep.start) / self.dt
         turn = (wrap_angle(th_next - ep.start_headings) / self.dt) if th_next is not None else None
         start = ep.start.copy()
-        held = cert.hold_clearance(self.team, ep.start, ep.obstacles, self.latency, self.dt)
+        observed = ep.obstacles if ep.observed is None else ep.observed
+        held = cert.hold_clearance(self.team, ep.start, observed, self.latency, self.dt)
         hold_covered = tuple(r for r, c in zip(self.team.ids, held) if c >= 0) if self.hold_robust else ()
+        continues, holds_after = (self._contingency(ep.start, pos_next, observed)
+                                  if self.late_windows and self.hold_robust else ((), {}))
         for a in (pos_next, vel, start) + ((th_next, turn) if th_next is not None else ()):
             a.setflags(write=False)
         return EpochResult(
@@ -865,7 +919,36 @@ class Controller:
             solve_ms=acc["solve_ms"], epoch_ms=(time.perf_counter() - t_start) * 1e3,
             alpha=alpha, orientation=ep.theta, message=msg, start=start, inside=tuple(inside),
             margin=margin, committed=ep.committed, hold_covered=hold_covered,
+            holds_after=holds_after, continues=continues,
         )
+
+    def _contingency(self, start: np.ndarray, end: np.ndarray,
+                     obstacles: Obstacles) -> tuple[tuple[str, ...], dict[str, int]]:
+        """What each robot's drive may do, certified, if the commands after this step come
+        late (up to late_windows windows): the robots that continue their step for the
+        first such window (moving, and clear of every obstacle and of every other robot's
+        reach while they do, cert.extension_clearance), and for each robot how many windows
+        it may then hold where that leaves it (the hold check from the observation over the
+        windows after the step, or after its continuation), robots with none left out."""
+        L, dt, K = self.latency, self.dt, self.late_windows
+        move = end - start
+        cont = (np.sqrt((move * move).sum(axis=1)) > 1e-9) & (
+            cert.extension_clearance(self.team, start, end, obstacles, L, dt) >= 0)
+        at = np.where(cont[:, None], end + move, end)
+        first = L + dt + np.where(cont, dt, 0.0)  # when each robot's holding would start
+        room = K - cont.astype(int)  # windows left for holding
+        out = np.zeros(self.team.n, int)
+        for lead in np.unique(first):
+            rows = first == lead
+            for h in range(1, int(room[rows].max(initial=0)) + 1):
+                c = cert.hold_clearance(self.team, at, obstacles, float(lead), h * dt)
+                ok = rows & (c >= 0) & (out == h - 1) & (h <= room)
+                if not ok.any():
+                    break
+                out[ok] = h
+        ids = self.team.ids
+        return (tuple(r for r, c in zip(ids, cont) if c),
+                {r: int(h) for r, h in zip(ids, out) if h})
 
 
 def _clearance(certs: dict[str, Certificate]) -> float:

@@ -9,13 +9,16 @@ latency allowance; each report says what the robot's drive is committed to until
 the controller plans from the poses that motion reaches.
 
 A robot whose agent's liveliness token goes away is *lost*: nothing commands it any more,
-and its drive finishes the command windows it already has, then holds (the world does
-exactly that). From its last report (tick j, pose q, committed velocity v until t_j + L) and
-the last command sent to it, it ends at A = q + v L, or at B = A + v_j dt if its drive took
-the command of epoch j: it is modelled as a static obstacle covering the segment A-B (centre
-its midpoint, radius half its length) with its own proximity tolerance. The others' plans
-are also safe with any robot holding instead of moving (the controller's hold-robust
-checks), so the epoch in which an agent dies is covered too.
+and its drive finishes the command windows it already has (a command's contingency
+included, Order.then), then holds (the world does exactly that). From its last report (tick
+j, pose q, committed velocity v until t_j + L) and the last command sent to it, it ends at
+A = q + v L, at B = A + v_j dt if its drive took the command of epoch j (A + 2 v_j dt if that
+command said 'continue'), or at A + v dt if the command it was executing said 'continue' and
+the next never came: it is modelled as a static obstacle covering every segment from A to
+those ends (the disc through the corners of their bounding box) with its own proximity
+tolerance. The others' plans are also safe with any robot holding instead of moving (the
+controller's hold-robust checks) or continuing (a continuation clears every other robot's
+reach), so the epoch in which an agent dies is covered too.
 
 A lost robot whose agent is back rejoins once it has reported an observation of the team's
 tick, if every certificate holds with it in the team at that state; until then it stays an
@@ -60,7 +63,9 @@ class Reported:
 @dataclass(frozen=True)
 class Order:
     """One command to send: robot, epoch, seq, observation time t (s), velocity (m/s),
-    turn rate (rad/s), certified, status, and the world-time window [start, end) (s)."""
+    turn rate (rad/s), certified, status, the world-time window [start, end) (s), and
+    what the drive does for the next window if the next command is late: 'hold' or
+    'continue' (this command once more; only where the controller certified it)."""
 
     robot: str
     epoch: int
@@ -71,6 +76,7 @@ class Order:
     certified: bool
     status: str
     window: tuple[float, float]
+    then: str = "hold"
 
 
 class CoordinatorCore:
@@ -87,7 +93,8 @@ class CoordinatorCore:
         self._live: set[str] = set()
         self._lost_tick: dict[str, int] = {}  # newest tick a robot reported before its loss
         self._refused: dict[str, str] = {}  # why a returning robot could not rejoin (logged once)
-        self._sent: dict[str, tuple[int, tuple[float, float]]] = {}  # last command: epoch, velocity
+        self._sent: dict[str, tuple[int, tuple[float, float], str]] = {}  # last command: epoch, velocity, then
+        self._continued: dict[str, int] = {}  # the last epoch whose command allowed a continuation
         self.controller = scenario.make_controller(formulation)
         self.reports: dict[str, Reported] = {}
         self.epoch = -1
@@ -248,14 +255,24 @@ class CoordinatorCore:
                 continue
             rep = self.reports.get(r.id)
             if rep is None:
-                a = b = np.array(r.position)
+                ends = [np.array(r.position)]
             else:
                 a = np.array(rep.pose[:2]) + L * np.array(rep.drive_velocity)
+                ends = [a]
                 sent = self._sent.get(r.id)
-                b = a + dt * np.array(sent[1]) if sent and sent[0] == rep.tick else a
+                if sent and sent[0] == rep.tick:  # the command it may have received, and its continuation
+                    ends.append(a + dt * (2 if sent[2] == "continue" else 1) * np.array(sent[1]))
+                if self._continued.get(r.id, -2) == rep.drive_epoch:
+                    # the command of the tick before allowed a continuation: the drive runs it
+                    # once more if the one above never arrived
+                    ends.append(a + dt * np.array(rep.drive_velocity))
+            # every stop lies on a segment from a to one of the ends: the disc around the
+            # bounding box's centre through its corners holds them all
+            pts = np.array(ends)
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
             ids.append(f"lost:{r.id}")
-            pos.append(0.5 * (a + b))
-            rad.append(0.5 * float(np.linalg.norm(b - a)))
+            pos.append(0.5 * (lo + hi))
+            rad.append(0.5 * float(np.linalg.norm(hi - lo)))
             prox.append(r.proximity)
         # static (no velocity, speed or acceleration): the disc already covers every stop
         return Obstacles(tuple(ids), np.reshape(pos, (len(ids), 2)), proximity=prox, radius=rad)  # pragma: no mutate (Obstacles shapes an empty list)
@@ -328,16 +345,20 @@ class CoordinatorCore:
                                                    self.controller.team, weights)
         record.update(base)
         orders = []
+        continues = set(res.continues)
         for i, rid in enumerate(self.active):
             turn = float(res.turn_rates[i]) if res.turn_rates is not None else 0.0
             v = res.velocities[i]
             orders.append(self._order(rid, epoch, t, (float(v[0]), float(v[1])), turn,
-                                      res.certified, res.status, window))
+                                      res.certified, res.status, window,
+                                      "continue" if rid in continues else "hold"))
         self.epoch = epoch
         self.last_result = res
         return orders, record
 
-    def _order(self, rid, epoch, t, v, turn, certified, status, window) -> Order:
+    def _order(self, rid, epoch, t, v, turn, certified, status, window, then="hold") -> Order:
         self._seq += 1
-        self._sent[rid] = (epoch, v)
-        return Order(rid, epoch, self._seq, t, v, turn, certified, status, window)
+        self._sent[rid] = (epoch, v, then)
+        if then == "continue":
+            self._continued[rid] = epoch
+        return Order(rid, epoch, self._seq, t, v, turn, certified, status, window, then)

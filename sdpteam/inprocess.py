@@ -10,7 +10,9 @@ reproduced exactly, deterministically.
 
 Faults can be injected at each step of an epoch (:class:`Fault`): an agent that dies before
 reporting, after the coordinator sent its command but before receiving it, or after handing
-it to the drive.
+it to the drive. A command can be made late (``late``: (robot, epoch) pairs): its agent
+refuses it as a real-time agent refuses one that arrives after its window started, and the
+robot holds for that window.
 """
 
 from __future__ import annotations
@@ -95,7 +97,7 @@ class Team:
             if f.back == k and phase == "before_report" and f.robot not in self.alive:
                 self.restart(f.robot)
 
-    def epoch(self, k: int, faults=(), keep_substeps: bool = False) -> EpochLog:
+    def epoch(self, k: int, faults=(), keep_substeps: bool = False, late=frozenset()) -> EpochLog:
         w = self.world
         t = w.world.t
         self._faults(faults, k, "before_report")
@@ -119,12 +121,16 @@ class Team:
             for o in orders:
                 if o.robot not in self.alive:
                     continue
+                if (o.robot, o.epoch) in late:  # arrives after its window started: refused, hold
+                    w.schedule(o.robot, o.epoch, (0.0, 0.0), 0.0, "late", o.window, self.scenario.latency)
+                    continue
                 verdict, applied = self.agents[o.robot].on_command(
-                    o.robot, o.epoch, o.seq, o.velocity, o.turn_rate, o.t, o.window, t, self.coordinator.term)
+                    o.robot, o.epoch, o.seq, o.velocity, o.turn_rate, o.t, o.window, t, self.coordinator.term,
+                    o.then)
                 if applied is not None:
                     w.schedule(o.robot, applied.epoch, applied.velocity, applied.turn_rate,
                                applied.reason, (applied.window_start, applied.window_end),
-                               applied.latency)
+                               applied.latency, applied.then)
             self._faults(faults, k, "after_command")
         lost = (set(w.world.robot_ids) - self.alive) | set(self.coordinator.lost)
         log_entry = EpochLog(k, w.world.snapshot(), result, {}, inputs=inputs)
@@ -147,12 +153,14 @@ class Team:
 
 def run(scenario: Scenario, epochs: int | None = None, formulation=None,
         on_epoch: Callable[[EpochLog], None] | None = None, keep_substeps: bool = False,
-        faults=()) -> list[EpochLog]:
-    """Run ``epochs`` (default: the scenario's) epochs; return the list of EpochLog."""
+        faults=(), late=()) -> list[EpochLog]:
+    """Run ``epochs`` (default: the scenario's) epochs; return the list of EpochLog.
+    late: (robot, epoch) pairs whose command arrives late (the robot holds that window)."""
+    late = frozenset(late)
     team = Team(scenario, formulation)
     logs = []
     for k in range(epochs or scenario.epochs):
-        entry = team.epoch(k, faults, keep_substeps)
+        entry = team.epoch(k, faults, keep_substeps, late)
         logs.append(entry)
         if on_epoch is not None:
             on_epoch(entry)

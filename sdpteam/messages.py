@@ -249,6 +249,14 @@ def _rule_time(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
         yield "t", why
 
 
+CONTINGENCIES: tuple[str, ...] = ("hold", "continue")  # Command.then
+
+
+def _rule_then(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
+    if values["then"] not in CONTINGENCIES:
+        yield "then", f"expected one of {CONTINGENCIES}, got {str(values['then'])[:40]!r}"
+
+
 def _rule_robot(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
     try:
         validate_robot_id(values["robot"])
@@ -430,7 +438,10 @@ class Command:
         status: controller status, e.g. ``"optimal"`` or ``"fallback_hold"``.
         window_start, window_end: the world-time window (s) the command is valid for: t +
             latency allowance and that plus dt. An agent that receives it after
-            window_start refuses it as late, and the robot holds for the window.
+            window_start refuses it as late, and the robot's drive runs its contingency.
+        then: the drive's contingency for the window after this one, should the next
+            command not arrive in time: ``"hold"`` or ``"continue"`` (this command once
+            more, then hold; sent only where the coordinator certified it).
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/command"
@@ -447,6 +458,7 @@ class Command:
     window_start: float
     window_end: float
     term: int = 1
+    then: str = "hold"
 
     __post_init__ = _post_init
 
@@ -454,6 +466,7 @@ class Command:
     def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
         yield from _rule_robot(v)
         yield from _rule_counters(v, "epoch", "seq", "term")
+        yield from _rule_then(v)
         yield from _rule_time(v)
         yield from _rule_bounds(v, t="time", velocity="speed", turn_rate="turn_rate")
         yield from _rule_window(v)
@@ -476,6 +489,8 @@ class Applied:
         window_start, window_end: the world-time window (s).
         latency: seconds from the command's observation (its ``t``) to its arrival at the
             agent, by the agent's estimate of world time.
+        then: the command's contingency (Command.then), which the drive runs for the next
+            window if no command for it arrives in time (``"hold"`` for the other reasons).
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/applied"
@@ -490,6 +505,7 @@ class Applied:
     window_start: float
     window_end: float
     latency: float
+    then: str = "hold"
 
     __post_init__ = _post_init
 
@@ -497,6 +513,7 @@ class Applied:
     def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
         yield from _rule_robot(v)
         yield from _rule_counters(v, "epoch", "seq")
+        yield from _rule_then(v)
         if v["reason"] not in APPLIED_REASONS:
             yield "reason", f"expected one of {APPLIED_REASONS}, got {v['reason']!r}"
         yield from _rule_bounds(v, velocity="speed", turn_rate="turn_rate", latency="time")

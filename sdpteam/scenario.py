@@ -139,12 +139,16 @@ class WorldConfig:
     tolerance does not count as contact. latency: the latency allowance (s), from an
     observation to the start of the window its command is executed in; None: 0 in lockstep,
     dt/2 in real time (Scenario.latency). A command that reaches its agent later is refused
-    and the robot holds for that window."""
+    and the robot holds for that window. late_windows: how many windows in a row a robot may
+    hold (late commands, a lost agent) with the team still certified against obstacles; the
+    controller keeps each step's end clear of every mover's reach over that many more
+    windows. None: 1 in real time, 0 in lockstep (Scenario.late_windows)."""
 
     substeps: int = 5
     mode: str = "lockstep"
     audit_margin: float = 1e-6
     latency: float | None = None
+    late_windows: int | None = None
 
 
 @dataclass(frozen=True)
@@ -235,7 +239,8 @@ class Scenario:
             goal = Goal(np.array(wp), w)
         shape = None if self.shape is None else np.array(self.shape, float)[keep]
         return Controller(self.robot_specs(robot_ids), shape, self.controller_params(), self.dt,
-                          goal=goal, formulation=formulation, latency=self.latency)
+                          goal=goal, formulation=formulation, latency=self.latency,
+                          late_windows=self.late_windows)
 
     def follow_waypoint(self, targets) -> np.ndarray | None:
         """This epoch's waypoint when the goal follows a target: the target's predicted
@@ -276,7 +281,7 @@ class Scenario:
             "targets": [{"id": t.id, "motion": t.motion, "max_speed": t.max_speed,
                          "max_accel": None if math.isinf(t.max_accel) else t.max_accel}
                         for t in self.targets],
-            "mode": self.world.mode, "latency": self.latency,
+            "mode": self.world.mode, "latency": self.latency, "late_windows": self.late_windows,
             "shape": None if self.shape is None else [list(p) for p in self.shape],
             "goal": (list(self.goal.waypoint) if self.goal and self.goal.waypoint else None),
             "follow": self.goal.follow if self.goal else None,
@@ -293,6 +298,15 @@ class Scenario:
         if self.world.latency is not None:
             return self.world.latency
         return 0.5 * self.dt if self.world.mode == "realtime" else 0.0
+
+    @property
+    def late_windows(self) -> int:
+        """Windows in a row a robot may hold with the certificates still covering it
+        (WorldConfig.late_windows; default 1 in real time, where a command can be late, and
+        0 in lockstep, where the world waits for it)."""
+        if self.world.late_windows is not None:
+            return self.world.late_windows
+        return 1 if self.world.mode == "realtime" else 0
 
     def obstacles_observed(self):
         """The obstacles as the controller would see them at the start: positions, the
@@ -321,14 +335,16 @@ class Scenario:
     def sensing_violations(self) -> list:
         """The sensing-horizon rule (DESIGN.md section 3): an obstacle first seen at the
         edge of a robot's sensing radius R must not be able to reach its tolerance before
-        the next observation's command takes over, i.e. within dt + latency:
+        the next observation's command takes over, i.e. within dt + latency, nor while the
+        robot may then hold for late_windows windows (K):
 
-            R >= max(p_robot, p_obstacle) + (v_robot + V_obstacle) (dt + latency).
+            R >= max(p_robot, p_obstacle) + v_robot (dt + latency) + V_obstacle (dt + latency + K dt).
 
         One violation per obstacle class (proximity, max_speed), naming the robots, the
         obstacles and the fix."""
         from coordinator.certificates import Violation
         horizon = self.dt + self.latency
+        held = horizon + self.late_windows * self.dt
         classes: dict[tuple[float, float], list[str]] = {}
         for o in self.obstacles:
             classes.setdefault((o.proximity, o.max_speed), []).append(o.id)
@@ -337,7 +353,7 @@ class Scenario:
             short = []
             need_max = 0.0
             for r in self.robots:
-                need = max(r.proximity, p_o) + (r.max_speed + v_o) * horizon
+                need = max(r.proximity, p_o) + r.max_speed * horizon + v_o * held
                 if r.sensing_radius < need - 1e-12:
                     short.append(r.id)
                     need_max = max(need_max, need)
@@ -346,12 +362,13 @@ class Scenario:
                 obs = ", ".join(oids[:6]) + (f" and {len(oids) - 6} more" if len(oids) > 6 else "")
                 out.append(Violation(
                     "sensing_horizon", f"{short[0]}/{oids[0]}",
-                    f"robots {names}: sensing_radius below max(p) + (v_robot + V) (dt + latency) "
-                    f"= {need_max:.3f} m for obstacles {obs} (proximity {p_o:g} m, max_speed "
-                    f"{v_o:g} m/s, dt {self.dt:g} s, latency {self.latency:g} s): such an obstacle "
-                    f"first sensed at the edge could reach the tolerance within one epoch. Raise "
+                    f"robots {names}: sensing_radius below max(p) + v_robot (dt + latency) + V (dt + "
+                    f"latency + late_windows dt) = {need_max:.3f} m for obstacles {obs} (proximity "
+                    f"{p_o:g} m, max_speed {v_o:g} m/s, dt {self.dt:g} s, latency {self.latency:g} s, "
+                    f"late_windows {self.late_windows}): such an obstacle first sensed at the edge "
+                    f"could reach the tolerance within one epoch and the holds it covers. Raise "
                     f"sensing_radius to at least {need_max:.3f} m, or lower the obstacles' "
-                    "max_speed, dt or the latency"))
+                    "max_speed, dt, the latency or [world] late_windows"))
         return out
 
 
@@ -545,7 +562,7 @@ def _build(data: dict, source: str) -> Scenario:
     except InvalidInput as exc:
         raise ScenarioError(f"[liveness]: {exc}") from None
     world = data.get("world", {})
-    _keys(world, {"substeps", "mode", "audit_margin", "latency"}, "[world]")
+    _keys(world, {"substeps", "mode", "audit_margin", "latency", "late_windows"}, "[world]")
     subs = world.get("substeps", 5)
     if isinstance(subs, bool) or not isinstance(subs, int) or subs < 1:
         raise ScenarioError("[world].substeps: expected a positive integer")
@@ -558,8 +575,14 @@ def _build(data: dict, source: str) -> Scenario:
         if latency >= dt:
             raise ScenarioError(f"[world].latency: {latency:g} s must be below dt = {dt:g} s "
                                 "(a command is executed within the epoch after its observation)")
+    late = world.get("late_windows")
+    if late is not None:
+        from coordinator.controller import MAX_LATE_WINDOWS
+        if isinstance(late, bool) or not isinstance(late, int) or not 0 <= late <= MAX_LATE_WINDOWS:
+            raise ScenarioError(f"[world].late_windows: expected an integer in [0, {MAX_LATE_WINDOWS}] "
+                                f"(windows in a row a robot may hold), got {late!r}")
     wc = WorldConfig(subs, mode, _num(world.get("audit_margin", 1e-6), "[world].audit_margin",
-                                      nonneg=True, kind="distance"), latency)
+                                      nonneg=True, kind="distance"), latency, late)
     agent = data.get("agent", {})
     _keys(agent, {"watchdog"}, "[agent]")
     ac = AgentConfig(_num(agent.get("watchdog", 0.5), "[agent].watchdog", positive=True, kind="time"))

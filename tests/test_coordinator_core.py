@@ -168,20 +168,25 @@ def test_a_robot_lost_before_it_ever_reported_is_an_obstacle_at_its_start(core):
 
 def test_the_lost_robot_obstacle_follows_its_committed_motion_in_real_time(request):
     """With a latency allowance the last report's drive commitment moves the obstacle: the
-    robot stops at A = q + v L (no command taken) or at B = A + v_j dt."""
+    robot stops at A = q + v L (no command taken), or, where the command it is executing
+    allowed a continuation, anywhere up to A + v dt (that command once more)."""
     text = (request.config.rootpath / FORMATION).read_text().replace('mode = "lockstep"', 'mode = "realtime"')
-    core = CoordinatorCore(loads(text))
-    L = core.latency
-    assert L > 0
-    sc, ids = team_up(core)
-    core.solve(0)
-    for rid in ids:
-        core.offer(report(sc, rid, 1, drive=(0.6, 0.0) if rid == "r5" else (0.0, 0.0)))
-    core.set_live(set(ids) - {"r5"})  # lost after reporting tick 1, before its command
-    obs = core.lost_obstacles(core.lost)
-    q = np.array(sc.robot("r5").position)
-    np.testing.assert_allclose(obs.positions[0], q + [0.6 * L, 0.0])
-    assert obs.radius[0] == 0.0
+    for late_windows in (0, 1):
+        core = CoordinatorCore(loads(text.replace('mode = "realtime"', f'mode = "realtime"\nlate_windows = {late_windows}')))
+        L, dt = core.latency, core.scenario.dt
+        assert L > 0
+        sc, ids = team_up(core)
+        orders, _ = core.solve(0)
+        then = next(o.then for o in orders if o.robot == "r5")
+        assert then == ("continue" if late_windows else "hold")  # the open start: it may go on
+        for rid in ids:
+            core.offer(report(sc, rid, 1, drive=(0.6, 0.0) if rid == "r5" else (0.0, 0.0)))
+        core.set_live(set(ids) - {"r5"})  # lost after reporting tick 1, before its command
+        obs = core.lost_obstacles(core.lost)
+        a = np.array(sc.robot("r5").position) + [0.6 * L, 0.0]
+        b = a + ([0.6 * dt, 0.0] if then == "continue" else [0.0, 0.0])
+        np.testing.assert_allclose(obs.positions[0], (a + b) / 2)
+        assert obs.radius[0] == pytest.approx(np.linalg.norm(b - a) / 2)
 
 
 class Marked:

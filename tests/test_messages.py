@@ -32,7 +32,7 @@ SAMPLES: dict[str, Any] = {
                        obstacles=(OBSTACLE, OBSTACLE), targets=()),
     "command": m.Command(robot="r1", epoch=4, seq=4, t=0.8, velocity=(0.2, -0.1),
                          turn_rate=0.05, certified=True, status="optimal", window_start=0.85,
-                         window_end=0.95),
+                         window_end=0.95, then="continue"),
     "applied": m.Applied(robot="r1", epoch=4, seq=4, velocity=(0.0, 0.0), turn_rate=0.0,
                          reason="late", window_start=0.85, window_end=0.95, latency=0.061),
     "diagnostics": m.Diagnostics(epoch=4, t=0.8, record={
@@ -194,6 +194,9 @@ MALFORMED = [
     ("window-negative", "applied", lambda d: _set(_set(d, ("window_start",), -1.0), ("window_end",), 0.0),
      "window_start"),
     ("latency-absurd", "applied", lambda d: _set(d, ("latency",), 1e10), "latency"),
+    ("bad-then", "command", lambda d: _set(d, ("then",), "sprint"), "field 'then': expected one of"),
+    ("then-not-str", "applied", lambda d: _set(d, ("then",), 1), "then"),
+    ("then-missing", "command", lambda d: {k: v for k, v in d.items() if k != "then"}, "then"),
 ]
 
 

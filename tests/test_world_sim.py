@@ -499,7 +499,7 @@ def test_the_epoch_record_is_the_run_directorys_contract():
         "k": 0, **truth, "lambda2": diag["lambda2"], "status": "optimal", "certified": True,
         "claimed_certified": True, "solve_ms": 1.5, "epoch_ms": 2.5, "terms": {"goal": 3.0},
         "certificates": diag["certificates"], "contacts": 0, "applied": ["command", "none"],
-        "executed": [[[0, "command"]], []], "late": [], "commanded": ["a", "b"],
+        "executed": [[[0, "command"]], []], "late": [], "uncovered": [], "commanded": ["a", "b"],
         "diagnostics_epoch": 0, "progress": diag["progress"], "waypoint": [3.0, 4.0],
     }  # b held without a command, and holding b was covered: still certified
     none = core.step(1, None)

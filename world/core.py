@@ -9,7 +9,9 @@ drives execute the window of epoch k - 1 over [t_k, t_k + L) and the window of e
 robot's drive executed, and it is logged ``certified`` only when the world executed what the
 coordinator certified: the coordinator certified epoch k, every robot it commanded executed
 epoch k's command as sent (not clipped), or held where the coordinator's checks covered it
-holding (``hold_covered``: a late command, an agent that died mid-epoch), and the same held
+holding (``hold_covered``: a late command, an agent that died mid-epoch) or it holds where a
+certified step of its own left it, within the windows of holding that step covers
+(``holds_after``, at most the scenario's ``late_windows``), and the same held
 for the part of the previous window that falls into this epoch (for epoch 0, the committed
 motion the coordinator checked). An epoch with an FCL contact that is logged certified would be a
 wrong certificate: it is logged as an error.
@@ -36,6 +38,7 @@ log = logging.getLogger(__name__)
 DIAGNOSTICS_AHEAD = 2  # epochs ahead of the world a diagnostics record or window may be for
 AS_CERTIFIED = ("command",)  # drive reasons that execute the certified step as planned
 HELD = ("late", "lost", "none")  # the drive held for the window instead
+CONTINUED = "continue"  # the drive ran the previous command's contingency: that command once more
 
 
 def _finite_number(x: object) -> bool:
@@ -47,7 +50,7 @@ def diagnostics_problem(record: dict, robot_ids) -> str | None:
     (None if nothing): the fields the world acts on must have their types and name known
     robots; everything else is only logged."""
     ids = set(robot_ids)
-    for name in ("lost", "active", "hold_covered"):
+    for name in ("lost", "active", "hold_covered", "continues"):
         v = record.get(name)
         if v is None:
             continue
@@ -56,6 +59,15 @@ def diagnostics_problem(record: dict, robot_ids) -> str | None:
         unknown = sorted(set(v) - ids)
         if unknown:
             return f"field '{name}' names unknown robot(s) {', '.join(map(repr, unknown[:3]))}"
+    holds = record.get("holds_after")
+    if holds is not None:
+        if not isinstance(holds, dict) or not all(
+                isinstance(r, str) and isinstance(h, int) and not isinstance(h, bool) and h >= 0
+                for r, h in holds.items()):
+            return "field 'holds_after' must map robot ids to whole numbers of windows >= 0"
+        unknown = sorted(set(holds) - ids)
+        if unknown:
+            return f"field 'holds_after' names unknown robot(s) {', '.join(map(repr, unknown[:3]))}"
     if "certified" in record and not isinstance(record["certified"], bool):
         return f"field 'certified' must be a bool, got {type(record['certified']).__name__}"
     status = record.get("status")
@@ -89,6 +101,11 @@ class WorldCore:
         self.scenario = scenario
         self.world = World(scenario)
         self.latency = scenario.latency
+        self.late_windows = scenario.late_windows
+        # robot -> (what its last certified step covers next: 'continue' or 'hold', and the
+        # windows of holding it covers after that)
+        self._cover: dict[str, tuple[str, int]] = {}
+        self.uncovered: Counter = Counter()  # robot -> windows it held with no certificate covering it
         self.auditor = CollisionAuditor(
             scenario.robot_ids, [r.proximity for r in scenario.robots],
             [o.id for o in scenario.obstacles], [o.proximity for o in scenario.obstacles],
@@ -98,7 +115,8 @@ class WorldCore:
         self.min_sep = {"robot_robot": None, "robot_obstacle": None}
         self.epochs: list[dict] = []
         self._window_ok: dict[int, bool] = {}  # epoch -> its window executed as certified
-        self.late: Counter = Counter()  # robot -> windows it held for a late command
+        self.late: Counter = Counter()  # robot -> windows whose command came late (held, or continued)
+        self._late_on: set[tuple[str, int]] = set()  # (robot, epoch): late, the contingency ran on
         self.latencies: list[float] = []  # of every command delivered (late ones too), s
         self.wrong_certificates = 0  # epochs with a contact logged certified (must stay 0)
         self.refused: Counter = Counter()  # robot -> command windows refused as implausible
@@ -107,16 +125,26 @@ class WorldCore:
 
     # ------------------------------------------------------------------ inputs
     def schedule(self, robot: str, epoch: int, velocity, turn_rate: float, reason: str,
-                 window: tuple[float, float], latency: float) -> Window | None:
-        """An agent hands its robot's drive a command window (reason as in Applied). A
-        'watchdog' stop cancels the windows that have not started; returns the window as
+                 window: tuple[float, float], latency: float, then: str = "hold") -> Window | None:
+        """An agent hands its robot's drive a command window (reason and ``then`` as in
+        Applied). A 'watchdog' stop cancels the windows that have not started; a command
+        whose window has started already is refused like a 'late' one. A late command leaves
+        the drive with what it has for the window: the previous command's contingency
+        ('continue': that command once more) or nothing (it holds). Returns the window as
         the drive executes it (None for a stop)."""
         i = self.world.index(robot)
         if reason == "watchdog":
             self.world.drives[i] = [w for w in self.world.drives[i] if w.start <= self.world.t]
             return None
+        if reason in ("command", "limit") and float(window[0]) < self.world.t - 1e-9:  # pragma: no mutate (> vs >= at a 1e-9 rounding guard)
+            reason = "late"  # it arrived after its window started (by the world's clock)
         if reason == "late":
-            velocity, turn_rate = (0.0, 0.0), 0.0
+            kept = next((w for w in self.world.drives[i] if w.epoch == epoch and w.reason == CONTINUED), None)
+            if kept is not None:  # the contingency runs on
+                self.latencies.append(float(latency))
+                self._late_on.add((robot, epoch))
+                return kept
+            velocity, turn_rate, then = (0.0, 0.0), 0.0, "hold"
         # the world trusts physics, not agents: a window for an epoch that is not near, or
         # one that starts far ahead, is refused; one longer than an epoch ends after dt
         current, dt = len(self.epochs), self.scenario.dt
@@ -145,12 +173,18 @@ class WorldCore:
                             "within the robot's limits", robot, epoch, math.hypot(*velocity), turn_rate)
         if win.reason in ("command", "limit", "late"):  # every command that reached its agent
             self.latencies.append(float(latency))
+        if then == "continue" and win.reason in ("command", "limit") \
+                and not any(w.epoch == epoch + 1 for w in self.world.drives[i]):
+            # the drive's contingency: this command once more, unless the next one arrives in time
+            self.world.schedule(i, Window(epoch + 1, win.end, win.end + dt, win.velocity,
+                                          win.turn_rate, CONTINUED))
         return win
 
     def scheduled(self, robot: str, epoch: int) -> bool:
-        """Whether robot's drive has a window for ``epoch`` (commanded or refused late)."""
+        """Whether robot's drive has a window for ``epoch`` from its agent (commanded or
+        refused late; a contingency is not one)."""
         i = self.world.index(robot)
-        return any(w.epoch == epoch for w in self.world.drives[i])
+        return any(w.epoch == epoch and w.reason != CONTINUED for w in self.world.drives[i])
 
     # ------------------------------------------------------------------ outputs
     def observation(self, i: int):
@@ -190,7 +224,8 @@ class WorldCore:
             ran = {e: r for e, r, _ in runs}
             if k in ran:
                 reasons.append(ran[k])
-                if ran[k] == "late":
+                if ran[k] == "late" or (rid, k) in self._late_on:
+                    self._late_on.discard((rid, k))
                     late.append(rid)
                     self.late[rid] += 1
             elif rid in lost:
@@ -201,8 +236,39 @@ class WorldCore:
         active = set(d.get("active") or ())
         covered = set(d.get("hold_covered") or ())
         claimed = d.get("certified") is True
-        ok = claimed and all(reasons[i] in AS_CERTIFIED or (reasons[i] in HELD and rid in covered)
-                             for i, rid in enumerate(w.robot_ids) if rid in active)
+        holds_after = d.get("holds_after") or {}
+        continues = set(d.get("continues") or ())
+        uncovered = []
+        for i, rid in enumerate(w.robot_ids):
+            mode, left = self._cover.get(rid, ("hold", 0))
+            if reasons[i] == CONTINUED:  # covered only where the step before certified it
+                self._cover[rid] = ("hold", left if mode == "continue" else 0)
+                if rid in active and mode != "continue":
+                    uncovered.append(rid)
+            elif reasons[i] in HELD:
+                prior = mode == "hold" and left > 0
+                self._cover[rid] = ("hold", max(left - 1, 0) if mode == "hold" else 0)
+                if rid in active and rid not in covered and not prior:
+                    uncovered.append(rid)
+            elif claimed and reasons[i] in AS_CERTIFIED and rid in active:
+                # a certified step of its own covers the contingency that may follow it
+                go = rid in continues and self.late_windows > 0
+                self._cover[rid] = ("continue" if go else "hold",
+                                    max(0, min(holds_after.get(rid, 0), self.late_windows - go)))
+            else:
+                self._cover[rid] = ("hold", 0)
+        for rid in uncovered:
+            self.uncovered[rid] += 1
+            if self._throttle(("uncovered", rid)) is not None:  # pragma: no mutate (a log throttle key)
+                why = reasons[w.robot_ids.index(rid)]
+                log.warning("world: %s %s in epoch %d (%s) where no certificate covered it: neither "
+                            "this epoch's hold check nor its last certified step (which covers its "
+                            "contingency for at most %d window(s), [world] late_windows); %d such "
+                            "window(s)", rid, "continued" if why == CONTINUED else "held", k, why,
+                            self.late_windows, self.uncovered[rid])
+        ok = claimed and not uncovered and all(
+            reasons[i] in AS_CERTIFIED or reasons[i] in HELD or reasons[i] == CONTINUED
+            for i, rid in enumerate(w.robot_ids) if rid in active)
         self._window_ok[k] = ok
         if L == 0:
             head_ok = True
@@ -210,6 +276,7 @@ class WorldCore:
             head_ok = (d.get("committed") or {}).get("passed") is True
         else:
             head_ok = self._window_ok.get(k - 1) is True
+        self._late_on = {x for x in self._late_on if x[1] > k}  # pragma: no mutate (memory only)
         self._window_ok.pop(k - 2, None)  # pragma: no mutate (memory only: k - 1 is all a later epoch reads)
         contacts = self.contacts - before
         certified = ok and head_ok
@@ -231,6 +298,7 @@ class WorldCore:
             "applied": reasons,
             "executed": executed,
             "late": late,
+            "uncovered": uncovered,
             "commanded": sorted(active),
             "diagnostics_epoch": d.get("epoch", k if diag is not None else None),
             # the coordinator's liveness record and waypoint (its claims; the summary judges
@@ -252,6 +320,7 @@ class WorldCore:
             "max": float(lat.max()) if len(lat) else None,
         }
         s["late_windows"] = dict(sorted(self.late.items()))
+        s["uncovered_windows"] = dict(sorted(self.uncovered.items()))
         slots = len(self.epochs) * len(self.world.robot_ids)  # (epoch, robot) windows
         s["late_fraction"] = sum(self.late.values()) / slots if slots else 0.0
         s["wrong_certificates"] = self.wrong_certificates

@@ -132,8 +132,10 @@ class Movers:
 class Window:
     """One command as a robot's drive executes it: velocity (m/s) and turn rate (rad/s) over
     the world-time window [start, end) (s), for the coordinator's epoch ``epoch``. reason:
-    'command' (as commanded), 'limit' (clipped to the robot's physical limits) or 'late'
-    (the command missed its window: the robot holds, velocity 0)."""
+    'command' (as commanded), 'limit' (clipped to the robot's physical limits), 'late'
+    (the command missed its window: the robot holds, velocity 0) or 'continue' (the
+    contingency of the previous command: that command once more, until a command for this
+    epoch arrives in time)."""
 
     epoch: int
     start: float

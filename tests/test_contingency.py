@@ -1,0 +1,377 @@
+"""What a robot's drive does when its next command is late, and what covers it
+(coordinator.controller: continues, holds_after and the grown obstacles; world.core: the
+contingency window and its bookkeeping; sdpteam.inprocess: late commands injected).
+
+Every bound is checked against brute force written here: obstacle and robot motions
+sampled inside their declared bounds, the worst ones included (straight at the robot at
+full speed), and ground truth recomputed at every integration substep of closed-loop runs.
+"""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import pytest
+
+from coordinator.certificates import TeamArrays, extension_clearance, start_room
+from coordinator.model import ControllerParams, Goal, Obstacles, RobotSpec, TeamState
+from coordinator.controller import Controller
+from sdpteam import classes, inprocess, scenario
+from sdpteam.errors import InvalidInput
+from sdpteam.scenario import ScenarioError
+from world.core import WorldCore, diagnostics_problem
+
+
+def _team(n, prox=0.3, speed=1.0):
+    return TeamArrays(tuple(RobotSpec(f"r{i}", speed, prox, 3.0) for i in range(n)))
+
+
+def _worst_distance(point_at, times, centre, radius_at):
+    """min over ``times`` of |point(t) - centre| - radius(t): the distance to a disc whose
+    radius is how far the body can have come; the body heading straight for the point at
+    full speed reaches it, so this is the true worst case."""
+    return min(np.linalg.norm(point_at(t) - centre) - radius_at(t) for t in times)
+
+
+# ----------------------------------------------------------------- the exact checks
+
+def test_the_extension_clearance_is_a_lower_bound_and_tight_against_brute_force():
+    rng = np.random.default_rng(3)
+    lead, dt = 0.05, 0.1
+    for trial in range(40):
+        n, m = 3, 2
+        team = _team(n, prox=float(rng.uniform(0.2, 0.4)), speed=1.0)
+        start = rng.uniform(-1.5, 1.5, (n, 2))
+        end = start + rng.uniform(-0.1, 0.1, (n, 2))
+        obs = Obstacles(("a", "b"), rng.uniform(-2, 2, (m, 2)), np.zeros((m, 2)), [0.4, 0.3],
+                        rng.uniform(0.2, 1.2, m), [np.inf, np.inf])
+        got = extension_clearance(team, start, end, obs, lead, dt)
+        u = np.linspace(0.0, dt, 401)
+        for i in range(n):
+            move = end[i] - start[i]
+            at = lambda s, i=i, move=move: end[i] + (s / dt) * move  # s: time into the next window
+            brute = np.inf
+            for k in range(m):  # obstacle k can be anywhere within V (lead + dt + s) of its observation
+                tol = max(team.proximity[i], obs.proximity[k])
+                brute = min(brute, _worst_distance(at, u, obs.positions[k],
+                                                   lambda s, k=k: obs.max_speed[k] * (lead + dt + s)) - tol)
+            for j in range(n):  # robot j anywhere within v_j (dt + s) of its window start
+                if j != i:
+                    tol = max(team.proximity[i], team.proximity[j])
+                    brute = min(brute, _worst_distance(at, u, start[j],
+                                                       lambda s, j=j: team.max_speed[j] * (dt + s)) - tol)
+            assert got[i] <= brute + 1e-9, (trial, i)
+            assert brute - got[i] < 1e-6, (trial, i)
+
+
+def test_start_room_is_each_movers_smallest_start_margin_clipped():
+    team = _team(2)
+    start = np.array([[0.0, 0.0], [3.0, 0.0]])
+    obs = Obstacles(("near", "far", "rock"), np.array([[1.0, 0.0], [20.0, 0.0], [0.0, 0.9]]),
+                    np.zeros((3, 2)), [0.4, 0.4, 0.4], [0.5, 0.5, 0.0], [np.inf, np.inf, 0.0])
+    most = np.array([0.3, 0.3, 0.3])
+    got = start_room(team, start, obs, 0.05, most)
+    # near: 1.0 - 0.4 - 0.5 * 0.05 = 0.575 from r0, clipped to 0.3; far: 0.3; rock: static, 0
+    np.testing.assert_allclose(got, [0.3, 0.3, 0.0])
+    got = start_room(team, start, obs, 0.05, np.array([1.0, 1.0, 1.0]))
+    np.testing.assert_allclose(got, [0.575, 1.0, 0.0])
+    inside = Obstacles(("c",), np.array([[0.2, 0.0]]), np.zeros((1, 2)), [0.4], [0.5], [np.inf])
+    assert start_room(team, start, inside, 0.05, np.array([0.3]))[0] == 0.0  # never below 0
+
+
+# ---------------------------------------------------------------- the controller
+
+def _fleeing(late_windows: int, latency: float = 0.05, gap: float = 1.2):
+    """One robot with a chaser behind it and its goal ahead: it runs from the chaser."""
+    robots = (RobotSpec("r0", 1.0, 0.3, 3.0),)
+    ctrl = Controller(robots, None, ControllerParams(), 0.1, goal=Goal(np.array([10.0, 0.0])),
+                      latency=latency, late_windows=late_windows)
+    state = TeamState(np.array([[0.0, 0.0]]))
+    chaser = Obstacles(("c",), np.array([[-gap, 0.0]]), np.array([[0.8, 0.0]]), [0.4], [0.8], [np.inf])
+    return ctrl, state, chaser
+
+
+def test_a_certified_step_says_which_robots_may_continue_and_hold_and_brute_force_agrees():
+    ctrl, state, chaser = _fleeing(late_windows=2)
+    res = ctrl.step(state, chaser)
+    assert res.certified and res.continues == ("r0",)
+    L, dt = ctrl.latency, ctrl.dt
+    end, move = res.positions[0], res.positions[0] - res.start[0]
+    u = np.linspace(0.0, dt, 201)
+    # the continuation, against the chaser anywhere within 0.8 m/s of its observation
+    cont = _worst_distance(lambda s: end + s / dt * move, u, chaser.positions[0],
+                           lambda s: 0.8 * (L + dt + s)) - 0.4
+    assert cont >= -1e-9
+    # then the holds it claims, at the continuation's end
+    h = res.holds_after.get("r0", 0)
+    assert 0 <= h <= 1  # the continuation used one of the two windows
+    if h:
+        at = end + move
+        held = _worst_distance(lambda s: at, np.linspace(0, h * dt, 201), chaser.positions[0],
+                               lambda s: 0.8 * (L + 2 * dt + s)) - 0.4
+        assert held >= -1e-9
+
+
+def test_holding_is_claimed_only_for_the_windows_brute_force_allows():
+    robots = (RobotSpec("r0", 0.05, 0.3, 3.0),)  # too slow to get away: the holds it can claim vary
+    seen = set()
+    for gap in (0.8, 0.9, 1.0, 1.1, 1.25, 1.4, 2.0):
+        ctrl = Controller(robots, None, ControllerParams(), 0.1, latency=0.05, late_windows=5)
+        state = TeamState(np.array([[0.0, 0.0]]))
+        chaser = Obstacles(("c",), np.array([[gap, 0.0]]), np.zeros((1, 2)), [0.4], [0.8], [np.inf])
+        res = ctrl.step(state, chaser)  # no goal: it only gives way to the chaser, slowly
+        assert res.certified
+        L, dt = ctrl.latency, ctrl.dt
+        end, move = res.positions[0], res.positions[0] - res.start[0]
+        go = res.continues == ("r0",)
+        at, first = (end + move, L + 2 * dt) if go else (end, L + dt)
+        # the largest h with the hold at ``at`` clear until first + h dt, recomputed
+        brute = max([j for j in range(6 - go)
+                     if np.linalg.norm(at - chaser.positions[0]) - 0.4 - 0.8 * (first + j * dt) >= -1e-12])
+        assert res.holds_after.get("r0", 0) == brute, (gap, res.holds_after, brute)
+        seen.add(brute)
+    assert len(seen) >= 3  # the gaps cover several counts
+
+
+def test_the_margin_for_a_late_command_never_shrinks_while_a_step_can_keep_it():
+    """A chaser at 0.8 m/s behind a robot at 1 m/s: against the disc grown by what it can
+    reach in the late window, a step's end keeps at least the margin its start had (up to
+    that growth) — checked from the chaser's worst case, epoch after epoch."""
+    ctrl, state, _ = _fleeing(late_windows=1)
+    L, dt = ctrl.latency, ctrl.dt
+    q, c = np.array([0.0, 0.0]), np.array([-0.95, 0.0])
+    for k in range(15):
+        chaser = Obstacles(("c",), c[None], np.array([[0.8, 0.0]]), [0.4], [0.8], [np.inf])
+        before = np.linalg.norm(q - c) - 0.4 - 0.8 * L
+        res = ctrl.step(TeamState(q[None]), chaser)
+        assert res.certified
+        end = res.positions[0]
+        after = np.linalg.norm(end - c) - 0.4 - 0.8 * (L + dt)
+        assert after >= min(before, 0.8 * dt) - 1e-6, (k, before, after)
+        q, c = end, c + 0.8 * dt * (end - c) / np.linalg.norm(end - c)  # the chaser beelines
+
+
+def test_without_late_windows_nothing_is_continued_or_claimed():
+    ctrl, state, chaser = _fleeing(late_windows=0)
+    res = ctrl.step(state, chaser)
+    assert res.certified and res.continues == () and res.holds_after == {}
+    assert res.to_dict()["continues"] == [] and res.to_dict()["holds_after"] == {}
+
+
+@pytest.mark.parametrize("bad", [-1, 21, 1.5, True, "1"])
+def test_late_windows_out_of_range_is_refused_by_name(bad):
+    with pytest.raises(InvalidInput, match="late_windows must be an integer in"):
+        Controller((RobotSpec("r0", 1.0, 0.3, 3.0),), None, ControllerParams(), 0.1, late_windows=bad)
+
+
+# ------------------------------------------------------------------- the scenario
+
+BASE = """
+[scenario]
+name = "s"
+dt = 0.1
+epochs = 5
+[world]
+mode = "{mode}"
+{extra}
+[robot_defaults]
+sensing_radius = {R}
+[[robots]]
+id = "a"
+position = [0.0, 0.0]
+[[obstacles]]
+id = "c"
+position = [3.0, 0.0]
+proximity = 0.4
+motion = "adversarial"
+speed = 0.8
+"""
+
+
+def test_late_windows_defaults_by_mode_and_is_validated_by_name():
+    assert scenario.loads(BASE.format(mode="realtime", extra="", R=6.0)).late_windows == 1
+    assert scenario.loads(BASE.format(mode="lockstep", extra="", R=6.0)).late_windows == 0
+    sc = scenario.loads(BASE.format(mode="lockstep", extra="late_windows = 3", R=6.0))
+    assert sc.late_windows == 3 and sc.header()["late_windows"] == 3
+    assert sc.make_controller().late_windows == 3
+    for bad in ("-1", "21", "1.5", "true", '"2"'):
+        with pytest.raises(ScenarioError, match=r"\[world\]\.late_windows: expected an integer in \[0, 20\]"):
+            scenario.loads(BASE.format(mode="lockstep", extra=f"late_windows = {bad}", R=6.0))
+
+
+def test_the_sensing_horizon_covers_the_late_windows():
+    # p 0.4 + v (dt + L) + V (dt + L + K dt) with dt 0.1, L 0.05, v 1, V 0.8
+    for k in (0, 1, 4):
+        need = 0.4 + 1.0 * 0.15 + 0.8 * (0.15 + 0.1 * k)
+        extra = f"latency = 0.05\nlate_windows = {k}"
+        ok = scenario.loads(BASE.format(mode="realtime", extra=extra, R=need + 1e-6))
+        assert not ok.sensing_violations()
+        short = scenario.loads(BASE.format(mode="realtime", extra=extra, R=need - 1e-3))
+        (v,) = short.sensing_violations()
+        assert f"= {need:.3f} m" in v.message and f"late_windows {k}" in v.message
+
+
+# ------------------------------------------------------------------------ the world
+
+WORLD = """
+[scenario]
+name = "w"
+dt = 0.5
+epochs = 6
+[world]
+substeps = 5
+latency = 0.1
+late_windows = {K}
+[[robots]]
+id = "a"
+position = [0.0, 0.0]
+[[robots]]
+id = "b"
+position = [5.0, 0.0]
+"""
+
+
+def _diag(**kw):
+    d = {"certified": True, "active": ["a", "b"], "status": "optimal", "committed": {"passed": True}}
+    d.update(kw)
+    return d
+
+
+def test_a_continue_command_leaves_its_drive_a_contingency_that_a_late_command_keeps():
+    core = WorldCore(scenario.loads(WORLD.format(K=1)))
+    core.schedule("a", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue")
+    core.schedule("b", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)  # then: hold
+    assert not core.scheduled("a", 1)  # a contingency is not a command the world waits for
+    rec = core.step(0, _diag(continues=["a"]))
+    assert rec["certified"] is True
+    # epoch 1: both commands come late; a's drive runs its contingency on, b's holds
+    kept = core.schedule("a", 1, (0.0, 0.9), 0.0, "late", (0.6, 1.1), 0.3)
+    assert (kept.reason, kept.velocity) == ("continue", (0.2, 0.0))
+    core.schedule("b", 1, (0.0, 0.9), 0.0, "late", (0.6, 1.1), 0.3)
+    rec = core.step(1, _diag())
+    assert rec["applied"] == ["continue", "late"] and rec["late"] == ["a", "b"]
+    assert rec["uncovered"] == ["b"] and rec["certified"] is False  # b's hold: nothing covered it
+    # a moved on at 0.2 m/s through the late window: [0.1, 1.1) s of 0.2 m/s by t = 1.0 s
+    assert core.world.poses[0, 0] == pytest.approx(0.2 * 0.9)
+    assert core.world.poses[1, 0] == pytest.approx(5.0 + 0.2 * 0.5)  # b stopped at its window's end
+    assert core.summary()["late_windows"] == {"a": 1, "b": 1}
+    assert core.summary()["uncovered_windows"] == {"b": 1}
+
+
+def test_a_command_in_time_replaces_the_contingency_and_one_after_its_start_is_refused():
+    core = WorldCore(scenario.loads(WORLD.format(K=1)))
+    core.schedule("a", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue")
+    core.schedule("a", 1, (0.0, 0.4), 0.0, "command", (0.6, 1.1), 0.01)
+    assert [w.reason for w in core.world.drives[0]] == ["command", "command"]
+    assert core.world.drives[0][1].velocity == (0.0, 0.4)
+    core.step(0, _diag(continues=["a"]))
+    # by the world's clock (t = 0.5) epoch 2's window has not started, epoch 1's has: refused
+    core.world.t = 0.7
+    late = core.schedule("b", 1, (0.0, 0.4), 0.0, "command", (0.6, 1.1), 0.2)
+    assert (late.reason, late.velocity) == ("late", (0.0, 0.0))
+
+
+def test_a_contingency_is_covered_only_where_the_certified_step_before_listed_it():
+    """A lying agent (or drive) that continues where the coordinator said hold, and holds the
+    coordinator claimed for fewer windows than they last, are not certified."""
+    core = WorldCore(scenario.loads(WORLD.format(K=2)))
+    for rid in ("a", "b"):  # both drives were told to continue
+        core.schedule(rid, 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue")
+    core.step(0, _diag(continues=["a"], holds_after={"a": 1, "b": 1}))  # the coordinator: only a
+    rec = core.step(1, _diag())  # no command came for epoch 1 at all: the contingencies run
+    assert rec["applied"] == ["continue", "continue"]
+    assert rec["uncovered"] == ["b"] and rec["certified"] is False
+    rec = core.step(2, _diag())  # a holds now: its one covered hold after the continuation
+    assert rec["applied"] == ["none", "none"] and "a" not in rec["uncovered"]
+    rec = core.step(3, _diag())  # a's second hold: beyond what was claimed
+    assert "a" in rec["uncovered"]
+    s = core.summary()
+    assert s["uncovered_windows"] == {"a": 1, "b": 3}
+
+
+def test_holds_after_a_certified_step_are_covered_for_as_many_windows_as_claimed_and_no_more():
+    core = WorldCore(scenario.loads(WORLD.format(K=1)))
+    for rid in ("a", "b"):
+        core.schedule(rid, 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)
+    # b claimed for 5 windows, but the scenario declares 1: the world covers 1
+    core.step(0, _diag(holds_after={"a": 1, "b": 5}))
+    rec = core.step(1, _diag())
+    assert rec["uncovered"] == [] and rec["certified"] is True
+    rec = core.step(2, _diag())
+    assert rec["uncovered"] == ["a", "b"] and rec["certified"] is False
+
+
+@pytest.mark.parametrize("record, problem", [
+    ({"holds_after": ["a"]}, "field 'holds_after' must map robot ids to whole numbers"),
+    ({"holds_after": {"a": -1}}, "field 'holds_after' must map"),
+    ({"holds_after": {"a": True}}, "field 'holds_after' must map"),
+    ({"holds_after": {"a": 1.5}}, "field 'holds_after' must map"),
+    ({"holds_after": {"zz": 1}}, "field 'holds_after' names unknown robot(s) 'zz'"),
+    ({"continues": "a"}, "field 'continues' must be a list of robot ids"),
+    ({"continues": ["zz"]}, "field 'continues' names unknown robot(s) 'zz'"),
+])
+def test_a_contingency_record_the_world_cannot_act_on_is_named(record, problem):
+    assert diagnostics_problem(record, ["a", "b"]).startswith(problem)
+
+
+# ------------------------------------------------------- closed loop, late commands injected
+
+def _chase_with_late_commands(seed, late_windows, p=0.05, epochs=150):
+    """A chase with a 50 ms latency allowance in which every robot's command is late with
+    probability p each epoch (never two in a row), run in process; returns the worst
+    ground-truth margin over every substep, the run and the injected lates."""
+    text = classes.chase(seed=seed, n=5 + seed % 5, chasers=1 + seed % 4, epochs=epochs)
+    text = text.replace("[world]\n", f"[world]\nlatency = 0.05\nlate_windows = {late_windows}\n")
+    sc = scenario.loads(text)
+    rng = random.Random(seed)
+    late = set()
+    for r in sc.robots:
+        k = 0
+        while k < epochs:
+            if rng.random() < p:
+                late.add((r.id, k))
+                k += 2
+            else:
+                k += 1
+    logs = inprocess.run(sc, late=late, keep_substeps=True)
+    p_r = np.array([r.proximity for r in sc.robots])
+    p_o = np.array([o.proximity for o in sc.obstacles])
+    iu = np.triu_indices(len(p_r), 1)
+    worst = np.inf
+    for e in logs:
+        for q, o, _ in e.substep_truth:
+            q = q[:, :2]
+            rr = np.linalg.norm(q[:, None] - q[None], axis=2)[iu] - np.maximum(p_r[:, None], p_r[None])[iu]
+            ro = np.linalg.norm(q[:, None] - o[None], axis=2) - np.maximum(p_r[:, None], p_o[None])
+            worst = min(worst, rr.min(), ro.min())
+    return worst, logs, late
+
+
+@pytest.mark.parametrize("seed", [2, 7, 11])
+def test_chases_with_late_commands_stay_clear_with_one_late_window_covered(seed):
+    worst, logs, late = _chase_with_late_commands(seed, 1)
+    assert len(late) > 20
+    assert worst >= -1e-9, worst
+    recs = [e.record for e in logs]
+    assert sum(len(r["late"]) for r in recs) == len(late)  # every injected late is on record
+    assert sum(r["applied"].count("continue") for r in recs) > 0  # contingencies ran
+    assert not any(r["contacts"] and r["certified"] for r in recs)
+
+
+def test_the_same_late_commands_without_the_contingency_collide():
+    """The control: seed 7's chase with the same late commands and late_windows = 0 (every
+    late command a plain hold, nothing grown) has contacts, so the test above can fail."""
+    worst, logs, _ = _chase_with_late_commands(7, 0)
+    assert worst < 0
+    assert not any(e.record["contacts"] and e.record["certified"] for e in logs)
+
+
+def test_the_agent_hands_the_drive_its_commands_contingency():
+    from agents.core import AgentCore
+    a = AgentCore("r0", 1.0, 1.0, watchdog=1.0, realtime=True)
+    a.on_observation(0.0, 100.0, tick=0)
+    verdict, applied = a.on_command("r0", 0, 1, (0.3, 0.0), 0.0, 0.0, (0.05, 0.15), 100.01, 1, "continue")
+    assert verdict == "accepted" and applied.then == "continue" and applied.reason == "command"
+    verdict, applied = a.on_command("r0", 1, 2, (0.3, 0.0), 0.0, 0.1, (0.15, 0.25), 100.2, 1, "continue")
+    assert verdict == "late" and applied.reason == "late" and applied.velocity == (0.0, 0.0)
