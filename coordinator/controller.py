@@ -119,13 +119,14 @@ class EpochResult:
     hold_covered: the robots for which holding instead of stepping (a late command, an agent
     dying mid-epoch) is covered by this epoch's checks too: clear of every obstacle, and
     every robot-robot pair was checked with either robot holding.
-    continues: for a certified step, the robots whose drive continues the step for one more
-    window if the next command is late (its ``then``: 'continue'; the others hold): that
-    motion is clear of every obstacle and of wherever every other robot can be.
-    holds_after: for a certified step, how many windows each robot may then hold (after the
-    step, or after its continuation) and stay clear of every obstacle (robots with none left
-    out; continuation and holds together at most the controller's late_windows). With the
-    hold-robust robot-robot checks of the epochs that follow, such holds stay certified.
+    continues: the robots whose drive continues the step for one more window if the next
+    command is late (its ``then``: 'continue'; the others hold): that motion is clear of
+    every obstacle and of wherever every other robot can be (an exact check of its own,
+    so it is sent with any step; the world counts it certified after a certified step only).
+    holds_after: how many windows each robot may then hold (after the step, or after its
+    continuation) and stay clear of every obstacle (robots with none left out; continuation
+    and holds together at most the controller's late_windows). With the hold-robust
+    robot-robot checks of the epochs that follow, such holds stay certified.
     """
 
     status: str

@@ -6,6 +6,10 @@ transport, in lockstep and with a 50 ms latency allowance, and checks each from 
     python scenarios/sweep_classes.py --chase 200  # only chases: seeds 0-199, 5-9 robots, 1-4 chasers
     python scenarios/sweep_classes.py --liveness 10  # gaps, cups, head-on rows, fast targets,
                                                      # enclosed goals: 10 seeds of each
+    python scenarios/sweep_classes.py --chase 40 --late 0.1  # and, with the latency, every
+        # robot's command late with probability 0.1 each epoch (never twice in a row; the
+        # contingency of one late window covered: [world] late_windows = 1; --late-windows 0
+        # for the control: a late command is a plain hold)
 
 Every row is recomputed from the world's ground truth at every integration substep (pairs
 inside their tolerance), with the world's FCL count and the epochs logged certified. The
@@ -83,16 +87,35 @@ def _outcome(sc, logs) -> tuple[str, float | None]:
     return s["outcome"], s["coverage_fraction"]
 
 
+def late_commands(sc, p: float, seed: int) -> set[tuple[str, int]]:
+    """(robot, epoch) pairs whose command comes late: each robot's with probability p each
+    epoch, never two epochs in a row, drawn from ``seed``."""
+    rng = random.Random(seed)
+    out = set()
+    for r in sc.robots:
+        k = 0
+        while k < sc.epochs:
+            if rng.random() < p:
+                out.add((r.id, k))
+                k += 1
+            k += 1
+    return out
+
+
 def run_one(job) -> dict:
-    cls, kw, latency = job
+    cls, kw, latency = job[:3]
+    late_p = job[3] if len(job) > 3 else 0.0
+    late_windows = job[4] if len(job) > 4 else 1
     sc = scenario.loads(classes.CLASSES[cls](**kw), f"{cls}{kw}")
-    row = {"class": cls, "args": kw, "latency": latency or 0.0}
+    row = {"class": cls, "args": kw, "latency": latency or 0.0, "late_p": late_p}
     if not sc.validate().ok:
         return {**row, "invalid": str(sc.validate())}
     if latency is not None:
-        sc = dataclasses.replace(sc, world=dataclasses.replace(sc.world, latency=latency))
+        sc = dataclasses.replace(sc, world=dataclasses.replace(
+            sc.world, latency=latency, late_windows=late_windows if late_p else sc.world.late_windows))
+    late = late_commands(sc, late_p, kw.get("seed", 0)) if late_p else set()
     t0 = time.time()
-    logs = inprocess.run(sc, keep_substeps=True)
+    logs = inprocess.run(sc, keep_substeps=True, late=late)
     p_r = np.array([r.proximity for r in sc.robots])
     p_o = np.array([o.proximity for o in sc.obstacles])
     iu = np.triu_indices(len(p_r), 1)
@@ -117,7 +140,8 @@ def run_one(job) -> dict:
             "epochs_inside": int(inside), "min_margin": float(worst),
             "certified": float(np.mean([e.record["certified"] for e in logs])),
             "contact_logged_certified": sum(1 for e in logs if e.record["contacts"] and e.record["certified"]),
-            "statuses": dict(statuses),
+            "statuses": dict(statuses), "late_commands": len(late),
+            "uncovered": sum(len(e.record.get("uncovered") or ()) for e in logs),
             "epoch_ms_median": float(np.median([e.result.epoch_ms for e in logs if e.result]))}
 
 
@@ -127,13 +151,25 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true", help="print the rows as JSON")
     ap.add_argument("--chase", type=int, metavar="N", help="only N chase instances (seeds 0 to N-1)")
     ap.add_argument("--liveness", type=int, metavar="N", help="only N instances of each liveness class")
+    ap.add_argument("--late", type=float, default=0.0, metavar="P",
+                    help="with the latency allowance, each robot's command late with probability P "
+                         "each epoch (never twice in a row), [world] late_windows = 1")
+    ap.add_argument("--late-windows", type=int, default=1, metavar="K",
+                    help="with --late: the contingency windows covered ([world] late_windows; 0: a "
+                         "late command is a plain hold, nothing grown, the control)")
     ap.add_argument("--processes", type=int, default=2)
     args = ap.parse_args(argv)
+    if not 0 <= args.late < 1:
+        ap.error(f"--late must be in [0, 1), got {args.late}")
+    if not 0 <= args.late_windows <= 20:
+        ap.error(f"--late-windows must be in [0, 20], got {args.late_windows}")
     for name in ("chase", "liveness"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             ap.error(f"--{name} must be at least 1, got {getattr(args, name)}")
     jobs = (chase_instances(args.chase) if args.chase else
             liveness_instances(args.liveness) if args.liveness else instances(args.quick))
+    if args.late:  # the late commands are injected where there is a latency allowance
+        jobs = [(c, kw, lat, args.late if lat else 0.0, args.late_windows) for c, kw, lat in jobs]
     rows = []
     with Pool(args.processes) as pool:
         for k, row in enumerate(pool.imap_unordered(run_one, jobs), 1):
@@ -151,10 +187,14 @@ def main(argv=None) -> int:
             rs = [r for r in rows if r["class"] == cls and r["latency"] == lat and "invalid" not in r]
             if not rs:
                 continue
-            print(f"{cls:10} {'lockstep' if lat == 0 else 'L=50ms':9} {len(rs):4d} {sum(r['epochs'] for r in rs):6d} "
+            mode = ("lockstep" if lat == 0 else f"L=50ms, {args.late:g} late, K={args.late_windows}"
+                    if args.late else "L=50ms")
+            print(f"{cls:10} {mode:9} {len(rs):4d} {sum(r['epochs'] for r in rs):6d} "
                   f"{sum(r['fcl_contacts'] for r in rs):12d} {sum(1 for r in rs if r['fcl_contacts']):15d} "
                   f"{sum(r['epochs_inside'] for r in rs):13d} "
                   f"{np.mean([r['certified'] for r in rs]):9.3f} {sum(r['contact_logged_certified'] for r in rs):17d}  "
+                  + (f"{sum(r['late_commands'] for r in rs)} late commands, {sum(r['uncovered'] for r in rs)} "
+                     "uncovered; " if args.late and lat else "")
                   + ", ".join(f"{o} {c}" for o, c in sorted(Counter(r["outcome"] for r in rs).items())))
     invalid = [r for r in rows if "invalid" in r]
     if invalid:

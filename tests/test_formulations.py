@@ -287,3 +287,31 @@ def test_cuts_skip_the_ones_vector_even_below_a_negative_eigenvalue():
     vals, vecs = np.linalg.eigh(laplacian(3, np.array([[0, 1], [1, 2]]), np.array([1.0, -1.0])))
     kept, kvecs = _without_ones(vals, vecs)
     assert np.allclose(kept, [-np.sqrt(3), np.sqrt(3)]) and np.allclose(kvecs.sum(axis=0), 0, atol=1e-12)
+
+
+def test_a_program_whose_chordal_decomposition_never_returns_is_solved():
+    """tests/data/clarabel_chordal_hang.npz is an epoch's program (439 x 79, second-order,
+    zero, nonnegative and one 23 x 23 PSD cone) on which Clarabel 0.11.1's setup with its
+    default chordal decomposition never returns (memory past 6 GB). With the formulation's
+    settings it is solved; it runs in a child process with a timeout, so that a regression
+    fails this test instead of hanging the suite."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    code = r"""
+import sys
+import numpy as np, scipy.sparse as sp, clarabel
+from coordinator.formulations.clarabel_direct import _settings
+d = np.load(sys.argv[1])
+P = sp.csc_matrix((d["P_data"], d["P_indices"], d["P_indptr"]), shape=tuple(d["P_shape"]))
+A = sp.csc_matrix((d["A_data"], d["A_indices"], d["A_indptr"]), shape=tuple(d["A_shape"]))
+cones = [eval("clarabel." + c) for c in d["cones"]]
+assert any(c.startswith("PSDTriangleConeT") for c in d["cones"])
+sol = clarabel.DefaultSolver(P, d["q"], A, d["b"], cones, _settings({})).solve()
+print(sol.status)
+"""
+    data = Path(__file__).parent / "data" / "clarabel_chordal_hang.npz"
+    r = subprocess.run([sys.executable, "-c", code, str(data)], capture_output=True, text=True, timeout=60,
+                       cwd=Path(__file__).resolve().parent.parent)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "Solved"

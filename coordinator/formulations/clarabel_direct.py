@@ -270,9 +270,18 @@ def _dense_lmi(B: Builder, lmi: LMI, tvar: int | None) -> None:
                                           np.concatenate(vals)), b)
 
 
+# Clarabel's chordal decomposition of PSD cones (on by default) never returns from the
+# setup of some of our programs (Clarabel 0.11.1: a 439 x 79 program with one 23 x 23 PSD
+# cone, tests/data/clarabel_chordal_hang.npz; memory grows past 6 GB). Our PSD cones are
+# small and dense, so it has nothing to gain there: it is off unless asked for.
+DEFAULTS = {"chordal_decomposition_enable": False}
+
+
 def _settings(options: dict) -> clarabel.DefaultSettings:
     s = clarabel.DefaultSettings()
     s.verbose = False
+    for k, v in DEFAULTS.items():
+        setattr(s, k, v)
     for k, v in options.items():
         setattr(s, k, v)
     return s

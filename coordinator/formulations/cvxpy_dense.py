@@ -14,6 +14,7 @@ import cvxpy as cp
 import numpy as np
 
 from ..program import MARGIN_CAP, DecisionVariables, EpochProgram, Solution
+from .clarabel_direct import DEFAULTS as CLARABEL_DEFAULTS  # the same settings as the direct formulation
 from .projection import projected_affine
 
 log = logging.getLogger(__name__)
@@ -134,7 +135,8 @@ class CvxpyDense:
             terms["gamma"] = gamma
         problem = cp.Problem(cp.Minimize(obj + gamma), cons)
         build_ms = (time.perf_counter() - t0) * 1e3
-        opts = dict(self.solver_options)
+        opts = dict(CLARABEL_DEFAULTS) if self.solver == "CLARABEL" else {}
+        opts.update(self.solver_options)
         opts.update(prog.solver_options)
         try:
             problem.solve(solver=self.solver, **opts)
