@@ -254,7 +254,8 @@ class Liveness:
         where the passage ahead is narrower than the formation."""
         p = self.params
         foot = self._footprint(ids, q)
-        waypoint = route.waypoint(leader, p.lookahead, foot)
+        spread = float(np.linalg.norm(q - leader, axis=1).max()) if len(q) >= 2 else 0.0
+        waypoint = route.waypoint(leader, p.lookahead, foot, keep=spread)
         width = route.width_ahead(leader, p.lookahead)
         if len(q) >= 2:
             # the narrowest passage still ahead of any robot: from the rearmost one on

@@ -211,16 +211,25 @@ class Route:
         pts = a + np.linspace(0.0, 1.0, k)[:, None] * (b - a)
         return bool((self.clearance_at(pts, exact=False) > margin).all())
 
-    def waypoint(self, p, lookahead: float, margin: float = 0.0) -> np.ndarray:
+    def waypoint(self, p, lookahead: float, margin: float = 0.0, keep: float = 0.0) -> np.ndarray:
         """The leader's waypoint from ``p``: the goal when the straight line to it keeps
         ``margin`` metres clear (the team's smallest half-width: a line through a gap only
         one robot fits is no way for a formation), else the farthest point of the route
-        within ``lookahead`` metres that ``p`` sees in a straight line (at least the
-        route's next cell)."""
+        within ``lookahead`` metres that ``p`` sees in a straight line that cuts no corner:
+        keeping ``keep`` metres clear (the formation's radius: a chord cutting a corner
+        would sweep the formation's side into it), or as much as its two ends have where
+        that is less (a way into a gap ends in the gap); failing that the farthest it sees
+        at all (at least the route's next cell)."""
         p = np.asarray(p, float)
         if self.visible(p, self.goal, margin):
             return self.goal.copy()
         path = self.path(p, lookahead)
+        if keep > 0.0:
+            ends = self.clearance_at(np.vstack([p, path]), exact=False)
+            for k in range(len(path) - 1, -1, -1):
+                need = min(keep, float(ends[0]), float(ends[k + 1])) - self.h
+                if need > 0.0 and self.visible(p, path[k], need):
+                    return path[k]
         for q in path[::-1]:
             if self.visible(p, q):
                 return q

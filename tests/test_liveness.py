@@ -59,6 +59,27 @@ def test_the_route_goes_through_the_gap_and_keeps_clear_of_every_obstacle():
     assert r.cost(wp) < r.cost((0.0, 3.0)) - 1.0
 
 
+def test_the_waypoint_cuts_no_corner_the_formation_would_sweep_into():
+    """Round a wall's end the farthest point the leader sees lies past the corner, on a
+    chord that grazes it (0.12 m here): with ``keep`` = the formation's radius the chord keeps
+    that much clear, or as much as its two ends have, recomputed from the obstacles; and
+    the waypoint still moves on along the route."""
+    ys = np.arange(-6.0, 0.0 + 1e-9, 0.4)
+    centres, tol = np.column_stack([np.full(len(ys), 5.0), ys]), np.full(len(ys), 0.3)
+    r = Route(centres, tol, (10.0, -3.0), [(0.0, -3.0)], footprint=1.2)
+    grazing = []
+    for p in r.path((0.0, -3.0))[::4]:
+        free = r.waypoint(p, 4.0)
+        grazing.append(_clearance(np.linspace(p, free, 200), centres, tol).min())
+        wp = r.waypoint(p, 4.0, keep=1.0)
+        chord = _clearance(np.linspace(p, wp, 200), centres, tol).min()
+        ends = _clearance(np.array([p, wp]), centres, tol)
+        if not np.allclose(wp, r.goal):
+            assert chord >= min(1.0, *ends) - 2 * r.h, (p, wp, chord)
+            assert r.cost(wp) < r.cost(p) - r.h  # on along the route
+    assert min(grazing) < 0.3  # without keep the chord grazes the corner
+
+
 def test_the_waypoint_is_the_goal_when_the_straight_line_is_clear():
     centres, tol = _wall_with_gap(1.2)
     r = Route(centres, tol, (10.0, 0.0), [(0.0, 0.0)])
@@ -212,6 +233,9 @@ def _summary(sc, logs):
     pytest.param(classes.gap(seed=600, width=0.8), id="gap-two-abreast"),
     pytest.param(classes.cup(seed=0), id="cup"),
     pytest.param(classes.cup(seed=2, n=5, depth=4.0), id="cup-deep"),
+    # the leader's chord cut the cup's rim and its lower row ended inside the cup, held
+    # there by the network LMI (stalled 8.2 m short before the waypoint cut no corner)
+    pytest.param(classes.cup(seed=607, n=6, depth=4.0, opening=5.0), id="cup-deep-rim"),
 ])
 def test_the_team_reaches_its_goal_past_walls_and_cups(mode, text):
     sc = load(text, MODES[mode])
@@ -325,6 +349,27 @@ def test_over_zenoh_in_real_time_a_gap_in_single_file_is_passed(tmp_path):
     assert any(r["progress"]["mode"] == "column" for r in recs if r.get("progress"))
     centres = np.array([o.position for o in sc.obstacles])
     for r in recs:  # every robot clear of every wall obstacle, recomputed
+        q = np.array(r["robots"])[:, :2]
+        assert (_clearance(q, centres, np.full(len(centres), 0.3)) >= -1e-9).all(), r["k"]
+
+
+@pytest.mark.integration
+def test_over_zenoh_in_real_time_a_deep_cup_is_walked_round(tmp_path):
+    """A 4 m deep cup across the way, in real time over zenoh (the allowance declared above
+    this machine's latency under load, as for the gap): reached round the cup from the
+    ground truth, no robot ever inside a wall obstacle's tolerance."""
+    from .test_realtime import run
+    path = tmp_path / "cup.toml"
+    path.write_text(classes.cup(seed=607, n=6, depth=4.0, opening=5.0, mode="realtime", epochs=300)
+                    .replace('mode = "realtime"', 'mode = "realtime"\nlatency = 0.08'))
+    sc = scenario.load(str(path))
+    err, header, recs, summary = run(path, tmp_path / "run")
+    assert summary["outcome"] == "reached", (summary["stalled"], err[-2000:])
+    assert summary["collisions"] == 0 and summary["late_fraction"] < 0.2
+    q = np.array(recs[-1]["robots"])[:, :2]
+    assert np.linalg.norm(q.mean(axis=0) - np.array(sc.goal.waypoint)) <= sc.goal_tolerance
+    centres = np.array([o.position for o in sc.obstacles])
+    for r in recs:
         q = np.array(r["robots"])[:, :2]
         assert (_clearance(q, centres, np.full(len(centres), 0.3)) >= -1e-9).all(), r["k"]
 
