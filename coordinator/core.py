@@ -94,7 +94,7 @@ class CoordinatorCore:
         self._lost_tick: dict[str, int] = {}  # newest tick a robot reported before its loss
         self._refused: dict[str, str] = {}  # why a returning robot could not rejoin (logged once)
         self._sent: dict[str, tuple[int, tuple[float, float], str]] = {}  # last command: epoch, velocity, then
-        self._continued: dict[str, int] = {}  # the last epoch whose command allowed a continuation
+        self._sent_before: dict[str, tuple[int, tuple[float, float], str]] = {}  # the command before that
         self.controller = scenario.make_controller(formulation)
         self.reports: dict[str, Reported] = {}
         self.epoch = -1
@@ -262,7 +262,8 @@ class CoordinatorCore:
                 sent = self._sent.get(r.id)
                 if sent and sent[0] == rep.tick:  # the command it may have received, and its continuation
                     ends.append(a + dt * (2 if sent[2] == "continue" else 1) * np.array(sent[1]))
-                if self._continued.get(r.id, -2) == rep.drive_epoch:
+                executing = [c for c in (sent, self._sent_before.get(r.id)) if c and c[0] == rep.drive_epoch]
+                if executing and executing[0][2] == "continue":
                     # the command of the tick before allowed a continuation: the drive runs it
                     # once more if the one above never arrived
                     ends.append(a + dt * np.array(rep.drive_velocity))
@@ -358,7 +359,7 @@ class CoordinatorCore:
 
     def _order(self, rid, epoch, t, v, turn, certified, status, window, then="hold") -> Order:
         self._seq += 1
+        if rid in self._sent:
+            self._sent_before[rid] = self._sent[rid]
         self._sent[rid] = (epoch, v, then)
-        if then == "continue":
-            self._continued[rid] = epoch
         return Order(rid, epoch, self._seq, t, v, turn, certified, status, window, then)

@@ -10,6 +10,7 @@ full speed), and ground truth recomputed at every integration substep of closed-
 from __future__ import annotations
 
 import random
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -65,6 +66,75 @@ def test_the_extension_clearance_is_a_lower_bound_and_tight_against_brute_force(
             assert brute - got[i] < 1e-6, (trial, i)
 
 
+def _brute_extension(team, start, end, obs, lead, dt, samples=201):
+    """extension_clearance by brute force over every pair (no pre-filter), vectorized."""
+    s = np.linspace(0.0, dt, samples)
+    move = end - start
+    path = end[:, None] + (s / dt)[None, :, None] * move[:, None]  # (n, S, 2)
+    n = len(start)
+    d = np.linalg.norm(path[:, None] - start[None, :, None], axis=3)  # (n, n, S)
+    d = d - team.max_speed[None, :, None] * (dt + s)[None, None] \
+        - np.maximum(team.proximity[:, None], team.proximity[None])[:, :, None]
+    d[np.arange(n), np.arange(n)] = np.inf
+    out = d.min(axis=(1, 2))
+    if len(obs):
+        e = np.linalg.norm(path[:, None] - obs.positions[None, :, None], axis=3)
+        e = e - (obs.radius[None, :, None] + obs.max_speed[None, :, None] * (lead + dt + s)[None, None]) \
+            - np.maximum(team.proximity[:, None], obs.proximity[None])[:, :, None]
+        out = np.minimum(out, e.min(axis=(1, 2)))
+    return out
+
+
+@pytest.mark.parametrize("n", [2, 90])
+def test_the_extension_clearance_of_two_robots_and_of_a_large_team_is_brute_forces(n):
+    """Two robots (the smallest team with a pair), and 90 robots 2.2 m apart among movers of
+    a larger tolerance: past 4,096 pairs only those near enough are evaluated, and every
+    robot's clearance below CLEARANCE_HORIZON must still be the brute force's."""
+    from coordinator.certificates import CLEARANCE_HORIZON
+    rng = np.random.default_rng(n)
+    side = int(np.ceil(np.sqrt(n)))
+    start = np.array([(i % side, i // side) for i in range(n)], float) * 2.2 + rng.uniform(-0.3, 0.3, (n, 2))
+    if n == 2:
+        start = np.array([[0.0, 0.0], [0.65, 0.0]])  # the first drives at the second
+    end = start + rng.uniform(-0.1, 0.1, (n, 2))
+    if n == 2:
+        end = start + [[0.1, 0.0], [0.0, 0.0]]
+    team = _team(n, prox=0.3, speed=1.0)
+    m = 0 if n == 2 else 60
+    obs = Obstacles(tuple(f"o{k}" for k in range(m)), rng.uniform(-1, side * 2.2 + 1, (m, 2)),
+                    np.zeros((m, 2)), np.full(m, 0.8), rng.uniform(0.1, 0.9, m), np.full(m, np.inf),
+                    rng.uniform(0.0, 0.2, m))
+    got = extension_clearance(team, start, end, obs, 0.05, 0.1)
+    brute = _brute_extension(team, start, end, obs, 0.05, 0.1)
+    # exact below the horizon; above it, at least the horizon (far pairs are not evaluated)
+    assert (np.minimum(got, CLEARANCE_HORIZON) <= brute + 1e-9).all()
+    near = brute < CLEARANCE_HORIZON
+    assert near.sum() >= (2 if n == 2 else 20)
+    np.testing.assert_allclose(got[near], brute[near], atol=1e-5)
+    assert (got[~near] >= CLEARANCE_HORIZON - 1e-9).all()
+    if n == 2:
+        assert got[0] < 0 < got[1]  # the first's continuation runs into the second's reach
+
+
+def test_start_room_of_a_large_team_is_brute_forces_and_empty_cases_are_zero():
+    rng = np.random.default_rng(5)
+    n, m = 100, 50  # 5,000 pairs: past the pre-filter's switch
+    team = _team(n)
+    start = rng.uniform(0, 20, (n, 2))
+    obs = Obstacles(tuple(f"o{k}" for k in range(m)), rng.uniform(0, 20, (m, 2)), rng.uniform(-0.3, 0.3, (m, 2)),
+                    np.full(m, 0.6), rng.uniform(0.45, 1.0, m), np.full(m, np.inf), rng.uniform(0, 0.1, m))
+    most = obs.max_speed * 0.1 * 3
+    got = start_room(team, start, obs, 0.05, most)
+    d = (np.linalg.norm(start[:, None] - obs.positions[None], axis=2) - obs.radius[None]
+         - obs.max_speed[None] * 0.05 - np.maximum(team.proximity[:, None], obs.proximity[None]))
+    brute = np.clip(np.minimum(d.min(axis=0), most), 0.0, None)
+    np.testing.assert_allclose(got, brute, atol=1e-12)
+    assert 0 < (brute > 0).sum() < m and (brute < most).any()  # both clipped and partial rooms
+    assert start_room(team, start, Obstacles(), 0.05, np.zeros(0)).shape == (0,)
+    static = Obstacles(("w",), np.array([[50.0, 50.0]]), np.zeros((1, 2)), [0.4], [0.0], [0.0])
+    assert start_room(team, start, static, 0.05, np.zeros(1)).tolist() == [0.0]
+
+
 def test_start_room_is_each_movers_smallest_start_margin_clipped():
     team = _team(2)
     start = np.array([[0.0, 0.0], [3.0, 0.0]])
@@ -93,7 +163,9 @@ def _fleeing(late_windows: int, latency: float = 0.05, gap: float = 1.2):
 
 
 def test_a_certified_step_says_which_robots_may_continue_and_hold_and_brute_force_agrees():
-    ctrl, state, chaser = _fleeing(late_windows=2)
+    ctrl, _, chaser = _fleeing(late_windows=2)
+    state = TeamState(np.array([[0.0, 0.7]]))  # off the origin: the step is end - start
+    chaser = replace(chaser, positions=np.array([[-1.2, 0.7]]))
     res = ctrl.step(state, chaser)
     assert res.certified and res.continues == ("r0",)
     L, dt = ctrl.latency, ctrl.dt
@@ -103,14 +175,11 @@ def test_a_certified_step_says_which_robots_may_continue_and_hold_and_brute_forc
     cont = _worst_distance(lambda s: end + s / dt * move, u, chaser.positions[0],
                            lambda s: 0.8 * (L + dt + s)) - 0.4
     assert cont >= -1e-9
-    # then the holds it claims, at the continuation's end
-    h = res.holds_after.get("r0", 0)
-    assert 0 <= h <= 1  # the continuation used one of the two windows
-    if h:
-        at = end + move
-        held = _worst_distance(lambda s: at, np.linspace(0, h * dt, 201), chaser.positions[0],
-                               lambda s: 0.8 * (L + 2 * dt + s)) - 0.4
-        assert held >= -1e-9
+    # then the holds it claims, at the continuation's end: exactly as many as brute force allows
+    at = end + move
+    brute = max(j for j in range(2)  # the continuation used one of the two windows
+                if np.linalg.norm(at - chaser.positions[0]) - 0.4 - 0.8 * (L + 2 * dt + j * dt) >= -1e-12)
+    assert res.holds_after.get("r0", 0) == brute == 1
 
 
 def test_holding_is_claimed_only_for_the_windows_brute_force_allows():
@@ -150,6 +219,27 @@ def test_the_margin_for_a_late_command_never_shrinks_while_a_step_can_keep_it():
         after = np.linalg.norm(end - c) - 0.4 - 0.8 * (L + dt)
         assert after >= min(before, 0.8 * dt) - 1e-6, (k, before, after)
         q, c = end, c + 0.8 * dt * (end - c) / np.linalg.norm(end - c)  # the chaser beelines
+
+
+def test_a_robot_at_rest_is_not_continued_and_its_holds_start_after_its_window():
+    """Two robots, one driving and one at rest (nothing to move for): only the first may
+    continue; the second's holds are counted from the end of its own window."""
+    robots = (RobotSpec("r0", 1.0, 0.3, 3.0), RobotSpec("r1", 1.0, 0.3, 3.0))
+    params = ControllerParams(standoff_gain=0.0, shape_gain=0.0)
+    ctrl = Controller(robots, None, params, 0.1, goal=Goal(np.array([20.0, 0.0]), np.array([1.0, 0.0])),
+                      latency=0.05, late_windows=3)
+    state = TeamState(np.array([[0.0, 0.0], [0.0, 2.0]]))
+    chaser = Obstacles(("c",), np.array([[0.0, 2.8]]), np.zeros((1, 2)), [0.4], [0.5], [np.inf])
+    res = ctrl.step(state, chaser)
+    assert res.certified
+    moved = np.linalg.norm(res.positions - res.start, axis=1)
+    assert moved[0] > 0.05 and moved[1] < 1e-6, moved
+    assert res.continues == ("r0",)
+    L, dt = ctrl.latency, ctrl.dt
+    gap = np.linalg.norm(res.positions[1] - chaser.positions[0]) - 0.4
+    brute = max(j for j in range(4) if gap - 0.5 * (L + dt + j * dt) >= -1e-12)
+    assert res.holds_after.get("r1", 0) == brute == 3
+    assert gap - 0.5 * (L + dt + 1.0) < 0  # counted from a second later, none would be
 
 
 def test_without_late_windows_nothing_is_continued_or_claimed():
@@ -313,6 +403,12 @@ def test_holds_after_a_certified_step_are_covered_for_as_many_windows_as_claimed
 ])
 def test_a_contingency_record_the_world_cannot_act_on_is_named(record, problem):
     assert diagnostics_problem(record, ["a", "b"]).startswith(problem)
+
+
+def test_the_contingency_fields_name_every_unknown_robot_and_accept_zero_holds():
+    assert diagnostics_problem({"holds_after": {"a": 0, "b": 2}, "continues": ["b"]}, ["a", "b"]) is None
+    assert diagnostics_problem({"holds_after": {"w": 1, "x": 1, "y": 1, "z": 1}}, ["a"]) == (
+        "field 'holds_after' names unknown robot(s) 'w', 'x', 'y'")
 
 
 # ------------------------------------------------------- closed loop, late commands injected

@@ -187,6 +187,25 @@ def test_the_lost_robot_obstacle_follows_its_committed_motion_in_real_time(reque
         b = a + ([0.6 * dt, 0.0] if then == "continue" else [0.0, 0.0])
         np.testing.assert_allclose(obs.positions[0], (a + b) / 2)
         assert obs.radius[0] == pytest.approx(np.linalg.norm(b - a) / 2)
+    # lost after the command of its report's tick was sent, a 'continue' one: it may run it
+    # twice (the command and its contingency), or not have received it (A, or the contingency
+    # of the command it was executing, which said 'continue' too)
+    core = CoordinatorCore(loads(text))
+    sc, ids = team_up(core)
+    core.solve(0)
+    for rid in ids:
+        core.offer(report(sc, rid, 1, drive=(0.6, 0.0) if rid == "r5" else (0.0, 0.0)))
+    orders, _ = core.solve(1)
+    o5 = next(o for o in orders if o.robot == "r5")
+    assert o5.then == "continue"
+    core.set_live(set(ids) - {"r5"})
+    obs = core.lost_obstacles(core.lost)
+    L, dt = core.latency, core.scenario.dt
+    a = np.array(sc.robot("r5").position) + [0.6 * L, 0.0]
+    pts = np.array([a, a + 2 * dt * np.array(o5.velocity), a + [0.6 * dt, 0.0]])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    np.testing.assert_allclose(obs.positions[0], (lo + hi) / 2)
+    assert obs.radius[0] == pytest.approx(np.linalg.norm(hi - lo) / 2)
 
 
 class Marked:
