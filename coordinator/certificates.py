@@ -501,15 +501,16 @@ def extension_clearance(team: TeamArrays, start: np.ndarray, end: np.ndarray, ob
     if not n:
         return out
     move = end - start
-    p_max = max(team.proximity.max(initial=0.0), obstacles.proximity.max(initial=0.0) if len(obstacles) else 0.0)
-    reach = float(np.sqrt((move * move).sum(axis=1)).max(initial=0.0))
+    p_max = float(np.concatenate([team.proximity, obstacles.proximity]).max())
+    reach = float(np.linalg.norm(move, axis=1).max())
     if n >= 2:
         v = team.max_speed
         (i, j), _ = _clearance_pairs(end, start, p_max + reach + 2 * dt * float(v.max()))
         keep = i != j
         i, j = i[keep], j[keep]
         if len(i):
-            c = obstacle_clearance(end[i], move[i], 0.0, dt, start[j], np.zeros((len(i), 2)), v[j],
+            still = np.zeros((len(i), 2))  # pragma: no mutate (a velocity read only with a finite max_accel; these are inf)
+            c = obstacle_clearance(end[i], move[i], 0.0, dt, start[j], still, v[j],
                                    np.full(len(i), np.inf), v[j] * dt,
                                    np.maximum(team.proximity[i], team.proximity[j]))
             np.minimum.at(out, i, np.where(np.isnan(c), -np.inf, c))  # pragma: no mutate (a guard no valid input reaches)
@@ -530,9 +531,9 @@ def start_room(team: TeamArrays, start: np.ndarray, obstacles, lead: float,
     """Each obstacle's (m,) smallest margin, over the robots at their window ``start``, to its
     disc at the window start (``lead`` after the observation), clipped to [0, most]: how
     much it can be grown with no robot inside it. Static obstacles (max_speed 0) get 0."""
-    m, n = len(obstacles), start.shape[0]
+    m, n = len(obstacles), len(start)
     out = np.zeros(m)
-    moving = np.flatnonzero(obstacles.max_speed > 0) if m else np.zeros(0, int)
+    moving = np.flatnonzero(obstacles.max_speed > 0)
     if not (n and len(moving)):
         return out
     out[moving] = most[moving]

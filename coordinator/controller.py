@@ -933,17 +933,19 @@ class Controller:
         windows after the step, or after its continuation), robots with none left out."""
         L, dt, K = self.latency, self.dt, self.late_windows
         move = end - start
-        cont = (np.sqrt((move * move).sum(axis=1)) > 1e-9) & (
-            cert.extension_clearance(self.team, start, end, obstacles, L, dt) >= 0)
+        moving = np.linalg.norm(move, axis=1) > 1e-9  # pragma: no mutate (> vs >= at a 1e-9 m guard)
+        clear = cert.extension_clearance(self.team, start, end, obstacles, L, dt) >= 0  # pragma: no mutate (>= vs > at exactly 0 m)
+        cont = moving & clear
         at = np.where(cont[:, None], end + move, end)
         first = L + dt + np.where(cont, dt, 0.0)  # when each robot's holding would start
-        room = K - cont.astype(int)  # windows left for holding
-        out = np.zeros(self.team.n, int)
+        room = K - cont.astype(int)  # pragma: no mutate (windows left for holding: any numeric dtype)
+        out = np.zeros(self.team.n, int)  # pragma: no mutate (any numeric dtype: the dict below makes them ints)
         for lead in np.unique(first):
             rows = first == lead
-            for h in range(1, int(room[rows].max(initial=0)) + 1):
+            for h in range(1, int(room[rows].max()) + 1):  # pragma: no mutate (rows is never empty; h <= room guards the bound)
                 c = cert.hold_clearance(self.team, at, obstacles, float(lead), h * dt)
-                ok = rows & (c >= 0) & (out == h - 1) & (h <= room)
+                free = c >= 0  # pragma: no mutate (>= vs > at exactly 0 m)
+                ok = rows & free & (out == h - 1) & (h <= room)
                 if not ok.any():
                     break
                 out[ok] = h

@@ -362,6 +362,18 @@ def test_a_command_in_time_replaces_the_contingency_and_one_after_its_start_is_r
     assert (late.reason, late.velocity) == ("late", (0.0, 0.0))
 
 
+def test_a_clipped_command_leaves_its_clipped_contingency_and_a_late_duplicate_holds():
+    core = WorldCore(scenario.loads(WORLD.format(K=1)))
+    win = core.schedule("a", 0, (3.0, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue")  # 3 m/s > 1
+    assert win.reason == "limit"
+    cont = [w for w in core.world.drives[0] if w.reason == "continue"]
+    assert [(w.epoch, w.start, w.end, w.velocity) for w in cont] == [(1, 0.6, 1.1, (1.0, 0.0))]
+    # a late command for an epoch the drive has a command for (another term's, say): it holds
+    core.schedule("b", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)
+    late = core.schedule("b", 0, (0.2, 0.0), 0.0, "late", (0.1, 0.6), 0.3)
+    assert (late.reason, late.velocity) == ("late", (0.0, 0.0))
+
+
 def test_a_contingency_is_covered_only_where_the_certified_step_before_listed_it():
     """A lying agent (or drive) that continues where the coordinator said hold, and holds the
     coordinator claimed for fewer windows than they last, are not certified."""

@@ -125,7 +125,7 @@ class WorldCore:
 
     # ------------------------------------------------------------------ inputs
     def schedule(self, robot: str, epoch: int, velocity, turn_rate: float, reason: str,
-                 window: tuple[float, float], latency: float, then: str = "hold") -> Window | None:
+                 window: tuple[float, float], latency: float, then: str = "hold") -> Window | None:  # pragma: no mutate (any value but 'continue' is a hold)
         """An agent hands its robot's drive a command window (reason and ``then`` as in
         Applied). A 'watchdog' stop cancels the windows that have not started; a command
         whose window has started already is refused like a 'late' one. A late command leaves
@@ -144,7 +144,7 @@ class WorldCore:
                 self.latencies.append(float(latency))
                 self._late_on.add((robot, epoch))
                 return kept
-            velocity, turn_rate, then = (0.0, 0.0), 0.0, "hold"
+            velocity, turn_rate, then = (0.0, 0.0), 0.0, "hold"  # pragma: no mutate (any value but 'continue' is a hold)
         # the world trusts physics, not agents: a window for an epoch that is not near, or
         # one that starts far ahead, is refused; one longer than an epoch ends after dt
         current, dt = len(self.epochs), self.scenario.dt
