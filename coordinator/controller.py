@@ -642,7 +642,7 @@ class Controller:
     def _growth(self, state: TeamState, obstacles: Obstacles) -> np.ndarray | None:
         """How far (m,) each obstacle is grown for the contingency of a late command (see
         step), or None for none."""
-        if not self.late_windows or not len(obstacles) or not (obstacles.max_speed > 0).any():
+        if not self.late_windows:  # (no obstacle, or none moving: start_room gives zeros)
             return None
         start, _ = self.window_start(state)
         grow = cert.start_room(self.team, start, obstacles, self.latency,

@@ -357,7 +357,7 @@ class CoordinatorCore:
         self.last_result = res
         return orders, record
 
-    def _order(self, rid, epoch, t, v, turn, certified, status, window, then="hold") -> Order:
+    def _order(self, rid, epoch, t, v, turn, certified, status, window, then="hold") -> Order:  # pragma: no mutate (any value but 'continue' is a hold)
         self._seq += 1
         if rid in self._sent:
             self._sent_before[rid] = self._sent[rid]

@@ -242,6 +242,62 @@ def test_a_robot_at_rest_is_not_continued_and_its_holds_start_after_its_window()
     assert gap - 0.5 * (L + dt + 1.0) < 0  # counted from a second later, none would be
 
 
+def _sideways(late_windows, gap):
+    """A robot whose goal lies past a chaser (the chaser beelines at it): driving for the
+    goal, it would come as close as one window's certificate allows."""
+    robots = (RobotSpec("r0", 1.0, 0.3, 3.0),)
+    ctrl = Controller(robots, None, ControllerParams(standoff_gain=0.0), 0.1,
+                      goal=Goal(np.array([-20.0, 3.0])), latency=0.05, late_windows=late_windows)
+    chaser = Obstacles(("c",), np.array([[-gap, 0.0]]), np.array([[0.8, 0.0]]), [0.4], [0.8], [np.inf])
+    return ctrl, chaser
+
+
+def _room(q, c, t):
+    """The margin to the chaser's disc (0.8 m/s from c) at t after the observation."""
+    return np.linalg.norm(q - c) - 0.4 - 0.8 * t
+
+
+def test_the_room_for_a_late_command_is_kept_against_a_chaser_in_the_way():
+    """Driving straight for its goal would let the chaser close in: with late_windows the
+    step keeps the room it had (up to max_speed * K * dt), epoch after epoch; without, the
+    room shrinks to what one window needs."""
+    for K, keeps in ((1, True), (0, False)):
+        ctrl, chaser = _sideways(K, gap=0.95)
+        L, dt = ctrl.latency, ctrl.dt
+        q, c = np.array([0.0, 0.0]), chaser.positions[0]
+        shrank = False
+        for k in range(12):
+            obs = replace(chaser, positions=c[None])
+            before = _room(q, c, L)
+            res = ctrl.step(TeamState(q[None]), obs)
+            assert res.certified
+            end = res.positions[0]
+            after = _room(end, c, L + dt)
+            if keeps:
+                assert after >= min(before, 0.8 * K * dt) - 1e-6, (k, before, after)
+            shrank |= after < min(before, 0.8 * dt) - 1e-3
+            q, c = end, c + 0.8 * dt * (end - c) / np.linalg.norm(end - c)
+        assert shrank is not keeps
+
+
+def test_room_above_what_the_late_windows_need_may_be_spent():
+    """Far from the chaser the step drives straight for the goal: only max_speed * K * dt of
+    room is kept, not all of it."""
+    ctrl, chaser = _sideways(1, gap=1.6)
+    state = TeamState(np.array([[0.0, 0.0]]))
+    L, dt = ctrl.latency, ctrl.dt
+    # the growth: the room at the window start, up to max_speed * K * dt
+    np.testing.assert_allclose(ctrl._growth(state, chaser), [0.8 * dt])
+    near = replace(chaser, positions=np.array([[-0.5, 0.0]]))
+    np.testing.assert_allclose(ctrl._growth(state, near), [_room(np.zeros(2), near.positions[0], L)])
+    assert _sideways(0, gap=1.6)[0]._growth(state, chaser) is None
+    res = ctrl.step(state, chaser)
+    assert res.certified
+    step = res.positions[0] - res.start[0]
+    np.testing.assert_allclose(step, 0.1 * np.array([-20.0, 3.0]) / np.hypot(20.0, 3.0), atol=1e-4)  # straight on
+    assert _room(res.positions[0], chaser.positions[0], L + dt) < _room(res.start[0], chaser.positions[0], L)
+
+
 def test_without_late_windows_nothing_is_continued_or_claimed():
     ctrl, state, chaser = _fleeing(late_windows=0)
     res = ctrl.step(state, chaser)
@@ -402,6 +458,60 @@ def test_holds_after_a_certified_step_are_covered_for_as_many_windows_as_claimed
     assert rec["uncovered"] == [] and rec["certified"] is True
     rec = core.step(2, _diag())
     assert rec["uncovered"] == ["a", "b"] and rec["certified"] is False
+
+
+def _held_for(core, epochs, diag=None):
+    """Step ``epochs`` epochs without a command (every robot holds or runs its contingency);
+    the robots named uncovered in each."""
+    return [core.step(k, diag or _diag())["uncovered"] for k in epochs]
+
+
+def test_holds_are_covered_in_a_row_for_as_many_windows_as_the_step_claimed():
+    core = WorldCore(scenario.loads(WORLD.format(K=2)))
+    for rid in ("a", "b"):
+        core.schedule(rid, 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)
+    core.step(0, _diag(holds_after={"a": 2, "b": 1}))
+    assert _held_for(core, (1, 2, 3)) == [[], ["b"], ["a", "b"]]
+
+
+def test_a_robot_that_holds_where_it_was_to_continue_is_covered_no_further():
+    core = WorldCore(scenario.loads(WORLD.format(K=3)))
+    core.schedule("a", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)  # its drive: then hold
+    core.schedule("b", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)
+    core.step(0, _diag(continues=["a"], holds_after={"a": 2, "b": 3}))
+    assert _held_for(core, (1, 2)) == [["a"], ["a"]]
+
+
+def test_continuing_holds_are_capped_by_the_declared_windows():
+    """K = 2: a continuation and one hold; the coordinator claiming two more is not believed."""
+    core = WorldCore(scenario.loads(WORLD.format(K=2)))
+    core.schedule("a", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue")
+    core.schedule("b", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)
+    core.step(0, _diag(continues=["a"], holds_after={"a": 2, "b": 2}))
+    assert _held_for(core, (1, 2, 3)) == [[], [], ["a", "b"]]
+
+
+def test_with_no_late_windows_declared_no_contingency_is_covered():
+    core = WorldCore(scenario.loads(WORLD.format(K=0)))
+    core.schedule("a", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue")
+    core.schedule("b", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)
+    core.step(0, _diag(continues=["a"], holds_after={"a": 1, "b": 1}))
+    rec = core.step(1, _diag())
+    assert rec["applied"] == ["continue", "none"] and rec["uncovered"] == ["a", "b"]
+
+
+@pytest.mark.parametrize("first", ["uncertified", "clipped", "inactive"])
+def test_only_a_certified_step_executed_as_sent_covers_what_follows(first):
+    core = WorldCore(scenario.loads(WORLD.format(K=2)))
+    v = (3.0, 0.0) if first == "clipped" else (0.2, 0.0)  # 3 m/s: clipped to the robot's 1 m/s
+    core.schedule("a", 0, v, 0.0, "command", (0.1, 0.6), 0.01)
+    core.schedule("b", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)
+    diag = _diag(holds_after={"a": 2, "b": 2}, certified=first != "uncertified",
+                 active=["b"] if first == "inactive" else ["a", "b"])
+    core.step(0, diag)
+    # a's step was not certified as executed (an uncertified epoch, a clipped command, or a
+    # robot the coordinator did not command): its hold is covered by nothing
+    assert _held_for(core, (1,))[0] == (["a", "b"] if first == "uncertified" else ["a"])
 
 
 @pytest.mark.parametrize("record, problem", [

@@ -655,3 +655,17 @@ def test_orders_carry_the_steps_velocity_turn_rate_certificate_and_status(reques
     t, active, start, got, obstacles, team, weights = seen["observe"]
     assert got is res and obstacles is seen["step"][1] and team is core.controller.team
     assert np.allclose(weights, core.controller._weights()) and rec["progress"] is not None
+
+
+def test_orders_are_numbered_one_by_one_across_epochs(request):
+    """Each order's seq is the coordinator's counter plus one (the counter starts at the
+    clock, so that a restarted coordinator's numbers are newer): the agents order commands
+    by (epoch, seq), so numbers must neither repeat nor go backwards."""
+    core = CoordinatorCore(loads((request.config.rootpath / FORMATION).read_text()))
+    sc, ids = team_up(core)
+    first, _ = core.solve(0)
+    for rid in ids:
+        core.offer(report(sc, rid, 1))
+    second, _ = core.solve(1)
+    seqs = [o.seq for o in first + second]
+    assert seqs == list(range(seqs[0], seqs[0] + 2 * len(ids))) and seqs[0] > 1e15

@@ -225,7 +225,7 @@ class WorldCore:
             if k in ran:
                 reasons.append(ran[k])
                 if ran[k] == "late" or (rid, k) in self._late_on:
-                    self._late_on.discard((rid, k))
+                    self._late_on.discard((rid, k))  # pragma: no mutate (memory only: the end of step drops it too)
                     late.append(rid)
                     self.late[rid] += 1
             elif rid in lost:
@@ -240,7 +240,7 @@ class WorldCore:
         continues = set(d.get("continues") or ())
         uncovered = []
         for i, rid in enumerate(w.robot_ids):
-            mode, left = self._cover.get(rid, ("hold", 0))
+            mode, left = self._cover.get(rid, ("hold", 0))  # pragma: no mutate (with 0 windows left any mode covers nothing)
             if reasons[i] == CONTINUED:  # covered only where the step before certified it
                 self._cover[rid] = ("hold", left if mode == "continue" else 0)
                 if rid in active and mode != "continue":
@@ -260,7 +260,7 @@ class WorldCore:
         for rid in uncovered:
             self.uncovered[rid] += 1
             if self._throttle(("uncovered", rid)) is not None:  # pragma: no mutate (a log throttle key)
-                why = reasons[w.robot_ids.index(rid)]
+                why = reasons[w.robot_ids.index(rid)]  # pragma: no mutate (the log line's text only)
                 log.warning("world: %s %s in epoch %d (%s) where no certificate covered it: neither "
                             "this epoch's hold check nor its last certified step (which covers its "
                             "contingency for at most %d window(s), [world] late_windows); %d such "
