@@ -459,7 +459,7 @@ class Controller:
         o = ep.obstacles
         T = self.params.threat_time + (self.late_windows * (self.latency + self.dt) if self.params.threat_time > 0 else 0.0)
         # movers that may turn (a chaser, a patrol): a constant-velocity one is stepped around
-        moving = np.flatnonzero((o.max_speed > 0) & (o.max_accel > 0)) if len(o.ids) else np.zeros(0, int)
+        moving = np.flatnonzero((o.max_speed > 0) & (o.max_accel > 0))
         if T <= 0 or not len(moving):
             return None
         reach = max(float(self.team.proximity.max()), float(o.proximity[moving].max())) \

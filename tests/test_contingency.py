@@ -298,6 +298,64 @@ def test_room_above_what_the_late_windows_need_may_be_spent():
     assert _room(res.positions[0], chaser.positions[0], L + dt) < _room(res.start[0], chaser.positions[0], L)
 
 
+def _cornered():
+    """Two robots slower than a chaser beside r0 (0.05 m of room): no step keeps that room,
+    so the step is decided again against the chaser as observed."""
+    robots = (RobotSpec("r0", 0.5, 0.3, 3.0), RobotSpec("r1", 0.5, 0.3, 3.0))
+    ctrl = Controller(robots, np.array([[0.0, 0.0], [1.0, 0.0]]),
+                      ControllerParams(standoff_gain=0.0, orientation=0.0), 0.1,
+                      goal=Goal(np.array([0.0, -20.0])), latency=0.05, late_windows=1)
+    state = TeamState(np.array([[0.0, 0.0], [0.0, 1.0]]))
+    d = 0.4 + 0.8 * 0.05 + 0.05
+    chaser = Obstacles(("c",), np.array([[-d, 0.0]]), np.zeros((1, 2)), [0.4], [0.8], [np.inf])
+    return ctrl, state, chaser
+
+
+def test_a_step_that_cannot_keep_the_room_is_decided_again_with_its_waypoint_and_formation():
+    ctrl, state, chaser = _cornered()
+    _, targets = ctrl._check(state, chaser, None)
+    grow = ctrl._growth(state, chaser)
+    assert grow is not None and not ctrl._decide(state, chaser, targets, None, None, None, grow).certified
+    column = (np.array([[0.0, 0.0], [0.0, 1.0]]), 0.0)
+    for kw in ({}, {"waypoint": np.array([20.0, 0.0])}, {"formation": column}):
+        res = ctrl.step(state, chaser, **kw)
+        assert res.certified
+        again = ctrl._decide(state, chaser, targets, kw.get("waypoint"), None, kw.get("formation"), None)
+        np.testing.assert_allclose(res.positions, again.positions, atol=1e-9)
+    plain = ctrl.step(state, chaser).positions
+    assert np.abs(ctrl.step(state, chaser, waypoint=np.array([20.0, 0.0])).positions - plain).max() > 0.01
+    assert np.abs(ctrl.step(state, chaser, formation=column).positions - plain).max() > 0.01
+
+
+def test_a_passed_deadline_tries_no_further_rung_in_either_pass():
+    import time
+    ctrl, state, chaser = _cornered()
+    res = ctrl.step(state, chaser, deadline=time.perf_counter() - 1.0)
+    # the grown pass ran one rung and, past the deadline, was not decided again
+    assert [a.kind for a in res.attempts].count("nominal") == 1
+    assert not res.certified
+
+
+def test_the_threat_time_grows_by_what_the_late_windows_need():
+    """threat_time 0.25 s; with K = 1, L = 0.05 s and dt = 0.1 s a chaser is a threat within
+    its tolerance plus 0.8 m/s x 0.4 s of a robot; threat_time 0 turns the rule off."""
+    def threat(K, gap, threat_time=0.25, speed=0.8, accel=np.inf):
+        robots = (RobotSpec("r0", 1.0, 0.3, 3.0),)
+        ctrl = Controller(robots, None, ControllerParams(threat_time=threat_time), 0.1,
+                          latency=0.05, late_windows=K)
+        state = TeamState(np.array([[0.0, 0.0]]))
+        obs = Obstacles(("c",), np.array([[gap, 0.0]]), np.zeros((1, 2)), [0.4], [speed], [accel])
+        obs, targets = ctrl._check(state, obs, None)
+        return ctrl._threat(ctrl._epoch(state, obs, targets, None))
+    start = 0.8 * 0.05  # the window starts L after the observation: 0.04 m of the chaser's reach
+    mid = 0.4 + start + 0.8 * 0.3  # within 0.4 s of the tolerance, not within 0.25 s
+    assert threat(1, mid) == "r0-c" and threat(0, mid) is None
+    assert threat(1, 0.4 + start + 0.8 * 1.0) is None  # a second away: no threat
+    assert threat(1, 0.4 + start + 0.8 * 0.1, threat_time=0.0) is None  # the rule is off
+    assert threat(1, mid, accel=0.5) == "r0-c"  # a mover that turns slowly still turns
+    assert threat(1, 0.5, speed=0.0, accel=3.0) is None  # what cannot move is no threat
+
+
 def test_without_late_windows_nothing_is_continued_or_claimed():
     ctrl, state, chaser = _fleeing(late_windows=0)
     res = ctrl.step(state, chaser)
