@@ -278,7 +278,7 @@ class Controller:
             from .formulations import FORMULATIONS, default_formulation
             name = params.formulation
             if name == "auto":
-                name = default_formulation(n, params.objective)
+                name = default_formulation(n, params.objective)  # pragma: no mutate (n is documentation: every size gets the same)
             if callable(params.objective) and name != "cvxpy_dense":
                 raise InvalidInput("a callable objective needs controller.formulation = cvxpy_dense")
             formulation = FORMULATIONS[name]()

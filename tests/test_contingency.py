@@ -354,6 +354,8 @@ def test_the_threat_time_grows_by_what_the_late_windows_need():
     assert threat(1, 0.4 + start + 0.8 * 0.1, threat_time=0.0) is None  # the rule is off
     assert threat(1, mid, accel=0.5) == "r0-c"  # a mover that turns slowly still turns
     assert threat(1, 0.5, speed=0.0, accel=3.0) is None  # what cannot move is no threat
+    assert threat(1, 0.35, threat_time=0.0) is None  # off even for a robot inside the tolerance
+    assert threat(0, 0.4 + start + 0.8 * 4.0, threat_time=5.0) == "r0-c"  # a long threat time
 
 
 def test_without_late_windows_nothing_is_continued_or_claimed():

@@ -686,3 +686,44 @@ def test_the_re_acquisition_program_is_the_papers_with_coverage_soft(request, th
             assert lmi.variable is True and lmi.threshold == 0.0
         else:
             assert lmi.variable is False and lmi.threshold == pytest.approx(ep.thr[lmi.name] + 1e-7, abs=1e-12)
+
+
+def _one(**kw):
+    args = dict(robots=(RobotSpec("r0", 1.0, 0.3, 3.0), RobotSpec("r1", 1.0, 0.3, 3.0)), shape=None,
+                params=ControllerParams(), dt=0.1)
+    args.update(kw)
+    return Controller(args.pop("robots"), args.pop("shape"), args.pop("params"), args.pop("dt"), **args)
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"robots": ()}, "the team needs at least one robot"),
+    ({"dt": "0.1"}, "dt must be a positive number of seconds, got '0.1'"),
+    ({"dt": float("nan")}, "dt must be a positive number of seconds"),
+    ({"dt": 0.0}, "dt must be a positive number of seconds, got 0.0"),
+    ({"dt": -0.1}, "dt must be a positive number of seconds"),
+    ({"dt": 1e12}, "dt must be a positive number of seconds"),
+    ({"goal": Goal(np.array([1.0, 0.0]), np.array([1.0, 1.0, 1.0]))}, "goal.weights: need 2 weights, got 3"),
+    ({"params": ControllerParams(orientation="toward_goal")},
+     "controller.orientation=toward_goal needs a goal waypoint"),
+    ({"params": ControllerParams(objective="max_scale")}, "controller.objective=max_scale needs a shape"),
+    ({"params": ControllerParams(objective=lambda dv: 0.0, formulation="clarabel_sparse")},
+     "a callable objective needs controller.formulation = cvxpy_dense"),
+])
+def test_a_controller_that_cannot_work_is_refused_by_name(kw, message):
+    with pytest.raises(InvalidInput) as exc:
+        _one(**kw)
+    assert str(exc.value) == message or str(exc.value).startswith(message)
+
+
+def test_the_bounds_of_the_controllers_settings_are_accepted():
+    assert _one(late_windows=20).late_windows == 20
+    assert _one(dt=1e-3).dt == 1e-3
+
+
+def test_toward_the_goal_from_within_the_hold_radius_at_the_first_epoch():
+    """The held orientation starts unset: at the first epoch it is computed, even where the
+    team is already within orientation_hold_radius of its goal."""
+    ctrl = _one(shape=np.array([[0.0, 0.0], [1.0, 0.0]]), params=ControllerParams(orientation="toward_goal"),
+                goal=Goal(np.array([0.5, 0.05])))
+    res = ctrl.step(TeamState(np.array([[0.0, 0.0], [1.0, 0.0]])))
+    assert res.certified and res.orientation is not None and np.isfinite(res.orientation)
