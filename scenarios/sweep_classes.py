@@ -87,21 +87,6 @@ def _outcome(sc, logs) -> tuple[str, float | None]:
     return s["outcome"], s["coverage_fraction"]
 
 
-def late_commands(sc, p: float, seed: int) -> set[tuple[str, int]]:
-    """(robot, epoch) pairs whose command comes late: each robot's with probability p each
-    epoch, never two epochs in a row, drawn from ``seed``."""
-    rng = random.Random(seed)
-    out = set()
-    for r in sc.robots:
-        k = 0
-        while k < sc.epochs:
-            if rng.random() < p:
-                out.add((r.id, k))
-                k += 1
-            k += 1
-    return out
-
-
 def run_one(job) -> dict:
     cls, kw, latency = job[:3]
     late_p = job[3] if len(job) > 3 else 0.0
@@ -113,7 +98,7 @@ def run_one(job) -> dict:
     if latency is not None:
         sc = dataclasses.replace(sc, world=dataclasses.replace(
             sc.world, latency=latency, late_windows=late_windows if late_p else sc.world.late_windows))
-    late = late_commands(sc, late_p, kw.get("seed", 0)) if late_p else set()
+    late = inprocess.late_commands(sc, late_p, kw.get("seed", 0)) if late_p else set()
     t0 = time.time()
     logs = inprocess.run(sc, keep_substeps=True, late=late)
     p_r = np.array([r.proximity for r in sc.robots])

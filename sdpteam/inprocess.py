@@ -18,6 +18,7 @@ robot holds for that window.
 from __future__ import annotations
 
 import logging
+import random
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -149,6 +150,21 @@ class Team:
         else:
             log_entry.record = w.step(k, diag, lost)
         return log_entry
+
+
+def late_commands(scenario: Scenario, p: float, seed: int, epochs: int | None = None) -> set[tuple[str, int]]:
+    """(robot, epoch) pairs for :func:`run`'s ``late``: each robot's command late with
+    probability p each epoch, never two epochs in a row, drawn from ``seed``."""
+    rng = random.Random(seed)
+    out = set()
+    for r in scenario.robots:
+        k = 0
+        while k < (epochs or scenario.epochs):
+            if rng.random() < p:
+                out.add((r.id, k))
+                k += 1
+            k += 1
+    return out
 
 
 def run(scenario: Scenario, epochs: int | None = None, formulation=None,

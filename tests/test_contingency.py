@@ -9,7 +9,6 @@ full speed), and ground truth recomputed at every integration substep of closed-
 
 from __future__ import annotations
 
-import random
 from dataclasses import replace
 
 import numpy as np
@@ -602,16 +601,7 @@ def _chase_with_late_commands(seed, late_windows, p=0.05, epochs=150):
     text = classes.chase(seed=seed, n=5 + seed % 5, chasers=1 + seed % 4, epochs=epochs)
     text = text.replace("[world]\n", f"[world]\nlatency = 0.05\nlate_windows = {late_windows}\n")
     sc = scenario.loads(text)
-    rng = random.Random(seed)
-    late = set()
-    for r in sc.robots:
-        k = 0
-        while k < epochs:
-            if rng.random() < p:
-                late.add((r.id, k))
-                k += 2
-            else:
-                k += 1
+    late = inprocess.late_commands(sc, p, seed)
     logs = inprocess.run(sc, late=late, keep_substeps=True)
     p_r = np.array([r.proximity for r in sc.robots])
     p_o = np.array([o.proximity for o in sc.obstacles])
