@@ -115,6 +115,25 @@ def test_the_extension_clearance_of_two_robots_and_of_a_large_team_is_brute_forc
         assert got[0] < 0 < got[1]  # the first's continuation runs into the second's reach
 
 
+def test_the_extension_clearance_of_a_large_team_finds_the_pairs_at_its_pre_filters_edge():
+    """90 robots (2 m/s) on a 3 m grid with no one near but robot 1, 1.85 m from robot 0, and
+    one mover 1.45 m from robot 2: both margins are just below CLEARANCE_HORIZON, so the
+    pre-filter must reach them for the clearance to be exact."""
+    from coordinator.certificates import CLEARANCE_HORIZON
+    n, side = 90, 10
+    start = np.array([(i % side, i // side) for i in range(n)], float) * 3.0
+    start[1] = start[0] + [1.85, 0.0]
+    end = start.copy()
+    end[0] += [0.1, 0.0]  # robot 0 drives at robot 1
+    team = _team(n, prox=0.3, speed=2.0)
+    obs = Obstacles(("m",), (start[2] + [0.0, 1.45])[None], np.zeros((1, 2)), [0.4], [1.0], [np.inf])
+    got = extension_clearance(team, start, end, obs, 0.05, 0.1)
+    brute = _brute_extension(team, start, end, obs, 0.05, 0.1)
+    for r in (0, 2):
+        assert 0.75 < brute[r] < CLEARANCE_HORIZON, (r, brute[r])
+        assert got[r] == pytest.approx(brute[r], abs=1e-5), r
+
+
 def test_start_room_of_a_large_team_is_brute_forces_and_empty_cases_are_zero():
     rng = np.random.default_rng(5)
     n, m = 100, 50  # 5,000 pairs: past the pre-filter's switch
@@ -162,23 +181,28 @@ def _fleeing(late_windows: int, latency: float = 0.05, gap: float = 1.2):
 
 
 def test_a_certified_step_says_which_robots_may_continue_and_hold_and_brute_force_agrees():
-    ctrl, _, chaser = _fleeing(late_windows=2)
-    state = TeamState(np.array([[0.0, 0.7]]))  # off the origin: the step is end - start
-    chaser = replace(chaser, positions=np.array([[-1.2, 0.7]]))
-    res = ctrl.step(state, chaser)
-    assert res.certified and res.continues == ("r0",)
-    L, dt = ctrl.latency, ctrl.dt
-    end, move = res.positions[0], res.positions[0] - res.start[0]
-    u = np.linspace(0.0, dt, 201)
-    # the continuation, against the chaser anywhere within 0.8 m/s of its observation
-    cont = _worst_distance(lambda s: end + s / dt * move, u, chaser.positions[0],
-                           lambda s: 0.8 * (L + dt + s)) - 0.4
-    assert cont >= -1e-9
-    # then the holds it claims, at the continuation's end: exactly as many as brute force allows
-    at = end + move
-    brute = max(j for j in range(2)  # the continuation used one of the two windows
-                if np.linalg.norm(at - chaser.positions[0]) - 0.4 - 0.8 * (L + 2 * dt + j * dt) >= -1e-12)
-    assert res.holds_after.get("r0", 0) == brute == 1
+    discriminating = 0
+    for gap in np.arange(0.5, 1.0, 0.01):
+        ctrl, _, chaser = _fleeing(late_windows=2)
+        state = TeamState(np.array([[0.0, 0.7]]))  # off the origin: the step is end - start
+        chaser = replace(chaser, positions=np.array([[-gap, 0.7]]))
+        res = ctrl.step(state, chaser)
+        assert res.certified and res.continues == ("r0",)
+        L, dt = ctrl.latency, ctrl.dt
+        end, move = res.positions[0], res.positions[0] - res.start[0]
+        u = np.linspace(0.0, dt, 201)
+        # the continuation, against the chaser anywhere within 0.8 m/s of its observation
+        cont = _worst_distance(lambda s: end + s / dt * move, u, chaser.positions[0],
+                               lambda s: 0.8 * (L + dt + s)) - 0.4
+        assert cont >= -1e-9
+        # then the holds it claims, at the continuation's end: as many as brute force allows
+        def holds(at):
+            return max((j for j in range(1, 2)  # the continuation used one of the two windows
+                        if np.linalg.norm(at - chaser.positions[0]) - 0.4 - 0.8 * (L + 2 * dt + j * dt) >= -1e-12),
+                       default=0)
+        assert res.holds_after.get("r0", 0) == holds(end + move), gap
+        discriminating += holds(end + move) != holds(end)  # where the hold is counted matters
+    assert discriminating >= 1
 
 
 def test_holding_is_claimed_only_for_the_windows_brute_force_allows():
