@@ -647,7 +647,7 @@ class Controller:
         start, _ = self.window_start(state)
         grow = cert.start_room(self.team, start, obstacles, self.latency,
                                obstacles.max_speed * (self.late_windows * self.dt))
-        return grow if grow.any() else None
+        return grow if grow.any() else None  # pragma: no mutate (zeros grow nothing: None only spares the retry)
 
     def _decide(self, state: TeamState, obstacles: Obstacles, targets: Targets, waypoint,
                 deadline: float | None, formation, grow: np.ndarray | None) -> EpochResult:

@@ -117,7 +117,7 @@ def test_the_extension_clearance_of_two_robots_and_of_a_large_team_is_brute_forc
 
 def test_the_extension_clearance_of_a_large_team_finds_the_pairs_at_its_pre_filters_edge():
     """90 robots (2 m/s) on a 3 m grid with no one near but robot 1, 1.85 m from robot 0, and
-    one mover 1.45 m from robot 2: both margins are just below CLEARANCE_HORIZON, so the
+    one mover 1.6 m from robot 2: both margins are just below CLEARANCE_HORIZON, so the
     pre-filter must reach them for the clearance to be exact."""
     from coordinator.certificates import CLEARANCE_HORIZON
     n, side = 90, 10
@@ -126,7 +126,7 @@ def test_the_extension_clearance_of_a_large_team_finds_the_pairs_at_its_pre_filt
     end = start.copy()
     end[0] += [0.1, 0.0]  # robot 0 drives at robot 1
     team = _team(n, prox=0.3, speed=2.0)
-    obs = Obstacles(("m",), (start[2] + [0.0, 1.45])[None], np.zeros((1, 2)), [0.4], [1.0], [np.inf])
+    obs = Obstacles(("m",), (start[2] + [0.0, 1.6])[None], np.zeros((1, 2)), [0.4], [1.0], [np.inf])
     got = extension_clearance(team, start, end, obs, 0.05, 0.1)
     brute = _brute_extension(team, start, end, obs, 0.05, 0.1)
     for r in (0, 2):
@@ -377,6 +377,7 @@ def test_the_threat_time_grows_by_what_the_late_windows_need():
     assert threat(1, 0.4 + start + 0.8 * 0.1, threat_time=0.0) is None  # the rule is off
     assert threat(1, mid, accel=0.5) == "r0-c"  # a mover that turns slowly still turns
     assert threat(1, 0.5, speed=0.0, accel=3.0) is None  # what cannot move is no threat
+    assert threat(1, 0.35, speed=0.0, accel=3.0) is None  # not even with a robot inside it
     assert threat(1, 0.35, threat_time=0.0) is None  # off even for a robot inside the tolerance
     assert threat(0, 0.4 + start + 0.8 * 4.0, threat_time=5.0) == "r0-c"  # a long threat time
 
@@ -511,6 +512,14 @@ def test_a_clipped_command_leaves_its_clipped_contingency_and_a_late_duplicate_h
     core.schedule("b", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)
     late = core.schedule("b", 0, (0.2, 0.0), 0.0, "late", (0.1, 0.6), 0.3)
     assert (late.reason, late.velocity) == ("late", (0.0, 0.0))
+
+
+def test_a_command_that_arrived_first_is_not_replaced_by_the_contingency_of_the_one_before():
+    core = WorldCore(scenario.loads(WORLD.format(K=1)))
+    core.schedule("a", 1, (0.0, 0.3), 0.0, "command", (0.6, 1.1), 0.01)  # epoch 1's, out of order
+    core.schedule("a", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue")
+    assert [(w.epoch, w.reason, w.velocity) for w in core.world.drives[0]] == [
+        (0, "command", (0.2, 0.0)), (1, "command", (0.0, 0.3))]
 
 
 def test_a_contingency_is_covered_only_where_the_certified_step_before_listed_it():
