@@ -9,7 +9,7 @@ transport, in lockstep and with a 50 ms latency allowance, and checks each from 
     python scenarios/sweep_classes.py --chase 40 --late 0.1  # and, with the latency, every
         # robot's command late with probability 0.1 each epoch (never twice in a row; the
         # contingency of one late window covered: [world] late_windows = 1; --late-windows 0
-        # for the control: a late command is a plain hold)
+        # for the control: a late command is a plain hold; --late-run 2: two in a row)
 
 Every row is recomputed from the world's ground truth at every integration substep (pairs
 inside their tolerance), with the world's FCL count and the epochs logged certified. The
@@ -91,6 +91,7 @@ def run_one(job) -> dict:
     cls, kw, latency = job[:3]
     late_p = job[3] if len(job) > 3 else 0.0
     late_windows = job[4] if len(job) > 4 else 1
+    late_run = job[5] if len(job) > 5 else 1
     sc = scenario.loads(classes.CLASSES[cls](**kw), f"{cls}{kw}")
     row = {"class": cls, "args": kw, "latency": latency or 0.0, "late_p": late_p}
     if not sc.validate().ok:
@@ -98,7 +99,7 @@ def run_one(job) -> dict:
     if latency is not None:
         sc = dataclasses.replace(sc, world=dataclasses.replace(
             sc.world, latency=latency, late_windows=late_windows if late_p else sc.world.late_windows))
-    late = inprocess.late_commands(sc, late_p, kw.get("seed", 0)) if late_p else set()
+    late = inprocess.late_commands(sc, late_p, kw.get("seed", 0), run=late_run) if late_p else set()
     t0 = time.time()
     logs = inprocess.run(sc, keep_substeps=True, late=late)
     p_r = np.array([r.proximity for r in sc.robots])
@@ -142,10 +143,14 @@ def main(argv=None) -> int:
     ap.add_argument("--late-windows", type=int, default=1, metavar="K",
                     help="with --late: the contingency windows covered ([world] late_windows; 0: a "
                          "late command is a plain hold, nothing grown, the control)")
+    ap.add_argument("--late-run", type=int, default=1, metavar="R",
+                    help="with --late: each late run is R late commands in a row (default 1)")
     ap.add_argument("--processes", type=int, default=2)
     args = ap.parse_args(argv)
     if not 0 <= args.late < 1:
         ap.error(f"--late must be in [0, 1), got {args.late}")
+    if args.late_run < 1:
+        ap.error(f"--late-run must be at least 1, got {args.late_run}")
     if not 0 <= args.late_windows <= 20:
         ap.error(f"--late-windows must be in [0, 20], got {args.late_windows}")
     for name in ("chase", "liveness"):
@@ -154,7 +159,7 @@ def main(argv=None) -> int:
     jobs = (chase_instances(args.chase) if args.chase else
             liveness_instances(args.liveness) if args.liveness else instances(args.quick))
     if args.late:  # the late commands are injected where there is a latency allowance
-        jobs = [(c, kw, lat, args.late if lat else 0.0, args.late_windows) for c, kw, lat in jobs]
+        jobs = [(c, kw, lat, args.late if lat else 0.0, args.late_windows, args.late_run) for c, kw, lat in jobs]
     rows = []
     with Pool(args.processes) as pool:
         for k, row in enumerate(pool.imap_unordered(run_one, jobs), 1):
@@ -172,7 +177,7 @@ def main(argv=None) -> int:
             rs = [r for r in rows if r["class"] == cls and r["latency"] == lat and "invalid" not in r]
             if not rs:
                 continue
-            mode = ("lockstep" if lat == 0 else f"L=50ms, {args.late:g} late, K={args.late_windows}"
+            mode = ("lockstep" if lat == 0 else f"L=50ms, {args.late:g} late x{args.late_run}, K={args.late_windows}"
                     if args.late else "L=50ms")
             print(f"{cls:10} {mode:9} {len(rs):4d} {sum(r['epochs'] for r in rs):6d} "
                   f"{sum(r['fcl_contacts'] for r in rs):12d} {sum(1 for r in rs if r['fcl_contacts']):15d} "

@@ -152,17 +152,21 @@ class Team:
         return log_entry
 
 
-def late_commands(scenario: Scenario, p: float, seed: int, epochs: int | None = None) -> set[tuple[str, int]]:
-    """(robot, epoch) pairs for :func:`run`'s ``late``: each robot's command late with
-    probability p each epoch, never two epochs in a row, drawn from ``seed``."""
+def late_commands(scenario: Scenario, p: float, seed: int, epochs: int | None = None,
+                  run: int = 1) -> set[tuple[str, int]]:
+    """(robot, epoch) pairs for :func:`run`'s ``late``: each epoch, with probability p, a run
+    of ``run`` late commands of a robot starts, and a timely one follows each run; drawn
+    from ``seed``."""
+    if run < 1:
+        raise ValueError(f"run must be at least 1, got {run}")
     rng = random.Random(seed)
     out = set()
     for r in scenario.robots:
         k = 0
         while k < (epochs or scenario.epochs):
             if rng.random() < p:
-                out.add((r.id, k))
-                k += 1
+                out.update((r.id, k + j) for j in range(run))
+                k += run
             k += 1
     return out
 
