@@ -558,6 +558,21 @@ def _held_for(core, epochs, diag=None):
     return [core.step(k, diag or _diag())["uncovered"] for k in epochs]
 
 
+def test_an_epoch_without_a_decision_is_certified_only_by_the_contingencies_covered():
+    """The coordinator missed epoch 1 (no diagnostics, no command): a's continuation and b's
+    hold, both covered by epoch 0's certificate, are what was certified; in epoch 2 nothing
+    covers b any more."""
+    core = WorldCore(scenario.loads(WORLD.format(K=1)))
+    core.schedule("a", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue")
+    core.schedule("b", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)
+    core.step(0, _diag(continues=["a"], holds_after={"b": 1}))
+    rec = core.step(1, None)
+    assert rec["status"] == "no_diagnostics" and rec["claimed_certified"] is False
+    assert rec["applied"] == ["continue", "none"] and rec["uncovered"] == [] and rec["certified"] is True
+    rec = core.step(2, None)
+    assert rec["uncovered"] == ["a", "b"] and rec["certified"] is False
+
+
 def test_holds_are_covered_in_a_row_for_as_many_windows_as_the_step_claimed():
     core = WorldCore(scenario.loads(WORLD.format(K=2)))
     for rid in ("a", "b"):

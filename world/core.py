@@ -105,6 +105,7 @@ class WorldCore:
         # robot -> (what its last certified step covers next: 'continue' or 'hold', and the
         # windows of holding it covers after that)
         self._cover: dict[str, tuple[str, int]] = {}
+        self._last_active: set[str] = set()  # the robots the last diagnostics record commanded
         self.uncovered: Counter = Counter()  # robot -> windows it held with no certificate covering it
         self.auditor = CollisionAuditor(
             scenario.robot_ids, [r.proximity for r in scenario.robots],
@@ -233,7 +234,11 @@ class WorldCore:
             else:
                 reasons.append("none")
         d = diag or {}
-        active = set(d.get("active") or ())
+        if diag is None:  # no decision for this epoch: what the last one commanded runs its contingency
+            active = set(self._last_active)
+        else:
+            active = set(d.get("active") or ())
+            self._last_active = active
         covered = set(d.get("hold_covered") or ())
         claimed = d.get("certified") is True
         holds_after = d.get("holds_after") or {}
@@ -266,9 +271,16 @@ class WorldCore:
                             "contingency for at most %d window(s), [world] late_windows); %d such "
                             "window(s)", rid, "continued" if why == CONTINUED else "held", k, why,
                             self.late_windows, self.uncovered[rid])
-        ok = claimed and not uncovered and all(
-            reasons[i] in AS_CERTIFIED or reasons[i] in HELD or reasons[i] == CONTINUED
-            for i, rid in enumerate(w.robot_ids) if rid in active)
+        if diag is None:
+            # certified only if every robot the last decision commanded runs a contingency
+            # that decision's certificates covered (nothing else was decided)
+            ok = bool(active) and not uncovered and all(
+                reasons[i] in HELD or reasons[i] == CONTINUED
+                for i, rid in enumerate(w.robot_ids) if rid in active)
+        else:
+            ok = claimed and not uncovered and all(
+                reasons[i] in AS_CERTIFIED or reasons[i] in HELD or reasons[i] == CONTINUED
+                for i, rid in enumerate(w.robot_ids) if rid in active)
         self._window_ok[k] = ok
         if L == 0:
             head_ok = True
@@ -299,7 +311,7 @@ class WorldCore:
             "executed": executed,
             "late": late,
             "uncovered": uncovered,
-            "commanded": sorted(active),
+            "commanded": sorted(d.get("active") or ()),
             "diagnostics_epoch": d.get("epoch", k if diag is not None else None),
             # the coordinator's liveness record and waypoint (its claims; the summary judges
             # progress from the ground truth)
