@@ -179,3 +179,62 @@ def test_forced_contacts_are_counted_logged_and_never_certified(tmp_path):
     assert summary["wrong_certificates"] == 0
     assert "FCL contact" in (tmp_path / "run" / "logs" / "world.log").read_text()
     assert {e["status"] for e in hit} <= {"uncertified_step", "uncertified_hold", "recovering"}
+
+
+def _stall(proc, seconds: float) -> None:
+    """A process frozen for ``seconds`` (SIGSTOP, then SIGCONT): a scheduler or GC pause of
+    our own making. The sleep is the fault's length, not a wait for readiness."""
+    import time
+
+    proc.send_signal(signal.SIGSTOP)
+    try:
+        time.sleep(seconds)
+    finally:
+        proc.send_signal(signal.SIGCONT)
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_stalled_processes_leave_the_drives_their_contingencies(tmp_path, mode):
+    """Chasers close in while the coordinator, and then one agent, freeze for 1.5 epochs
+    (twice each). In real time the commands of those ticks never come or come late, and each
+    drive runs the contingency its last certified command left it ('continue' or hold); in
+    lockstep the world waits for them. Judged from the world's ground truth: no contact, no
+    pair inside a tolerance, no contact certified; and the contingencies did run over zenoh."""
+    text = classes.chase(seed=12, n=6, chasers=3, mode=mode, epochs=140)
+    if mode == "realtime":  # two windows in a row may be missed in a stall of 1.5 epochs
+        text = text.replace('[world]\nmode = "realtime"', '[world]\nmode = "realtime"\nlate_windows = 2')
+    scen = tmp_path / "chase.toml"
+    scen.write_text(text)
+    sc = loads(text)
+    assert sc.validate().ok and sc.late_windows == (2 if mode == "realtime" else 0)
+    from sdpteam import keys
+    from sdpteam.messages import Diagnostics
+    from .team import Collector
+    with Team(tmp_path, robots=sc.robot_ids) as team:
+        team.start("coordinator", "coordinator", str(scen))
+        for rid in sc.robot_ids:
+            team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)
+        diags = Collector(Diagnostics)
+        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+        team.start("world", "world", str(scen), "--out", str(tmp_path / "run"), "--no-figures")
+        for at, name in ((25, "coordinator"), (50, "agent-r01"), (75, "coordinator"), (100, "agent-r03")):
+            diags.wait(lambda items: any(m.epoch >= at for _, _, m in items), timeout=120)
+            _stall(team.procs[name], 1.5 * sc.dt)
+        assert team.wait_exit("world", 180) in COMPLETED, team.log("world")
+        sub.undeclare()
+    header, recs = read_run(tmp_path / "run")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["completed"] is True and summary["lost_robots"] == []
+    check_ground_truth(header, recs, summary)
+    applied = [a for e in recs for a in e["applied"]]
+    missed = [e for e in recs if e["status"] == "no_diagnostics"]
+    if mode == "lockstep":
+        assert not missed and "continue" not in applied and summary["late_fraction"] == 0
+    else:
+        # the stalls cost ticks or made commands late, and the drives continued (before
+        # the world took the commands' contingency from the agents, they only ever held)
+        assert missed or summary["late_fraction"] > 0
+        assert "continue" in applied
+        for e in recs:  # a window the drive continued is certified only where a step covered it
+            if "continue" in e["applied"] and e["certified"]:
+                assert not e["uncovered"], e["k"]
