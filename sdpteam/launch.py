@@ -122,8 +122,12 @@ def _timing(s: dict) -> str:
         return ""
     late = sum((s.get("late_windows") or {}).values())
     med = lat.get("median")
+    from world.record import timing_advice
+
+    advice = timing_advice(s)
     return (f", command latency median {1e3 * med:.1f} ms (allowance {1e3 * lat['allowance']:.0f} ms)"
-            if med is not None else "") + f", {late} late window(s) ({100 * (s.get('late_fraction') or 0):.2f}%)"
+            if med is not None else "") + f", {late} late window(s) ({100 * (s.get('late_fraction') or 0):.2f}%)" \
+        + (f" [{advice}]" if advice else "")
 
 
 def run_team(scenario_path: str, out: str, epochs: int | None = None,

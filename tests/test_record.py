@@ -269,3 +269,20 @@ def test_shape_error_properties():
     noisy = shape + 0.5 * rng.normal(size=shape.shape)
     assert 0.0 < shape_error(noisy, shape) <= 1.0
     assert shape_error(np.ones((6, 2)), shape) is None
+
+
+@pytest.mark.parametrize("frac, told", [(0.0, False), (0.049, False), (0.05, True), (0.42, True)])
+def test_a_run_with_many_late_windows_is_told_what_to_change(frac, told):
+    from sdpteam.launch import _timing
+    from world.record import timing_advice
+    s = {"late_fraction": frac, "late_windows": {"r0": round(frac * 100)},
+         "latency_s": {"allowance": 0.05, "median": 0.048, "p90": 0.0744}}
+    text = timing_advice(s)
+    assert bool(text) == told
+    if told:
+        assert text.startswith(f"{100 * frac:.0f}% of the windows were late")
+        assert "p90 74 ms against an allowance of 50 ms" in text
+        assert "[world] latency" in text and "[world] late_windows" in text
+    assert (text in _timing(s)) and ("[" in _timing(s)) == told
+    # without a measured latency the advice still names the settings
+    assert ("[world] latency" in timing_advice({"late_fraction": frac})) == told

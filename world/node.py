@@ -30,7 +30,7 @@ from sdpteam.protocol import OUTCOMES
 from sdpteam.scenario import Scenario
 
 from .core import DIAGNOSTICS_AHEAD, WorldCore, diagnostics_problem
-from .record import RunWriter, stall_detail
+from .record import RunWriter, stall_detail, timing_advice
 
 log = logging.getLogger(__name__)
 
@@ -240,6 +240,9 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
     log.info("world: done: %d epochs, %d contacts, certified %.0f%%, outcome %s%s", len(core.epochs),
              core.contacts, 100 * (summary.get("certified_fraction") or 0), summary.get("outcome"),
              f" ({stall_detail(summary)})" if summary.get("stalled") else "")
+    advice = timing_advice(summary)
+    if advice:
+        log.warning("world: %s", advice)
     if code == 0:
         code = OUTCOMES[summary["outcome"]]
     return code

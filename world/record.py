@@ -504,6 +504,25 @@ def stall_detail(summary: Mapping[str, Any]) -> str:
     return out + (f", blocking {pairs}" if pairs else "")
 
 
+#: a run in which at least this fraction of the windows was late is told its timing is off
+LATE_ADVICE = 0.05
+
+
+def timing_advice(summary: Mapping[str, Any]) -> str:
+    """What to change when commands came late too often (empty otherwise): the measured
+    latency against the allowance, and the settings that cover it. A late window runs a
+    contingency the certificates cover for at most ``late_windows`` windows in a row."""
+    frac = float(summary.get("late_fraction") or 0.0)
+    if frac < LATE_ADVICE:
+        return ""
+    lat = summary.get("latency_s") or {}
+    measured = "" if lat.get("p90") is None or lat.get("allowance") is None else (
+        f" (command latency p90 {1e3 * lat['p90']:.0f} ms against an allowance of "
+        f"{1e3 * lat['allowance']:.0f} ms)")
+    return (f"{100 * frac:.0f}% of the windows were late{measured}: raise [world] latency above "
+            f"the latency measured, raise [world] late_windows, or lighten the machine")
+
+
 def outcome(summary: Mapping[str, Any]) -> str:
     """One of sdpteam.protocol.OUTCOMES for a summary: 'unsafe' with any contact or wrong
     certificate; else 'reached' (the goal and shape reached; with a tracked target and no
