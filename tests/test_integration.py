@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import yaml
 
-from sdpteam import keys
+from sdpteam import classes, keys
 from sdpteam.messages import Applied, Command, Diagnostics, Observation, Report, Sensed, encode
 from sdpteam.protocol import OUTCOMES
 from sdpteam.scenario import load
@@ -484,3 +484,33 @@ def test_swarm_100_over_zenoh_with_shared_agent_processes(tmp_path):
     check_run_from_ground_truth(sc, out, epochs)
     logs = sorted(p.name for p in (out / "logs").glob("agent-*.log"))
     assert len(logs) == 8 and logs[0] == "agent-r000..r012.log"
+
+
+#: record fields that are measured (times), not decided
+_TIMED = ("solve_ms", "epoch_ms")
+
+
+@pytest.mark.parametrize("make", [
+    lambda: classes.chase(seed=12, n=6, chasers=3, epochs=40).replace(
+        '[world]\nmode = "lockstep"', '[world]\nmode = "lockstep"\nlatency = 0.05'),
+    lambda: classes.track(seed=2, legs=4, speed=1.3, epochs=40),
+], ids=["chase-latency", "track"])
+def test_over_zenoh_in_lockstep_the_team_does_what_the_in_process_loop_does(tmp_path, make):
+    """The transport carries every field the cores use: in lockstep a run over zenoh (real
+    processes) and the in-process loop (the same cores called directly) log the same world,
+    bit for bit: poses, obstacles, targets, statuses, certificates, what each drive ran."""
+    from sdpteam import inprocess
+    from sdpteam.scenario import loads
+    text = make()
+    assert 'mode = "lockstep"' in text
+    path = tmp_path / "scenario.toml"
+    path.write_text(text)
+    direct = [e.record for e in inprocess.run(loads(text))]
+    r = subprocess.run([sys.executable, "-m", "sdpteam", "run", str(path), "--out", str(tmp_path / "run")],
+                       capture_output=True, text=True, timeout=600)
+    assert r.returncode in (OUTCOMES["reached"], OUTCOMES["unfinished"]), r.stderr[-2000:]
+    _, recs = read_run(tmp_path / "run")
+    assert len(recs) == len(direct) == 40
+    for a, z in zip(direct, recs):
+        differ = sorted(k for k in a if k not in _TIMED and json.loads(json.dumps(a[k])) != z.get(k))
+        assert not differ, (a["k"], differ)
