@@ -588,7 +588,7 @@ class Controller:
         slack = 1e-3 * prog.step_radius + 1e-6
         broken = ["speed_limit"] if (~np.isfinite(norm) | (norm > prog.step_radius + slack)).any() else []
         cap = prog.step_radius * _LIMIT_SHRINK
-        over = norm > cap
+        over = norm > cap  # pragma: no mutate (at norm == cap the scale is 1)
         dq[over] *= (cap[over] / norm[over])[:, None]
         if prog.turn_radius is not None:
             th = x[2 * n:]

@@ -727,3 +727,86 @@ def test_toward_the_goal_from_within_the_hold_radius_at_the_first_epoch():
                 goal=Goal(np.array([0.5, 0.05])))
     res = ctrl.step(TeamState(np.array([[0.0, 0.0], [1.0, 0.0]])))
     assert res.certified and res.orientation is not None and np.isfinite(res.orientation)
+
+
+def _turning_epoch():
+    ctrl = Controller(team(3, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2), None, PARAMS,
+                      0.1, goal=Goal([3, 3]), latency=0.04)
+    st = TeamState([[0.0, 0.0], [0.45, 0.0], [0.2, 0.8]], [0.0, 1.0, 2.0])
+    moving = Targets(("t",), [[2.0, 0.0]], [[0.3, 0.2]], [0.6], [np.inf])
+    ep = _epoch(ctrl, st, Obstacles(("c",), [[-0.9, 0.0]], [[0.8, 0.0]], [0.3], [0.8]), moving)
+    return ctrl, ep, ctrl._escape_program(ep, None)
+
+
+def test_a_solved_step_is_moved_inside_its_limits_only_by_the_solvers_tolerance():
+    """_clip: excesses within 1e-3 of a limit (+1e-6) are clipped just inside it and pass;
+    larger ones, and non-finite entries, are named. Checked at each edge of the tolerance."""
+    from coordinator.controller import _LIMIT_SHRINK
+    ctrl, ep, prog = _turning_epoch()
+    r, tr = prog.step_radius, prog.turn_radius
+    assert np.allclose(r, 0.1) and np.allclose(tr, 0.02)
+    slack = 1e-3 * r[0] + 1e-6
+
+    def clip(speed0, turn0):
+        x = np.zeros(9)
+        x[0], x[6] = speed0, turn0
+        return ctrl._clip(prog, x)
+
+    for speed, broken in ((r[0] + slack, False), (r[0] + slack + 1e-9, True),
+                          (r[0] + 1e-3 * r[0] + 0.5e-6, False), (r[0] * (1 + 5e-3), True)):
+        x, why = clip(speed, 0.0)
+        assert (why == ("speed_limit",)) is broken, speed
+        assert x[0] == pytest.approx(r[0] * _LIMIT_SHRINK, rel=1e-12) and x[1] == 0.0
+    t_edge = tr[0] * (1 + 1e-3) + 1e-6
+    for turn, broken in ((t_edge, False), (tr[0] * (1 + 1e-3), False), (t_edge + 1e-9, True),
+                         (1.5 * tr[0], True), (-1.5 * tr[0], True)):
+        x, why = clip(0.0, turn)
+        assert (why == ("turn_limit",)) is broken, turn
+        assert x[6] == pytest.approx(np.sign(turn) * tr[0] * _LIMIT_SHRINK, rel=1e-12)
+    x, why = clip(np.nan, np.inf)
+    assert why == ("speed_limit", "turn_limit") and np.isfinite(x).all()
+    # within the limits nothing moves (a step at the cap itself included)
+    inside = np.array([0.05, 0.01, -r[1] * _LIMIT_SHRINK, 0.0, 0.0, 0.0, 0.01, -0.01, 0.0])
+    x, why = ctrl._clip(prog, inside)
+    assert why == () and np.array_equal(x, inside)
+    # a formulation may hand back integers: they are clipped as floats
+    x, why = ctrl._clip(prog, np.array([1, 0, 0, 0, 0, 0, 0, 0, 0]))
+    assert why == ("speed_limit",) and x[0] == pytest.approx(r[0] * _LIMIT_SHRINK)
+
+
+def test_linearized_values_not_reported_by_the_solver_are_computed_at_the_step():
+    """A candidate's certificates carry lambda_2 of each LMI's linearized graph at the step
+    (recomputed densely here), where the formulation reported none."""
+    from coordinator.graphs import laplacian
+    ctrl, ep, prog = _turning_epoch()
+    x = np.array([0.05, 0.01, -0.02, 0.03, 0.0, -0.04, 0.01, -0.015, 0.005])
+    _, _, _, certs, _ = ctrl._candidate(ep, prog, Solution("optimal", x))
+    assert {l.name for l in prog.lmis} == {"proximity", "network", "coverage"}
+    for l in prog.lmis:
+        g = l.graph
+        lam = np.linalg.eigvalsh(laplacian(g.n_nodes, g.edges, g.weights_at(x)))
+        want = g.n_nodes - lam[-1] if l.name == "proximity" else lam[1]
+        assert certs[l.name].linearized == pytest.approx(want, abs=1e-9), l.name
+        # not the value at the linearization point
+        lam0 = np.linalg.eigvalsh(laplacian(g.n_nodes, g.edges, g.weight))
+        assert abs((g.n_nodes - lam0[-1] if l.name == "proximity" else lam0[1]) - want) > 1e-6, l.name
+    # a value the formulation reported is kept
+    _, _, _, certs, _ = ctrl._candidate(ep, prog, Solution("optimal", x, linearized={"network": 1.25}))
+    assert certs["network"].linearized == 1.25
+
+
+def test_the_refined_program_keeps_the_targets_reach_discs():
+    """A moving target's disc (where it can be by the window's end) shrinks the coverage
+    graph of the refined program as it does the epoch's own."""
+    ctrl, ep, _ = _turning_epoch()
+    assert (ep.tgt_radius > 0.01).all()
+    x0 = np.array([0.05, 0.01, -0.02, 0.03, 0.0, -0.04, 0.01, -0.015, 0.005])
+    prog, _ = ctrl._refined_program(ep, x0, None)
+    cov = next(l for l in prog.lmis if l.name == "coverage").graph.weight
+
+    def coverage(radius):
+        return ctrl._graphs(ctrl.team, prog.positions, prog.headings, ep.obs_centre, ep.obstacles.proximity,
+                            ep.tgt_centre, ep.obs_radius, radius, ep.obs_sweep, 1.0)["coverage"].weight
+
+    np.testing.assert_allclose(cov, coverage(ep.tgt_radius))
+    assert not np.allclose(cov, coverage(None))
