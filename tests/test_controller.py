@@ -810,3 +810,29 @@ def test_the_refined_program_keeps_the_targets_reach_discs():
 
     np.testing.assert_allclose(cov, coverage(ep.tgt_radius))
     assert not np.allclose(cov, coverage(None))
+
+
+@pytest.mark.parametrize("margin, want", [
+    (0.02, [(1.0, 0.0), (1.0, 0.02), (0.5, 0.04), (0.25, 0.06), (0.1, 0.08)]),
+    (0.0, [(1.0, 0.0), (0.5, 0.0), (0.25, 0.0), (0.1, 0.0)]),
+])
+def test_the_ladder_is_the_full_step_then_tighter_and_smaller_rungs(margin, want):
+    ctrl = Controller(team(2), None, ControllerParams(network_offset=0.8, retry_margin=margin), 0.1)
+    assert ctrl.ladder() == pytest.approx(want)
+
+
+def test_a_candidate_turns_by_its_step_and_is_judged_where_it_ends():
+    """_candidate: the next pose is the window start plus the (clipped) step, headings
+    wrapped, and its certificates are the exact checks there, each under its own name."""
+    from coordinator.graphs import wrap_angle
+    ctrl, ep, prog = _turning_epoch()
+    x = np.array([0.05, 0.01, -0.02, 0.03, 0.0, -0.04, 0.015, -0.018, 0.01])
+    x_out, pos, th, certs, failed = ctrl._candidate(ep, prog, Solution("optimal", x))
+    np.testing.assert_array_equal(x_out, x)
+    np.testing.assert_allclose(pos, ep.start + x[:6].reshape(3, 2))
+    np.testing.assert_allclose(th, wrap_angle(ep.start_headings + x[6:]))
+    exact = ctrl._exact(ep, pos, th)
+    assert set(certs) == set(exact)
+    for k, c in certs.items():
+        assert c.name == k and c.value == exact[k].value and c.threshold == exact[k].threshold
+    assert failed == tuple(k for k, c in exact.items() if not c.passed)
