@@ -154,6 +154,7 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
         elif msg.action == "tick":
             with lock:
                 core.announce(msg.epoch)
+            wake.set()  # reports held until this announcement may complete the tick
 
     def on_diag(d: Diagnostics, _key: str) -> None:
         with lock:
