@@ -993,3 +993,25 @@ def test_static_movers_stay_and_adversarial_targets_chase_the_robots():
     w = World(sc)
     w.advance(0.5)  # the target at (0, 3) goes for the nearest robot, a at (0, 0)
     np.testing.assert_allclose(w.targets.positions[0], [0.0, 2.75])
+
+
+@pytest.mark.parametrize("late_every, warned", [(None, False), (40, False), (10, True), (2, True)])
+def test_the_world_says_while_it_runs_when_commands_come_late(caplog, late_every, warned):
+    """Once 5 % or more of the windows of the last 20 epochs were late, the world logs it with
+    the measured latency and what to change; fewer late windows say nothing."""
+    import logging
+    core = WorldCore(scenario.loads(CONTACT))
+    dt = core.scenario.dt
+    with caplog.at_level(logging.WARNING, logger="world.core"):
+        for k in range(40):
+            reason = "late" if late_every and k % late_every == 0 else "command"
+            core.schedule("a", k, (0.0, 0.0), 0.0, reason, (k * dt, (k + 1) * dt), 0.07 if reason == "late" else 0.01)
+            core.schedule("b", k, (0.0, 0.0), 0.0, "command", (k * dt, (k + 1) * dt), 0.01)
+            core.step(k, None)
+    said = [r.getMessage() for r in caplog.records if "were late" in r.getMessage()]
+    assert bool(said) is warned
+    if warned:
+        frac = 100 / (2 * late_every)
+        assert said[0].startswith(f"world: {frac:.0f}% of the windows of epochs 0-19 were late")
+        assert "against an allowance of" in said[0] and "[world] late_windows" in said[0]
+        assert "raise [world] latency" in said[0]

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import Counter
+from collections import Counter, deque
 
 import numpy as np
 
@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 DIAGNOSTICS_AHEAD = 2  # epochs ahead of the world a diagnostics record or window may be for
 AS_CERTIFIED = ("command",)  # drive reasons that execute the certified step as planned
 HELD = ("late", "lost", "none")  # the drive held for the window instead
+RECENT_EPOCHS = 20  # the live late-window rate is over this many epochs
 CONTINUED = "continue"  # the drive ran the previous command's contingency: that command once more
 
 
@@ -107,6 +108,7 @@ class WorldCore:
         self._cover: dict[str, tuple[str, int]] = {}
         self._last_active: set[str] = set()  # the robots the last diagnostics record commanded
         self.uncovered: Counter = Counter()  # robot -> windows it held with no certificate covering it
+        self._recent: deque = deque(maxlen=RECENT_EPOCHS)  # (late windows, windows) of the last epochs
         self.auditor = CollisionAuditor(
             scenario.robot_ids, [r.proximity for r in scenario.robots],
             [o.id for o in scenario.obstacles], [o.proximity for o in scenario.obstacles],
@@ -233,6 +235,7 @@ class WorldCore:
                 reasons.append("lost")
             else:
                 reasons.append("none")
+        self._warn_if_late(k, len(late), len(w.robot_ids))
         d = diag or {}
         if diag is None:  # no decision for this epoch: what the last one commanded runs its contingency
             active = set(self._last_active)
@@ -320,6 +323,26 @@ class WorldCore:
         }
         self.epochs.append(rec)
         return rec
+
+    def _warn_if_late(self, k: int, late: int, windows: int) -> None:
+        """Say so while the run goes on when LATE_ADVICE or more of the windows of the last
+        RECENT_EPOCHS epochs were late: the machine does not meet the latency allowance, and
+        the certificates cover at most late_windows late windows in a row."""
+        from .record import LATE_ADVICE
+
+        self._recent.append((late, windows))
+        if len(self._recent) < RECENT_EPOCHS:
+            return
+        frac = sum(a for a, _ in self._recent) / max(sum(b for _, b in self._recent), 1)
+        if frac < LATE_ADVICE or self._throttle("late rate") is None:  # pragma: no mutate (a log throttle key)
+            return
+        recent = np.array(self.latencies[-RECENT_EPOCHS * windows:])
+        p90 = f"{1e3 * float(np.percentile(recent, 90)):.0f} ms" if len(recent) else "not measured"
+        log.warning("world: %.0f%% of the windows of epochs %d-%d were late (command latency p90 %s "
+                    "against an allowance of %.0f ms); the certificates cover at most %d late "
+                    "window(s) in a row ([world] late_windows): raise [world] latency or "
+                    "late_windows, or lighten the machine", 100 * frac, k - RECENT_EPOCHS + 1, k,
+                    p90, 1e3 * self.latency, self.late_windows)
 
     def summary(self) -> dict:
         s = summarize(self.scenario.header(), self.epochs, self.contacts, self.min_sep)
