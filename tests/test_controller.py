@@ -836,3 +836,44 @@ def test_a_candidate_turns_by_its_step_and_is_judged_where_it_ends():
     for k, c in certs.items():
         assert c.name == k and c.value == exact[k].value and c.threshold == exact[k].threshold
     assert failed == tuple(k for k, c in exact.items() if not c.passed)
+
+
+def test_a_solved_step_is_certified_only_with_a_certified_status_and_nothing_failed():
+    """_solved: the result carries the solution's scale and coverage level among its terms,
+    an empty message unless one is given, and is certified only when no check failed and
+    its status is a certified one (a recovery that passes every check is still not)."""
+    import dataclasses
+    ctrl, ep, prog = _turning_epoch()
+    x = np.array([0.05, 0.01, -0.02, 0.03, 0.0, -0.04, 0.01, -0.015, 0.005])
+    sol = Solution("optimal", x, alpha=1.3, coverage_t=0.7, terms={"shape": 0.1}, margin=0.02)
+    got = (prog, sol, *ctrl._candidate(ep, prog, sol))
+    assert got[6] == ()  # this step passes every check
+    acc = {"solver": "optimal", "iterations": 3, "build_ms": 0.0, "solve_ms": 0.0}
+    ok = ctrl._solved("escape", ep, got, [], acc, 0.0)
+    assert ok.certified and ok.message == "" and ok.alpha == 1.3 and ok.margin == 0.02
+    assert ok.terms == {"shape": 0.1, "scale": 1.3, "coverage_t": 0.7}
+    assert not ctrl._solved("recovering", ep, got, [], acc, 0.0, "m", (("r0-c", -0.01),)).certified
+    assert not ctrl._solved("uncertified_step", ep, got, [], acc, 0.0, "m").certified
+    failing = got[:6] + (("clearance",),)
+    assert not ctrl._solved("escape", ep, failing, [], acc, 0.0).certified
+    bare = (prog, dataclasses.replace(sol, alpha=None, coverage_t=None), *got[2:])
+    assert ctrl._solved("optimal", ep, bare, [], acc, 0.0).terms == {"shape": 0.1}
+
+
+def test_the_tight_constraints_are_those_at_their_limits():
+    """_tight names each robot whose step (or turn) is within 1e-4 of its limit, and no other."""
+    from coordinator.controller import _tight
+    ctrl, ep, prog = _turning_epoch()
+    r, tr = prog.step_radius, prog.turn_radius
+    certs = {l.name: Certificate(l.name, 1.0, 0.0, 10.0) for l in prog.lmis}  # far from tight
+    x = np.zeros(9)
+    x[0] = r[0] * (1 - 1e-4)  # robot 0 at the edge of tight
+    x[2], x[3] = 0.6 * r[1], 0.8 * r[1] * (1 - 1e-4)  # robot 1: |dq| = r (1 - 0.64e-4)
+    x[4] = r[2] * (1 - 2e-4)  # robot 2 not tight
+    x[6], x[7], x[8] = tr[0] * (1 - 1e-4), -tr[1], 0.5 * tr[2]
+    tight = [t for t in _tight(prog, x, certs) if not t.startswith("separation")]
+    assert tight == ["speed[0]", "speed[1]", "turn[0]", "turn[1]"]
+    x[0] = r[0] * (1 - 1e-4) - 1e-9  # exactly at the edge: tight
+    assert "speed[0]" in _tight(prog, x, certs)
+    x[0] = r[0] * (1 - 1e-4) - 2e-9
+    assert "speed[0]" not in _tight(prog, x, certs)
