@@ -877,3 +877,19 @@ def test_the_tight_constraints_are_those_at_their_limits():
     assert "speed[0]" in _tight(prog, x, certs)
     x[0] = r[0] * (1 - 1e-4) - 2e-9
     assert "speed[0]" not in _tight(prog, x, certs)
+    x[6] = tr[0] * (1 - 1e-4) - 1e-9  # a turn exactly at the edge: tight
+    assert "turn[0]" in _tight(prog, x, certs)
+    x[6] = tr[0] * (1 - 1e-4) - 2e-9
+    assert "turn[0]" not in _tight(prog, x, certs)
+    # an LMI is tight where its linearized value is within 1e-4 (relative above 1) of its threshold
+    for l in prog.lmis:
+        thr = l.threshold
+        for lin, want in ((thr, True), (thr + 0.99e-4 * max(1.0, thr), True), (thr + 1.01e-4 * max(1.0, thr), False)):
+            got = _tight(prog, x, {**certs, l.name: Certificate(l.name, 1.0, 0.0, lin)})
+            assert (l.name in got) is (want and not l.variable), (l.name, lin)
+    # separation rows with slack at most 1e-4 are named by their labels (at most 20)
+    sep = prog.separation
+    assert sep is not None and len(sep)
+    slack = sep.G @ x - sep.h
+    named = [t[len("separation["):-1] for t in _tight(prog, x, certs) if t.startswith("separation")]
+    assert named == [sep.labels[k] for k in np.flatnonzero(slack <= 1e-4)[:20]]
