@@ -966,12 +966,11 @@ def _lin_fiedler(lmi: LMI, x: np.ndarray) -> float:
 
 def _tight(prog: EpochProgram, x: np.ndarray, certs: dict[str, Certificate]) -> tuple[str, ...]:
     """Names of the constraints active at the solution (relative slack below 1e-4)."""
-    out = []
     n = prog.n
     dq = x[: 2 * n].reshape(n, 2)
     steps = np.sqrt((dq * dq).sum(axis=1))
     at_limit = np.flatnonzero(steps >= prog.step_radius * (1 - 1e-4) - 1e-9)
-    out += [f"speed[{i}]" for i in at_limit.tolist()]
+    out = [f"speed[{i}]" for i in at_limit.tolist()]
     if prog.turn_radius is not None:
         dth = np.abs(x[2 * n:])
         for i in np.flatnonzero((dth >= prog.turn_radius * (1 - 1e-4) - 1e-9) & (prog.turn_radius > 0)):
