@@ -33,6 +33,9 @@ from .errors import InvalidInput, ScenarioError
 from .keys import ID_RE as _ID_RE
 
 MOTIONS = ("static", "constant", "waypoints", "adversarial")
+#: [world] late_windows by default in real time: a loaded machine makes the whole team's
+#: commands late in runs, and two in a row are common (README, "Late commands")
+REALTIME_LATE_WINDOWS = 2
 
 
 def _pt(value: Any, where: str, kind: str = "coordinate") -> tuple[float, float]:
@@ -142,7 +145,7 @@ class WorldConfig:
     and the robot holds for that window. late_windows: how many windows in a row a robot may
     hold (late commands, a lost agent) with the team still certified against obstacles; the
     controller keeps each step's end clear of every mover's reach over that many more
-    windows. None: 1 in real time, 0 in lockstep (Scenario.late_windows)."""
+    windows. None: 2 in real time, 0 in lockstep (Scenario.late_windows)."""
 
     substeps: int = 5
     mode: str = "lockstep"
@@ -302,11 +305,11 @@ class Scenario:
     @property
     def late_windows(self) -> int:
         """Windows in a row a robot may hold with the certificates still covering it
-        (WorldConfig.late_windows; default 1 in real time, where a command can be late, and
-        0 in lockstep, where the world waits for it)."""
+        (WorldConfig.late_windows; default REALTIME_LATE_WINDOWS in real time, where a
+        command can be late, and 0 in lockstep, where the world waits for it)."""
         if self.world.late_windows is not None:
             return self.world.late_windows
-        return 1 if self.world.mode == "realtime" else 0
+        return REALTIME_LATE_WINDOWS if self.world.mode == "realtime" else 0
 
     def obstacles_observed(self):
         """The obstacles as the controller would see them at the start: positions, the

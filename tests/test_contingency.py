@@ -420,7 +420,7 @@ speed = 0.8
 
 
 def test_late_windows_defaults_by_mode_and_is_validated_by_name():
-    assert scenario.loads(BASE.format(mode="realtime", extra="", R=6.0)).late_windows == 1
+    assert scenario.loads(BASE.format(mode="realtime", extra="", R=6.0)).late_windows == 2
     assert scenario.loads(BASE.format(mode="lockstep", extra="", R=6.0)).late_windows == 0
     sc = scenario.loads(BASE.format(mode="lockstep", extra="late_windows = 3", R=6.0))
     assert sc.late_windows == 3 and sc.header()["late_windows"] == 3

@@ -200,9 +200,8 @@ def test_stalled_processes_leave_the_drives_their_contingencies(tmp_path, mode):
     drive runs the contingency its last certified command left it ('continue' or hold); in
     lockstep the world waits for them. Judged from the world's ground truth: no contact, no
     pair inside a tolerance, no contact certified; and the contingencies did run over zenoh."""
+    # real time covers two late windows in a row by default: a stall of 1.5 epochs may cost two
     text = classes.chase(seed=12, n=6, chasers=3, mode=mode, epochs=140)
-    if mode == "realtime":  # two windows in a row may be missed in a stall of 1.5 epochs
-        text = text.replace('[world]\nmode = "realtime"', '[world]\nmode = "realtime"\nlate_windows = 2')
     scen = tmp_path / "chase.toml"
     scen.write_text(text)
     sc = loads(text)
