@@ -36,8 +36,8 @@ class AppliedCommand:
     'limit' (clipped to the robot's limits), 'late' (refused: the drive runs the previous
     command's contingency for the window) or 'watchdog' (stopped: no fresh command).
     latency: seconds from the command's observation to its arrival, by the agent's world
-    clock. then: the command's contingency for the next window ('hold' or 'continue',
-    messages.Command.then)."""
+    clock. then, then_windows: the command's contingency for the next windows ('hold' or
+    'continue', and for how many windows: messages.Command.then and then_windows)."""
 
     velocity: tuple[float, float]
     turn_rate: float
@@ -48,6 +48,7 @@ class AppliedCommand:
     window_end: float
     latency: float
     then: str = "hold"
+    then_windows: int = 0  # windows the contingency continues the command (0 with 'hold')
 
 
 
@@ -98,7 +99,7 @@ class AgentCore:
 
     def on_command(self, robot: str, epoch: int, seq: int, velocity, turn_rate: float,
                    t: float, window: tuple[float, float], now: float, term: int = 1,  # pragma: no mutate (callers pass the term)
-                   then: str = "hold") -> tuple[str, AppliedCommand | None]:
+                   then: str = "hold", then_windows: int = 1) -> tuple[str, AppliedCommand | None]:
         """Offer a command of coordinator term ``term`` computed from the observation of world
         time ``t``. Returns (verdict, what to hand the drive): 'accepted' with the window's
         command, 'late' with a hold for the window, or 'wrong_robot', 'out_of_window' (no
@@ -143,7 +144,8 @@ class AgentCore:
             w = math.copysign(self.max_turn_rate, w)
             reason = "limit"
         return "accepted", AppliedCommand((float(v[0]), float(v[1])), float(w), reason, epoch, seq,
-                                          start, end, latency, then)
+                                          start, end, latency, then,
+                                          then_windows if then == "continue" else 0)
 
     def watchdog_stop(self, now: float) -> AppliedCommand | None:
         """A stop to hand the drive when the last accepted command is older than the

@@ -84,7 +84,7 @@ class RobotAgent:
         with self._lock:
             verdict, a = self.core.on_command(cmd.robot, cmd.epoch, cmd.seq, cmd.velocity,
                                               cmd.turn_rate, cmd.t, (cmd.window_start, cmd.window_end), now,
-                                              cmd.term, cmd.then)
+                                              cmd.term, cmd.then, cmd.then_windows)
         if verdict == "late":
             log.warning("agent %s: command of epoch %d arrived %.3f s after its observation, after "
                         "its window started: the drive runs its contingency for that window", self.id, cmd.epoch, a.latency)
@@ -101,7 +101,7 @@ class RobotAgent:
         self._pub_applied.put(encode(Applied(
             robot=self.id, epoch=a.epoch, seq=a.seq, velocity=a.velocity, turn_rate=a.turn_rate,
             reason=a.reason, window_start=a.window_start, window_end=a.window_end, latency=a.latency,
-            then=a.then)))
+            then=a.then, then_windows=a.then_windows)))
 
     def check_watchdog(self) -> None:
         """Stop the robot (and say so) once its last command is older than the watchdog."""

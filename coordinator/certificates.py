@@ -487,38 +487,42 @@ def hold_clearance(team: TeamArrays, start: np.ndarray, obstacles, lead: float,
 
 
 def extension_clearance(team: TeamArrays, start: np.ndarray, end: np.ndarray, obstacles,
-                        lead: float, dt: float) -> np.ndarray:
-    """Each robot's clearance (n,) m if its drive continues its step for one window more
-    (its next command late): the straight motion from ``end`` by ``end - start`` over
-    [lead + dt, lead + 2 dt] after the observation, against every obstacle for every motion
-    within the bounds, and against every other robot j anywhere within max_speed_j (dt + u)
-    of its window ``start`` (u: time into that window): j's next window starts within its
-    reach of this one's start, whatever it does (steps, holds or continues), so the bound
-    holds for every other robot's choice. +inf where no body can come within
-    CLEARANCE_HORIZON."""
+                        lead: float, dt: float, windows: int = 1) -> np.ndarray:
+    """Each robot's clearance (n,) m if its drive continues its step for ``windows`` windows
+    more (its next commands late): the straight motion from ``end`` by ``windows`` times
+    ``end - start`` over [lead + dt, lead + (1 + windows) dt] after the observation, against
+    every obstacle for every motion within the bounds, and against every other robot j
+    anywhere within max_speed_j (dt + u) of its window ``start`` (u: time into the windows
+    after it): j's next window starts within its reach of this one's start, whatever it does
+    (steps, holds or continues), so the bound holds for every other robot's choice. +inf
+    where no body can come within CLEARANCE_HORIZON."""
     n = start.shape[0]
     out = np.full(n, np.inf)
     if not n:
         return out
+    if isinstance(windows, bool) or not isinstance(windows, (int, np.integer)) or windows < 1:
+        raise InvalidInput(f"extension_clearance: windows must be a whole number >= 1, got {windows!r}")
+    span = windows * dt
     move = end - start
+    path = windows * move
     p_max = float(np.concatenate([team.proximity, obstacles.proximity]).max())
-    reach = float(np.linalg.norm(move, axis=1).max())
+    reach = float(np.linalg.norm(path, axis=1).max())
     if n >= 2:
         v = team.max_speed
-        (i, j), _ = _clearance_pairs(end, start, p_max + reach + 2 * dt * float(v.max()))
+        (i, j), _ = _clearance_pairs(end, start, p_max + reach + (dt + span) * float(v.max()))
         keep = i != j
         i, j = i[keep], j[keep]
         if len(i):
             still = np.zeros((len(i), 2))  # pragma: no mutate (a velocity read only with a finite max_accel; these are inf)
-            c = obstacle_clearance(end[i], move[i], 0.0, dt, start[j], still, v[j],
+            c = obstacle_clearance(end[i], path[i], 0.0, span, start[j], still, v[j],
                                    np.full(len(i), np.inf), v[j] * dt,
                                    np.maximum(team.proximity[i], team.proximity[j]))
             np.minimum.at(out, i, np.where(np.isnan(c), -np.inf, c))  # pragma: no mutate (a guard no valid input reaches)
     if len(obstacles):
-        obs_reach = float((obstacles.radius + obstacles.max_speed * (lead + 2 * dt)).max())
+        obs_reach = float((obstacles.radius + obstacles.max_speed * (lead + dt + span)).max())
         (i, k), _ = _clearance_pairs(end, obstacles.positions, p_max + reach + obs_reach)
         if len(i):
-            c = obstacle_clearance(end[i], move[i], lead + dt, dt, obstacles.positions[k],
+            c = obstacle_clearance(end[i], path[i], lead + dt, span, obstacles.positions[k],
                                    obstacles.velocities[k], obstacles.max_speed[k],
                                    obstacles.max_accel[k], obstacles.radius[k],
                                    np.maximum(team.proximity[i], obstacles.proximity[k]))

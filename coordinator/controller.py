@@ -119,10 +119,13 @@ class EpochResult:
     hold_covered: the robots for which holding instead of stepping (a late command, an agent
     dying mid-epoch) is covered by this epoch's checks too: clear of every obstacle, and
     every robot-robot pair was checked with either robot holding.
-    continues: the robots whose drive continues the step for one more window if the next
-    command is late (its ``then``: 'continue'; the others hold): that motion is clear of
-    every obstacle and of wherever every other robot can be (an exact check of its own,
-    so it is sent with any step; the world counts it certified after a certified step only).
+    continues: the robots whose drive continues the step if the next command is late (its
+    ``then``: 'continue'; the others hold), for as many windows as ``continue_windows``
+    says (until a command arrives in time): that motion is clear of every obstacle and of
+    wherever every other robot can be (an exact check of its own, so it is sent with any
+    step; the world counts it certified after a certified step only).
+    continue_windows: for each robot in ``continues``, the windows (1 to late_windows) of
+    continuation certified.
     holds_after: how many windows each robot may then hold (after the step, or after its
     continuation) and stay clear of every obstacle (robots with none left out; continuation
     and holds together at most the controller's late_windows). With the hold-robust
@@ -156,6 +159,7 @@ class EpochResult:
     hold_covered: tuple[str, ...] = ()
     holds_after: dict[str, int] = field(default_factory=dict)
     continues: tuple[str, ...] = ()
+    continue_windows: dict[str, int] = field(default_factory=dict)
 
     # pragma: no mutate start (reporting: the record's serialization)
     def to_dict(self) -> dict:
@@ -176,6 +180,7 @@ class EpochResult:
             "committed": None if self.committed is None else self.committed.to_dict(),
             "hold_covered": list(self.hold_covered),
             "holds_after": dict(self.holds_after), "continues": list(self.continues),
+            "continue_windows": dict(self.continue_windows),
         }
     # pragma: no mutate end
 
@@ -908,8 +913,8 @@ class Controller:
         observed = ep.obstacles if ep.observed is None else ep.observed
         held = cert.hold_clearance(self.team, ep.start, observed, self.latency, self.dt)
         hold_covered = tuple(r for r, c in zip(self.team.ids, held) if c >= 0) if self.hold_robust else ()
-        continues, holds_after = (self._contingency(ep.start, pos_next, observed)
-                                  if self.late_windows and self.hold_robust else ((), {}))
+        windows, holds_after = (self._contingency(ep.start, pos_next, observed)
+                                if self.late_windows and self.hold_robust else ({}, {}))
         for a in (pos_next, vel, start) + ((th_next, turn) if th_next is not None else ()):
             a.setflags(write=False)
         return EpochResult(
@@ -920,25 +925,31 @@ class Controller:
             solve_ms=acc["solve_ms"], epoch_ms=(time.perf_counter() - t_start) * 1e3,
             alpha=alpha, orientation=ep.theta, message=msg, start=start, inside=tuple(inside),
             margin=margin, committed=ep.committed, hold_covered=hold_covered,
-            holds_after=holds_after, continues=continues,
+            holds_after=holds_after, continues=tuple(windows), continue_windows=windows,
         )
 
     def _contingency(self, start: np.ndarray, end: np.ndarray,
-                     obstacles: Obstacles) -> tuple[tuple[str, ...], dict[str, int]]:
+                     obstacles: Obstacles) -> tuple[dict[str, int], dict[str, int]]:
         """What each robot's drive may do, certified, if the commands after this step come
-        late (up to late_windows windows): the robots that continue their step for the
-        first such window (moving, and clear of every obstacle and of every other robot's
-        reach while they do, cert.extension_clearance), and for each robot how many windows
-        it may then hold where that leaves it (the hold check from the observation over the
-        windows after the step, or after its continuation), robots with none left out."""
+        late (up to late_windows windows): for the robots that continue their step, how many
+        of those windows they may (moving, and clear of every obstacle and of every other
+        robot's reach all along, cert.extension_clearance), and for each robot how many
+        windows it may then hold where that leaves it (the hold check from the observation
+        over the windows after the step, or after its continuation); robots with none left
+        out of each."""
         L, dt, K = self.latency, self.dt, self.late_windows
         move = end - start
         moving = np.linalg.norm(move, axis=1) > 1e-9  # pragma: no mutate (> vs >= at a 1e-9 m guard)
-        clear = cert.extension_clearance(self.team, start, end, obstacles, L, dt) >= 0  # pragma: no mutate (>= vs > at exactly 0 m)
-        cont = moving & clear
-        at = np.where(cont[:, None], end + move, end)
-        first = L + dt + np.where(cont, dt, 0.0)  # when each robot's holding would start
-        room = K - cont.astype(int)  # pragma: no mutate (windows left for holding: any numeric dtype)
+        go = np.zeros(self.team.n, int)  # windows of continuation each robot may run
+        for w in range(1, K + 1):
+            clear = cert.extension_clearance(self.team, start, end, obstacles, L, dt, w) >= 0  # pragma: no mutate (>= vs > at exactly 0 m)
+            more = moving & clear & (go == w - 1)
+            if not more.any():
+                break
+            go[more] = w
+        at = end + go[:, None] * move
+        first = L + dt + go * dt  # when each robot's holding would start
+        room = K - go
         out = np.zeros(self.team.n, int)  # pragma: no mutate (any numeric dtype: the dict below makes them ints)
         for lead in np.unique(first):
             rows = first == lead
@@ -950,7 +961,7 @@ class Controller:
                     break
                 out[ok] = h
         ids = self.team.ids
-        return (tuple(r for r, c in zip(ids, cont) if c),
+        return ({r: int(w) for r, w in zip(ids, go) if w},
                 {r: int(h) for r, h in zip(ids, out) if h})
 
 

@@ -11,12 +11,13 @@ the controller plans from the poses that motion reaches.
 A robot whose agent's liveliness token goes away is *lost*: nothing commands it any more,
 and its drive finishes the command windows it already has (a command's contingency
 included, Order.then), then holds (the world does exactly that). From its last report (tick
-j, pose q, committed velocity v until t_j + L) and the last command sent to it, it ends at
-A = q + v L, at B = A + v_j dt if its drive took the command of epoch j (A + 2 v_j dt if that
-command said 'continue'), or at A + v dt if the command it was executing said 'continue' and
-the next never came: it is modelled as a static obstacle covering every segment from A to
-those ends (the disc through the corners of their bounding box) with its own proximity
-tolerance. The others' plans are also safe with any robot holding instead of moving (the
+j, pose q, committed velocity v until t_j + L) and the last commands sent to it, it ends at
+A = q + v L, at B = A + (1 + c_j) v_j dt if its drive took the command of epoch j (c_j: the
+windows that command's contingency continues it, 0 for a hold), or at A + m v dt if the
+next never came, m the windows of continuation the motion it executes has left (the most
+any command sent for its window or before leaves): it is modelled as a static obstacle
+covering every segment from A to those ends (the disc through the corners of their
+bounding box) with its own proximity tolerance. The others' plans are also safe with any robot holding instead of moving (the
 controller's hold-robust checks) or continuing (a continuation clears every other robot's
 reach), so the epoch in which an agent dies is covered too.
 
@@ -30,12 +31,14 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from sdpteam.errors import InvalidInput
 
+from .controller import MAX_LATE_WINDOWS
 from .fusion import RobotReport, SensedItem, fuse
 from .liveness import Liveness
 from .model import Obstacles
@@ -77,6 +80,7 @@ class Order:
     status: str
     window: tuple[float, float]
     then: str = "hold"
+    then_windows: int = 0  # windows the contingency continues this command (0 with 'hold')
 
 
 class CoordinatorCore:
@@ -93,8 +97,9 @@ class CoordinatorCore:
         self._live: set[str] = set()
         self._lost_tick: dict[str, int] = {}  # newest tick a robot reported before its loss
         self._refused: dict[str, str] = {}  # why a returning robot could not rejoin (logged once)
-        self._sent: dict[str, tuple[int, tuple[float, float], str]] = {}  # last command: epoch, velocity, then
-        self._sent_before: dict[str, tuple[int, tuple[float, float], str]] = {}  # the command before that
+        # the last commands sent to each robot, newest last: (epoch, velocity, windows of
+        # continuation its contingency allows, 0 for a hold)
+        self._sent: dict[str, deque] = {}
         self.controller = scenario.make_controller(formulation)
         self.reports: dict[str, Reported] = {}
         self.epoch = -1
@@ -259,14 +264,16 @@ class CoordinatorCore:
             else:
                 a = np.array(rep.pose[:2]) + L * np.array(rep.drive_velocity)
                 ends = [a]
-                sent = self._sent.get(r.id)
-                if sent and sent[0] == rep.tick:  # the command it may have received, and its continuation
-                    ends.append(a + dt * (2 if sent[2] == "continue" else 1) * np.array(sent[1]))
-                executing = [c for c in (sent, self._sent_before.get(r.id)) if c and c[0] == rep.drive_epoch]
-                if executing and executing[0][2] == "continue":
-                    # the command of the tick before allowed a continuation: the drive runs it
-                    # once more if the one above never arrived
-                    ends.append(a + dt * np.array(rep.drive_velocity))
+                sent = self._sent.get(r.id, ())
+                for epoch, v, windows in sent:
+                    if epoch == rep.tick:  # the command it may have received, and its continuation
+                        ends.append(a + dt * (1 + windows) * np.array(v))
+                # if that command never arrived, the drive goes on with the motion it executes
+                # now for as many windows as a contingency left it (that of the window's own
+                # command, or what remains of an older one's, whichever it runs), then holds
+                more = max([w - (rep.drive_epoch - e) for e, _, w in sent if e <= rep.drive_epoch], default=0)
+                if more > 0:
+                    ends.append(a + dt * more * np.array(rep.drive_velocity))
             # every stop lies on a segment from a to one of the ends: the disc around the
             # bounding box's centre through its corners holds them all
             pts = np.array(ends)
@@ -346,20 +353,20 @@ class CoordinatorCore:
                                                    self.controller.team, weights)
         record.update(base)
         orders = []
-        continues = set(res.continues)
+        windows = dict(res.continue_windows)
         for i, rid in enumerate(self.active):
             turn = float(res.turn_rates[i]) if res.turn_rates is not None else 0.0
             v = res.velocities[i]
             orders.append(self._order(rid, epoch, t, (float(v[0]), float(v[1])), turn,
-                                      res.certified, res.status, window,
-                                      "continue" if rid in continues else "hold"))
+                                      res.certified, res.status, window, windows.get(rid, 0)))
         self.epoch = epoch
         self.last_result = res
         return orders, record
 
-    def _order(self, rid, epoch, t, v, turn, certified, status, window, then="hold") -> Order:  # pragma: no mutate (any value but 'continue' is a hold)
+    def _order(self, rid, epoch, t, v, turn, certified, status, window, windows=0) -> Order:
+        """The next order to ``rid``: its contingency continues it ``windows`` windows (0: hold)."""
         self._seq += 1
-        if rid in self._sent:
-            self._sent_before[rid] = self._sent[rid]
-        self._sent[rid] = (epoch, v, then)
-        return Order(rid, epoch, self._seq, t, v, turn, certified, status, window, then)
+        sent = self._sent.setdefault(rid, deque(maxlen=MAX_LATE_WINDOWS + 2))
+        sent.append((epoch, v, windows))
+        return Order(rid, epoch, self._seq, t, v, turn, certified, status, window,
+                     "continue" if windows else "hold", windows)

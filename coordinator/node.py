@@ -69,7 +69,8 @@ def _reported(rep: Report) -> Reported:
 def _command(o: Order, term: int) -> Command:
     return Command(robot=o.robot, epoch=o.epoch, seq=o.seq, t=o.t, velocity=o.velocity,
                    turn_rate=o.turn_rate, certified=o.certified, status=o.status,
-                   window_start=o.window[0], window_end=o.window[1], term=term, then=o.then)
+                   window_start=o.window[0], window_end=o.window[1], term=term, then=o.then,
+                   then_windows=o.then_windows)
 
 
 def current_reports(session: zenoh.Session, prefix: str, ids, timeout: float = 0.5) -> list[Report]:

@@ -127,11 +127,11 @@ class Team:
                     continue
                 verdict, applied = self.agents[o.robot].on_command(
                     o.robot, o.epoch, o.seq, o.velocity, o.turn_rate, o.t, o.window, t, self.coordinator.term,
-                    o.then)
+                    o.then, o.then_windows)
                 if applied is not None:
                     w.schedule(o.robot, applied.epoch, applied.velocity, applied.turn_rate,
                                applied.reason, (applied.window_start, applied.window_end),
-                               applied.latency, applied.then)
+                               applied.latency, applied.then, applied.then_windows)
             self._faults(faults, k, "after_command")
         lost = (set(w.world.robot_ids) - self.alive) | set(self.coordinator.lost)
         log_entry = EpochLog(k, w.world.snapshot(), result, {}, inputs=inputs)

@@ -252,9 +252,19 @@ def _rule_time(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
 CONTINGENCIES: tuple[str, ...] = ("hold", "continue")  # Command.then
 
 
+MAX_THEN_WINDOWS = 20  # the most windows a contingency may continue (coordinator MAX_LATE_WINDOWS)
+
+
 def _rule_then(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
     if values["then"] not in CONTINGENCIES:
         yield "then", f"expected one of {CONTINGENCIES}, got {str(values['then'])[:40]!r}"
+        return
+    w = values["then_windows"]
+    if not 0 <= w <= MAX_THEN_WINDOWS:
+        yield "then_windows", f"expected 0 to {MAX_THEN_WINDOWS} windows, got {w}"
+    elif (w > 0) != (values["then"] == "continue"):
+        yield "then_windows", (f"{w} window(s) with then={values['then']!r}: 'continue' takes 1 or "
+                               "more, 'hold' takes 0")
 
 
 def _rule_robot(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
@@ -439,9 +449,12 @@ class Command:
         window_start, window_end: the world-time window (s) the command is valid for: t +
             latency allowance and that plus dt. An agent that receives it after
             window_start refuses it as late, and the robot's drive runs its contingency.
-        then: the drive's contingency for the window after this one, should the next
-            command not arrive in time: ``"hold"`` or ``"continue"`` (this command once
-            more, then hold; sent only where the coordinator certified it).
+        then: the drive's contingency for the windows after this one, should the next
+            commands not arrive in time: ``"hold"`` or ``"continue"`` (this command again,
+            for up to ``then_windows`` windows until a command arrives in time, then hold;
+            sent only where the coordinator certified it).
+        then_windows: the windows of continuation (1 or more with ``"continue"``, 0 with
+            ``"hold"``).
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/command"
@@ -459,6 +472,7 @@ class Command:
     window_end: float
     term: int = 1
     then: str = "hold"
+    then_windows: int = 0
 
     __post_init__ = _post_init
 
@@ -489,8 +503,9 @@ class Applied:
         window_start, window_end: the world-time window (s).
         latency: seconds from the command's observation (its ``t``) to its arrival at the
             agent, by the agent's estimate of world time.
-        then: the command's contingency (Command.then), which the drive runs for the next
-            window if no command for it arrives in time (``"hold"`` for the other reasons).
+        then, then_windows: the command's contingency (Command.then and then_windows), which
+            the drive runs for the next windows if no command for them arrives in time
+            (``"hold"`` and 0 for the other reasons).
     """
 
     SCHEMA: ClassVar[str] = "sdpteam/applied"
@@ -506,6 +521,7 @@ class Applied:
     window_end: float
     latency: float
     then: str = "hold"
+    then_windows: int = 0
 
     __post_init__ = _post_init
 

@@ -36,7 +36,8 @@ def _worst_distance(point_at, times, centre, radius_at):
 
 # ----------------------------------------------------------------- the exact checks
 
-def test_the_extension_clearance_is_a_lower_bound_and_tight_against_brute_force():
+@pytest.mark.parametrize("windows", [1, 2, 3])
+def test_the_extension_clearance_is_a_lower_bound_and_tight_against_brute_force(windows):
     rng = np.random.default_rng(3)
     lead, dt = 0.05, 0.1
     for trial in range(40):
@@ -46,8 +47,8 @@ def test_the_extension_clearance_is_a_lower_bound_and_tight_against_brute_force(
         end = start + rng.uniform(-0.1, 0.1, (n, 2))
         obs = Obstacles(("a", "b"), rng.uniform(-2, 2, (m, 2)), np.zeros((m, 2)), [0.4, 0.3],
                         rng.uniform(0.2, 1.2, m), [np.inf, np.inf])
-        got = extension_clearance(team, start, end, obs, lead, dt)
-        u = np.linspace(0.0, dt, 401)
+        got = extension_clearance(team, start, end, obs, lead, dt, windows)
+        u = np.linspace(0.0, windows * dt, 401 * windows)
         for i in range(n):
             move = end[i] - start[i]
             at = lambda s, i=i, move=move: end[i] + (s / dt) * move  # s: time into the next window
@@ -65,9 +66,17 @@ def test_the_extension_clearance_is_a_lower_bound_and_tight_against_brute_force(
             assert brute - got[i] < 1e-6, (trial, i)
 
 
-def _brute_extension(team, start, end, obs, lead, dt, samples=201):
+@pytest.mark.parametrize("bad", [0, -1, 1.5, True])
+def test_the_extension_clearance_refuses_a_count_of_windows_that_is_not_one_or_more(bad):
+    team = _team(2)
+    start = np.array([[0.0, 0.0], [1.0, 0.0]])
+    with pytest.raises(InvalidInput, match="windows must be a whole number >= 1"):
+        extension_clearance(team, start, start + 0.1, Obstacles(), 0.05, 0.1, bad)
+
+
+def _brute_extension(team, start, end, obs, lead, dt, samples=201, windows=1):
     """extension_clearance by brute force over every pair (no pre-filter), vectorized."""
-    s = np.linspace(0.0, dt, samples)
+    s = np.linspace(0.0, windows * dt, samples * windows)
     move = end - start
     path = end[:, None] + (s / dt)[None, :, None] * move[:, None]  # (n, S, 2)
     n = len(start)
@@ -84,8 +93,9 @@ def _brute_extension(team, start, end, obs, lead, dt, samples=201):
     return out
 
 
+@pytest.mark.parametrize("windows", [1, 2])
 @pytest.mark.parametrize("n", [2, 90])
-def test_the_extension_clearance_of_two_robots_and_of_a_large_team_is_brute_forces(n):
+def test_the_extension_clearance_of_two_robots_and_of_a_large_team_is_brute_forces(n, windows):
     """Two robots (the smallest team with a pair), and 90 robots 2.2 m apart among movers of
     a larger tolerance: past 4,096 pairs only those near enough are evaluated, and every
     robot's clearance below CLEARANCE_HORIZON must still be the brute force's."""
@@ -103,8 +113,8 @@ def test_the_extension_clearance_of_two_robots_and_of_a_large_team_is_brute_forc
     obs = Obstacles(tuple(f"o{k}" for k in range(m)), rng.uniform(-1, side * 2.2 + 1, (m, 2)),
                     np.zeros((m, 2)), np.full(m, 0.8), rng.uniform(0.1, 0.9, m), np.full(m, np.inf),
                     rng.uniform(0.0, 0.2, m))
-    got = extension_clearance(team, start, end, obs, 0.05, 0.1)
-    brute = _brute_extension(team, start, end, obs, 0.05, 0.1)
+    got = extension_clearance(team, start, end, obs, 0.05, 0.1, windows)
+    brute = _brute_extension(team, start, end, obs, 0.05, 0.1, windows=windows)
     # exact below the horizon; above it, at least the horizon (far pairs are not evaluated)
     assert (np.minimum(got, CLEARANCE_HORIZON) <= brute + 1e-9).all()
     near = brute < CLEARANCE_HORIZON
@@ -181,6 +191,10 @@ def _fleeing(late_windows: int, latency: float = 0.05, gap: float = 1.2):
 
 
 def test_a_certified_step_says_which_robots_may_continue_and_hold_and_brute_force_agrees():
+    """With late_windows 2, a robot running from a chaser continues for as many windows as
+    the continuation stays clear of the chaser's reach, then holds for the windows left that
+    a hold is clear for: both counts recomputed by brute force, for a range of gaps."""
+    counts = set()
     discriminating = 0
     for gap in np.arange(0.5, 1.0, 0.01):
         ctrl, _, chaser = _fleeing(late_windows=2)
@@ -190,25 +204,57 @@ def test_a_certified_step_says_which_robots_may_continue_and_hold_and_brute_forc
         assert res.certified and res.continues == ("r0",)
         L, dt = ctrl.latency, ctrl.dt
         end, move = res.positions[0], res.positions[0] - res.start[0]
-        u = np.linspace(0.0, dt, 201)
-        # the continuation, against the chaser anywhere within 0.8 m/s of its observation
-        cont = _worst_distance(lambda s: end + s / dt * move, u, chaser.positions[0],
-                               lambda s: 0.8 * (L + dt + s)) - 0.4
-        assert cont >= -1e-9
-        # then the holds it claims, at the continuation's end: as many as brute force allows
-        def holds(at):
-            return max((j for j in range(1, 2)  # the continuation used one of the two windows
-                        if np.linalg.norm(at - chaser.positions[0]) - 0.4 - 0.8 * (L + 2 * dt + j * dt) >= -1e-12),
+
+        def clear(c):  # the continuation over c windows, against the chaser anywhere within 0.8 m/s
+            u = np.linspace(0.0, c * dt, 201 * c)
+            return _worst_distance(lambda s: end + s / dt * move, u, chaser.positions[0],
+                                   lambda s: 0.8 * (L + dt + s)) - 0.4 >= -1e-9
+
+        c = max([w for w in (1, 2) if all(clear(x) for x in range(1, w + 1))], default=0)
+        assert res.continue_windows == {"r0": c}, gap
+        counts.add(c)
+
+        def holds(at, c):  # then the holds, where the continuation ends, in the windows left
+            return max((j for j in range(1, 3 - c)
+                        if np.linalg.norm(at - chaser.positions[0]) - 0.4 - 0.8 * (L + (1 + c) * dt + j * dt) >= -1e-12),
                        default=0)
-        assert res.holds_after.get("r0", 0) == holds(end + move), gap
-        discriminating += holds(end + move) != holds(end)  # where the hold is counted matters
-    assert discriminating >= 1
+        assert res.holds_after.get("r0", 0) == holds(end + c * move, c), gap
+        discriminating += holds(end + c * move, c) != holds(end, 0)  # where the hold is counted matters
+    assert counts <= {1, 2} and discriminating >= 1
 
 
-def test_holding_is_claimed_only_for_the_windows_brute_force_allows():
-    robots = (RobotSpec("r0", 0.05, 0.3, 3.0),)  # too slow to get away: the holds it can claim vary
+@pytest.mark.parametrize("rock_x, want", [(0.56, 1), (0.66, 2), (0.45, 0)])
+def test_a_continuation_stops_at_the_window_that_would_meet_an_obstacle(rock_x, want):
+    """A rock ahead (tolerance 0.3 m): the robot's step continues for the windows whose
+    straight continuation stays 0.3 m clear of it, and no further (late_windows 3)."""
+    robots = (RobotSpec("r0", 1.0, 0.3, 3.0),)
+    ctrl = Controller(robots, None, ControllerParams(), 0.1, goal=Goal(np.array([10.0, 0.0])),
+                      latency=0.05, late_windows=3)
+    rock = Obstacles(("rock",), np.array([[rock_x, 0.0]]), np.zeros((1, 2)), [0.3], [0.0], [0.0])
+    res = ctrl.step(TeamState(np.array([[0.0, 0.0]])), rock)
+    assert res.certified
+    end, move = res.positions[0], res.positions[0] - res.start[0]
+    brute = 0
+    for c in (1, 2, 3):
+        s = np.linspace(0.0, c, 301)[:, None]
+        if (np.linalg.norm(end + s * move - rock.positions[0], axis=1) - 0.3 >= -1e-12).all():
+            brute = c
+        else:
+            break
+    moving = np.linalg.norm(move) > 1e-9
+    assert res.continue_windows.get("r0", 0) == (brute if moving else 0) == want, (res.continue_windows, move)
+    assert (res.continues == ("r0",)) == (want > 0)
+
+
+@pytest.mark.parametrize("speed", [1e-9, 0.05])
+def test_holding_and_continuing_are_claimed_only_for_the_windows_brute_force_allows(speed):
+    """A robot too slow to get away from a chaser (late_windows 5): one that cannot move at
+    all may only hold, for as many windows as the chaser's reach allows; one that gives way
+    slowly continues for as many windows as its continuation stays clear, then holds. Both
+    counts recomputed by brute force over a range of gaps."""
+    robots = (RobotSpec("r0", speed, 0.3, 3.0),)
     seen = set()
-    for gap in (0.8, 0.9, 1.0, 1.1, 1.25, 1.4, 2.0):
+    for gap in (0.7, 0.8, 0.9, 1.0, 1.1, 1.25, 1.4, 2.0):
         ctrl = Controller(robots, None, ControllerParams(), 0.1, latency=0.05, late_windows=5)
         state = TeamState(np.array([[0.0, 0.0]]))
         chaser = Obstacles(("c",), np.array([[gap, 0.0]]), np.zeros((1, 2)), [0.4], [0.8], [np.inf])
@@ -216,13 +262,23 @@ def test_holding_is_claimed_only_for_the_windows_brute_force_allows():
         assert res.certified
         L, dt = ctrl.latency, ctrl.dt
         end, move = res.positions[0], res.positions[0] - res.start[0]
-        go = res.continues == ("r0",)
-        at, first = (end + move, L + 2 * dt) if go else (end, L + dt)
+
+        def clear_until(path, t0, t1):  # the chaser's reach over [t0, t1] after the observation
+            u = np.linspace(t0, t1, 201)
+            return (np.linalg.norm(path(u) - chaser.positions[0], axis=1) - 0.4 - 0.8 * u >= -1e-12).all()
+
+        go = 0
+        if np.linalg.norm(move) > 1e-9:
+            while go < 5 and clear_until(lambda u: end + ((u - L - dt) / dt)[:, None] * move,
+                                         L + dt, L + (2 + go) * dt):
+                go += 1
+        assert res.continue_windows.get("r0", 0) == go, (gap, res.continue_windows)
+        at, first = end + go * move, L + (1 + go) * dt
         # the largest h with the hold at ``at`` clear until first + h dt, recomputed
         brute = max([j for j in range(6 - go)
                      if np.linalg.norm(at - chaser.positions[0]) - 0.4 - 0.8 * (first + j * dt) >= -1e-12])
         assert res.holds_after.get("r0", 0) == brute, (gap, res.holds_after, brute)
-        seen.add(brute)
+        seen.add((go, brute))
     assert len(seen) >= 3  # the gaps cover several counts
 
 
@@ -691,3 +747,56 @@ def test_the_agent_hands_the_drive_its_commands_contingency():
     assert verdict == "accepted" and applied.then == "continue" and applied.reason == "command"
     verdict, applied = a.on_command("r0", 1, 2, (0.3, 0.0), 0.0, 0.1, (0.15, 0.25), 100.2, 1, "continue")
     assert verdict == "late" and applied.reason == "late" and applied.velocity == (0.0, 0.0)
+
+
+def test_a_contingency_of_several_windows_runs_until_a_command_comes_in_time():
+    """late_windows 2: a command that may continue for two windows covers two late ones in a
+    row (the drive runs it on through both), not a third; a command in time in between
+    voids what is left of it, so a hold it says is what the drive does."""
+    core = WorldCore(scenario.loads(WORLD.format(K=2)))
+    core.schedule("a", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue", then_windows=2)
+    core.schedule("b", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue", then_windows=2)
+    cont = [(w.epoch, w.start, w.end, w.velocity) for w in core.world.drives[0] if w.reason == "continue"]
+    assert cont == [(1, 0.6, 1.1, (0.2, 0.0)), (2, 1.1, 1.6, (0.2, 0.0))]
+    rec = core.step(0, _diag(continues=["a", "b"], continue_windows={"a": 2, "b": 2}))
+    assert rec["certified"] is True
+    # epoch 1: a's command is late (its drive runs on); b's comes in time and says hold
+    core.schedule("a", 1, (0.0, 0.9), 0.0, "late", (0.6, 1.1), 0.3)
+    core.schedule("b", 1, (0.0, 0.3), 0.0, "command", (0.6, 1.1), 0.01)
+    assert [w.epoch for w in core.world.drives[1] if w.reason == "continue"] == []  # voided
+    rec = core.step(1, _diag(continues=[], holds_after={"b": 1}))
+    assert rec["applied"] == ["continue", "command"] and rec["uncovered"] == [] and rec["certified"]
+    # epoch 2: both late: a runs its second window on, b holds where its own step covered it
+    core.schedule("a", 2, (0.0, 0.9), 0.0, "late", (1.1, 1.6), 0.3)
+    core.schedule("b", 2, (0.0, 0.9), 0.0, "late", (1.1, 1.6), 0.3)
+    rec = core.step(2, None)
+    assert rec["applied"] == ["continue", "late"] and rec["uncovered"] == [] and rec["certified"]
+    # epoch 3: late again: nothing covers a third window
+    core.schedule("a", 3, (0.0, 0.9), 0.0, "late", (1.6, 2.1), 0.3)
+    core.schedule("b", 3, (0.0, 0.9), 0.0, "late", (1.6, 2.1), 0.3)
+    rec = core.step(3, None)
+    assert rec["applied"] == ["late", "late"] and rec["uncovered"] == ["a", "b"] and not rec["certified"]
+    # a moved on at 0.2 m/s from 0.1 s to 1.6 s; b drove its two windows, then held
+    assert core.world.poses[0, :2] == pytest.approx([0.2 * 1.5, 0.0])
+    assert core.world.poses[1, :2] == pytest.approx([5.0 + 0.2 * 0.5, 0.3 * 0.5])
+
+
+@pytest.mark.parametrize("then, windows, why", [
+    ("continue", 0, "'continue' takes 1 or more"), ("hold", 2, "'hold' takes 0"), ("continue", 21, "0 to 20"),
+])
+def test_a_contingency_s_windows_must_agree_with_it(then, windows, why):
+    from sdpteam.messages import Applied, Command
+    with pytest.raises(InvalidInput, match=f"then_windows.*{why}"):
+        Command(robot="r0", epoch=1, seq=1, t=0.1, velocity=(0.1, 0.0), turn_rate=0.0, certified=True,
+                status="optimal", window_start=0.15, window_end=0.25, then=then, then_windows=windows)
+    with pytest.raises(InvalidInput, match=f"then_windows.*{why}"):
+        Applied(robot="r0", epoch=1, seq=1, velocity=(0.1, 0.0), turn_rate=0.0, reason="command",
+                window_start=0.15, window_end=0.25, latency=0.01, then=then, then_windows=windows)
+
+
+def test_continue_windows_in_a_record_are_checked_by_name():
+    assert diagnostics_problem({"continue_windows": {"a": 2}}, ["a"]) is None
+    for bad in ({"a": 0}, {"a": True}, ["a"], {"a": 1.5}):
+        assert "field 'continue_windows' must map robot ids to whole numbers of windows >= 1" in \
+            diagnostics_problem({"continue_windows": bad}, ["a"])
+    assert "names unknown robot(s) 'z'" in diagnostics_problem({"continue_windows": {"z": 1}}, ["a"])

@@ -169,40 +169,42 @@ def test_a_robot_lost_before_it_ever_reported_is_an_obstacle_at_its_start(core):
 def test_the_lost_robot_obstacle_follows_its_committed_motion_in_real_time(request):
     """With a latency allowance the last report's drive commitment moves the obstacle: the
     robot stops at A = q + v L (no command taken), or, where the command it is executing
-    allowed a continuation, anywhere up to A + v dt (that command once more)."""
+    allowed a continuation, anywhere up to A + c v dt (that command c windows more)."""
     text = (request.config.rootpath / FORMATION).read_text().replace('mode = "lockstep"', 'mode = "realtime"')
-    for late_windows in (0, 1):
+    for late_windows in (0, 1, 2):
         core = CoordinatorCore(loads(text.replace('mode = "realtime"', f'mode = "realtime"\nlate_windows = {late_windows}')))
         L, dt = core.latency, core.scenario.dt
         assert L > 0
         sc, ids = team_up(core)
         orders, _ = core.solve(0)
-        then = next(o.then for o in orders if o.robot == "r5")
-        assert then == ("continue" if late_windows else "hold")  # the open start: it may go on
+        o5 = next(o for o in orders if o.robot == "r5")
+        # the open start: it may go on for every window late_windows allows
+        assert (o5.then, o5.then_windows) == (("continue", late_windows) if late_windows else ("hold", 0))
         for rid in ids:
             core.offer(report(sc, rid, 1, drive=(0.6, 0.0) if rid == "r5" else (0.0, 0.0)))
         core.set_live(set(ids) - {"r5"})  # lost after reporting tick 1, before its command
         obs = core.lost_obstacles(core.lost)
         a = np.array(sc.robot("r5").position) + [0.6 * L, 0.0]
-        b = a + ([0.6 * dt, 0.0] if then == "continue" else [0.0, 0.0])
+        b = a + [0.6 * dt * o5.then_windows, 0.0]
         np.testing.assert_allclose(obs.positions[0], (a + b) / 2)
         assert obs.radius[0] == pytest.approx(np.linalg.norm(b - a) / 2)
     # lost after the command of its report's tick was sent, a 'continue' one: it may run it
-    # twice (the command and its contingency), or not have received it (A, or the contingency
-    # of the command it was executing, which said 'continue' too)
+    # 1 + c times (the command and its contingency), or not have received it (A, or the
+    # contingency of the command it was executing, which said 'continue' too)
     core = CoordinatorCore(loads(text))
     sc, ids = team_up(core)
-    core.solve(0)
+    first, _ = core.solve(0)
+    w0 = next(o.then_windows for o in first if o.robot == "r5")
     for rid in ids:
         core.offer(report(sc, rid, 1, drive=(0.6, 0.0) if rid == "r5" else (0.0, 0.0)))
     orders, _ = core.solve(1)
     o5 = next(o for o in orders if o.robot == "r5")
-    assert o5.then == "continue"
+    assert o5.then == "continue" and o5.then_windows == w0 == core.scenario.late_windows == 2
     core.set_live(set(ids) - {"r5"})
     obs = core.lost_obstacles(core.lost)
     L, dt = core.latency, core.scenario.dt
     a = np.array(sc.robot("r5").position) + [0.6 * L, 0.0]
-    pts = np.array([a, a + 2 * dt * np.array(o5.velocity), a + [0.6 * dt, 0.0]])
+    pts = np.array([a, a + (1 + o5.then_windows) * dt * np.array(o5.velocity), a + [0.6 * dt * w0, 0.0]])
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     np.testing.assert_allclose(obs.positions[0], (lo + hi) / 2)
     assert obs.radius[0] == pytest.approx(np.linalg.norm(hi - lo) / 2)

@@ -32,7 +32,7 @@ SAMPLES: dict[str, Any] = {
                        obstacles=(OBSTACLE, OBSTACLE), targets=()),
     "command": m.Command(robot="r1", epoch=4, seq=4, t=0.8, velocity=(0.2, -0.1),
                          turn_rate=0.05, certified=True, status="optimal", window_start=0.85,
-                         window_end=0.95, then="continue"),
+                         window_end=0.95, then="continue", then_windows=2),
     "applied": m.Applied(robot="r1", epoch=4, seq=4, velocity=(0.0, 0.0), turn_rate=0.0,
                          reason="late", window_start=0.85, window_end=0.95, latency=0.061),
     "diagnostics": m.Diagnostics(epoch=4, t=0.8, record={

@@ -60,15 +60,17 @@ def diagnostics_problem(record: dict, robot_ids) -> str | None:
         unknown = sorted(set(v) - ids)
         if unknown:
             return f"field '{name}' names unknown robot(s) {', '.join(map(repr, unknown[:3]))}"
-    holds = record.get("holds_after")
-    if holds is not None:
-        if not isinstance(holds, dict) or not all(
-                isinstance(r, str) and isinstance(h, int) and not isinstance(h, bool) and h >= 0
-                for r, h in holds.items()):
-            return "field 'holds_after' must map robot ids to whole numbers of windows >= 0"
-        unknown = sorted(set(holds) - ids)
+    for name, least in (("holds_after", 0), ("continue_windows", 1)):
+        windows = record.get(name)
+        if windows is None:
+            continue
+        if not isinstance(windows, dict) or not all(
+                isinstance(r, str) and isinstance(h, int) and not isinstance(h, bool) and h >= least
+                for r, h in windows.items()):
+            return f"field '{name}' must map robot ids to whole numbers of windows >= {least}"
+        unknown = sorted(set(windows) - ids)
         if unknown:
-            return f"field 'holds_after' names unknown robot(s) {', '.join(map(repr, unknown[:3]))}"
+            return f"field '{name}' names unknown robot(s) {', '.join(map(repr, unknown[:3]))}"
     if "certified" in record and not isinstance(record["certified"], bool):
         return f"field 'certified' must be a bool, got {type(record['certified']).__name__}"
     status = record.get("status")
@@ -128,13 +130,14 @@ class WorldCore:
 
     # ------------------------------------------------------------------ inputs
     def schedule(self, robot: str, epoch: int, velocity, turn_rate: float, reason: str,
-                 window: tuple[float, float], latency: float, then: str = "hold") -> Window | None:  # pragma: no mutate (any value but 'continue' is a hold)
-        """An agent hands its robot's drive a command window (reason and ``then`` as in
-        Applied). A 'watchdog' stop cancels the windows that have not started; a command
-        whose window has started already is refused like a 'late' one. A late command leaves
-        the drive with what it has for the window: the previous command's contingency
-        ('continue': that command once more) or nothing (it holds). Returns the window as
-        the drive executes it (None for a stop)."""
+                 window: tuple[float, float], latency: float, then: str = "hold",  # pragma: no mutate (any value but 'continue' is a hold)
+                 then_windows: int = 1) -> Window | None:
+        """An agent hands its robot's drive a command window (reason, ``then`` and
+        ``then_windows`` as in Applied). A 'watchdog' stop cancels the windows that have not
+        started; a command whose window has started already is refused like a 'late' one. A
+        late command leaves the drive with what it has for the window: an earlier command's
+        contingency ('continue': that command again) or nothing (it holds). Returns the
+        window as the drive executes it (None for a stop)."""
         i = self.world.index(robot)
         if reason == "watchdog":
             self.world.drives[i] = [w for w in self.world.drives[i] if w.start <= self.world.t]
@@ -147,7 +150,7 @@ class WorldCore:
                 self.latencies.append(float(latency))
                 self._late_on.add((robot, epoch))
                 return kept
-            velocity, turn_rate, then = (0.0, 0.0), 0.0, "hold"  # pragma: no mutate (any value but 'continue' is a hold)
+            velocity, turn_rate, then, then_windows = (0.0, 0.0), 0.0, "hold", 0  # pragma: no mutate (any value but 'continue' is a hold)
         # the world trusts physics, not agents: a window for an epoch that is not near, or
         # one that starts far ahead, is refused; one longer than an epoch ends after dt
         current, dt = len(self.epochs), self.scenario.dt
@@ -176,11 +179,17 @@ class WorldCore:
                             "within the robot's limits", robot, epoch, math.hypot(*velocity), turn_rate)
         if win.reason in ("command", "limit", "late"):  # every command that reached its agent
             self.latencies.append(float(latency))
-        if then == "continue" and win.reason in ("command", "limit") \
-                and not any(w.epoch == epoch + 1 for w in self.world.drives[i]):
-            # the drive's contingency: this command once more, unless the next one arrives in time
-            self.world.schedule(i, Window(epoch + 1, win.end, win.end + dt, win.velocity,
-                                          win.turn_rate, CONTINUED))
+        if win.reason in ("command", "limit"):
+            # a command in time voids what older commands left for later windows: its own
+            # contingency takes over (this command again, for then_windows windows until one
+            # arrives in time, or a hold)
+            self.world.drives[i] = [w for w in self.world.drives[i]
+                                    if not (w.reason == CONTINUED and w.epoch > epoch)]
+            for c in range(1, then_windows + 1 if then == "continue" else 1):
+                if any(w.epoch == epoch + c for w in self.world.drives[i]):
+                    break  # the command of that window came first
+                self.world.schedule(i, Window(epoch + c, win.end + (c - 1) * dt, win.end + c * dt,
+                                              win.velocity, win.turn_rate, CONTINUED))
         return win
 
     def scheduled(self, robot: str, epoch: int) -> bool:
@@ -246,25 +255,26 @@ class WorldCore:
         claimed = d.get("certified") is True
         holds_after = d.get("holds_after") or {}
         continues = set(d.get("continues") or ())
+        cont_windows = d.get("continue_windows") or {}
         uncovered = []
         for i, rid in enumerate(w.robot_ids):
-            mode, left = self._cover.get(rid, ("hold", 0))  # pragma: no mutate (with 0 windows left any mode covers nothing)
+            # (windows of continuation, then windows of holding) the last certified step covers
+            go, left = self._cover.get(rid, (0, 0))
             if reasons[i] == CONTINUED:  # covered only where the step before certified it
-                self._cover[rid] = ("hold", left if mode == "continue" else 0)
-                if rid in active and mode != "continue":
+                self._cover[rid] = (go - 1, left) if go > 0 else (0, 0)
+                if rid in active and go <= 0:
                     uncovered.append(rid)
             elif reasons[i] in HELD:
-                prior = mode == "hold" and left > 0
-                self._cover[rid] = ("hold", max(left - 1, 0) if mode == "hold" else 0)
+                prior = go == 0 and left > 0
+                self._cover[rid] = (0, left - 1 if prior else 0)
                 if rid in active and rid not in covered and not prior:
                     uncovered.append(rid)
             elif claimed and reasons[i] in AS_CERTIFIED and rid in active:
                 # a certified step of its own covers the contingency that may follow it
-                go = rid in continues and self.late_windows > 0
-                self._cover[rid] = ("continue" if go else "hold",
-                                    max(0, min(holds_after.get(rid, 0), self.late_windows - go)))
+                c = min(int(cont_windows.get(rid, 1)), self.late_windows) if rid in continues else 0
+                self._cover[rid] = (c, max(0, min(holds_after.get(rid, 0), self.late_windows - c)))
             else:
-                self._cover[rid] = ("hold", 0)
+                self._cover[rid] = (0, 0)
         for rid in uncovered:
             self.uncovered[rid] += 1
             if self._throttle(("uncovered", rid)) is not None:  # pragma: no mutate (a log throttle key)

@@ -86,7 +86,7 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
     def on_applied(a: Applied, _key: str) -> None:
         with lock:
             core.schedule(a.robot, a.epoch, a.velocity, a.turn_rate, a.reason,
-                          (a.window_start, a.window_end), a.latency, a.then)
+                          (a.window_start, a.window_end), a.latency, a.then, a.then_windows)
             lock.notify_all()
 
     term = [0]  # the newest coordinator term heard of
