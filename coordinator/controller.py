@@ -659,8 +659,7 @@ class Controller:
         t_start = time.perf_counter()
 
         def expired() -> bool:
-            return deadline is not None and time.perf_counter() > deadline
-        p = self.params
+            return deadline is not None and time.perf_counter() > deadline  # pragma: no mutate (> vs >= at one clock tick)
         t0 = time.perf_counter()
         ep = self._epoch(state, obstacles, targets, waypoint, formation, grow)
         acc = {"build_ms": (time.perf_counter() - t0) * 1e3, "solve_ms": 0.0, "iterations": 0,

@@ -67,8 +67,9 @@ class Reported:
 class Order:
     """One command to send: robot, epoch, seq, observation time t (s), velocity (m/s),
     turn rate (rad/s), certified, status, the world-time window [start, end) (s), and
-    what the drive does for the next window if the next command is late: 'hold' or
-    'continue' (this command once more; only where the controller certified it)."""
+    what the drive does for the next windows if the next commands are late: 'hold' or
+    'continue' (this command again, for then_windows windows until one arrives in time;
+    only where the controller certified it)."""
 
     robot: str
     epoch: int

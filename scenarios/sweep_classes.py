@@ -9,7 +9,8 @@ transport, in lockstep and with a 50 ms latency allowance, and checks each from 
     python scenarios/sweep_classes.py --chase 40 --late 0.1  # and, with the latency, every
         # robot's command late with probability 0.1 each epoch (never twice in a row; the
         # contingency of one late window covered: [world] late_windows = 1; --late-windows 0
-        # for the control: a late command is a plain hold; --late-run 2: two in a row)
+        # for the control: a late command is a plain hold; --late-run 2: two in a row;
+        # --late-team: the whole team's commands late in the same epochs)
 
 Every row is recomputed from the world's ground truth at every integration substep (pairs
 inside their tolerance), with the world's FCL count and the epochs logged certified. The
@@ -92,6 +93,7 @@ def run_one(job) -> dict:
     late_p = job[3] if len(job) > 3 else 0.0
     late_windows = job[4] if len(job) > 4 else 1
     late_run = job[5] if len(job) > 5 else 1
+    late_team = job[6] if len(job) > 6 else False
     sc = scenario.loads(classes.CLASSES[cls](**kw), f"{cls}{kw}")
     row = {"class": cls, "args": kw, "latency": latency or 0.0, "late_p": late_p}
     if not sc.validate().ok:
@@ -99,7 +101,7 @@ def run_one(job) -> dict:
     if latency is not None:
         sc = dataclasses.replace(sc, world=dataclasses.replace(
             sc.world, latency=latency, late_windows=late_windows if late_p else sc.world.late_windows))
-    late = inprocess.late_commands(sc, late_p, kw.get("seed", 0), run=late_run) if late_p else set()
+    late = inprocess.late_commands(sc, late_p, kw.get("seed", 0), run=late_run, team=late_team) if late_p else set()
     t0 = time.time()
     logs = inprocess.run(sc, keep_substeps=True, late=late)
     p_r = np.array([r.proximity for r in sc.robots])
@@ -145,6 +147,9 @@ def main(argv=None) -> int:
                          "late command is a plain hold, nothing grown, the control)")
     ap.add_argument("--late-run", type=int, default=1, metavar="R",
                     help="with --late: each late run is R late commands in a row (default 1)")
+    ap.add_argument("--late-team", action="store_true",
+                    help="with --late: the runs are the whole team's (every robot late in the same "
+                         "epochs, as on a loaded machine), not each robot's own")
     ap.add_argument("--processes", type=int, default=2)
     args = ap.parse_args(argv)
     if not 0 <= args.late < 1:
@@ -159,7 +164,8 @@ def main(argv=None) -> int:
     jobs = (chase_instances(args.chase) if args.chase else
             liveness_instances(args.liveness) if args.liveness else instances(args.quick))
     if args.late:  # the late commands are injected where there is a latency allowance
-        jobs = [(c, kw, lat, args.late if lat else 0.0, args.late_windows, args.late_run) for c, kw, lat in jobs]
+        jobs = [(c, kw, lat, args.late if lat else 0.0, args.late_windows, args.late_run, args.late_team)
+                for c, kw, lat in jobs]
     rows = []
     with Pool(args.processes) as pool:
         for k, row in enumerate(pool.imap_unordered(run_one, jobs), 1):
@@ -177,7 +183,8 @@ def main(argv=None) -> int:
             rs = [r for r in rows if r["class"] == cls and r["latency"] == lat and "invalid" not in r]
             if not rs:
                 continue
-            mode = ("lockstep" if lat == 0 else f"L=50ms, {args.late:g} late x{args.late_run}, K={args.late_windows}"
+            mode = ("lockstep" if lat == 0 else f"L=50ms, {args.late:g} late x{args.late_run}"
+                    f"{' (team)' if args.late_team else ''}, K={args.late_windows}"
                     if args.late else "L=50ms")
             print(f"{cls:10} {mode:9} {len(rs):4d} {sum(r['epochs'] for r in rs):6d} "
                   f"{sum(r['fcl_contacts'] for r in rs):12d} {sum(1 for r in rs if r['fcl_contacts']):15d} "

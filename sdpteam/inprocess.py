@@ -153,19 +153,20 @@ class Team:
 
 
 def late_commands(scenario: Scenario, p: float, seed: int, epochs: int | None = None,
-                  run: int = 1) -> set[tuple[str, int]]:
+                  run: int = 1, team: bool = False) -> set[tuple[str, int]]:
     """(robot, epoch) pairs for :func:`run`'s ``late``: each epoch, with probability p, a run
     of ``run`` late commands of a robot starts, and a timely one follows each run; drawn
-    from ``seed``."""
+    from ``seed``. team: the runs are drawn once and every robot's commands are late in
+    them (a loaded machine: the coordinator, not one agent, is what is late)."""
     if run < 1:
         raise ValueError(f"run must be at least 1, got {run}")
     rng = random.Random(seed)
     out = set()
-    for r in scenario.robots:
+    for r in scenario.robots[:1] if team else scenario.robots:
         k = 0
         while k < (epochs or scenario.epochs):
             if rng.random() < p:
-                out.update((r.id, k + j) for j in range(run))
+                out.update((x.id, k + j) for x in (scenario.robots if team else (r,)) for j in range(run))
                 k += run
             k += 1
     return out

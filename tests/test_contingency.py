@@ -800,3 +800,16 @@ def test_continue_windows_in_a_record_are_checked_by_name():
         assert "field 'continue_windows' must map robot ids to whole numbers of windows >= 1" in \
             diagnostics_problem({"continue_windows": bad}, ["a"])
     assert "names unknown robot(s) 'z'" in diagnostics_problem({"continue_windows": {"z": 1}}, ["a"])
+
+
+@pytest.mark.parametrize("team", [False, True])
+def test_injected_late_commands_come_in_runs_each_followed_by_one_in_time(team):
+    sc = scenario.loads(classes.chase(seed=3, n=5, chasers=2, epochs=400))
+    late = inprocess.late_commands(sc, 0.2, seed=5, run=3, team=team)
+    by_robot = {r: sorted(k for x, k in late if x == r) for r in sc.robot_ids}
+    assert all(by_robot.values())
+    for ks in by_robot.values():  # runs of exactly 3, never touching
+        runs = np.split(np.array(ks), np.flatnonzero(np.diff(ks) > 1) + 1)
+        assert all(len(r) == 3 for r in runs) and len(runs) > 10
+    same = len({tuple(ks) for ks in by_robot.values()}) == 1
+    assert same is team  # the team's runs are the same for every robot; the robots' own are not

@@ -893,3 +893,31 @@ def test_the_tight_constraints_are_those_at_their_limits():
     slack = sep.G @ x - sep.h
     named = [t[len("separation["):-1] for t in _tight(prog, x, certs) if t.startswith("separation")]
     assert named == [sep.labels[k] for k in np.flatnonzero(slack <= 1e-4)[:20]]
+
+
+def test_an_epochs_solver_accounting_adds_up_over_its_programs():
+    """The record's iterations and solve time are the sums over every program solved, its
+    solver status the last one's, and its build time the rest of the epoch's time."""
+    import dataclasses
+    inner, statuses = Scripted([None, None, "solve"]), []
+
+    def timed(prog):  # each program reported as taking 2.5 ms and 7 iterations
+        sol = inner(prog)
+        statuses.append(sol.status)
+        return dataclasses.replace(sol, solve_ms=2.5, iterations=7)
+
+    ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=timed)
+    r = ctrl.step(line(2))
+    assert len(statuses) == 3 and r.status == "reduced_step"
+    assert r.iterations == 7 * 3 and r.solve_ms == pytest.approx(2.5 * 3)
+    assert r.solver_status == statuses[-1] == "optimal"
+    assert 0.0 <= r.build_ms <= r.epoch_ms
+    assert [a.solve_ms for a in r.attempts] == [2.5] * 3
+
+
+def test_a_recovery_past_its_deadline_runs_no_program_and_says_so():
+    import time
+    ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]))
+    r = ctrl.step(line(2, spacing=0.25), deadline=time.perf_counter() - 1.0)  # 0.25 m < 0.3 m: inside
+    assert r.status == "recovering" and r.inside
+    assert r.solver_status == "not_run" and r.iterations == 0 and r.solve_ms == 0.0

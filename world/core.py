@@ -39,7 +39,7 @@ DIAGNOSTICS_AHEAD = 2  # epochs ahead of the world a diagnostics record or windo
 AS_CERTIFIED = ("command",)  # drive reasons that execute the certified step as planned
 HELD = ("late", "lost", "none")  # the drive held for the window instead
 RECENT_EPOCHS = 20  # the live late-window rate is over this many epochs
-CONTINUED = "continue"  # the drive ran the previous command's contingency: that command once more
+CONTINUED = "continue"  # the drive ran an earlier command's contingency: that command again
 
 
 def _finite_number(x: object) -> bool:

@@ -134,8 +134,8 @@ class Window:
     the world-time window [start, end) (s), for the coordinator's epoch ``epoch``. reason:
     'command' (as commanded), 'limit' (clipped to the robot's physical limits), 'late'
     (the command missed its window: the robot holds, velocity 0) or 'continue' (the
-    contingency of the previous command: that command once more, until a command for this
-    epoch arrives in time)."""
+    contingency of an earlier command: that command again, until a command for this epoch
+    arrives in time)."""
 
     epoch: int
     start: float
