@@ -662,7 +662,7 @@ class Controller:
             return deadline is not None and time.perf_counter() > deadline  # pragma: no mutate (> vs >= at one clock tick)
         t0 = time.perf_counter()
         ep = self._epoch(state, obstacles, targets, waypoint, formation, grow)
-        acc = {"build_ms": (time.perf_counter() - t0) * 1e3, "solve_ms": 0.0, "iterations": 0,
+        acc = {"build_ms": (time.perf_counter() - t0) * 1e3, "solve_ms": 0.0, "iterations": 0,  # pragma: no mutate (a measured time, reported only)
                "solver": "not_run"}
         attempts: list[Attempt] = []
         fallbacks = []  # uncertified candidates: (clearance, order, record)
@@ -671,7 +671,7 @@ class Controller:
         def run(kind, prog, scale, margin, offset=None, judge=None):
             t1 = time.perf_counter()
             sol = self.formulation(prog)
-            acc["build_ms"] += (time.perf_counter() - t1) * 1e3 - sol.solve_ms
+            acc["build_ms"] += (time.perf_counter() - t1) * 1e3 - sol.solve_ms  # pragma: no mutate (a measured time, reported only)
             acc["solve_ms"] += sol.solve_ms
             acc["iterations"] += sol.iterations or 0
             acc["solver"] = sol.status

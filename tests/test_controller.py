@@ -901,15 +901,15 @@ def test_an_epochs_solver_accounting_adds_up_over_its_programs():
     import dataclasses
     inner, statuses = Scripted([None, None, "solve"]), []
 
-    def timed(prog):  # each program reported as taking 2.5 ms and 7 iterations
+    def timed(prog):  # each program reported as taking 2.5 ms; 7 iterations where it solved
         sol = inner(prog)
         statuses.append(sol.status)
-        return dataclasses.replace(sol, solve_ms=2.5, iterations=7)
+        return dataclasses.replace(sol, solve_ms=2.5, iterations=7 if sol.x is not None else None)
 
     ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=timed)
     r = ctrl.step(line(2))
     assert len(statuses) == 3 and r.status == "reduced_step"
-    assert r.iterations == 7 * 3 and r.solve_ms == pytest.approx(2.5 * 3)
+    assert r.iterations == 7 and r.solve_ms == pytest.approx(2.5 * 3)  # no count counts as 0
     assert r.solver_status == statuses[-1] == "optimal"
     assert 0.0 <= r.build_ms <= r.epoch_ms
     assert [a.solve_ms for a in r.attempts] == [2.5] * 3
