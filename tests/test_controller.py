@@ -921,3 +921,31 @@ def test_a_recovery_past_its_deadline_runs_no_program_and_says_so():
     r = ctrl.step(line(2, spacing=0.25), deadline=time.perf_counter() - 1.0)  # 0.25 m < 0.3 m: inside
     assert r.status == "recovering" and r.inside
     assert r.solver_status == "not_run" and r.iterations == 0 and r.solve_ms == 0.0
+
+
+def test_the_nominal_programs_tight_separation_rows_are_named_and_a_robot_that_cannot_turn_is_not():
+    """In the nominal program (not a margin maximizer) a separation row with slack at most
+    1e-4 is tight; a robot with no turn rate has no turn limit to be tight against."""
+    from coordinator.controller import _tight
+    robots = [RobotSpec("r0", 1.0, 0.3, 3.0, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2),
+              RobotSpec("r1", 1.0, 0.3, 3.0, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.0),
+              RobotSpec("r2", 1.0, 0.3, 3.0, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2)]
+    ctrl = Controller(robots, None, PARAMS, 0.1, goal=Goal([3, 3]), latency=0.04)
+    st = TeamState([[0.0, 0.0], [0.45, 0.0], [0.2, 0.8]], [0.0, 1.0, 2.0])
+    ep = _epoch(ctrl, st, Obstacles(("c",), [[-0.9, 0.0]], [[0.8, 0.0]], [0.3], [0.8]))
+    prog = ctrl._program(ep, 1.0, ctrl._lmis(ep, 0.0, None, scale=1.0))
+    assert not prog.maximize_margin and prog.turn_radius[1] == 0.0
+    sep = prog.separation
+    assert sep is not None and len(sep) >= 1
+    g, h = sep.G[[0]].toarray().ravel(), sep.h[0]
+    x = h * g / (g @ g)  # on row 0's boundary: slack 0
+    certs = {l.name: Certificate(l.name, 1.0, 0.0, 10.0) for l in prog.lmis}
+    slack = sep.G @ x - sep.h
+    tight = _tight(prog, x, certs)
+    named = [t[len("separation["):-1] for t in tight if t.startswith("separation")]
+    assert sep.labels[0] in named
+    assert named == [sep.labels[k] for k in np.flatnonzero(slack <= 1e-4)[:20]]
+    assert "turn[1]" not in tight  # its turn is 0, at its limit of 0, and that is no limit
+    x2 = x.copy()
+    x2[6:] = 0.0
+    assert not any(t.startswith("turn") for t in _tight(prog, x2, certs))
