@@ -946,6 +946,12 @@ def test_the_nominal_programs_tight_separation_rows_are_named_and_a_robot_that_c
     assert sep.labels[0] in named
     assert named == [sep.labels[k] for k in np.flatnonzero(slack <= 1e-4)[:20]]
     assert "turn[1]" not in tight  # its turn is 0, at its limit of 0, and that is no limit
+    # the safety program maximizes its margin over the rows: none of them is a tight limit
+    esc = ctrl._escape_program(ep, None)
+    assert esc.maximize_margin and len(esc.separation)
+    ge, he = esc.separation.G[[0]].toarray().ravel(), esc.separation.h[0]
+    xe = he * ge / (ge @ ge)
+    assert not any(t.startswith("separation") for t in _tight(esc, xe, certs))
     x2 = x.copy()
     x2[6:] = 0.0
     assert not any(t.startswith("turn") for t in _tight(prog, x2, certs))
