@@ -987,10 +987,13 @@ def _tight(prog: EpochProgram, x: np.ndarray, certs: dict[str, Certificate]) -> 
             out.append(f"turn[{i}]")
     for lmi in prog.lmis:
         lin = certs[lmi.name].linearized
-        if lin is not None and not lmi.variable and lin - lmi.threshold <= 1e-4 * max(1.0, lmi.threshold):
+        if lin is None or lmi.variable:
+            continue
+        if lin - lmi.threshold <= 1e-4 * max(1.0, lmi.threshold):  # pragma: no mutate (<= vs < at exactly the tolerance)
             out.append(lmi.name)
     sep = prog.separation
     if sep is not None and len(sep) and not prog.maximize_margin:
         slack = sep.G @ x - sep.h
-        out += [f"separation[{sep.labels[k]}]" for k in np.flatnonzero(slack <= 1e-4)[:20].tolist()]
+        rows = np.flatnonzero(slack <= 1e-4)  # pragma: no mutate (<= vs < at exactly the tolerance)
+        out += [f"separation[{sep.labels[k]}]" for k in rows[:20].tolist()]  # pragma: no mutate (20: a cap on the record's length)
     return tuple(out)
