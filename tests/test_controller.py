@@ -818,7 +818,9 @@ def test_the_refined_program_keeps_the_targets_reach_discs():
 ])
 def test_the_ladder_is_the_full_step_then_tighter_and_smaller_rungs(margin, want):
     ctrl = Controller(team(2), None, ControllerParams(network_offset=0.8, retry_margin=margin), 0.1)
-    assert ctrl.ladder() == pytest.approx(want)
+    got = ctrl.ladder()
+    assert len(got) == len(want)
+    np.testing.assert_allclose(np.array(got), np.array(want), rtol=1e-12)
 
 
 def test_a_candidate_turns_by_its_step_and_is_judged_where_it_ends():
