@@ -339,15 +339,15 @@ class Scenario:
         """The sensing-horizon rule (DESIGN.md section 3): an obstacle first seen at the
         edge of a robot's sensing radius R must not be able to reach its tolerance before
         the next observation's command takes over, i.e. within dt + latency, nor while the
-        robot may then hold for late_windows windows (K):
+        robot may then run a contingency for late_windows windows (K), in which it may go on
+        moving (a continuation):
 
-            R >= max(p_robot, p_obstacle) + v_robot (dt + latency) + V_obstacle (dt + latency + K dt).
+            R >= max(p_robot, p_obstacle) + (v_robot + V_obstacle) (dt + latency + K dt).
 
         One violation per obstacle class (proximity, max_speed), naming the robots, the
         obstacles and the fix."""
         from coordinator.certificates import Violation
-        horizon = self.dt + self.latency
-        held = horizon + self.late_windows * self.dt
+        held = self.dt + self.latency + self.late_windows * self.dt
         classes: dict[tuple[float, float], list[str]] = {}
         for o in self.obstacles:
             classes.setdefault((o.proximity, o.max_speed), []).append(o.id)
@@ -356,7 +356,7 @@ class Scenario:
             short = []
             need_max = 0.0
             for r in self.robots:
-                need = max(r.proximity, p_o) + r.max_speed * horizon + v_o * held
+                need = max(r.proximity, p_o) + (r.max_speed + v_o) * held
                 if r.sensing_radius < need - 1e-12:
                     short.append(r.id)
                     need_max = max(need_max, need)
@@ -365,11 +365,11 @@ class Scenario:
                 obs = ", ".join(oids[:6]) + (f" and {len(oids) - 6} more" if len(oids) > 6 else "")
                 out.append(Violation(
                     "sensing_horizon", f"{short[0]}/{oids[0]}",
-                    f"robots {names}: sensing_radius below max(p) + v_robot (dt + latency) + V (dt + "
-                    f"latency + late_windows dt) = {need_max:.3f} m for obstacles {obs} (proximity "
+                    f"robots {names}: sensing_radius below max(p) + (v_robot + V) (dt + latency + "
+                    f"late_windows dt) = {need_max:.3f} m for obstacles {obs} (proximity "
                     f"{p_o:g} m, max_speed {v_o:g} m/s, dt {self.dt:g} s, latency {self.latency:g} s, "
                     f"late_windows {self.late_windows}): such an obstacle first sensed at the edge "
-                    f"could reach the tolerance within one epoch and the holds it covers. Raise "
+                    f"could reach the tolerance within one epoch and the contingency it covers. Raise "
                     f"sensing_radius to at least {need_max:.3f} m, or lower the obstacles' "
                     "max_speed, dt, the latency or [world] late_windows"))
         return out

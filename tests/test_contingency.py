@@ -487,9 +487,10 @@ def test_late_windows_defaults_by_mode_and_is_validated_by_name():
 
 
 def test_the_sensing_horizon_covers_the_late_windows():
-    # p 0.4 + v (dt + L) + V (dt + L + K dt) with dt 0.1, L 0.05, v 1, V 0.8
+    # p 0.4 + (v + V) (dt + L + K dt) with dt 0.1, L 0.05, v 1, V 0.8: the robot may go on
+    # moving through its contingency too
     for k in (0, 1, 4):
-        need = 0.4 + 1.0 * 0.15 + 0.8 * (0.15 + 0.1 * k)
+        need = 0.4 + (1.0 + 0.8) * (0.15 + 0.1 * k)
         extra = f"latency = 0.05\nlate_windows = {k}"
         ok = scenario.loads(BASE.format(mode="realtime", extra=extra, R=need + 1e-6))
         assert not ok.sensing_violations()
