@@ -108,6 +108,21 @@ def test_64_robots_in_real_time(tmp_path):
     assert moved.min() > 3.0
 
 
+def _start_watched(team: Team, scen: Path, sc, out: Path):
+    """Start the coordinator, one agent per robot and the world, with a subscriber to the
+    diagnostics (a Collector to wait on); returns (collector, subscriber)."""
+    from sdpteam import keys
+    from sdpteam.messages import Diagnostics
+    from .team import Collector
+    team.start("coordinator", "coordinator", str(scen))
+    for rid in sc.robot_ids:
+        team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)
+    diags = Collector(Diagnostics)
+    sub = team.session.declare_subscriber(keys.diagnostics(), diags)
+    team.start("world", "world", str(scen), "--out", str(out), "--no-figures")
+    return diags, sub
+
+
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 def test_a_robot_lost_at_tolerance_spacing_over_zenoh(tmp_path, mode):
     """Six robots 0.34 m apart (tolerance 0.3 m) drive together; r1's agent is SIGKILLed
@@ -120,15 +135,7 @@ def test_a_robot_lost_at_tolerance_spacing_over_zenoh(tmp_path, mode):
     sc = loads(text)
     assert sc.validate().ok and sc.world.mode == mode
     with Team(tmp_path, robots=sc.robot_ids) as team:
-        team.start("coordinator", "coordinator", str(scen))
-        for rid in sc.robot_ids:
-            team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)
-        from sdpteam import keys
-        from sdpteam.messages import Diagnostics
-        from .team import Collector
-        diags = Collector(Diagnostics)
-        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
-        team.start("world", "world", str(scen), "--out", str(tmp_path / "run"), "--no-figures")
+        diags, sub = _start_watched(team, scen, sc, tmp_path / "run")
         diags.wait(lambda items: any(m.epoch >= 12 for _, _, m in items), timeout=90)
         team.procs["agent-r1"].kill()
         assert team.wait_exit("agent-r1", 20) == -signal.SIGKILL
@@ -193,30 +200,39 @@ def _stall(proc, seconds: float) -> None:
         proc.send_signal(signal.SIGCONT)
 
 
+def _tight_team(mode: str) -> str:
+    text = TIGHT.format(gx=5.0, gy=0.2).replace("epochs = 60", "epochs = 80")
+    return text.replace("[world]\nsubsteps = 5", f'[world]\nsubsteps = 5\nmode = "{mode}"')
+
+
+#: (scenario text by mode, (epoch, process) stalls): chasers closing in on a team 1 m apart,
+#: and six robots 0.34 m apart (tolerance 0.3 m) driving together
+STALLS = {
+    "chase": (lambda mode: classes.chase(seed=12, n=6, chasers=3, mode=mode, epochs=140),
+              ((25, "coordinator"), (50, "agent-r01"), (75, "coordinator"), (100, "agent-r03"))),
+    "tight": (_tight_team, ((15, "coordinator"), (30, "agent-r1"), (45, "coordinator"), (60, "agent-r3"))),
+}
+
+
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
-def test_stalled_processes_leave_the_drives_their_contingencies(tmp_path, mode):
-    """Chasers close in while the coordinator, and then one agent, freeze for 1.5 epochs
-    (twice each). In real time the commands of those ticks never come or come late, and each
-    drive runs the contingency its last certified command left it ('continue' or hold); in
-    lockstep the world waits for them. Judged from the world's ground truth: no contact, no
-    pair inside a tolerance, no contact certified; and the contingencies did run over zenoh."""
+@pytest.mark.parametrize("case", sorted(STALLS))
+def test_stalled_processes_leave_the_drives_their_contingencies(tmp_path, case, mode):
+    """The coordinator, and then one agent, freeze for 1.5 epochs (twice each), while chasers
+    close in, or while robots drive at tolerance spacing. In real time the commands of those
+    ticks never come or come late, and each drive runs the contingency its last certified
+    command left it ('continue' or hold); in lockstep the world waits for them. Judged from
+    the world's ground truth: no contact, no pair inside a tolerance, no contact certified;
+    and the contingencies did run over zenoh."""
     # real time covers two late windows in a row by default: a stall of 1.5 epochs may cost two
-    text = classes.chase(seed=12, n=6, chasers=3, mode=mode, epochs=140)
-    scen = tmp_path / "chase.toml"
+    make, stalls = STALLS[case]
+    text = make(mode)
+    scen = tmp_path / f"{case}.toml"
     scen.write_text(text)
     sc = loads(text)
     assert sc.validate().ok and sc.late_windows == (2 if mode == "realtime" else 0)
-    from sdpteam import keys
-    from sdpteam.messages import Diagnostics
-    from .team import Collector
     with Team(tmp_path, robots=sc.robot_ids) as team:
-        team.start("coordinator", "coordinator", str(scen))
-        for rid in sc.robot_ids:
-            team.start(f"agent-{rid}", "agent", str(scen), "--id", rid)
-        diags = Collector(Diagnostics)
-        sub = team.session.declare_subscriber(keys.diagnostics(), diags)
-        team.start("world", "world", str(scen), "--out", str(tmp_path / "run"), "--no-figures")
-        for at, name in ((25, "coordinator"), (50, "agent-r01"), (75, "coordinator"), (100, "agent-r03")):
+        diags, sub = _start_watched(team, scen, sc, tmp_path / "run")
+        for at, name in stalls:
             diags.wait(lambda items: any(m.epoch >= at for _, _, m in items), timeout=120)
             _stall(team.procs[name], 1.5 * sc.dt)
         assert team.wait_exit("world", 180) in COMPLETED, team.log("world")
@@ -230,10 +246,16 @@ def test_stalled_processes_leave_the_drives_their_contingencies(tmp_path, mode):
     if mode == "lockstep":
         assert not missed and "continue" not in applied and summary["late_fraction"] == 0
     else:
-        # the stalls cost ticks or made commands late, and the drives continued (before
-        # the world took the commands' contingency from the agents, they only ever held)
+        # the stalls cost ticks or made commands late. Running from chasers, the drives
+        # continued (before the world took the commands' contingency from the agents, they
+        # only ever held); at tolerance spacing no continuation clears the neighbours'
+        # reach, so they held, every hold covered by a certificate
         assert missed or summary["late_fraction"] > 0
-        assert "continue" in applied
+        if case == "chase":
+            assert "continue" in applied
+        else:
+            assert "continue" not in applied and "late" in applied
+            assert summary["uncovered_windows"] == {}
         for e in recs:  # a window the drive continued is certified only where a step covered it
             if "continue" in e["applied"] and e["certified"]:
                 assert not e["uncovered"], e["k"]
