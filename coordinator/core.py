@@ -17,9 +17,10 @@ windows that command's contingency continues it, 0 for a hold), or at A + m v dt
 next never came, m the windows of continuation the motion it executes has left (the most
 any command sent for its window or before leaves): it is modelled as a static obstacle
 covering every segment from A to those ends (the disc through the corners of their
-bounding box) with its own proximity tolerance. The others' plans are also safe with any robot holding instead of moving (the
-controller's hold-robust checks) or continuing (a continuation clears every other robot's
-reach), so the epoch in which an agent dies is covered too.
+bounding box) with its own proximity tolerance. The others' plans are also safe with any
+robot holding instead of moving (the controller's hold-robust checks) or continuing (a
+continuation clears every other robot's reach), so the epoch in which an agent dies is
+covered too.
 
 A lost robot whose agent is back rejoins once it has reported an observation of the team's
 tick, if every certificate holds with it in the team at that state; until then it stays an
