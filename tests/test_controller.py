@@ -957,3 +957,43 @@ def test_the_nominal_programs_tight_separation_rows_are_named_and_a_robot_that_c
     x2 = x.copy()
     x2[6:] = 0.0
     assert not any(t.startswith("turn") for t in _tight(prog, x2, certs))
+
+
+def test_an_epoch_holds_every_bodys_reach_disc_and_the_committed_motions_clearance():
+    """_epoch: obstacles' and targets' discs at the window's end are their reach discs
+    (recomputed with reach.discs), the graphs are built with those radii (not points), a
+    disc whose centre moves sweeps |v| dt, and the committed motion's clearance is the swept
+    check over [0, latency] against the obstacles as observed."""
+    from coordinator import certificates as cert
+    from coordinator.reach import discs
+    ctrl, ep, _ = _turning_epoch()
+    chaser = Obstacles(("c",), [[-0.9, 0.0]], [[0.8, 0.0]], [0.3], [0.8], [np.inf])  # may turn
+    ep = _epoch(ctrl, ep.state, chaser, ep.targets)
+    L, dt = ctrl.latency, ctrl.dt
+    o, t = ep.obstacles, ep.targets
+    oc, orad, use_a = discs(o.positions, o.velocities, o.max_speed, o.max_accel, o.radius, L + dt)
+    tc, trad, _ = discs(t.positions, t.velocities, t.max_speed, t.max_accel, np.zeros(len(t)), L + dt)
+    np.testing.assert_allclose(ep.obs_centre, oc)
+    np.testing.assert_allclose(ep.obs_radius, orad)
+    np.testing.assert_allclose(ep.tgt_centre, tc)
+    np.testing.assert_allclose(ep.tgt_radius, trad)
+    assert (orad > 0.05).all() and (trad > 0.05).all()
+    np.testing.assert_allclose(ep.obs_sweep, np.where(use_a, np.linalg.norm(o.velocities, axis=1) * dt, 0.0))
+
+    def graphs(o_r, t_r):
+        return ctrl._graphs(ctrl.team, ep.start, ep.start_headings, ep.obs_centre, o.proximity,
+                            ep.tgt_centre, o_r, t_r, ep.obs_sweep, 1.0)
+    for name in ("proximity", "coverage"):
+        np.testing.assert_allclose(ep.graphs[name].weight, graphs(orad, trad)[name].weight)
+    assert not np.allclose(ep.graphs["proximity"].weight, graphs(None, trad)["proximity"].weight)
+    assert not np.allclose(ep.graphs["coverage"].weight, graphs(orad, None)["coverage"].weight)
+    swept = cert.swept_certificates(ctrl.team, ep.state.positions, ep.start, ep.observed, 0.0, L, False)
+    assert ep.committed.name == "committed" and ep.committed.threshold == 0.0
+    assert ep.committed.value == swept["clearance"].value and np.isfinite(ep.committed.value)
+    # a body with a finite acceleration bound: its disc's centre moves with it
+    slow = Obstacles(("c",), [[-0.9, 0.0]], [[0.8, 0.0]], [0.3], [0.8], [0.5])
+    ep2 = _epoch(ctrl, ep.state, slow, t)
+    assert ep2.obs_sweep[0] == pytest.approx(0.8 * dt)
+    # no latency: nothing committed to check
+    lockstep = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 3]))
+    assert _epoch(lockstep, line(3)).committed is None
