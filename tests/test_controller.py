@@ -994,6 +994,8 @@ def test_an_epoch_holds_every_bodys_reach_disc_and_the_committed_motions_clearan
     slow = Obstacles(("c",), [[-0.9, 0.0]], [[0.8, 0.0]], [0.3], [0.8], [0.5])
     ep2 = _epoch(ctrl, ep.state, slow, t)
     assert ep2.obs_sweep[0] == pytest.approx(0.8 * dt)
-    # no latency: nothing committed to check
+    # no latency: nothing committed to check; a lone robot with nothing around: clear
     lockstep = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 3]))
     assert _epoch(lockstep, line(3)).committed is None
+    lone = Controller(team(1), None, PARAMS, 0.1, goal=Goal([3, 3]), latency=0.04)
+    assert _epoch(lone, line(1)).committed.value == np.inf
