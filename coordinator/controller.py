@@ -158,8 +158,12 @@ class EpochResult:
     committed: Certificate | None = None
     hold_covered: tuple[str, ...] = ()
     holds_after: dict[str, int] = field(default_factory=dict)
-    continues: tuple[str, ...] = ()
     continue_windows: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def continues(self) -> tuple[str, ...]:
+        """The robots whose contingency continues the step (the keys of continue_windows)."""
+        return tuple(self.continue_windows)
 
     # pragma: no mutate start (reporting: the record's serialization)
     def to_dict(self) -> dict:
@@ -924,7 +928,7 @@ class Controller:
             solve_ms=acc["solve_ms"], epoch_ms=(time.perf_counter() - t_start) * 1e3,
             alpha=alpha, orientation=ep.theta, message=msg, start=start, inside=tuple(inside),
             margin=margin, committed=ep.committed, hold_covered=hold_covered,
-            holds_after=holds_after, continues=tuple(windows), continue_windows=windows,
+            holds_after=holds_after, continue_windows=windows,
         )
 
     def _contingency(self, start: np.ndarray, end: np.ndarray,

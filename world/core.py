@@ -30,7 +30,7 @@ from sdpteam.protocol import DIAGNOSTIC_STATUSES
 from sdpteam.scenario import Scenario
 
 from .audit import CollisionAuditor
-from .record import outcome, summarize
+from .record import LATE_ADVICE, outcome, summarize
 from .sim import Window, World
 
 log = logging.getLogger(__name__)
@@ -338,8 +338,6 @@ class WorldCore:
         """Say so while the run goes on when LATE_ADVICE or more of the windows of the last
         RECENT_EPOCHS epochs were late: the machine does not meet the latency allowance, and
         the certificates cover at most late_windows late windows in a row."""
-        from .record import LATE_ADVICE
-
         self._recent.append((late, windows))
         if len(self._recent) < RECENT_EPOCHS:
             return
