@@ -943,7 +943,8 @@ class Controller:
         L, dt, K = self.latency, self.dt, self.late_windows
         move = end - start
         moving = np.linalg.norm(move, axis=1) > 1e-9  # pragma: no mutate (> vs >= at a 1e-9 m guard)
-        go = np.zeros(self.team.n, int)  # windows of continuation each robot may run
+        # the windows of continuation each robot may run
+        go = np.zeros(self.team.n, int)  # pragma: no mutate (any numeric dtype: the dicts below make them ints)
         for w in range(1, K + 1):
             clear = cert.extension_clearance(self.team, start, end, obstacles, L, dt, w) >= 0  # pragma: no mutate (>= vs > at exactly 0 m)
             more = moving & clear & (go == w - 1)

@@ -246,6 +246,46 @@ def test_a_continuation_stops_at_the_window_that_would_meet_an_obstacle(rock_x, 
     assert (res.continues == ("r0",)) == (want > 0)
 
 
+@pytest.mark.parametrize("rock_x", [0.56, 0.66])
+def test_the_holds_after_a_continuation_are_counted_where_and_when_it_ends(rock_x):
+    """A rock ahead stops the continuation after one or two windows (late_windows 3), and a
+    chaser behind decides how many of the windows left the robot may then hold: where the
+    continuation ends (end + c step) and from when (L + (1 + c) dt), both recomputed by
+    brute force over a range of gaps; the gaps include ones where holding anywhere else, or
+    from any other time, would give another count."""
+    robots = (RobotSpec("r0", 1.0, 0.3, 3.0),)
+    seen, where, when = set(), 0, 0
+    for gap in np.arange(0.5, 1.3, 0.05):
+        ctrl = Controller(robots, None, ControllerParams(), 0.1, goal=Goal(np.array([10.0, 0.0])),
+                          latency=0.05, late_windows=3)
+        obs = Obstacles(("rock", "c"), np.array([[rock_x, 0.0], [-gap, 0.0]]),
+                        np.array([[0.0, 0.0], [0.8, 0.0]]), [0.3, 0.4], [0.0, 0.8], [0.0, np.inf])
+        res = ctrl.step(TeamState(np.array([[0.0, 0.0]])), obs)
+        assert res.certified, gap
+        L, dt = ctrl.latency, ctrl.dt
+        end, move = res.positions[0], res.positions[0] - res.start[0]
+
+        def clear(p, t):  # p clear of the rock, and of the chaser anywhere it can be at time t
+            return (np.linalg.norm(p - obs.positions[0]) - 0.3 >= -1e-12
+                    and np.linalg.norm(p - obs.positions[1]) - 0.4 - 0.8 * t >= -1e-12)
+
+        go = 0
+        while go < 3 and all(clear(end + s / dt * move, L + dt + s)
+                             for s in np.linspace(go * dt, (go + 1) * dt, 101)):
+            go += 1
+
+        def holds(at, first):
+            return max([j for j in range(4 - go) if clear(at, first + j * dt)], default=0)
+
+        brute = holds(end + go * move, L + (1 + go) * dt)
+        assert res.continue_windows == {"r0": go} and res.holds_after.get("r0", 0) == brute, (
+            gap, res.continue_windows, res.holds_after, go, brute)
+        seen.add((go, brute))
+        where += brute != holds(end - go * move, L + (1 + go) * dt)
+        when += brute != holds(end + go * move, L + dt + go / dt)
+    assert where and when and all(g >= 1 for g, _ in seen), (seen, where, when)
+
+
 @pytest.mark.parametrize("speed", [1e-9, 0.05])
 def test_holding_and_continuing_are_claimed_only_for_the_windows_brute_force_allows(speed):
     """A robot too slow to get away from a chaser (late_windows 5): one that cannot move at
