@@ -522,6 +522,31 @@ def test_refinement_certifies_what_the_linearization_alone_cannot():
     assert (np.linalg.norm(r.velocities, axis=1) <= 1.0 + 1e-9).all()
 
 
+@pytest.mark.parametrize("chaser_speed, threatened", [(0.8, True), (0.0, False)])
+def test_under_a_threat_the_nominal_programs_leave_the_network_lmi_out(chaser_speed, threatened):
+    """Safety before connectivity: with a mover that may turn within threat time of a robot,
+    every rung of the ladder is solved without the network LMI (the exact checks still judge
+    it); with no such mover every rung keeps it. Recorded from the programs solved."""
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 0]))
+    solve, lmis = ctrl.formulation, []
+
+    def spy(prog):
+        lmis.append(tuple(lmi.name for lmi in prog.lmis))
+        return solve(prog)
+
+    ctrl.formulation = spy
+    chaser = Obstacles(("c",), [[1.0, 0.45]], [[0.0, 0.0]], [0.3], [chaser_speed],
+                       [np.inf if chaser_speed else 0.0])
+    r = ctrl.step(line(3), chaser)
+    nominal = [names for names, a in zip(lmis, r.attempts) if a.kind == "nominal"]
+    ep = _epoch(ctrl, line(3), chaser)
+    assert nominal and ctrl._threat(ep) == ("r1-c" if threatened else None)
+    graphs = ep.graphs
+    assert "network" in graphs
+    want = tuple(k for k in graphs if not (threatened and k == "network"))
+    assert all(names == want for names in nominal), (nominal, want)
+
+
 def test_the_program_of_a_rung():
     """Controller.program: the epoch's program at a step scale and an LMI margin (proximity
     tightened within its deficit budget of 1, the others relative to their threshold)."""
@@ -903,18 +928,23 @@ def test_an_epochs_solver_accounting_adds_up_over_its_programs():
     import dataclasses
     inner, statuses = Scripted([None, None, "solve"]), []
 
-    def timed(prog):  # each program reported as taking 2.5 ms; 7 iterations where it solved
+    counts = iter([None, 3, 7])
+
+    def timed(prog):  # each program reported as taking 2.5 ms, with its own iteration count
         sol = inner(prog)
         statuses.append(sol.status)
-        return dataclasses.replace(sol, solve_ms=2.5, iterations=7 if sol.x is not None else None)
+        return dataclasses.replace(sol, solve_ms=2.5, iterations=next(counts))
 
     ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=timed)
     r = ctrl.step(line(2))
     assert len(statuses) == 3 and r.status == "reduced_step"
-    assert r.iterations == 7 and r.solve_ms == pytest.approx(2.5 * 3)  # no count counts as 0
+    assert r.iterations == 3 + 7 and r.solve_ms == pytest.approx(2.5 * 3)  # no count counts as 0
     assert r.solver_status == statuses[-1] == "optimal"
     assert 0.0 <= r.build_ms <= r.epoch_ms
-    assert [a.solve_ms for a in r.attempts] == [2.5] * 3
+    # each attempt under its rung (scale, margin), with its own count and time
+    assert [(a.kind, a.step_scale, a.margin, a.iterations, a.solve_ms) for a in r.attempts] == [
+        ("nominal", s, m, i, 2.5) for (s, m), i in zip(ctrl.ladder(), [None, 3, 7])]
+    assert ctrl.ladder()[1] != ctrl.ladder()[2] and ctrl.ladder()[1][1] > 0  # distinct rungs
 
 
 def test_a_recovery_past_its_deadline_runs_no_program_and_says_so():
