@@ -706,7 +706,7 @@ class Controller:
                     return self._solved(status, ep, got, attempts, acc, t_start)
                 if threat is not None and set(got[6]) <= set(CONNECTIVITY):
                     msg = (f"safety before connectivity: {threat} within {self.params.threat_time:g} s "
-                           f"of its tolerance; the step fails {', '.join(got[6])}")
+                           f"of its tolerance; the step fails {', '.join(got[6])}")  # pragma: no mutate (message text)
                     log.info(msg)
                     return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
                 fallbacks.append(got)

@@ -223,6 +223,10 @@ def test_the_ladder_is_searched_fully_past_an_infeasible_rung():
     r = ctrl.step(line(3))
     assert r.status == "reduced_step" and r.certified
     assert [a.solver_status for a in r.attempts] == ["infeasible", "infeasible", "optimal"]
+    # the first rung's step is the paper's: 'optimal'
+    first = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=Scripted(["solve"]))
+    r = first.step(line(3))
+    assert r.status == "optimal" and r.certified and len(r.attempts) == 1
 
 
 def _into_r1(prog):
@@ -519,6 +523,7 @@ def test_refinement_certifies_what_the_linearization_alone_cannot():
     assert set(r.failed) <= {"network", "range_links"} and r.failed
     assert r.certificates["clearance"].passed and r.certificates["proximity"].passed
     assert r.message.startswith("safety before connectivity: r") and "c2" in r.message
+    assert r.message.endswith(f"of its tolerance; the step fails {', '.join(r.failed)}")
     assert (np.linalg.norm(r.velocities, axis=1) <= 1.0 + 1e-9).all()
 
 
@@ -580,6 +585,35 @@ def test_the_program_of_a_rung():
     ep = aim._epoch(st2, *aim._check(st2, mover, seen), [0.0, 2.0])
     np.testing.assert_allclose(lmis["proximity"].graph.weight, aim._rung_graphs(ep, 0.5)["proximity"].weight)
     assert not np.allclose(lmis["proximity"].graph.weight, ep.graphs["proximity"].weight)
+
+
+def test_each_rung_of_the_decision_is_solved_with_the_graphs_swept_over_its_own_step():
+    """Controller.step: every rung of the ladder is solved at its own step scale and LMI
+    margin, with the proximity graph swept over that rung's step (a moving obstacle makes
+    the smaller rungs' graphs differ from the full step's)."""
+    aim = Controller(team(3, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2), None, PARAMS,
+                     0.1, goal=Goal([3, 0]))
+    st = TeamState(line(3).positions, [0.0, 0.0, 0.0])
+    mover, seen = Obstacles(("o",), [[1.0, 0.4]], [[0.0, -0.5]], [0.3]), Targets(("t",), [[2.5, 0.0]])
+    progs = []
+
+    def infeasible(prog):
+        progs.append(prog)
+        return Solution("infeasible", None, iterations=1)
+
+    aim.formulation = infeasible
+    aim.step(st, mover, seen)
+    ep = aim._epoch(st, *aim._check(st, mover, seen), None)
+    rungs = aim.ladder()
+    assert any(scale < 1 for scale, _ in rungs)
+    for (scale, margin), prog in zip(rungs, progs):
+        assert not prog.maximize_margin
+        np.testing.assert_allclose(prog.step_radius, 0.1 * scale)
+        lmis = {l.name: l for l in prog.lmis}
+        np.testing.assert_allclose(lmis["proximity"].graph.weight, aim._rung_graphs(ep, scale)["proximity"].weight)
+        assert lmis["proximity"].threshold == pytest.approx(ep.thr["proximity"] + margin + 1e-7)
+        if scale < 1:
+            assert not np.allclose(lmis["proximity"].graph.weight, ep.graphs["proximity"].weight)
 
 
 def test_the_search_checks_its_budget_of_candidates_and_keeps_the_safest(monkeypatch):
