@@ -616,6 +616,67 @@ def test_each_rung_of_the_decision_is_solved_with_the_graphs_swept_over_its_own_
             assert not np.allclose(lmis["proximity"].graph.weight, ep.graphs["proximity"].weight)
 
 
+COVER = ControllerParams(network_offset=0.8, coverage_gain=40, coverage_offset_angle=0.1, coverage_epsilon=0.2)
+
+
+def _watchers(form=None):
+    """Two robots with a 5 m cone of +-0.5 rad, turning at 0.5 rad/s at most."""
+    return Controller(team(2, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.5), None, COVER, 0.1,
+                      formulation=form)
+
+
+class Spy:
+    """Records each program's LMI names, then solves it with ``inner``."""
+
+    def __init__(self, inner):
+        self.inner, self.lmis = inner, []
+
+    def __call__(self, prog):
+        self.lmis.append(tuple(lmi.name for lmi in prog.lmis))
+        return self.inner(prog)
+
+
+@pytest.mark.parametrize("rungs", ["infeasible", "solved"])
+@pytest.mark.parametrize("chaser", [False, True])
+def test_a_target_no_rung_keeps_covered_is_re_acquired_at_full_step(rungs, chaser):
+    """A target behind both robots, out of reach of a turn in one epoch: every rung is
+    infeasible, or solved with coverage failing, and holding fails it too, so the
+    re-acquisition program is solved (full step, no margin) and its step taken, failing
+    coverage alone. Under a threat it is solved without the network LMI too."""
+    script = [None] * 5 if rungs == "infeasible" else [lambda p: np.zeros(p.nvar)] * 5
+    spy = Spy(Scripted(script))
+    ctrl = _watchers(spy)
+    obs = Obstacles(("c",), [[0.0, -0.45]], [[0.0, 0.0]], [0.3], [0.8], [np.inf]) if chaser else None
+    st = TeamState([[0.0, 0.0], [1.0, 0.0]], [0.0, 0.0])
+    r = ctrl.step(st, obs, Targets(("t",), [[-2.0, 1.5]]))
+    assert r.status == "uncertified_step" and not r.certified and r.failed == ("coverage",)
+    assert r.message == "re-acquiring: no step keeps t covered; moving to regain it (the step fails coverage)"
+    kinds = [a.kind for a in r.attempts]
+    assert kinds == ["nominal"] * len(ctrl.ladder()) + ["reacquire"]
+    a = r.attempts[-1]
+    assert (a.step_scale, a.margin, a.solver_status, a.failed) == (1.0, 0.0, "optimal", ("coverage",))
+    nominal = r.attempts[:-1]
+    assert all(x.solver_status == "infeasible" if rungs == "infeasible" else "coverage" in x.failed
+               for x in nominal)
+    want = ("proximity", "coverage") if chaser else ("proximity", "network", "coverage")
+    assert spy.lmis[len(nominal)] == want
+
+
+def test_no_re_acquisition_where_a_rung_keeps_the_target_covered_or_inside_a_tolerance():
+    """A rung that fails proximity but keeps the target covered: the failure is not a lost
+    target, so no re-acquisition is tried. A team already inside a tolerance recovers
+    instead (the re-acquisition would ignore the pair)."""
+    ctrl = _watchers(Scripted([_into_r1] * 5))
+    ahead = Targets(("t",), [[3.0, 0.2]])
+    r = ctrl.step(TeamState([[0.0, 0.0], [0.305, 0.0]], [0.0, 0.0]), None, ahead)
+    assert all("proximity" in a.failed and "coverage" not in a.failed
+               for a in r.attempts if a.kind == "nominal")
+    assert "reacquire" not in [a.kind for a in r.attempts] and not r.message.startswith("re-acquiring")
+    r = _watchers().step(TeamState([[0.0, 0.0], [0.25, 0.0]], [0.0, 0.0]), None, Targets(("t",), [[-2.0, 1.5]]))
+    assert r.status == "recovering" and r.inside
+    assert "reacquire" not in [a.kind for a in r.attempts]
+
+
 def test_the_search_checks_its_budget_of_candidates_and_keeps_the_safest(monkeypatch):
     fov = FieldOfView(5.0, -0.5, 0.5)
     params = ControllerParams(network_offset=0.8, search_budget=4, coverage_gain=40,
