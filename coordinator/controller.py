@@ -717,7 +717,7 @@ class Controller:
             # else certified. Tried before the safety programs: under a deadline (real time)
             # the search would leave no time for it
             early_hold = self._exact(ep, ep.start.copy(),
-                                     None if ep.start_headings is None else ep.start_headings.copy())
+                                     None if ep.start_headings is None else ep.start_headings.copy())  # pragma: no mutate (targets need headings: _check)
             if not all(c.passed for c in early_hold.values()):
                 got = run("reacquire", self._reacquire_program(ep, threat), 1.0, 0.0)
                 allowed = {"coverage"} | (set(CONNECTIVITY) if threat is not None else set())
