@@ -1009,6 +1009,13 @@ def test_the_tight_constraints_are_those_at_their_limits():
         for lin, want in ((thr, True), (thr + 0.99e-4 * max(1.0, thr), True), (thr + 1.01e-4 * max(1.0, thr), False)):
             got = _tight(prog, x, {**certs, l.name: Certificate(l.name, 1.0, 0.0, lin)})
             assert (l.name in got) is (want and not l.variable), (l.name, lin)
+    # an LMI without a linearized value is skipped, and the ones after it are still judged
+    first, *rest = prog.lmis
+    assert rest
+    at = {**{l.name: Certificate(l.name, 1.0, 0.0, l.threshold) for l in rest},
+          first.name: Certificate(first.name, 1.0, 0.0, None)}
+    got = _tight(prog, x, at)
+    assert first.name not in got and all((l.name in got) is not l.variable for l in rest)
     # separation rows with slack at most 1e-4 are named by their labels (at most 20)
     sep = prog.separation
     assert sep is not None and len(sep)
