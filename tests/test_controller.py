@@ -662,6 +662,56 @@ def test_a_target_no_rung_keeps_covered_is_re_acquired_at_full_step(rungs, chase
     assert spy.lmis[len(nominal)] == want
 
 
+def _zero(prog):
+    return np.zeros(prog.nvar)
+
+
+def _apart(prog):  # r0 and r1 straight apart at full speed (they start 2.5 m apart on the x axis)
+    x = np.zeros(prog.nvar)
+    x[0], x[2] = -prog.step_radius[0] * (1 - 1e-9), prog.step_radius[1] * (1 - 1e-9)
+    return x
+
+
+@pytest.mark.parametrize("chaser", [True, False])
+def test_a_re_acquiring_step_may_give_up_connectivity_only_under_a_threat(chaser):
+    """The re-acquisition step here fails coverage and the network certificate: under a
+    threat (safety before connectivity) it is taken; without one it is not."""
+    ctrl = _watchers(Scripted([_zero] * 5 + [_apart]))
+    obs = Obstacles(("c",), [[0.0, -0.45]], [[0.0, 0.0]], [0.3], [0.8], [np.inf]) if chaser else None
+    r = ctrl.step(TeamState([[0.0, 0.0], [2.5, 0.0]], [0.0, 0.0]), obs, Targets(("t",), [[-2.0, 1.5]]))
+    a = [x for x in r.attempts if x.kind == "reacquire"]
+    assert len(a) == 1 and set(a[0].failed) == {"network", "coverage"}, r.attempts
+    taken = r.message.startswith("re-acquiring")
+    assert taken is chaser, r.message
+    if taken:
+        assert r.status == "uncertified_step" and set(r.failed) == {"network", "coverage"}
+
+
+@pytest.mark.parametrize("answer, want", [(_into_r1, "proximity"), ("turn", None)])
+def test_a_re_acquiring_step_is_taken_only_when_it_fails_coverage_and_nothing_unsafe(answer, want):
+    """A re-acquisition step that fails proximity is not taken as one; nor is one that
+    passes every check (it is a candidate like any other, and here a certified step is
+    found)."""
+    import math
+    if answer == "turn":  # the target just outside r0's cone: a full turn brings it in
+        state = TeamState([[0.0, 0.0], [0.0, -1.0]], [0.0, 0.0])
+        target = Targets(("t",), [[3 * math.cos(0.46), 3 * math.sin(0.46)]])
+
+        def answer(prog):
+            x = np.zeros(prog.nvar)
+            x[4] = prog.turn_radius[0] * (1 - 1e-9)
+            return x
+    else:
+        state, target = TeamState([[0.0, 0.0], [0.305, 0.0]], [0.0, 0.0]), Targets(("t",), [[-2.0, 1.5]])
+    ctrl = _watchers(Scripted([_zero] * 5 + [answer]))
+    r = ctrl.step(state, None, target)
+    a = [x for x in r.attempts if x.kind == "reacquire"]
+    assert len(a) == 1 and (want in a[0].failed if want else a[0].failed == ()), r.attempts
+    assert not r.message.startswith("re-acquiring")
+    if want is None:
+        assert r.certified and r.status == "escape"
+
+
 def test_no_re_acquisition_where_a_rung_keeps_the_target_covered_or_inside_a_tolerance():
     """A rung that fails proximity but keeps the target covered: the failure is not a lost
     target, so no re-acquisition is tried. A team already inside a tolerance recovers
