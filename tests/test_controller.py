@@ -169,7 +169,13 @@ def test_solver_error_falls_back_to_a_certified_hold():
     assert kinds == ["nominal"] * (len(PARAMS.step_scales) + 1) + [
         "escape:all", "escape:proximity", "escape:clearance", "hold"]  # holding, before a search
     assert all(a.solver_status == "error" for a in r.attempts[:-1])
+    assert all((a.step_scale, a.margin) == (1.0, 0.0) for a in r.attempts if a.kind.startswith("escape"))
     np.testing.assert_array_equal(r.velocities, 0.0)
+    # a lone robot has the proximity graph only: 'all' would be 'proximity', and is skipped
+    lone = Controller(team(1), None, PARAMS, 0.1, goal=Goal([3, 0]),
+                      formulation=lambda prog: Solution("error", None, message="boom"))
+    r = lone.step(TeamState([[0.0, 0.0]]), Obstacles(("o",), [[1.0, 0.0]], [[0.0, 0.0]], [0.3]))
+    assert [a.kind for a in r.attempts if a.kind.startswith("escape")] == ["escape:proximity", "escape:clearance"]
 
 
 def test_custom_convex_objective():
@@ -678,13 +684,16 @@ def test_a_re_acquiring_step_may_give_up_connectivity_only_under_a_threat(chaser
     threat (safety before connectivity) it is taken; without one it is not."""
     ctrl = _watchers(Scripted([_zero] * 5 + [_apart]))
     obs = Obstacles(("c",), [[0.0, -0.45]], [[0.0, 0.0]], [0.3], [0.8], [np.inf]) if chaser else None
-    r = ctrl.step(TeamState([[0.0, 0.0], [2.5, 0.0]], [0.0, 0.0]), obs, Targets(("t",), [[-2.0, 1.5]]))
+    behind = Targets(("t", "u"), [[-2.0, 1.5], [-2.5, 1.0]])
+    r = ctrl.step(TeamState([[0.0, 0.0], [2.5, 0.0]], [0.0, 0.0]), obs, behind)
     a = [x for x in r.attempts if x.kind == "reacquire"]
     assert len(a) == 1 and set(a[0].failed) == {"network", "coverage"}, r.attempts
     taken = r.message.startswith("re-acquiring")
     assert taken is chaser, r.message
     if taken:
         assert r.status == "uncertified_step" and set(r.failed) == {"network", "coverage"}
+        assert r.message == ("re-acquiring: no step keeps t, u covered; moving to regain it "
+                             f"(the step fails {', '.join(r.failed)})")
 
 
 @pytest.mark.parametrize("answer, want", [(_into_r1, "proximity"), ("turn", None)])
