@@ -744,11 +744,7 @@ class Controller:
             # the linearized LMIs can be wrong far from the start: re-linearize the safety
             # program at its best uncertified step and solve again (sequential convex
             # programming), keeping all LMIs, then proximity only
-            def safety_key(g):
-                c = _clearance(g[5])
-                return (c >= 0, -len(g[6]), c)
-
-            base = max(fallbacks + escapes, key=safety_key)
+            base = max(fallbacks + escapes, key=lambda g: _safety(g[5], g[6]))
             for name, keep in (("all", None), ("proximity", ("proximity",))):
                 got = base
                 for _ in range(REFINE_ROUNDS):
@@ -792,14 +788,9 @@ class Controller:
             log.warning(msg)
             return self._result("recovering", False, ep, hold, hold_h, hold_certs, {}, (), hold_failed,
                                 attempts, acc, t_start, None, msg, inside)
-        # nothing certified: the safest candidate: contact-free for every motion within the
-        # bounds first, then the fewest failed certificates, then the largest clearance
-        def safety(certs, failed):
-            c = _clearance(certs)
-            return (c >= 0, -len(failed), c)
-
-        best_step = max(fallbacks + escapes, key=lambda g: safety(g[5], g[6]), default=None)
-        if best_step is not None and safety(best_step[5], best_step[6]) > safety(hold_certs, hold_failed):
+        # nothing certified: the safest candidate (_safety)
+        best_step = max(fallbacks + escapes, key=lambda g: _safety(g[5], g[6]), default=None)
+        if best_step is not None and _safety(best_step[5], best_step[6]) > _safety(hold_certs, hold_failed):
             got = best_step
             clear = _clearance(got[5])
             msg = (f"no step certified ({self._reasons(attempts)}); taking the safest step "
@@ -967,6 +958,14 @@ class Controller:
         ids = self.team.ids
         return ({r: int(w) for r, w in zip(ids, go) if w},
                 {r: int(h) for r, h in zip(ids, out) if h})
+
+
+def _safety(certs: dict[str, Certificate], failed: tuple[str, ...]) -> tuple[bool, int, float]:
+    """How safe a candidate is, as a key to maximize: contact-free for every motion within
+    the bounds (clearance >= 0) first, then the fewest failed certificates, then the
+    largest clearance."""
+    c = _clearance(certs)
+    return (c >= 0, -len(failed), c)
 
 
 def _clearance(certs: dict[str, Certificate]) -> float:

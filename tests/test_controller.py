@@ -178,6 +178,75 @@ def test_solver_error_falls_back_to_a_certified_hold():
     assert [a.kind for a in r.attempts if a.kind.startswith("escape")] == ["escape:proximity", "escape:clearance"]
 
 
+def test_the_safest_candidate_is_contact_free_first_then_fails_least_then_clears_most():
+    """_safety, the key by which the refinement's base and the uncertified fallback are
+    chosen: a clearance of exactly 0 m is contact-free; any contact-free candidate beats
+    one with a contact whatever they fail; then fewer failed certificates; then clearance."""
+    from coordinator.controller import _safety
+
+    def key(c, failed=()):
+        return _safety({"clearance": Certificate("clearance", c, 0.0)}, failed)
+
+    assert key(0.0) > key(-1e-12) and key(0.0)[0] is True
+    assert key(0.2, ("network", "range_links")) > key(-0.01, ("clearance",))
+    assert key(0.2, ("network",)) > key(0.9, ("network", "range_links"))
+    assert key(0.9, ("network",)) > key(0.2, ("network",))
+    assert key(-0.5, ("clearance",)) > key(-0.1, ("clearance", "proximity"))
+    assert _safety({}, ()) == (True, 0, np.inf)  # no pair to check
+
+
+def _failing_everywhere(inner):
+    """A formulation whose every safety program (escape and refinement) is answered by
+    ``inner`` and whose nominal rungs drive r0 into r1."""
+    def form(prog):
+        return inner(prog) if prog.maximize_margin else Solution("optimal", _into_r1(prog), iterations=1)
+    return form
+
+
+@pytest.mark.parametrize("escapes", ["infeasible", "failing"])
+def test_the_refinement_runs_from_any_uncertified_candidate_with_all_lmis_then_proximity_only(escapes, monkeypatch):
+    """Every candidate fails (r0 driven into r1): the safety program is re-linearized at the
+    safest of them, with every LMI and then with proximity only, for up to REFINE_ROUNDS
+    rounds each (one where it is infeasible), each at the full step with no margin; also
+    when no escape solved. Holding is certified here, and taken."""
+    from coordinator import controller as C
+    inner = (lambda prog: Solution("infeasible", None)) if escapes == "infeasible" else \
+        (lambda prog: Solution("optimal", _into_r1(prog), iterations=1))
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=_failing_everywhere(inner))
+    keeps, orig = [], ctrl._refined_program
+
+    def spy(ep, x0, keep):
+        keeps.append(keep)
+        return orig(ep, x0, keep)
+
+    monkeypatch.setattr(ctrl, "_refined_program", spy)
+    r = ctrl.step(TeamState([[0.0, 0.0], [0.305, 0.0], [1.3, 0.0]]))
+    assert r.status == "fallback_hold" and r.certified
+    refine = [a for a in r.attempts if a.kind.startswith("refine")]
+    rounds = 1 if escapes == "infeasible" else C.REFINE_ROUNDS
+    assert [a.kind for a in refine] == ["refine:all"] * rounds + ["refine:proximity"] * rounds
+    assert keeps == [None] * rounds + [("proximity",)] * rounds
+    assert all((a.step_scale, a.margin) == (1.0, 0.0) for a in refine)
+
+
+def test_a_certified_escape_is_taken_before_any_refinement():
+    """Every rung infeasible, the safety program's own step certified: it is the decision
+    ('escape'), and nothing is refined."""
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=Scripted([None] * 5))
+    r = ctrl.step(line(3))
+    assert r.status == "escape" and r.certified and r.attempts[-1].kind == "escape:all"
+    assert not any(a.kind.startswith("refine") for a in r.attempts)
+
+
+def test_a_deadline_passed_before_the_refinement_still_decides():
+    """Past the deadline the first rung is solved (failing) and nothing else is: no escape,
+    no refinement; the decision is still made (here a certified hold)."""
+    import time
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=Scripted([_into_r1] * 5))
+    r = ctrl.step(TeamState([[0.0, 0.0], [0.305, 0.0], [1.3, 0.0]]), deadline=time.perf_counter() - 1.0)
+    assert [a.kind for a in r.attempts] == ["nominal", "hold"] and r.status == "fallback_hold"
+
+
 def test_custom_convex_objective():
     import cvxpy as cp
 
