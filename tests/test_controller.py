@@ -247,6 +247,23 @@ def test_a_deadline_passed_before_the_refinement_still_decides():
     assert [a.kind for a in r.attempts] == ["nominal", "hold"] and r.status == "fallback_hold"
 
 
+def test_holding_is_judged_with_the_robots_headings_and_recorded_as_such():
+    """Nothing solves: holding is judged where the robots are, facing where they face (a
+    target behind them fails coverage, one ahead passes), and recorded as the 'hold'
+    attempt: no step, no margin, no solver, no iterations."""
+    for target, status in (([[-2.0, 1.5]], "uncertified_hold"), ([[3.0, 0.2]], "fallback_hold")):
+        ctrl = _watchers(lambda prog: Solution("infeasible", None))
+        st = TeamState([[0.0, 0.0], [1.0, 0.0]], [0.0, 0.3])
+        r = ctrl.step(st, None, Targets(("t",), target))
+        assert r.status == status, r.message
+        assert ("coverage" in r.failed) is (status == "uncertified_hold")
+        np.testing.assert_allclose(r.headings, [0.0, 0.3], atol=1e-12)
+        hold = r.attempts[-1] if status == "fallback_hold" else [a for a in r.attempts if a.kind == "hold"][0]
+        assert (hold.kind, hold.step_scale, hold.margin, hold.solver_status, hold.iterations, hold.solve_ms) == (
+            "hold", 0.0, 0.0, "not_run", 0, 0.0)
+        assert hold.failed == r.failed if status == "uncertified_hold" else hold.failed == ()
+
+
 def test_custom_convex_objective():
     import cvxpy as cp
 
