@@ -262,6 +262,10 @@ def test_holding_is_judged_with_the_robots_headings_and_recorded_as_such():
         assert (hold.kind, hold.step_scale, hold.margin, hold.solver_status, hold.iterations, hold.solve_ms) == (
             "hold", 0.0, 0.0, "not_run", 0, 0.0)
         assert hold.failed == r.failed if status == "uncertified_hold" else hold.failed == ()
+        if status == "fallback_hold":
+            assert r.certified and r.failed == () and r.tight == () and r.terms == {}
+            assert r.message.startswith("no step certified (nominal:infeasible")
+            assert r.message.endswith("); holding is certified")
 
 
 def test_custom_convex_objective():
@@ -354,6 +358,14 @@ def test_a_certified_escape_is_taken_before_holding():
                           formulation=lambda prog: Solution("infeasible", None)).step(line(3), chaser)
     assert searched.status == "escape" and searched.certified
     assert searched.attempts[-1].kind == "search" and searched.velocities[0, 0] > 0
+    assert searched.message == "no program's step certified, nor holding; a searched step is"
+    # past the deadline the search checks no candidate: the hold stands, uncertified
+    import time
+    late = Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]),
+                      formulation=lambda prog: Solution("infeasible", None))
+    r = late.step(line(3), chaser, deadline=time.perf_counter() - 1.0)
+    assert r.status == "uncertified_hold" and r.attempts[-1].kind == "search"
+    assert (r.attempts[-1].solver_status, r.attempts[-1].iterations) == ("not_found", 0)
     form = Scripted([None] * 8)
     ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]), formulation=form)
     r = ctrl.step(line(3), chaser)
