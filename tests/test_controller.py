@@ -1212,6 +1212,31 @@ def test_a_recovery_past_its_deadline_runs_no_program_and_says_so():
     r = ctrl.step(line(2, spacing=0.25), deadline=time.perf_counter() - 1.0)  # 0.25 m < 0.3 m: inside
     assert r.status == "recovering" and r.inside
     assert r.solver_status == "not_run" and r.iterations == 0 and r.solve_ms == 0.0
+    assert r.message == "recovering: inside the tolerance of r0-r1 (-0.050 m); no safety step solved, holding"
+    assert r.certified is False and r.terms == {} and r.tight == () and r.failed
+    assert r.failed == tuple(k for k, c in r.certificates.items() if not c.passed)
+    # five pairs inside: the first four are named
+    r = Controller(team(6), None, PARAMS, 0.1).step(line(6, spacing=0.25), deadline=time.perf_counter() - 1.0)
+    assert len(r.inside) == 5
+    named = ", ".join(f"{a} (-0.050 m)" for a, _ in r.inside[:4])
+    assert r.message == f"recovering: inside the tolerance of {named}; no safety step solved, holding"
+
+
+def test_a_recovery_takes_the_first_safety_variant_within_a_centimetre_of_the_best_margin():
+    """Recovering, the safety program's variants ('all', 'proximity', 'clearance') here
+    reach margins 0.1, 0.5 and 0.505 m: the first within 1 cm of the best is taken (it
+    keeps more LMIs)."""
+    margins = {2: 0.1, 1: 0.5, 0: 0.505}  # by the number of LMIs the variant keeps
+
+    def form(prog):
+        if not prog.maximize_margin:
+            return Solution("infeasible", None)
+        return Solution("optimal", np.zeros(prog.nvar), margin=margins[len(prog.lmis)])
+
+    ctrl = Controller(team(3), None, PARAMS, 0.1, formulation=form)
+    r = ctrl.step(line(3, spacing=0.25))
+    assert r.status == "recovering" and r.margin == 0.5
+    assert r.message.endswith("the safety program raises the smallest margin to +0.500 m")
 
 
 def test_the_nominal_programs_tight_separation_rows_are_named_and_a_robot_that_cannot_turn_is_not():
