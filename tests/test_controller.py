@@ -1220,6 +1220,11 @@ def test_a_recovery_past_its_deadline_runs_no_program_and_says_so():
     assert len(r.inside) == 5
     named = ", ".join(f"{a} (-0.050 m)" for a, _ in r.inside[:4])
     assert r.message == f"recovering: inside the tolerance of {named}; no safety step solved, holding"
+    # robots with headings hold them
+    r = _watchers().step(TeamState([[0.0, 0.0], [0.25, 0.0]], [0.2, -0.4]), None, Targets(("t",), [[3.0, 0.0]]),
+                         deadline=time.perf_counter() - 1.0)
+    assert r.status == "recovering"
+    np.testing.assert_allclose(r.headings, [0.2, -0.4], atol=1e-12)
 
 
 def test_a_recovery_takes_the_first_safety_variant_within_a_centimetre_of_the_best_margin():
