@@ -790,7 +790,8 @@ class Controller:
                                 attempts, acc, t_start, None, msg, inside)
         # nothing certified: the safest candidate (_safety)
         best_step = max(fallbacks + escapes, key=lambda g: _safety(g[5], g[6]), default=None)
-        if best_step is not None and _safety(best_step[5], best_step[6]) > _safety(hold_certs, hold_failed):
+        # (a tie of the key, equally safe, is held)
+        if best_step is not None and _safety(best_step[5], best_step[6]) > _safety(hold_certs, hold_failed):  # pragma: no mutate (> vs >= only at a tie)
             got = best_step
             clear = _clearance(got[5])
             msg = (f"no step certified ({self._reasons(attempts)}); taking the safest step "

@@ -119,6 +119,9 @@ def test_unescapable_obstacle_is_reported_and_the_safest_step_taken():
     r = ctrl.step(line(2), obs)
     assert not r.certified and r.status in ("uncertified_step", "uncertified_hold")
     assert "clearance" in r.failed and "clearance" in r.message
+    if r.status == "uncertified_step":
+        assert r.message.endswith(f"(clearance {r.certificates['clearance'].value:+.3f} m, "
+                                  f"failing {', '.join(r.failed)})")
     hold = next(a for a in r.attempts if a.kind == "hold")
     assert r.certificates["clearance"].value >= hold.clearance  # nothing safer was available
     tried = [a.clearance for a in r.attempts if a.clearance is not None]
@@ -353,6 +356,9 @@ def test_a_certified_escape_is_taken_before_holding():
                          formulation=lambda prog: Solution("infeasible", None))
     held = nothing.step(line(3), chaser)
     assert held.status == "uncertified_hold" and "clearance" in held.failed  # holding is not safe
+    assert held.certified is False and len(held.failed) >= 2
+    assert held.message.endswith("; holding fails " + ", ".join(
+        f"{k} ({held.certificates[k].value:.4g} < {held.certificates[k].threshold:.4g})" for k in held.failed))
     # with no program at all, the search still finds a certified step away
     searched = Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]),
                           formulation=lambda prog: Solution("infeasible", None)).step(line(3), chaser)
