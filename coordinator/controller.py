@@ -220,8 +220,8 @@ class _Epoch:
     committed: Certificate | None  # clearance of the committed motion before the window
     obs_sweep: np.ndarray  # (m,) how far each obstacle disc's centre moves over the window
     standoff: Separation | None  # the soft standoff rows of the nominal program
-    formation: tuple | None = None  # (shape (n, 2), orientation rad, scale cap, floor) replacing the shape
-    observed: Obstacles | None = None  # the obstacles as observed (``obstacles`` may be them grown, see step)
+    formation: tuple | None  # (shape (n, 2), orientation rad, scale cap, floor) replacing the shape
+    observed: Obstacles  # the obstacles as observed (``obstacles`` may be them grown, see step)
 
 
 class Controller:
@@ -905,7 +905,7 @@ class Controller:
         vel = (pos_next - ep.start) / self.dt
         turn = (wrap_angle(th_next - ep.start_headings) / self.dt) if th_next is not None else None
         start = ep.start.copy()
-        observed = ep.obstacles if ep.observed is None else ep.observed
+        observed = ep.observed
         held = cert.hold_clearance(self.team, ep.start, observed, self.latency, self.dt)
         hold_covered = tuple(r for r, c in zip(self.team.ids, held) if c >= 0) if self.hold_robust else ()
         windows, holds_after = (self._contingency(ep.start, pos_next, observed)

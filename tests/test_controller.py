@@ -1123,6 +1123,23 @@ def test_a_candidate_turns_by_its_step_and_is_judged_where_it_ends():
     assert failed == tuple(k for k, c in exact.items() if not c.passed)
 
 
+def test_a_steps_velocities_and_turn_rates_are_its_motion_over_the_epoch():
+    """The commanded velocity (m/s) and turn rate (rad/s) are the step's change of pose
+    divided by dt (0.1 s here, so a product would be a hundred times off), the turn
+    wrapped to the shorter way round."""
+    from coordinator.graphs import wrap_angle
+    import math
+    ctrl = _watchers()
+    # facing -x, the target just outside r0's cone on the side across the +-pi cut: r0 turns
+    # across it to cover the target
+    st = TeamState([[0.0, 0.0], [0.0, 1.0]], [math.pi - 0.01, math.pi - 0.01])
+    r = ctrl.step(st, None, Targets(("t",), [[-3 * math.cos(0.45), -3 * math.sin(0.45)]]))
+    assert r.certified and r.headings[0] < 0  # wrapped
+    np.testing.assert_allclose(r.velocities * 0.1, r.positions - st.positions, atol=1e-12)
+    np.testing.assert_allclose(r.turn_rates * 0.1, wrap_angle(r.headings - st.headings), atol=1e-12)
+    assert np.abs(r.turn_rates).max() > 0.1 and np.abs(r.turn_rates).max() <= 0.5 + 1e-9
+
+
 def test_a_solved_step_is_certified_only_with_a_certified_status_and_nothing_failed():
     """_solved: the result carries the solution's scale and coverage level among its terms,
     an empty message unless one is given, and is certified only when no check failed and
