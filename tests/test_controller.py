@@ -1140,6 +1140,23 @@ def test_a_steps_velocities_and_turn_rates_are_its_motion_over_the_epoch():
     assert np.abs(r.turn_rates).max() > 0.1 and np.abs(r.turn_rates).max() <= 0.5 + 1e-9
 
 
+@pytest.mark.parametrize("hold_robust", [True, False])
+def test_hold_covered_names_the_robots_whose_hold_is_clear_of_every_obstacle(hold_robust):
+    """EpochResult.hold_covered: the robots whose holding at the window start stays clear of
+    every obstacle's reach over the latency and the window (recomputed here with
+    hold_clearance), including one with less than a metre to spare; none without the
+    hold-robust robot-robot checks, which the claim needs too."""
+    from coordinator.certificates import TeamArrays, hold_clearance
+    ctrl = Controller(team(3), None, PARAMS, 0.1, latency=0.05, hold_robust=hold_robust)
+    st = line(3)
+    chaser = Obstacles(("c",), [[-0.55, 0.0]], [[0.0, 0.0]], [0.3], [2.0], [np.inf])
+    r = ctrl.step(st, chaser)
+    c = hold_clearance(TeamArrays(tuple(team(3))), r.start, chaser, 0.05, 0.1)
+    assert c[0] < 0 and 0 < c[1] < 1 and c[2] > 1  # r0 would be caught holding; r1 just clear
+    want = tuple(f"r{i}" for i in range(3) if c[i] >= 0) if hold_robust else ()
+    assert r.hold_covered == want and (not hold_robust or "r1" in want)
+
+
 def test_a_solved_step_is_certified_only_with_a_certified_status_and_nothing_failed():
     """_solved: the result carries the solution's scale and coverage level among its terms,
     an empty message unless one is given, and is certified only when no check failed and
