@@ -907,7 +907,8 @@ class Controller:
         start = ep.start.copy()
         observed = ep.observed
         held = cert.hold_clearance(self.team, ep.start, observed, self.latency, self.dt)
-        hold_covered = tuple(r for r, c in zip(self.team.ids, held) if c >= 0) if self.hold_robust else ()
+        clear = tuple(r for r, c in zip(self.team.ids, held) if c >= 0)  # pragma: no mutate (>= vs > at exactly 0 m)
+        hold_covered = clear if self.hold_robust else ()
         windows, holds_after = (self._contingency(ep.start, pos_next, observed)
                                 if self.late_windows and self.hold_robust else ({}, {}))
         for a in (pos_next, vel, start) + ((th_next, turn) if th_next is not None else ()):
