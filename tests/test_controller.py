@@ -1155,6 +1155,12 @@ def test_hold_covered_names_the_robots_whose_hold_is_clear_of_every_obstacle(hol
     assert c[0] < 0 and 0 < c[1] < 1 and c[2] > 1  # r0 would be caught holding; r1 just clear
     want = tuple(f"r{i}" for i in range(3) if c[i] >= 0) if hold_robust else ()
     assert r.hold_covered == want and (not hold_robust or "r1" in want)
+    # nor any contingency for late commands (the robots drive to a goal, away from the chaser)
+    late = Controller(team(3), None, PARAMS, 0.1, goal=Goal([5, 0]), latency=0.05, late_windows=2,
+                      hold_robust=hold_robust)
+    r = late.step(TeamState([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]))
+    assert r.continue_windows == ({"r0": 2, "r1": 2, "r2": 2} if hold_robust else {}), r.continue_windows
+    assert r.holds_after == {}  # the continuation uses both windows
 
 
 def test_a_solved_step_is_certified_only_with_a_certified_status_and_nothing_failed():
