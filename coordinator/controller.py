@@ -580,7 +580,7 @@ class Controller:
         graphs = cert.build_graphs(self.team, self.params, positions, headings, ep.obs_centre,
                                    ep.obstacles.proximity, ep.tgt_centre,
                                    obstacle_radius=ep.obs_radius, target_radius=ep.tgt_radius,
-                                   gradients=False)
+                                   gradients=False)  # pragma: no mutate (None is falsy too)
         out = cert.exact_certificates(graphs, ep.thr)
         out.update(cert.swept_certificates(self.team, ep.start, positions, ep.obstacles,
                                            self.latency, self.dt, self.hold_robust))
@@ -918,7 +918,7 @@ class Controller:
             positions=pos_next, headings=th_next, velocities=vel, turn_rates=turn,
             certificates=certs, terms=terms, tight=tight, failed=failed, attempts=tuple(attempts),
             solver_status=acc["solver"], iterations=acc["iterations"], build_ms=acc["build_ms"],
-            solve_ms=acc["solve_ms"], epoch_ms=(time.perf_counter() - t_start) * 1e3,
+            solve_ms=acc["solve_ms"], epoch_ms=(time.perf_counter() - t_start) * 1e3,  # pragma: no mutate (a measured time, reported only)
             alpha=alpha, orientation=ep.theta, message=msg, start=start, inside=tuple(inside),
             margin=margin, committed=ep.committed, hold_covered=hold_covered,
             holds_after=holds_after, continue_windows=windows,

@@ -940,6 +940,13 @@ def test_a_threat_is_a_mover_that_may_turn_within_threat_time_of_a_tolerance():
     assert threat(-0.45, 0.0) is None  # constant velocity: stepped around, not fled from
     assert threat(-0.55, np.inf) is None and threat(-0.45, np.inf, threat_time=0.0) is None
     assert threat(1.4, np.inf) == "r1-o"  # the closest pair is named
+    # tolerances differ: each pair is judged by its own (r0 0.2 m, r1 0.5 m, the mover 0.2 m)
+    mixed = [RobotSpec("r0", 1.0, 0.2, 3.0), RobotSpec("r1", 1.0, 0.5, 3.0)]
+    st3 = TeamState([[0.0, 0.0], [3.0, 0.0]])
+    for x, want in ((-0.45, None), (-0.35, "r0-o")):  # 0.2 + 0.8 x 0.25 = 0.4 m
+        ctrl = Controller(mixed, None, ControllerParams(network_offset=0.8), 0.1)
+        o, t = ctrl._check(st3, Obstacles(("o",), [[x, 0.0]], [[0.0, 0.8]], [0.2], [0.8], [np.inf]), None)
+        assert ctrl._threat(ctrl._epoch(st3, o, t, None)) == want, x
 
 
 @pytest.mark.parametrize("objective", ["max_coverage", "none"])
@@ -1161,6 +1168,41 @@ def test_hold_covered_names_the_robots_whose_hold_is_clear_of_every_obstacle(hol
     r = late.step(TeamState([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]))
     assert r.continue_windows == ({"r0": 2, "r1": 2, "r2": 2} if hold_robust else {}), r.continue_windows
     assert r.holds_after == {}  # the continuation uses both windows
+
+
+def test_an_epochs_result_arrays_are_read_only():
+    """A result is a record: its poses, velocities and turn rates cannot be changed by
+    whoever holds it (the coordinator keeps the last one for the lost-robot model)."""
+    r = _watchers().step(TeamState([[0.0, 0.0], [1.0, 0.0]], [0.0, 0.0]), None, Targets(("t",), [[3.0, 0.2]]))
+    for name in ("positions", "velocities", "start", "headings", "turn_rates"):
+        a = getattr(r, name)
+        assert a is not None and not a.flags.writeable, name
+        with pytest.raises(ValueError):
+            a[0] = 1.0
+
+
+def test_the_exact_coverage_check_holds_for_the_targets_whole_reach_disc():
+    """_exact judges coverage with each target anywhere in its reach disc (its declared
+    speed over the epoch and the latency): recomputed here from build_graphs with the
+    discs, and lower than for the point alone, enough to fail where the point passes."""
+    import math
+    from coordinator import certificates as cert
+    ctrl = Controller(team(2, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.5), None, COVER, 0.1,
+                      latency=0.05)
+    st = TeamState([[0.0, 0.0], [0.0, -1.0]], [0.0, 0.0])
+    fast = Targets(("t",), [[2.0 * math.cos(0.36), 2.0 * math.sin(0.36)]], [[0.0, 0.0]], [1.5], [np.inf])
+    ep = _epoch(ctrl, st, None, fast)
+    assert ep.tgt_radius[0] > 0.2
+    got = ctrl._exact(ep, ep.start, ep.start_headings)["coverage"]
+
+    def value(radius):
+        g = cert.build_graphs(ctrl.team, ctrl.params, ep.start, ep.start_headings, ep.obs_centre,
+                              ep.obstacles.proximity, ep.tgt_centre, obstacle_radius=ep.obs_radius,
+                              target_radius=radius, gradients=False)
+        return cert.exact_certificates(g, ep.thr)["coverage"]
+
+    assert got.value == pytest.approx(value(ep.tgt_radius).value, rel=1e-12)
+    assert not got.passed and value(None).passed
 
 
 def test_a_solved_step_is_certified_only_with_a_certified_status_and_nothing_failed():
