@@ -480,7 +480,7 @@ class Controller:
         slack = (np.linalg.norm(ep.start[i] - o.positions[k], axis=1)
                  - np.maximum(self.team.proximity[i], o.proximity[k]) - o.max_speed[k] * T)
         a = int(np.argmin(slack))
-        return f"{self.team.ids[i[a]]}-{o.ids[k[a]]}" if slack[a] < 0 else None
+        return f"{self.team.ids[i[a]]}-{o.ids[k[a]]}" if slack[a] < 0 else None  # pragma: no mutate (< vs <= at exactly 0 m)
 
     def _lmis(self, ep: _Epoch, margin: float, keep=None, variable: bool = True,
               scale: float = 1.0) -> tuple[LMI, ...]:
