@@ -1205,6 +1205,19 @@ def test_the_exact_coverage_check_holds_for_the_targets_whole_reach_disc():
     assert not got.passed and value(None).passed
 
 
+@pytest.mark.parametrize("hold_robust", [True, False])
+def test_the_exact_checks_judge_each_robot_pair_with_either_robot_holding(hold_robust):
+    """r1 0.38 m ahead of r0, both stepping 0.1 m the same way: the pair stays 0.38 m apart
+    if both step, but r0 ends 0.28 m from r1 if r1 holds instead (a late command). The
+    hold-robust exact checks refuse the step; without them it passes."""
+    ctrl = Controller(team(2), None, PARAMS, 0.1, hold_robust=hold_robust)
+    st = TeamState([[0.0, 0.0], [0.38, 0.0]])
+    ep = _epoch(ctrl, st)
+    certs = ctrl._exact(ep, ep.start + [[0.1, 0.0], [0.1, 0.0]], None)
+    assert certs["proximity"].passed
+    assert certs["clearance"].passed is not hold_robust, certs["clearance"]
+
+
 def test_a_solved_step_is_certified_only_with_a_certified_status_and_nothing_failed():
     """_solved: the result carries the solution's scale and coverage level among its terms,
     an empty message unless one is given, and is certified only when no check failed and
