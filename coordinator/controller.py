@@ -334,7 +334,7 @@ class Controller:
         if o == "toward_goal":
             leader = self._weights() @ positions
             delta = self._waypoint(waypoint) - leader
-            if np.linalg.norm(delta) > self.params.orientation_hold_radius or self._theta is None:
+            if np.linalg.norm(delta) > self.params.orientation_hold_radius or self._theta is None:  # pragma: no mutate (> vs >= at exactly the radius)
                 self._theta = float(math.atan2(delta[1], delta[0]))
             return self._theta
         return float(o)
@@ -432,7 +432,7 @@ class Controller:
                                  np.concatenate([robot_sweep, obs_sweep]))
 
     def _rung_graphs(self, ep: _Epoch, scale: float) -> dict:
-        if scale == 1.0:
+        if scale == 1.0:  # pragma: no mutate (the full step's graphs are the epoch's; recomputing them gives the same)
             return ep.graphs
         return self._graphs(self.team, ep.start, ep.start_headings, ep.obs_centre,
                             ep.obstacles.proximity, ep.tgt_centre, ep.obs_radius, ep.tgt_radius,

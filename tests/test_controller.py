@@ -840,6 +840,36 @@ def test_no_re_acquisition_where_a_rung_keeps_the_target_covered_or_inside_a_tol
     assert "reacquire" not in [a.kind for a in r.attempts]
 
 
+@pytest.mark.parametrize("objective", ["max_coverage", "none"])
+def test_the_safety_and_re_acquisition_programs_use_the_full_steps_graphs(objective):
+    """The safety (escape) and re-acquisition programs are solved at the full step: their
+    LMIs carry the epoch's own graphs, with the obstacles' and targets' reach discs; the
+    nominal program's coverage LMI is a variable exactly when coverage is maximized."""
+    params = ControllerParams(network_offset=0.8, objective=objective)
+    aim = Controller(team(3, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2), None, params,
+                     0.1, goal=Goal([3, 0]))
+    st = TeamState(line(3).positions, [0.0, 0.0, 0.0])
+    mover = Obstacles(("o",), [[1.0, 0.4]], [[0.0, -0.5]], [0.3], [0.6], [np.inf])
+    seen = Targets(("t",), [[2.5, 0.0]], [[0.3, 0.0]], [0.5], [np.inf])
+    ep = aim._epoch(st, *aim._check(st, mover, seen), None)
+    assert ep.obs_radius[0] > 0 and ep.tgt_radius[0] > 0
+    for prog in (aim._escape_program(ep, None), aim._reacquire_program(ep, None)):
+        for lmi in prog.lmis:
+            np.testing.assert_allclose(lmi.graph.weight, ep.graphs[lmi.name].weight, err_msg=lmi.name)
+    nominal = {l.name: l for l in aim.program(st, mover, seen).lmis}
+    assert nominal["coverage"].variable is (objective == "max_coverage")
+    assert not nominal["proximity"].variable and not nominal["network"].variable
+    # a smaller rung's graphs are swept over its step, the discs still counted
+    half = aim._rung_graphs(ep, 0.5)
+    ref = aim._graphs(aim.team, ep.start, ep.start_headings, ep.obs_centre, ep.obstacles.proximity,
+                      ep.tgt_centre, ep.obs_radius, ep.tgt_radius, ep.obs_sweep, 0.5)
+    bare = aim._graphs(aim.team, ep.start, ep.start_headings, ep.obs_centre, ep.obstacles.proximity,
+                       ep.tgt_centre, 0.0 * ep.obs_radius, 0.0 * ep.tgt_radius, ep.obs_sweep, 0.5)
+    for k in ("proximity", "coverage"):
+        np.testing.assert_allclose(half[k].weight, ref[k].weight, err_msg=k)
+        assert not np.allclose(half[k].weight, bare[k].weight), k
+
+
 def test_the_search_checks_its_budget_of_candidates_and_keeps_the_safest(monkeypatch):
     fov = FieldOfView(5.0, -0.5, 0.5)
     params = ControllerParams(network_offset=0.8, search_budget=4, coverage_gain=40,
@@ -1017,6 +1047,24 @@ def test_toward_the_goal_from_within_the_hold_radius_at_the_first_epoch():
                 goal=Goal(np.array([0.5, 0.05])))
     res = ctrl.step(TeamState(np.array([[0.0, 0.0], [1.0, 0.0]])))
     assert res.certified and res.orientation is not None and np.isfinite(res.orientation)
+
+
+def test_toward_the_goal_means_toward_this_epochs_waypoint_and_is_held_near_it():
+    """orientation 'toward_goal' faces the waypoint of the epoch (a route's, when one is
+    given), else the goal; within orientation_hold_radius of it the last one is kept."""
+    import math
+
+    def fresh():
+        return _one(shape=np.array([[0.0, 0.0], [1.0, 0.0]]), params=ControllerParams(orientation="toward_goal"),
+                    goal=Goal(np.array([10.0, 0.0])))
+
+    pos = np.array([[-0.5, 0.0], [0.5, 0.0]])
+    assert fresh().orientation_at(pos) == pytest.approx(0.0)
+    assert fresh().orientation_at(pos, [0.0, 5.0]) == pytest.approx(math.pi / 2)
+    ctrl = fresh()
+    ctrl.orientation_at(pos, [0.0, 5.0])
+    assert ctrl.orientation_at(pos, [0.5, 0.5]) == pytest.approx(math.pi / 2)  # 0.71 m away: held
+    assert ctrl.orientation_at(pos, [-3.0, 0.0]) == pytest.approx(math.pi)
 
 
 def _turning_epoch():
