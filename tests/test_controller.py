@@ -1067,6 +1067,66 @@ def test_toward_the_goal_means_toward_this_epochs_waypoint_and_is_held_near_it()
     assert ctrl.orientation_at(pos, [-3.0, 0.0]) == pytest.approx(math.pi)
 
 
+def test_an_epochs_formation_is_oriented_capped_and_floored_as_given_or_refused_by_name():
+    """_epoch's formation (points, orientation, scale cap, floor): an orientation left out
+    is the toward-goal one from where the team will be at the window start (velocities
+    over the latency); the cap is at most max_scale; the floor defaults to 0 and lies in
+    [0, cap]; anything else is refused with its reason."""
+    import math
+    pts = np.array([[0.0, 0.0], [1.0, 0.0]])
+    st = TeamState([[0.0, 0.0], [1.0, 0.0]], velocities=[[0.0, 1.0], [0.0, 1.0]])
+
+    def epoch(formation, orientation="toward_goal", max_scale=2.0):
+        ctrl = _one(params=ControllerParams(orientation=orientation, max_scale=max_scale),
+                    goal=Goal(np.array([10.0, 0.0])), latency=0.05)
+        return ctrl._epoch(st, *ctrl._check(st, None, None), np.array([1.5, 0.0]), formation).formation
+
+    # the leader (0.5, 0) will be at (0.5, 0.05) when the window starts: the waypoint (1.5, 0)
+    _, theta, cap, floor = epoch((pts, None, None, None))
+    assert theta == pytest.approx(math.atan2(-0.05, 1.0)) and cap == 2.0 and floor == 0.0
+    assert epoch((pts, 0.3, 1.5, 0.5))[1:] == (0.3, 1.5, 0.5)
+    assert epoch((pts, 0.3, 0.5, 0.5))[2:] == (0.5, 0.5)  # a cap below 1, the floor at it
+    assert epoch((pts, 0.3, 3.0, 0.0))[2:] == (2.0, 0.0)  # capped by max_scale
+    assert epoch((pts, 0.3))[2:] == (2.0, 0.0)  # both left out
+    for formation, kw, message in (
+            ((pts, None), {"orientation": "free"}, "formation: needs a finite orientation (the team's is free)"),
+            ((pts, math.nan), {}, "formation: needs a finite orientation (the team's is free)"),
+            ((pts, 0.3, 0.0), {}, "formation: the scale cap must be > 0, got 0.0"),
+            ((pts, 0.3, 1.5, -0.1), {}, "formation: the scale floor must be in [0, 1.5], got -0.1"),
+            ((pts, 0.3, 1.5, 1.6), {}, "formation: the scale floor must be in [0, 1.5], got 1.6")):
+        with pytest.raises(InvalidInput) as err:
+            epoch(formation, **kw)
+        assert str(err.value) == message
+
+
+@pytest.mark.parametrize("hold_robust", [True, False])
+def test_an_epochs_rows_and_committed_motion_are_built_as_documented(hold_robust):
+    """_epoch: the separation rows follow hold_robust (a pair checked with either robot
+    holding has more rows); the standoff rows exist whenever standoff_gain > 0, over a
+    step of max_speed x dt; the committed motion (over the latency, decided before) is
+    checked as executing, both robots moving, not with one holding."""
+    from coordinator.separation import separation, standoff
+    params = ControllerParams(network_offset=0.8, standoff_gain=0.5)
+    ctrl = Controller(team(2), None, params, 0.1, latency=0.05, hold_robust=hold_robust)
+    st = TeamState([[0.0, 0.0], [0.4, 0.0]], velocities=[[1.0, 0.0], [1.0, 0.0]])
+    chaser = Obstacles(("c",), [[0.2, 1.2]], [[0.0, -0.5]], [0.3], [0.8], [np.inf])
+    ep = _epoch(ctrl, st, chaser)
+    t = ctrl.team
+    sep = separation(t.ids, t.proximity, ep.start, t.max_speed * 0.1, ep.obstacles, 0.05, 0.1, 4, hold_robust)
+    assert sep.labels == ep.separation.labels
+    np.testing.assert_allclose(sep.G.toarray() if hasattr(sep.G, "toarray") else sep.G,
+                               ep.separation.G.toarray() if hasattr(ep.separation.G, "toarray") else ep.separation.G)
+    other = separation(t.ids, t.proximity, ep.start, t.max_speed * 0.1, ep.obstacles, 0.05, 0.1, 4, not hold_robust)
+    assert len(other) != len(ep.separation)
+    soft = standoff(t.ids, t.proximity, ep.start, t.max_speed * 0.1, ep.obstacles, 0.05, 0.1, 4, params.standoff_time)
+    assert ep.standoff is not None and len(soft) and soft.labels == ep.standoff.labels
+    np.testing.assert_allclose(np.asarray(soft.h), np.asarray(ep.standoff.h))
+    # both robots moving 0.05 m the same way stay 0.4 m apart: 0.1 m clear of 0.3 m
+    assert ep.committed.value == pytest.approx(0.1, abs=1e-9)
+    none = Controller(team(2), None, ControllerParams(network_offset=0.8, standoff_gain=0.0), 0.1)
+    assert _epoch(none, st, chaser).standoff is None
+
+
 def _turning_epoch():
     ctrl = Controller(team(3, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2), None, PARAMS,
                       0.1, goal=Goal([3, 3]), latency=0.04)
