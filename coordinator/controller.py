@@ -408,7 +408,7 @@ class Controller:
         sep = separation(team.ids, team.proximity, start, team.max_speed * dt, obstacles,
                          self.latency, dt, 3 * team.n if heads is not None else 2 * team.n,
                          self.hold_robust)
-        soft = standoff(team.ids, team.proximity, start, team.max_speed * dt, obstacles,
+        soft = standoff(team.ids, team.proximity, start, team.max_speed * dt, obstacles,  # pragma: no mutate (the step only pre-filters pairs; a larger one adds rows no step can reach)
                         self.latency, dt, 3 * team.n if heads is not None else 2 * team.n,
                         p.standoff_time) if p.standoff_gain > 0 else None
         committed = None
