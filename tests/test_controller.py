@@ -1127,6 +1127,31 @@ def test_an_epochs_rows_and_committed_motion_are_built_as_documented(hold_robust
     assert _epoch(none, st, chaser).standoff is None
 
 
+def test_the_programs_shape_term_is_the_formations_or_the_scenarios_shape():
+    """_program: a formation gives a fixed-orientation term with its orientation, cap and
+    floor; a shape with a fixed orientation gives one with max_scale; a free orientation
+    the free term; no shape, none. Two robots are a shape already."""
+    from coordinator.shape import fixed_orientation_target
+    shape = np.array([[0.0, 0.0], [1.0, 0.0]])
+    st = line(2)
+
+    def term(shape, orientation, formation=None):
+        ctrl = _one(shape=shape, params=ControllerParams(orientation=orientation, max_scale=1.7),
+                    goal=Goal(np.array([5.0, 0.0])))
+        ep = ctrl._epoch(st, *ctrl._check(st, None, None), None, formation)
+        return ctrl, ctrl._program(ep, 1.0, ()).shape
+
+    _, t = term(None, 0.3, (shape, 0.4, 1.5, 0.5))
+    assert t.free is False and t.theta == 0.4 and (t.max_scale, t.min_scale) == (1.5, 0.5)
+    np.testing.assert_allclose(t.c, fixed_orientation_target(shape, 0.4))
+    _, t = term(shape, 0.3)
+    assert t.free is False and t.theta == pytest.approx(0.3) and (t.max_scale, t.min_scale) == (1.7, 0.0)
+    np.testing.assert_allclose(t.c, fixed_orientation_target(shape, 0.3))
+    ctrl, t = term(shape, "free")
+    assert t is ctrl._free_shape and t.free is True
+    assert term(None, "free")[1] is None and term(None, 0.3)[1] is None
+
+
 def _turning_epoch():
     ctrl = Controller(team(3, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2), None, PARAMS,
                       0.1, goal=Goal([3, 3]), latency=0.04)
