@@ -1152,6 +1152,29 @@ def test_the_programs_shape_term_is_the_formations_or_the_scenarios_shape():
     assert term(None, "free")[1] is None and term(None, 0.3)[1] is None
 
 
+def test_the_programs_limits_goal_and_solver_options_follow_the_rung_and_the_scenario():
+    """_program at a rung of scale 0.5: the step and turn radii are half the limits; the goal
+    term only with a waypoint; the scenario's solver options passed on. A waypoint given
+    to a controller without a goal is refused."""
+    params = ControllerParams(network_offset=0.8, solver_options={"max_iter": 77})
+    aim = Controller(team(2, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.4), None, params, 0.1,
+                     goal=Goal([3, 0]))
+    st = TeamState(line(2).positions, [0.0, 0.0])
+    ep = aim._epoch(st, *aim._check(st, None, None), None)
+    prog = aim._program(ep, 0.5, ())
+    np.testing.assert_allclose(prog.step_radius, 0.05)
+    np.testing.assert_allclose(prog.turn_radius, 0.4 * 0.1 * 0.5)
+    assert prog.solver_options == {"max_iter": 77}
+    assert prog.goal_weights is not None and prog.goal is not None
+    free = Controller(team(2), None, PARAMS, 0.1)
+    ep = free._epoch(line(2), *free._check(line(2), None, None), None)
+    prog = free._program(ep, 1.0, ())
+    assert prog.goal is None and prog.goal_weights is None
+    with pytest.raises(InvalidInput) as err:
+        free.step(line(2), waypoint=[1.0, 0.0])
+    assert str(err.value) == "a waypoint override needs a controller built with a goal"
+
+
 def _turning_epoch():
     ctrl = Controller(team(3, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.2), None, PARAMS,
                       0.1, goal=Goal([3, 3]), latency=0.04)
