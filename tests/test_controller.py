@@ -1173,6 +1173,15 @@ def test_the_programs_limits_goal_and_solver_options_follow_the_rung_and_the_sce
     with pytest.raises(InvalidInput) as err:
         free.step(line(2), waypoint=[1.0, 0.0])
     assert str(err.value) == "a waypoint override needs a controller built with a goal"
+    for bad, message in (([0.0, np.nan], "waypoint: entry (1,) is nan (must be finite)"),
+                         ([1e12, 0.0], "waypoint: entry (0,) is 1e+12, beyond the physical bound of 1e+06 m"),
+                         ("not a state", "state must be a TeamState")):
+        with pytest.raises(InvalidInput) as err:
+            if isinstance(bad, str):
+                aim.step(bad)
+            else:
+                aim.step(st, waypoint=bad)
+        assert str(err.value) == message
 
 
 def _turning_epoch():
