@@ -1182,6 +1182,11 @@ def test_the_programs_limits_goal_and_solver_options_follow_the_rung_and_the_sce
             else:
                 aim.step(st, waypoint=bad)
         assert str(err.value) == message
+    # obstacles or targets of the wrong kind, either one alone
+    for obs, tg in (([[1.0, 0.0]], None), (None, [[1.0, 0.0]])):
+        with pytest.raises(InvalidInput) as err:
+            aim.step(st, obs, tg)
+        assert str(err.value) == "obstacles and targets must be Obstacles and Targets"
 
 
 def _turning_epoch():
