@@ -1182,6 +1182,17 @@ def test_the_programs_limits_goal_and_solver_options_follow_the_rung_and_the_sce
             else:
                 aim.step(st, waypoint=bad)
         assert str(err.value) == message
+    with pytest.raises(InvalidInput) as err:
+        aim.step(line(2), None, Targets(("t",), [[3.0, 0.0]]))
+    assert str(err.value) == "targets need robot headings (state.headings) for directional coverage"
+    # a committed velocity above the speed limit, whichever way (here backwards, and at an angle)
+    for v in ([[-1.2, 0.0], [0.0, 0.0]], [[0.0, 0.0], [-0.9, -0.9]]):
+        fast = TeamState(line(2).positions, [0.0, 0.0], velocities=v)
+        with pytest.raises(InvalidInput) as err:
+            aim.step(fast)
+        s = float(np.linalg.norm(np.array(v), axis=1).max())
+        i = int(np.argmax(np.linalg.norm(np.array(v), axis=1)))
+        assert str(err.value) == f"state.velocities: robot r{i} is committed to {s:.6g} m/s, above its max_speed 1"
     # obstacles or targets of the wrong kind, either one alone
     for obs, tg in (([[1.0, 0.0]], None), (None, [[1.0, 0.0]])):
         with pytest.raises(InvalidInput) as err:
