@@ -307,7 +307,8 @@ class Controller:
         if len(targets) and state.headings is None:
             raise InvalidInput("targets need robot headings (state.headings) for directional coverage")
         speed = np.sqrt((state.velocities ** 2).sum(axis=1))
-        over = np.flatnonzero(speed > self.team.max_speed * (1 + 1e-6) + 1e-9)  # pragma: no mutate (> vs >= at a rounding tolerance)
+        limit = self.team.max_speed * (1 + 1e-6) + 1e-9  # rounding of a reported speed
+        over = np.flatnonzero(speed > limit)  # pragma: no mutate (> vs >= at a rounding tolerance)
         if len(over):
             i = int(over[0])
             raise InvalidInput(f"state.velocities: robot {self.team.ids[i]} is committed to "

@@ -415,6 +415,17 @@ def test_the_step_is_planned_from_the_window_start():
         ctrl.step(TeamState([[0, 0], [1, 0]], velocities=[[3.0, 0.0], [0.0, 0.0]]))
     with pytest.raises(InvalidInput, match="latency"):
         Controller(team(2), None, PARAMS, 0.1, latency=0.1)
+    # headings too: turned by the committed turn rate over the latency, wrapped
+    import math
+    turning = Controller(team(2, fov=FieldOfView(5.0, -0.5, 0.5), max_turn_rate=0.5), None, PARAMS, 0.1,
+                         latency=0.05)
+    _, heads = turning.window_start(TeamState([[0, 0], [1, 0]], [math.pi - 0.01, 0.3], turn_rates=[0.5, -0.4]))
+    np.testing.assert_allclose(heads, [-math.pi + 0.015, 0.28], atol=1e-12)
+    # committed speeds within the rounding tolerance (1e-6 relative) pass, above it not
+    ok = TeamState([[0, 0], [1, 0]], velocities=[[1.0 + 1e-6 + 0.5e-9, 0.0], [0.0, 0.0]])
+    assert ctrl.step(ok).start is not None
+    with pytest.raises(InvalidInput, match="committed to"):
+        ctrl.step(TeamState([[0, 0], [1, 0]], velocities=[[1.0 + 2e-6, 0.0], [0.0, 0.0]]))
 
 
 def test_validation_reports_certificates_and_the_scale_rule_of_an_off_centre_shape():
