@@ -15,7 +15,8 @@ j, pose q, committed velocity v until t_j + L) and the last commands sent to it,
 A = q + v L, at B = A + (1 + c_j) v_j dt if its drive took the command of epoch j (c_j: the
 windows that command's contingency continues it, 0 for a hold), or at A + m v dt if the
 next never came, m the windows of continuation the motion it executes has left (the most
-any command sent for its window or before leaves): it is modelled as a static obstacle
+any command sent for its window or before leaves; late_windows when this coordinator sent
+none, having restarted): it is modelled as a static obstacle
 covering every segment from A to those ends (the disc through the corners of their
 bounding box) with its own proximity tolerance. The others' plans are also safe with any
 robot holding instead of moving (the controller's hold-robust checks) or continuing (a
@@ -273,8 +274,12 @@ class CoordinatorCore:
                 # if that command never arrived, the drive goes on with the motion it executes
                 # now for as many windows as a contingency left it (that of the window's own
                 # command, or what remains of an older one's, whichever it runs), then holds
-                more = max([w - (rep.drive_epoch - e) for e, _, w in sent if e <= rep.drive_epoch], default=0)
-                if more > 0:
+                left = [w - (rep.drive_epoch - e) for e, _, w in sent if e <= rep.drive_epoch]
+                # a drive executing a command this coordinator has no record of (it restarted):
+                # that command's contingency may be as long as late_windows allows
+                unknown = self.scenario.late_windows if rep.drive_epoch >= 0 else 0
+                more = max(left, default=unknown)
+                if more > 0:  # pragma: no mutate (a continuation of 0 windows ends at a, already there)
                     ends.append(a + dt * more * np.array(rep.drive_velocity))
             # every stop lies on a segment from a to one of the ends: the disc around the
             # bounding box's centre through its corners holds them all

@@ -208,6 +208,36 @@ def test_the_lost_robot_obstacle_follows_its_committed_motion_in_real_time(reque
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     np.testing.assert_allclose(obs.positions[0], (lo + hi) / 2)
     assert obs.radius[0] == pytest.approx(np.linalg.norm(hi - lo) / 2)
+    # lost one tick later, its drive in the window of epoch 1: what is left of each command's
+    # contingency is its windows less the windows since (epoch 0's: w0 - 1; epoch 1's: all)
+    core.set_live(set(ids))
+    for rid in ids:
+        rep = report(sc, rid, 2, drive=(0.6, 0.0) if rid == "r5" else (0.0, 0.0))
+        core.offer(rep)
+    assert core.reports["r5"].drive_epoch == 1
+    core.set_live(set(ids) - {"r5"})
+    obs = core.lost_obstacles(core.lost)
+    w1 = o5.then_windows
+    more = max(w0 - 1, w1)
+    assert more == 2
+    a = np.array(sc.robot("r5").position) + [0.6 * L, 0.0]
+    b = a + [0.6 * dt * more, 0.0]
+    np.testing.assert_allclose(obs.positions[0], (a + b) / 2)
+    assert obs.radius[0] == pytest.approx(np.linalg.norm(b - a) / 2)
+    # a coordinator that restarted has sent nothing: a drive executing a command anyway may
+    # run that command's contingency as long as late_windows allows; a holding one stays
+    fresh = CoordinatorCore(loads(text))
+    fresh.set_live(set(ids))
+    for rid in ids:
+        fresh.offer(report(sc, rid, 2, drive=(0.6, 0.0) if rid in ("r5", "r4") else (0.0, 0.0)))
+    fresh.offer(report(sc, "r4", 3))  # r4 holds now (drive_epoch -1)
+    fresh.set_live(set(ids) - {"r5", "r4"})
+    obs = fresh.lost_obstacles(fresh.lost)
+    k = {name: i for i, name in enumerate(obs.ids)}
+    b = a + [0.6 * dt * fresh.scenario.late_windows, 0.0]
+    np.testing.assert_allclose(obs.positions[k["lost:r5"]], (a + b) / 2)
+    assert obs.radius[k["lost:r5"]] == pytest.approx(np.linalg.norm(b - a) / 2)
+    assert obs.radius[k["lost:r4"]] == 0.0
 
 
 class Marked:
