@@ -506,7 +506,7 @@ def extension_clearance(team: TeamArrays, start: np.ndarray, end: np.ndarray, ob
     move = end - start
     path = windows * move
     p_max = float(np.concatenate([team.proximity, obstacles.proximity]).max())
-    reach = float(np.linalg.norm(path, axis=1).max())
+    reach = float(np.linalg.norm(path, axis=1).max())  # pragma: no mutate (a pre-filter radius: the whole array's norm only widens it)
     if n >= 2:
         v = team.max_speed
         (i, j), _ = _clearance_pairs(end, start, p_max + reach + (dt + span) * float(v.max()))
@@ -514,8 +514,9 @@ def extension_clearance(team: TeamArrays, start: np.ndarray, end: np.ndarray, ob
         i, j = i[keep], j[keep]
         if len(i):
             still = np.zeros((len(i), 2))  # pragma: no mutate (a velocity read only with a finite max_accel; these are inf)
-            c = obstacle_clearance(end[i], path[i], 0.0, span, start[j], still, v[j],
-                                   np.full(len(i), np.inf), v[j] * dt,
+            c = obstacle_clearance(end[i], path[i], 0.0, span, start[j],
+                                   still,  # pragma: no mutate (read only with a finite max_accel)
+                                   v[j], np.full(len(i), np.inf), v[j] * dt,
                                    np.maximum(team.proximity[i], team.proximity[j]))
             np.minimum.at(out, i, np.where(np.isnan(c), -np.inf, c))  # pragma: no mutate (a guard no valid input reaches)
     if len(obstacles):

@@ -125,9 +125,11 @@ def test_the_extension_clearance_of_two_robots_and_of_a_large_team_is_brute_forc
         assert got[0] < 0 < got[1]  # the first's continuation runs into the second's reach
 
 
-def test_the_extension_clearance_of_a_large_team_finds_the_pairs_at_its_pre_filters_edge():
+@pytest.mark.parametrize("windows, dt", [(1, 0.1), (2, 0.1), (3, 0.1), (3, 0.5)])
+def test_the_extension_clearance_of_a_large_team_finds_the_pairs_at_its_pre_filters_edge(windows, dt):
     """90 robots (2 m/s) on a 3 m grid with no one near but robot 1, 1.85 m from robot 0, and
-    one mover 1.6 m from robot 2: both margins are just below CLEARANCE_HORIZON, so the
+    one mover (1 m/s) from robot 2 at a distance that leaves it 5 cm below CLEARANCE_HORIZON
+    after its reach over all the windows: both margins are just below the horizon, so the
     pre-filter must reach them for the clearance to be exact."""
     from coordinator.certificates import CLEARANCE_HORIZON
     n, side = 90, 10
@@ -135,12 +137,17 @@ def test_the_extension_clearance_of_a_large_team_finds_the_pairs_at_its_pre_filt
     start[1] = start[0] + [1.85, 0.0]
     end = start.copy()
     end[0] += [0.1, 0.0]  # robot 0 drives at robot 1
-    team = _team(n, prox=0.3, speed=2.0)
-    obs = Obstacles(("m",), (start[2] + [0.0, 1.6])[None], np.zeros((1, 2)), [0.4], [1.0], [np.inf])
-    got = extension_clearance(team, start, end, obs, 0.05, 0.1)
-    brute = _brute_extension(team, start, end, obs, 0.05, 0.1)
+    team = _team(n, prox=0.3, speed=2.0 if dt < 0.5 else 0.5)  # no other robot's reach near robot 2
+    gap = CLEARANCE_HORIZON - 0.05 + 0.4 + 1.0 * (0.05 + dt + windows * dt)
+    # and 59 movers far away, so that the 90 x 60 pairs are past the pre-filter's switch
+    far = np.column_stack([np.full(59, 500.0), np.arange(59) * 3.0])
+    obs = Obstacles(tuple(f"m{k}" for k in range(60)), np.vstack([start[2] + [0.0, gap], far]),
+                    np.zeros((60, 2)), [0.4] * 60, [1.0] * 60, [np.inf] * 60)
+    got = extension_clearance(team, start, end, obs, 0.05, dt, windows)
+    brute = _brute_extension(team, start, end, obs, 0.05, dt, windows=windows)
+    assert brute[2] == pytest.approx(CLEARANCE_HORIZON - 0.05, abs=1e-9)
     for r in (0, 2):
-        assert 0.75 < brute[r] < CLEARANCE_HORIZON, (r, brute[r])
+        assert 0.1 < brute[r] < CLEARANCE_HORIZON, (r, brute[r])
         assert got[r] == pytest.approx(brute[r], abs=1e-5), r
 
 
