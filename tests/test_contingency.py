@@ -621,9 +621,10 @@ def test_a_clipped_command_leaves_its_clipped_contingency_and_a_late_duplicate_h
 def test_a_command_that_arrived_first_is_not_replaced_by_the_contingency_of_the_one_before():
     core = WorldCore(scenario.loads(WORLD.format(K=1)))
     core.schedule("a", 1, (0.0, 0.3), 0.0, "command", (0.6, 1.1), 0.01)  # epoch 1's, out of order
-    core.schedule("a", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue")
+    win = core.schedule("a", 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue")
     assert [(w.epoch, w.reason, w.velocity) for w in core.world.drives[0]] == [
         (0, "command", (0.2, 0.0)), (1, "command", (0.0, 0.3))]
+    assert (win.epoch, win.reason, win.velocity) == (0, "command", (0.2, 0.0))  # what the drive executes
 
 
 def test_a_contingency_is_covered_only_where_the_certified_step_before_listed_it():

@@ -184,7 +184,7 @@ class WorldCore:
             # contingency takes over (this command again, for then_windows windows until one
             # arrives in time, or a hold)
             self.world.drives[i] = [w for w in self.world.drives[i]
-                                    if not (w.reason == CONTINUED and w.epoch > epoch)]
+                                    if not (w.reason == CONTINUED and w.epoch > epoch)]  # pragma: no mutate (> vs >=: the command replaced its own epoch's window already)
             for c in range(1, then_windows + 1 if then == "continue" else 1):
                 if any(w.epoch == epoch + c for w in self.world.drives[i]):
                     break  # the command of that window came first
