@@ -575,6 +575,7 @@ def test_inputs_the_controller_refuses_make_an_uncertified_hold_of_every_robot(r
         assert o.epoch == 0 and o.t == 0.0 and o.velocity == (0.0, 0.0) and o.turn_rate == 0.0
         assert o.certified is False and o.status == "invalid_input"
         assert o.window == pytest.approx((0.05, 0.05 + sc.dt))
+        assert (o.then, o.then_windows) == ("hold", 0)  # nothing certified to continue
     assert core.epoch == 0 and core.last_result is None
 
 
