@@ -15,8 +15,10 @@ j, pose q, committed velocity v until t_j + L) and the last commands sent to it,
 A = q + v L, at B = A + (1 + c_j) v_j dt if its drive took the command of epoch j (c_j: the
 windows that command's contingency continues it, 0 for a hold), or at A + m v dt if the
 next never came, m the windows of continuation the motion it executes has left (the most
-any command sent for its window or before leaves; late_windows when this coordinator sent
-none, having restarted): it is modelled as a static obstacle
+any command sent for its window or before leaves; a coordinator that restarted mid-run
+does not know the commands of the epochs before its first, and allows the newest of them,
+epoch f - 1, what late_windows leaves it: late_windows - max(0, e - f + 1) in the window of
+epoch e): it is modelled as a static obstacle
 covering every segment from A to those ends (the disc through the corners of their
 bounding box) with its own proximity tolerance. The others' plans are also safe with any
 robot holding instead of moving (the controller's hold-robust checks) or continuing (a
@@ -103,6 +105,7 @@ class CoordinatorCore:
         # the last commands sent to each robot, newest last: (epoch, velocity, windows of
         # continuation its contingency allows, 0 for a hold)
         self._sent: dict[str, deque] = {}
+        self._first: int | None = None  # the epoch of this coordinator's first command
         self.controller = scenario.make_controller(formulation)
         self.reports: dict[str, Reported] = {}
         self.epoch = -1
@@ -275,10 +278,9 @@ class CoordinatorCore:
                 # now for as many windows as a contingency left it (that of the window's own
                 # command, or what remains of an older one's, whichever it runs), then holds
                 left = [w - (rep.drive_epoch - e) for e, _, w in sent if e <= rep.drive_epoch]
-                # a drive executing a command this coordinator has no record of (it restarted):
-                # that command's contingency may be as long as late_windows allows
-                unknown = self.scenario.late_windows if rep.drive_epoch >= 0 else 0
-                more = max(left, default=unknown)
+                if rep.drive_epoch >= 0:
+                    left.append(self._unknown_windows(rep.drive_epoch))
+                more = max(left, default=0)
                 if more > 0:  # pragma: no mutate (a continuation of 0 windows ends at a, already there)
                     ends.append(a + dt * more * np.array(rep.drive_velocity))
             # every stop lies on a segment from a to one of the ends: the disc around the
@@ -291,6 +293,17 @@ class CoordinatorCore:
             prox.append(r.proximity)
         # static (no velocity, speed or acceleration): the disc already covers every stop
         return Obstacles(tuple(ids), np.reshape(pos, (len(ids), 2)), proximity=prox, radius=rad)  # pragma: no mutate (Obstacles shapes an empty list)
+
+    def _unknown_windows(self, window: int) -> int:
+        """The most windows of continuation a command this coordinator has no record of
+        leaves a drive in the window of epoch ``window``. Those are the commands of the
+        epochs before its first (a coordinator that restarted mid-run, or started after the
+        world's first ticks); the newest of them, epoch first - 1, may have continued for
+        late_windows windows. None exist when its first command was for epoch 0."""
+        first = window + 1 if self._first is None else min(self._first, window + 1)
+        if first <= 0:
+            return 0
+        return self.scenario.late_windows - max(0, window - first + 1)
 
     def _fused(self, team, lost):
         """(TeamState, Obstacles, Targets) from the reports of ``team``, with the robots
@@ -375,5 +388,7 @@ class CoordinatorCore:
         self._seq += 1
         sent = self._sent.setdefault(rid, deque(maxlen=MAX_LATE_WINDOWS + 2))
         sent.append((epoch, v, windows))
+        if self._first is None:
+            self._first = epoch
         return Order(rid, epoch, self._seq, t, v, turn, certified, status, window,
                      "continue" if windows else "hold", windows)

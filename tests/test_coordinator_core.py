@@ -240,6 +240,63 @@ def test_the_lost_robot_obstacle_follows_its_committed_motion_in_real_time(reque
     assert obs.radius[k["lost:r4"]] == 0.0
 
 
+
+def test_a_coordinator_that_restarted_allows_the_commands_before_its_first(request):
+    """Its first command is for epoch f > 0: the commands of the epochs before came from
+    the coordinator it replaced, and the newest of them (f - 1) may continue a drive for
+    late_windows windows, so in the window of epoch e it may have late_windows - (e - f + 1)
+    left. A coordinator whose first command was for epoch 0 allows none."""
+    text = (request.config.rootpath / FORMATION).read_text().replace(
+        'mode = "lockstep"', 'mode = "realtime"\nlate_windows = 3')
+    K, f = 3, 5
+    core = CoordinatorCore(loads(text))
+    sc, ids = core.scenario, core.scenario.robot_ids
+    L, dt = core.latency, sc.dt
+    assert core.scenario.late_windows == K
+    core.set_live(set(ids))
+    for rid in ids:
+        core.offer(report(sc, rid, f, drive=(0.6, 0.0) if rid == "r5" else (0.0, 0.0)))
+    orders, _ = core.solve(f)
+    w = next(o.then_windows for o in orders if o.robot == "r5")
+    v = np.array(next(o.velocity for o in orders if o.robot == "r5"))
+
+    def extent(tick):
+        """The lost r5's disc, lost after reporting ``tick`` (its drive in window tick - 1)."""
+        core.set_live(set(ids))
+        core.offer(report(sc, "r5", tick, drive=(0.6, 0.0)))
+        core.set_live(set(ids) - {"r5"})
+        obs = core.lost_obstacles(core.lost)
+        return obs.positions[0], obs.radius[0]
+
+    a = np.array(sc.robot("r5").position) + [0.6 * L, 0.0]
+    for tick in (f + 1, f + 2, f + 3, f + 4):
+        e = tick - 1
+        more = max(w - (e - f), K - (e - f + 1), 0)  # epoch f's command, the unknown f - 1
+        b = a + [0.6 * dt * more, 0.0]
+        centre, radius = extent(tick)
+        np.testing.assert_allclose(centre, (a + b) / 2)
+        assert radius == pytest.approx(np.linalg.norm(b - a) / 2), (tick, w, more)
+    # a restarted coordinator whose first command to r5, for epoch f, held (recorded as
+    # the core records what it sends): the unknown command of epoch f - 1 is all that can
+    # move it, for what its windows leave
+    core = CoordinatorCore(loads(text))
+    core._order("r5", f, f * dt, (0.0, 0.0), 0.0, True, "optimal", (0.0, dt), windows=0)
+    for tick, more in ((f + 1, K - 1), (f + 2, K - 2), (f + 3, 0)):
+        b = a + [0.6 * dt * more, 0.0]
+        centre, radius = extent(tick)
+        np.testing.assert_allclose(centre, (a + b) / 2)
+        assert radius == pytest.approx(np.linalg.norm(b - a) / 2), tick
+    # the same hold from a coordinator that started with the run (first command for
+    # epoch 0): nothing older exists, so a drive in window f has no continuation left
+    started = CoordinatorCore(loads(text))
+    started._order("r5", 0, 0.0, (0.6, 0.0), 0.0, True, "optimal", (0.0, dt), windows=0)
+    started._order("r5", f, f * dt, (0.0, 0.0), 0.0, True, "optimal", (0.0, dt), windows=0)
+    started.set_live(set(ids))
+    started.offer(report(sc, "r5", f + 1, drive=(0.6, 0.0)))
+    started.set_live(set(ids) - {"r5"})
+    assert started.lost_obstacles(started.lost).radius[0] == 0.0
+
+
 class Marked:
     """A formulation that must survive a rebuild of the controller."""
 
