@@ -58,6 +58,7 @@ from .graphs import cross_pairs_within, wrap_angle
 from .model import ControllerParams, Goal, Obstacles, RobotSpec, Targets, TeamState, as_array
 from .program import LMI, EpochProgram, ShapeTerm, Solution
 from .reach import discs
+from .aim import aim
 from .separation import Separation, separation, standoff
 from .shape import fixed_orientation_target, shape_operator, validate_shape
 from sdpteam import limits
@@ -222,6 +223,7 @@ class _Epoch:
     standoff: Separation | None  # the soft standoff rows of the nominal program
     formation: tuple | None  # (shape (n, 2), orientation rad, scale cap, floor) replacing the shape
     observed: Obstacles  # the obstacles as observed (``obstacles`` may be them grown, see step)
+    aim: Separation | None = None  # the soft aiming rows (coordinator.aim), or None
 
 
 class Controller:
@@ -412,6 +414,9 @@ class Controller:
         soft = standoff(team.ids, team.proximity, start, team.max_speed * dt, obstacles,  # pragma: no mutate (the step only pre-filters pairs; a larger one adds rows no step can reach)
                         self.latency, dt, 3 * team.n if heads is not None else 2 * team.n,
                         p.standoff_time) if p.standoff_gain > 0 else None
+        aiming = (aim(team.ids, start, heads, team.fov, team.max_speed, team.max_turn, tc, trad,
+                      targets.ids, p.coverage_offset_range, p.coverage_offset_angle, 3 * team.n)
+                  if p.aim_gain > 0 and heads is not None else None)
         committed = None
         if self.latency > 0:
             # the motion the drives are committed to until the window starts: decided by the
@@ -423,7 +428,8 @@ class Controller:
         return _Epoch(state, obstacles, targets, start, heads, oc, orad, tc, trad, graphs,
                       cert.thresholds(p, graphs), sep,
                       self.orientation_at(start, waypoint) if formation is None else formation[1],
-                      self._waypoint(waypoint), committed, obs_sweep, soft, formation, observed)
+                      self._waypoint(waypoint), committed, obs_sweep, soft, formation, observed,
+                      aiming)
 
     def _graphs(self, team, start, heads, oc, oprox, tc, orad, trad, obs_sweep, scale):
         """The linearized graphs for steps of ``scale`` times the speed limits."""
@@ -526,6 +532,8 @@ class Controller:
             separation=ep.separation,
             standoff=ep.standoff,
             standoff_gain=p.standoff_gain,
+            aim=ep.aim,
+            aim_gain=p.aim_gain,
         )
 
     def _escape_program(self, ep: _Epoch, keep) -> EpochProgram:
@@ -541,7 +549,7 @@ class Controller:
                          self.hold_robust, horizon=ESCAPE_HORIZON)
         base = self._program(ep, 1.0, self._lmis(ep, 0.0, keep, variable=False))
         return replace(base, shape=None, shape_gain=0.0, goal=None, goal_weights=None,
-                       goal_gain=0.0, objective="none", smoothing_gain=1e-3, separation=sep,
+                       goal_gain=0.0, objective="none", smoothing_gain=1e-3, separation=sep, aim=None,
                        maximize_margin=True, margin_obstacles_only=not sep.robots_inside,
                        standoff_gain=0.1 * p.standoff_gain)
 

@@ -417,7 +417,7 @@ def directional_weights(
     d = np.linalg.norm(rel, axis=2)
     bearing = wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - headings[:, None])
     rng, tmin, tmax = fov[:, 0:1], fov[:, 1:2], fov[:, 2:3]
-    has = np.isfinite(rng)
+    has = ~np.isnan(rng)  # NaN: no sensor; an unlimited range (inf) is a cone too
     rng = np.where(has, rng, 0.0)
     tmin = np.where(has, tmin, 0.0)
     tmax = np.where(has, tmax, 0.0)

@@ -303,6 +303,10 @@ class ControllerParams:
     metre a robot comes closer to a moving obstacle than its tolerance plus
     standoff_time * the obstacle's max_speed, so the team gives way early; a planning aid
     outside the certificate (0 turns it off).
+    aim_gain (1/rad, 1/m): the nominal and re-acquisition programs pay aim_gain for each
+    radian a robot's directional sensor points away from the target it can cover soonest
+    (beyond the cone's certified half-width) and each metre it is out of that target's
+    range (coordinator.aim); a planning aid outside the certificate (0 turns it off).
     threat_time (s): when a moving obstacle is within its tolerance plus threat_time times its
     max_speed of a robot, the nominal program drops its network LMI and a step failing only
     connectivity is taken (reported uncertified); 0 keeps connectivity always.
@@ -337,6 +341,8 @@ class ControllerParams:
     # the cost of each metre of intrusion into it (coordinator.separation.standoff)
     standoff_time: float = 2.0
     standoff_gain: float = 10.0
+    # turning each directional sensor toward the target it can cover soonest (coordinator.aim)
+    aim_gain: float = 1.0
     # safety before connectivity (coordinator.controller): within threat_time s of a mover's
     # max_speed of its tolerance, a robot may break the radio network to get away (0: never)
     threat_time: float = 0.25
@@ -350,7 +356,7 @@ class ControllerParams:
         for name in (
             "shape_gain", "goal_gain", "scale_gain", "coverage_objective_gain", "smoothing_gain",
             "network_offset", "coverage_offset_range", "orientation_hold_radius", "coverage_offset_angle", "retry_margin",
-            "standoff_time", "standoff_gain", "threat_time",
+            "standoff_time", "standoff_gain", "aim_gain", "threat_time",
         ):
             _positive(getattr(self, name), f"controller.{name}", allow_zero=True)
         for name in ("proximity_gain", "network_gain", "network_epsilon", "coverage_gain",

@@ -90,6 +90,10 @@ class EpochProgram:
     # standoff_gain (coordinator.separation.standoff), or None
     standoff: Separation | None = None
     standoff_gain: float = 0.0
+    # soft aiming rows G x + slack >= h, slack >= 0, each radian or metre of slack costing
+    # aim_gain (coordinator.aim: sensors turned toward a target), or None
+    aim: Separation | None = None
+    aim_gain: float = 0.0
     # the safety program: maximize s with G x - s >= h (s <= MARGIN_CAP) instead of the
     # objective, on the robot-obstacle rows only when margin_obstacles_only (the robot-robot
     # rows stay G x >= h: both robots obey, only obstacles need the margin); the LMIs stay
@@ -109,6 +113,12 @@ class EpochProgram:
     @property
     def nvar(self) -> int:
         return 3 * self.n if self.headings is not None else 2 * self.n
+
+    def soft_rows(self) -> tuple[tuple[str, Separation, float], ...]:
+        """(term name, rows, gain) of every soft row set in the objective: G x + slack >= h,
+        slack >= 0, gain per unit of slack."""
+        sets = (("standoff", self.standoff, self.standoff_gain), ("aim", self.aim, self.aim_gain))
+        return tuple((k, rows, g) for k, rows, g in sets if rows is not None and len(rows) and g > 0)
 
 
 @dataclass(frozen=True)

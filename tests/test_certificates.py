@@ -599,3 +599,24 @@ def test_team_arrays_name_the_duplicate_and_see_a_cone_of_unlimited_range():
     cone = FieldOfView(math.inf, -0.5, 0.5)
     team = TeamArrays((RobotSpec("a", 1.0, 0.3, 3.0, fov=cone), RobotSpec("b", 1.0, 0.3, 3.0)))
     assert team.directional is True and not TeamArrays((RobotSpec("a", 1.0, 0.3, 3.0),)).directional
+
+
+def test_a_cone_of_unlimited_range_covers_what_lies_in_its_bearings():
+    """An unlimited range (inf) is a cone too: its coverage weight is the bearing's alone,
+    so a target 40 m ahead is covered, as the world's ground truth counts it, and one
+    beside the cone is not (it was taken for no sensor, and covered nothing)."""
+    import math
+
+    from coordinator.model import RobotSpec
+    from world.record import targets_covered
+    cone = FieldOfView(math.inf, -0.5, 0.5)
+    robots = (RobotSpec("a", 1.0, 0.3, 3.0, fov=cone, max_turn_rate=0.5), RobotSpec("b", 1.0, 0.3, 3.0))
+    params = ControllerParams(coverage_gain=40.0, coverage_offset_angle=0.1, coverage_epsilon=0.15)
+    ctrl = Controller(robots, None, params, 0.1)
+    st = TeamState([[0.0, 0.0], [1.0, 0.0]], [0.0, 0.0])
+    fovs = [{"range": math.inf, "theta_min": -0.5, "theta_max": 0.5}, None]
+    for where, covered in (([40.0, 2.0], True), ([40.0, 40.0], False)):
+        rep = ctrl.validate(st, None, Targets(("t",), [where]))
+        assert rep.certificates["coverage"].passed is covered, where
+        truth = targets_covered(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]), fovs, np.array([where]))
+        assert truth == covered

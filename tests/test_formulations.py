@@ -29,7 +29,7 @@ def objective(prog, sol):
     t = sol.terms
     return (prog.shape_gain * t.get("shape", 0.0) + prog.goal_gain * t.get("goal", 0.0)
             + t.get("gamma", 0.0) + prog.smoothing_gain * t.get("step", 0.0)
-            + prog.standoff_gain * t.get("standoff", 0.0))
+            + prog.standoff_gain * t.get("standoff", 0.0) + prog.aim_gain * t.get("aim", 0.0))
 
 
 def compare(ctrl_factory, state, obstacles=None, targets=None, rel=2e-4):
@@ -111,6 +111,24 @@ def test_coverage_maximization():
     shape = pos.copy()
     factory = lambda f: Controller(specs, shape, params, 0.2, goal=Goal([0.5, 0.0]), formulation=f)
     compare(factory, TeamState(pos, head), None, Targets(("t",), [[0.0, 0.0]], [[0.4, 0.0]]))
+
+
+def test_aiming_rows_of_robots_looking_away():
+    """Two of four robots look away from the target and one is out of range: the soft aiming
+    rows are violated at the optimum, and every formulation reaches the reference's."""
+    fov = FieldOfView(4.0, -0.35, 0.35)
+    params = ControllerParams(objective="max_coverage", network_offset=1.0, network_gain=4.0,
+                              coverage_gain=40.0, coverage_offset_angle=0.1, coverage_epsilon=0.15,
+                              coverage_objective_gain=0.5, aim_gain=2.0)
+    pos = np.array([[-2.0, -2.0], [2.0, -2.0], [2.0, 2.0], [-3.5, 3.5]])
+    head = np.arctan2(-pos[:, 1], -pos[:, 0]) + np.array([0.0, 2.0, -1.5, 0.0])
+    specs = [RobotSpec(f"r{i}", 1.0, 0.3, 8.0, max_turn_rate=0.5, fov=fov) for i in range(4)]
+    factory = lambda f: Controller(specs, pos.copy(), params, 0.2, goal=Goal([0.5, 0.0]), formulation=f)
+    st, tgt = TeamState(pos, head), Targets(("t",), [[0.0, 0.0]], [[0.4, 0.0]])
+    prog = factory(None).program(st, None, tgt)
+    assert prog.aim is not None and (prog.aim.h > 0.1).sum() >= 3  # two turns and one range short
+    base = compare(factory, st, None, tgt)
+    assert base.status == "optimal" and base.terms["aim"] > 0.1
 
 
 def test_crowded_team_with_binding_deficits():

@@ -417,8 +417,13 @@ def _coverage(sc, logs):
 
 @pytest.mark.parametrize("mode", sorted(MODES))
 @pytest.mark.parametrize("args", [dict(seed=2, legs=4, speed=1.45), dict(seed=0, speed=1.45),
-                                  dict(seed=5, speed=1.3, legs=4)], ids=["1.45-4legs", "1.45", "1.3"])
+                                  dict(seed=5, speed=1.3, legs=4), dict(seed=0, legs=4, speed=1.45),
+                                  dict(seed=10, legs=4, speed=1.45)],
+                         ids=["1.45-4legs", "1.45", "1.3", "1.45-past-a-robot", "1.45-seed10"])
 def test_a_target_faster_than_the_robots_that_turns_and_stops_stays_covered(mode, args):
+    """Seeds 0 and 10 with four legs were lost for 5-6 s without the aiming rows
+    (coverage 0.86-0.89): the target ran past the one robot covering it (0.3 m off) while
+    the others, 3-5 m away, were not turning toward it (coordinator.aim)."""
     sc = load(classes.track(**args), MODES[mode])
     logs = inprocess.run(sc, keep_substeps=True)
     check(sc, logs, min_certified=0.9)
@@ -432,11 +437,12 @@ def test_a_target_faster_than_the_robots_that_turns_and_stops_stays_covered(mode
             assert e.result.message.startswith("re-acquiring") and set(e.result.failed) <= {"coverage"}
 
 
-@pytest.mark.parametrize("args", [dict(seed=0, speed=1.45, turn=0.025), dict(seed=3, speed=1.8)],
-                         ids=["slow-turning-robots", "1.8-m-per-s"])
+@pytest.mark.parametrize("args", [dict(seed=0, speed=1.45, turn=0.025), dict(seed=4, speed=3.0)],
+                         ids=["slow-turning-robots", "3-m-per-s"])
 def test_a_lost_target_is_re_acquired_and_the_loss_reported(args):
-    """Robots that turn at the paper's 0.025 rad/s, or a target at 1.8 m/s: coverage is lost
-    while the target runs; the team moves to regain it instead of holding, and does."""
+    """Robots that turn at the paper's 0.025 rad/s, or a target at three times their speed:
+    coverage is lost while the target runs; the team moves to regain it instead of holding,
+    and does. (With the aiming rows a target at 1.8 or 2.2 m/s is never lost.)"""
     sc = load(classes.track(**args))
     logs = inprocess.run(sc, keep_substeps=True)
     check(sc, logs, min_certified=0.5)

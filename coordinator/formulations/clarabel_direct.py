@@ -187,12 +187,11 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
             v.append(np.ones(len(rows_s)))
         B.block(clarabel.NonnegativeConeT(len(sep)),
                 (np.concatenate(r), np.concatenate(c), np.concatenate(v)), -sep.h)
-    soft = prog.standoff
-    if soft is not None and len(soft) and prog.standoff_gain > 0:
+    for name, soft, gain in prog.soft_rows():
         # G x + sigma >= h, sigma >= 0: slack = G x + sigma - h = b - A z
         k = len(soft)
-        sig = B.add_var("sigma", k)
-        out["sigma"] = (sig, k)
+        sig = B.add_var(f"soft_{name}", k)
+        out[f"soft_{name}"] = (sig, k)
         G = sp.coo_matrix(soft.G)
         idx_k = np.arange(k)
         B.block(clarabel.NonnegativeConeT(k),
@@ -200,7 +199,7 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
                  np.concatenate([-G.data, -np.ones(k)])), -soft.h)
         B.block(clarabel.NonnegativeConeT(k), (idx_k, sig + idx_k, -np.ones(k)), np.zeros(k))
         for j in range(k):
-            B.cost(sig + j, prog.standoff_gain)
+            B.cost(sig + j, gain)
     if prog.shape is not None and prog.shape_gain > 0:
         zs = B.add_var("z_s")
         B.cost(zs, prog.shape_gain)
@@ -370,9 +369,9 @@ def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="",
             terms["gamma"] = -prog.scale_gain * float(z[extras["alpha"]])
         if prog.objective == "max_coverage" and "t" in B.names:
             terms["gamma"] = -prog.coverage_objective_gain * float(z[B.names["t"]])
-        if "sigma" in extras:
-            start, k = extras["sigma"]
-            terms["standoff"] = float(z[start: start + k].sum())
+        for name, _, _ in prog.soft_rows():
+            start, k = extras[f"soft_{name}"]
+            terms[name] = float(z[start: start + k].sum())
     return Solution(
         status=status, x=z[: prog.nvar] if ok else None,
         alpha=float(z[extras["alpha"]]) if ok and "alpha" in extras else None,
@@ -380,8 +379,7 @@ def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="",
         terms=terms, iterations=iterations, build_ms=build_ms, solve_ms=solve_ms,
         message=message or str(sol.status), linearized=(linearized or {}) if ok else {},
         margin=float(z[extras["s"]]) if ok and "s" in extras else None,
-        standoff_violation=(float(z[extras["sigma"][0]: extras["sigma"][0] + extras["sigma"][1]].sum())
-                            if ok and "sigma" in extras else None),
+        standoff_violation=terms.get("standoff") if ok and "soft_standoff" in extras else None,
     )
 
 

@@ -72,12 +72,12 @@ class CvxpyDense:
                         else np.ones(len(sep), bool)).astype(float)
                 lhs = lhs - margin * mask
             cons.append(lhs >= sep.h)
-        sigma = None
-        if prog.standoff is not None and len(prog.standoff) and prog.standoff_gain > 0:
-            sigma = cp.Variable(len(prog.standoff), nonneg=True, name="sigma")
-            cons.append(prog.standoff.G @ x + sigma >= prog.standoff.h)
-            obj = obj + prog.standoff_gain * cp.sum(sigma)
-            terms["standoff"] = cp.sum(sigma)
+        slack = {}
+        for name, rows, gain in prog.soft_rows():
+            slack[name] = cp.Variable(len(rows), nonneg=True, name=name)
+            cons.append(rows.G @ x + slack[name] >= rows.h)
+            obj = obj + gain * cp.sum(slack[name])
+            terms[name] = cp.sum(slack[name])
         if prog.smoothing_gain > 0:
             z_step = cp.Variable(name="z_step")
             cons.append(cp.sum(step_norms) <= z_step)
@@ -163,5 +163,5 @@ class CvxpyDense:
             solve_ms=solver_ms,
             message=str(problem.status),
             margin=float(margin.value) if ok and margin is not None else None,
-            standoff_violation=float(sigma.value.sum()) if ok and sigma is not None else None,
+            standoff_violation=float(slack["standoff"].value.sum()) if ok and "standoff" in slack else None,
         )

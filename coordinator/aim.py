@@ -1,0 +1,87 @@
+"""Aiming rows: a planning aid that turns each robot's directional sensor toward a target.
+
+The coverage LMI's edge weight f_D is a product of sigmoids (DESIGN.md 1.4). Far outside a
+cone its gradient vanishes, so neither the nominal program's coverage objective nor the
+re-acquisition program turns a robot toward a target it does not see: a target behind two
+robots gave them turn rates of exactly 0, and a target that ran past the robot covering it
+was lost for 6 s while the others, 3-5 m away, never turned.
+
+The aiming rows are soft, like the standoff rows (coordinator.separation.standoff). Each
+robot with a directional sensor aims at the target it can cover soonest. That target is
+the one with the least time to turn into the cone plus the time to come within range,
+from the robot's turn rate and speed. Let e be the target's bearing from the cone's centre
+line, w the cone's half-width and r its range, both shrunk as the coverage certificate
+shrinks them (by the offsets and the target's reach disc). Then
+
+    dtheta_i >= e - w,   -dtheta_i >= -e - w   (turn until |e - dtheta_i| <= w)
+    (p - q_i) / d . dq_i >= d - r              (come within range, linearized at q_i)
+
+with p the target's predicted place at the window's end, d its distance and each radian or
+metre short costing ``aim_gain``. A robot that already holds its target inside the shrunk
+cone pays nothing. The target moves too, so a robot whose target sits at the cone's edge
+keeps turning with it. Nothing here enters a certificate: the LMIs and exact checks decide
+safety and coverage as before.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from .graphs import wrap_angle
+from .separation import Separation
+
+
+def aim(ids: tuple[str, ...], positions: np.ndarray, headings: np.ndarray, fov: np.ndarray,
+        max_speed: np.ndarray, max_turn: np.ndarray, targets: np.ndarray,
+        target_radius: np.ndarray, target_ids: tuple[str, ...], off_r: float, off_a: float,
+        nvar: int) -> Separation | None:
+    """The aiming rows G x >= h (module docstring), labelled 'r0>t1 turn' and 'r0>t1 range'.
+
+    positions (n, 2), headings (n,): the window's start; fov (n, 3) as TeamArrays.fov
+    (NaN rows: no sensor); targets (u, 2), target_radius (u,): the targets' reach discs
+    at the window's end; nvar: the program's decision length (3 n, headings included).
+    None when no robot has a sensor or there is no target."""
+    n, u = positions.shape[0], targets.shape[0]
+    has = ~np.isnan(fov[:, 0])  # NaN: no sensor; an unlimited range (inf) is a cone too
+    if not u or not has.any():
+        return None
+    rel = targets[None, :, :] - positions[:, None, :]  # (n, u, 2)
+    d = np.linalg.norm(rel, axis=2)
+    rho = np.asarray(target_radius, float)[None, :]
+    rng, tmin, tmax = fov[:, 0:1], fov[:, 1:2], fov[:, 2:3]
+    centre = 0.5 * (tmin + tmax)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shrink = np.arcsin(np.clip(rho / np.where(d > 0, d, 1.0), 0.0, 1.0))
+    half = np.maximum(0.5 * (tmax - tmin) - off_a - shrink, 0.0)
+    reach = rng - off_r - rho  # inf for an unlimited range
+    e = wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - headings[:, None] - centre)
+    turn_short = np.maximum(np.abs(e) - half, 0.0)
+    range_short = np.where(np.isfinite(reach), np.maximum(d - reach, 0.0), 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        soon = (np.where(turn_short > 0, turn_short / max_turn[:, None], 0.0)
+                + np.where(range_short > 0, range_short / max_speed[:, None], 0.0))
+    pick = np.argmin(soon, axis=1)  # each robot's target (ties: the first)
+    rows, cols, vals, h, labels, robots = [], [], [], [], [], []
+    for i in np.flatnonzero(has):
+        j = pick[i]
+        name = f"{ids[i]}>{target_ids[j]}"
+        k = len(h)
+        # dtheta_i >= e - w and -dtheta_i >= -e - w
+        rows += [k, k + 1]
+        cols += [2 * n + i, 2 * n + i]
+        vals += [1.0, -1.0]
+        h += [e[i, j] - half[i, j], -e[i, j] - half[i, j]]
+        labels += [f"{name} turn", f"{name} turn"]
+        robots += [i, i]
+        if np.isfinite(reach[i, j]) and d[i, j] > 0:
+            k = len(h)
+            unit = rel[i, j] / d[i, j]
+            rows += [k, k]
+            cols += [2 * i, 2 * i + 1]
+            vals += [float(unit[0]), float(unit[1])]
+            h.append(d[i, j] - reach[i, j])
+            labels.append(f"{name} range")
+            robots.append(i)
+    G = sp.csr_matrix((vals, (rows, cols)), shape=(len(h), nvar))
+    return Separation(G, np.array(h), tuple(labels), robots=np.array(robots, int))
