@@ -759,3 +759,28 @@ def test_orders_are_numbered_one_by_one_across_epochs(request):
     second, _ = core.solve(1)
     seqs = [o.seq for o in first + second]
     assert seqs == list(range(seqs[0], seqs[0] + 2 * len(ids))) and seqs[0] > 1e15
+
+
+def test_the_coordinator_remembers_every_command_whose_contingency_can_still_run(request):
+    """With late_windows at its largest, K = MAX_LATE_WINDOWS, a command's contingency can
+    still run K - 1 windows after it, so every one of the last K + 2 commands (up to the
+    report's own epoch) is remembered: here epoch 0's continuation, K commands back."""
+    from coordinator.controller import MAX_LATE_WINDOWS as K
+    text = (request.config.rootpath / FORMATION).read_text().replace(
+        'mode = "lockstep"', f'mode = "realtime"\nlate_windows = {K}')
+    core = CoordinatorCore(loads(text))
+    sc, ids = core.scenario, core.scenario.robot_ids
+    L, dt = core.latency, sc.dt
+    v = (0.6, 0.0)
+    core._order("r5", 0, 0.0, v, 0.0, True, "optimal", (0.0, dt), windows=K)
+    for epoch in range(1, K + 1):  # every later command held
+        core._order("r5", epoch, epoch * dt, (0.0, 0.0), 0.0, True, "optimal", (0.0, dt), windows=0)
+    core.set_live(set(ids))
+    core.offer(report(sc, "r5", K, drive=v))  # its drive in window K - 1: epoch 0's last
+    assert core.reports["r5"].drive_epoch == K - 1
+    core.set_live(set(ids) - {"r5"})
+    obs = core.lost_obstacles(core.lost)
+    a = np.array(sc.robot("r5").position) + [0.6 * L, 0.0]
+    b = a + [0.6 * dt * 1, 0.0]  # one window of epoch 0's contingency left
+    np.testing.assert_allclose(obs.positions[0], (a + b) / 2)
+    assert obs.radius[0] == pytest.approx(np.linalg.norm(b - a) / 2)
