@@ -49,6 +49,11 @@ from .model import Obstacles
 
 log = logging.getLogger(__name__)
 
+# the commands remembered per robot: a contingency can still run late_windows - 1 windows
+# after its command (at most MAX_LATE_WINDOWS - 1), and the report's own epoch comes after
+# the drive's window (test_the_coordinator_remembers_every_command_whose_contingency_can_still_run)
+SENT_MEMORY = MAX_LATE_WINDOWS + 2
+
 
 @dataclass(frozen=True)
 class Reported:
@@ -386,7 +391,7 @@ class CoordinatorCore:
     def _order(self, rid, epoch, t, v, turn, certified, status, window, windows=0) -> Order:
         """The next order to ``rid``: its contingency continues it ``windows`` windows (0: hold)."""
         self._seq += 1
-        sent = self._sent.setdefault(rid, deque(maxlen=MAX_LATE_WINDOWS + 2))
+        sent = self._sent.setdefault(rid, deque(maxlen=SENT_MEMORY))  # pragma: no mutate (an unbounded memory only adds commands whose contingency is over)
         sent.append((epoch, v, windows))
         if self._first is None:
             self._first = epoch

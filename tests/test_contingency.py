@@ -645,6 +645,31 @@ def test_a_contingency_is_covered_only_where_the_certified_step_before_listed_it
     assert s["uncovered_windows"] == {"a": 1, "b": 3}
 
 
+
+def test_continuations_no_certificate_listed_stay_uncovered_window_after_window():
+    """Drives that run a contingency of two windows where nothing certified it: after an
+    uncertified step (a and b), or past the one window its certified step listed (b). Every
+    window the certified step did not list is uncovered, the second as the first, and no
+    epoch with one is certified; a drive the step listed for both windows (a, then) is
+    covered in both."""
+    core = WorldCore(scenario.loads(WORLD.format(K=2)))
+    for rid in ("a", "b"):
+        core.schedule(rid, 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue", then_windows=2)
+    core.step(0, _diag(certified=False, continues=["a", "b"], continue_windows={"a": 2, "b": 2}))
+    recs = [core.step(k, _diag(active=["a", "b"])) for k in (1, 2)]
+    assert [r["applied"] for r in recs] == [["continue", "continue"]] * 2
+    assert [r["uncovered"] for r in recs] == [["a", "b"], ["a", "b"]]
+    assert not any(r["certified"] for r in recs)
+    listed = WorldCore(scenario.loads(WORLD.format(K=2)))
+    for rid in ("a", "b"):
+        listed.schedule(rid, 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01, then="continue", then_windows=2)
+    listed.step(0, _diag(continues=["a", "b"], continue_windows={"a": 2, "b": 1}))
+    recs = [listed.step(k, _diag()) for k in (1, 2)]
+    assert [r["uncovered"] for r in recs] == [[], ["b"]]
+    assert [r["certified"] for r in recs] == [True, False]
+    assert listed.summary()["uncovered_windows"] == {"b": 1}
+
+
 def test_holds_after_a_certified_step_are_covered_for_as_many_windows_as_claimed_and_no_more():
     core = WorldCore(scenario.loads(WORLD.format(K=1)))
     for rid in ("a", "b"):
@@ -676,6 +701,21 @@ def test_an_epoch_without_a_decision_is_certified_only_by_the_contingencies_cove
     assert rec["applied"] == ["continue", "none"] and rec["uncovered"] == [] and rec["certified"] is True
     rec = core.step(2, None)
     assert rec["uncovered"] == ["a", "b"] and rec["certified"] is False
+
+
+
+def test_an_epoch_without_a_decision_certifies_no_command_run_in_it():
+    """The coordinator's record of epoch 1 never came, but a command of epoch 1 reached a's
+    drive: nothing certified that step, so the epoch is not certified, though b's hold is
+    covered by epoch 0's certificate."""
+    core = WorldCore(scenario.loads(WORLD.format(K=1)))
+    for rid in ("a", "b"):
+        core.schedule(rid, 0, (0.2, 0.0), 0.0, "command", (0.1, 0.6), 0.01)
+    core.step(0, _diag(holds_after={"a": 1, "b": 1}))
+    core.schedule("a", 1, (0.0, 0.2), 0.0, "command", (0.6, 1.1), 0.01)
+    rec = core.step(1, None)
+    assert rec["applied"] == ["command", "none"] and rec["uncovered"] == []
+    assert rec["certified"] is False
 
 
 def test_holds_are_covered_in_a_row_for_as_many_windows_as_the_step_claimed():
