@@ -259,9 +259,9 @@ class WorldCore:
         uncovered = []
         for i, rid in enumerate(w.robot_ids):
             # (windows of continuation, then windows of holding) the last certified step covers
-            go, left = self._cover.get(rid, (0, 0))
+            go, left = self._cover.get(rid, (0, 0))  # pragma: no mutate (every epoch sets every robot's cover: the default is read in the first only, where no drive continues)
             if reasons[i] == CONTINUED:  # covered only where the step before certified it
-                self._cover[rid] = (go - 1, left) if go > 0 else (0, 0)
+                self._cover[rid] = (go - 1, left) if go > 0 else (0, 0)  # pragma: no mutate (go >= 0, or always: a negative go covers nothing, as 0 does; the else's (0, 0) is pinned by test_continuations_no_certificate_listed_stay_uncovered_window_after_window)
                 if rid in active and go <= 0:
                     uncovered.append(rid)
             elif reasons[i] in HELD:
