@@ -62,26 +62,28 @@ def aim(ids: tuple[str, ...], positions: np.ndarray, headings: np.ndarray, fov: 
         soon = (np.where(turn_short > 0, turn_short / max_turn[:, None], 0.0)
                 + np.where(range_short > 0, range_short / max_speed[:, None], 0.0))
     pick = np.argmin(soon, axis=1)  # each robot's target (ties: the first)
-    rows, cols, vals, h, labels, robots = [], [], [], [], [], []
-    for i in np.flatnonzero(has):
-        j = pick[i]
-        name = f"{ids[i]}>{target_ids[j]}"
-        k = len(h)
-        # dtheta_i >= e - w and -dtheta_i >= -e - w
-        rows += [k, k + 1]
-        cols += [2 * n + i, 2 * n + i]
-        vals += [1.0, -1.0]
-        h += [e[i, j] - half[i, j], -e[i, j] - half[i, j]]
-        labels += [f"{name} turn", f"{name} turn"]
-        robots += [i, i]
-        if np.isfinite(reach[i, j]) and d[i, j] > 0:
-            k = len(h)
-            unit = rel[i, j] / d[i, j]
-            rows += [k, k]
-            cols += [2 * i, 2 * i + 1]
-            vals += [float(unit[0]), float(unit[1])]
-            h.append(d[i, j] - reach[i, j])
-            labels.append(f"{name} range")
-            robots.append(i)
+    sel = np.flatnonzero(has)
+    j = pick[sel]
+    e_s, w_s, d_s, r_s = e[sel, j], half[sel, j], d[sel, j], reach[sel, j]
+    ranged = np.isfinite(r_s) & (d_s > 0)
+    m, k = len(sel), int(ranged.sum())
+    # rows: per robot its two turn rows (2 i, 2 i + 1), then the range rows of those in range
+    turn_rows = np.arange(2 * m)
+    turn_cols = np.repeat(2 * n + sel, 2)
+    turn_vals = np.tile([1.0, -1.0], m)
+    turn_h = np.column_stack([e_s - w_s, -e_s - w_s]).ravel()
+    rsel = sel[ranged]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        unit = rel[rsel, j[ranged]] / d_s[ranged][:, None]
+    range_rows = np.repeat(2 * m + np.arange(k), 2)
+    range_cols = np.column_stack([2 * rsel, 2 * rsel + 1]).ravel()
+    rows = np.concatenate([turn_rows, range_rows])
+    cols = np.concatenate([turn_cols, range_cols])
+    vals = np.concatenate([turn_vals, unit.ravel()])
+    h = np.concatenate([turn_h, d_s[ranged] - r_s[ranged]])
+    names = [f"{ids[i]}>{target_ids[t]}" for i, t in zip(sel, j)]
+    labels = tuple(f"{nm} turn" for nm in names for _ in (0, 1)) + tuple(
+        f"{names[q]} range" for q in np.flatnonzero(ranged))
+    robots = np.concatenate([np.repeat(sel, 2), rsel]).astype(int)
     G = sp.csr_matrix((vals, (rows, cols)), shape=(len(h), nvar))
-    return Separation(G, np.array(h), tuple(labels), robots=np.array(robots, int))
+    return Separation(G, h, labels, robots=robots)

@@ -67,7 +67,9 @@ def test_each_robot_aims_at_the_target_it_can_cover_soonest():
     # c's cone has an unlimited range: a cone all the same, without a range row
     assert "c>t turn" in got and not any(k.startswith("c>") and "range" in k for k in got)
     assert not any(k.startswith("d>") for k in got)  # no sensor, no row
-    assert list(rows.robots) == [i for i in (0, 0, 0, 1, 1, 1, 2, 2)]
+    # each row's robot is its label's
+    assert [ids[i] for i in rows.robots] == [label.split(">")[0] for label in rows.labels]
+    assert sorted(rows.robots) == [0, 0, 0, 1, 1, 1, 2, 2]
 
 
 def test_a_target_inside_the_shrunk_cone_costs_nothing():
