@@ -23,7 +23,10 @@ covering every segment from A to those ends (the disc through the corners of the
 bounding box) with its own proximity tolerance. The others' plans are also safe with any
 robot holding instead of moving (the controller's hold-robust checks) or continuing (a
 continuation clears every other robot's reach), so the epoch in which an agent dies is
-covered too.
+covered too. A robot lost before it ever reported to this coordinator is at its scenario
+start if this coordinator commanded the team from the run's first epoch; a coordinator that
+restarted mid-run knows nothing of it, and models it as the disc its max_speed covers from
+its start since the run began, up to the end of the window it plans.
 
 A lost robot whose agent is back rejoins once it has reported an observation of the team's
 tick, if every certificate holds with it in the team at that state; until then it stays an
@@ -263,15 +266,25 @@ class CoordinatorCore:
 
     def lost_obstacles(self, lost) -> Obstacles:
         """Lost robots as static obstacles covering every place they can stop at (module
-        docstring); a robot that never reported is at its scenario start."""
+        docstring). A robot that never reported to this coordinator is at its scenario start
+        if this coordinator has commanded the team since the run's first epoch (nobody else
+        ever commanded it); otherwise (it restarted mid-run) it may be anywhere its speed
+        took it since the run began, up to the end of the window now planned."""
         ids, pos, rad, prox = [], [], [], []
         L, dt = self.latency, self.scenario.dt
+        now = max((rep.t for rep in self.reports.values()), default=0.0)
         for r in self.scenario.robots:
             if r.id not in lost:
                 continue
             rep = self.reports.get(r.id)
             if rep is None:
                 ends = [np.array(r.position)]
+                if self._first != 0 and now > 0:
+                    ids.append(f"lost:{r.id}")
+                    pos.append(np.array(r.position, float))
+                    rad.append(r.max_speed * (now + L + dt))
+                    prox.append(r.proximity)
+                    continue
             else:
                 a = np.array(rep.pose[:2]) + L * np.array(rep.drive_velocity)
                 ends = [a]

@@ -784,3 +784,41 @@ def test_the_coordinator_remembers_every_command_whose_contingency_can_still_run
     b = a + [0.6 * dt * 1, 0.0]  # one window of epoch 0's contingency left
     np.testing.assert_allclose(obs.positions[0], (a + b) / 2)
     assert obs.radius[0] == pytest.approx(np.linalg.norm(b - a) / 2)
+
+
+def test_a_robot_a_restarted_coordinator_never_heard_of_may_be_anywhere_its_speed_took_it(request):
+    """r5's agent was alive when this coordinator (started at tick 50, t = 5 s) came up,
+    and died before r5 reported to it: r5 may be anywhere within max_speed * (t + L + dt)
+    of its start. A coordinator that commanded the team from epoch 0 knows nobody ever
+    moved r5 (it never reported): it is at its start."""
+    text = (request.config.rootpath / FORMATION).read_text().replace('mode = "lockstep"', 'mode = "realtime"')
+    late = CoordinatorCore(loads(text))
+    sc, ids = late.scenario, late.scenario.robot_ids
+    L, dt = late.latency, sc.dt
+    late.set_live(set(ids))
+    late.set_live(set(ids) - {"r5"})
+    for rid in ids:
+        if rid != "r5":
+            late.offer(report(sc, rid, 50))
+    reach = sc.robot("r5").max_speed * (50 * dt + L + dt)
+    obs = late.lost_obstacles(late.lost)
+    assert obs.ids == ("lost:r5",)
+    np.testing.assert_allclose(obs.positions[0], sc.robot("r5").position)
+    assert obs.radius[0] == pytest.approx(reach)
+    late.solve(50)  # its first command is for epoch 50: still nothing known of r5
+    assert late.lost_obstacles(late.lost).radius[0] == pytest.approx(reach)
+    # from the run's start: r5 never reported, so nobody ever commanded it
+    core = CoordinatorCore(loads(text))
+    core.set_live(set(ids))
+    core.set_live(set(ids) - {"r5"})
+    for rid in ids:
+        if rid != "r5":
+            core.offer(report(sc, rid, 0))
+    assert core.lost_obstacles(core.lost).radius[0] == 0.0  # tick 0, nothing sent yet
+    core.solve(0)
+    for rid in ids:
+        if rid != "r5":
+            core.offer(report(sc, rid, 50))
+    obs = core.lost_obstacles(core.lost)
+    np.testing.assert_allclose(obs.positions[0], sc.robot("r5").position)
+    assert obs.radius[0] == 0.0
