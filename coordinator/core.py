@@ -196,11 +196,14 @@ class CoordinatorCore:
 
     def set_live(self, live: set[str]) -> bool:
         """The robots whose agents are alive now. A robot seen alive before and not now is
-        lost (one never seen is not up yet). Returns True when robots were lost: the
+        lost (one never seen is not up yet, until the run is past its first tick: then its
+        agent is gone, and the robot is lost too). Returns True when robots were lost: the
         controller is then rebuilt for the others. A lost robot whose agent is back
         rejoins in :meth:`solve`, once it has reported and the team certifies with it."""
         self._live = set(live) & set(self.ids)
         self._seen |= self._live
+        if self._underway():  # the world waits for every agent before its first tick: one
+            self._seen = set(self.ids)  # not alive once the run is under way is gone, not late
         gone = sorted(r for r in self._seen if r not in live and r not in self.lost)
         if not gone:
             return False
@@ -211,6 +214,11 @@ class CoordinatorCore:
         log.warning("coordinator: lost %s; controlling %d of %d robots", ", ".join(gone),
                     len(self.active), len(self.ids))
         return True
+
+    def _underway(self) -> bool:
+        """Whether the run is past its first tick (announced or reported): a coordinator
+        that sees this restarted mid-run."""
+        return (self.world_tick or 0) > 0 or any(rep.tick > 0 for rep in self.reports.values())
 
     def _control(self, team: tuple[str, ...], controller=None) -> None:
         self.active = team

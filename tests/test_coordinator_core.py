@@ -822,3 +822,35 @@ def test_a_robot_a_restarted_coordinator_never_heard_of_may_be_anywhere_its_spee
     obs = core.lost_obstacles(core.lost)
     np.testing.assert_allclose(obs.positions[0], sc.robot("r5").position)
     assert obs.radius[0] == 0.0
+
+
+def test_a_coordinator_that_comes_up_mid_run_does_not_wait_for_a_dead_agent(request):
+    """The world waits for every agent before its first tick, so an agent a coordinator
+    never saw alive once the run is past tick 0 is gone: its robot is lost (the disc of
+    everywhere it can be), and the others are commanded; before the first tick it is only
+    not up yet."""
+    text = (request.config.rootpath / FORMATION).read_text()
+    early = CoordinatorCore(loads(text))
+    sc, ids = early.scenario, early.scenario.robot_ids
+    early.announce(0)
+    early.set_live(set(ids) - {"r5"})
+    assert early.lost == set() and "r5" in early.active  # not up yet
+    late = CoordinatorCore(loads(text))
+    late.announce(50)
+    late.set_live(set(ids) - {"r5"})
+    assert late.lost == {"r5"} and "r5" not in late.active
+    for rid in ids:
+        if rid != "r5":
+            late.offer(report(sc, rid, 50))
+    assert late.ready_tick() == 50
+    orders, rec = late.solve(50)
+    assert sorted(o.robot for o in orders) == sorted(set(ids) - {"r5"}) and rec["lost"] == ["r5"]
+    assert late.lost_obstacles(late.lost).radius[0] == pytest.approx(
+        sc.robot("r5").max_speed * (50 * sc.dt + late.latency + sc.dt))
+    # the same from the reports alone (an announcement not heard yet)
+    heard = CoordinatorCore(loads(text))
+    for rid in ids:
+        if rid != "r5":
+            heard.offer(report(sc, rid, 50))
+    heard.set_live(set(ids) - {"r5"})
+    assert heard.lost == {"r5"}
