@@ -306,7 +306,7 @@ class CoordinatorCore:
                 left = [w - (rep.drive_epoch - e) for e, _, w in sent if e <= rep.drive_epoch]
                 if rep.drive_epoch >= 0:
                     left.append(self._unknown_windows(rep.drive_epoch))
-                more = max(left, default=0)
+                more = max(left, default=0)  # pragma: no mutate (left is empty only for a holding drive, drive_epoch -1, whose velocity is 0)
                 if more > 0:  # pragma: no mutate (a continuation of 0 windows ends at a, already there)
                     ends.append(a + dt * more * np.array(rep.drive_velocity))
             # every stop lies on a segment from a to one of the ends: the disc around the
@@ -326,7 +326,7 @@ class CoordinatorCore:
         epochs before its first (a coordinator that restarted mid-run, or started after the
         world's first ticks); the newest of them, epoch first - 1, may have continued for
         late_windows windows. None exist when its first command was for epoch 0."""
-        first = window + 1 if self._first is None else min(self._first, window + 1)
+        first = window + 1 if self._first is None else min(self._first, window + 1)  # pragma: no mutate (any first above the window gives late_windows: max(0, .) clamps)
         if first <= 0:
             return 0
         return self.scenario.late_windows - max(0, window - first + 1)

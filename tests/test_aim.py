@@ -131,3 +131,18 @@ def test_a_robot_beside_the_cone_keeps_turning_with_its_target():
     assert r.turn_rates[1] < -0.45, r.turn_rates
     # r0 follows the target's upward motion
     assert r.turn_rates[0] > 0.0, r.turn_rates
+
+
+def test_the_nominal_and_re_acquisition_programs_aim_and_the_safety_program_does_not():
+    """The aiming rows and their gain go into the nominal (every rung) and re-acquisition
+    programs; the safety program maximizes its margin alone."""
+    ctrl = _watchers(1.5)
+    st = TeamState([[0.0, 0.0], [1.0, 0.0]], [0.0, 0.0])
+    target = Targets(("t",), [[-2.0, 1.5]])
+    ep = ctrl._epoch(st, *ctrl._check(st, None, target), None)
+    assert ep.aim is not None and len(ep.aim) == 6
+    for prog in (ctrl._program(ep, 1.0, ()), ctrl._program(ep, 0.25, ()), ctrl._reacquire_program(ep, None)):
+        assert prog.aim is ep.aim and prog.aim_gain == 1.5
+    assert ctrl._escape_program(ep, None).aim is None
+    off = _watchers(0.0)
+    assert off._epoch(st, *off._check(st, None, target), None).aim is None

@@ -286,8 +286,23 @@ def test_a_coordinator_that_restarted_allows_the_commands_before_its_first(reque
         centre, radius = extent(tick)
         np.testing.assert_allclose(centre, (a + b) / 2)
         assert radius == pytest.approx(np.linalg.norm(b - a) / 2), tick
+    # restarted at epoch 1: the unknown command of epoch 0 may still run in windows 0 to
+    # K - 1, all K windows in window 0 (its own), K - 1 in window 1
+    one = CoordinatorCore(loads(text))
+    one._order("r5", 1, dt, (0.0, 0.0), 0.0, True, "optimal", (0.0, dt), windows=0)
+    for tick, more in ((1, K), (2, K - 1)):
+        one.set_live(set(ids))
+        one.offer(report(one.scenario, "r5", tick, drive=(0.6, 0.0)))
+        one.set_live(set(ids) - {"r5"})
+        assert one.lost_obstacles(one.lost).radius[0] == pytest.approx(0.6 * dt * more / 2), tick
     # the same hold from a coordinator that started with the run (first command for
-    # epoch 0): nothing older exists, so a drive in window f has no continuation left
+    # epoch 0): nothing older exists, so a drive in window 0 or f has no continuation left
+    zero = CoordinatorCore(loads(text))
+    zero._order("r5", 0, 0.0, (0.0, 0.0), 0.0, True, "optimal", (0.0, dt), windows=0)
+    zero.set_live(set(ids))
+    zero.offer(report(zero.scenario, "r5", 1, drive=(0.6, 0.0)))  # its drive in window 0
+    zero.set_live(set(ids) - {"r5"})
+    assert zero.lost_obstacles(zero.lost).radius[0] == 0.0
     started = CoordinatorCore(loads(text))
     started._order("r5", 0, 0.0, (0.6, 0.0), 0.0, True, "optimal", (0.0, dt), windows=0)
     started._order("r5", f, f * dt, (0.0, 0.0), 0.0, True, "optimal", (0.0, dt), windows=0)
