@@ -24,9 +24,12 @@ bounding box) with its own proximity tolerance. The others' plans are also safe 
 robot holding instead of moving (the controller's hold-robust checks) or continuing (a
 continuation clears every other robot's reach), so the epoch in which an agent dies is
 covered too. A robot lost before it ever reported to this coordinator is at its scenario
-start if this coordinator commanded the team from the run's first epoch; a coordinator that
-restarted mid-run knows nothing of it, and models it as the disc its max_speed covers from
-its start since the run began, up to the end of the window it plans.
+start if nobody can have moved it (this coordinator commanded the team from the run's first
+epoch, or the run has not passed its first tick). A coordinator that restarted mid-run
+knows nothing of such a robot: it solves no tick and commands nobody until the robot
+reports (the drives finish their windows and hold). Commanding the others
+around the disc of everywhere it could be was tried: with the disc over the whole block,
+the recovery from inside it moved robots into each other.
 
 A lost robot whose agent is back rejoins once it has reported an observation of the team's
 tick, if every certificate holds with it in the team at that state; until then it stays an
@@ -196,14 +199,11 @@ class CoordinatorCore:
 
     def set_live(self, live: set[str]) -> bool:
         """The robots whose agents are alive now. A robot seen alive before and not now is
-        lost (one never seen is not up yet, until the run is past its first tick: then its
-        agent is gone, and the robot is lost too). Returns True when robots were lost: the
+        lost (one never seen is not up yet). Returns True when robots were lost: the
         controller is then rebuilt for the others. A lost robot whose agent is back
         rejoins in :meth:`solve`, once it has reported and the team certifies with it."""
         self._live = set(live) & set(self.ids)
         self._seen |= self._live
-        if self._underway():  # the world waits for every agent before its first tick: one
-            self._seen = set(self.ids)  # not alive once the run is under way is gone, not late
         gone = sorted(r for r in self._seen if r not in live and r not in self.lost)
         if not gone:
             return False
@@ -215,10 +215,16 @@ class CoordinatorCore:
                     len(self.active), len(self.ids))
         return True
 
-    def _underway(self) -> bool:
-        """Whether the run is past its first tick (announced or reported): a coordinator
-        that sees this restarted mid-run."""
-        return (self.world_tick or 0) > 0 or any(rep.tick > 0 for rep in self.reports.values())
+    def _placed(self, rid: str) -> bool:
+        """Whether this coordinator knows where ``rid`` can be: it reported, or nobody
+        can have moved it since the run's start (this coordinator commanded from epoch 0,
+        or the run has not passed its first tick). A lost robot whose agent went before a
+        restarted coordinator heard from it is not placed: no tick is solved until it is
+        (ready_tick)."""
+        if rid in self.reports or self._first == 0:
+            return True
+        return self._first is None and not ((self.world_tick or 0) > 0
+                                            or any(rep.tick > 0 for rep in self.reports.values()))
 
     def _control(self, team: tuple[str, ...], controller=None) -> None:
         self.active = team
@@ -265,6 +271,8 @@ class CoordinatorCore:
         team = self.active or tuple(r for r in self.ids if r in self.lost & self._live)
         if not team or any(r not in self.reports for r in team):
             return None
+        if not all(self._placed(r) for r in self.lost):  # nothing says where it can be: wait
+            return None
         ticks = {self.reports[r].tick for r in team}
         if len(ticks) == 1:
             t = ticks.pop()
@@ -274,25 +282,16 @@ class CoordinatorCore:
 
     def lost_obstacles(self, lost) -> Obstacles:
         """Lost robots as static obstacles covering every place they can stop at (module
-        docstring). A robot that never reported to this coordinator is at its scenario start
-        if this coordinator has commanded the team since the run's first epoch (nobody else
-        ever commanded it); otherwise (it restarted mid-run) it may be anywhere its speed
-        took it since the run began, up to the end of the window now planned."""
+        docstring). A lost robot that never reported to this coordinator is at its scenario
+        start: nobody can have moved it (no tick is solved otherwise, _placed)."""
         ids, pos, rad, prox = [], [], [], []
         L, dt = self.latency, self.scenario.dt
-        now = max((rep.t for rep in self.reports.values()), default=0.0)
         for r in self.scenario.robots:
             if r.id not in lost:
                 continue
             rep = self.reports.get(r.id)
             if rep is None:
                 ends = [np.array(r.position)]
-                if self._first != 0 and now > 0:
-                    ids.append(f"lost:{r.id}")
-                    pos.append(np.array(r.position, float))
-                    rad.append(r.max_speed * (now + L + dt))
-                    prox.append(r.proximity)
-                    continue
             else:
                 a = np.array(rep.pose[:2]) + L * np.array(rep.drive_velocity)
                 ends = [a]

@@ -801,71 +801,45 @@ def test_the_coordinator_remembers_every_command_whose_contingency_can_still_run
     assert obs.radius[0] == pytest.approx(np.linalg.norm(b - a) / 2)
 
 
-def test_a_robot_a_restarted_coordinator_never_heard_of_may_be_anywhere_its_speed_took_it(request):
-    """r5's agent was alive when this coordinator (started at tick 50, t = 5 s) came up,
-    and died before r5 reported to it: r5 may be anywhere within max_speed * (t + L + dt)
-    of its start. A coordinator that commanded the team from epoch 0 knows nobody ever
-    moved r5 (it never reported): it is at its start."""
+def test_a_robot_a_restarted_coordinator_never_heard_from_is_waited_for(request):
+    """r5's agent was alive when this coordinator (started at tick 50) came up, and went
+    before r5 reported to it: nothing says where r5 is, so no tick is ready: the
+    coordinator waits for r5's report and commands nobody. A coordinator
+    that commanded the team from epoch 0 knows nobody ever moved r5 (it never reported):
+    r5 is lost at its start, and the others are commanded."""
     text = (request.config.rootpath / FORMATION).read_text().replace('mode = "lockstep"', 'mode = "realtime"')
     late = CoordinatorCore(loads(text))
     sc, ids = late.scenario, late.scenario.robot_ids
-    L, dt = late.latency, sc.dt
     late.set_live(set(ids))
-    late.set_live(set(ids) - {"r5"})
     for rid in ids:
         if rid != "r5":
             late.offer(report(sc, rid, 50))
-    reach = sc.robot("r5").max_speed * (50 * dt + L + dt)
-    obs = late.lost_obstacles(late.lost)
-    assert obs.ids == ("lost:r5",)
-    np.testing.assert_allclose(obs.positions[0], sc.robot("r5").position)
-    assert obs.radius[0] == pytest.approx(reach)
-    late.solve(50)  # its first command is for epoch 50: still nothing known of r5
-    assert late.lost_obstacles(late.lost).radius[0] == pytest.approx(reach)
+    late.set_live(set(ids) - {"r5"})
+    assert late.lost == {"r5"} and late.ready_tick() is None
+    late.announce(51)  # whatever the order in which it learns of the loss and of the run
+    for rid in ids:
+        if rid != "r5":
+            late.offer(report(sc, rid, 51))
+    assert late.ready_tick() is None
+    # before the run's first tick nobody can have moved it either
+    start = CoordinatorCore(loads(text))
+    start.set_live(set(ids))
+    assert start.set_live(set(ids) - {"r5"}) is True and start.lost == {"r5"}
+    for rid in ids:
+        if rid != "r5":
+            start.offer(report(sc, rid, 0))
+    assert start.ready_tick() == 0
     # from the run's start: r5 never reported, so nobody ever commanded it
     core = CoordinatorCore(loads(text))
     core.set_live(set(ids))
-    core.set_live(set(ids) - {"r5"})
     for rid in ids:
         if rid != "r5":
             core.offer(report(sc, rid, 0))
-    assert core.lost_obstacles(core.lost).radius[0] == 0.0  # tick 0, nothing sent yet
+    assert core.set_live(set(ids) - {"r5"}) is True
     core.solve(0)
     for rid in ids:
         if rid != "r5":
             core.offer(report(sc, rid, 50))
     obs = core.lost_obstacles(core.lost)
     np.testing.assert_allclose(obs.positions[0], sc.robot("r5").position)
-    assert obs.radius[0] == 0.0
-
-
-def test_a_coordinator_that_comes_up_mid_run_does_not_wait_for_a_dead_agent(request):
-    """The world waits for every agent before its first tick, so an agent a coordinator
-    never saw alive once the run is past tick 0 is gone: its robot is lost (the disc of
-    everywhere it can be), and the others are commanded; before the first tick it is only
-    not up yet."""
-    text = (request.config.rootpath / FORMATION).read_text()
-    early = CoordinatorCore(loads(text))
-    sc, ids = early.scenario, early.scenario.robot_ids
-    early.announce(0)
-    early.set_live(set(ids) - {"r5"})
-    assert early.lost == set() and "r5" in early.active  # not up yet
-    late = CoordinatorCore(loads(text))
-    late.announce(50)
-    late.set_live(set(ids) - {"r5"})
-    assert late.lost == {"r5"} and "r5" not in late.active
-    for rid in ids:
-        if rid != "r5":
-            late.offer(report(sc, rid, 50))
-    assert late.ready_tick() == 50
-    orders, rec = late.solve(50)
-    assert sorted(o.robot for o in orders) == sorted(set(ids) - {"r5"}) and rec["lost"] == ["r5"]
-    assert late.lost_obstacles(late.lost).radius[0] == pytest.approx(
-        sc.robot("r5").max_speed * (50 * sc.dt + late.latency + sc.dt))
-    # the same from the reports alone (an announcement not heard yet)
-    heard = CoordinatorCore(loads(text))
-    for rid in ids:
-        if rid != "r5":
-            heard.offer(report(sc, rid, 50))
-    heard.set_live(set(ids) - {"r5"})
-    assert heard.lost == {"r5"}
+    assert obs.radius[0] == 0.0 and core.ready_tick() == 50

@@ -193,6 +193,40 @@ def test_a_robot_lost_at_tolerance_spacing(mode, phase, goal):
     assert moved.max() > 0.5  # the others drove on around it
 
 
+
+@pytest.mark.parametrize("mode", sorted(MODES))
+@pytest.mark.parametrize("heard", [True, False], ids=["heard-of", "never-heard-of"])
+def test_a_robot_lost_as_the_coordinator_restarts_at_tolerance_spacing(mode, heard):
+    """The coordinator restarts (a fresh process: no reports, no record of what it sent)
+    while the block drives at tolerance spacing, and r1's agent dies: after reporting to
+    the new coordinator once (heard of: the others are commanded around it), or before its
+    agent was ever alive for it (never heard of: it waits for r1 and commands nobody). From
+    the ground truth at every substep: nobody inside a tolerance, no contact."""
+    from coordinator.core import CoordinatorCore
+    sc = load(TIGHT.format(gx=5.0, gy=0.2), MODES[mode])
+    team = inprocess.Team(sc)
+    logs = [team.epoch(k, keep_substeps=True) for k in range(8)]
+    team.coordinator = CoordinatorCore(sc)  # the restart: it learns who is alive first
+    team.coordinator.set_live(set(team.alive))
+    if heard:
+        logs.append(team.epoch(8, keep_substeps=True))
+        team.kill("r1")
+    else:
+        team.kill("r1")
+        logs.append(team.epoch(8, keep_substeps=True))
+    logs += [team.epoch(k, keep_substeps=True) for k in range(9, sc.epochs)]
+    if heard:
+        check(sc, logs, 0.3)
+        assert "r1" in team.coordinator.lost
+        assert sum(e.result is not None for e in logs[9:]) >= 0.9 * len(logs[9:])  # commanded on
+    else:
+        rr, ro, bad = ground_truth_margins(sc, logs)
+        assert not bad and sum(e.record["contacts"] for e in logs) == 0
+        assert "r1" in team.coordinator.lost and all(e.result is None for e in logs[8:])
+        assert not any(e.record["certified"] for e in logs[9:])  # nothing certified what ran
+    assert all(e.record["applied"][1] in ("lost", "continue", "none", "late") for e in logs[10:])
+
+
 def _candidate_steps(ctrl, state, rng, samples=300):
     """Steps to try: each robot alone in 16 directions at full and half speed, and random
     team steps inside the speed limits."""
