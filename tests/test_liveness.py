@@ -333,17 +333,21 @@ def test_over_zenoh_in_real_time_a_gap_in_single_file_is_passed(tmp_path):
     through the single-file gap, and the ground truth says so."""
     from .test_realtime import run
     path = tmp_path / "gap.toml"
-    # the allowance is declared above this machine's command latency under load (median
-    # 23 ms alone, 45 ms with both cores busy): at the default dt/2 = 50 ms a loaded machine
-    # made most windows late and the team stood in the gap, a timing stall (reported as
-    # one), not the liveness this test is about
-    # 450 epochs: in a slow phase of this VM (command latency median 78 ms, 9 % of the
-    # windows late) the passage takes longer than the 300 that a fast phase needs
-    path.write_text(classes.gap(seed=0, width=0.2, mode="realtime", epochs=450)
-                    .replace('mode = "realtime"', 'mode = "realtime"\nlatency = 0.08'))
+    # epochs of 0.2 s (5 Hz), the allowance 0.15 s: the test is about the liveness of the
+    # passage, not about the machine's speed. At 10 Hz with 0.08 s a fast phase of this VM
+    # passed (command latency median 23 ms alone); in a slow one (median 78-97 ms) the
+    # coordinator missed most ticks (319 of 450 epochs without a decision on CI) and the
+    # team stood in the gap: a timing stall (reported as one), not what this test is about
+    path.write_text(classes.gap(seed=0, width=0.2, mode="realtime", epochs=225)
+                    .replace("dt = 0.1", "dt = 0.2")
+                    .replace('mode = "realtime"', 'mode = "realtime"\nlatency = 0.15'))
     sc = scenario.load(str(path))
-    assert sc.latency == 0.08
+    assert sc.latency == 0.15 and sc.dt == 0.2
     err, header, recs, summary = run(path, tmp_path / "run")
+    lat = summary["latency_s"]
+    print(f"gap in real time: command latency median {1e3 * lat['median']:.0f} ms (allowance "
+          f"{1e3 * lat['allowance']:.0f} ms), {100 * summary['late_fraction']:.1f} % of the windows late, "
+          f"{summary['statuses'].get('no_diagnostics', 0)} epochs without a decision")
     assert summary["outcome"] == "reached" and "outcome: reached" in err, (summary["stalled"], err[-2000:])
     assert summary["collisions"] == 0
     q = np.array(recs[-1]["robots"])[:, :2]
@@ -357,14 +361,17 @@ def test_over_zenoh_in_real_time_a_gap_in_single_file_is_passed(tmp_path):
 
 @pytest.mark.integration
 def test_over_zenoh_in_real_time_a_deep_cup_is_walked_round(tmp_path):
-    """A 4 m deep cup across the way, in real time over zenoh (the allowance declared above
-    this machine's latency under load, as for the gap): reached round the cup from the
+    """A 4 m deep cup across the way, in real time over zenoh (at 5 Hz, the allowance
+    declared above this machine's latency under load, as for the gap): reached round the cup from the
     ground truth, no robot ever inside a wall obstacle's tolerance."""
     from .test_realtime import run
     path = tmp_path / "cup.toml"
-    path.write_text(classes.cup(seed=607, n=6, depth=4.0, opening=5.0, mode="realtime", epochs=300)
-                    .replace('mode = "realtime"', 'mode = "realtime"\nlatency = 0.08'))
+    # 5 Hz and a 0.15 s allowance, as for the gap
+    path.write_text(classes.cup(seed=607, n=6, depth=4.0, opening=5.0, mode="realtime", epochs=150)
+                    .replace("dt = 0.1", "dt = 0.2")
+                    .replace('mode = "realtime"', 'mode = "realtime"\nlatency = 0.15'))
     sc = scenario.load(str(path))
+    assert sc.latency == 0.15 and sc.dt == 0.2
     err, header, recs, summary = run(path, tmp_path / "run")
     assert summary["outcome"] == "reached", (summary["stalled"], err[-2000:])
     assert summary["collisions"] == 0
