@@ -245,7 +245,10 @@ def test_stalled_processes_leave_the_drives_their_contingencies(tmp_path, case, 
         for at, name in stalls:
             diags.wait(lambda items: any(m.epoch >= at for _, _, m in items), timeout=120)
             _stall(team.procs[name], 1.5 * sc.dt)
-        assert team.wait_exit("world", 180) in COMPLETED, team.log("world")
+        # the run completes; whether the team also got past the chasers in 14 s depends on
+        # how late the machine made the commands (CI once: 'stalled since t=3.3 s', 0
+        # contacts, 100 % certified): liveness is not this test's subject, safety is
+        assert team.wait_exit("world", 180) in COMPLETED + (OUTCOMES["stalled"],), team.log("world")
         sub.undeclare()
     header, recs = read_run(tmp_path / "run")
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
