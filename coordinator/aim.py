@@ -8,19 +8,28 @@ was lost for 6 s while the others, 3-5 m away, never turned.
 
 The aiming rows are soft, like the standoff rows (coordinator.separation.standoff). Each
 robot with a directional sensor aims at the target it can cover soonest. That target is
-the one with the least time to turn into the cone plus the time to come within range,
-from the robot's turn rate and speed. Let e be the target's bearing from the cone's centre
-line, w the cone's half-width and r its range, both shrunk as the coverage certificate
-shrinks them (by the offsets and the target's reach disc). Then
+the one with the least time to turn into the cone plus the time to come within range (or
+to back off, below), from the robot's turn rate and speed. Let e be the target's bearing
+from the cone's centre line, w the cone's half-width and r its range, both shrunk as the
+coverage certificate shrinks them (by the offsets and the target's reach disc). Then
 
     dtheta_i >= e - w,   -dtheta_i >= -e - w   (turn until |e - dtheta_i| <= w)
     (p - q_i) / d . dq_i >= d - r              (come within range, linearized at q_i)
 
 with p the target's predicted place at the window's end, d its distance and each radian or
-metre short costing ``aim_gain``. A robot that already holds its target inside the shrunk
-cone pays nothing. The target moves too, so a robot whose target sits at the cone's edge
-keeps turning with it. Nothing here enters a certificate: the LMIs and exact checks decide
-safety and coverage as before.
+metre short costing ``aim_gain``. A robot can also be too close: at distance d the target's
+reach disc (radius rho) takes arcsin(rho / d) of the half-width, and near the robot all of
+it (a target 1.2 m away at 1.45 m/s takes 14 of a 20 degree half-width). So a third row
+keeps the robot at least
+
+    d_near = rho / sin(s w0)                   -(p - q_i) / d . dq_i >= d_near - d
+
+from its target, with w0 the half-width the offsets leave (the disc then takes at most the
+share s = NEAR_SHARE of it). It is left out when d_near is not inside the certified range, where there is no
+such band. A robot that holds its target inside the shrunk cone, in that band, pays
+nothing. The target moves too, so a robot whose target sits at the cone's edge keeps
+turning with it. Nothing here enters a certificate: the LMIs and exact checks decide safety
+and coverage as before.
 """
 
 from __future__ import annotations
@@ -31,12 +40,20 @@ import scipy.sparse as sp
 from .graphs import wrap_angle
 from .separation import Separation
 
+# The share of a cone's half-width the target's reach disc may take before its robot is
+# too close (module docstring). Measured on 42 runs of classes.track, seeds 0-11 and 20-28
+# with other speeds, turn rates and cone widths, in lockstep and with a 0.1 s allowance:
+# summed certified fraction 41.09 without the near row, 41.42 at 1/2, 41.56 at 3/4 and
+# 41.37 at 1 (README, "Targets").
+NEAR_SHARE = 0.75
+
 
 def aim(ids: tuple[str, ...], positions: np.ndarray, headings: np.ndarray, fov: np.ndarray,
         max_speed: np.ndarray, max_turn: np.ndarray, targets: np.ndarray,
         target_radius: np.ndarray, target_ids: tuple[str, ...], off_r: float, off_a: float,
         nvar: int) -> Separation | None:
-    """The aiming rows G x >= h (module docstring), labelled 'r0>t1 turn' and 'r0>t1 range'.
+    """The aiming rows G x >= h (module docstring), labelled 'r0>t1 turn', 'r0>t1 range'
+    and 'r0>t1 near'.
 
     positions (n, 2), headings (n,): the window's start; fov (n, 3) as TeamArrays.fov
     (NaN rows: no sensor); targets (u, 2), target_radius (u,): the targets' reach discs
@@ -53,11 +70,17 @@ def aim(ids: tuple[str, ...], positions: np.ndarray, headings: np.ndarray, fov: 
     centre = 0.5 * (tmin + tmax)
     with np.errstate(divide="ignore", invalid="ignore"):
         shrink = np.arcsin(np.clip(rho / np.where(d > 0, d, 1.0), 0.0, 1.0))
-    half = np.maximum(0.5 * (tmax - tmin) - off_a - shrink, 0.0)
+    wide = 0.5 * (tmax - tmin) - off_a  # the half-width the offsets leave
+    half = np.maximum(wide - shrink, 0.0)
     reach = rng - off_r - rho  # inf for an unlimited range
+    # the nearest distance at which the disc takes at most NEAR_SHARE of that half-width
+    with np.errstate(divide="ignore", invalid="ignore"):
+        near = np.where(wide > 0, rho / np.sin(np.clip(NEAR_SHARE * wide, 1e-9, None)), np.inf)
+    near = np.where(near < reach, near, np.nan)  # NaN: no such band, no row
     e = wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - headings[:, None] - centre)
     turn_short = np.maximum(np.abs(e) - half, 0.0)
     range_short = np.where(np.isfinite(reach), np.maximum(d - reach, 0.0), 0.0)
+    range_short = range_short + np.where(np.isnan(near), 0.0, np.maximum(near - d, 0.0))
     with np.errstate(divide="ignore", invalid="ignore"):
         soon = (np.where(turn_short > 0, turn_short / max_turn[:, None], 0.0)
                 + np.where(range_short > 0, range_short / max_speed[:, None], 0.0))
@@ -65,8 +88,10 @@ def aim(ids: tuple[str, ...], positions: np.ndarray, headings: np.ndarray, fov: 
     sel = np.flatnonzero(has)
     j = pick[sel]
     e_s, w_s, d_s, r_s = e[sel, j], half[sel, j], d[sel, j], reach[sel, j]
+    n_s = near[sel, j]
     ranged = np.isfinite(r_s) & (d_s > 0)
-    m, k = len(sel), int(ranged.sum())
+    close = ~np.isnan(n_s) & (d_s > 0)
+    m, k, c = len(sel), int(ranged.sum()), int(close.sum())
     # rows: per robot its two turn rows (2 i, 2 i + 1), then the range rows of those in range
     turn_rows = np.arange(2 * m)
     turn_cols = np.repeat(2 * n + sel, 2)
@@ -77,13 +102,19 @@ def aim(ids: tuple[str, ...], positions: np.ndarray, headings: np.ndarray, fov: 
         unit = rel[rsel, j[ranged]] / d_s[ranged][:, None]
     range_rows = np.repeat(2 * m + np.arange(k), 2)
     range_cols = np.column_stack([2 * rsel, 2 * rsel + 1]).ravel()
-    rows = np.concatenate([turn_rows, range_rows])
-    cols = np.concatenate([turn_cols, range_cols])
-    vals = np.concatenate([turn_vals, unit.ravel()])
-    h = np.concatenate([turn_h, d_s[ranged] - r_s[ranged]])
+    csel = sel[close]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        away = -rel[csel, j[close]] / d_s[close][:, None]
+    near_rows = np.repeat(2 * m + k + np.arange(c), 2)
+    near_cols = np.column_stack([2 * csel, 2 * csel + 1]).ravel()
+    rows = np.concatenate([turn_rows, range_rows, near_rows])
+    cols = np.concatenate([turn_cols, range_cols, near_cols])
+    vals = np.concatenate([turn_vals, unit.ravel(), away.ravel()])
+    h = np.concatenate([turn_h, d_s[ranged] - r_s[ranged], n_s[close] - d_s[close]])
     names = [f"{ids[i]}>{target_ids[t]}" for i, t in zip(sel, j)]
-    labels = tuple(f"{nm} turn" for nm in names for _ in (0, 1)) + tuple(
-        f"{names[q]} range" for q in np.flatnonzero(ranged))
-    robots = np.concatenate([np.repeat(sel, 2), rsel]).astype(int)
+    labels = (tuple(f"{nm} turn" for nm in names for _ in (0, 1))
+              + tuple(f"{names[q]} range" for q in np.flatnonzero(ranged))
+              + tuple(f"{names[q]} near" for q in np.flatnonzero(close)))
+    robots = np.concatenate([np.repeat(sel, 2), rsel, csel]).astype(int)
     G = sp.csr_matrix((vals, (rows, cols)), shape=(len(h), nvar))
     return Separation(G, h, labels, robots=robots)

@@ -41,13 +41,18 @@ def test_each_robot_aims_at_the_target_it_can_cover_soonest():
         for j in range(2):
             rel = tgt[j] - pos[i]
             d = float(np.hypot(*rel))
-            w = max(0.5 * (fov[i, 2] - fov[i, 1]) - OFF_A - math.asin(min(1.0, rho[j] / d)), 0.0)
+            wide = 0.5 * (fov[i, 2] - fov[i, 1]) - OFF_A
+            w = max(wide - math.asin(min(1.0, rho[j] / d)), 0.0)
             r = fov[i, 0] - OFF_R - rho[j]
+            # nearer than this, the disc takes more than 3/4 of the half-width
+            near = rho[j] / math.sin(0.75 * wide) if wide > 0 else math.inf
+            near = near if near < r else None
             e = _wrap(math.atan2(rel[1], rel[0]) - heads[i] - centre)
-            soon = max(abs(e) - w, 0) / turn[i] + (max(d - r, 0) / speed[i] if math.isfinite(r) else 0)
+            short = (max(d - r, 0) if math.isfinite(r) else 0) + (max(near - d, 0) if near else 0)
+            soon = max(abs(e) - w, 0) / turn[i] + short / speed[i]
             if best is None or soon < best[0]:
-                best = (soon, j, rel, d, w, r, e)
-        _, j, rel, d, w, r, e = best
+                best = (soon, j, rel, d, w, r, e, near)
+        _, j, rel, d, w, r, e, near = best
         name = f"{ids[i]}>{('t', 'u')[j]}"
         g1, g2 = np.zeros(12), np.zeros(12)
         g1[8 + i], g2[8 + i] = 1.0, -1.0
@@ -56,6 +61,10 @@ def test_each_robot_aims_at_the_target_it_can_cover_soonest():
             g = np.zeros(12)
             g[2 * i: 2 * i + 2] = rel / d
             want[f"{name} range"] = [(g, d - r)]
+        if near is not None:
+            g = np.zeros(12)
+            g[2 * i: 2 * i + 2] = -rel / d
+            want[f"{name} near"] = [(g, near - d)]
     assert sorted(got) == sorted(want)
     for label in want:
         for (ga, ha), (gb, hb) in zip(got[label], want[label]):
@@ -69,7 +78,8 @@ def test_each_robot_aims_at_the_target_it_can_cover_soonest():
     assert not any(k.startswith("d>") for k in got)  # no sensor, no row
     # each row's robot is its label's
     assert [ids[i] for i in rows.robots] == [label.split(">")[0] for label in rows.labels]
-    assert sorted(rows.robots) == [0, 0, 0, 1, 1, 1, 2, 2]
+    # every robot with a sensor has a near row (c's unlimited range leaves a band too)
+    assert sorted(rows.robots) == [0, 0, 0, 0, 1, 1, 1, 1, 2, 2, 2]
 
 
 def test_a_target_inside_the_shrunk_cone_costs_nothing():
@@ -80,7 +90,14 @@ def test_a_target_inside_the_shrunk_cone_costs_nothing():
     one = np.array([1.0])
     inside = np.array([[3.0 * math.cos(0.35), 3.0 * math.sin(0.35)]])
     rows = aim(("a",), pos, heads, fov, one, one, inside, np.array([0.2]), ("t",), OFF_R, OFF_A, 3)
-    assert len(rows) == 3 and (rows.h <= 0).all()
+    assert len(rows) == 4 and (rows.h <= 0).all()
+    # straight ahead but 0.6 m away: the disc (0.2 m) would take 0.34 rad of the 0.25 rad
+    # the offset leaves; the near row asks to back off to 0.2 / sin(0.75 * 0.25) = 1.07 m
+    close = np.array([[0.6 * math.cos(0.3), 0.6 * math.sin(0.3)]])
+    rows = aim(("a",), pos, heads, fov, one, one, close, np.array([0.2]), ("t",), OFF_R, OFF_A, 3)
+    k = rows.labels.index("a>t near")
+    assert rows.h[k] == pytest.approx(0.2 / math.sin(0.1875) - 0.6)
+    np.testing.assert_allclose(rows.G.toarray()[k, :2], [-math.cos(0.3), -math.sin(0.3)])
     outside = np.array([[3.0 * math.cos(0.9), 3.0 * math.sin(0.9)]])
     rows = aim(("a",), pos, heads, fov, one, one, outside, np.array([0.2]), ("t",), OFF_R, OFF_A, 3)
     assert rows.h.max() > 0.3  # 0.6 rad off the centre line, beyond the shrunk half-width
@@ -140,7 +157,7 @@ def test_the_nominal_and_re_acquisition_programs_aim_and_the_safety_program_does
     st = TeamState([[0.0, 0.0], [1.0, 0.0]], [0.0, 0.0])
     target = Targets(("t",), [[-2.0, 1.5]])
     ep = ctrl._epoch(st, *ctrl._check(st, None, target), None)
-    assert ep.aim is not None and len(ep.aim) == 6
+    assert ep.aim is not None and len(ep.aim) == 8  # per robot: two turn, range, near
     for prog in (ctrl._program(ep, 1.0, ()), ctrl._program(ep, 0.25, ()), ctrl._reacquire_program(ep, None)):
         assert prog.aim is ep.aim and prog.aim_gain == 1.5
     assert ctrl._escape_program(ep, None).aim is None

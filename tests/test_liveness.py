@@ -433,10 +433,12 @@ def _coverage(sc, logs):
 def test_a_target_faster_than_the_robots_that_turns_and_stops_stays_covered(mode, args):
     """Seeds 0 and 10 with four legs were lost for 5-6 s without the aiming rows
     (coverage 0.86-0.89): the target ran past the one robot covering it (0.3 m off) while
-    the others, 3-5 m away, were not turning toward it (coordinator.aim)."""
+    the others, 3-5 m away, were not turning toward it (coordinator.aim). Without the
+    near rows (a robot so close that the target's reach disc fills 3/4 of its cone backs
+    off) seed 10 had 7 % of its epochs uncertified; with them each case here has >= 98.5 %."""
     sc = load(classes.track(**args), MODES[mode])
     logs = inprocess.run(sc, keep_substeps=True)
-    check(sc, logs, min_certified=0.9)
+    check(sc, logs, min_certified=0.97)
     covered = _coverage(sc, logs)
     assert covered.mean() >= 0.95 and covered[-20:].all(), covered.mean()
     s = _summary(sc, logs)
