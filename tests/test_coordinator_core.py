@@ -829,6 +829,18 @@ def test_a_robot_a_restarted_coordinator_never_heard_from_is_waited_for(request)
         if rid != "r5":
             start.offer(report(sc, rid, 0))
     assert start.ready_tick() == 0
+    # one tick in, an earlier coordinator may have moved it: whether this one learns so
+    # from the world's announcement (the reports still of tick 0) or from a report of tick 1
+    for announced, tick in ((1, 0), (None, 1)):
+        one = CoordinatorCore(loads(text))
+        one.set_live(set(ids))
+        if announced is not None:
+            one.announce(announced)
+        for rid in ids:
+            if rid != "r5":
+                assert one.offer(report(sc, rid, tick)) is None
+        one.set_live(set(ids) - {"r5"})
+        assert one.lost == {"r5"} and one.ready_tick() is None, (announced, tick)
     # from the run's start: r5 never reported, so nobody ever commanded it
     core = CoordinatorCore(loads(text))
     core.set_live(set(ids))
