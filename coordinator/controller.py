@@ -650,12 +650,14 @@ class Controller:
         command's contingency never shrinks, and grows back to the full reach as the robots
         can. If that step is not certified, it is decided against the obstacles as observed
         (EpochResult.continues and holds_after say what the chosen step covers)."""
+        t_start = time.perf_counter()
         obstacles, targets = self._check(state, obstacles, targets)
         grow = self._growth(state, obstacles)
         result = self._decide(state, obstacles, targets, waypoint, deadline, formation, grow)
-        if grow is None or result.certified or (deadline is not None and time.perf_counter() > deadline):
-            return result
-        return self._decide(state, obstacles, targets, waypoint, deadline, formation, None)
+        if not (grow is None or result.certified or (deadline is not None and time.perf_counter() > deadline)):
+            result = self._decide(state, obstacles, targets, waypoint, deadline, formation, None)
+        # the epoch's time is the whole step's: checks, both decisions
+        return replace(result, epoch_ms=(time.perf_counter() - t_start) * 1e3)  # pragma: no mutate (a measured time, reported only)
 
     def _growth(self, state: TeamState, obstacles: Obstacles) -> np.ndarray | None:
         """How far (m,) each obstacle is grown for the contingency of a late command (see

@@ -1,8 +1,21 @@
-"""Benchmarks: reproducible random feasible teams and the epoch time of each formulation.
+"""Benchmarks: the epoch time of each formulation on two families of seeded teams.
 
 Numbers, not timed tests: ``sdpteam bench --sizes 10x5,30x10`` prints a table. The epoch time
 is what the coordinator pays per epoch: linearization + build + solve + exact certificate
-check (``Controller.step``), measured with ``time.perf_counter``.
+check (``Controller.step``, both of its decisions when it makes two), measured with
+``time.perf_counter``.
+
+- ``lattice``: jittered lattices of any size, obstacles kept >= 2 m away (:func:`random_team`),
+  the team moving by its own commands (:func:`bench_size`);
+- ``hard``: seeded instances of the scenario classes (:data:`HARD`) where the LMIs bind:
+  irregular shapes through static and crossing obstacles, rows that meet head-on, obstacles
+  chasing the robots, coverage maximization. Each runs closed loop in process, the world's
+  physics and the coordinator included, and only ``Controller.step`` is timed
+  (:func:`bench_hard`).
+
+Every row says how often the cutting-plane loop of the sparse formulation stopped at its
+round limit (``cut_limit``: the fraction of its solves, and ``cut_limit_epochs``: of the
+epochs with at least one).
 """
 
 from __future__ import annotations
@@ -18,6 +31,7 @@ import numpy as np
 
 from coordinator import Controller, ControllerParams, Goal, Obstacles, RobotSpec, TeamState
 from coordinator.formulations import FORMULATIONS
+from sdpteam import classes
 
 log = logging.getLogger(__name__)
 
@@ -68,41 +82,101 @@ def random_team(n: int, m: int, seed: int = 0) -> Team:
 
 def bench_size(n: int, m: int, formulation: str, epochs: int = 10, seed: int = 0,
                dt: float = 0.1, budget: float = float("inf")) -> dict:
-    """Run ``epochs`` closed-loop epochs (the team moves by its own commands, obstacles by
-    their velocity) and return the row of the benchmark table. Stops early once ``budget``
-    seconds are spent (the row's ``epochs`` says how many were timed)."""
+    """Run ``epochs`` closed-loop epochs of the lattice team (the team moves by its own
+    commands, obstacles by their velocity) and return the row of the benchmark table.
+    Stops early once ``budget`` seconds are spent (the row's ``epochs`` says how many were
+    timed)."""
     team = random_team(n, m, seed)
-    ctrl = Controller(team.robots, team.shape, team.params, dt, goal=team.goal,
-                      formulation=FORMULATIONS[formulation]())
+    form = FORMULATIONS[formulation]()
+    ctrl = Controller(team.robots, team.shape, team.params, dt, goal=team.goal, formulation=form)
     state, obs = team.state, team.obstacles
-    times, iters, certified = [], [], 0
+    times, iters, hits, certified = [], [], [], 0
     start = time.perf_counter()
     for _ in range(epochs):
         if times and time.perf_counter() - start > budget:
             break
+        before = _cut_counts(form)[1]
         t0 = time.perf_counter()
         r = ctrl.step(state, obs)
         times.append((time.perf_counter() - t0) * 1e3)
         iters.append(r.iterations)
+        hits.append(_cut_counts(form)[1] - before)
         certified += r.certified
         state = TeamState(r.positions)
         obs = Obstacles(obs.ids, obs.predicted(dt), obs.velocities, obs.proximity)
+    return _row(times, iters, certified, hits, _cut_counts(form)[0], family="lattice",
+                instance=f"lattice {n}x{m}", robots=n, obstacles=m, formulation=formulation)
+
+
+# The hard family: name -> (what it stresses, the scenario text of a seed).
+HARD = {
+    "star": ("24 robots in a five-pointed star through 6 static obstacles and 3 crossers",
+             lambda seed: classes.irregular(seed=seed, n=24, shape="star", epochs=250)),
+    "random": ("30 robots at random points (>= 0.9 m apart) through statics and crossers",
+               lambda seed: classes.irregular(seed=seed, n=30, shape="random", epochs=250)),
+    "rows": ("two rows of 8 swap places head-on: proximity LMIs bind in the middle",
+             lambda seed: classes.head_on(seed=seed, per_row=8, epochs=150)),
+    "chase": ("12 robots, 4 obstacles chasing the nearest at 0.8 x the robots' speed",
+              lambda seed: classes.chase(seed=seed, n=12, chasers=4, epochs=200)),
+    "coverage": ("4 directional sensors maximize coverage of a target faster than they are",
+                 lambda seed: classes.track(seed=seed, legs=3, speed=1.3, epochs=150)),
+}
+
+
+def _cut_counts(formulation) -> tuple[int, int]:
+    """(solves, solves that stopped at the cut loop's round limit) so far; (0, 0) for a
+    formulation without a cut loop."""
+    return getattr(formulation, "solves", 0), getattr(formulation, "limit_hits", 0)
+
+
+def _row(times: list[float], iters: list[float], certified: int, hits: list[int], solves: int,
+         **fields) -> dict:
     done = len(times)
-    times.sort()
+    times = sorted(times)
+    limited = sum(hits)
     return {
-        "robots": n, "obstacles": m, "formulation": formulation,
+        **fields,
         "median_ms": round(statistics.median(times), 2),
-        "p90_ms": round(times[min(len(times) - 1, int(np.ceil(0.9 * len(times))) - 1)], 2),
-        "iterations": round(statistics.median(iters), 1),
+        "p90_ms": round(times[min(done - 1, int(np.ceil(0.9 * done)) - 1)], 2),
+        "max_ms": round(times[-1], 2),
+        "iterations": round(statistics.median(iters), 1) if iters else None,
         "certified_fraction": certified / done,
+        "cut_limit": round(limited / solves, 4) if solves else None,
+        "cut_limit_epochs": round(sum(h > 0 for h in hits) / done, 4) if solves else None,
         "epochs": done,
     }
 
 
+def bench_hard(name: str, formulation: str, epochs: int | None = None, seed: int = 0) -> dict:
+    """Run the hard instance ``name`` (:data:`HARD`) closed loop in process for ``epochs``
+    (default: the instance's own) and return its row. Only epochs the coordinator solved
+    are timed; an epoch's time is its ``Controller.step`` (EpochResult.epoch_ms)."""
+    from sdpteam import inprocess, scenario
+
+    sc = scenario.loads(HARD[name][1](seed))
+    form = FORMULATIONS[formulation]()
+    times, iters, hits = [], [], []
+    last = [_cut_counts(form)]
+
+    def on_epoch(log_):
+        now = _cut_counts(form)
+        if log_.result is not None:
+            times.append(log_.result.epoch_ms)
+            iters.append(log_.result.iterations)
+            hits.append(now[1] - last[0][1])
+        last[0] = now
+
+    logs = inprocess.run(sc, epochs=epochs, formulation=form, on_epoch=on_epoch)
+    certified = sum(bool(e.record["certified"]) for e in logs if e.result is not None)
+    return _row(times, iters, certified, hits, _cut_counts(form)[0], family="hard",
+                instance=f"{name} (seed {seed})", robots=len(sc.robots),
+                obstacles=len(sc.obstacles), formulation=formulation)
+
+
 def format_table(rows: list[dict]) -> str:
-    head = ("robots", "obstacles", "formulation", "median_ms", "p90_ms", "iterations",
-            "certified_fraction", "default")
-    widths = (6, 9, 15, 9, 9, 10, 18, 7)
+    head = ("family", "instance", "robots", "obstacles", "formulation", "median_ms", "p90_ms",
+            "max_ms", "cut_limit", "certified_fraction", "default")
+    widths = (7, 16, 6, 9, 15, 9, 9, 9, 9, 18, 7)
     lines = ["  ".join(f"{h:>{w}}" for h, w in zip(head, widths))]
     for r in rows:
         cells = ["-" if r.get(h) is None else str(r.get(h)) for h in head]
@@ -122,19 +196,27 @@ def skip_reason(formulation: str, n: int, m: int) -> str | None:
 
 
 def run_bench(sizes: list[tuple[int, int]], formulations: list[str], epochs: int, seed: int,
-              budget: float, progress=None) -> list[dict]:
-    """Rows for every size and formulation (skipped ones carry a ``skipped`` reason)."""
+              budget: float, progress=None, hard=(), hard_epochs: int | None = None) -> list[dict]:
+    """Rows for every size and formulation (skipped ones carry a ``skipped`` reason), then
+    one row per hard instance in ``hard`` (names of :data:`HARD`), run with the
+    coordinator's default formulation for ``hard_epochs`` (default: the instance's own)."""
     from coordinator.formulations import default_formulation
 
     rows = []
+
+    def add(row):
+        rows.append(row)
+        if progress:
+            progress(row)
+
     for n, m in sizes:
         default = default_formulation(n + m, "none")
         for f in formulations:
             reason = skip_reason(f, n, m)
             if reason:
-                row = {"robots": n, "obstacles": m, "formulation": f, "median_ms": None,
-                       "p90_ms": None, "iterations": None, "certified_fraction": None,
-                       "skipped": reason}
+                row = {"family": "lattice", "instance": f"lattice {n}x{m}", "robots": n,
+                       "obstacles": m, "formulation": f, "median_ms": None, "p90_ms": None,
+                       "iterations": None, "certified_fraction": None, "skipped": reason}
             else:
                 gc.collect()  # the last row's garbage is not collected on this one's clock
                 t0 = time.perf_counter()
@@ -142,9 +224,14 @@ def run_bench(sizes: list[tuple[int, int]], formulations: list[str], epochs: int
                 row["skipped"] = None
                 row["wall_s"] = round(time.perf_counter() - t0, 2)
             row["default"] = f == default
-            rows.append(row)
-            if progress:
-                progress(row)
+            add(row)
+    for name in hard:
+        gc.collect()
+        t0 = time.perf_counter()
+        f = default_formulation(0, "none")
+        row = bench_hard(name, f, epochs=hard_epochs, seed=seed)
+        row.update(skipped=None, default=True, wall_s=round(time.perf_counter() - t0, 2))
+        add(row)
     return rows
 
 
@@ -192,6 +279,21 @@ def parse_sizes(text: str) -> list[tuple[int, int]]:
     return out
 
 
+def parse_hard(text: str) -> list[str]:
+    """``--hard`` names: "all", "none" or a comma-separated list of :data:`HARD`'s keys."""
+    from sdpteam.errors import InvalidInput
+    if text in ("all", ""):
+        return list(HARD)
+    if text == "none":
+        return []
+    names = text.split(",")
+    unknown = [h for h in names if h not in HARD]
+    if unknown:
+        raise InvalidInput(f"--hard: unknown instance {', '.join(unknown)}; known: {', '.join(HARD)}, "
+                           "all, none")
+    return names
+
+
 def main(args) -> int:
     """``sdpteam bench``: print the table (or JSON rows) and optionally the figure."""
     import sys
@@ -199,11 +301,16 @@ def main(args) -> int:
     from coordinator.formulations import FORMULATIONS
     from sdpteam.errors import InvalidInput
 
-    sizes = parse_sizes(args.sizes)
+    sizes = parse_sizes(args.sizes) if args.sizes else []
+    hard = parse_hard(args.hard)
     if args.epochs < 1:
         raise InvalidInput(f"--epochs: need at least 1 epoch to time, got {args.epochs}")
+    if args.hard_epochs is not None and args.hard_epochs < 1:
+        raise InvalidInput(f"--hard-epochs: need at least 1 epoch to time, got {args.hard_epochs}")
     if not args.budget > 0:
         raise InvalidInput(f"--budget: need a positive number of seconds, got {args.budget}")
+    if not sizes and not hard:
+        raise InvalidInput("nothing to run: --sizes is empty and --hard is none")
     forms = list(FORMULATIONS) if not args.formulations else args.formulations.split(",")
     unknown = [f for f in forms if f not in FORMULATIONS]
     if unknown:
@@ -211,14 +318,16 @@ def main(args) -> int:
 
     def progress(row):
         what = f"skipped ({row['skipped'][:40]}...)" if row["skipped"] else f"median {row['median_ms']} ms"
-        print(f"  {row['robots']}x{row['obstacles']} {row['formulation']}: {what}", file=sys.stderr, flush=True)
+        print(f"  {row['instance']} {row['formulation']}: {what}", file=sys.stderr, flush=True)
 
-    rows = run_bench(sizes, forms, args.epochs, args.seed, args.budget, progress)
+    rows = run_bench(sizes, forms, args.epochs, args.seed, args.budget, progress, hard, args.hard_epochs)
     if args.json:
         print(json.dumps(rows, indent=1))
     else:
         print(format_table(rows))
+        for name in hard:
+            print(f"  {name}: {HARD[name][0]}")
     if args.figure:
-        scaling_figure(rows, args.figure)
+        scaling_figure([r for r in rows if r["family"] == "lattice"], args.figure)
         print(f"figure: {args.figure}", file=sys.stderr)
     return 0

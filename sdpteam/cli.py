@@ -8,7 +8,7 @@
     sdpteam secrets SCENARIO --out DIR --connect ENDPOINT   # credentials + ACL, by hand
     sdpteam check SCENARIO                    # validate a scenario and its initial state
     sdpteam check RUN_DIR                     # a run's outcome, as its exit code
-    sdpteam bench --sizes 10x5,30x10          # epoch time per formulation
+    sdpteam bench --sizes 10x5,30x10          # epoch time per formulation, lattices and hard teams
     sdpteam plot DIR                          # redraw a run's figures
 
 SCENARIO is a path or the name of a bundled scenario (paper_formation, paper_tracking).
@@ -228,13 +228,19 @@ def build_parser() -> argparse.ArgumentParser:
     ch.add_argument("scenario", help="a scenario (path or bundled name) or a run directory")
     ch.set_defaults(func=cmd_check)
 
-    b = sub.add_parser("bench", help="epoch time of each formulation on random feasible teams")
-    b.add_argument("--sizes", default="10x5,30x10", help="robots x obstacles, comma separated")
+    b = sub.add_parser("bench", help="epoch time of each formulation on lattices and hard teams")
+    b.add_argument("--sizes", default="10x5,30x10",
+                   help="lattice teams: robots x obstacles, comma separated ('' for none)")
     b.add_argument("--epochs", type=int, default=30, help="epochs timed per size and formulation (default 30)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--formulations", default=None, help="comma separated (default: all)")
     b.add_argument("--budget", type=float, default=60.0,
                    help="seconds one formulation may spend at one size; larger ones are skipped")
+    b.add_argument("--hard", default="all",
+                   help="hard instances, comma separated: star, random, rows, chase, coverage "
+                        "(default all; 'none' for none)")
+    b.add_argument("--hard-epochs", type=int, default=None,
+                   help="epochs of each hard instance (default: its own, 150-250)")
     b.add_argument("--json", action="store_true", help="print the rows as JSON")
     b.add_argument("--figure", default=None, help="write the scaling figure (PNG) here")
     b.set_defaults(func=cmd_bench)

@@ -493,6 +493,8 @@ class ClarabelSparse:
         self.solver_options = solver_options
         self._pool: dict[tuple, list[np.ndarray]] = {}  # carried-over cut vectors
         self._solvers = SolverCache()
+        self.solves = 0  # calls so far, and those whose cut loop stopped at max_rounds
+        self.limit_hits = 0  # (counted for sdpteam bench)
 
     # -------------------------------------------------------------- proximity
     def _proximity(self, B: Builder, prog: EpochProgram, lmi: LMI, cut_lmis: list) -> dict:
@@ -642,6 +644,7 @@ class ClarabelSparse:
     # -------------------------------------------------------------- solve
     def __call__(self, prog: EpochProgram) -> Solution:
         t0 = time.perf_counter()
+        self.solves += 1
         self._as_cone = {k: v - 1 for k, v in self._as_cone.items() if v > 1}
         B, extras, t = _start(prog)
         cut_lmis: list[_CutLMI] = []
@@ -700,6 +703,7 @@ class ClarabelSparse:
             build_ms += (time.perf_counter() - tc) * 1e3
             if not added or rounds >= self.max_rounds:
                 if added:
+                    self.limit_hits += 1
                     log.warning("cutting planes: %d rounds without convergence", rounds)
                 break
         for cl in cut_lmis:  # keep the most recent cuts for the next epoch
