@@ -23,6 +23,7 @@ from .graphs import (
     directional_graph,
     edge_components,
     fiedler,
+    fiedler_lower_bound,
     gershgorin,
     laplacian,
     cross_pairs_within,
@@ -42,6 +43,9 @@ from .graphs import (
 TRUNCATION = 1e-12
 _LOG_TRUNC = float(np.log(1.0 / TRUNCATION))
 DENSE_EIG_LIMIT = 400  # exact dense eigenvalues up to this many nodes; certified bounds beyond
+# network and coverage lambda_2 past this many nodes: proven >= the threshold by a sparse
+# LDL^T (graphs.fiedler_at_least) rather than computed densely (README, "How cost grows")
+SPARSE_FIEDLER_NODES = 500
 from .model import ControllerParams, RobotSpec
 from .reach import obstacle_clearance, segment_min_distance, start_margin
 from sdpteam.errors import InvalidInput
@@ -230,17 +234,28 @@ def deficit_lambda_max(g: LinearGraph, deficits: np.ndarray | None = None,
     return top + rest + charge
 
 
-def graph_value(name: str, g: LinearGraph, weights: np.ndarray | None = None) -> float:
-    """lambda_2 of the graph's Laplacian (for proximity: N - the deficit bound)."""
+def graph_value(name: str, g: LinearGraph, weights: np.ndarray | None = None,
+                threshold: float | None = None) -> float:
+    """lambda_2 of the graph's Laplacian (for proximity: N - the deficit bound).
+
+    Past SPARSE_FIEDLER_NODES nodes, with the certificate's ``threshold`` given: the
+    threshold itself, proven a lower bound by one sparse factorization
+    (graphs.fiedler_lower_bound), instead of the dense O(N^3) eigenvalues; those are
+    computed only when it cannot be proven."""
     if name == "proximity":
         return g.n_nodes - deficit_lambda_max(g, weights)
+    if threshold is not None and g.n_nodes > SPARSE_FIEDLER_NODES:
+        w = g.weight if weights is None else weights
+        bound = fiedler_lower_bound(g.n_nodes, g.edges, w, threshold)
+        if bound is not None:
+            return bound
     return fiedler(g.laplacian(weights))
 
 
 def exact_certificates(
     graphs: dict[str, LinearGraph], thr: dict[str, float]
 ) -> dict[str, Certificate]:
-    return {k: Certificate(k, graph_value(k, g), thr[k]) for k, g in graphs.items()}
+    return {k: Certificate(k, graph_value(k, g, threshold=thr[k]), thr[k]) for k, g in graphs.items()}
 
 
 def check_gain_rules(team: TeamArrays, params: ControllerParams, n_targets: int,

@@ -242,6 +242,69 @@ def fiedler(L: np.ndarray) -> float:
     return float(vals[1])
 
 
+def sparse_laplacian(n_nodes: int, edges: np.ndarray, weights: np.ndarray) -> sp.csc_matrix:
+    """L = diag(W 1) - W as a sparse (CSC) matrix (repeated edges add up)."""
+    i, j = (edges[:, 0], edges[:, 1]) if len(edges) else (np.zeros(0, int), np.zeros(0, int))
+    w = np.asarray(weights, float)
+    W = sp.coo_matrix((np.concatenate([w, w]), (np.concatenate([i, j]), np.concatenate([j, i]))),
+                      shape=(n_nodes, n_nodes)).tocsc()
+    return (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsc()
+
+
+_U = float(np.finfo(float).eps)
+
+
+def fiedler_at_least(L: sp.spmatrix, level: float) -> bool:
+    """Whether lambda_2(L) >= ``level`` is *proven* for the Laplacian L (sparse, n >= 2),
+    without a dense eigensolve. False: not proven (it may hold all the same).
+
+    Factor A = L - (level + delta) I as P V D V^T P^T by a sparse LDL^T (qdldl: no
+    pivoting, a fill-reducing order; V unit lower triangular). The product M = P V D V^T P^T
+    of the computed factors has exactly the inertia of D (Sylvester). So if D has one
+    negative entry and none zero, lambda_2(M) > 0. With E = A - M, Weyl's inequality gives
+
+        lambda_2(L - level I) = lambda_2(M + E + delta I) >= delta - ||E||_2,
+
+    and the claim is proven when a bound on ||E||_2 is at most delta. Elimination without
+    pivoting, in any order of its inner products, has |E| <= gamma_k |V| |D| |V|^T
+    componentwise (Higham, Accuracy and Stability of Numerical Algorithms, Thm 9.3), k the
+    longest inner product. Its 2-norm is at most ||V |D|^1/2||_F^2 = sum V_ij^2 |d_j|, which
+    costs one pass over the factor. gamma_2k is used for k (a margin for the variants),
+    plus (gamma_n + u)(||L||_1 + level + delta) for forming L - (level + delta) I.
+
+    The ones vector's eigenvalue of A is -(level + delta) < 0: that is the one negative
+    entry. A second one means an eigenvalue of L below level + delta (or a breakdown of the
+    elimination without pivoting), and then nothing is proven."""
+    import qdldl
+
+    n = L.shape[0]
+    scale = float(abs(L).sum(axis=1).max())  # ||L||_1 = ||L||_inf >= ||L||_2
+    delta = 1e-6 * max(scale, level)
+    A = (L - (level + delta) * sp.identity(n, format="csc")).tocsc()
+    try:
+        F, d, _ = qdldl.Solver(sp.triu(A, format="csc"), upper=True).factors()
+    except Exception:  # a zero pivot: no LDL^T without pivoting in this order
+        return False
+    d = np.asarray(d, float)
+    if not np.isfinite(d).all() or (d == 0).any() or int((d < 0).sum()) != 1:
+        return False
+    F = sp.csr_matrix(F)
+    k = 2 * (1 + int(np.diff(F.indptr).max(initial=0)))  # 2 x the longest row of V = I + F
+    gamma = lambda m: m * _U / (1.0 - m * _U)  # noqa: E731
+    size = float(np.abs(d).sum() + (F.multiply(F) @ np.abs(d)).sum())  # sum V_ij^2 |d_j|
+    bound = gamma(k) * size + (gamma(n) + _U) * (scale + level + delta)
+    return bool(bound * (1 + 1e-6) <= delta)
+
+
+def fiedler_lower_bound(n_nodes: int, edges: np.ndarray, weights: np.ndarray,
+                        level: float) -> float | None:
+    """``level`` if lambda_2 >= level is proven for the Laplacian (fiedler_at_least: one
+    sparse factorization), else None (the caller then computes lambda_2 densely)."""
+    if fiedler_at_least(sparse_laplacian(n_nodes, edges, weights), level):
+        return float(level)
+    return None
+
+
 @lru_cache(maxsize=32)
 def pair_index(n: int) -> tuple[np.ndarray, np.ndarray]:
     i, j = np.triu_indices(n, k=1)

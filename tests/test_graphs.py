@@ -4,6 +4,9 @@ import numpy as np
 import pytest
 
 from coordinator.graphs import (
+    fiedler_at_least,
+    fiedler_lower_bound,
+    sparse_laplacian,
     directional_graph,
     fiedler,
     laplacian,
@@ -179,3 +182,65 @@ def test_weights_only_graphs_have_the_same_weights():
             with pytest.raises(ValueError, match="weights only"):
                 use(bare)
         assert not bare.subgraph(np.arange(2)).model
+
+
+def _random_graph(rng, n, radius=2.0, side=5.0):
+    pos = rng.uniform(0, side, (n, 2))
+    i, j = np.triu_indices(n, 1)
+    d = np.linalg.norm(pos[i] - pos[j], axis=1)
+    keep = d < radius
+    return np.column_stack([i[keep], j[keep]]), 1.0 / (1.0 + np.exp(6.0 * (d[keep] - 1.5)))
+
+
+def test_the_sparse_fiedler_certificate_is_sound_and_tight():
+    """fiedler_at_least against dense eigenvalues on 60 random graphs (some disconnected),
+    at levels around their lambda_2: never proven above lambda_2, always proven 1 % below."""
+    rng = np.random.default_rng(7)
+    proven = refused = 0
+    for _ in range(60):
+        n = int(rng.integers(3, 90))
+        edges, w = _random_graph(rng, n, radius=float(rng.uniform(1.0, 3.0)))
+        lam = fiedler(laplacian(n, edges, w))
+        L = sparse_laplacian(n, edges, w)
+        np.testing.assert_allclose(L.toarray(), laplacian(n, edges, w), atol=1e-12)
+        for level in (0.5 * lam, 0.99 * lam, 1.001 * lam, 2.0 * lam, 1e-4):
+            if level <= 0:
+                continue
+            got = fiedler_at_least(L, level)
+            assert not (got and lam < level), (n, lam, level)
+            if lam >= 1.01 * level and level > 1e-6:
+                assert got, (n, lam, level)
+            proven += got
+            refused += not got
+    assert proven > 50 and refused > 50  # both outcomes were exercised
+
+
+def test_the_sparse_lower_bound_is_a_bound_and_falls_back_below_its_level(monkeypatch):
+    """Past SPARSE_FIEDLER_NODES nodes graph_value reports the threshold, proven, when
+    lambda_2 clears it, and the dense value when it does not."""
+    from coordinator import certificates
+    from coordinator.certificates import graph_value
+    from coordinator.graphs import LinearGraph
+
+    monkeypatch.setattr(certificates, "SPARSE_FIEDLER_NODES", 400)
+    rng = np.random.default_rng(3)
+    n = 450
+    # a connected strip: nodes on a 45 x 10 lattice (spacing 1), neighbours within 1.5
+    xy = np.array([(k % 45, k // 45) for k in range(n)], float) + rng.uniform(-0.1, 0.1, (n, 2))
+    i, j = np.triu_indices(n, 1)
+    d = np.linalg.norm(xy[i] - xy[j], axis=1)
+    keep = d < 1.5
+    edges, w = np.column_stack([i[keep], j[keep]]), np.exp(-d[keep])
+    lam = fiedler(laplacian(n, edges, w))
+    E = len(w)
+    g = LinearGraph(n, edges, w, np.full(E, -1), np.zeros((E, 3)), np.full(E, -1), np.zeros((E, 3)),
+                    0, 0, model=False)
+    assert graph_value("network", g) == pytest.approx(lam, rel=1e-9)  # no threshold: dense
+    assert graph_value("network", g, threshold=0.5 * lam) == 0.5 * lam
+    assert graph_value("network", g, threshold=0.99 * lam) == 0.99 * lam
+    above = graph_value("network", g, threshold=2.0 * lam)  # not provable: the dense value
+    assert above == pytest.approx(lam, rel=1e-9)
+    assert fiedler_lower_bound(n, edges, w, 2.0 * lam) is None
+    # a disconnected graph is never proven connected
+    cut = edges[(xy[edges[:, 0], 0] < 20) == (xy[edges[:, 1], 0] < 20)]
+    assert fiedler_lower_bound(n, cut, np.exp(-np.linalg.norm(xy[cut[:, 0]] - xy[cut[:, 1]], axis=1)), 1e-6) is None
