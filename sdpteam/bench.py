@@ -72,8 +72,15 @@ def random_team(n: int, m: int, seed: int = 0) -> Team:
     # the network sigmoid is sharp and centred well inside the range so that the gain rule
     # eps_N > n f_N(range) = n sigma(-14.4) leaves room below the team's lambda_2 (~1/n)
     params = ControllerParams(network_offset=1.2, network_gain=12.0, network_epsilon=0.1)
-    from coordinator.graphs import fiedler, network_graph
-    lam = fiedler(network_graph(pos, np.full(n, 3.0), 12.0, 1.2, 2 * n, 6.0).laplacian())
+    from coordinator.graphs import fiedler, network_graph, sparse_laplacian
+    g = network_graph(pos, np.full(n, 3.0), 12.0, 1.2, 2 * n, 6.0, gradients=False)
+    if n <= 2000:
+        lam = fiedler(g.laplacian())
+    else:  # a parameter, not a certificate: a Lanczos estimate will do (dense is O(n^3))
+        from scipy.sparse.linalg import eigsh
+        vals = eigsh(sparse_laplacian(n, g.edges, g.weight), k=2, sigma=-1e-4, which="LM",
+                     return_eigenvectors=False)
+        lam = float(np.sort(vals)[-1])
     params = ControllerParams(network_offset=1.2, network_gain=12.0,
                               network_epsilon=float(min(0.1, lam / 3)))
     return Team(robots, TeamState(pos), Obstacles(tuple(f"o{j}" for j in range(m)), obs, vel, [0.5] * m),
