@@ -57,7 +57,13 @@ def random_team(n: int, m: int, seed: int = 0) -> Team:
     side = int(np.ceil(np.sqrt(n)))
     grid = np.array([(i % side, i // side) for i in range(n)], float) * 1.2
     pos = grid + rng.uniform(-0.15, 0.15, grid.shape)
-    lo, hi = pos.min(0) - 4, pos.max(0) + 4
+    # obstacles go in a ring around the team, 4 m wide: its outer 2 m (2 m clear of the
+    # robots) take up to about 6 obstacles 1.2 m apart per metre of the team's width. Past
+    # that (10,000 robots with 1,000 obstacles) the ring widens so that they fill under half
+    # of its usable part.
+    width = float((pos.max(0) - pos.min(0)).max())
+    ring = 4.0 if m <= 6.0 * width else 2.0 + 2.5 * m / (4.0 * width)
+    lo, hi = pos.min(0) - ring, pos.max(0) + ring
     obs = []
     while len(obs) < m:
         c = rng.uniform(lo, hi)
