@@ -36,6 +36,12 @@ MOTIONS = ("static", "constant", "waypoints", "adversarial")
 #: [world] late_windows by default in real time: a loaded machine makes the whole team's
 #: commands late in runs, and two in a row are common (README, "Late commands")
 REALTIME_LATE_WINDOWS = 2
+#: the latency allowance by default in real time, as a share of dt: from observation to the
+#: window's start the reports travel, the coordinator solves and the commands travel back.
+#: Measured on 2 cores at dt = 0.1 s (paper_formation, 10 robots and 13 processes): command
+#: latency median 40-45 ms, p90 56-62 ms, and p90 76-94 ms in slow phases of the VM; with an
+#: allowance of dt/2 a quarter to a half of the windows were late (README, "Late commands")
+REALTIME_LATENCY_SHARE = 0.8
 
 
 def _pt(value: Any, where: str, kind: str = "coordinate") -> tuple[float, float]:
@@ -141,7 +147,7 @@ class WorldConfig:
     spheres are the proximity tolerances shrunk by this much (m), so touching exactly at the
     tolerance does not count as contact. latency: the latency allowance (s), from an
     observation to the start of the window its command is executed in; None: 0 in lockstep,
-    dt/2 in real time (Scenario.latency). A command that reaches its agent later is refused
+    0.8 dt in real time (Scenario.latency). A command that reaches its agent later is refused
     and the robot holds for that window. late_windows: how many windows in a row a robot may
     hold (late commands, a lost agent) with the team still certified against obstacles; the
     controller keeps each step's end clear of every mover's reach over that many more
@@ -297,10 +303,10 @@ class Scenario:
     @property
     def latency(self) -> float:
         """The latency allowance in seconds (WorldConfig.latency; default 0 in lockstep,
-        dt/2 in real time)."""
+        REALTIME_LATENCY_SHARE dt in real time)."""
         if self.world.latency is not None:
             return self.world.latency
-        return 0.5 * self.dt if self.world.mode == "realtime" else 0.0
+        return REALTIME_LATENCY_SHARE * self.dt if self.world.mode == "realtime" else 0.0
 
     @property
     def late_windows(self) -> int:

@@ -145,12 +145,12 @@ def test_in_real_time_a_lost_robot_rejoins_too(request):
             .replace('mode = "lockstep"', 'mode = "realtime"'))
     assert 'mode = "realtime"' in text
     core = CoordinatorCore(loads(text))
-    assert core.latency == pytest.approx(0.05)
+    assert core.latency == pytest.approx(0.08)  # the default allowance, 0.8 dt
     sc, ids = team_up(core)
     core.set_live(set(ids) - {"r4"})
     cmds, rec = core.solve(0)
-    assert rec["window"] == pytest.approx([0.05, 0.15])
-    assert all(c.window == pytest.approx((0.05, 0.15)) for c in cmds)
+    assert rec["window"] == pytest.approx([0.08, 0.18])
+    assert all(c.window == pytest.approx((0.08, 0.18)) for c in cmds)
     core.set_live(set(ids))
     for rid in ids:
         core.offer(report(sc, rid, 1))
