@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sdpteam import classes
+from sdpteam import classes, inprocess
 from sdpteam.scenario import load, loads
 
 from .conftest import pair_distances
@@ -70,8 +70,14 @@ def realtime_copy(name: str, tmp: Path) -> Path:
 
 @pytest.mark.parametrize("name, epochs", [("paper_formation", 300), ("paper_tracking", 200)])
 def test_paper_scenarios_in_real_time_are_safe_and_certified_like_lockstep(tmp_path, name, epochs):
-    _, h_ls, recs_ls, s_ls = run(REPO / "scenarios" / f"{name}.toml", tmp_path / "lockstep", epochs)
-    lockstep = check_ground_truth(h_ls, recs_ls, s_ls)
+    # the lockstep reference in process: over zenoh, lockstep does exactly what the in-process
+    # loop does (test_integration.test_over_zenoh_in_lockstep_the_team_does_what_the_in_process_loop_does)
+    sc = load(REPO / "scenarios" / f"{name}.toml")
+    team = inprocess.Team(sc)
+    for k in range(epochs):
+        team.epoch(k)
+    s_ls = team.world.summary()
+    lockstep = check_ground_truth(sc.header(), team.world.epochs, s_ls)
     err, h_rt, recs_rt, s_rt = run(realtime_copy(name, tmp_path), tmp_path / "realtime", epochs)
     realtime = check_ground_truth(h_rt, recs_rt, s_rt)
     assert h_rt["mode"] == "realtime" and h_rt["latency"] > 0

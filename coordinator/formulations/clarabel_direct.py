@@ -32,7 +32,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from ..graphs import LinearGraph, edge_components, fiedler, gershgorin, laplacian
+from ..graphs import LinearGraph, edge_components, fiedler, gershgorin, laplacian, sparse_laplacian
 from ..program import MARGIN_CAP, EpochProgram, LMI, Solution
 from .projection import projected_affine
 
@@ -605,10 +605,7 @@ class ClarabelSparse:
                 return _without_ones(vals, vecs)
             return vals[::-1], vecs[:, ::-1]
         from scipy.sparse.linalg import eigsh
-        i, j = g.edges[:, 0], g.edges[:, 1]
-        L = sp.coo_matrix((np.concatenate([-w, -w]), (np.concatenate([i, j]), np.concatenate([j, i]))),
-                          shape=(N, N)).tocsr()
-        L = (L - sp.diags(np.asarray(L.sum(axis=1)).ravel())).tocsc()
+        L = sparse_laplacian(N, g.edges, w)
         if cl.kind == "laplacian":
             vals, vecs = eigsh(L, k=min(count + 1, N - 2), sigma=-1e-3, which="LM")
             order = np.argsort(vals)
