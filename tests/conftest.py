@@ -3,6 +3,21 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
+
+
+def pytest_collection_modifyitems(config, items):
+    """Mark ``realtime`` every integration test that runs a team in real time: its name says
+    real time, a parameter is "realtime", or it is marked so itself. The README's test command
+    runs these alone, one at a time, after the rest has run on both cores: a real-time team
+    shares the machine with nothing else of the suite (README, "Tests")."""
+    for item in items:
+        if item.get_closest_marker("integration") is None:
+            continue
+        spec = getattr(item, "callspec", None)
+        params = spec.params.values() if spec is not None else ()
+        if "real_time" in item.name or "realtime" in params:
+            item.add_marker(pytest.mark.realtime)
 
 
 def pair_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:

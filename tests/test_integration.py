@@ -247,6 +247,7 @@ def test_coordinator_drops_bad_reports_and_counts_them(tmp_path):
             s.undeclare()
 
 
+@pytest.mark.realtime
 def test_killing_the_coordinator_stops_every_robot_within_the_watchdog(tmp_path):
     watchdog = 0.5
     scen = tiny_scenario(tmp_path, epochs=100000, mode="realtime", watchdog=watchdog)
