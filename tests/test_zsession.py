@@ -14,6 +14,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -172,8 +173,16 @@ def test_put_subscribe_and_liveliness_through_router(router: RouterThread) -> No
         with b.liveliness().declare_subscriber(keys.alive_all(), on_token, history=True):
             token = a.liveliness().declare_token(token_key)
             assert appeared.wait(TIMEOUT_S), "token not seen"
-            replies = list(b.liveliness().get(keys.alive_all("agent"), timeout=TIMEOUT_S))
-            assert [str(r.ok.key_expr) for r in replies if r.ok is not None] == [token_key]
+            # a liveliness query can be answered before the router's token table has the
+            # token, even after the subscriber saw it (measured once with the other core
+            # busy): ask again until it is answered or TIMEOUT_S is over
+            deadline = time.monotonic() + TIMEOUT_S
+            while True:
+                replies = list(b.liveliness().get(keys.alive_all("agent"), timeout=1.0))
+                answered = [str(r.ok.key_expr) for r in replies if r.ok is not None]
+                if answered or time.monotonic() > deadline:
+                    break
+            assert answered == [token_key]
             token.undeclare()
             assert vanished.wait(TIMEOUT_S), "token undeclaration not seen"
         assert seen == [(token_key, zenoh.SampleKind.PUT), (token_key, zenoh.SampleKind.DELETE)]
