@@ -685,7 +685,7 @@ class Controller:
 
         def run(kind, prog, scale, margin, offset=None, judge=None):
             t1 = time.perf_counter()
-            sol = self.formulation(prog)
+            sol = self.formulation(prog if deadline is None else replace(prog, deadline=deadline))
             acc["build_ms"] += (time.perf_counter() - t1) * 1e3 - sol.solve_ms  # pragma: no mutate (a measured time, reported only)
             acc["solve_ms"] += sol.solve_ms
             acc["iterations"] += sol.iterations or 0

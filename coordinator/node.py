@@ -24,6 +24,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 
 import zenoh
 
@@ -132,20 +133,37 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
     repeat = threading.Event()  # a solved tick was reported again
     last_sent: list = []  # the last epoch's (key, payload) messages, commands then diagnostics
 
+    # Reports and tick announcements are queued by the callbacks, in arrival order, and taken
+    # by the main loop just before it looks for a ready tick: a callback never waits for a
+    # solve. (It used to take the solve's lock: zenoh then held every later sample back while
+    # the coordinator solved, and after one slow solve the loop kept solving ticks already
+    # past their window, two ticks behind the world for the rest of the run; measured with
+    # star_24 in real time, 49 of 150 epochs without a decision and 29 contacts.)
+    intake: deque = deque()
+
     def on_report(rep: Report, key: str) -> None:
-        now = time.perf_counter()
-        with lock:
-            why = core.offer(_reported(rep))
-            if why is None:
-                clock.observe(rep.t, now)
-                if not realtime and rep.tick == core.epoch:  # lockstep: the world said the solved tick again
-                    repeat.set()
+        intake.append(("report", rep, key, time.perf_counter()))
+        wake.set()
+
+    def take_report(rep: Report, key: str, now: float) -> None:  # under lock
+        why = core.offer(_reported(rep))
+        if why is None:
+            clock.observe(rep.t, now)
+            if not realtime and rep.tick == core.epoch:  # lockstep: the world said the solved tick again
+                repeat.set()
         if why == "implausible":
             inbox.drop("report implausible", key, core.implausible)
         elif why in ("ahead", "time"):
             inbox.drop(f"report {why}", key, f"{rep.robot}: tick {rep.tick} at t={rep.t:.6g} s "
                        f"({'ahead of the world tick ' + str(core.world_tick) if why == 'ahead' else 'not its tick time'})")
-        wake.set()
+
+    def take_intake() -> None:  # under lock: everything the callbacks queued, in order
+        while intake:
+            item = intake.popleft()
+            if item[0] == "report":
+                take_report(*item[1:])
+            else:
+                core.announce(item[1])
 
     def on_control(msg: Control, _key: str) -> None:
         if msg.action == "stop":
@@ -153,8 +171,7 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
             stop.set()
             wake.set()
         elif msg.action == "tick":
-            with lock:
-                core.announce(msg.epoch)
+            intake.append(("tick", msg.epoch))
             wake.set()  # reports held until this announcement may complete the tick
 
     def on_diag(d: Diagnostics, _key: str) -> None:
@@ -170,6 +187,7 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
         """Ask the agents for their latest reports and take the term after any heard of."""
         reps = current_reports(session, prefix, scenario.robot_ids)
         with lock:
+            take_intake()
             for rep in reps:
                 core.offer(_reported(rep))
             core.term = max([seen_term[0], *(r.term for r in reps)]) + 1
@@ -214,6 +232,7 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                 wake.wait(0.5)
                 wake.clear()
                 with lock:
+                    take_intake()
                     if live_changed.is_set():  # before readiness: a loss can complete it
                         live_changed.clear()
                         core.set_live(agents.snapshot())

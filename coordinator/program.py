@@ -105,6 +105,10 @@ class EpochProgram:
     # speed and turn limits bound the whole step, |c_i + dq_i| <= step_radius_i
     step_centre: np.ndarray | None = None  # (n, 2) m
     turn_centre: np.ndarray | None = None  # (n,) rad
+    # a time.perf_counter() value (real time: when the decision must be made): a formulation
+    # that iterates (the cutting planes) returns its current point once it is past, and the
+    # exact check judges that point as it judges any
+    deadline: float | None = None
 
     @property
     def n(self) -> int:

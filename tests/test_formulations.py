@@ -333,3 +333,32 @@ print(sol.status)
                        cwd=Path(__file__).resolve().parent.parent)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip() == "Solved"
+
+
+def test_a_cut_loop_past_its_deadline_returns_its_point_to_the_exact_check():
+    """Real time: a program whose deadline has passed stops its cut loop after the first
+    round (counted in deadline_hits) instead of running to convergence. The point it returns
+    goes to the controller's exact checks like any other: the step is certified only where
+    every one of them passes (here they do: the linearized LMI's cut violation after one
+    round leaves the exact certificates above their thresholds)."""
+    import dataclasses
+    import time
+
+    params = ControllerParams(proximity_gain=3.0, network_offset=0.8)
+    ring = [[0.6 * np.cos(a), 0.6 * np.sin(a)] for a in np.linspace(0, 2 * np.pi, 5, endpoint=False)]
+    specs = [RobotSpec("r0", 1.0, 0.3, 3.0)] + [RobotSpec(f"r{i}", 0.0, 0.3, 3.0) for i in range(1, 5)]
+    ctrl = Controller(specs, None, params, 0.1, goal=Goal([-0.4, 0.0], weights=[1, 0, 0, 0, 0]),
+                      formulation=ClarabelSparse(switch_limit=0))
+    prog = ctrl.program(TeamState(ring))
+    full = ClarabelSparse(switch_limit=0)
+    assert _rounds(full(prog)) >= 3 and full.deadline_hits == 0
+    late = ClarabelSparse(switch_limit=0)
+    sol = late(dataclasses.replace(prog, deadline=time.perf_counter() - 1.0))
+    assert _rounds(sol) == 1 and late.deadline_hits == 1 and late.limit_hits == 0
+    # the same through the controller: a past deadline, and the step is judged as always
+    res = ctrl.step(TeamState(ring), deadline=time.perf_counter() - 1.0)
+    assert ctrl.formulation.deadline_hits >= 1
+    assert res.certified and res.certificates and all(c.passed for c in res.certificates.values())
+    res_free = Controller(specs, None, params, 0.1, goal=Goal([-0.4, 0.0], weights=[1, 0, 0, 0, 0]),
+                          formulation=ClarabelSparse(switch_limit=0)).step(TeamState(ring))
+    assert res_free.certified and res_free.status == "optimal"

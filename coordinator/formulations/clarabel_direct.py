@@ -495,6 +495,7 @@ class ClarabelSparse:
         self._solvers = SolverCache()
         self.solves = 0  # calls so far, and those whose cut loop stopped at max_rounds
         self.limit_hits = 0  # (counted for sdpteam bench)
+        self.deadline_hits = 0  # calls whose cut loop stopped at the decision's deadline
 
     # -------------------------------------------------------------- proximity
     def _proximity(self, B: Builder, prog: EpochProgram, lmi: LMI, cut_lmis: list) -> dict:
@@ -702,6 +703,11 @@ class ClarabelSparse:
                 if added:
                     self.limit_hits += 1
                     log.warning("cutting planes: %d rounds without convergence", rounds)
+                break
+            if prog.deadline is not None and time.perf_counter() > prog.deadline:
+                # past the decision's deadline (real time): this point, cuts still violated,
+                # goes to the exact check like any other (it fails there unless it holds)
+                self.deadline_hits += 1
                 break
         for cl in cut_lmis:  # keep the most recent cuts for the next epoch
             self._pool[(cl.name, cl.graph.n_nodes)] = cl.cuts[-self.pool_size:]
