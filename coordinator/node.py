@@ -134,16 +134,25 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
     last_sent: list = []  # the last epoch's (key, payload) messages, commands then diagnostics
 
     # Reports and tick announcements are queued by the callbacks, in arrival order, and taken
-    # by the main loop just before it looks for a ready tick: a callback never waits for a
-    # solve. (It used to take the solve's lock: zenoh then held every later sample back while
-    # the coordinator solved, and after one slow solve the loop kept solving ticks already
-    # past their window, two ticks behind the world for the rest of the run; measured with
-    # star_24 in real time, 49 of 150 epochs without a decision and 29 contacts.)
+    # by whoever holds the lock next: the callback itself when the lock is free (a standby's
+    # queue stays short), else the main loop just before it looks for a ready tick. A callback
+    # never waits for a solve. (It used to: zenoh then held every later sample back while the
+    # coordinator solved, and after one slow solve the loop kept solving ticks already past
+    # their window, two ticks behind the world for the rest of the run; measured with star_24
+    # in real time, 49 of 150 epochs without a decision and 29 contacts.)
     intake: deque = deque()
 
-    def on_report(rep: Report, key: str) -> None:
-        intake.append(("report", rep, key, time.perf_counter()))
+    def queue(item) -> None:
+        intake.append(item)
+        if lock.acquire(blocking=False):
+            try:
+                take_intake()
+            finally:
+                lock.release()
         wake.set()
+
+    def on_report(rep: Report, key: str) -> None:
+        queue(("report", rep, key, time.perf_counter()))
 
     def take_report(rep: Report, key: str, now: float) -> None:  # under lock
         why = core.offer(_reported(rep))
@@ -171,8 +180,7 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
             stop.set()
             wake.set()
         elif msg.action == "tick":
-            intake.append(("tick", msg.epoch))
-            wake.set()  # reports held until this announcement may complete the tick
+            queue(("tick", msg.epoch))  # reports held until this announcement may complete the tick
 
     def on_diag(d: Diagnostics, _key: str) -> None:
         with lock:
