@@ -75,9 +75,6 @@ def random_team(n: int, m: int, seed: int = 0) -> Team:
     ang = rng.uniform(-np.pi, np.pi)
     goal = pos.mean(0) + 10 * np.array([np.cos(ang), np.sin(ang)])
     robots = tuple(RobotSpec(f"r{i}", 1.0, 0.3, 3.0) for i in range(n))
-    # the network sigmoid is sharp and centred well inside the range so that the gain rule
-    # eps_N > n f_N(range) = n sigma(-14.4) leaves room below the team's lambda_2 (~1/n)
-    params = ControllerParams(network_offset=1.2, network_gain=12.0, network_epsilon=0.1)
     from coordinator.graphs import fiedler, network_graph, sparse_laplacian
     g = network_graph(pos, np.full(n, 3.0), 12.0, 1.2, 2 * n, 6.0, gradients=False)
     if n <= 2000:
@@ -87,6 +84,8 @@ def random_team(n: int, m: int, seed: int = 0) -> Team:
         vals = eigsh(sparse_laplacian(n, g.edges, g.weight), k=2, sigma=-1e-4, which="LM",
                      return_eigenvectors=False)
         lam = float(np.sort(vals)[-1])
+    # the network sigmoid is sharp and centred well inside the range so that the gain rule
+    # eps_N > n f_N(range) = n sigma(-14.4) leaves room below the team's lambda_2 (~1/n)
     params = ControllerParams(network_offset=1.2, network_gain=12.0,
                               network_epsilon=float(min(0.1, lam / 3)))
     return Team(robots, TeamState(pos), Obstacles(tuple(f"o{j}" for j in range(m)), obs, vel, [0.5] * m),
