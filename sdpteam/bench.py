@@ -15,7 +15,9 @@ check (``Controller.step``, both of its decisions when it makes two), measured w
 
 Every row says how often the cutting-plane loop of the sparse formulation stopped at its
 round limit (``cut_limit``: the fraction of its solves, and ``cut_limit_epochs``: of the
-epochs with at least one).
+epochs with at least one), and how often it returned a point of a deficit component's SDD
+restriction (``inner``) or solved again exactly because the restriction missed its gap
+(``inner_fallback``), both as fractions of its solves.
 """
 
 from __future__ import annotations
@@ -117,7 +119,8 @@ def bench_size(n: int, m: int, formulation: str, epochs: int = 10, seed: int = 0
         state = TeamState(r.positions)
         obs = Obstacles(obs.ids, obs.predicted(dt), obs.velocities, obs.proximity)
     return _row(times, iters, certified, hits, _cut_counts(form)[0], family="lattice",
-                instance=f"lattice {n}x{m}", robots=n, obstacles=m, formulation=formulation)
+                instance=f"lattice {n}x{m}", robots=n, obstacles=m, formulation=formulation,
+                **_inner_fields(form))
 
 
 # The hard family: name -> (what it stresses, the scenario text of a seed).
@@ -139,6 +142,16 @@ def _cut_counts(formulation) -> tuple[int, int]:
     """(solves, solves that stopped at the cut loop's round limit) so far; (0, 0) for a
     formulation without a cut loop."""
     return getattr(formulation, "solves", 0), getattr(formulation, "limit_hits", 0)
+
+
+def _inner_fields(formulation) -> dict:
+    """The fractions of the solves that returned an SDD restriction's point, and that
+    solved again exactly (None for a formulation without restrictions)."""
+    solves = getattr(formulation, "solves", 0)
+    if not solves or getattr(formulation, "inner_gap", None) is None:
+        return {"inner": None, "inner_fallback": None}
+    return {"inner": round(formulation.inner_accepted / solves, 4),
+            "inner_fallback": round(formulation.inner_fallbacks / solves, 4)}
 
 
 def _row(times: list[float], iters: list[float], certified: int, hits: list[int], solves: int,
@@ -182,13 +195,13 @@ def bench_hard(name: str, formulation: str, epochs: int | None = None, seed: int
     certified = sum(bool(e.record["certified"]) for e in logs if e.result is not None)
     return _row(times, iters, certified, hits, _cut_counts(form)[0], family="hard",
                 instance=f"{name} (seed {seed})", robots=len(sc.robots),
-                obstacles=len(sc.obstacles), formulation=formulation)
+                obstacles=len(sc.obstacles), formulation=formulation, **_inner_fields(form))
 
 
 def format_table(rows: list[dict]) -> str:
     head = ("family", "instance", "robots", "obstacles", "formulation", "median_ms", "p90_ms",
-            "max_ms", "cut_limit", "certified_fraction", "default")
-    widths = (7, 16, 6, 9, 15, 9, 9, 9, 9, 18, 7)
+            "max_ms", "cut_limit", "inner", "certified_fraction", "default")
+    widths = (7, 16, 6, 9, 15, 9, 9, 9, 9, 7, 18, 7)
     lines = ["  ".join(f"{h:>{w}}" for h, w in zip(head, widths))]
     for r in rows:
         cells = ["-" if r.get(h) is None else str(r.get(h)) for h in head]

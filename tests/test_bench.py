@@ -38,6 +38,10 @@ def test_bench_json_rows(tmp_path):
     # only the sparse formulation has a cut loop: its rows count how often it hit the limit
     assert all((row["cut_limit"] is None) == (row["formulation"] != "clarabel_sparse")
                for row in rows if not row["skipped"])
+    # and only it restricts deficit components (SDD): the fractions of its solves that did
+    assert all((row["inner"] is None) == (row["formulation"] != "clarabel_sparse")
+               and (row["inner"] is None or 0.0 <= row["inner_fallback"] <= 1.0)
+               for row in rows if not row["skipped"])
     assert [row["formulation"] for row in rows if row["default"]] == ["clarabel_sparse"] * 2
     big = {row["formulation"]: row for row in rows if row["robots"] == 52}
     assert big["cvxpy_dense"]["skipped"] and big["cvxpy_dense"]["median_ms"] is None
@@ -72,6 +76,7 @@ def test_a_hard_instance_runs_closed_loop_and_counts_the_cut_loop(tmp_path):
     assert row["robots"] == 16 and row["obstacles"] == 0 and row["epochs"] == 6
     assert 0 < row["median_ms"] <= row["p90_ms"] <= row["max_ms"]
     assert row["certified_fraction"] == 1.0 and 0.0 <= row["cut_limit"] <= 1.0
+    assert 0.0 <= row["inner"] <= 1.0 and 0.0 <= row["inner_fallback"] <= 1.0
     assert row["formulation"] == "clarabel_sparse" and row["default"] is True
 
 

@@ -821,11 +821,14 @@ def test_chases_with_late_commands_stay_clear_with_one_late_window_covered(seed)
 
 
 def test_the_same_late_commands_without_the_contingency_collide():
-    """The control: seed 7's chase with the same late commands and late_windows = 0 (every
-    late command a plain hold, nothing grown) has contacts, so the test above can fail."""
-    worst, logs, _ = _chase_with_late_commands(7, 0)
+    """The control: seed 7's chase with twice the late commands (p = 0.1) and late_windows
+    = 0 (every late command a plain hold, nothing grown) has contacts, so the test above can
+    fail; the same late commands with one late window covered stay clear."""
+    worst, logs, late = _chase_with_late_commands(7, 0, p=0.1)
     assert worst < 0
     assert not any(e.record["contacts"] and e.record["certified"] for e in logs)
+    covered, _, same = _chase_with_late_commands(7, 1, p=0.1)
+    assert same == late and covered >= -1e-9, covered
 
 
 def test_the_agent_hands_the_drive_its_commands_contingency():

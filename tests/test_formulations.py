@@ -19,9 +19,13 @@ FAST = {
     "clarabel_sparse": FORMULATIONS["clarabel_sparse"],
     # small components and LMIs as explicit PSD cones instead of lazy cuts
     "clarabel_sparse_cones": lambda: ClarabelSparse(dense_limit=24),
-    # lazy cuts only, never switched to a cone; switched after the first round
-    "clarabel_sparse_cuts": lambda: ClarabelSparse(switch_limit=0),
+    # lazy cuts only, never switched to a cone or the SDD restriction; switched after the
+    # first round (a deficit component to its SDD restriction, within inner_gap)
+    "clarabel_sparse_cuts": lambda: ClarabelSparse(switch_limit=0, inner_gap=None),
     "clarabel_sparse_switch": lambda: ClarabelSparse(switch_rounds=1),
+    # exact: a deficit component whose cuts do not converge becomes its PSD cone
+    "clarabel_sparse_exact": lambda: ClarabelSparse(inner_gap=None),
+    "clarabel_sparse_exact_switch": lambda: ClarabelSparse(switch_rounds=1, inner_gap=None),
 }
 
 
@@ -38,14 +42,17 @@ def compare(ctrl_factory, state, obstacles=None, targets=None, rel=2e-4):
     base = ref.formulation(prog)
     r_ref = ref.step(state, obstacles, targets)
     for name, make in FAST.items():
-        ctrl = ctrl_factory(make())
+        form = make()
+        ctrl = ctrl_factory(form)
         sol = ctrl.formulation(ctrl.program(state, obstacles, targets))
         solved = {"optimal": "solved", "inaccurate": "solved"}  # reduced accuracy still solves
         assert solved.get(sol.status, sol.status) == solved.get(base.status, base.status), \
             (name, sol.status, base.status)
         if base.x is not None:
             a, b = objective(prog, base), objective(prog, sol)
-            assert abs(a - b) <= rel * max(1.0, abs(a)), (name, a, b)
+            # a point of the SDD restriction is within inner_gap of the optimum, and never below
+            gap = (getattr(form, "inner_gap", None) or 0.0) if "inner=" in sol.message else 0.0
+            assert -rel * max(1.0, abs(a)) <= b - a <= (rel + gap) * max(1.0, abs(a)), (name, a, b)
         r = ctrl.step(state, obstacles, targets)
         assert (r.status, r.certified) == (r_ref.status, r_ref.certified), name
         assert {k: c.passed for k, c in r.certificates.items()} == \
@@ -188,9 +195,9 @@ def test_cut_loops_that_do_not_converge_switch_to_the_exact_cone():
     specs = [RobotSpec("r0", 1.0, 0.3, 3.0)] + [RobotSpec(f"r{i}", 0.0, 0.3, 3.0) for i in range(1, 5)]
     prog = Controller(specs, None, params, 0.1, goal=Goal([-0.4, 0.0], weights=[1, 0, 0, 0, 0]),
                       formulation=ClarabelSparse()).program(TeamState(ring))
-    cuts = ClarabelSparse(switch_limit=0)(prog)
+    cuts = ClarabelSparse(switch_limit=0, inner_gap=None)(prog)
     assert _rounds(cuts) >= 3 and "to_cone" not in cuts.message
-    form = ClarabelSparse(switch_rounds=2, switch_calls=2)
+    form = ClarabelSparse(switch_rounds=2, switch_calls=2, inner_gap=None)
     first = form(prog)
     assert "to_cone=1" in first.message and _rounds(first) == 3
     assert abs(objective(prog, first) - objective(prog, cuts)) <= 1e-6 * max(1.0, abs(objective(prog, cuts)))
@@ -200,7 +207,7 @@ def test_cut_loops_that_do_not_converge_switch_to_the_exact_cone():
     third = form(prog)  # switch_calls spent: cuts again
     assert _rounds(third) >= 2
     # a component larger than switch_limit stays with its cuts
-    big = ClarabelSparse(switch_limit=4)(prog)
+    big = ClarabelSparse(switch_limit=4, inner_gap=None)(prog)
     assert "to_cone" not in big.message and _rounds(big) == _rounds(cuts)
 
 
@@ -348,11 +355,11 @@ def test_a_cut_loop_past_its_deadline_returns_its_point_to_the_exact_check():
     ring = [[0.6 * np.cos(a), 0.6 * np.sin(a)] for a in np.linspace(0, 2 * np.pi, 5, endpoint=False)]
     specs = [RobotSpec("r0", 1.0, 0.3, 3.0)] + [RobotSpec(f"r{i}", 0.0, 0.3, 3.0) for i in range(1, 5)]
     ctrl = Controller(specs, None, params, 0.1, goal=Goal([-0.4, 0.0], weights=[1, 0, 0, 0, 0]),
-                      formulation=ClarabelSparse(switch_limit=0))
+                      formulation=ClarabelSparse(switch_limit=0, inner_gap=None))
     prog = ctrl.program(TeamState(ring))
-    full = ClarabelSparse(switch_limit=0)
+    full = ClarabelSparse(switch_limit=0, inner_gap=None)
     assert _rounds(full(prog)) >= 3 and full.deadline_hits == 0
-    late = ClarabelSparse(switch_limit=0)
+    late = ClarabelSparse(switch_limit=0, inner_gap=None)
     sol = late(dataclasses.replace(prog, deadline=time.perf_counter() - 1.0))
     assert _rounds(sol) == 1 and late.deadline_hits == 1 and late.limit_hits == 0
     # the same through the controller: a past deadline, and the step is judged as always
@@ -360,5 +367,131 @@ def test_a_cut_loop_past_its_deadline_returns_its_point_to_the_exact_check():
     assert ctrl.formulation.deadline_hits >= 1
     assert res.certified and res.certificates and all(c.passed for c in res.certificates.values())
     res_free = Controller(specs, None, params, 0.1, goal=Goal([-0.4, 0.0], weights=[1, 0, 0, 0, 0]),
-                          formulation=ClarabelSparse(switch_limit=0)).step(TeamState(ring))
+                          formulation=ClarabelSparse(switch_limit=0, inner_gap=None)).step(TeamState(ring))
     assert res_free.certified and res_free.status == "optimal"
+
+
+def _constant_graph(N, edges, weight):
+    """A LinearGraph with fixed weights (no robot variables): a pure feasibility test."""
+    from coordinator.graphs import LinearGraph
+    E = len(edges)
+    return LinearGraph(N, np.array(edges, int).reshape(-1, 2), np.array(weight, float),
+                       np.full(E, -1), np.zeros((E, 3)), np.full(E, -1), np.zeros((E, 3)), 0, 0)
+
+
+def _sdd_feasible(g, cap) -> bool:
+    from coordinator.formulations.clarabel_direct import Builder, _solve
+    B = Builder(0)
+    ClarabelSparse()._deficit_sdd(B, g, cap)
+    return _solve(B, {}).status.__str__() == "Solved"
+
+
+def test_the_sdd_restriction_implies_the_lmi_and_is_exact_on_bipartite_graphs():
+    """cap I - D scaled diagonally dominant implies it PSD (lambda_max(D) <= cap), on random
+    deficit graphs, at caps on both sides of lambda_max. On a bipartite graph (a signature
+    change makes cap I - D a Z-matrix, for which SDD and PSD coincide) it is exact; on a
+    clique of equal deficits it needs 2 (N - 1) delta <= cap where the cone needs N delta."""
+    rng = np.random.default_rng(3)
+    seen = {True: 0, False: 0}
+    for trial in range(40):
+        N = int(rng.integers(3, 9))
+        pairs = [(i, j) for i in range(N) for j in range(i + 1, N) if rng.random() < 0.6]
+        if not pairs:
+            continue
+        w = rng.uniform(0.01, 0.5, len(pairs))
+        g = _constant_graph(N, pairs, w)
+        lam = np.linalg.eigvalsh(g.laplacian())[-1]
+        for cap in (0.97 * lam, 1.03 * lam, 1.5 * lam, 2.5 * lam):
+            ok = _sdd_feasible(g, cap)
+            seen[ok] += 1
+            if ok:
+                assert lam <= cap * (1 + 1e-6), (pairs, w, cap)
+    assert seen[True] >= 20 and seen[False] >= 20
+    for N in (4, 6, 8):  # even cycles and complete bipartite graphs: exact
+        cycle = [(i, (i + 1) % N) for i in range(N)]
+        kbip = [(i, j) for i in range(N // 2) for j in range(N // 2, N)]
+        for pairs in (cycle, kbip):
+            w = rng.uniform(0.05, 0.4, len(pairs))
+            g = _constant_graph(N, pairs, w)
+            lam = np.linalg.eigvalsh(g.laplacian())[-1]
+            assert _sdd_feasible(g, lam * 1.001) and not _sdd_feasible(g, lam * 0.999)
+    for N in (3, 5, 7):  # a clique of equal deficits
+        pairs = [(i, j) for i in range(N) for j in range(i + 1, N)]
+        g = _constant_graph(N, pairs, np.full(len(pairs), 0.1))
+        need = 2 * (N - 1) * 0.1
+        assert _sdd_feasible(g, need * 1.001) and not _sdd_feasible(g, need * 0.999)
+        assert abs(np.linalg.eigvalsh(g.laplacian())[-1] - N * 0.1) < 1e-12
+
+
+def _wall_program():
+    """r0 pulled through three close obstacles: a binding deficit component whose cuts do
+    not converge in one round, and whose SDD restriction is feasible."""
+    params = ControllerParams(proximity_gain=3.0, network_offset=0.8)
+    obs = Obstacles(("a", "b", "c"), [[0.6, -0.4], [0.7, 0.0], [0.6, 0.4]], [[0, 0]] * 3, [0.3] * 3)
+    specs = [RobotSpec("r0", 1.0, 0.3, 3.0), RobotSpec("r1", 0.0, 0.3, 3.0)]
+    ctrl = Controller(specs, None, params, 0.1, goal=Goal([3.0, 0.0], weights=[1, 0]),
+                      formulation=ClarabelSparse())
+    st = TeamState([[0.0, 0.0], [-1.5, 0.0]])
+    assert ctrl.validate(st, obs).ok
+    return ctrl, st, obs, ctrl.program(st, obs)
+
+
+def _lam_max_deficit(prog, x):
+    lmi = next(l for l in prog.lmis if l.name == "proximity")
+    return np.linalg.eigvalsh(lmi.graph.laplacian(lmi.graph.weights_at(x)))[-1], \
+        lmi.graph.n_nodes - lmi.threshold
+
+
+def test_a_deficit_component_whose_cuts_do_not_converge_takes_its_sdd_restriction():
+    """After switch_rounds, a deficit component is written as its SDD restriction: the point
+    satisfies the linearized LMI, its cost is above the exact optimum by at most the gap the
+    message reports, and that gap is below inner_gap. For switch_calls solves the component
+    is restricted after the first round. With inner_gap 0 the gap cannot be met: the
+    program is solved again exactly (same optimum as the exact form), and said so."""
+    _, _, _, prog = _wall_program()
+    exact = ClarabelSparse(inner_gap=None)(prog)
+    assert "inner" not in exact.message
+    form = ClarabelSparse(switch_rounds=1, switch_calls=2)
+    first = form(prog)
+    assert "inner=1" in first.message and form.inner_accepted == 1 and form.inner_fallbacks == 0
+    gap = float(first.message.split("gap=")[1].split(";")[0])
+    a, b = objective(prog, exact), objective(prog, first)
+    assert 0 <= gap <= form.inner_gap * max(1.0, abs(a))
+    assert -1e-6 <= b - a <= gap + 1e-6
+    lam, cap = _lam_max_deficit(prog, first.x)
+    assert lam <= cap + 1e-7
+    # remembered: with switch_rounds 2 the cuts alone converge in two rounds (the exact
+    # form's), but a component restricted in the last switch_calls solves is restricted
+    # after its first round (the cuts kept from the last solve are dropped to show it)
+    form.switch_rounds = 2
+    assert _rounds(ClarabelSparse(switch_rounds=2, inner_gap=None)(prog)) == 2
+    form._pool.clear()
+    second = form(prog)
+    assert "inner=1" in second.message and _rounds(second) == 2
+    form._pool.clear()
+    assert "inner" not in form(prog).message  # switch_calls (2) spent: cuts alone again
+    strict = ClarabelSparse(switch_rounds=1, inner_gap=0.0)
+    sol = strict(prog)
+    assert "inner_fallback=gap" in sol.message and strict.inner_fallbacks == 1
+    assert strict.inner_accepted == 0
+    assert abs(objective(prog, sol) - a) <= 1e-6 * max(1.0, abs(a))
+    with pytest.raises(ValueError, match="inner_gap"):
+        ClarabelSparse(inner_gap=-1.0)
+
+
+def test_an_infeasible_restriction_proves_nothing_and_is_solved_exactly():
+    """Five robots crowded on a ring: the linearized LMI is feasible (the exact form solves
+    it) but its SDD restriction is not. The formulation solves again with the component as
+    its cone and returns the exact optimum, never 'infeasible'."""
+    params = ControllerParams(proximity_gain=3.0, network_offset=0.8)
+    ring = [[0.6 * np.cos(a), 0.6 * np.sin(a)] for a in np.linspace(0, 2 * np.pi, 5, endpoint=False)]
+    specs = [RobotSpec("r0", 1.0, 0.3, 3.0)] + [RobotSpec(f"r{i}", 0.0, 0.3, 3.0) for i in range(1, 5)]
+    prog = Controller(specs, None, params, 0.1, goal=Goal([-0.4, 0.0], weights=[1, 0, 0, 0, 0]),
+                      formulation=ClarabelSparse()).program(TeamState(ring))
+    exact = ClarabelSparse(inner_gap=None)(prog)
+    form = ClarabelSparse(switch_rounds=1)
+    sol = form(prog)
+    assert sol.status == exact.status == "optimal"
+    assert "inner_fallback=infeasible" in sol.message and form.inner_fallbacks == 1
+    a = objective(prog, exact)
+    assert abs(objective(prog, sol) - a) <= 1e-6 * max(1.0, abs(a))

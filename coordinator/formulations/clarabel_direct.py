@@ -5,12 +5,14 @@ z = (x, extra scalars), x = (dq_1, ..., dq_n, [dtheta]) as in the EpochProgram.
 
 - ``ClarabelDense``: the paper's form, every LMI as one dense J-projected PSD cone, exactly as
   the cvxpy reference but without cvxpy's compile.
-- ``ClarabelSparse``: the same optimum, written for large teams (DESIGN.md section 1.5):
+- ``ClarabelSparse``: the same program, written for large teams (DESIGN.md section 1.5):
   * proximity in deficit form, (N - threshold) I - D(x) PSD, with deficits that cannot
     matter this step dropped and charged as a Gershgorin margin (2 x the largest row sum
     of their worst case over the step), and D split into the connected components of the
-    remaining pairs: single pairs become linear constraints, small components small PSD
-    cones, large ones lazy eigenvalue cuts;
+    remaining pairs: single pairs become linear constraints, larger components lazy
+    eigenvalue cuts; a component whose cuts do not converge becomes its scaled diagonally
+    dominant restriction (one small second-order cone per pair), accepted when its cost is
+    proven within ``inner_gap`` of the optimum, else its exact PSD cone;
   * network and coverage LMIs as one small PSD cone when the graph is small, otherwise
     lazy eigenvalue cuts v^T L(x) v >= threshold from the eigenvectors of the violated
     eigenvalues at the current solution (an outer approximation, refined until the
@@ -25,7 +27,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import clarabel
@@ -460,13 +462,27 @@ def _without_ones(vals: np.ndarray, vecs: np.ndarray):
     return vals[keep], vecs[:, keep]
 
 
+@dataclass
+class _Retry:
+    """A cut loop whose SDD restriction cannot stand: solve again exactly, ``names`` (those of
+    at most ``switch_limit`` nodes) as their PSD cones at once, the others by cuts."""
+
+    names: list
+    reason: str
+    build_ms: float
+    solve_ms: float
+    iterations: int
+
+
 class ClarabelSparse:
-    """Same optimum as the paper's form, scalable (see the module docstring).
+    """The paper's program, scalable (see the module docstring): its optimum, or with
+    ``inner_gap`` a point within that gap of it that satisfies every LMI.
 
     dense_limit: largest PSD cone always written explicitly; bigger LMIs (and deficit
     components) get lazy cuts. truncation_budget: deficit mass (in units of the budget of 1)
     that may be dropped per step and charged as a margin. max_rounds: cutting-plane rounds
-    per solve.
+    per solve. inner_gap: the relative cost gap a deficit component's SDD restriction may
+    leave (default 5e-3; None: exact cones instead, the optimum to solver tolerance).
 
     Cuts are cheap when an LMI is slack or its binding eigenvectors change slowly (one or
     two rounds, with the cuts carried over); near degenerate binding eigenvalues they can
@@ -474,14 +490,32 @@ class ClarabelSparse:
     have not converged after ``switch_rounds`` rounds is therefore written as its exact PSD
     cone (the cuts already added are implied by it, so the optimum is unchanged), and stays a
     cone for the next ``switch_calls`` solves before cuts are tried again.
+
+    A deficit component is restricted instead (``inner_gap`` not None, whatever its size):
+    it is written as its SDD restriction (``_deficit_sdd``), which implies the LMI and costs
+    Clarabel one three-dimensional second-order cone per pair where a PSD cone of N nodes
+    costs O(N^6) per iteration. The point returned then satisfies the linearized LMI, and its
+    cost is at most ``inner_gap`` (relative, at least 1 absolute) above the optimum, proven by
+    the cost of the last round that only relaxed the LMIs (a lower bound). A restriction that
+    misses that gap, or is infeasible (which proves nothing about the LMI), is solved again
+    exactly, once: the component as its PSD cone (at most ``switch_limit`` nodes) or by cuts.
+    A component restricted in the last ``switch_calls`` solves is restricted after its first
+    round. Measured on star_24's 57 slowest programs (24 robots, 3 crossers): 7 ms median
+    and 12 ms at most, against 31 and 68 ms with the exact cone; the proven gaps were at most
+    2.5e-3 and the true ones 1.4e-3 (relative).
     """
 
     name = "clarabel_sparse"
 
     def __init__(self, dense_limit: int = 0, truncation_budget: float = 1e-4,
                  max_rounds: int = 30, cuts_per_round: int = 6, switch_limit: int = 24,
-                 switch_rounds: int = 2, switch_calls: int = 50, **solver_options) -> None:
+                 switch_rounds: int = 2, switch_calls: int = 50, inner_gap: float | None = 5e-3,
+                 **solver_options) -> None:
+        if inner_gap is not None and not inner_gap >= 0:
+            raise ValueError(f"inner_gap must be >= 0 or None, got {inner_gap!r}")
         self.dense_limit = dense_limit
+        self.inner_gap = inner_gap
+        self._inner: dict[str, int] = {}  # deficit component -> solves left restricted at once
         self.switch_limit = switch_limit
         self.switch_rounds = switch_rounds
         self.switch_calls = switch_calls
@@ -496,6 +530,8 @@ class ClarabelSparse:
         self.solves = 0  # calls so far, and those whose cut loop stopped at max_rounds
         self.limit_hits = 0  # (counted for sdpteam bench)
         self.deadline_hits = 0  # calls whose cut loop stopped at the decision's deadline
+        self.inner_accepted = 0  # calls that returned a point of the SDD restriction
+        self.inner_fallbacks = 0  # calls whose restriction missed the gap: solved exactly
 
     # -------------------------------------------------------------- proximity
     def _proximity(self, B: Builder, prog: EpochProgram, lmi: LMI, cut_lmis: list) -> dict:
@@ -558,6 +594,41 @@ class ClarabelSparse:
                 vals.append(sign * val * s[k])
         B.block(clarabel.PSDTriangleConeT(K), (np.array(rows, int), np.array(cols, int),
                                               np.array(vals)), b)
+
+    def _deficit_sdd(self, B: Builder, g: LinearGraph, cap: float) -> None:
+        """cap I - D(x) scaled diagonally dominant: a sufficient condition for PSD.
+
+        M = cap I - D(x) has M_ij = delta_e(x) on each edge e = (i, j) and
+        M_ii = cap - sum_{e at i} delta_e(x). It is PSD if it splits as a sum of one 2 x 2 PSD
+        block per edge, [[a_e^i, delta_e], [delta_e, a_e^j]] (a_e^i a_e^j >= delta_e^2, one
+        three-dimensional second-order cone), plus a nonnegative diagonal: for every node,
+        M_ii - sum_{e at i} a_e^i >= 0. Linear in x and the 2E new variables, and cheap for
+        Clarabel at any size, where an N-node PSD cone costs O(N^6) per iteration.
+        Restrictive only by little for deficits: the worst case, a clique of equal deficits,
+        needs 2 (N - 1) delta <= cap against N delta for the cone, and a deficit halves
+        within ln 2 / proximity_gain metres."""
+        E = len(g.weight)
+        if E == 0:
+            return
+        a = B.add_var(f"sdd{B.n_total}", 2 * E)
+        ai, aj = a + 2 * np.arange(E), a + 2 * np.arange(E) + 1
+        er, ec, ev = g._cols()
+        e3 = 3 * np.arange(E)
+        # per edge s = (a_i + a_j, 2 delta, a_i - a_j) in SOC(3); s = b - A z
+        rows = np.concatenate([e3, e3, e3 + 2, e3 + 2, 3 * er + 1])
+        cols = np.concatenate([ai, aj, ai, aj, ec])
+        vals = np.concatenate([-np.ones(2 * E), -np.ones(E), np.ones(E), -2.0 * ev])
+        b = np.zeros(3 * E)
+        b[e3 + 1] = 2.0 * g.weight
+        B.block(None, (rows, cols, vals), b)
+        B.cones[-1] = [clarabel.SecondOrderConeT(3)] * E
+        # per node: cap - sum_e delta_e(x) - sum_e a_e^node >= 0
+        i, j = g.edges[:, 0], g.edges[:, 1]
+        bn = cap - np.bincount(i, g.weight, g.n_nodes) - np.bincount(j, g.weight, g.n_nodes)
+        rows = np.concatenate([i, j, g.edges[er, 0], g.edges[er, 1]])
+        cols = np.concatenate([ai, aj, ec, ec])
+        vals = np.concatenate([np.ones(2 * E), ev, ev])
+        B.block(clarabel.NonnegativeConeT(g.n_nodes), (rows, cols, vals), bn)
 
     # -------------------------------------------------------------- cuts
     def _add_cuts(self, B: Builder, cl: _CutLMI, vectors) -> None:
@@ -641,9 +712,32 @@ class ClarabelSparse:
 
     # -------------------------------------------------------------- solve
     def __call__(self, prog: EpochProgram) -> Solution:
-        t0 = time.perf_counter()
         self.solves += 1
         self._as_cone = {k: v - 1 for k, v in self._as_cone.items() if v > 1}
+        self._inner = {k: v - 1 for k, v in self._inner.items() if v > 1}
+        sol = self._run(prog, self.inner_gap is not None)
+        if isinstance(sol, _Retry):
+            # the restriction missed its gap, or was infeasible (which proves nothing):
+            # solve again with those components exact, once
+            self.inner_fallbacks += 1
+            for name in sol.names:
+                self._as_cone.setdefault(name, 1)  # their cone at once, for this solve only
+            spent = sol
+            sol = self._run(prog, False)
+            sol = replace(sol, build_ms=sol.build_ms + spent.build_ms,
+                          solve_ms=sol.solve_ms + spent.solve_ms,
+                          iterations=sol.iterations + spent.iterations,
+                          message=f"{sol.message}; inner_fallback={spent.reason}")
+        return sol
+
+    def _run(self, prog: EpochProgram, inner: bool):
+        """One cut loop. inner: a deficit component whose cuts have not converged after
+        ``switch_rounds`` rounds (at once, if it was restricted in the last ``switch_calls``
+        solves) is written as its SDD restriction (``_deficit_sdd``). The point returned then
+        satisfies every LMI; its cost is within ``inner_gap`` (relative) of the optimum, by
+        the bound of the last round in which every LMI was exact or an outer approximation,
+        or a _Retry is returned."""
+        t0 = time.perf_counter()
         B, extras, t = _start(prog)
         cut_lmis: list[_CutLMI] = []
         info: dict = {}
@@ -670,6 +764,9 @@ class ClarabelSparse:
         solve_ms, iterations, rounds, switched = 0.0, 0, 0, 0
         opts = {**self.solver_options, **prog.solver_options}
         linearized: dict[str, float] = {}
+        restricted: list[_CutLMI] = []  # deficit components written as their SDD restriction
+        bound = -math.inf  # cost of the last round in which every LMI was exact or relaxed
+        late = False
         while True:
             rounds += 1
             sol = _solve(B, opts, self._solvers)
@@ -678,6 +775,8 @@ class ClarabelSparse:
             status = STATUS_MAP.get(sol.status, "error")
             if status not in ("optimal", "inaccurate") or not cut_lmis:
                 break
+            if not restricted:
+                bound = float(sol.obj_val)
             z = np.array(sol.x)
             x = z[: prog.nvar]
             t_val = float(z[t]) if t is not None else None
@@ -687,7 +786,13 @@ class ClarabelSparse:
             for cl in list(cut_lmis):
                 tol = 1e-7 * max(1.0, abs(cl.level))
                 vecs, top = self._violations(cl, x, t_val, self.cuts_per_round, tol)
-                if vecs and rounds >= self.switch_rounds and self._to_cone(B, cl):
+                if (vecs and inner and cl.kind == "deficit"
+                        and (rounds >= self.switch_rounds or cl.name in self._inner)):
+                    self._deficit_sdd(B, cl.graph, cl.level)
+                    cut_lmis.remove(cl)
+                    restricted.append(cl)
+                    added += 1
+                elif vecs and rounds >= self.switch_rounds and self._to_cone(B, cl):
                     cut_lmis.remove(cl)
                     switched += 1
                     added += 1
@@ -708,10 +813,26 @@ class ClarabelSparse:
                 # past the decision's deadline (real time): this point, cuts still violated,
                 # goes to the exact check like any other (it fails there unless it holds)
                 self.deadline_hits += 1
+                late = True
                 break
-        for cl in cut_lmis:  # keep the most recent cuts for the next epoch
+        for cl in cut_lmis + restricted:  # keep the most recent cuts for the next epoch
             self._pool[(cl.name, cl.graph.n_nodes)] = cl.cuts[-self.pool_size:]
         msg = f"{sol.status}; rounds={rounds}; cuts={sum(len(c.cuts) for c in cut_lmis)}"
+        if restricted:
+            names = [cl.name for cl in restricted]
+            exact = [cl.name for cl in restricted if cl.graph.n_nodes <= self.switch_limit]
+            if status not in ("optimal", "inaccurate"):
+                return _Retry(exact, status, build_ms, solve_ms, iterations)
+            gap = max(0.0, float(sol.obj_val) - bound)
+            if gap > self.inner_gap * max(1.0, abs(bound)) and not late:
+                # past the deadline the restricted point stands: it satisfies every LMI
+                for name in names:
+                    self._inner.pop(name, None)
+                return _Retry(exact, f"gap {gap:.2g}", build_ms, solve_ms, iterations)
+            self.inner_accepted += 1
+            for name in names:  # restricted at once for the next switch_calls solves
+                self._inner.setdefault(name, self.switch_calls)
+            msg += f"; inner={len(restricted)} gap={gap:.2g}"
         if switched:
             msg += f"; to_cone={switched}"
         if info:
