@@ -482,7 +482,7 @@ class ClarabelSparse:
     components) get lazy cuts. truncation_budget: deficit mass (in units of the budget of 1)
     that may be dropped per step and charged as a margin. max_rounds: cutting-plane rounds
     per solve. inner_gap: the relative cost gap a deficit component's SDD restriction may
-    leave (default 5e-3; None: exact cones instead, the optimum to solver tolerance).
+    leave (default 1e-2; None: exact cones instead, the optimum to solver tolerance).
 
     Cuts are cheap when an LMI is slack or its binding eigenvectors change slowly (one or
     two rounds, with the cuts carried over); near degenerate binding eigenvalues they can
@@ -509,7 +509,7 @@ class ClarabelSparse:
 
     def __init__(self, dense_limit: int = 0, truncation_budget: float = 1e-4,
                  max_rounds: int = 30, cuts_per_round: int = 6, switch_limit: int = 24,
-                 switch_rounds: int = 2, switch_calls: int = 50, inner_gap: float | None = 5e-3,
+                 switch_rounds: int = 2, switch_calls: int = 50, inner_gap: float | None = 1e-2,
                  **solver_options) -> None:
         if inner_gap is not None and not inner_gap >= 0:
             raise ValueError(f"inner_gap must be >= 0 or None, got {inner_gap!r}")
