@@ -495,3 +495,59 @@ def test_an_infeasible_restriction_proves_nothing_and_is_solved_exactly():
     assert "inner_fallback=infeasible" in sol.message and form.inner_fallbacks == 1
     a = objective(prog, exact)
     assert abs(objective(prog, sol) - a) <= 1e-6 * max(1.0, abs(a))
+
+
+def _hard_programs(name, epochs, count):
+    """Programs of the hard instance ``name`` (sdpteam.bench.HARD, seed 0) run closed loop
+    in process for ``epochs`` epochs: the ``count`` of its second half on which the LMIs
+    bind most (the most cut-loop rounds of a fresh exact formulation)."""
+    import logging
+
+    from sdpteam import bench, inprocess, scenario
+
+    seen = []
+
+    class Keep(ClarabelSparse):
+        def __call__(self, prog):
+            seen.append(prog)
+            return super().__call__(prog)
+
+    logging.disable(logging.WARNING)
+    try:
+        inprocess.run(scenario.loads(bench.HARD[name][1](0)), epochs=epochs, formulation=Keep())
+    finally:
+        logging.disable(logging.NOTSET)
+    late = seen[len(seen) // 2:]
+    rounds = [_rounds(ClarabelSparse(inner_gap=None)(p)) for p in late]
+    order = sorted(range(len(late)), key=lambda i: (rounds[i], i), reverse=True)
+    return [late[i] for i in order[:count]]
+
+
+@pytest.mark.parametrize("name, epochs", [("star", 125), ("random", 190), ("chase", 80)])
+def test_the_hard_family_reaches_the_reference_optimum(name, epochs):
+    """Issue 11's equivalence on the hard family: on the programs of a star through
+    crossers, 30 robots at random points through statics and crossers, and a chase, where
+    the LMIs bind most, the cvxpy reference (the paper's dense form), the exact sparse form,
+    the default and a form restricted wherever one cut round does not converge agree on the
+    status, and on the optimum: the exact form's to solver tolerance, a restricted solve's
+    within its gap above it."""
+    from coordinator.formulations.clarabel_direct import ClarabelSparse as CS
+
+    progs = _hard_programs(name, epochs, 3)
+    assert len(progs) == 3
+    restricted = 0
+    for prog in progs:
+        ref = CvxpyDense()(prog)
+        a = objective(prog, ref)
+        solved = ("optimal", "inaccurate")  # reduced accuracy still solves
+        # exact; the default; restricted wherever one round of cuts does not converge
+        for form in (CS(inner_gap=None), CS(), CS(switch_rounds=1)):
+            sol = form(prog)
+            assert sol.status in solved and ref.status in solved, (name, sol.status, ref.status)
+            b = objective(prog, sol)
+            gap = form.inner_gap if "inner=" in sol.message else 0.0
+            restricted += "inner=" in sol.message
+            assert -2e-4 * max(1.0, abs(a)) <= b - a <= (2e-4 + (gap or 0.0)) * max(1.0, abs(a)), \
+                (name, a, b, sol.message)
+    if name in ("star", "random"):
+        assert restricted >= 1  # the restriction was among what was compared

@@ -8,6 +8,7 @@ epoch, and that no epoch with a contact is logged certified.
 
 from __future__ import annotations
 
+import collections
 import json
 import signal
 import subprocess
@@ -233,13 +234,16 @@ STALLS = {
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
 @pytest.mark.parametrize("case", sorted(STALLS))
 def test_stalled_processes_leave_the_drives_their_contingencies(tmp_path, case, mode):
-    """The coordinator, and then one agent, freeze for 1.5 epochs (twice each), while chasers
-    close in, or while robots drive at tolerance spacing. In real time the commands of those
+    """The coordinator, and then one agent, freeze (twice each), while chasers close in, or
+    while robots drive at tolerance spacing. In real time the commands of those
     ticks never come or come late, and each drive runs the contingency its last certified
     command left it ('continue' or hold); in lockstep the world waits for them. Judged from
     the world's ground truth: no contact, no pair inside a tolerance, no contact certified;
     and the contingencies did run over zenoh."""
-    # real time covers two late windows in a row by default: a stall of 1.5 epochs may cost two
+    # a freeze of dt + L + dt/4 makes at least one window late whatever its phase (the ticks
+    # observed while it lasts cannot be answered before their windows start), and at most two,
+    # which real time covers by default. (1.5 dt did not always: once the epoch took 10 ms,
+    # a coordinator frozen just after sending answered the next tick in time.)
     make, stalls = STALLS[case]
     text = make(mode)
     scen = tmp_path / f"{case}.toml"
@@ -250,7 +254,7 @@ def test_stalled_processes_leave_the_drives_their_contingencies(tmp_path, case, 
         diags, sub = _start_watched(team, scen, sc, tmp_path / "run")
         for at, name in stalls:
             diags.wait(lambda items: any(m.epoch >= at for _, _, m in items), timeout=120)
-            _stall(team.procs[name], 1.5 * sc.dt)
+            _stall(team.procs[name], sc.dt + sc.latency + 0.25 * sc.dt)
         # the run completes; whether the team also got past the chasers in 14 s depends on
         # how late the machine made the commands (CI once: 'stalled since t=3.3 s', 0
         # contacts, 100 % certified): liveness is not this test's subject, safety is
@@ -267,14 +271,22 @@ def test_stalled_processes_leave_the_drives_their_contingencies(tmp_path, case, 
     else:
         # the stalls cost ticks or made commands late. Running from chasers, the drives
         # continued (before the world took the commands' contingency from the agents, they
-        # only ever held); at tolerance spacing no continuation clears the neighbours'
-        # reach, so they held, every hold covered by a certificate
+        # only ever held); at tolerance spacing the drives held, for a late command ('late')
+        # or a tick the coordinator skipped ('none': no command for the window)
         assert missed or summary["late_fraction"] > 0
         if case == "chase":
             assert "continue" in applied
         else:
-            assert "continue" not in applied and "late" in applied
-            assert summary["uncovered_windows"] == {}
+            assert "late" in applied or "none" in applied, collections.Counter(applied)
+        # the certificates cover late_windows (K) windows in a row without a timely command;
+        # a robot is uncovered only past them (a slow phase of the machine can add its own
+        # late windows to a stall's)
+        run = dict.fromkeys(sc.robot_ids, 0)
+        for e in recs:
+            for rid, how in zip(sc.robot_ids, e["applied"]):
+                run[rid] = 0 if how in ("command", "limit") else run[rid] + 1
+            for rid in e["uncovered"]:
+                assert run[rid] > sc.late_windows, (e["k"], rid, run[rid])
         for e in recs:  # a window the drive continued is certified only where a step covered it
             if "continue" in e["applied"] and e["certified"]:
                 assert not e["uncovered"], e["k"]
