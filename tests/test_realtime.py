@@ -125,6 +125,25 @@ def test_64_robots_in_real_time(tmp_path):
     assert moved.min() > 3.0
 
 
+def test_a_large_irregular_team_with_crossers_in_real_time(tmp_path):
+    """star_24's class in real time: 24 robots in a five-pointed star (8 agent processes)
+    meet three crossers. Before the SDD restriction its epochs took 90-150 ms once the
+    crossers reached the star and runs had 29-55 contacts. Judged from the ground truth; the
+    certified fraction and late windows depend on the machine's phase (measured: 79-100 %),
+    printed, not asserted."""
+    path = tmp_path / "star.toml"
+    path.write_text(classes.irregular(seed=0, n=24, shape="star", mode="realtime", epochs=170))
+    _, header, recs, summary = run(path, tmp_path / "run")
+    certified = check_ground_truth(header, recs, summary)
+    print(f"24-robot star in real time: {100 * summary['late_fraction']:.1f} % of the windows "
+          f"late, certified {certified:.3f}")
+    crossers = [j for j, o in enumerate(header["obstacles"]) if o.get("motion") == "constant"]
+    assert len(crossers) == 3
+    o = np.array([e["obstacles"] for e in recs])[:, crossers]
+    q = np.array([e["robots"] for e in recs])[:, :, :2]
+    assert np.linalg.norm(q[:, :, None] - o[:, None], axis=3).min() < 1.5  # they did meet
+
+
 def _start_watched(team: Team, scen: Path, sc, out: Path):
     """Start the coordinator, one agent per robot and the world, with a subscriber to the
     diagnostics (a Collector to wait on); returns (collector, subscriber)."""
