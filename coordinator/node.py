@@ -218,7 +218,10 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
         subs = [
             session.declare_subscriber(keys.reports_all(prefix), inbox.handler(Report, on_report, check_key=True)),
             session.declare_subscriber(keys.control(prefix), Inbox("coordinator control").handler(Control, on_control)),
-            session.declare_subscriber(keys.diagnostics(prefix), Inbox("coordinator diag").handler(Diagnostics, on_diag)),
+            # other coordinators' diagnostics only (a newer term): its own, as large as the
+            # team, cost it a decode each epoch (with 100 robots, 4 % of its time)
+            session.declare_subscriber(keys.diagnostics(prefix), Inbox("coordinator diag").handler(Diagnostics, on_diag),
+                                       allowed_origin=zenoh.Locality.REMOTE),
         ]
         token = None
         try:

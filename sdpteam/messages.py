@@ -134,52 +134,94 @@ def _check_value(hint: Any, value: object, path: str, wire: bool) -> Any:
     ``wire`` selects the source: decoded msgpack (nested dataclasses arrive as maps) or
     Python construction (nested dataclasses must be instances).
     """
-    if typing.get_origin(hint) in (typing.Union, types.UnionType):
+    return _checker(hint)(value, path, wire)
+
+
+_CHECKERS: dict[Any, Any] = {}
+
+
+def _checker(hint: Any):
+    """The check of one annotation, built once: a function (value, path, wire) -> value.
+    (Dispatching on the annotation for every value cost more than the checks: a report of
+    20 sensed obstacles took about 1 ms to decode.)"""
+    check = _CHECKERS.get(hint)
+    if check is None:
+        check = _CHECKERS[hint] = _make_checker(hint)
+    return check
+
+
+def _make_checker(hint: Any):
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
         args = typing.get_args(hint)
         others = [a for a in args if a is not type(None)]
-        if value is None and len(others) < len(args):
-            return None
         if len(others) != 1:
-            raise TypeError(f"unsupported annotation {hint!r} at {path}")  # a bug in this module
-        return _check_value(others[0], value, path, wire)
-    if hint is str:
-        if not isinstance(value, str):
-            raise _FieldError(path, f"expected str, got {_type_name(value)}")
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise _FieldError(path, f"expected bool, got {_type_name(value)}")
-        return value
-    if hint is int:
-        return _check_int(value, path)
-    if hint is float:
-        return _check_float(value, path)
-    if hint is dict or typing.get_origin(hint) is dict:
-        if not isinstance(value, dict):
-            raise _FieldError(path, f"expected map, got {_type_name(value)}")
-        return _check_record(value, path)
-    if typing.get_origin(hint) is tuple:
-        args = typing.get_args(hint)
-        if not isinstance(value, (list, tuple)):
-            raise _FieldError(path, f"expected array, got {_type_name(value)}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(
-                _check_value(args[0], v, f"{path}[{i}]", wire) for i, v in enumerate(value)
-            )
-        if len(value) != len(args):
-            raise _FieldError(path, f"expected {len(args)} elements, got {len(value)}")
-        return tuple(
-            _check_value(a, v, f"{path}[{i}]", wire) for i, (a, v) in enumerate(zip(args, value))
-        )
-    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
-        if isinstance(value, hint):
+            raise TypeError(f"unsupported annotation {hint!r}")  # a bug in this module
+        inner = _checker(others[0])
+        optional = len(others) < len(args)
+
+        def check_union(value, path, wire):
+            if value is None and optional:
+                return None
+            return inner(value, path, wire)
+        return check_union
+    if hint is str or hint is bool:
+        def check_exact(value, path, wire, kind=hint):
+            if not isinstance(value, kind):
+                raise _FieldError(path, f"expected {kind.__name__}, got {_type_name(value)}")
             return value
-        if wire:
+        return check_exact
+    if hint is int:
+        return lambda value, path, wire: _check_int(value, path)
+    if hint is float:
+        return lambda value, path, wire: _check_float(value, path)
+    if hint is dict or origin is dict:
+        def check_map(value, path, wire):
             if not isinstance(value, dict):
                 raise _FieldError(path, f"expected map, got {_type_name(value)}")
-            return hint(**_fields_from_map(hint, value, path, wire=True))
-        raise _FieldError(path, f"expected {hint.__name__}, got {_type_name(value)}")
-    raise TypeError(f"unsupported annotation {hint!r} at {path}")  # a bug in this module
+            return _check_record(value, path)
+        return check_map
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if len(args) == 2 and args[1] is Ellipsis:
+            inner = _checker(args[0])
+
+            def check_seq(value, path, wire):
+                if not isinstance(value, (list, tuple)):
+                    raise _FieldError(path, f"expected array, got {_type_name(value)}")
+                return tuple(inner(v, f"{path}[{i}]", wire) for i, v in enumerate(value))
+            return check_seq
+        parts = [_checker(a) for a in args]
+        n = len(args)
+
+        def check_tuple(value, path, wire):
+            if not isinstance(value, (list, tuple)):
+                raise _FieldError(path, f"expected array, got {_type_name(value)}")
+            if len(value) != n:
+                raise _FieldError(path, f"expected {n} elements, got {len(value)}")
+            return tuple(c(v, f"{path}[{i}]", wire) for i, (c, v) in enumerate(zip(parts, value)))
+        return check_tuple
+    if isinstance(hint, type) and dataclasses.is_dataclass(hint):
+        def check_nested(value, path, wire):
+            if isinstance(value, hint):
+                return value
+            if wire:
+                if not isinstance(value, dict):
+                    raise _FieldError(path, f"expected map, got {_type_name(value)}")
+                return _build(hint, _fields_from_map(hint, value, path, wire=True))
+            raise _FieldError(path, f"expected {hint.__name__}, got {_type_name(value)}")
+        return check_nested
+    raise TypeError(f"unsupported annotation {hint!r}")  # a bug in this module
+
+
+def _build(cls: type, values: dict[str, Any]) -> Any:
+    """An instance of the frozen dataclass ``cls`` from values :func:`_normalise` already
+    checked (every field, and the class's rules): its ``__post_init__`` would only check
+    them again."""
+    obj = object.__new__(cls)
+    for name, value in values.items():
+        object.__setattr__(obj, name, value)
+    return obj
 
 
 _HINTS: dict[type, dict[str, Any]] = {}
@@ -195,11 +237,15 @@ def _field_hints(cls: type) -> dict[str, Any]:
     return hints
 
 
+_FIELD_CHECKS: dict[type, tuple] = {}
+
+
 def _normalise(cls: type, values: dict[str, object], path: str, wire: bool) -> dict[str, Any]:
     """Check every field of ``cls`` in ``values`` (already complete) and run its rules."""
-    hints = _field_hints(cls)
-    out = {name: _check_value(hint, values[name], _join(path, name), wire)
-           for name, hint in hints.items()}
+    checks = _FIELD_CHECKS.get(cls)
+    if checks is None:
+        checks = _FIELD_CHECKS[cls] = tuple((name, _checker(hint)) for name, hint in _field_hints(cls).items())
+    out = {name: check(values[name], _join(path, name), wire) for name, check in checks}
     rules = getattr(cls, "_rules", None)
     if rules is not None:
         for name, reason in rules(out):
@@ -677,10 +723,7 @@ def decode(data: bytes | bytearray | memoryview,
         values = _fields_from_map(cls, obj, "", wire=True, skip=_HEADER)
     except _FieldError as exc:
         raise ProtocolError(f"{schema}: field '{exc.path}': {exc.reason}") from None
-    try:
-        return cls(**values)
-    except InvalidInput as exc:  # cannot happen after _fields_from_map; kept as a guard
-        raise ProtocolError(str(exc)) from None
+    return _build(cls, values)
 
 
 def validate_robot(msg: Message, known_ids: Iterable[str]) -> Message:
