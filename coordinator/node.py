@@ -266,10 +266,13 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                     break
                 record["dropped_reports"] = inbox.total_dropped
                 sent = [(pubs[o.robot], encode(_command(o, core.term))) for o in orders]
-                sent.append((diag, encode(Diagnostics(epoch=epoch, t=orders[0].t if orders else 0.0,
-                                                      record=record, term=core.term))))
                 for pub, payload in sent:  # commands first: their latency is what windows allow for
                     pub.put(payload)
+                # then the record, built and checked after the commands left (as large as the
+                # team: with 100 robots 3 ms in process, more under load)
+                sent.append((diag, encode(Diagnostics(epoch=epoch, t=orders[0].t if orders else 0.0,
+                                                      record=record, term=core.term))))
+                sent[-1][0].put(sent[-1][1])
                 last_sent[:] = sent
                 repeat.clear()
                 if not record.get("certified", False):

@@ -32,7 +32,8 @@ __all__ = ["ClarabelDense", "ClarabelSparse", "CvxpyDense", "FORMULATIONS", "def
 
 def default_formulation(n_nodes: int, objective) -> str:
     """The formulation the coordinator uses: the sparse direct one at every team size
-    (it reaches the paper form's optimum, see tests/test_formulations.py, and is the
-    fastest measured at every size), except for a user-supplied cvxpy objective, which
+    (it reaches the paper form's optimum, or a point within its ``inner_gap`` of it that
+    satisfies every LMI, see tests/test_formulations.py, and is the fastest measured at
+    every size), except for a user-supplied cvxpy objective, which
     only the cvxpy reference can take. ``n_nodes``: robots + obstacles."""
     return "cvxpy_dense" if callable(objective) else "clarabel_sparse"
