@@ -22,7 +22,7 @@ FAST = {
     # lazy cuts only, never switched to a cone or the SDD restriction; switched after the
     # first round (a deficit component to its SDD restriction, within inner_gap)
     "clarabel_sparse_cuts": lambda: ClarabelSparse(switch_limit=0, inner_gap=None),
-    "clarabel_sparse_switch": lambda: ClarabelSparse(switch_rounds=1),
+    "clarabel_sparse_switch": lambda: ClarabelSparse(switch_rounds=1, inner_nodes=3),
     # exact: a deficit component whose cuts do not converge becomes its PSD cone
     "clarabel_sparse_exact": lambda: ClarabelSparse(inner_gap=None),
     "clarabel_sparse_exact_switch": lambda: ClarabelSparse(switch_rounds=1, inner_gap=None),
@@ -447,11 +447,13 @@ def test_a_deficit_component_whose_cuts_do_not_converge_takes_its_sdd_restrictio
     satisfies the linearized LMI, its cost is above the exact optimum by at most the gap the
     message reports, and that gap is below inner_gap. For switch_calls solves the component
     is restricted after the first round. With inner_gap 0 the gap cannot be met: the
-    program is solved again exactly (same optimum as the exact form), and said so."""
+    program is solved again exactly (same optimum as the exact form), and said so. A
+    component below ``inner_nodes`` (default 16: its exact cone is cheap) is not restricted."""
     _, _, _, prog = _wall_program()
     exact = ClarabelSparse(inner_gap=None)(prog)
     assert "inner" not in exact.message
-    form = ClarabelSparse(switch_rounds=1, switch_calls=2)
+    assert "inner" not in ClarabelSparse(switch_rounds=1)(prog).message  # 5 nodes: below inner_nodes
+    form = ClarabelSparse(switch_rounds=1, switch_calls=2, inner_nodes=5)
     first = form(prog)
     assert "inner=1" in first.message and form.inner_accepted == 1 and form.inner_fallbacks == 0
     gap = float(first.message.split("gap=")[1].split(";")[0])
@@ -470,7 +472,7 @@ def test_a_deficit_component_whose_cuts_do_not_converge_takes_its_sdd_restrictio
     assert "inner=1" in second.message and _rounds(second) == 2
     form._pool.clear()
     assert "inner" not in form(prog).message  # switch_calls (2) spent: cuts alone again
-    strict = ClarabelSparse(switch_rounds=1, inner_gap=0.0)
+    strict = ClarabelSparse(switch_rounds=1, inner_gap=0.0, inner_nodes=5)
     sol = strict(prog)
     assert "inner_fallback=gap" in sol.message and strict.inner_fallbacks == 1
     assert strict.inner_accepted == 0
@@ -489,7 +491,7 @@ def test_an_infeasible_restriction_proves_nothing_and_is_solved_exactly():
     prog = Controller(specs, None, params, 0.1, goal=Goal([-0.4, 0.0], weights=[1, 0, 0, 0, 0]),
                       formulation=ClarabelSparse()).program(TeamState(ring))
     exact = ClarabelSparse(inner_gap=None)(prog)
-    form = ClarabelSparse(switch_rounds=1)
+    form = ClarabelSparse(switch_rounds=1, inner_nodes=5)
     sol = form(prog)
     assert sol.status == exact.status == "optimal"
     assert "inner_fallback=infeasible" in sol.message and form.inner_fallbacks == 1
@@ -541,7 +543,7 @@ def test_the_hard_family_reaches_the_reference_optimum(name, epochs):
         a = objective(prog, ref)
         solved = ("optimal", "inaccurate")  # reduced accuracy still solves
         # exact; the default; restricted wherever one round of cuts does not converge
-        for form in (CS(inner_gap=None), CS(), CS(switch_rounds=1)):
+        for form in (CS(inner_gap=None), CS(), CS(switch_rounds=1, inner_nodes=3)):
             sol = form(prog)
             assert sol.status in solved and ref.status in solved, (name, sol.status, ref.status)
             b = objective(prog, sol)

@@ -483,6 +483,8 @@ class ClarabelSparse:
     that may be dropped per step and charged as a margin. max_rounds: cutting-plane rounds
     per solve. inner_gap: the relative cost gap a deficit component's SDD restriction may
     leave (default 1e-2; None: exact cones instead, the optimum to solver tolerance).
+    inner_nodes: the smallest component restricted (default 16); smaller ones, whose exact
+    cone is cheap, take it as before.
 
     Cuts are cheap when an LMI is slack or its binding eigenvectors change slowly (one or
     two rounds, with the cuts carried over); near degenerate binding eigenvalues they can
@@ -491,7 +493,8 @@ class ClarabelSparse:
     cone (the cuts already added are implied by it, so the optimum is unchanged), and stays a
     cone for the next ``switch_calls`` solves before cuts are tried again.
 
-    A deficit component is restricted instead (``inner_gap`` not None, whatever its size):
+    A deficit component of at least ``inner_nodes`` nodes is restricted instead (``inner_gap``
+    not None, however large):
     it is written as its SDD restriction (``_deficit_sdd``), which implies the LMI and costs
     Clarabel one three-dimensional second-order cone per pair where a PSD cone of N nodes
     costs O(N^6) per iteration. The point returned then satisfies the linearized LMI, and its
@@ -510,11 +513,12 @@ class ClarabelSparse:
     def __init__(self, dense_limit: int = 0, truncation_budget: float = 1e-4,
                  max_rounds: int = 30, cuts_per_round: int = 6, switch_limit: int = 24,
                  switch_rounds: int = 2, switch_calls: int = 50, inner_gap: float | None = 1e-2,
-                 **solver_options) -> None:
+                 inner_nodes: int = 16, **solver_options) -> None:
         if inner_gap is not None and not inner_gap >= 0:
             raise ValueError(f"inner_gap must be >= 0 or None, got {inner_gap!r}")
         self.dense_limit = dense_limit
         self.inner_gap = inner_gap
+        self.inner_nodes = inner_nodes
         self._inner: dict[str, int] = {}  # deficit component -> solves left restricted at once
         self.switch_limit = switch_limit
         self.switch_rounds = switch_rounds
@@ -786,7 +790,7 @@ class ClarabelSparse:
             for cl in list(cut_lmis):
                 tol = 1e-7 * max(1.0, abs(cl.level))
                 vecs, top = self._violations(cl, x, t_val, self.cuts_per_round, tol)
-                if (vecs and inner and cl.kind == "deficit"
+                if (vecs and inner and cl.kind == "deficit" and cl.graph.n_nodes >= self.inner_nodes
                         and (rounds >= self.switch_rounds or cl.name in self._inner)):
                     self._deficit_sdd(B, cl.graph, cl.level)
                     cut_lmis.remove(cl)
