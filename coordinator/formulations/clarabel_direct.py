@@ -10,8 +10,8 @@ z = (x, extra scalars), x = (dq_1, ..., dq_n, [dtheta]) as in the EpochProgram.
     matter this step dropped and charged as a Gershgorin margin (2 x the largest row sum
     of their worst case over the step), and D split into the connected components of the
     remaining pairs: single pairs become linear constraints, larger components lazy
-    eigenvalue cuts; a component whose cuts do not converge becomes its scaled diagonally
-    dominant restriction (one small second-order cone per pair), accepted when its cost is
+    eigenvalue cuts; a large component (``inner_nodes``) whose cuts do not converge becomes
+    its scaled diagonally dominant restriction (one small second-order cone per pair), accepted when its cost is
     proven within ``inner_gap`` of the optimum, else its exact PSD cone;
   * network and coverage LMIs as one small PSD cone when the graph is small, otherwise
     lazy eigenvalue cuts v^T L(x) v >= threshold from the eigenvectors of the violated
