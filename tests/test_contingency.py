@@ -821,14 +821,19 @@ def test_chases_with_late_commands_stay_clear_with_one_late_window_covered(seed)
 
 
 def test_the_same_late_commands_without_the_contingency_collide():
-    """The control: seed 7's chase with twice the late commands (p = 0.1) and late_windows
-    = 0 (every late command a plain hold, nothing grown) has contacts, so the test above can
-    fail; the same late commands with one late window covered stay clear."""
-    worst, logs, late = _chase_with_late_commands(7, 0, p=0.1)
-    assert worst < 0
-    assert not any(e.record["contacts"] and e.record["certified"] for e in logs)
-    covered, _, same = _chase_with_late_commands(7, 1, p=0.1)
-    assert same == late and covered >= -1e-9, covered
+    """The control: seed 7's chase with late commands drawn at p = 0.05 and at 0.1, each run
+    with late_windows = 0 (every late command a plain hold, nothing grown) and with 1. With
+    one late window covered, the same late commands stay clear at both rates; without, at
+    least one of the two has contacts, so the test above can fail. (Which one depends on the
+    trajectory: each rate has collided without the other.)"""
+    uncovered = []
+    for p in (0.05, 0.1):
+        worst, logs, late = _chase_with_late_commands(7, 0, p=p)
+        assert not any(e.record["contacts"] and e.record["certified"] for e in logs)
+        covered, _, same = _chase_with_late_commands(7, 1, p=p)
+        assert same == late and covered >= -1e-9, (p, covered)
+        uncovered.append(worst)
+    assert min(uncovered) < 0, uncovered
 
 
 def test_the_agent_hands_the_drive_its_commands_contingency():
