@@ -11,8 +11,9 @@ z = (x, extra scalars), x = (dq_1, ..., dq_n, [dtheta]) as in the EpochProgram.
     of their worst case over the step), and D split into the connected components of the
     remaining pairs: single pairs become linear constraints, larger components lazy
     eigenvalue cuts; a large component (``inner_nodes``) whose cuts do not converge becomes
-    its scaled diagonally dominant restriction (one small second-order cone per pair), accepted when its cost is
-    proven within ``inner_gap`` of the optimum, else its exact PSD cone;
+    its scaled diagonally dominant restriction (one small second-order cone per pair),
+    accepted when its cost is proven within ``inner_gap`` of the optimum, else its exact
+    PSD cone;
   * network and coverage LMIs as one small PSD cone when the graph is small, otherwise
     lazy eigenvalue cuts v^T L(x) v >= threshold from the eigenvectors of the violated
     eigenvalues at the current solution (an outer approximation, refined until the
@@ -737,10 +738,11 @@ class ClarabelSparse:
     def _run(self, prog: EpochProgram, inner: bool):
         """One cut loop. inner: a deficit component whose cuts have not converged after
         ``switch_rounds`` rounds (at once, if it was restricted in the last ``switch_calls``
-        solves) is written as its SDD restriction (``_deficit_sdd``). The point returned then
-        satisfies every LMI; its cost is within ``inner_gap`` (relative) of the optimum, by
-        the bound of the last round in which every LMI was exact or an outer approximation,
-        or a _Retry is returned."""
+        solves) is written as its SDD restriction (``_deficit_sdd``), if it has at least
+        ``inner_nodes`` nodes. The restricted components then hold at the point returned,
+        and its cost is within ``inner_gap`` (relative) of the optimum, by the bound of the
+        last round in which every LMI was exact or an outer approximation; or a _Retry is
+        returned."""
         t0 = time.perf_counter()
         B, extras, t = _start(prog)
         cut_lmis: list[_CutLMI] = []
