@@ -128,22 +128,15 @@ def _check_record(value: object, path: str, depth: int = 0) -> Any:
     raise _FieldError(path, f"unsupported value type {_type_name(value)}")
 
 
-def _check_value(hint: Any, value: object, path: str, wire: bool) -> Any:
-    """Check ``value`` against the annotation ``hint``; return the normalised value.
-
-    ``wire`` selects the source: decoded msgpack (nested dataclasses arrive as maps) or
-    Python construction (nested dataclasses must be instances).
-    """
-    return _checker(hint)(value, path, wire)
-
-
 _CHECKERS: dict[Any, Any] = {}
 
 
 def _checker(hint: Any):
-    """The check of one annotation, built once: a function (value, path, wire) -> value.
-    (Dispatching on the annotation for every value cost more than the checks: a report of
-    20 sensed obstacles took about 1 ms to decode.)"""
+    """The check of one annotation, built once: a function (value, path, wire) that checks
+    ``value`` against ``hint`` and returns it normalised. ``wire`` selects the source:
+    decoded msgpack (nested dataclasses arrive as maps) or Python construction (nested
+    dataclasses must be instances). (Dispatching on the annotation for every value cost
+    more than the checks: a report of 20 sensed obstacles took about 1 ms to decode.)"""
     check = _CHECKERS.get(hint)
     if check is None:
         check = _CHECKERS[hint] = _make_checker(hint)
