@@ -185,7 +185,11 @@ def test_put_subscribe_and_liveliness_through_router(router: RouterThread) -> No
             assert answered == [token_key]
             token.undeclare()
             assert vanished.wait(TIMEOUT_S), "token undeclaration not seen"
-        assert seen == [(token_key, zenoh.SampleKind.PUT), (token_key, zenoh.SampleKind.DELETE)]
+        # a subscriber with history can hear a token declared just after it twice, from its
+        # history query and live (seen once in CI with both cores busy): a repeated PUT is the
+        # same state; what matters is that it appeared, then vanished, and nothing else
+        states = [x for i, x in enumerate(seen) if i == 0 or x != seen[i - 1]]
+        assert states == [(token_key, zenoh.SampleKind.PUT), (token_key, zenoh.SampleKind.DELETE)]
 
 
 def test_client_opened_before_router_connects_when_it_starts() -> None:
