@@ -270,10 +270,10 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                     pub.put(payload)
                 # then the record, built and checked after the commands left (as large as the
                 # team: with 100 robots 3 ms in process, more under load)
-                sent.append((diag, encode(Diagnostics(epoch=epoch, t=orders[0].t if orders else 0.0,
-                                                      record=record, term=core.term))))
-                sent[-1][0].put(sent[-1][1])
-                last_sent[:] = sent
+                payload = encode(Diagnostics(epoch=epoch, t=orders[0].t if orders else 0.0,
+                                             record=record, term=core.term))
+                diag.put(payload)
+                last_sent[:] = [*sent, (diag, payload)]
                 repeat.clear()
                 if not record.get("certified", False):
                     log.warning("coordinator: epoch %d %s: %s", epoch, record.get("status"), record.get("message"))
