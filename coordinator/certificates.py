@@ -21,6 +21,7 @@ from .graphs import (
     count_components,
     cross_index,
     directional_graph,
+    component_labels,
     edge_components,
     fiedler,
     fiedler_lower_bound,
@@ -226,12 +227,37 @@ def deficit_lambda_max(g: LinearGraph, deficits: np.ndarray | None = None,
         return float(np.linalg.eigvalsh(laplacian(N, g.edges, w))[-1]) + charge
     big = w > split  # pragma: no mutate (> vs >= at the split: either side is exact or bounded)
     rest = gershgorin(N, g.edges[~big], w[~big])
+    return _blocks_lambda_max(N, g.edges[big], w[big]) + rest + charge
+
+
+def _blocks_lambda_max(N: int, edges: np.ndarray, w: np.ndarray) -> float:
+    """lambda_max of the Laplacian of (edges, w), exactly: the largest of its connected
+    components'. Each component's Gershgorin bound (2 x its largest weighted degree) is an
+    upper bound on its lambda_max, so components are solved largest bound first and the
+    search stops once no bound left exceeds the largest value found: the result is that of
+    solving every component. Two-node components are 2 w, without an eigensolve."""
+    if len(w) == 0:
+        return 0.0
+    labels = component_labels(N, edges)
+    comp = labels[edges[:, 0]]
+    degree = np.bincount(edges.ravel(), np.repeat(w, 2), minlength=N)
+    bound = np.zeros(labels.max() + 1)
+    np.maximum.at(bound, labels, 2.0 * degree)
     top = 0.0
-    big_idx = np.flatnonzero(big)
-    for sel in edge_components(N, g.edges[big]):
-        sub = g.subgraph(big_idx[sel])
-        top = max(top, float(np.linalg.eigvalsh(sub.laplacian(w[big_idx[sel]]))[-1]))
-    return top + rest + charge
+    order = np.argsort(comp, kind="stable")
+    groups = np.split(order, np.flatnonzero(np.diff(comp[order])) + 1)
+    for c in np.argsort(-bound[comp[[grp[0] for grp in groups]]], kind="stable"):
+        sel = groups[c]
+        if bound[comp[sel[0]]] <= top:
+            break  # no component left can have a larger lambda_max
+        sub = edges[sel]
+        if len(sel) == 1:
+            top = max(top, 2.0 * float(w[sel[0]]))
+            continue
+        nodes, local = np.unique(sub.ravel(), return_inverse=True)
+        L = laplacian(len(nodes), local.reshape(-1, 2), w[sel])
+        top = max(top, float(np.linalg.eigvalsh(L)[-1]))
+    return top
 
 
 def graph_value(name: str, g: LinearGraph, weights: np.ndarray | None = None,

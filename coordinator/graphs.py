@@ -182,7 +182,8 @@ def gershgorin(n_nodes: int, edges: np.ndarray, w: np.ndarray) -> float:
     return 2.0 * float(rows.max())
 
 
-def _labels(n_nodes: int, edges: np.ndarray) -> np.ndarray:
+def component_labels(n_nodes: int, edges: np.ndarray) -> np.ndarray:
+    """The connected component of each node (labels 0, 1, ...) of the graph ``edges``."""
     import scipy.sparse as sp
     from scipy.sparse.csgraph import connected_components
     adj = sp.coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n_nodes, n_nodes))
@@ -191,7 +192,7 @@ def _labels(n_nodes: int, edges: np.ndarray) -> np.ndarray:
 
 def node_components(n_nodes: int, edges: np.ndarray) -> list[np.ndarray]:
     """The connected components (sorted node indices) of the graph with these edges."""
-    label = _labels(n_nodes, np.asarray(edges, int).reshape(-1, 2))
+    label = component_labels(n_nodes, np.asarray(edges, int).reshape(-1, 2))
     order = np.argsort(label, kind="stable")
     return np.split(order, np.flatnonzero(np.diff(label[order])) + 1)
 
@@ -223,7 +224,7 @@ def edge_components(n_nodes: int, edges: np.ndarray) -> list[np.ndarray]:
     """Indices of ``edges`` grouped by the connected component they belong to."""
     if len(edges) == 0:
         return []
-    comp = _labels(n_nodes, edges)[edges[:, 0]]
+    comp = component_labels(n_nodes, edges)[edges[:, 0]]
     order = np.argsort(comp, kind="stable")
     return np.split(order, np.flatnonzero(np.diff(comp[order])) + 1)
 
@@ -299,8 +300,25 @@ def fiedler_at_least(L: sp.spmatrix, level: float) -> bool:
 def fiedler_lower_bound(n_nodes: int, edges: np.ndarray, weights: np.ndarray,
                         level: float) -> float | None:
     """``level`` if lambda_2 >= level is proven for the Laplacian (fiedler_at_least: one
-    sparse factorization), else None (the caller then computes lambda_2 densely)."""
-    if fiedler_at_least(sparse_laplacian(n_nodes, edges, weights), level):
+    sparse factorization, two at most), else None (the caller then computes lambda_2
+    densely).
+
+    Removing an edge of nonnegative weight lowers every eigenvalue or leaves it (L minus a
+    PSD term), so a proof for the graph without some of them is a proof for the graph. It
+    is tried first without the light edges, those of weight at most level / (4 x the
+    largest degree), whose Gershgorin mass is at most half the level: within radio range,
+    most of a large team's pairs weigh next to nothing, and the factor of the rest is
+    several times sparser (10,000 robots: 74,000 of 361,000 edges, 0.14 s against 1.3 s).
+    Only if that fails is the whole graph factored."""
+    edges = np.asarray(edges, int).reshape(-1, 2)
+    w = np.asarray(weights, float)
+    if len(w):
+        degree = int(np.bincount(edges.ravel(), minlength=n_nodes).max())
+        light = (w >= 0.0) & (w <= level / (4.0 * degree))
+        if light.any() and fiedler_at_least(
+                sparse_laplacian(n_nodes, edges[~light], w[~light]), level):
+            return float(level)
+    if fiedler_at_least(sparse_laplacian(n_nodes, edges, w), level):
         return float(level)
     return None
 

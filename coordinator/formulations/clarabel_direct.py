@@ -35,7 +35,8 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from ..graphs import LinearGraph, edge_components, fiedler, gershgorin, laplacian, sparse_laplacian
+from ..graphs import (LinearGraph, edge_components, fiedler, fiedler_lower_bound, gershgorin, laplacian,
+                      sparse_laplacian)
 from ..program import MARGIN_CAP, EpochProgram, LMI, Solution
 from .projection import projected_affine
 
@@ -51,6 +52,11 @@ STATUS_MAP = {
     _S.AlmostDualInfeasible: "unbounded",
 }
 SQRT2 = math.sqrt(2.0)
+# a Laplacian cut LMI past this many nodes is first proven slack by a sparse factorization
+# (graphs.fiedler_lower_bound, in ClarabelSparse._violations); its lambda_2 is then reported as the level proven, CLEAR
+# (relative, at least absolute) above its threshold: twice what _tight counts as active
+PROVEN_NODES = 500
+CLEAR = 2e-4
 
 
 def svec_index(K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -463,6 +469,18 @@ def _without_ones(vals: np.ndarray, vecs: np.ndarray):
     return vals[keep], vecs[:, keep]
 
 
+def _shifted_solver(L: sp.spmatrix, shift: float):
+    """qdldl's factorization of L + shift I, or None where it breaks down (eigsh then
+    factors it itself)."""
+    import qdldl
+
+    A = (L + shift * sp.identity(L.shape[0], format="csc")).tocsc()
+    try:
+        return qdldl.Solver(sp.triu(A, format="csc"), upper=True)
+    except Exception:  # pragma: no cover (L + shift I is positive definite)
+        return None
+
+
 @dataclass
 class _Retry:
     """A cut loop whose SDD restriction cannot stand: solve again exactly, ``names`` (those of
@@ -681,10 +699,14 @@ class ClarabelSparse:
             if cl.kind == "laplacian":
                 return _without_ones(vals, vecs)
             return vals[::-1], vecs[:, ::-1]
-        from scipy.sparse.linalg import eigsh
+        from scipy.sparse.linalg import LinearOperator, eigsh
         L = sparse_laplacian(N, g.edges, w)
         if cl.kind == "laplacian":
-            vals, vecs = eigsh(L, k=min(count + 1, N - 2), sigma=-1e-3, which="LM")
+            # shift-invert about sigma = -1e-3 with a sparse LDL^T of L + 1e-3 I (qdldl,
+            # a fill-reducing order): about half of what eigsh's own LU costs
+            inv = _shifted_solver(L, 1e-3)
+            op = None if inv is None else LinearOperator((N, N), matvec=inv.solve, dtype=float)
+            vals, vecs = eigsh(L, k=min(count + 1, N - 2), sigma=-1e-3, which="LM", OPinv=op)
             order = np.argsort(vals)
             return _without_ones(vals[order], vecs[:, order])
         else:
@@ -694,7 +716,19 @@ class ClarabelSparse:
 
     def _violations(self, cl: _CutLMI, x: np.ndarray, t_val: float | None, count: int, tol: float):
         """Eigenvectors of the violated eigenvalues of M(x) (most violated first), and the
-        most constraining eigenvalue (lambda_2 of a Laplacian, lambda_max of a deficit one)."""
+        most constraining eigenvalue (lambda_2 of a Laplacian, lambda_max of a deficit one).
+
+        A Laplacian LMI of more than PROVEN_NODES nodes with a fixed level is first proven
+        to hold CLEAR above its level (graphs.fiedler_lower_bound: a sparse factorization):
+        then nothing is violated, and that proven lower bound on lambda_2 is returned as
+        the constraining value (clear of the tolerance _tight counts as active).
+        Only when that fails are its eigenpairs computed (Lanczos, a factorization and
+        some fifty solves)."""
+        g = cl.graph
+        if cl.kind == "laplacian" and cl.tvar is None and g.n_nodes > PROVEN_NODES:
+            clear = cl.level + CLEAR * max(1.0, abs(cl.level))
+            if fiedler_lower_bound(g.n_nodes, g.edges, g.weights_at(x), clear) is not None:
+                return [], clear
         vals, vecs = self._extreme(cl, x)
         if cl.kind == "laplacian":
             level = cl.level if cl.tvar is None else t_val
