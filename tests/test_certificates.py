@@ -139,6 +139,42 @@ def test_large_team_deficit_bound_is_sound_and_tight():
         assert exact <= bound <= exact + 0.05, (exact, bound)
 
 
+def test_the_largest_block_is_found_without_solving_every_block():
+    """The blocks' lambda_max is searched largest Gershgorin bound first and stops early:
+    on random graphs (many components, repeated edges, single pairs) it equals solving
+    every component densely, and on a team of 600 separate pairs and one triangle it solves
+    one eigenvalue problem instead of one per component."""
+    from coordinator import certificates
+    from coordinator.certificates import _blocks_lambda_max
+    from coordinator.graphs import edge_components, laplacian
+
+    rng = np.random.default_rng(5)
+    for _ in range(200):
+        n = int(rng.integers(2, 150))
+        e = rng.integers(0, n, (int(rng.integers(1, 2 * n)), 2))
+        e = e[e[:, 0] != e[:, 1]]
+        if not len(e):
+            continue
+        w = rng.exponential(1.0, len(e)) * (rng.random(len(e)) < 0.8) + 1e-3
+        every = 0.0
+        for sel in edge_components(n, e):
+            nodes, local = np.unique(e[sel].ravel(), return_inverse=True)
+            every = max(every, np.linalg.eigvalsh(laplacian(len(nodes), local.reshape(-1, 2), w[sel]))[-1])
+        assert _blocks_lambda_max(n, e, w) == pytest.approx(every, rel=1e-12, abs=1e-15)
+    pairs = np.arange(1200).reshape(600, 2)
+    edges = np.vstack([pairs, [[1200, 1201], [1201, 1202], [1200, 1202]]])
+    w = np.concatenate([np.full(600, 0.1), [1.0, 1.0, 1.0]])
+    calls = []
+    real = np.linalg.eigvalsh
+    monkey = pytest.MonkeyPatch()
+    monkey.setattr(certificates.np.linalg, "eigvalsh", lambda a: calls.append(a.shape) or real(a))
+    try:
+        assert _blocks_lambda_max(1203, edges, w) == pytest.approx(3.0, rel=1e-12)
+    finally:
+        monkey.undo()
+    assert calls == [(3, 3)]
+
+
 def _sampled_clearance(prox, s, e, o0, o1, op, samples=2001):
     """Brute force: every pair, the step sampled at ``samples`` instants."""
     t = np.linspace(0.0, 1.0, samples)[:, None, None]

@@ -269,6 +269,38 @@ def test_reported_linearized_values_are_the_linearized_fiedler_values(n, m):
             assert sol.linearized[lmi.name] == pytest.approx(want, abs=1e-10)
 
 
+def test_a_large_slack_network_lmi_is_proven_by_a_factorization(monkeypatch):
+    """Past PROVEN_NODES nodes a slack network LMI is proven to hold CLEAR above its level
+    by a sparse factorization instead of Lanczos: the value reported is that proven level,
+    a lower bound on the linearized lambda_2 recomputed here densely, not counted active,
+    and the step is the one the eigenvector check gives."""
+    from coordinator.formulations import clarabel_direct as cd
+    from coordinator.graphs import fiedler
+
+    team = random_team(600, 30, 2)
+    ctrl = Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal,
+                      formulation=ClarabelSparse())
+    prog = ctrl.program(team.state, team.obstacles)
+    net = next(lmi for lmi in prog.lmis if lmi.name == "network")
+    assert net.graph.n_nodes > cd.PROVEN_NODES and not net.variable
+    lanczos = []
+    real = ClarabelSparse._extreme
+    monkeypatch.setattr(ClarabelSparse, "_extreme",
+                        staticmethod(lambda cl, x, count=8: lanczos.append(cl.name) or real(cl, x, count)))
+    sol = ctrl.formulation(prog)
+    clear = net.threshold + cd.CLEAR * max(1.0, net.threshold)
+    assert sol.linearized["network"] == clear
+    assert "network" not in lanczos[1:]  # only the first seed of the cuts used eigenvectors
+    want = fiedler(net.graph.laplacian(net.graph.weights_at(sol.x)))
+    assert clear <= want
+    monkeypatch.setattr(cd, "PROVEN_NODES", 10**6)  # the eigenvector check instead
+    ref = ClarabelSparse()(prog)
+    assert ref.linearized["network"] == pytest.approx(want, abs=1e-10)
+    np.testing.assert_allclose(sol.x, ref.x, atol=1e-7)
+    r = ctrl.step(team.state, team.obstacles)
+    assert r.certified and "network" not in r.tight
+
+
 def test_the_default_formulation_does_not_import_cvxpy():
     """cvxpy (about a second to import) loads only when the reference is used."""
     import subprocess

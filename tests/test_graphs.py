@@ -244,3 +244,36 @@ def test_the_sparse_lower_bound_is_a_bound_and_falls_back_below_its_level(monkey
     # a disconnected graph is never proven connected
     cut = edges[(xy[edges[:, 0], 0] < 20) == (xy[edges[:, 1], 0] < 20)]
     assert fiedler_lower_bound(n, cut, np.exp(-np.linalg.norm(xy[cut[:, 0]] - xy[cut[:, 1]], axis=1)), 1e-6) is None
+
+
+def test_the_proof_without_light_edges_is_sound_and_keeps_negative_ones():
+    """fiedler_lower_bound first factors the graph without its light edges of nonnegative
+    weight (dropping them only lowers lambda_2). With thousands of light pairs added to
+    random graphs it never proves a level above lambda_2 and proves 1 % below it; a light
+    edge of negative weight is never dropped (it would prove a level the graph misses)."""
+    rng = np.random.default_rng(11)
+    proven = 0
+    for _ in range(40):
+        n = int(rng.integers(3, 80))
+        edges, w = _random_graph(rng, n, radius=float(rng.uniform(1.5, 3.0)))
+        i, j = np.triu_indices(n, 1)
+        light = rng.random(len(i)) < 0.5
+        edges = np.vstack([edges, np.column_stack([i[light], j[light]])])
+        w = np.concatenate([w, rng.uniform(0.0, 1e-12, int(light.sum()))])
+        lam = fiedler(laplacian(n, edges, w))
+        for level in (0.5 * lam, 0.99 * lam, 1.001 * lam, 2.0 * lam):
+            if level <= 1e-6:
+                continue
+            got = fiedler_lower_bound(n, edges, w, level)
+            assert got is None or (got == level and lam >= level), (n, lam, level)
+            if lam >= 1.01 * level:
+                assert got == level, (n, lam, level)
+                proven += 1
+    assert proven > 40
+    # two nodes, a pair of weight 1 and a light one of weight -0.2: lambda_2 = 1.6. Dropped,
+    # the negative edge would leave lambda_2 = 2 and "prove" 1.9.
+    edges = np.array([[0, 1], [0, 1]])
+    w = np.array([1.0, -0.2])
+    assert fiedler(laplacian(2, edges, w)) == pytest.approx(1.6)
+    assert fiedler_lower_bound(2, edges, w, 1.9) is None
+    assert fiedler_lower_bound(2, edges, w, 1.5) == 1.5
