@@ -60,7 +60,7 @@ from .program import LMI, EpochProgram, ShapeTerm, Solution
 from .reach import discs
 from .aim import aim
 from .separation import Separation, separation, standoff
-from .shape import fixed_orientation_target, shape_operator, validate_shape
+from .shape import fixed_orientation_target, shape_operator_sparse, validate_shape
 from sdpteam import limits
 from sdpteam.errors import InvalidInput
 from sdpteam.protocol import STATUSES  # noqa: F401  (the protocol's list; documented here)
@@ -276,7 +276,7 @@ class Controller:
         n = self.team.n
         self.shape = None if shape is None else validate_shape(shape, n)
         # the free-orientation shape term does not change from epoch to epoch
-        self._free_shape = (ShapeTerm(free=True, A=sp.csr_matrix(shape_operator(self.shape)))
+        self._free_shape = (ShapeTerm(free=True, A=shape_operator_sparse(self.shape))
                             if self.shape is not None and params.orientation == "free" else None)
         self.goal = goal
         if goal is not None and goal.weights is not None and goal.weights.shape != (n,):

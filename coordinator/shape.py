@@ -6,13 +6,9 @@ Positions are flattened row-major: q = (x_1, y_1, x_2, y_2, ...), length 2n.
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse as sp
 
 from sdpteam.errors import InvalidInput
-
-
-def _complex_block(c: complex) -> np.ndarray:
-    """The 2x2 real matrix of multiplication by the complex number c."""
-    return np.array([[c.real, -c.imag], [c.imag, c.real]])
 
 
 def validate_shape(shape: np.ndarray, n: int) -> np.ndarray:
@@ -25,11 +21,14 @@ def validate_shape(shape: np.ndarray, n: int) -> np.ndarray:
         raise InvalidInput("shape: points must be finite")
     if n >= 2:
         size = np.ptp(s, axis=0).max()
-        diff = np.linalg.norm(s[:, None, :] - s[None, :, :], axis=-1)
-        diff[np.diag_indices(n)] = np.inf
-        i, j = np.unravel_index(np.argmin(diff), diff.shape)
-        if diff[i, j] <= 1e-9 * max(size, 1.0):
-            raise InvalidInput(f"shape: points {i} and {j} coincide")
+        # each point's nearest other point (a KD-tree: memory linear in n)
+        from scipy.spatial import cKDTree
+        dist, idx = cKDTree(s).query(s, k=2)
+        i = int(np.argmin(dist[:, 1]))
+        if dist[i, 1] <= 1e-9 * max(size, 1.0):
+            other = int(idx[i, 1]) if idx[i, 1] != i else int(idx[i, 0])  # ties come in any order
+            a, b = sorted((i, other))
+            raise InvalidInput(f"shape: points {a} and {b} coincide")
     return s
 
 
@@ -42,22 +41,33 @@ def shape_operator(shape: np.ndarray) -> np.ndarray:
     the first shape point; they are divided by |zeta_2| so that A does not depend on the
     shape's own scale. For n <= 2 every configuration is similar to the shape and A has no rows.
     """
+    return shape_operator_sparse(shape).toarray()
+
+
+def shape_operator_sparse(shape: np.ndarray) -> sp.csr_matrix:
+    """shape_operator as a sparse matrix: six nonzeros per row, memory linear in n (the
+    dense operator of 10,000 robots would take 3.2 GB)."""
     s = validate_shape(shape, np.asarray(shape).shape[0])
     n = s.shape[0]
-    A = np.zeros((max(2 * (n - 2), 0), 2 * n))
+    m = max(2 * (n - 2), 0)
     if n <= 2:
-        return A
+        return sp.csr_matrix((m, 2 * n))
     zeta = (s[:, 0] - s[0, 0]) + 1j * (s[:, 1] - s[0, 1])
     z2 = zeta[1]
-    M2 = _complex_block(z2) / abs(z2)
-    for r, i in enumerate(range(2, n)):
-        Mi = _complex_block(zeta[i]) / abs(z2)
-        rows = slice(2 * r, 2 * r + 2)
-        # M2 (q_i - q_1) - Mi (q_2 - q_1)
-        A[rows, 2 * i:2 * i + 2] += M2
-        A[rows, 0:2] += -M2 + Mi
-        A[rows, 2:4] += -Mi
-    return A
+    i = np.arange(2, n)
+    r = 2 * (i - 2)
+    # rows 2r, 2r + 1 for robot i: M2 (q_i - q_1) - Mi (q_2 - q_1), each block the 2 x 2
+    # matrix of multiplication by a complex number c: [[Re c, -Im c], [Im c, Re c]]
+    m2 = np.full(n - 2, z2 / abs(z2))
+    mi = zeta[i] / abs(z2)
+    rows, cols, vals = [], [], []
+    for c, col in ((m2, 2 * i), (-m2 + mi, np.zeros_like(i)), (-mi, np.full_like(i, 2))):
+        for dr, dc, v in ((0, 0, c.real), (0, 1, -c.imag), (1, 0, c.imag), (1, 1, c.real)):
+            rows.append(r + dr)
+            cols.append(col + dc)
+            vals.append(v)
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                         shape=(m, 2 * n))
 
 
 def rotation(theta: float) -> np.ndarray:

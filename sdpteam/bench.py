@@ -66,12 +66,13 @@ def random_team(n: int, m: int, seed: int = 0) -> Team:
     width = float((pos.max(0) - pos.min(0)).max())
     ring = 4.0 if m <= 6.0 * width else 2.0 + 2.5 * m / (4.0 * width)
     lo, hi = pos.min(0) - ring, pos.max(0) + ring
-    obs = []
+    from scipy.spatial import cKDTree
+    near_robot = cKDTree(pos)
+    obs = np.zeros((0, 2))
     while len(obs) < m:
         c = rng.uniform(lo, hi)
-        if np.linalg.norm(pos - c, axis=1).min() >= 2.0 and all(np.linalg.norm(c - o) > 1.2 for o in obs):
-            obs.append(c)
-    obs = np.array(obs).reshape(-1, 2)
+        if near_robot.query(c)[0] >= 2.0 and (not len(obs) or np.hypot(*(obs - c).T).min() > 1.2):
+            obs = np.vstack([obs, c])
     vel = rng.uniform(-0.5, 0.5, (m, 2))
     shape = grid + rng.uniform(-0.3, 0.3, grid.shape)
     ang = rng.uniform(-np.pi, np.pi)

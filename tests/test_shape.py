@@ -64,3 +64,28 @@ def test_shape_error_scale_free():
     shape = rng.normal(size=(5, 2))
     assert shape_error(random_similarity(shape, rng), shape) < 1e-9
     assert shape_error(shape * np.array([1, -1]), shape) > 0.05
+
+
+def test_the_shape_operator_is_sparse_and_its_memory_linear():
+    """The operator has six nonzeros per row and the same entries as the dense one; checking
+    and building it for 5,000 robots allocates a few megabytes (the dense operator alone
+    would be 800 MB, the all-pairs distances in the check 400 MB)."""
+    import tracemalloc
+
+    from coordinator.shape import shape_operator_sparse
+
+    rng = np.random.default_rng(4)
+    shape = rng.normal(size=(40, 2))
+    S = shape_operator_sparse(shape)
+    assert S.nnz <= 6 * S.shape[0] and S.shape == (76, 80)
+    np.testing.assert_array_equal(S.toarray(), shape_operator(shape))
+    big = rng.uniform(0, 100, (5000, 2))
+    tracemalloc.start()
+    try:
+        A = shape_operator_sparse(big)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert A.shape == (9996, 10000) and peak < 20e6, peak
+    q = (big @ rotation(0.7).T * 2.5 + [3.0, -1.0]).reshape(-1)
+    assert np.abs(A @ q).max() < 1e-9 * np.abs(q).max()
