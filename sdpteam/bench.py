@@ -261,6 +261,10 @@ def run_bench(sizes: list[tuple[int, int]], formulations: list[str], epochs: int
     return rows
 
 
+# issue 11's goals for the median certified epoch: (robots + obstacles, ms)
+GOALS = ((15, 1.0), (1100, 100.0), (11000, 2000.0))
+
+
 def scaling_figure(rows: list[dict], path: str) -> None:
     """Epoch time against team size (robots + obstacles), log-log, one line per formulation."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -277,7 +281,7 @@ def scaling_figure(rows: list[dict], path: str) -> None:
         x, med, p90 = (np.array(v, float) for v in zip(*pts))
         ax.plot(x, med, marker="o", label=f"{f} (median)")
         ax.fill_between(x, med, p90, alpha=0.15)
-    for goal_nodes, goal_ms in ((15, 3.0), (120, 100.0), (1100, 2000.0)):
+    for goal_nodes, goal_ms in GOALS:
         ax.plot([goal_nodes], [goal_ms], marker="_", ms=18, color="tab:red")
     ax.set_xscale("log")
     ax.set_yscale("log")
