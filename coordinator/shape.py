@@ -66,8 +66,10 @@ def shape_operator_sparse(shape: np.ndarray) -> sp.csr_matrix:
             rows.append(r + dr)
             cols.append(col + dc)
             vals.append(v)
-    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-                         shape=(m, 2 * n))
+    A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                      shape=(m, 2 * n))
+    A.eliminate_zeros()  # the pattern of the dense operator's nonzeros
+    return A
 
 
 def rotation(theta: float) -> np.ndarray:

@@ -78,6 +78,7 @@ def test_the_shape_operator_is_sparse_and_its_memory_linear():
     shape = rng.normal(size=(40, 2))
     S = shape_operator_sparse(shape)
     assert S.nnz <= 6 * S.shape[0] and S.shape == (76, 80)
+    assert S.nnz == np.count_nonzero(shape_operator(shape))
     np.testing.assert_array_equal(S.toarray(), shape_operator(shape))
     big = rng.uniform(0, 100, (5000, 2))
     tracemalloc.start()
