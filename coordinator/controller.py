@@ -23,7 +23,11 @@ The decision, in order (every candidate is checked by the same exact certificate
 3. holding, when that is certified: 'fallback_hold';
 4. a bounded search over steps near the candidates and at random, checked exactly
    ('escape' when one certifies);
-Between 1 and 2, when no rung kept the targets covered and holding is not certified either,
+Between 1 and 2, when no rung kept the network and the team is already below its network
+threshold at the window start (split or stretched: nothing can certify connectivity this
+epoch), without a threat, the paper's program without its network LMI pulls the team back
+together ('uncertified_step', 'reconnecting', failing only the connectivity certificates);
+when no rung kept the targets covered and holding is not certified either,
 the program with a soft coverage LMI moves the team to regain them ('uncertified_step',
 're-acquiring', failing only coverage; coordinator.liveness);
 5. nothing certified: the safest candidate (contact-free for every motion within the
@@ -489,6 +493,15 @@ class Controller:
         a = int(np.argmin(slack))
         return f"{self.team.ids[i[a]]}-{o.ids[k[a]]}" if slack[a] < 0 else None  # pragma: no mutate (< vs <= at exactly 0 m)
 
+    def _start_fiedler(self, ep: _Epoch) -> float | None:
+        """lambda_2 of the network at the window start when it is below the network
+        threshold (the team is split or stretched too far to certify this epoch), else
+        None. Past SPARSE_FIEDLER_NODES a proof that it is above costs one factorization."""
+        g = ep.graphs["network"]
+        thr = ep.thr["network"]
+        lam = cert.graph_value("network", g, threshold=thr)
+        return float(lam) if lam < thr else None
+
     def _lmis(self, ep: _Epoch, margin: float, keep=None, variable: bool = True,
               scale: float = 1.0) -> tuple[LMI, ...]:
         p = self.params
@@ -721,6 +734,24 @@ class Controller:
                     log.info(msg)
                     return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
                 fallbacks.append(got)
+        if not inside and threat is None and "network" in ep.graphs and not expired() \
+                and all(set(g[6]) & set(CONNECTIVITY) for g in fallbacks):
+            # no rung kept the network (each failed it or was infeasible): if the team is
+            # already below its network threshold at the start, no step can certify it this
+            # epoch; reconnect by the paper's program without its network LMI (its formation
+            # and goal terms pull the team back together), everything else certified
+            lam = self._start_fiedler(ep)
+            if lam is not None:
+                keep_net = tuple(k for k in ep.graphs if k != "network")
+                got = run("reconnect", self._program(ep, 1.0, self._lmis(ep, 0.0, keep_net)), 1.0, 0.0)
+                if got is not None and got[6] and set(got[6]) <= set(CONNECTIVITY):
+                    msg = (f"reconnecting: the network's lambda_2 is {lam:.3g} at the start, below "
+                           f"{ep.thr['network']:.3g}; the step keeps every other certificate "
+                           f"(it fails {', '.join(got[6])})")
+                    log.info(msg)
+                    return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
+                if got is not None:
+                    fallbacks.append(got)
         if not inside and len(ep.targets) and "coverage" in ep.graphs \
                 and all("coverage" in g[6] for g in fallbacks) and not expired():
             # no step of the paper's program keeps the targets covered (each failed coverage

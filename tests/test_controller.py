@@ -1611,3 +1611,64 @@ def test_an_epoch_holds_every_bodys_reach_disc_and_the_committed_motions_clearan
     assert _epoch(lockstep, line(3)).committed is None
     lone = Controller(team(1), None, PARAMS, 0.1, goal=Goal([3, 3]), latency=0.04)
     assert _epoch(lone, line(1)).committed.value == np.inf
+
+
+def test_a_split_team_reconnects_instead_of_holding():
+    """A team already below its network threshold at the start (one robot 4.2 m from the
+    others, radio range 3 m) cannot certify connectivity this epoch. Without a threat it
+    reconnects: the paper's program without its network LMI, every safety certificate
+    passing, only connectivity failing, and the record says so. In closed loop the team is
+    connected again within a few epochs, and certified from then on; recomputed here from
+    the positions (nearest neighbour within radio range)."""
+    ctrl = Controller(team(4), line(4).positions, PARAMS, 0.1, goal=Goal([5.0, 0.0]))
+    st = TeamState([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [6.2, 0.0]])
+    r = ctrl.step(st)
+    assert r.status == "uncertified_step" and not r.certified
+    assert r.failed and set(r.failed) <= {"network", "range_links"}
+    assert r.certificates["clearance"].passed and r.certificates["proximity"].passed
+    assert r.message.startswith("reconnecting: the network's lambda_2 is ")
+    assert any(a.kind == "reconnect" for a in r.attempts)
+    gap = lambda p: p[3, 0] - p[2, 0]  # noqa: E731
+    assert gap(r.positions) < gap(st.positions) - 0.05  # the straggler and the team close in
+    statuses = []
+    for _ in range(40):
+        statuses.append(r.status)
+        if r.certified:
+            break
+        r = ctrl.step(TeamState(r.positions))
+    assert r.certified, statuses
+    d = pair_distances(r.positions, r.positions)
+    np.fill_diagonal(d, np.inf)
+    assert d.min(axis=1).max() < 3.0 and d.min() > 0.6
+    # a team whose start is connected never takes a reconnecting step
+    ok = ctrl.step(line(4))
+    assert ok.certified and not any(a.kind == "reconnect" for a in ok.attempts)
+
+
+def test_reconnecting_never_trades_a_safety_certificate():
+    """A split team whose reconnecting step fails a safety certificate does not take it as
+    'reconnecting': here the formulation is made to answer the reconnecting program (the
+    one without the network LMI that is not a safety program) with a step that drives the
+    straggler into a static obstacle. The epoch ends with another candidate, and the
+    reconnect attempt is recorded with clearance failed."""
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([5.0, 0.0]))
+    st = TeamState([[0.0, 0.0], [1.0, 0.0], [5.3, 0.0]])
+    rock = Obstacles(("o",), [[5.3, 0.38]], [[0.0, 0.0]], [0.3], [0.0], [0.0])
+    solve = ctrl.formulation
+
+    def into_the_rock(prog):
+        sol = solve(prog)
+        if prog.maximize_margin or any(lmi.name == "network" for lmi in prog.lmis) or sol.x is None:
+            return sol
+        x = np.zeros_like(sol.x)
+        x[5] = 0.0999  # the straggler 0.1 m toward the rock: 0.28 m from it, tolerance 0.3
+        return Solution("optimal", x)
+
+    ctrl.formulation = into_the_rock
+    r = ctrl.step(st, rock)
+    rec = [a for a in r.attempts if a.kind == "reconnect"]
+    assert rec and "clearance" in rec[0].failed
+    assert not r.message.startswith("reconnecting")
+    ctrl.formulation = solve  # the same state, answered truthfully: a reconnecting step
+    r = ctrl.step(st, rock)
+    assert r.message.startswith("reconnecting") and r.certificates["clearance"].passed
