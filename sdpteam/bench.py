@@ -146,12 +146,14 @@ def _cut_counts(formulation) -> tuple[int, int]:
 
 
 def _inner_fields(formulation) -> dict:
-    """The fractions of the solves that returned an SDD restriction's point, and that
-    solved again exactly (None for a formulation without restrictions)."""
+    """The fractions of the solves that returned an SDD restriction's point, of those over
+    its gap (no exact cone possible), and of the restrictions solved again (None for a
+    formulation without restrictions)."""
     solves = getattr(formulation, "solves", 0)
     if not solves or getattr(formulation, "inner_gap", None) is None:
-        return {"inner": None, "inner_fallback": None}
+        return {"inner": None, "inner_over": None, "inner_fallback": None}
     return {"inner": round(formulation.inner_accepted / solves, 4),
+            "inner_over": round(formulation.inner_over / solves, 4),
             "inner_fallback": round(formulation.inner_fallbacks / solves, 4)}
 
 

@@ -374,14 +374,19 @@ print(sol.status)
     assert r.stdout.strip() == "Solved"
 
 
-def test_a_cut_loop_past_its_deadline_returns_its_point_to_the_exact_check():
-    """Real time: a program whose deadline has passed stops its cut loop after the first
-    round (counted in deadline_hits) instead of running to convergence. The point it returns
-    goes to the controller's exact checks like any other: the step is certified only where
-    every one of them passes (here they do: the linearized LMI's cut violation after one
-    round leaves the exact certificates above their thresholds)."""
+def test_a_cut_loop_past_its_deadline_returns_its_point_to_the_exact_check(monkeypatch):
+    """Real time: a program whose deadline passes after its first solve stops its cut loop
+    after that round (counted in deadline_hits) instead of running to convergence. The point
+    it returns goes to the controller's exact checks like any other: the step is certified
+    only where every one of them passes (here they do: the linearized LMI's cut violation
+    after one round leaves the exact certificates above their thresholds). The solves
+    themselves are let run to the end here (a deadline that passes between them); a solve
+    past its deadline is stopped (the next test)."""
     import dataclasses
     import time
+
+    from coordinator.formulations import clarabel_direct as cd
+    monkeypatch.setattr(cd, "_run_solver", lambda solver, deadline: solver.solve())
 
     params = ControllerParams(proximity_gain=3.0, network_offset=0.8)
     ring = [[0.6 * np.cos(a), 0.6 * np.sin(a)] for a in np.linspace(0, 2 * np.pi, 5, endpoint=False)]
@@ -401,6 +406,33 @@ def test_a_cut_loop_past_its_deadline_returns_its_point_to_the_exact_check():
     res_free = Controller(specs, None, params, 0.1, goal=Goal([-0.4, 0.0], weights=[1, 0, 0, 0, 0]),
                           formulation=ClarabelSparse(switch_limit=0, inner_gap=None)).step(TeamState(ring))
     assert res_free.certified and res_free.status == "optimal"
+
+
+def test_a_solve_past_its_deadline_is_stopped_and_its_solver_kept():
+    """Clarabel's termination callback stops a solve once the decision's deadline has passed:
+    status 'deadline', no point, counted in deadline_hits, in well under the full solve's
+    time. The solver stays in the cache (the callback is not a setting): the same program
+    without a deadline is then solved by a data update to the same optimum as a fresh form."""
+    import dataclasses
+    import time
+
+    team = random_team(60, 10, 1)
+    ctrl = Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal,
+                      formulation=ClarabelSparse())
+    prog = ctrl.program(team.state, team.obstacles)
+    form = ClarabelSparse()
+    late = form(dataclasses.replace(prog, deadline=time.perf_counter() - 1.0))
+    assert late.status == "deadline" and late.x is None and form.deadline_hits == 1
+    assert late.iterations == 0 and "past the deadline" in late.message
+    setups = form._solvers.setups
+    sol = form(prog)
+    assert sol.status == "optimal" and form._solvers.updates >= 1 and form._solvers.setups == setups
+    ref = ClarabelSparse()(prog)
+    assert objective(prog, sol) == pytest.approx(objective(prog, ref), rel=1e-6, abs=1e-9)
+    # through the controller: nothing solved in time, and the decision says so
+    res = ctrl.step(team.state, team.obstacles, deadline=time.perf_counter() - 1.0)
+    assert any(a.solver_status == "deadline" for a in res.attempts)
+    assert res.status in ("fallback_hold", "uncertified_hold", "escape", "uncertified_step")
 
 
 def _constant_graph(N, edges, weight):
@@ -511,6 +543,26 @@ def test_a_deficit_component_whose_cuts_do_not_converge_takes_its_sdd_restrictio
     assert abs(objective(prog, sol) - a) <= 1e-6 * max(1.0, abs(a))
     with pytest.raises(ValueError, match="inner_gap"):
         ClarabelSparse(inner_gap=-1.0)
+
+
+def test_a_restriction_over_its_gap_stands_where_no_exact_cone_is_possible():
+    """The same component with inner_gap 0 (never met) but larger than switch_limit (no
+    exact cone): the restricted point is returned, not the cut loop's (measured to run to
+    its round limit for seconds on 64-robot teams). It satisfies the linearized LMI, its
+    cost is above the exact optimum by at most the proven gap its message reports, it is
+    counted (inner_over), and the component is not remembered as restricted."""
+    _, _, _, prog = _wall_program()
+    a = objective(prog, ClarabelSparse(inner_gap=None)(prog))
+    form = ClarabelSparse(switch_rounds=1, inner_gap=0.0, inner_nodes=5, switch_limit=4)
+    sol = form(prog)
+    assert sol.status == "optimal" and "over_gap" in sol.message and "inner_fallback" not in sol.message
+    assert form.inner_over == 1 and form.inner_accepted == 1 and form.inner_fallbacks == 0
+    assert not form._inner
+    gap = float(sol.message.split("gap=")[1].split()[0].rstrip(";"))
+    b = objective(prog, sol)
+    assert gap > 0 and -1e-6 <= b - a <= gap + 1e-6
+    lam, cap = _lam_max_deficit(prog, sol.x)
+    assert lam <= cap + 1e-7
 
 
 def test_an_infeasible_restriction_proves_nothing_and_is_solved_exactly():

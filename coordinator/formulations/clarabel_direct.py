@@ -50,6 +50,7 @@ STATUS_MAP = {
     _S.AlmostPrimalInfeasible: "infeasible",
     _S.DualInfeasible: "unbounded",
     _S.AlmostDualInfeasible: "unbounded",
+    _S.CallbackTerminated: "deadline",  # stopped at the decision's deadline (real time)
 }
 SQRT2 = math.sqrt(2.0)
 # a Laplacian cut LMI past this many nodes is first proven slack by a sparse factorization
@@ -302,11 +303,27 @@ def _cones(B: Builder) -> list:
     return cones
 
 
-def _solve(B: Builder, options: dict, cache: "SolverCache | None" = None):
+def _solve(B: Builder, options: dict, cache: "SolverCache | None" = None,
+           deadline: float | None = None):
+    """Solve the builder's program; past ``deadline`` (a time.perf_counter() value) the
+    interior-point iterations stop (status CallbackTerminated, no point)."""
     P, q, A, b = B.matrices()
     if cache is not None:
-        return cache.solve(P, q, A, b, _cones(B), options)
-    return clarabel.DefaultSolver(P, q, A, b, _cones(B), _settings(options)).solve()
+        return cache.solve(P, q, A, b, _cones(B), options, deadline)
+    return _run_solver(clarabel.DefaultSolver(P, q, A, b, _cones(B), _settings(options)), deadline)
+
+
+def _run_solver(solver, deadline: float | None):
+    """solver.solve(), stopped by Clarabel's termination callback (checked every iteration)
+    once time.perf_counter() passes ``deadline``. The callback is not a setting, so a kept
+    solver is re-used whatever the deadline."""
+    if deadline is None:
+        return solver.solve()
+    solver.set_termination_callback(lambda info: time.perf_counter() > deadline)
+    try:
+        return solver.solve()
+    finally:
+        solver.unset_termination_callback()
 
 
 class SolverCache:
@@ -331,7 +348,7 @@ class SolverCache:
         self.setups = 0
         self.refreshed = 0  # non-Solved updates confirmed by a fresh setup
 
-    def solve(self, P, q, A, b, cones, options: dict):
+    def solve(self, P, q, A, b, cones, options: dict, deadline: float | None = None):
         if P.nnz:
             raise ValueError("SolverCache: programs with a quadratic cost are not supported "
                              "(the update would keep the first P)")
@@ -341,9 +358,9 @@ class SolverCache:
         if solver is not None:
             solver.update(q=q, A=A.data, b=b)
             self.updates += 1
-            sol = solver.solve()
-            if sol.status == clarabel.SolverStatus.Solved:
-                self._keep(key, solver)
+            sol = _run_solver(solver, deadline)
+            if sol.status in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.CallbackTerminated):
+                self._keep(key, solver)  # (stopped at the deadline: nothing to confirm)
                 return sol
             # anything else is confirmed by a fresh setup: the kept solver's equilibration
             # was computed for an earlier epoch's data
@@ -352,9 +369,9 @@ class SolverCache:
                                         _settings({"presolve_enable": False, **options}))
         self.setups += 1
         if not solver.is_data_update_allowed():
-            return solver.solve()
+            return _run_solver(solver, deadline)
         self._keep(key, solver)
-        return solver.solve()
+        return _run_solver(solver, deadline)
 
     def _keep(self, key: bytes, solver) -> None:
         self._kept[key] = solver  # most recent last
@@ -483,14 +500,16 @@ def _shifted_solver(L: sp.spmatrix, shift: float):
 
 @dataclass
 class _Retry:
-    """A cut loop whose SDD restriction cannot stand: solve again exactly, ``names`` (those of
-    at most ``switch_limit`` nodes) as their PSD cones at once, the others by cuts."""
+    """A cut loop whose SDD restriction cannot stand: solve again, ``names`` (those of at most
+    ``switch_limit`` nodes) as their PSD cones at once. ``inner``: whether the others may be
+    restricted again (a missed gap) or must be cut (an infeasible restriction)."""
 
     names: list
     reason: str
     build_ms: float
     solve_ms: float
     iterations: int
+    inner: bool = False
 
 
 class ClarabelSparse:
@@ -554,7 +573,8 @@ class ClarabelSparse:
         self.limit_hits = 0  # (counted for sdpteam bench)
         self.deadline_hits = 0  # calls whose cut loop stopped at the decision's deadline
         self.inner_accepted = 0  # calls that returned a point of the SDD restriction
-        self.inner_fallbacks = 0  # calls whose restriction missed the gap: solved exactly
+        self.inner_fallbacks = 0  # restrictions that missed the gap or were infeasible: solved again
+        self.inner_over = 0  # restricted points returned over the gap (no exact cone possible)
 
     # -------------------------------------------------------------- proximity
     def _proximity(self, B: Builder, prog: EpochProgram, lmi: LMI, cut_lmis: list) -> dict:
@@ -755,18 +775,21 @@ class ClarabelSparse:
         self._as_cone = {k: v - 1 for k, v in self._as_cone.items() if v > 1}
         self._inner = {k: v - 1 for k, v in self._inner.items() if v > 1}
         sol = self._run(prog, self.inner_gap is not None)
-        if isinstance(sol, _Retry):
-            # the restriction missed its gap, or was infeasible (which proves nothing):
-            # solve again with those components exact, once
+        spent: list[_Retry] = []
+        while isinstance(sol, _Retry):
+            # the restriction missed its gap (solve again with the components that can take
+            # their exact cone as that cone, the others restricted again), or was infeasible,
+            # which proves nothing (solve again with none restricted); at most twice
             self.inner_fallbacks += 1
             for name in sol.names:
                 self._as_cone.setdefault(name, 1)  # their cone at once, for this solve only
-            spent = sol
-            sol = self._run(prog, False)
-            sol = replace(sol, build_ms=sol.build_ms + spent.build_ms,
-                          solve_ms=sol.solve_ms + spent.solve_ms,
-                          iterations=sol.iterations + spent.iterations,
-                          message=f"{sol.message}; inner_fallback={spent.reason}")
+            spent.append(sol)
+            sol = self._run(prog, sol.inner and len(spent) < 2)
+        if spent:
+            sol = replace(sol, build_ms=sol.build_ms + sum(r.build_ms for r in spent),
+                          solve_ms=sol.solve_ms + sum(r.solve_ms for r in spent),
+                          iterations=sol.iterations + sum(r.iterations for r in spent),
+                          message=f"{sol.message}; inner_fallback={'; '.join(r.reason for r in spent)}")
         return sol
 
     def _run(self, prog: EpochProgram, inner: bool):
@@ -809,7 +832,12 @@ class ClarabelSparse:
         late = False
         while True:
             rounds += 1
-            sol = _solve(B, opts, self._solvers)
+            sol = _solve(B, opts, self._solvers, prog.deadline)
+            if sol.status == _S.CallbackTerminated:
+                # past the decision's deadline inside the solve: no point to return
+                self.deadline_hits += 1
+                return _solution(prog, B, sol, extras, build_ms, solve_ms + sol.solve_time * 1e3,
+                                 iterations + sol.iterations, f"{sol.status}; past the deadline; rounds={rounds}")
             solve_ms += sol.solve_time * 1e3
             iterations += sol.iterations
             status = STATUS_MAP.get(sol.status, "error")
@@ -864,15 +892,23 @@ class ClarabelSparse:
             if status not in ("optimal", "inaccurate"):
                 return _Retry(exact, status, build_ms, solve_ms, iterations)
             gap = max(0.0, float(sol.obj_val) - bound)
-            if gap > self.inner_gap * max(1.0, abs(bound)) and not late:
-                # past the deadline the restricted point stands: it satisfies every LMI
+            over = gap > self.inner_gap * max(1.0, abs(bound))
+            if over:
                 for name in names:
                     self._inner.pop(name, None)
-                return _Retry(exact, f"gap {gap:.2g}", build_ms, solve_ms, iterations)
+            if over and exact and not late:
+                return _Retry(exact, f"gap {gap:.2g}", build_ms, solve_ms, iterations, inner=True)
+            # within the gap; or past the deadline; or no restricted component can take its
+            # exact cone (more than switch_limit nodes), where cuts were measured to run to
+            # their round limit for seconds (a 64-robot team with chasers: 1-8 s) and end
+            # on a point that violates the LMI: the restricted point stands, it satisfies
+            # every LMI, and the message reports its proven gap
             self.inner_accepted += 1
+            self.inner_over += over
             for name in names:  # restricted at once for the next switch_calls solves
-                self._inner.setdefault(name, self.switch_calls)
-            msg += f"; inner={len(restricted)} gap={gap:.2g}"
+                if not over:
+                    self._inner.setdefault(name, self.switch_calls)
+            msg += f"; inner={len(restricted)} gap={gap:.2g}" + (" over_gap" if over else "")
         if switched:
             msg += f"; to_cone={switched}"
         if info:
