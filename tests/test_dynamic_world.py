@@ -291,3 +291,25 @@ def test_every_hold_was_necessary(case):
             assert not _certified(ctrl, state, obstacles, targets, dq), (e.k, e.result.status)
     if case == "overrun":
         assert held, "the slow team must meet states where nothing certifies"
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
+def test_a_team_split_by_chasers_reconnects_instead_of_holding(mode):
+    """Chase seed 107 (5 robots, 3 chasers): safety before connectivity splits the team.
+    Before reconnecting existed it then held whenever no chaser was near (uncertified, a hold
+    every few epochs, until a chaser came back), for the rest of the run. Now it takes
+    reconnecting steps, each failing only the connectivity certificates with clearance
+    certified, and never holds; no pair comes inside its tolerance at any substep (ground
+    truth). In lockstep the team is connected and certified again within 60 epochs."""
+    sc = load(classes.chase(seed=107, n=5, chasers=3, ratio=0.8), MODES[mode])
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, 0.2)
+    rec = [e for e in logs if e.result is not None and e.result.message.startswith("reconnecting")]
+    assert len(rec) >= 10
+    for e in rec:
+        assert set(e.result.failed) <= {"network", "range_links"} and e.result.failed, e.k
+        assert e.result.certificates["clearance"].passed and e.result.certificates["proximity"].passed
+    assert not [e.k for e in logs if e.k >= rec[0].k and e.record["status"] == "uncertified_hold"]
+    if mode == "lockstep":
+        back = [e.k for e in logs if e.k > rec[-1].k and e.record["certified"]]
+        assert back and back[0] - rec[0].k <= 60, (rec[0].k, back[:1])
