@@ -744,7 +744,11 @@ class Controller:
             if lam is not None:
                 keep_net = tuple(k for k in ep.graphs if k != "network")
                 got = run("reconnect", self._program(ep, 1.0, self._lmis(ep, 0.0, keep_net)), 1.0, 0.0)
-                if got is not None and got[6] and set(got[6]) <= set(CONNECTIVITY):
+                if got is not None and not got[6]:  # it reconnects within this step
+                    return self._solved("reduced_step", ep, got, attempts, acc, t_start,
+                                        f"reconnected: from lambda_2 = {lam:.3g} at the start, "
+                                        "by the paper's program without its network LMI")
+                if got is not None and set(got[6]) <= set(CONNECTIVITY):
                     msg = (f"reconnecting: the network's lambda_2 is {lam:.3g} at the start, below "
                            f"{ep.thr['network']:.3g}; the step keeps every other certificate "
                            f"(it fails {', '.join(got[6])})")

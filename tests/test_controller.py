@@ -1672,3 +1672,25 @@ def test_reconnecting_never_trades_a_safety_certificate():
     ctrl.formulation = solve  # the same state, answered truthfully: a reconnecting step
     r = ctrl.step(st, rock)
     assert r.message.startswith("reconnecting") and r.certificates["clearance"].passed
+
+
+def test_a_reconnecting_step_that_certifies_is_taken_as_certified():
+    """When the reconnecting program's step passes every certificate (the straggler gets
+    back within range in one step), it is a certified 'reduced_step', said so; a straggler
+    too far for one step gets a reconnecting, uncertified one. The paper's programs with the
+    network LMI are made infeasible here, so that only reconnecting can certify."""
+    ctrl = Controller(team(4), line(4).positions, PARAMS, 0.1, goal=Goal([5.0, 0.0]))
+    solve = ctrl.formulation
+
+    def no_network(prog):
+        if not prog.maximize_margin and any(lmi.name == "network" for lmi in prog.lmis):
+            return Solution("infeasible", None)
+        return solve(prog)
+
+    ctrl.formulation = no_network
+    near = ctrl.step(TeamState([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [4.7, 0.0]]))
+    assert near.status == "reduced_step" and near.certified
+    assert near.message.startswith("reconnected: from lambda_2 = ")
+    assert all(c.passed for c in near.certificates.values())
+    far = ctrl.step(TeamState([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [5.0, 0.0]]))
+    assert far.status == "uncertified_step" and far.message.startswith("reconnecting")

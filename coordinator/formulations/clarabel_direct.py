@@ -54,8 +54,9 @@ STATUS_MAP = {
 }
 SQRT2 = math.sqrt(2.0)
 # a Laplacian cut LMI past this many nodes is first proven slack by a sparse factorization
-# (graphs.fiedler_lower_bound, in ClarabelSparse._violations); its lambda_2 is then reported as the level proven, CLEAR
-# (relative, at least absolute) above its threshold: twice what _tight counts as active
+# (graphs.fiedler_lower_bound, in ClarabelSparse._violations); its lambda_2 is then reported
+# as the level proven, CLEAR (relative, at least absolute) above its threshold: twice what
+# _tight counts as active
 PROVEN_NODES = 500
 CLEAR = 2e-4
 
