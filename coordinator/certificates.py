@@ -22,7 +22,6 @@ from .graphs import (
     cross_index,
     directional_graph,
     component_labels,
-    edge_components,
     fiedler,
     fiedler_lower_bound,
     gershgorin,
