@@ -9,7 +9,8 @@ check (``Controller.step``, both of its decisions when it makes two), measured w
   the team moving by its own commands (:func:`bench_size`);
 - ``hard``: seeded instances of the scenario classes (:data:`HARD`) where the LMIs bind:
   irregular shapes through static and crossing obstacles, rows that meet head-on, obstacles
-  chasing the robots, coverage maximization. Each runs closed loop in process, the world's
+  chasing the robots, coverage maximization, a 64-robot lattice whose network chasers
+  stretch. Each runs closed loop in process, the world's
   physics and the coordinator included, and only ``Controller.step`` is timed
   (:func:`bench_hard`).
 
@@ -17,7 +18,8 @@ Every row says how often the cutting-plane loop of the sparse formulation stoppe
 round limit (``cut_limit``: the fraction of its solves, and ``cut_limit_epochs``: of the
 epochs with at least one), and how often it returned a point of a deficit component's SDD
 restriction (``inner``) or solved again exactly because the restriction missed its gap
-(``inner_fallback``), both as fractions of its solves.
+(``inner_fallback``), and an in-out point of a large network LMI (``inout``), all as
+fractions of its solves.
 """
 
 from __future__ import annotations
@@ -136,6 +138,9 @@ HARD = {
               lambda seed: classes.chase(seed=seed, n=12, chasers=4, epochs=200)),
     "coverage": ("4 directional sensors maximize coverage of a target faster than they are",
                  lambda seed: classes.track(seed=seed, legs=3, speed=1.3, epochs=150)),
+    # (lattice seed 77 + seed: the instance on which the network's cuts ran to their limit)
+    "stretch": ("64 robots in a lattice whose network 2 chasers at 0.8 x speed stretch",
+                lambda seed: classes.lattice(seed=77 + seed, mode="lockstep", chasers=2, epochs=130)),
 }
 
 
@@ -147,14 +152,18 @@ def _cut_counts(formulation) -> tuple[int, int]:
 
 def _inner_fields(formulation) -> dict:
     """The fractions of the solves that returned an SDD restriction's point, of those over
-    its gap (no exact cone possible), and of the restrictions solved again (None for a
-    formulation without restrictions)."""
+    its gap (no exact cone possible), of the restrictions solved again, and of the solves
+    that returned an in-out point of a large network LMI and of those over the gap (None for
+    a formulation without restrictions)."""
     solves = getattr(formulation, "solves", 0)
     if not solves or getattr(formulation, "inner_gap", None) is None:
-        return {"inner": None, "inner_over": None, "inner_fallback": None}
+        return {"inner": None, "inner_over": None, "inner_fallback": None, "inout": None,
+                "inout_over": None}
     return {"inner": round(formulation.inner_accepted / solves, 4),
             "inner_over": round(formulation.inner_over / solves, 4),
-            "inner_fallback": round(formulation.inner_fallbacks / solves, 4)}
+            "inner_fallback": round(formulation.inner_fallbacks / solves, 4),
+            "inout": round(formulation.inout_accepted / solves, 4),
+            "inout_over": round(formulation.inout_over / solves, 4)}
 
 
 def _row(times: list[float], iters: list[float], certified: int, hits: list[int], solves: int,

@@ -236,15 +236,18 @@ def patrol(seed: int = 0, n: int = 6, patrols: int = 3, speed: float = 0.9,
 
 
 def lattice(side: int = 8, statics: int = 8, crossers: int = 4, mode: str = "realtime",
-            epochs: int = 150, seed: int = 0) -> str:
+            epochs: int = 150, seed: int = 0, chasers: int = 0, chaser_speed: float = 0.8) -> str:
     """A side x side lattice of robots (1.5 m apart) drives 30 m through static obstacles
-    and crossers at 0.6 m/s (dt 0.2 s: large teams need more time per epoch)."""
+    and crossers at 0.6 m/s (dt 0.2 s: large teams need more time per epoch). The first
+    ``chasers`` crossers chase the nearest robot at ``chaser_speed`` instead (from the same
+    start: they stretch the team's network)."""
     rng = np.random.default_rng(seed)
     n = side * side
     pts = np.array([(k % side, k // side) for k in range(n)], float) * 1.5
     pts -= pts.mean(axis=0)
     span = 1.5 * (side - 1)
-    text = [_head("lattice", f"side={side}, mode={mode!r}", f"lattice_{n}",
+    args = f"side={side}, mode={mode!r}" + (f", seed={seed}, chasers={chasers}" if chasers else "")
+    text = [_head("lattice", args, f"lattice_{n}",
                   f"{n} robots in a lattice through obstacles", mode=mode, seed=seed,
                   goal=(30.0 + span, 0.0), epochs=epochs, dt=0.2, shape_gain=0.3,
                   network_gain=12.0, network_offset=1.2, network_epsilon=0.03, n=n),
@@ -260,7 +263,10 @@ def lattice(side: int = 8, statics: int = 8, crossers: int = 4, mode: str = "rea
         x = span / 2 + 8 + 14 * k / max(crossers - 1, 1)
         up = k % 2 == 0
         y = -span / 2 - 8 - 3 * k if up else span / 2 + 8 + 3 * k
-        text.append(_obstacle(f"d{k}", (x, y), 0.4, motion="constant", velocity=(0.0, 0.6 if up else -0.6)))
+        if k < chasers:
+            text.append(_obstacle(f"d{k}", (x, y), 0.4, motion="adversarial", speed=chaser_speed))
+        else:
+            text.append(_obstacle(f"d{k}", (x, y), 0.4, motion="constant", velocity=(0.0, 0.6 if up else -0.6)))
     return "\n".join(text)
 
 

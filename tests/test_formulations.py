@@ -50,8 +50,9 @@ def compare(ctrl_factory, state, obstacles=None, targets=None, rel=2e-4):
             (name, sol.status, base.status)
         if base.x is not None:
             a, b = objective(prog, base), objective(prog, sol)
-            # a point of the SDD restriction is within inner_gap of the optimum, and never below
-            gap = (getattr(form, "inner_gap", None) or 0.0) if "inner=" in sol.message else 0.0
+            # a point of the SDD restriction or an in-out point is within inner_gap of the
+            # optimum, and never below
+            gap = (getattr(form, "inner_gap", None) or 0.0) if ("inner=" in sol.message or "inout=" in sol.message) else 0.0
             assert -rel * max(1.0, abs(a)) <= b - a <= (rel + gap) * max(1.0, abs(a)), (name, a, b)
         r = ctrl.step(state, obstacles, targets)
         assert (r.status, r.certified) == (r_ref.status, r_ref.certified), name
@@ -631,9 +632,128 @@ def test_the_hard_family_reaches_the_reference_optimum(name, epochs):
             sol = form(prog)
             assert sol.status in solved and ref.status in solved, (name, sol.status, ref.status)
             b = objective(prog, sol)
-            gap = form.inner_gap if "inner=" in sol.message else 0.0
+            gap = form.inner_gap if ("inner=" in sol.message or "inout=" in sol.message) else 0.0
             restricted += "inner=" in sol.message
             assert -2e-4 * max(1.0, abs(a)) <= b - a <= (2e-4 + (gap or 0.0)) * max(1.0, abs(a)), \
                 (name, a, b, sol.message)
     if name in ("star", "random"):
         assert restricted >= 1  # the restriction was among what was compared
+
+
+def _scattered_network_program(seed, n, frac, dt=0.3):
+    """n robots scattered at random, a few pulled toward a far goal, with the network LMI's
+    level at ``frac`` x its lambda_2 now: below 1 it binds as the team stretches (the
+    current state is strictly inside it), above 1 the team must close up to meet it (the
+    current state is outside)."""
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-1, 1, (n, 2)) * np.sqrt(n) * 0.9
+    weights = list(rng.uniform(0, 1, n) * (rng.uniform(0, 1, n) < 0.3) + 1e-3)
+    specs = [RobotSpec(f"r{i}", 1.0, 0.3, 3.0) for i in range(n)]
+
+    def program(eps):
+        return Controller(specs, None, ControllerParams(network_offset=0.8, network_epsilon=eps), dt,
+                          goal=Goal([30.0, 5.0], weights=weights),
+                          formulation=ClarabelSparse()).program(TeamState(pts))
+
+    lmi = next(l for l in program(0.01).lmis if l.name == "network")
+    return program(frac * np.linalg.eigvalsh(lmi.graph.laplacian())[1])
+
+
+def _linearized_lambda2(prog, x, name="network"):
+    lmi = next(l for l in prog.lmis if l.name == name)
+    return np.linalg.eigvalsh(lmi.graph.laplacian(lmi.graph.weights_at(x)))[1], lmi.threshold
+
+
+@pytest.mark.parametrize("seed, frac, way", [(14, 0.97, "dominated"), (14, 1.02, "deep"),
+                                             (7, 1.02, "deep"), (25, 0.97, "dominated")])
+def test_an_in_out_point_holds_the_network_lmi_within_the_gap_of_the_reference(seed, frac, way):
+    """A network LMI too large for its cone (switch_limit 0 here, 24 nodes by default) whose
+    cuts have not converged is solved in-out: a point of the program at which it holds (by a
+    linear restriction of its weights where the team is inside it now, by deep cuts where it
+    must close up), then the point where the segment to each relaxed point leaves the LMI.
+    That point satisfies the linearized LMI (recomputed here by a dense eigensolve), and its
+    cost is within the gap it reports, and inner_gap, of the cvxpy reference's optimum."""
+    prog = _scattered_network_program(seed, 16 if seed == 25 else 14, frac)
+    form = ClarabelSparse(switch_limit=0, switch_rounds=1)
+    sol = form(prog)
+    assert f"inout={way}" in sol.message and "over_gap" not in sol.message, sol.message
+    assert form.inout_accepted == 1 and form.inout_over == 0
+    lam, thr = _linearized_lambda2(prog, sol.x)
+    assert lam >= thr - 1e-9
+    lam_max, cap = _lam_max_deficit(prog, sol.x)
+    assert lam_max <= cap + 1e-7
+    ref = CvxpyDense()(prog)
+    a, b = objective(prog, ref), objective(prog, sol)
+    gap = float(sol.message.split("inout=")[1].split("gap=")[1].split(";")[0].split()[0])
+    assert gap <= form.inner_gap * max(1.0, abs(a))
+    assert -2e-4 * max(1.0, abs(a)) <= b - a <= gap + 2e-4 * max(1.0, abs(a)), (a, b, gap)
+    # without the in-out (inner_gap None: exact), the same optimum by cuts alone
+    exact = ClarabelSparse(switch_limit=0, switch_rounds=1, inner_gap=None)(prog)
+    assert "inout" not in exact.message
+    assert abs(objective(prog, exact) - a) <= 2e-4 * max(1.0, abs(a))
+
+
+def test_the_in_out_segment_ends_where_the_lmi_stops_holding():
+    """_segment: the largest theta at which lambda_2 >= level along the segment (a step of
+    2^-13 further fails); 1 where the far end holds too."""
+    from coordinator.formulations.clarabel_direct import _CutLMI
+
+    prog = _scattered_network_program(14, 14, 0.97)
+    lmi = next(l for l in prog.lmis if l.name == "network")
+    cl = _CutLMI("network", "laplacian", lmi.graph, lmi.threshold)
+    rng = np.random.default_rng(1)
+    lam = lambda x: np.linalg.eigvalsh(lmi.graph.laplacian(lmi.graph.weights_at(x)))[1]
+    ends = 0
+    for _ in range(20):
+        far = rng.uniform(-1, 1, prog.nvar) * 0.6
+        theta = ClarabelSparse._segment([cl], np.zeros(prog.nvar), far)
+        assert lam(theta * far) >= lmi.threshold - 1e-12
+        if theta < 1.0:
+            ends += 1
+            assert lam(min(1.0, theta + 2.0 ** -13) * far) < lmi.threshold
+    assert ends >= 5  # most random far points leave the LMI
+
+
+def test_a_stretched_64_robot_network_is_solved_in_out_not_cut_to_the_round_limit(monkeypatch):
+    """The class that made the network's cuts run to their round limit: a 64-robot lattice
+    whose network two chasers stretch (sdpteam.classes.lattice, chasers=2). At the first
+    program in closed loop whose cuts do not converge, the in-out point satisfies both
+    linearized LMIs (recomputed densely), its proven gap is within inner_gap, and it takes
+    fewer rounds than the cuts alone (the same formulation with the in-out switched off),
+    whose cost it stays within that gap of."""
+    import logging
+
+    from coordinator.formulations import clarabel_direct as cd
+    from sdpteam import classes, inprocess, scenario
+
+    seen = []
+
+    class Keep(ClarabelSparse):
+        def __call__(self, prog):
+            sol = super().__call__(prog)
+            if "inout=" in sol.message:
+                seen.append((prog, sol))
+            return sol
+
+    logging.disable(logging.WARNING)
+    try:
+        team = inprocess.Team(scenario.loads(classes.lattice(seed=77, mode="lockstep", chasers=2)), Keep())
+        for k in range(120):
+            team.epoch(k)
+            if seen:
+                break
+    finally:
+        logging.disable(logging.NOTSET)
+    assert seen, "the chasers never stretched the network past its cuts"
+    prog, _ = seen[0]
+    sol = ClarabelSparse()(prog)
+    assert "inout=" in sol.message and "over_gap" not in sol.message, sol.message
+    lam, thr = _linearized_lambda2(prog, sol.x)
+    assert lam >= thr - 1e-9
+    lam_max, cap = _lam_max_deficit(prog, sol.x)
+    assert lam_max <= cap + 1e-6
+    monkeypatch.setattr(cd, "INOUT_NODES", 0)
+    cuts = ClarabelSparse(max_rounds=200)(prog)
+    assert "inout" not in cuts.message and _rounds(cuts) > _rounds(sol)
+    a, b = objective(prog, cuts), objective(prog, sol)
+    assert b - a <= ClarabelSparse().inner_gap * max(1.0, abs(a)) + 1e-6 and b - a >= -2e-3 * max(1.0, abs(a))

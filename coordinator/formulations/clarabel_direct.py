@@ -17,7 +17,12 @@ z = (x, extra scalars), x = (dq_1, ..., dq_n, [dtheta]) as in the EpochProgram.
   * network and coverage LMIs as one small PSD cone when the graph is small, otherwise
     lazy eigenvalue cuts v^T L(x) v >= threshold from the eigenvectors of the violated
     eigenvalues at the current solution (an outer approximation, refined until the
-    linearized LMI holds; cuts are carried over to the next epoch);
+    linearized LMI holds; cuts are carried over to the next epoch). A network LMI too
+    large for its cone whose cuts do not converge is solved in-out: from a point of the
+    program at which it holds, each relaxed point is pulled back along the segment to where
+    the LMI stops holding, which is a point of the program; it is returned when its cost is
+    proven within ``inner_gap`` of the relaxation's, and the cuts taken there (supporting
+    hyperplanes) converge where cuts at the relaxed points zigzag;
   * sparse rows throughout (the fixed-orientation shape term uses a centroid variable
     instead of a dense centring matrix).
 Whatever the formulation, the controller's exact check certifies the step.
@@ -30,15 +35,17 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
+from types import SimpleNamespace
 
 import clarabel
 import numpy as np
+import scipy.linalg
 import scipy.sparse as sp
 
 from ..graphs import (LinearGraph, edge_components, fiedler, fiedler_lower_bound, gershgorin, laplacian,
                       sparse_laplacian)
 from ..program import MARGIN_CAP, EpochProgram, LMI, Solution
-from .projection import projected_affine
+from .projection import projected_affine, projection_basis
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +66,11 @@ SQRT2 = math.sqrt(2.0)
 # _tight counts as active
 PROVEN_NODES = 500
 CLEAR = 2e-4
+# the largest Laplacian LMI (nodes - 1) solved in-out when its cuts do not converge (its
+# line searches are dense eigenvalue problems)
+INOUT_NODES = 400
+INTERIOR_TRIES = 3  # searches for an interior point per solve, at most
+DEEP_CUT = 1.0  # how far past the level deep cuts ask (x the relaxed point's violation)
 
 
 def svec_index(K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -542,7 +554,21 @@ class ClarabelSparse:
     misses that gap, or is infeasible (which proves nothing about the LMI), is solved again
     exactly, once: the component as its PSD cone (at most ``switch_limit`` nodes) or by cuts.
     A component restricted in the last ``switch_calls`` solves is restricted after its first
-    round. Measured on star_24's 57 slowest programs (24 robots, 3 crossers): 7 ms median
+    round.
+
+    A fixed-level Laplacian LMI (the network's) of more than ``switch_limit`` + 1 and at most
+    INOUT_NODES + 1 nodes whose cuts have not converged after ``switch_rounds`` rounds is
+    solved in-out (Elzinga-Moore's idea, on the cut loop): an interior point zi, a point of
+    the program at which the LMI holds (``_interior``), and for each relaxed point z the
+    largest theta with the LMI holding at zi + theta (z - zi) (``_segment``). Every row and
+    cone holds at both ends, so the point is one of the program, and every other LMI is
+    checked there. Its cost is an upper bound, the relaxed cost a lower one: the cheapest
+    such point is returned once they are within ``inner_gap`` (message ``inout=... gap=``),
+    or at the round limit or the deadline, over the gap (``over_gap``), where the relaxed
+    point would violate the LMI. The cuts at those boundary points are supporting
+    hyperplanes of the LMI: on a 64-robot lattice whose network two chasers stretch they
+    took 2-8 rounds where cuts at the relaxed points ran to their 30-round limit (1-7 s).
+    Measured on star_24's 57 slowest programs (24 robots, 3 crossers): 7 ms median
     and 12 ms at most, against 31 and 68 ms with the exact cone; the proven gaps were at most
     2.5e-3 and the true ones 1.4e-3 (relative).
     """
@@ -576,6 +602,8 @@ class ClarabelSparse:
         self.inner_accepted = 0  # calls that returned a point of the SDD restriction
         self.inner_fallbacks = 0  # restrictions that missed the gap or were infeasible: solved again
         self.inner_over = 0  # restricted points returned over the gap (no exact cone possible)
+        self.inout_accepted = 0  # calls that returned an in-out point of a large Laplacian LMI
+        self.inout_over = 0  # of those, returned over the gap (at the round limit or deadline)
 
     # -------------------------------------------------------------- proximity
     def _proximity(self, B: Builder, prog: EpochProgram, lmi: LMI, cut_lmis: list) -> dict:
@@ -770,6 +798,148 @@ class ClarabelSparse:
         self._as_cone[cl.name] = self.switch_calls
         return True
 
+
+    # -------------------------------------------------------------- in-out (network)
+    def _interior(self, B: Builder, prog: EpochProgram, lmis: list, x_out: np.ndarray, opts: dict):
+        """A point of the builder's program at which every Laplacian LMI of ``lmis`` holds (or
+        None: none found), the solves' (ms, iterations) and the way it was found
+        ('dominated', 'deep', 'deeper'). Two ways, the first that works:
+
+        - where lambda_2 >= level now, a linear restriction: L(x) dominates the Laplacian
+          L_c of lower bounds of its weights, w_e(x) >= c_e = beta w_e(0) imposed on each
+          edge heavier than fiedler_lower_bound's light ones, every other weight at least
+          its worst case over the step set (w_e(0) - max change, possibly negative).
+          Removing PSD terms only lowers eigenvalues, so lambda_2(L(x)) >= lambda_2(L_c),
+          and beta is the smallest (bisection) with lambda_2(L_c) >= level, checked densely:
+          each heavy weight may drop by the fraction 1 - beta. Sparse rows, four nonzeros
+          each;
+        - deep cuts: every cut so far and those at the relaxed point x_out, asked to hold
+          DEEP_CUT x (level - lambda_2(L(x_out))) above the level (at least 1 % of it),
+          twice as deep a second time; the point is taken where the LMIs hold at it.
+        The extra rows are removed again after each solve."""
+        mark = (len(B.rows), len(B.cols), len(B.vals), len(B.b), len(B.cones), B.m)
+        spent = [0.0, 0]
+
+        def attempt(add_rows) -> np.ndarray | None:
+            ok = add_rows()
+            sol = _solve(B, opts, self._solvers, prog.deadline) if ok else None
+            self._truncate(B, mark)
+            if sol is None:
+                return None
+            spent[0] += sol.solve_time * 1e3
+            spent[1] += sol.iterations
+            if STATUS_MAP.get(sol.status) not in ("optimal", "inaccurate"):
+                return None
+            z = np.array(sol.x)
+            holds = all(fiedler(cl.graph.laplacian(cl.graph.weights_at(z[: B.nvar]))) >= cl.level
+                        for cl in lmis)
+            return z if holds else None
+
+        def dominated() -> bool:
+            for cl in lmis:
+                g = cl.graph
+                w0 = g.weight
+                low = w0 - g.worst_change(prog.step_radius, prog.turn_radius)
+                degree = int(np.bincount(g.edges.ravel(), minlength=g.n_nodes).max())
+                heavy = w0 > cl.level / (4.0 * max(degree, 1))
+                need = cl.level + 1e-9 * max(1.0, abs(cl.level)) * g.n_nodes
+
+                def bound_at(beta: float) -> np.ndarray:
+                    return np.where(heavy, np.maximum(beta * w0, low), low)
+
+                if fiedler(g.laplacian(bound_at(1.0))) < need:
+                    return False
+                lo, hi = 0.0, 1.0  # hi holds; lambda_2(L_beta) is nondecreasing in beta
+                for _ in range(12):
+                    mid = 0.5 * (lo + hi)
+                    lo, hi = (lo, mid) if fiedler(g.laplacian(bound_at(mid))) >= need else (mid, hi)
+                c = bound_at(hi)
+                rows = np.flatnonzero(heavy & (c > low))
+                if len(rows):
+                    er, ec, ev = g._cols()
+                    keep = np.isin(er, rows)
+                    # w_e(0) - c_e + grad_e . x >= 0: s = b - A z
+                    B.block(clarabel.NonnegativeConeT(len(rows)),
+                            (np.searchsorted(rows, er[keep]), ec[keep], -ev[keep]), w0[rows] - c[rows])
+            return True
+
+        def deep(factor: float):
+            def add() -> bool:
+                for cl in lmis:
+                    vals, vecs = self._extreme(cl, x_out)
+                    gap = max(cl.level - float(vals[0]), 0.01 * abs(cl.level))
+                    tmp = replace(cl, level=cl.level + factor * gap, cuts=[])
+                    self._add_cuts(B, tmp, list(cl.cuts) + list(vecs[:, :self.cuts_per_round].T))
+                return True
+            return add
+
+        for how, add in (("dominated", dominated), ("deep", deep(DEEP_CUT)), ("deeper", deep(2.0 * DEEP_CUT))):
+            z = attempt(add)
+            if z is not None:
+                return z, tuple(spent), how
+        return None, tuple(spent), None
+
+    def _inout_step(self, B: Builder, cut_lmis: list, inout: list, zi: np.ndarray,
+                    z: np.ndarray, t: int | None):
+        """One in-out step: the point zb where the segment from the interior point zi to the
+        relaxed point z leaves the Laplacian LMIs ``inout``, the supporting cuts there, and
+        whether every other LMI handled by cuts holds at zb (then zb is a point of the whole
+        program: it satisfies every row both ends satisfy, being their convex combination,
+        and every LMI). Returns (zb, its cost, ok)."""
+        theta = self._segment(inout, zi[: B.nvar], z[: B.nvar])
+        zb = zi + theta * (z - zi)
+        xb = zb[: B.nvar]
+        for cl in inout:  # the eigenvectors of lambda_2 at the boundary: supporting hyperplanes
+            _, vecs = self._extreme(cl, xb)
+            self._add_cuts(B, cl, list(vecs[:, :2].T))
+        tb = float(zb[t]) if t is not None else None
+        ok = all(not self._violations(cl, xb, tb, 1, 1e-7 * max(1.0, abs(cl.level)))[0]
+                 for cl in cut_lmis if cl not in inout)
+        cost = sum(v * float(zb[k]) for k, v in B.c.items())
+        return zb, cost, ok
+
+    @staticmethod
+    def _truncate(B: Builder, mark: tuple) -> None:
+        nr, nc, nv, nb, nk, m = mark
+        del B.rows[nr:], B.cols[nc:], B.vals[nv:], B.b[nb:], B.cones[nk:]
+        B.m = m
+
+    @staticmethod
+    def _segment(lmis: list, x_in: np.ndarray, x_out: np.ndarray) -> float:
+        """The largest theta in [0, 1] at which every Laplacian LMI of ``lmis`` holds at
+        x_in + theta (x_out - x_in); x_in satisfies them. The weights are affine in x, so
+        along the segment J^T L J - level I = S + theta D, and with S = R R^T (Cholesky) the
+        largest theta is 1 / max(0, -lambda_min(R^-1 D R^-T)): one dense eigenproblem. The
+        theta is then checked by lambda_2 itself, and halved toward 0 where rounding put it
+        past the boundary (bisection to 2^-14, lambda_2 being concave along the segment)."""
+        ends = [(cl, cl.graph.weights_at(x_in), cl.graph.weights_at(x_out)) for cl in lmis]
+
+        def holds(theta: float) -> bool:
+            return all(fiedler(cl.graph.laplacian(a + theta * (b - a))) >= cl.level for cl, a, b in ends)
+
+        theta = 1.0
+        for cl, a, b in ends:
+            J = projection_basis(cl.graph.n_nodes)
+            La = cl.graph.laplacian(a)
+            S = J.T @ La @ J - cl.level * np.eye(J.shape[1])
+            D = J.T @ (cl.graph.laplacian(b) - La) @ J
+            try:
+                R = np.linalg.cholesky(S)
+            except np.linalg.LinAlgError:  # x_in on the boundary (to rounding)
+                theta = 0.0
+                break
+            M = scipy.linalg.solve_triangular(R, scipy.linalg.solve_triangular(R, D, lower=True).T, lower=True)
+            low = float(np.linalg.eigvalsh(0.5 * (M + M.T))[0])
+            if low < 0.0:
+                theta = min(theta, -(1.0 - 1e-9) / low)  # (just inside: rounding)
+        if holds(theta):
+            return theta
+        lo, hi = 0.0, theta
+        for _ in range(14):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if holds(mid) else (lo, mid)
+        return lo
+
     # -------------------------------------------------------------- solve
     def __call__(self, prog: EpochProgram) -> Solution:
         self.solves += 1
@@ -831,9 +1001,18 @@ class ClarabelSparse:
         restricted: list[_CutLMI] = []  # deficit components written as their SDD restriction
         bound = -math.inf  # cost of the last round in which every LMI was exact or relaxed
         late = False
+        version = 0  # restrictions and cones added so far (an interior point is for one version)
+        interior = None  # (z, version): a point of the program at which the in-out LMIs hold
+        best = None  # (cost, z): the cheapest point found that satisfies every LMI (in-out)
+        accepted = False
+        tries = 0  # searches for an interior point
         while True:
             rounds += 1
             sol = _solve(B, opts, self._solvers, prog.deadline)
+            if sol.status == _S.CallbackTerminated and best is not None:
+                self.deadline_hits += 1
+                late = True
+                break
             if sol.status == _S.CallbackTerminated:
                 # past the decision's deadline inside the solve: no point to return
                 self.deadline_hits += 1
@@ -852,6 +1031,8 @@ class ClarabelSparse:
             tc = time.perf_counter()
             added = 0
             linearized = {}  # values at this round's x, the one returned if it is the last
+            solved_version = version
+            inout = []  # violated Laplacian LMIs too large for their cone: in-out below
             for cl in list(cut_lmis):
                 tol = 1e-7 * max(1.0, abs(cl.level))
                 vecs, top = self._violations(cl, x, t_val, self.cuts_per_round, tol)
@@ -861,17 +1042,41 @@ class ClarabelSparse:
                     cut_lmis.remove(cl)
                     restricted.append(cl)
                     added += 1
+                    version += 1
                 elif vecs and rounds >= self.switch_rounds and self._to_cone(B, cl):
                     cut_lmis.remove(cl)
                     switched += 1
                     added += 1
+                    version += 1
                 elif vecs:
                     self._add_cuts(B, cl, vecs)
                     added += len(vecs)
+                    if (cl.kind == "laplacian" and cl.tvar is None
+                            and self.switch_limit < cl.graph.n_nodes - 1 <= INOUT_NODES):
+                        inout.append(cl)
                 elif cl.kind == "laplacian":
                     # dense eigenvalues, or Lanczos run to convergence (tol=0): exact to
                     # rounding, as the report needs
                     linearized[cl.name] = top
+            if inout and inner and rounds >= self.switch_rounds and version == solved_version:
+                if (interior is None or interior[1] != version) and tries < INTERIOR_TRIES:
+                    tries += 1
+                    zi, (ms, its), how = self._interior(B, prog, inout, x, opts)
+                    solve_ms += ms
+                    iterations += its
+                    interior = None if zi is None else (zi, version, how)
+                if interior is not None and interior[1] == version:
+                    zb, cost, ok = self._inout_step(B, cut_lmis, inout, interior[0], z, t)
+                    added += len(inout)
+                    if ok and (best is None or cost < best[0]):
+                        best = (cost, zb)
+                    # this round's relaxed cost bounds the program as it stands (its
+                    # restrictions included) from below
+                    relaxed = float(sol.obj_val)
+                    if best is not None and best[0] - relaxed <= self.inner_gap * max(1.0, abs(relaxed)):
+                        accepted = True
+                        build_ms += (time.perf_counter() - tc) * 1e3
+                        break
             build_ms += (time.perf_counter() - tc) * 1e3
             if not added or rounds >= self.max_rounds:
                 if added:
@@ -886,7 +1091,22 @@ class ClarabelSparse:
                 break
         for cl in cut_lmis + restricted:  # keep the most recent cuts for the next epoch
             self._pool[(cl.name, cl.graph.n_nodes)] = cl.cuts[-self.pool_size:]
+        inout_gap = None
+        if best is not None and (accepted or late or added):
+            # the in-out point: every LMI holds there (the last relaxed point violates some)
+            cost, zb = best
+            inout_gap = max(0.0, cost - bound)
+            sol = SimpleNamespace(status=_S.Solved, x=zb, obj_val=cost)
+            status = "optimal"
+            xb = zb[: prog.nvar]
+            tb = float(zb[t]) if t is not None else None
+            linearized = {cl.name: self._violations(cl, xb, tb, 1, 0.0)[1]
+                          for cl in cut_lmis if cl.kind == "laplacian"}
+            self.inout_accepted += 1
+            self.inout_over += inout_gap > self.inner_gap * max(1.0, abs(bound))
         msg = f"{sol.status}; rounds={rounds}; cuts={sum(len(c.cuts) for c in cut_lmis)}"
+        if inout_gap is not None:
+            msg += f"; inout={interior[2]} gap={inout_gap:.2g}" + (" over_gap" if not accepted else "")
         if restricted:
             names = [cl.name for cl in restricted]
             exact = [cl.name for cl in restricted if cl.graph.n_nodes <= self.switch_limit]
