@@ -499,6 +499,13 @@ def _without_ones(vals: np.ndarray, vecs: np.ndarray):
     return vals[keep], vecs[:, keep]
 
 
+@lru_cache(maxsize=8)
+def _lanczos_start(n: int) -> np.ndarray:
+    v = np.random.default_rng(0).standard_normal(n)
+    v.setflags(write=False)
+    return v
+
+
 def _shifted_solver(L: sp.spmatrix, shift: float):
     """qdldl's factorization of L + shift I, or None where it breaks down (eigsh then
     factors it itself)."""
@@ -750,16 +757,19 @@ class ClarabelSparse:
             return vals[::-1], vecs[:, ::-1]
         from scipy.sparse.linalg import LinearOperator, eigsh
         L = sparse_laplacian(N, g.edges, w)
+        # a fixed start: ARPACK's own advances with every call in the process, so its cuts
+        # (and the optimum to the cut loop's tolerance) would depend on what ran before
+        v0 = _lanczos_start(N)
         if cl.kind == "laplacian":
             # shift-invert about sigma = -1e-3 with a sparse LDL^T of L + 1e-3 I (qdldl,
             # a fill-reducing order): about half of what eigsh's own LU costs
             inv = _shifted_solver(L, 1e-3)
             op = None if inv is None else LinearOperator((N, N), matvec=inv.solve, dtype=float)
-            vals, vecs = eigsh(L, k=min(count + 1, N - 2), sigma=-1e-3, which="LM", OPinv=op)
+            vals, vecs = eigsh(L, k=min(count + 1, N - 2), sigma=-1e-3, which="LM", OPinv=op, v0=v0)
             order = np.argsort(vals)
             return _without_ones(vals[order], vecs[:, order])
         else:
-            vals, vecs = eigsh(L, k=min(count, N - 2), which="LA")
+            vals, vecs = eigsh(L, k=min(count, N - 2), which="LA", v0=v0)
             order = np.argsort(vals)[::-1]
         return vals[order], vecs[:, order]
 
