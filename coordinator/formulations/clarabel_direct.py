@@ -1113,7 +1113,7 @@ class ClarabelSparse:
             linearized = {cl.name: self._violations(cl, xb, tb, 1, 0.0)[1]
                           for cl in cut_lmis if cl.kind == "laplacian"}
             self.inout_accepted += 1
-            self.inout_over += inout_gap > self.inner_gap * max(1.0, abs(bound))
+            self.inout_over += not accepted
         msg = f"{sol.status}; rounds={rounds}; cuts={sum(len(c.cuts) for c in cut_lmis)}"
         if inout_gap is not None:
             msg += f"; inout={interior[2]} gap={inout_gap:.2g}" + (" over_gap" if not accepted else "")
