@@ -565,16 +565,18 @@ class ClarabelSparse:
 
     A fixed-level Laplacian LMI (the network's) of more than ``switch_limit`` + 1 and at most
     INOUT_NODES + 1 nodes whose cuts have not converged after ``switch_rounds`` rounds is
-    solved in-out (Elzinga-Moore's idea, on the cut loop): an interior point zi, a point of
-    the program at which the LMI holds (``_interior``), and for each relaxed point z the
-    largest theta with the LMI holding at zi + theta (z - zi) (``_segment``). Every row and
-    cone holds at both ends, so the point is one of the program, and every other LMI is
-    checked there. Its cost is an upper bound, the relaxed cost a lower one: the cheapest
-    such point is returned once they are within ``inner_gap`` (message ``inout=... gap=``),
-    or at the round limit or the deadline, over the gap (``over_gap``), where the relaxed
-    point would violate the LMI. The cuts at those boundary points are supporting
-    hyperplanes of the LMI: on a 64-robot lattice whose network two chasers stretch they
-    took 2-8 rounds where cuts at the relaxed points ran to their 30-round limit (1-7 s).
+    solved in-out (Veinott's supporting-hyperplane method, inside the cut loop): an interior
+    point zi, a point of the program at which the LMI holds (``_interior``), and for each
+    relaxed point z the largest theta with the LMI holding at zi + theta (z - zi)
+    (``_segment``). Every row and cone holds at both ends, so the point is one of the
+    program, and every other LMI is checked there. Its cost is an upper bound, the relaxed
+    cost a lower one: the cheapest such point is returned once they are within ``inner_gap``
+    (message ``inout=... gap=``), or at the round limit or the deadline, over the gap
+    (``over_gap``), where the relaxed point would violate the LMI. The cuts at those boundary
+    points are supporting hyperplanes of the LMI: on a 64-robot lattice whose network two
+    chasers stretch they took 2-8 rounds where cuts at the relaxed points ran to their
+    30-round limit (1-7 s).
+
     Measured on star_24's 57 slowest programs (24 robots, 3 crossers): 7 ms median
     and 12 ms at most, against 31 and 68 ms with the exact cone; the proven gaps were at most
     2.5e-3 and the true ones 1.4e-3 (relative).
