@@ -57,6 +57,35 @@ class WorldClock:
         return None if self.offset is None else world_t - margin + self.offset
 
 
+class DeadlineMargin:
+    """How long before the window starts the decision must end (real time), in seconds.
+
+    The base is what the commands need to reach the agents once sent (0.1 x the latency
+    allowance + 2 ms). The decision's deadline stops further candidates and the solver, but
+    what follows it (the exact checks of the last candidate, the contingency, the record of
+    the epoch, encoding and sending) runs past it: measured with 64 robots and two chasers,
+    the commands left 17 ms after the deadline at p90, and late windows ran longer than the
+    contingency covers. So the margin also holds the p90 of how far the last ``window``
+    epochs' commands left after their deadline, at most ``cap`` x the allowance."""
+
+    def __init__(self, latency: float, window: int = 20, cap: float = 0.4) -> None:
+        self.latency = latency
+        self.cap = cap
+        self._overruns: deque = deque(maxlen=window)
+
+    def margin(self) -> float:
+        base = 0.1 * self.latency + 0.002
+        if not self._overruns:
+            return base
+        ordered = sorted(self._overruns)
+        late = ordered[min(len(ordered) - 1, int(0.9 * len(ordered)))]
+        return base + min(max(late, 0.0), self.cap * self.latency)
+
+    def record(self, deadline: float, sent: float) -> None:
+        """The epoch's deadline and when its commands were sent (time.perf_counter())."""
+        self._overruns.append(sent - deadline)
+
+
 def _reported(rep: Report) -> Reported:
     def items(seq, targets: bool):
         return tuple(SensedItem(x.id, x.position, x.velocity, 0.0 if targets else x.proximity,
@@ -127,6 +156,7 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
     inbox = Inbox("coordinator", scenario.robot_ids)
 
     clock = WorldClock()
+    margin = DeadlineMargin(scenario.latency)
 
     seen_term = [0]  # the highest term heard of in diagnostics
     active = [False]  # commanding (a standby is not until it takes over)
@@ -260,7 +290,7 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                     deadline = None
                     if realtime:  # the commands must reach the robots before their window
                         t_obs = epoch * scenario.dt  # the tick's world time
-                        deadline = clock.deadline(t_obs + core.latency, 0.1 * core.latency + 0.002)
+                        deadline = clock.deadline(t_obs + core.latency, margin.margin())
                     orders, record = core.solve(epoch, deadline)
                 if stop.is_set():
                     break
@@ -268,6 +298,8 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
                 sent = [(pubs[o.robot], encode(_command(o, core.term))) for o in orders]
                 for pub, payload in sent:  # commands first: their latency is what windows allow for
                     pub.put(payload)
+                if deadline is not None:
+                    margin.record(deadline, time.perf_counter())
                 # then the record, built and checked after the commands left (as large as the
                 # team: with 100 robots 3 ms in process, more under load)
                 payload = encode(Diagnostics(epoch=epoch, t=orders[0].t if orders else 0.0,

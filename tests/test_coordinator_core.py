@@ -855,3 +855,25 @@ def test_a_robot_a_restarted_coordinator_never_heard_from_is_waited_for(request)
     obs = core.lost_obstacles(core.lost)
     np.testing.assert_allclose(obs.positions[0], sc.robot("r5").position)
     assert obs.radius[0] == 0.0 and core.ready_tick() == 50
+
+
+def test_the_decision_deadline_keeps_room_for_what_runs_after_it():
+    """coordinator.node.DeadlineMargin: the margin before the window is 0.1 x the allowance
+    + 2 ms for the transport, plus the p90 of how far the last epochs' commands left after
+    their deadline (what runs past it: the last candidate's checks, the record, sending),
+    at most 0.4 x the allowance; commands that left early never shrink it below the base,
+    and old epochs are forgotten."""
+    from coordinator.node import DeadlineMargin
+
+    m = DeadlineMargin(0.16, window=20)
+    base = 0.1 * 0.16 + 0.002
+    assert m.margin() == pytest.approx(base)
+    for overrun in [0.01] * 17 + [0.03] * 3:  # p90 of 20: the 19th smallest
+        m.record(5.0, 5.0 + overrun)
+    assert m.margin() == pytest.approx(base + 0.03)
+    for _ in range(20):  # far past: capped
+        m.record(5.0, 6.0)
+    assert m.margin() == pytest.approx(base + 0.4 * 0.16)
+    for _ in range(20):  # early: the window forgets the overruns, never below the base
+        m.record(5.0, 4.9)
+    assert m.margin() == pytest.approx(base)
