@@ -757,3 +757,55 @@ def test_a_stretched_64_robot_network_is_solved_in_out_not_cut_to_the_round_limi
     assert "inout" not in cuts.message and _rounds(cuts) > _rounds(sol)
     a, b = objective(prog, cuts), objective(prog, sol)
     assert b - a <= ClarabelSparse().inner_gap * max(1.0, abs(a)) + 1e-6 and b - a >= -2e-3 * max(1.0, abs(a))
+
+
+def test_an_in_out_point_is_accepted_only_within_inner_gap_and_from_a_true_interior(monkeypatch):
+    """The in-out acceptance: with an inner_gap below what the first boundary point reaches,
+    the loop goes on (the point returned is within the gap it reports, or says over_gap),
+    and an interior candidate at which the LMI does not hold is never used: with deep cuts
+    no deeper than the level (DEEP_CUT 0) the relaxed point comes back, is refused, and the
+    cuts alone solve the program."""
+    from coordinator.formulations import clarabel_direct as cd
+
+    prog = _scattered_network_program(14, 14, 0.97)
+    ref = objective(prog, CvxpyDense()(prog))
+    for inner_gap in (1e-3, 5e-7, 1e-9):  # (the first boundary point is 1.3e-6 above, relative)
+        sol = ClarabelSparse(switch_limit=0, switch_rounds=1, inner_gap=inner_gap)(prog)
+        lam, thr = _linearized_lambda2(prog, sol.x)
+        assert lam >= thr - 1e-9
+        if "inout=" in sol.message and "over_gap" not in sol.message:
+            gap = float(sol.message.split("inout=")[1].split("gap=")[1].split(";")[0].split()[0])
+            assert gap <= inner_gap * max(1.0, abs(ref)), (inner_gap, sol.message)
+        assert abs(objective(prog, sol) - ref) <= (2e-4 + inner_gap) * max(1.0, abs(ref))
+    monkeypatch.setattr(cd, "DEEP_CUT", 0.0)
+    deep = _scattered_network_program(14, 14, 1.02)
+    sol = ClarabelSparse(switch_limit=0, switch_rounds=1)(deep)
+    assert "inout=deep" not in sol.message and "inout=deeper" not in sol.message, sol.message
+    lam, thr = _linearized_lambda2(deep, sol.x)
+    assert lam >= thr - 1e-7
+    b = objective(deep, CvxpyDense()(deep))
+    assert abs(objective(deep, sol) - b) <= 2e-4 * max(1.0, abs(b))
+
+
+def test_an_in_out_boundary_point_must_satisfy_every_other_lmi_handled_by_cuts():
+    """_inout_step's verdict: the boundary point counts as a point of the program only where
+    every other LMI handled by cuts holds there too (here the proximity deficits, as a cut
+    LMI whose cap they exceed, and one whose cap they meet)."""
+    from coordinator.formulations.clarabel_direct import _CutLMI, _start
+
+    prog = _scattered_network_program(14, 14, 0.97)
+    net = next(l for l in prog.lmis if l.name == "network")
+    prox = next(l for l in prog.lmis if l.name == "proximity")
+    cl = _CutLMI("network", "laplacian", net.graph, net.threshold)
+    far = np.random.default_rng(3).uniform(-1, 1, prog.nvar) * 0.6
+    lam_max = np.linalg.eigvalsh(prox.graph.laplacian(prox.graph.weights_at(far)))[-1]
+    assert lam_max > 1e-6
+    for cap, ok in ((0.5 * lam_max * 1e-3, False), (10.0 * lam_max + 1.0, True)):
+        B, _, t = _start(prog)
+        zi = np.zeros(B.n_total)
+        z = np.concatenate([far, np.zeros(B.n_total - prog.nvar)])
+        deficit = _CutLMI("proximity", "deficit", prox.graph, cap)
+        zb, _, verdict = ClarabelSparse()._inout_step(B, [cl, deficit], [cl], zi, z, t)
+        assert verdict is ok
+        lam2 = np.linalg.eigvalsh(net.graph.laplacian(net.graph.weights_at(zb[: prog.nvar])))[1]
+        assert lam2 >= net.threshold - 1e-12
