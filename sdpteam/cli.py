@@ -132,6 +132,9 @@ def cmd_check(args) -> int:
     if report.ok:
         print(f"{sc.source}: ok: {len(sc.robots)} robots, {len(sc.obstacles)} obstacles, "
               f"{len(sc.targets)} targets; {report}")
+        note = sc.pincer_note()
+        if note:
+            print(f"{sc.source}: {note}")
         return 0
     print(f"{sc.source}: refused:", file=sys.stderr)
     for v in report.violations:

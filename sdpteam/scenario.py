@@ -341,6 +341,31 @@ class Scenario:
         return ValidationReport(report.violations + tuple(self.sensing_violations()),
                                 report.certificates)
 
+    def pincer_note(self) -> str | None:
+        """What the certificates cannot promise against two or more obstacles that chase
+        the robots ('adversarial'), or None. A robot at speed v gains distance on a chaser
+        at speed V < v only moving within acos(V / v) of directly away from it, so two
+        chasers closing in from more than 2 acos(V / v) apart leave it no direction that
+        gains on both: a capture that a certificate of one epoch at a time does not see
+        coming (README, "64 robots with chasers"). A chaser as fast as a robot can always
+        reach it."""
+        chasers = [o for o in self.obstacles if o.motion == "adversarial"]
+        if not chasers or not self.robots:
+            return None
+        slowest = min(r.max_speed for r in self.robots)
+        ratio = max(o.max_speed for o in chasers) / slowest if slowest > 0 else math.inf
+        ids = ", ".join(o.id for o in chasers)
+        if ratio >= 1.0:
+            return (f"note: {ids} chase{'s' if len(chasers) == 1 else ''} at up to {ratio:.3g} x "
+                    "the slowest robot's speed: contact may be unavoidable (the run then says so)")
+        if len(chasers) < 2:
+            return None
+        half = math.degrees(math.acos(ratio))
+        return (f"note: {ids} chase the robots at up to {ratio:.3g} x the slowest robot's speed; a "
+                f"robot gains on a chaser only moving within {half:.0f} deg of directly away from "
+                f"it, so two closing in on one robot from more than {2 * half:.0f} deg apart can "
+                "capture it, which no per-epoch certificate prevents")
+
     def sensing_violations(self) -> list:
         """The sensing-horizon rule (DESIGN.md section 3): an obstacle first seen at the
         edge of a robot's sensing radius R must not be able to reach its tolerance before

@@ -72,3 +72,28 @@ def test_check_command(tmp_path, capsys):
     assert "proximity [a-b]: robots 0.100 m apart, below tolerance 0.300 m" in err
     assert main(["check", str(tmp_path / "missing.toml")]) == 2
     assert "no such scenario file" in capsys.readouterr().err
+
+
+def test_check_notes_what_chasers_can_do_that_no_certificate_prevents(tmp_path, capsys):
+    """Two or more chasers slower than the robots can pincer one: ``sdpteam check`` says from
+    which angle (2 acos(V / v)); one such chaser gets no note; a chaser as fast as the
+    robots, one that contact may be unavoidable."""
+    import math
+
+    from sdpteam import classes
+
+    one = scenario.loads(classes.chase(seed=1, n=6, chasers=1, ratio=0.8))
+    assert one.pincer_note() is None
+    two = scenario.loads(classes.chase(seed=1, n=6, chasers=2, ratio=0.8))
+    note = two.pincer_note()
+    assert "c0, c1" in note and f"{2 * math.degrees(math.acos(0.8)):.0f} deg apart" in note
+    half = scenario.loads(classes.chase(seed=1, n=6, chasers=3, ratio=0.5))
+    assert "120 deg apart" in half.pincer_note()
+    fast = scenario.loads(classes.chase(seed=1, n=6, chasers=1, ratio=1.0))
+    assert "contact may be unavoidable" in fast.pincer_note()
+    assert scenario.loads(BASE).pincer_note() is None  # no chaser
+    path = tmp_path / "two.toml"
+    path.write_text(classes.chase(seed=1, n=6, chasers=2, ratio=0.8))
+    assert main(["check", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "ok: 6 robots" in out and "can capture it" in out
