@@ -297,6 +297,13 @@ def fiedler_at_least(L: sp.spmatrix, level: float) -> bool:
     return bool(bound * (1 + 1e-6) <= delta)
 
 
+def light_edges(n_nodes: int, edges: np.ndarray, weights: np.ndarray, level: float) -> np.ndarray:
+    """The edges of nonnegative weight at most level / (4 x the largest degree) (E,) bool:
+    together they move lambda_2 by at most half of ``level`` (their Gershgorin mass)."""
+    degree = int(np.bincount(np.asarray(edges, int).ravel(), minlength=n_nodes).max()) if len(weights) else 0
+    return (weights >= 0.0) & (weights <= level / (4.0 * max(degree, 1)))
+
+
 def fiedler_lower_bound(n_nodes: int, edges: np.ndarray, weights: np.ndarray,
                         level: float) -> float | None:
     """``level`` if lambda_2 >= level is proven for the Laplacian (fiedler_at_least: one
@@ -313,8 +320,7 @@ def fiedler_lower_bound(n_nodes: int, edges: np.ndarray, weights: np.ndarray,
     edges = np.asarray(edges, int).reshape(-1, 2)
     w = np.asarray(weights, float)
     if len(w):
-        degree = int(np.bincount(edges.ravel(), minlength=n_nodes).max())
-        light = (w >= 0.0) & (w <= level / (4.0 * degree))
+        light = light_edges(n_nodes, edges, w, level)
         if light.any() and fiedler_at_least(
                 sparse_laplacian(n_nodes, edges[~light], w[~light]), level):
             return float(level)

@@ -43,7 +43,7 @@ import scipy.linalg
 import scipy.sparse as sp
 
 from ..graphs import (LinearGraph, edge_components, fiedler, fiedler_lower_bound, gershgorin, laplacian,
-                      sparse_laplacian)
+                      light_edges, sparse_laplacian)
 from ..program import MARGIN_CAP, EpochProgram, LMI, Solution
 from .projection import projected_affine, projection_basis
 
@@ -852,8 +852,7 @@ class ClarabelSparse:
                 g = cl.graph
                 w0 = g.weight
                 low = w0 - g.worst_change(prog.step_radius, prog.turn_radius)
-                degree = int(np.bincount(g.edges.ravel(), minlength=g.n_nodes).max())
-                heavy = w0 > cl.level / (4.0 * max(degree, 1))
+                heavy = ~light_edges(g.n_nodes, g.edges, w0, cl.level)
                 need = cl.level + 1e-9 * max(1.0, abs(cl.level)) * g.n_nodes
 
                 def bound_at(beta: float) -> np.ndarray:
