@@ -240,10 +240,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--budget", type=float, default=60.0,
                    help="seconds one formulation may spend at one size; larger ones are skipped")
     b.add_argument("--hard", default="all",
-                   help="hard instances, comma separated: star, random, rows, chase, coverage "
-                        "(default all; 'none' for none)")
+                   help="hard instances, comma separated: star, random, rows, chase, coverage, "
+                        "stretch (default all; 'none' for none)")
     b.add_argument("--hard-epochs", type=int, default=None,
-                   help="epochs of each hard instance (default: its own, 150-250)")
+                   help="epochs of each hard instance (default: its own, 130-250)")
     b.add_argument("--json", action="store_true", help="print the rows as JSON")
     b.add_argument("--figure", default=None, help="write the scaling figure (PNG) here")
     b.set_defaults(func=cmd_bench)
