@@ -109,3 +109,14 @@ def test_bad_hard_instances_are_refused(args, message):
     r = subprocess.run([sys.executable, "-m", "sdpteam", "bench", *args],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and message in r.stderr and "Traceback" not in r.stderr
+
+
+def test_the_help_names_every_hard_instance(capsys):
+    """``sdpteam bench --help`` lists every instance of sdpteam.bench.HARD by name."""
+    from sdpteam import bench
+    from sdpteam.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["bench", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert all(name in text for name in bench.HARD), text
