@@ -1013,20 +1013,20 @@ class ClarabelSparse:
         bound = -math.inf  # cost of the last round in which every LMI was exact or relaxed
         late = False
         version = 0  # restrictions and cones added so far (an interior point is for one version)
-        interior = None  # (z, version): a point of the program at which the in-out LMIs hold
+        interior = None  # (z, version, how): a point of the program at which the in-out LMIs hold
         best = None  # (cost, z): the cheapest point found that satisfies every LMI (in-out)
         accepted = False
         tries = 0  # searches for an interior point
         while True:
             rounds += 1
             sol = _solve(B, opts, self._solvers, prog.deadline)
-            if sol.status == _S.CallbackTerminated and best is not None:
-                self.deadline_hits += 1
-                late = True
-                break
             if sol.status == _S.CallbackTerminated:
-                # past the decision's deadline inside the solve: no point to return
+                # past the decision's deadline inside the solve: the in-out point found so
+                # far stands; without one there is no point to return
                 self.deadline_hits += 1
+                if best is not None:
+                    late = True
+                    break
                 return _solution(prog, B, sol, extras, build_ms, solve_ms + sol.solve_time * 1e3,
                                  iterations + sol.iterations, f"{sol.status}; past the deadline; rounds={rounds}")
             solve_ms += sol.solve_time * 1e3
@@ -1096,7 +1096,8 @@ class ClarabelSparse:
                 break
             if prog.deadline is not None and time.perf_counter() > prog.deadline:
                 # past the decision's deadline (real time): this point, cuts still violated,
-                # goes to the exact check like any other (it fails there unless it holds)
+                # goes to the exact check like any other (it fails there unless it holds),
+                # or the in-out point, where one was found
                 self.deadline_hits += 1
                 late = True
                 break
