@@ -809,3 +809,145 @@ def test_an_in_out_boundary_point_must_satisfy_every_other_lmi_handled_by_cuts()
         assert verdict is ok
         lam2 = np.linalg.eigvalsh(net.graph.laplacian(net.graph.weights_at(zb[: prog.nvar])))[1]
         assert lam2 >= net.threshold - 1e-12
+
+
+def test_dropped_rows_leave_the_program_built_without_them():
+    """Builder.drop_rows: after rows of one block are dropped and another block is emptied,
+    the matrices and cones are those of the program built without those rows (the rows
+    after them move up; the empty block has no cone)."""
+    import clarabel
+    import scipy.sparse as sp
+    from coordinator.formulations.clarabel_direct import Builder, _cones
+
+    rng = np.random.default_rng(5)
+    blocks = [(rng.normal(size=(k, 6)) * (rng.uniform(size=(k, 6)) < 0.6), rng.normal(size=k))
+              for k in (3, 4, 2, 3)]
+    keep = [np.ones(3, bool), np.array([True, False, True, False]), np.zeros(2, bool), np.ones(3, bool)]
+
+    def build(parts):
+        B = Builder(6)
+        for M, b in parts:
+            B.block(clarabel.NonnegativeConeT(len(b)), sp.coo_matrix(M), b)
+        return B
+
+    B = build(blocks)
+    for index in (1, 2, 0):
+        B.drop_rows(index, keep[index])
+    ref = build([(M[k], b[k]) for (M, b), k in zip(blocks, keep) if k.any()])
+    _, _, A, b = B.matrices()
+    _, _, A_ref, b_ref = ref.matrices()
+    assert B.m == ref.m == 8 and B.start(3) == 5
+    assert np.array_equal(A.toarray(), A_ref.toarray()) and np.array_equal(b, b_ref)
+    assert [repr(c) for c in _cones(B)] == [repr(c) for c in _cones(ref)]
+
+
+def test_cuts_that_do_not_bind_are_dropped_and_the_optimum_is_kept(monkeypatch):
+    """A network LMI of 40 robots by cuts alone takes many rounds. A cut that has not bound
+    at the round's point in PRUNE_AFTER rounds in a row (slack above PRUNE_SLACK, relative,
+    recomputed here from the cut vectors) is dropped once the LMI has more than
+    cuts_per_round cuts, and only such a cut. The loop still converges, to the cvxpy
+    reference's optimum and to the one it reaches keeping every cut."""
+    from coordinator.formulations import clarabel_direct as cd
+
+    prog = _scattered_network_program(5, 40, 0.98)
+    idle: dict = {}  # cut vector -> rounds in a row it did not bind (recomputed here)
+    dropped_total = []
+    prune = cd.ClarabelSparse._prune
+
+    def spy(self, B, cl, sol):
+        before = [v.copy() for v in cl.cuts]
+        g = cl.graph
+        w = g.weights_at(np.asarray(sol.x)[: prog.nvar])
+        for v in before:
+            value = w @ (v[g.edges[:, 0]] - v[g.edges[:, 1]]) ** 2
+            slack = value - cl.level if cl.kind == "laplacian" else cl.level - value
+            far = slack > cd.PRUNE_SLACK * max(1.0, abs(cl.level))
+            idle[v.tobytes()] = idle.get(v.tobytes(), 0) + 1 if far else 0
+        dropped = prune(self, B, cl, sol)
+        kept = np.array([any(np.array_equal(v, u) for u in cl.cuts) for v in before], bool)
+        expect = np.array([len(before) > self.cuts_per_round and idle[v.tobytes()] >= cd.PRUNE_AFTER
+                           for v in before], bool)
+        assert np.array_equal(~kept, expect) and dropped == expect.sum(), (kept, expect)
+        dropped_total.append(dropped)
+        return dropped
+
+    monkeypatch.setattr(cd.ClarabelSparse, "_prune", spy)
+    form = ClarabelSparse(switch_limit=0, switch_rounds=1, inner_gap=None)
+    sol = form(prog)
+    assert "pruned=" in sol.message and sum(dropped_total) > 0 and form.limit_hits == 0, sol.message
+    ref = objective(prog, CvxpyDense()(prog))
+    assert abs(objective(prog, sol) - ref) <= 2e-4 * max(1.0, abs(ref))
+    monkeypatch.setattr(cd, "PRUNE_SLACK", np.inf)  # every cut kept
+    every = ClarabelSparse(switch_limit=0, switch_rounds=1, inner_gap=None)(prog)
+    assert "pruned" not in every.message
+    assert abs(objective(prog, every) - objective(prog, sol)) <= 1e-5 * max(1.0, abs(ref))
+
+
+def test_the_cuts_a_restriction_or_a_cone_implies_leave_the_program(monkeypatch):
+    """Once a deficit component takes its SDD restriction, or an LMI its exact cone, its
+    cuts (dense rows, implied by either) are removed from the program: the rows drop by
+    their number, and the optimum is that of the exact form (the other tests' gaps)."""
+    from coordinator.formulations import clarabel_direct as cd
+
+    seen = []
+    drop = cd.ClarabelSparse._drop_cuts
+
+    def spy(B, cl):
+        m, rows = B.m, sum(k for _, k in cl.blocks)
+        drop(B, cl)
+        seen.append((cl.kind, rows, m - B.m))
+        assert not cl.blocks and cl.cuts  # the vectors stay, for the pool
+
+    monkeypatch.setattr(cd.ClarabelSparse, "_drop_cuts", staticmethod(spy))
+    _, _, _, wall = _wall_program()
+    exact = objective(wall, ClarabelSparse(inner_gap=None)(wall))
+    restricted = ClarabelSparse(switch_rounds=1, inner_nodes=5)(wall)
+    assert "inner=1" in restricted.message
+    assert abs(objective(wall, restricted) - exact) <= 1e-2 * max(1.0, abs(exact))
+    cone = ClarabelSparse(switch_rounds=1, inner_gap=None)(wall)
+    assert "to_cone=1" in cone.message
+    assert abs(objective(wall, cone) - exact) <= 1e-6 * max(1.0, abs(exact))
+    assert len(seen) == 2 and all(rows > 0 and gone == rows for _, rows, gone in seen), seen
+
+
+def test_a_cut_is_dropped_after_prune_after_rounds_in_a_row_without_binding():
+    """_prune's rule on set slacks: a cut is dropped once it has not bound in PRUNE_AFTER
+    (2) rounds in a row; binding once resets its count; nothing is dropped while the LMI
+    has at most cuts_per_round cuts; the rows leave the program with their vectors."""
+    from types import SimpleNamespace
+
+    from coordinator.formulations import clarabel_direct as cd
+
+    assert cd.PRUNE_AFTER == 2
+    prog = _scattered_network_program(14, 14, 0.97)
+    net = next(l for l in prog.lmis if l.name == "network")
+    form = ClarabelSparse()
+    B, _, _ = cd._start(prog)
+    cl = cd._CutLMI("network", "laplacian", net.graph, net.threshold)
+    rng = np.random.default_rng(2)
+    form._add_cuts(B, cl, list(rng.normal(size=(8, net.graph.n_nodes))))
+    vectors = [v.copy() for v in cl.cuts]
+
+    def round_with(far):  # the slacks of cl's cuts at a round's point: 1 (far) or 0 (binding)
+        s = np.zeros(B.m)
+        rows = np.concatenate([np.arange(B.start(i), B.start(i) + k) for i, k in cl.blocks])
+        s[rows] = np.where(far, 1.0, 0.0)
+        return form._prune(B, cl, SimpleNamespace(s=s))
+
+    def left():
+        return [next(k for k, v in enumerate(vectors) if np.array_equal(v, u)) for u in cl.cuts]
+
+    m0 = B.m
+    assert round_with([1, 1, 1, 1, 0, 0, 0, 0]) == 0  # first round without binding: kept
+    assert round_with([1, 1, 0, 1, 0, 0, 0, 0]) == 3  # second in a row: 0, 1, 3 go
+    assert left() == [2, 4, 5, 6, 7] and B.m == m0 - 3
+    form._add_cuts(B, cl, list(rng.normal(size=(3, net.graph.n_nodes))))
+    vectors += [v.copy() for v in cl.cuts[-3:]]
+    # cut 2 bound in the last round (its count was reset): one round without binding is
+    # not enough, nor for 4-7
+    assert round_with([1, 1, 1, 1, 1, 0, 0, 0]) == 0
+    assert round_with([0, 1, 1, 1, 1, 1, 1, 1]) == 4  # 4-7 twice in a row now: they go
+    assert left() == [2, 8, 9, 10] and B.m == m0 - 3 + 3 - 4
+    assert round_with([1, 1, 1, 1]) == 0 and round_with([1, 1, 1, 1]) == 0  # at most cuts_per_round
+    _, _, A, b = B.matrices()
+    assert A.shape[0] == len(b) == B.m

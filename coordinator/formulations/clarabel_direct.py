@@ -70,6 +70,13 @@ CLEAR = 2e-4
 # line searches are dense eigenvalue problems)
 INOUT_NODES = 400
 INTERIOR_TRIES = 3  # searches for an interior point per solve, at most
+# a cut is dropped (ClarabelSparse._prune) where its slack at the round's point is above
+# PRUNE_SLACK x max(1, |level|): far from binding (an interior-point solution's binding rows
+# have slacks near its tolerance, 1e-8), so its dual is near zero there (1e-5 to 1e-7 were
+# measured alike on 64-robot chaser programs; 1e-3 dropped too few)
+PRUNE_SLACK = 1e-5
+PRUNE_AFTER = 2  # ... in that many rounds in a row (one: the cuts carried over from the last
+# epoch that do not bind at once are dropped, and re-added rounds later)
 DEEP_CUT = 1.0  # how far past the level deep cuts ask (x the relaxed point's violation)
 
 
@@ -108,8 +115,9 @@ class Builder:
     def cost(self, col: int, value: float) -> None:
         self.c[col] = self.c.get(col, 0.0) + value
 
-    def block(self, cone, A: sp.spmatrix | tuple, b: np.ndarray) -> None:
-        """Append rows s = b - A z in ``cone``; A as a sparse matrix (k, *) or (r, c, v)."""
+    def block(self, cone, A: sp.spmatrix | tuple, b: np.ndarray) -> int:
+        """Append rows s = b - A z in ``cone``; A as a sparse matrix (k, *) or (r, c, v).
+        Returns the block's index (for drop_rows)."""
         if isinstance(A, tuple):
             r, c, v = A
         else:
@@ -121,6 +129,31 @@ class Builder:
         self.b.append(np.asarray(b, float))
         self.m += len(b)
         self.cones.append(cone)
+        return len(self.b) - 1
+
+    def start(self, index: int) -> int:
+        """The first row of block ``index``."""
+        return sum(len(b) for b in self.b[:index])
+
+    def drop_rows(self, index: int, keep: np.ndarray) -> None:
+        """Remove the rows of block ``index`` (one NonnegativeConeT) where ``keep`` is False;
+        the rows after it move up. A block left with no rows stays, with no cone."""
+        keep = np.asarray(keep, bool)
+        gone = int((~keep).sum())
+        if not gone:
+            return
+        first = self.start(index)
+        new_row = np.cumsum(keep) - 1  # the row's position among those kept
+        local = self.rows[index] - first
+        on = keep[local]
+        self.rows[index] = first + new_row[local[on]]
+        self.cols[index] = self.cols[index][on]
+        self.vals[index] = self.vals[index][on]
+        self.b[index] = self.b[index][keep]
+        self.cones[index] = clarabel.NonnegativeConeT(len(self.b[index])) if keep.any() else []
+        for k in range(index + 1, len(self.rows)):
+            self.rows[k] = self.rows[k] - gone
+        self.m -= gone
 
     def matrices(self):
         # CSC assembled directly (sum of duplicates, sorted indices): scipy's COO path costs
@@ -487,6 +520,8 @@ class _CutLMI:
     level: float  # thr (laplacian) or cap (deficit)
     tvar: int | None = None
     cuts: list = field(default_factory=list)
+    blocks: list = field(default_factory=list)  # [builder block, rows] of the cuts, in order
+    idle: list = field(default_factory=list)  # per cut: rounds in a row it did not bind
     source: LMI | None = None  # the LMI itself (laplacian), to write it as one PSD cone
 
 
@@ -733,14 +768,54 @@ class ClarabelSparse:
         if cl.kind == "laplacian":
             # const + coeff.x - level >= 0 (or - t): s = b - A z
             if cl.tvar is None:
-                B.block(clarabel.NonnegativeConeT(k), (rr, cc, -vals), const - cl.level)
+                index = B.block(clarabel.NonnegativeConeT(k), (rr, cc, -vals), const - cl.level)
             else:
-                B.block(clarabel.NonnegativeConeT(k),
-                        (np.concatenate([rr, np.arange(k)]), np.concatenate([cc, np.full(k, cl.tvar)]),
-                         np.concatenate([-vals, np.ones(k)])), const)
+                index = B.block(clarabel.NonnegativeConeT(k),
+                                (np.concatenate([rr, np.arange(k)]), np.concatenate([cc, np.full(k, cl.tvar)]),
+                                 np.concatenate([-vals, np.ones(k)])), const)
         else:  # deficit: cap - const - coeff.x >= 0
-            B.block(clarabel.NonnegativeConeT(k), (rr, cc, vals), cl.level - const)
+            index = B.block(clarabel.NonnegativeConeT(k), (rr, cc, vals), cl.level - const)
         cl.cuts.extend(V.T)
+        cl.idle.extend([0] * k)
+        cl.blocks.append([index, k])
+
+    @staticmethod
+    def _drop_cuts(B: Builder, cl: _CutLMI) -> None:
+        """Remove every cut row of ``cl`` from the program (its vectors stay, for the pool)."""
+        for index, k in cl.blocks:
+            B.drop_rows(index, np.zeros(k, bool))
+        cl.blocks = []
+
+    def _prune(self, B: Builder, cl: _CutLMI, sol) -> int:
+        """Drop the cuts of ``cl`` that have not bound at the round's point (slack above
+        PRUNE_SLACK x max(1, |level|)) in PRUNE_AFTER rounds in a row, once it has more than
+        ``cuts_per_round`` of them. Returns how many were dropped.
+
+        Removing constraints that do not bind keeps the round's point optimal for what is
+        left, and every cut left is implied by the LMI, so each round's relaxed cost is
+        still a lower bound, and it still does not fall from round to round. What it buys:
+        each cut is a dense row over every robot of the LMI, and Clarabel's factorization
+        time grows with their number (a 64-robot network with 70 cuts: 2.1 ms an iteration,
+        against 0.8 with 5 of them)."""
+        if not cl.blocks:
+            return 0
+        s = np.asarray(sol.s)
+        slack = np.concatenate([s[B.start(index): B.start(index) + k] for index, k in cl.blocks])
+        idle = np.where(slack > PRUNE_SLACK * max(1.0, abs(cl.level)), np.asarray(cl.idle) + 1, 0)
+        cl.idle = list(idle)
+        keep = idle < PRUNE_AFTER
+        if len(cl.cuts) <= self.cuts_per_round or keep.all():
+            return 0
+        at = 0
+        for block in cl.blocks:
+            index, k = block
+            B.drop_rows(index, keep[at: at + k])
+            block[1] = int(keep[at: at + k].sum())
+            at += k
+        cl.cuts = [v for v, kept in zip(cl.cuts, keep) if kept]
+        cl.idle = [n for n, kept in zip(cl.idle, keep) if kept]
+        cl.blocks = [b for b in cl.blocks if b[1]]
+        return int((~keep).sum())
 
     @staticmethod
     def _extreme(cl: _CutLMI, x: np.ndarray, count: int = 8):
@@ -879,7 +954,7 @@ class ClarabelSparse:
                 for cl in lmis:
                     vals, vecs = self._extreme(cl, x_out)
                     gap = max(cl.level - float(vals[0]), 0.01 * abs(cl.level))
-                    tmp = replace(cl, level=cl.level + factor * gap, cuts=[])
+                    tmp = replace(cl, level=cl.level + factor * gap, cuts=[], blocks=[], idle=[])
                     self._add_cuts(B, tmp, list(cl.cuts) + list(vecs[:, :self.cuts_per_round].T))
                 return True
             return add
@@ -1006,7 +1081,7 @@ class ClarabelSparse:
                 _, vecs = self._extreme(cl, np.zeros(prog.nvar))
                 self._add_cuts(B, cl, list(vecs[:, :2].T))
         build_ms = (time.perf_counter() - t0) * 1e3
-        solve_ms, iterations, rounds, switched = 0.0, 0, 0, 0
+        solve_ms, iterations, rounds, switched, pruned = 0.0, 0, 0, 0, 0
         opts = {**self.solver_options, **prog.solver_options}
         linearized: dict[str, float] = {}
         restricted: list[_CutLMI] = []  # deficit components written as their SDD restriction
@@ -1040,6 +1115,8 @@ class ClarabelSparse:
             x = z[: prog.nvar]
             t_val = float(z[t]) if t is not None else None
             tc = time.perf_counter()
+            for cl in cut_lmis:
+                pruned += self._prune(B, cl, sol)
             added = 0
             linearized = {}  # values at this round's x, the one returned if it is the last
             solved_version = version
@@ -1050,11 +1127,13 @@ class ClarabelSparse:
                 if (vecs and inner and cl.kind == "deficit" and cl.graph.n_nodes >= self.inner_nodes
                         and (rounds >= self.switch_rounds or cl.name in self._inner)):
                     self._deficit_sdd(B, cl.graph, cl.level)
+                    self._drop_cuts(B, cl)  # the restriction implies them
                     cut_lmis.remove(cl)
                     restricted.append(cl)
                     added += 1
                     version += 1
                 elif vecs and rounds >= self.switch_rounds and self._to_cone(B, cl):
+                    self._drop_cuts(B, cl)  # the cone implies them
                     cut_lmis.remove(cl)
                     switched += 1
                     added += 1
@@ -1144,6 +1223,8 @@ class ClarabelSparse:
             msg += f"; inner={len(restricted)} gap={gap:.2g}" + (" over_gap" if over else "")
         if switched:
             msg += f"; to_cone={switched}"
+        if pruned:
+            msg += f"; pruned={pruned}"
         if info:
             msg += "; " + " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                                    for k, v in info.items())
