@@ -612,6 +612,12 @@ class ClarabelSparse:
     chasers stretch they took 2-8 rounds where cuts at the relaxed points ran to their
     30-round limit (1-7 s).
 
+    A cut that has not bound at the round's point in PRUNE_AFTER rounds in a row is dropped
+    once its LMI has more than ``cuts_per_round`` cuts (``_prune``; message ``pruned=``), and
+    a component's cuts are dropped once its restriction or exact cone implies them: each cut
+    is a dense row over every robot of its LMI, and Clarabel's time per iteration grows with
+    their number.
+
     Measured on star_24's 57 slowest programs (24 robots, 3 crossers): 7 ms median
     and 12 ms at most, against 31 and 68 ms with the exact cone; the proven gaps were at most
     2.5e-3 and the true ones 1.4e-3 (relative).
