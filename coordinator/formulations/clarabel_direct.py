@@ -798,8 +798,9 @@ class ClarabelSparse:
         ``cuts_per_round`` of them. Returns how many were dropped.
 
         Removing constraints that do not bind keeps the round's point optimal for what is
-        left, and every cut left is implied by the LMI, so each round's relaxed cost is
-        still a lower bound, and it still does not fall from round to round. What it buys:
+        left (to the solver's tolerance: a dual is near zero, not zero, at a slack above
+        PRUNE_SLACK), and every cut left is implied by the LMI, so each round's relaxed cost
+        is still a lower bound. What it buys:
         each cut is a dense row over every robot of the LMI, and Clarabel's factorization
         time grows with their number (a 64-robot network with 70 cuts: 2.1 ms an iteration,
         against 0.8 with 5 of them)."""
