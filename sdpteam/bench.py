@@ -19,7 +19,8 @@ round limit (``cut_limit``: the fraction of its solves, and ``cut_limit_epochs``
 epochs with at least one), and how often it returned a point of a deficit component's SDD
 restriction (``inner``) or solved again exactly because the restriction missed its gap
 (``inner_fallback``), and an in-out point of a large network LMI (``inout``), all as
-fractions of its solves.
+fractions of its solves, and how many cuts a solve dropped for not binding (``pruned``, a
+mean over its solves).
 """
 
 from __future__ import annotations
@@ -153,17 +154,18 @@ def _cut_counts(formulation) -> tuple[int, int]:
 def _inner_fields(formulation) -> dict:
     """The fractions of the solves that returned an SDD restriction's point, of those over
     its gap (no exact cone possible), of the restrictions solved again, and of the solves
-    that returned an in-out point of a large network LMI and of those over the gap (None for
-    a formulation without restrictions)."""
+    that returned an in-out point of a large network LMI and of those over the gap, and the
+    cuts dropped for not binding per solve (None for a formulation without restrictions)."""
     solves = getattr(formulation, "solves", 0)
     if not solves or getattr(formulation, "inner_gap", None) is None:
         return {"inner": None, "inner_over": None, "inner_fallback": None, "inout": None,
-                "inout_over": None}
+                "inout_over": None, "pruned": None}
     return {"inner": round(formulation.inner_accepted / solves, 4),
             "inner_over": round(formulation.inner_over / solves, 4),
             "inner_fallback": round(formulation.inner_fallbacks / solves, 4),
             "inout": round(formulation.inout_accepted / solves, 4),
-            "inout_over": round(formulation.inout_over / solves, 4)}
+            "inout_over": round(formulation.inout_over / solves, 4),
+            "pruned": round(formulation.pruned / solves, 4)}
 
 
 def _row(times: list[float], iters: list[float], certified: int, hits: list[int], solves: int,

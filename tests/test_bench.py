@@ -77,7 +77,7 @@ def test_a_hard_instance_runs_closed_loop_and_counts_the_cut_loop(tmp_path):
     assert 0 < row["median_ms"] <= row["p90_ms"] <= row["max_ms"]
     assert row["certified_fraction"] == 1.0 and 0.0 <= row["cut_limit"] <= 1.0
     assert 0.0 <= row["inner"] <= 1.0 and 0.0 <= row["inner_fallback"] <= 1.0
-    assert 0.0 <= row["inout_over"] <= row["inout"] <= 1.0
+    assert 0.0 <= row["inout_over"] <= row["inout"] <= 1.0 and row["pruned"] >= 0.0
     assert row["formulation"] == "clarabel_sparse" and row["default"] is True
 
 

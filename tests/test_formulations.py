@@ -875,6 +875,7 @@ def test_cuts_that_do_not_bind_are_dropped_and_the_optimum_is_kept(monkeypatch):
     form = ClarabelSparse(switch_limit=0, switch_rounds=1, inner_gap=None)
     sol = form(prog)
     assert "pruned=" in sol.message and sum(dropped_total) > 0 and form.limit_hits == 0, sol.message
+    assert form.pruned == sum(dropped_total) == int(sol.message.split("pruned=")[1].split(";")[0])
     ref = objective(prog, CvxpyDense()(prog))
     assert abs(objective(prog, sol) - ref) <= 2e-4 * max(1.0, abs(ref))
     monkeypatch.setattr(cd, "PRUNE_SLACK", np.inf)  # every cut kept

@@ -654,6 +654,7 @@ class ClarabelSparse:
         self.inner_over = 0  # restricted points returned over the gap (no exact cone possible)
         self.inout_accepted = 0  # calls that returned an in-out point of a large Laplacian LMI
         self.inout_over = 0  # of those, returned over the gap (at the round limit or deadline)
+        self.pruned = 0  # cuts dropped for not binding (_prune), over all calls
 
     # -------------------------------------------------------------- proximity
     def _proximity(self, B: Builder, prog: EpochProgram, lmi: LMI, cut_lmis: list) -> dict:
@@ -1123,7 +1124,9 @@ class ClarabelSparse:
             t_val = float(z[t]) if t is not None else None
             tc = time.perf_counter()
             for cl in cut_lmis:
-                pruned += self._prune(B, cl, sol)
+                dropped = self._prune(B, cl, sol)
+                pruned += dropped
+                self.pruned += dropped
             added = 0
             linearized = {}  # values at this round's x, the one returned if it is the last
             solved_version = version
