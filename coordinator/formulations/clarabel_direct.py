@@ -808,7 +808,8 @@ class ClarabelSparse:
         if not cl.blocks:
             return 0
         s = np.asarray(sol.s)
-        slack = np.concatenate([s[B.start(index): B.start(index) + k] for index, k in cl.blocks])
+        first = [B.start(index) for index, _ in cl.blocks]
+        slack = np.concatenate([s[a: a + k] for a, (_, k) in zip(first, cl.blocks)])
         idle = np.where(slack > PRUNE_SLACK * max(1.0, abs(cl.level)), np.asarray(cl.idle) + 1, 0)
         cl.idle = list(idle)
         keep = idle < PRUNE_AFTER
