@@ -304,6 +304,28 @@ def light_edges(n_nodes: int, edges: np.ndarray, weights: np.ndarray, level: flo
     return (weights >= 0.0) & (weights <= level / (4.0 * max(degree, 1)))
 
 
+def droppable_edges(n_nodes: int, edges: np.ndarray, weights: np.ndarray, budget: float) -> np.ndarray:
+    """Edges (E,) bool that may be left out of a Laplacian of nonnegative weights with the
+    Laplacian of those left out below ``budget`` I: lightest first at each node, an edge
+    goes when it fits in the budget / 2 of both of its ends. The weight left out at each
+    node is then at most budget / 2, and a Laplacian is at most twice its degree matrix
+    (their difference is the signless Laplacian, PSD)."""
+    w = np.asarray(weights, float)
+    E = len(w)
+    if E == 0:
+        return np.zeros(0, bool)
+    node = np.asarray(edges, int).reshape(E, 2).ravel()  # incidence k: edge k // 2
+    wk = np.repeat(np.maximum(w, 0.0), 2)  # an edge of negative weight is never left out
+    order = np.lexsort((wk, node))
+    sn, sw = node[order], wk[order]
+    total = np.cumsum(sw)
+    start = np.r_[0, np.flatnonzero(sn[1:] != sn[:-1]) + 1]
+    before = np.repeat(total[start] - sw[start], np.diff(np.r_[start, 2 * E]))
+    fits = np.zeros(2 * E, bool)
+    fits[order] = total - before <= budget / 2.0
+    return fits.reshape(E, 2).all(axis=1) & (w >= 0.0)
+
+
 def fiedler_lower_bound(n_nodes: int, edges: np.ndarray, weights: np.ndarray,
                         level: float) -> float | None:
     """``level`` if lambda_2 >= level is proven for the Laplacian (fiedler_at_least: one

@@ -12,6 +12,7 @@ from coordinator import (
     Controller, ControllerParams, FieldOfView, Goal, Obstacles, RobotSpec, Targets, TeamState,
 )
 from coordinator.formulations import FORMULATIONS, ClarabelSparse, CvxpyDense
+from coordinator.graphs import laplacian
 from sdpteam.bench import random_team
 
 FAST = {
@@ -341,7 +342,6 @@ def test_solver_cache_confirms_failures_fresh_and_refuses_quadratic_costs():
 
 def test_cuts_skip_the_ones_vector_even_below_a_negative_eigenvalue():
     from coordinator.formulations.clarabel_direct import _without_ones
-    from coordinator.graphs import laplacian
     vals, vecs = np.linalg.eigh(laplacian(3, np.array([[0, 1], [1, 2]]), np.array([1.0, -1.0])))
     kept, kvecs = _without_ones(vals, vecs)
     assert np.allclose(kept, [-np.sqrt(3), np.sqrt(3)]) and np.allclose(kvecs.sum(axis=0), 0, atol=1e-12)
@@ -524,7 +524,7 @@ def test_a_deficit_component_whose_cuts_do_not_converge_takes_its_sdd_restrictio
     gap = float(first.message.split("gap=")[1].split(";")[0])
     a, b = objective(prog, exact), objective(prog, first)
     assert 0 <= gap <= form.inner_gap * max(1.0, abs(a))
-    assert -1e-6 <= b - a <= gap + 1e-6
+    assert -1e-6 <= b - a <= 1.05 * gap + 1e-6  # (the message rounds the gap to 2 digits)
     lam, cap = _lam_max_deficit(prog, first.x)
     assert lam <= cap + 1e-7
     # remembered: with switch_rounds 2 the cuts alone converge in two rounds (the exact
@@ -561,7 +561,7 @@ def test_a_restriction_over_its_gap_stands_where_no_exact_cone_is_possible():
     assert not form._inner
     gap = float(sol.message.split("gap=")[1].split()[0].rstrip(";"))
     b = objective(prog, sol)
-    assert gap > 0 and -1e-6 <= b - a <= gap + 1e-6
+    assert gap > 0 and -1e-6 <= b - a <= 1.05 * gap + 1e-6  # (the message rounds the gap to 2 digits)
     lam, cap = _lam_max_deficit(prog, sol.x)
     assert lam <= cap + 1e-7
 
@@ -576,12 +576,94 @@ def test_an_infeasible_restriction_proves_nothing_and_is_solved_exactly():
     prog = Controller(specs, None, params, 0.1, goal=Goal([-0.4, 0.0], weights=[1, 0, 0, 0, 0]),
                       formulation=ClarabelSparse()).program(TeamState(ring))
     exact = ClarabelSparse(inner_gap=None)(prog)
-    form = ClarabelSparse(switch_rounds=1, inner_nodes=5)
+    # the plain SDD restriction (no pair left out, no block as its cone)
+    form = ClarabelSparse(switch_rounds=1, inner_nodes=5, restrict_share=0.0, restrict_cone_nodes=0)
     sol = form(prog)
     assert sol.status == exact.status == "optimal"
     assert "inner_fallback=infeasible" in sol.message and form.inner_fallbacks == 1
     a = objective(prog, exact)
     assert abs(objective(prog, sol) - a) <= 1e-6 * max(1.0, abs(a))
+
+
+def test_a_lattice_held_together_by_light_pairs_is_restricted_in_small_blocks():
+    """A 10 x 10 lattice (1.5 m apart) driving through obstacles (sdpteam.classes.lattice):
+    its proximity deficits form one component over the whole team, held together by the
+    neighbours' light pairs. At the first program in closed loop whose component is
+    restricted, the default restriction leaves those pairs out and charges them to the cap
+    (message light=), so the component falls apart into blocks of at most
+    restrict_cone_nodes nodes (largest=), where the plain SDD restriction writes it whole.
+    Both points satisfy the linearized LMI (recomputed densely), and each cost is above the
+    exact optimum by at most the gap its message reports, within inner_gap."""
+    import logging
+    import re
+
+    from sdpteam import classes, inprocess, scenario
+
+    seen = []
+
+    class Keep(ClarabelSparse):
+        def __call__(self, prog):
+            sol = super().__call__(prog)
+            if "inner=" in sol.message:
+                seen.append(prog)
+            return sol
+
+    logging.disable(logging.WARNING)
+    try:
+        team = inprocess.Team(scenario.loads(classes.lattice(side=10, statics=14, crossers=6, seed=100,
+                                                             mode="lockstep")), Keep())
+        for k in range(120):
+            team.epoch(k)
+            if seen:
+                break
+    finally:
+        logging.disable(logging.NOTSET)
+    assert seen, "no proximity component was restricted"
+    prog = seen[0]
+    a = objective(prog, ClarabelSparse(inner_gap=None)(prog))
+
+    def field(sol, name):
+        return float(re.search(rf"\b{name}=([0-9.e+-]+)", sol.message).group(1))
+
+    plain = ClarabelSparse(switch_rounds=1, restrict_share=0.0, restrict_cone_nodes=0)
+    light = ClarabelSparse(switch_rounds=1)
+    for form in (plain, light):
+        sol = form(prog)
+        assert sol.status == "optimal" and "inner=1" in sol.message and "over_gap" not in sol.message, sol.message
+        lam, cap = _lam_max_deficit(prog, sol.x)
+        assert lam <= cap + 1e-7, (sol.message, lam, cap)
+        gap = field(sol, "gap")
+        assert gap <= form.inner_gap * max(1.0, abs(a))
+        assert -1e-6 <= objective(prog, sol) - a <= 1.05 * gap + 1e-6, sol.message  # (gap: 2 digits)
+        if form is plain:
+            assert field(sol, "light") == 0 and field(sol, "largest") > 60, sol.message
+        else:
+            assert field(sol, "light") > 100 and 2 <= field(sol, "largest") <= form.restrict_cone_nodes, sol.message
+    with pytest.raises(ValueError, match="restrict_share"):
+        ClarabelSparse(restrict_share=1.0)
+    # the charge covers what the pairs left out weigh at every step of the set: at random
+    # steps within the speed limits, and at each pair's worst (its two robots straight
+    # toward each other at full speed), lambda_max of their Laplacian stays below it
+    from coordinator.formulations.clarabel_direct import light_pairs
+
+    g = next(l for l in prog.lmis if l.name == "proximity").graph
+    out, charge, _ = light_pairs(g, prog.step_radius, light.restrict_share * 1.0)
+    assert out.sum() > 100 and 0 < charge <= light.restrict_share
+    rng = np.random.default_rng(5)
+    n, r = prog.n, prog.step_radius
+    steps = []
+    for _ in range(20):
+        ang, rad = rng.uniform(0, 2 * np.pi, n), r * np.sqrt(rng.uniform(0, 1, n))
+        steps.append(np.column_stack([rad * np.cos(ang), rad * np.sin(ang)]))
+    for e in rng.choice(np.flatnonzero(out & (g.ri >= 0) & (g.rj >= 0)), 20, replace=False):
+        dq = np.zeros((n, 2))
+        for node, grad in ((g.ri[e], g.gi[e]), (g.rj[e], g.gj[e])):  # up each robot's gradient
+            dq[node] = r[node] * grad[:2] / max(np.hypot(*grad[:2]), 1e-300)
+        steps.append(dq)
+    for dq in steps:
+        x = np.concatenate([dq.ravel(), np.zeros(prog.nvar - 2 * n)])
+        w = g.weights_at(x)[out]
+        assert np.linalg.eigvalsh(laplacian(g.n_nodes, g.edges[out], w))[-1] <= charge * (1 + 1e-9)
 
 
 def _hard_programs(name, epochs, count):

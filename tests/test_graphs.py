@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from coordinator.graphs import (
+    droppable_edges,
     fiedler_at_least,
     fiedler_lower_bound,
     sparse_laplacian,
@@ -277,3 +278,53 @@ def test_the_proof_without_light_edges_is_sound_and_keeps_negative_ones():
     assert fiedler(laplacian(2, edges, w)) == pytest.approx(1.6)
     assert fiedler_lower_bound(2, edges, w, 1.9) is None
     assert fiedler_lower_bound(2, edges, w, 1.5) == 1.5
+
+
+def _droppable_reference(n, edges, w, budget):
+    """The rule of droppable_edges, one node at a time: at each node its incident edges,
+    lightest first (negative ones counting 0), while their running sum is within budget / 2;
+    an edge of nonnegative weight that is within it at both ends."""
+    within = [set() for _ in range(n)]
+    for v in range(n):
+        inc = sorted((max(w[e], 0.0), e) for e in range(len(w)) for end in (0, 1) if edges[e][end] == v)
+        total = 0.0
+        for wt, e in inc:
+            total += wt
+            if total <= budget / 2:
+                within[v].add(e)
+    return np.array([w[e] >= 0 and e in within[edges[e][0]] and e in within[edges[e][1]]
+                     for e in range(len(w))], bool)
+
+
+def test_the_edges_left_out_weigh_at_most_the_budget():
+    """droppable_edges agrees with a node-by-node reference; the Laplacian of what it leaves
+    out has lambda_max at most the budget (and each node at most budget / 2 of it); an edge
+    of negative weight is never left out; with no budget only weightless edges go, and with
+    one above every node's weight all the others."""
+    rng = np.random.default_rng(12)
+    for trial in range(60):
+        n = int(rng.integers(2, 40))
+        edges, w = _random_graph(rng, n, radius=float(rng.uniform(1.0, 3.0)))
+        if not len(w):
+            continue
+        w = w * rng.uniform(0.0, 1.0, len(w)) ** 3  # weights over orders of magnitude
+        w[rng.random(len(w)) < 0.1] *= -0.1
+        w[rng.random(len(w)) < 0.05] = 0.0
+        budget = float(rng.choice([0.0, 1e-3, 1e-2, 0.1, 1.0, 10.0]))
+        out = droppable_edges(n, edges, w, budget)
+        np.testing.assert_array_equal(out, _droppable_reference(n, edges, w, budget), err_msg=str(trial))
+        assert not out[w < 0].any()
+        if out.any():
+            lam = np.linalg.eigvalsh(laplacian(n, edges[out], w[out]))[-1]
+            assert lam <= budget * (1 + 1e-12) + 1e-15, (trial, lam, budget)
+            node = np.bincount(edges[out].ravel(), np.repeat(w[out], 2), minlength=n)
+            assert node.max() <= budget / 2 * (1 + 1e-12) + 1e-15
+        if budget == 0.0:
+            np.testing.assert_array_equal(out, w == 0.0)
+        heavy = 2.0 * np.bincount(edges.ravel(), np.repeat(np.maximum(w, 0.0), 2), minlength=n).max()
+        np.testing.assert_array_equal(droppable_edges(n, edges, w, heavy + 1.0), w >= 0)
+    # the light edges of a node go first: a star of weights 0.1, 0.2, 0.3 with budget 0.62
+    # (0.31 a node) leaves out 0.1 and 0.2, not 0.3
+    star = np.array([[0, 1], [0, 2], [0, 3]])
+    np.testing.assert_array_equal(droppable_edges(4, star, np.array([0.3, 0.1, 0.2]), 0.62),
+                                  [False, True, True])

@@ -11,9 +11,10 @@ z = (x, extra scalars), x = (dq_1, ..., dq_n, [dtheta]) as in the EpochProgram.
     of their worst case over the step), and D split into the connected components of the
     remaining pairs: single pairs become linear constraints, larger components lazy
     eigenvalue cuts; a large component (``inner_nodes``) whose cuts do not converge becomes
-    its scaled diagonally dominant restriction (one small second-order cone per pair),
-    accepted when its cost is proven within ``inner_gap`` of the optimum, else its exact
-    PSD cone;
+    a restriction: its light pairs left out and charged to its cap, the blocks left as exact
+    cones when small and scaled diagonally dominant (one small second-order cone per pair)
+    when not, accepted when its cost is proven within ``inner_gap`` of the optimum, else its
+    exact PSD cone;
   * network and coverage LMIs as one small PSD cone when the graph is small, otherwise
     lazy eigenvalue cuts v^T L(x) v >= threshold from the eigenvectors of the violated
     eigenvalues at the current solution (an outer approximation, refined until the
@@ -42,7 +43,7 @@ import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
-from ..graphs import (LinearGraph, edge_components, fiedler, fiedler_lower_bound, gershgorin, laplacian,
+from ..graphs import (LinearGraph, droppable_edges, edge_components, fiedler, fiedler_lower_bound, gershgorin, laplacian,
                       light_edges, sparse_laplacian)
 from ..program import MARGIN_CAP, EpochProgram, LMI, Solution
 from .projection import projected_affine, projection_basis
@@ -567,6 +568,26 @@ class _Retry:
     inner: bool = False
 
 
+def light_pairs(g: LinearGraph, step_radius: np.ndarray, budget: float) -> tuple[np.ndarray, float, np.ndarray]:
+    """The pairs (E,) bool of a deficit graph that a restriction may leave out: those whose
+    worst cases over the step set (each robot within ``step_radius``) fit in ``budget``
+    (graphs.droppable_edges); their charge, the Gershgorin bound of those worst cases, at
+    least lambda_max of their deficit Laplacian at every step of the set; and the worst
+    cases (E,)."""
+    worst = g.weight + g.worst_change(step_radius, None)
+    light = droppable_edges(g.n_nodes, g.edges, worst, budget)
+    return light, (gershgorin(g.n_nodes, g.edges[light], worst[light]) if light.any() else 0.0), worst
+
+
+def _pair_row(B: Builder, sub: LinearGraph, cap: float) -> None:
+    """cap I - D(x) PSD for a two-node block: its eigenvalues are 0 and 2 delta(x), so the
+    one linear row 2 delta0 + 2 g.x <= cap."""
+    coeff = sub.grad_dot(np.ones(len(sub.weight)))
+    nz = np.flatnonzero(coeff)
+    B.block(clarabel.NonnegativeConeT(1), (np.zeros(len(nz), int), nz, 2.0 * coeff[nz]),
+            [cap - 2.0 * float(sub.weight.sum())])
+
+
 class ClarabelSparse:
     """The paper's program, scalable (see the module docstring): its optimum, or with
     ``inner_gap`` a point within that gap of it that satisfies every LMI.
@@ -577,7 +598,8 @@ class ClarabelSparse:
     per solve. inner_gap: the relative cost gap a deficit component's SDD restriction may
     leave (default 1e-2; None: exact cones instead, the optimum to solver tolerance).
     inner_nodes: the smallest component restricted (default 16); smaller ones, whose exact
-    cone is cheap, take it as before.
+    cone is cheap, take it as before. restrict_share, restrict_cone_nodes: how a restricted
+    component's light pairs are left out and its small blocks written (below).
 
     Cuts are cheap when an LMI is slack or its binding eigenvectors change slowly (one or
     two rounds, with the cuts carried over); near degenerate binding eigenvalues they can
@@ -587,11 +609,18 @@ class ClarabelSparse:
     cone for the next ``switch_calls`` solves before cuts are tried again.
 
     A deficit component of at least ``inner_nodes`` nodes is restricted instead (``inner_gap``
-    not None, however large):
-    it is written as its SDD restriction (``_deficit_sdd``), which implies the LMI and costs
-    Clarabel one three-dimensional second-order cone per pair where a PSD cone of N nodes
-    costs O(N^6) per iteration. The point returned then satisfies the linearized LMI, and its
-    cost is at most ``inner_gap`` (relative, at least 1 absolute) above the optimum, proven by
+    not None, however large), by ``_restrict``: its pairs whose worst case over the step set
+    fits in ``restrict_share`` (default 0.05) of its cap at both ends are left out and their
+    Gershgorin bound charged to the cap, and the blocks left are written exactly up to
+    ``restrict_cone_nodes`` (default 8) nodes and as their SDD restriction (``_deficit_sdd``)
+    beyond, which costs Clarabel one three-dimensional second-order cone per pair where a
+    PSD cone of N nodes costs O(N^6) per iteration. A lattice whose neighbours are far from
+    contact is one component only through its light pairs: on a 100-robot lattice the
+    103-node component fell apart into blocks of at most 5 nodes, and its restricted solve
+    took 8 ms instead of 52 (restrict_share 0 and restrict_cone_nodes 0 give the plain SDD
+    restriction of the whole component). Either implies the LMI, so the point returned
+    satisfies the linearized LMI, and its cost is at most ``inner_gap`` (relative, at least
+    1 absolute) above the optimum, proven by
     the cost of the last round that only relaxed the LMIs (a lower bound). A restriction that
     misses that gap, or is infeasible (which proves nothing about the LMI), is solved again
     exactly, once: the component as its PSD cone (at most ``switch_limit`` nodes) or by cuts.
@@ -628,12 +657,17 @@ class ClarabelSparse:
     def __init__(self, dense_limit: int = 0, truncation_budget: float = 1e-4,
                  max_rounds: int = 30, cuts_per_round: int = 6, switch_limit: int = 24,
                  switch_rounds: int = 2, switch_calls: int = 50, inner_gap: float | None = 1e-2,
-                 inner_nodes: int = 16, **solver_options) -> None:
+                 inner_nodes: int = 16, restrict_share: float = 0.05, restrict_cone_nodes: int = 8,
+                 **solver_options) -> None:
         if inner_gap is not None and not inner_gap >= 0:
             raise ValueError(f"inner_gap must be >= 0 or None, got {inner_gap!r}")
         self.dense_limit = dense_limit
         self.inner_gap = inner_gap
         self.inner_nodes = inner_nodes
+        if not 0.0 <= restrict_share < 1.0:
+            raise ValueError(f"restrict_share must be in [0, 1), got {restrict_share!r}")
+        self.restrict_share = restrict_share
+        self.restrict_cone_nodes = restrict_cone_nodes
         self._inner: dict[str, int] = {}  # deficit component -> solves left restricted at once
         self.switch_limit = switch_limit
         self.switch_rounds = switch_rounds
@@ -684,12 +718,7 @@ class ClarabelSparse:
                 continue  # holds for every step in the speed limits: exact to omit
             info["blocks"] += 1
             if sub.n_nodes == 2:
-                # 2x2 block: eigenvalues 0 and 2 delta(x): 2 delta0 + 2 g.x <= cap
-                coeff = sub.grad_dot(np.ones(len(sub.weight)))
-                nz = np.flatnonzero(coeff)
-                B.block(clarabel.NonnegativeConeT(1),
-                        (np.zeros(len(nz), int), nz, 2.0 * coeff[nz]),
-                        [cap - 2.0 * float(sub.weight.sum())])
+                _pair_row(B, sub, cap)
             else:
                 name = f"proximity:{int(g.edges[kept[sel]].min())}:{sub.n_nodes}"
                 if sub.n_nodes <= self.dense_limit or name in self._as_cone:
@@ -717,6 +746,33 @@ class ClarabelSparse:
                 vals.append(sign * val * s[k])
         B.block(clarabel.PSDTriangleConeT(K), (np.array(rows, int), np.array(cols, int),
                                               np.array(vals)), b)
+
+    def _restrict(self, B: Builder, g: LinearGraph, cap: float, step_radius: np.ndarray) -> tuple[int, int]:
+        """A restriction of cap I - D(x) PSD for a large deficit component: its pairs whose
+        worst case over the step set fits in ``restrict_share`` x cap at both ends are left
+        out and charged to the cap (graphs.droppable_edges: D of those pairs is at most their
+        Gershgorin bound, whatever the step), and what is left splits into components:
+        a pair is one linear row, up to ``restrict_cone_nodes`` nodes an exact PSD cone, larger
+        ones their SDD restriction (``_deficit_sdd``). A lattice whose neighbours are all
+        far from contact is held together only by such light pairs: left out, it falls apart
+        into the few bodies near each other. Returns (pairs left out, nodes of the largest
+        block written; message ``light=`` and ``largest=``)."""
+        light, charge, worst = light_pairs(g, step_radius, self.restrict_share * max(cap, 0.0))
+        cap = cap - charge
+        kept = np.flatnonzero(~light)
+        largest = 0
+        for sel in edge_components(g.n_nodes, g.edges[kept]):
+            sub = g.subgraph(kept[sel])
+            if gershgorin(sub.n_nodes, sub.edges, worst[kept[sel]]) <= cap:
+                continue  # holds for every step in the speed limits
+            largest = max(largest, sub.n_nodes)
+            if sub.n_nodes == 2:
+                _pair_row(B, sub, cap)
+            elif sub.n_nodes <= self.restrict_cone_nodes:
+                self._deficit_cone(B, sub, cap)
+            else:
+                self._deficit_sdd(B, sub, cap)
+        return int(light.sum()), largest
 
     def _deficit_sdd(self, B: Builder, g: LinearGraph, cap: float) -> None:
         """cap I - D(x) scaled diagonally dominant: a sufficient condition for PSD.
@@ -1137,7 +1193,9 @@ class ClarabelSparse:
                 vecs, top = self._violations(cl, x, t_val, self.cuts_per_round, tol)
                 if (vecs and inner and cl.kind == "deficit" and cl.graph.n_nodes >= self.inner_nodes
                         and (rounds >= self.switch_rounds or cl.name in self._inner)):
-                    self._deficit_sdd(B, cl.graph, cl.level)
+                    light, largest = self._restrict(B, cl.graph, cl.level, prog.step_radius)
+                    info["light"] = info.get("light", 0) + light
+                    info["largest"] = max(info.get("largest", 0), largest)
                     self._drop_cuts(B, cl)  # the restriction implies them
                     cut_lmis.remove(cl)
                     restricted.append(cl)
