@@ -43,6 +43,10 @@ program runs without its network LMI, and a step that fails only the connectivit
 certificates (CONNECTIVITY) is taken as 'uncertified_step', the failing certificates named:
 a team held together by its radio links can be cornered by movers that come at it from
 two sides, while robots faster than the movers can always get away if they may spread.
+The same holds earlier, within ``ControllerParams.pincer_time`` seconds, for a robot that
+two such movers close in on from directions more than the capture angle 2 acos(V / v)
+apart (a pincer, :meth:`Controller._pincer`): no direction takes it away from both, and
+held in place by its links it cannot leave the line between them in time.
 """
 
 from __future__ import annotations
@@ -474,24 +478,64 @@ class Controller:
     def _threat(self, ep: _Epoch) -> str | None:
         """The closest robot-mover pair ('r0-c1') when an obstacle that moves and may turn is
         at the window start within its tolerance plus threat_time x its max_speed of a
-        robot, else None. With late_windows K the time is longer by K (latency + dt): the
-        contingency a late command leaves a robot with needs that much more room."""
+        robot, else a pincer (_pincer) or None. With late_windows K the time is longer by K
+        (latency + dt): the contingency a late command leaves a robot with needs that much
+        more room."""
         o = ep.obstacles
         T = self.params.threat_time + (self.late_windows * (self.latency + self.dt) if self.params.threat_time > 0 else 0.0)
         # movers that may turn (a chaser, a patrol): a constant-velocity one is stepped around
         moving = np.flatnonzero((o.max_speed > 0) & (o.max_accel > 0))
-        if T <= 0 or not len(moving):
+        if not len(moving):
             return None
+        if T <= 0:
+            return self._pincer(ep, moving)
         reach = max(float(self.team.proximity.max()), float(o.proximity[moving].max())) \
             + float(o.max_speed[moving].max()) * T
         pr = cross_pairs_within(ep.start, o.positions[moving], reach)  # not n x m: large teams
         if not len(pr):
-            return None
+            return self._pincer(ep, moving)
         i, k = pr[:, 0], moving[pr[:, 1]]
         slack = (np.linalg.norm(ep.start[i] - o.positions[k], axis=1)
                  - np.maximum(self.team.proximity[i], o.proximity[k]) - o.max_speed[k] * T)
         a = int(np.argmin(slack))
-        return f"{self.team.ids[i[a]]}-{o.ids[k[a]]}" if slack[a] < 0 else None  # pragma: no mutate (< vs <= at exactly 0 m)
+        if slack[a] < 0:  # pragma: no mutate (< vs <= at exactly 0 m)
+            return f"{self.team.ids[i[a]]}-{o.ids[k[a]]}"
+        return self._pincer(ep, moving)
+
+    def _pincer(self, ep: _Epoch, moving: np.ndarray) -> str | None:
+        """'r0 between c1 and c2' when two of the obstacles ``moving`` (indices: movers that may
+        turn) are at the window start within their tolerance plus T x their max_speed of one
+        robot (T = pincer_time, longer by K (latency + dt) with late_windows K, as in
+        _threat), from directions more than the capture angle 2 acos(V / v) apart as seen
+        from it (V the faster one's max_speed, v the robot's), else None. A robot moving at
+        v gains distance on a mover at V only in directions within acos(V / v) of straight
+        away from it, so past that angle no direction gains on both; and held in place by
+        its radio links it cannot leave the line between them in time."""
+        p = self.params
+        if p.pincer_time <= 0 or len(moving) < 2:  # pragma: no mutate (one mover makes no pair: the same None)
+            return None
+        o = ep.obstacles
+        T = p.pincer_time + self.late_windows * (self.latency + self.dt)
+        reach = max(float(self.team.proximity.max()), float(o.proximity[moving].max())) \
+            + float(o.max_speed[moving].max()) * T
+        pr = cross_pairs_within(ep.start, o.positions[moving], reach)  # not n x m: large teams
+        if len(pr) < 2:
+            return None
+        i, k = pr[:, 0], moving[pr[:, 1]]
+        d = o.positions[k] - ep.start[i]
+        dist = np.linalg.norm(d, axis=1)
+        near = dist - np.maximum(self.team.proximity[i], o.proximity[k]) - o.max_speed[k] * T < 0
+        i, k, d, dist = i[near], k[near], d[near], dist[near]
+        robots, count = np.unique(i, return_counts=True)
+        for r in robots[count >= 2]:  # pragma: no mutate (a robot with one mover in reach has no pair: the same None)
+            rows = np.flatnonzero(i == r)
+            u = d[rows] / np.maximum(dist[rows], 1e-12)[:, None]
+            ratio = min(1.0, float(o.max_speed[k[rows]].max()) / max(float(self.team.max_speed[r]), 1e-12))
+            cos = u @ u.T
+            a, b = np.unravel_index(int(np.argmin(cos)), cos.shape)
+            if math.acos(min(1.0, max(-1.0, float(cos[a, b])))) > 2.0 * math.acos(ratio):  # pragma: no mutate (> vs >= at exactly the capture angle)
+                return f"{self.team.ids[r]} between {o.ids[k[rows[a]]]} and {o.ids[k[rows[b]]]}"
+        return None
 
     def _start_fiedler(self, ep: _Epoch) -> float | None:
         """lambda_2 of the network at the window start when it is below the network
@@ -729,8 +773,10 @@ class Controller:
                     status = "optimal" if k == 0 else "reduced_step"
                     return self._solved(status, ep, got, attempts, acc, t_start)
                 if threat is not None and set(got[6]) <= set(CONNECTIVITY):
-                    msg = (f"safety before connectivity: {threat} within {self.params.threat_time:g} s "
-                           f"of its tolerance; the step fails {', '.join(got[6])}")  # pragma: no mutate (message text)
+                    near = (f"within {self.params.pincer_time:g} s of a pincer" if " between " in threat
+                            else f"within {self.params.threat_time:g} s of its tolerance")  # pragma: no mutate (message text)
+                    msg = (f"safety before connectivity: {threat} {near}; the step fails "
+                           f"{', '.join(got[6])}")  # pragma: no mutate (message text)
                     log.info(msg)
                     return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
                 fallbacks.append(got)

@@ -309,7 +309,12 @@ class ControllerParams:
     range (coordinator.aim); a planning aid outside the certificate (0 turns it off).
     threat_time (s): when a moving obstacle is within its tolerance plus threat_time times its
     max_speed of a robot, the nominal program drops its network LMI and a step failing only
-    connectivity is taken (reported uncertified); 0 keeps connectivity always.
+    connectivity is taken (reported uncertified); 0 keeps connectivity always, with
+    pincer_time 0.
+    pincer_time (s): the same, earlier, when two such obstacles are within their tolerance
+    plus pincer_time times their max_speed of one robot from directions more than the
+    capture angle 2 acos(V / v) apart (V the faster one's max_speed, v the robot's): no
+    direction then takes the robot away from both (0 turns it off).
     orientation: "free" (shape up to any rotation, Thm 4.1), "toward_goal" (fixed each epoch
     toward the waypoint, paper section VII), or a fixed angle in radians. Within
     ``orientation_hold_radius`` metres of the waypoint the toward-goal orientation is held
@@ -346,6 +351,8 @@ class ControllerParams:
     # safety before connectivity (coordinator.controller): within threat_time s of a mover's
     # max_speed of its tolerance, a robot may break the radio network to get away (0: never)
     threat_time: float = 0.25
+    # ... and within pincer_time s of two movers that close in from opposite enough sides
+    pincer_time: float = 1.0
     # exact checks the decision may spend on a searched step when no program's step
     # certifies (coordinator.controller.Controller._search; 0: no search)
     search_budget: int = 200
@@ -356,7 +363,7 @@ class ControllerParams:
         for name in (
             "shape_gain", "goal_gain", "scale_gain", "coverage_objective_gain", "smoothing_gain",
             "network_offset", "coverage_offset_range", "orientation_hold_radius", "coverage_offset_angle", "retry_margin",
-            "standoff_time", "standoff_gain", "aim_gain", "threat_time",
+            "standoff_time", "standoff_gain", "aim_gain", "threat_time", "pincer_time",
         ):
             _positive(getattr(self, name), f"controller.{name}", allow_zero=True)
         for name in ("proximity_gain", "network_gain", "network_epsilon", "coverage_gain",

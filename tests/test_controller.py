@@ -1,6 +1,8 @@
 """The certified step: programs, fallbacks, degenerate and bad input."""
 
+import dataclasses
 import itertools
+import math
 
 import numpy as np
 import pytest
@@ -607,7 +609,7 @@ def test_the_refined_program_is_the_safety_program_linearized_at_its_step():
 def test_refinement_certifies_what_the_linearization_alone_cannot():
     """A state met in the chase class (8 robots, 4 chasers, 50 ms latency): every program is
     infeasible or fails its exact check, the safety program re-linearized at its own step is
-    certified. No search allowed, and connectivity always kept (threat_time 0: a chaser is
+    certified. No search allowed, and connectivity always kept (threat_time and pincer_time 0: a chaser is
     within the threat distance here, see the end of the test)."""
     import dataclasses
     from sdpteam import classes, scenario as scenario_mod
@@ -615,7 +617,7 @@ def test_refinement_certifies_what_the_linearization_alone_cannot():
     sc = dataclasses.replace(sc, world=dataclasses.replace(sc.world, latency=0.05),
                              controller={**sc.controller, "search_budget": 0})
     default = sc.make_controller()
-    sc = dataclasses.replace(sc, controller={**sc.controller, "threat_time": 0.0})
+    sc = dataclasses.replace(sc, controller={**sc.controller, "threat_time": 0.0, "pincer_time": 0.0})
     ctrl = sc.make_controller()
     st = TeamState(
         [[2.3192853939729106, -4.176466738085836], [1.9595704173301658, -3.8335158879628213],
@@ -671,6 +673,59 @@ def test_under_a_threat_the_nominal_programs_leave_the_network_lmi_out(chaser_sp
     assert "network" in graphs
     want = tuple(k for k in graphs if not (threatened and k == "network"))
     assert all(names == want for names in nominal), (nominal, want)
+
+
+@pytest.mark.parametrize("angles, speeds, times, late, near, pincered", [
+    ((90.0, -90.0), (0.8, 0.8), (1.0, 0.25), 0, None, True),     # from opposite sides
+    ((90.0, 10.0), (0.8, 0.8), (1.0, 0.25), 0, None, True),      # 80 degrees apart: past the capture angle (73.7)
+    ((90.0, 30.0), (0.8, 0.8), (1.0, 0.25), 0, None, False),     # 60 degrees apart: away from both gains on both
+    ((90.0, 30.0), (1.2, 1.2), (1.0, 0.25), 0, None, True),      # movers faster than the robot: no angle is safe
+    ((90.0, 30.0), (0.8, 1.2), (1.0, 0.25), 0, None, True),      # the faster one decides
+    ((90.0, -90.0), (0.8, 0.8), (0.0, 0.25), 0, None, False),    # pincer_time 0: off
+    ((90.0, -90.0), (0.8, 0.8), (1.0, 0.0), 0, None, True),      # threat_time 0 leaves the pincer rule on
+    ((90.0, -90.0), (0.8, 0.8), (0.0, 0.0), 2, None, False),     # both 0: connectivity always, late windows or not
+    ((90.0, -90.0), (0.8, 0.8), (1.0, 0.25), 2, None, True),     # pincer_time 1 + 2 late windows' (latency + dt)
+    # the slow mover inside the fast one's threat reach but outside its own: still a pincer
+    ((90.0, -90.0), (0.8, 1.2), (1.0, 0.25), 0, (0.55, None), True),
+])
+def test_two_movers_closing_in_from_opposite_sides_put_safety_before_connectivity(angles, speeds, times, late, near,
+                                                                                  pincered):
+    """A pincer (Controller._pincer): two movers that may turn, each within its tolerance
+    plus pincer_time x its max_speed of the middle robot of a line but beyond threat_time's
+    reach, from directions more than the capture angle 2 acos(V / v) apart as seen from it
+    (V the faster mover's speed). The threat names the robot and both movers, and every
+    rung of the ladder is solved without the network LMI; at a narrower angle, or with
+    pincer_time 0, neither (with late windows the times are longer by K (latency + dt), so
+    the movers are placed within that: with both times 0 nothing is a threat)."""
+    pincer_time, threat_time = times
+    params = dataclasses.replace(PARAMS, pincer_time=pincer_time, threat_time=threat_time)
+    ctrl = Controller(team(3), None, params, 0.1, goal=Goal([6, 0]), latency=0.05 if late else 0.0,
+                      late_windows=late)
+    st = line(3, spacing=2.0)
+    extra = late * (0.05 + 0.1)
+    # inside the pincer reach (at pincer_time 1, or the late windows' alone), outside threat_time's
+    d = [0.3 + v * ((1.0 if pincer_time or not late else 0.0) + extra) - 0.05 for v in speeds]
+    d = [x if near is None or near[k] is None else near[k] for k, x in enumerate(d)]
+    pos = [[2.0 + r * math.cos(math.radians(a)), r * math.sin(math.radians(a))] for r, a in zip(d, angles)]
+    movers = Obstacles(("c0", "c1"), pos, [[0.0, 0.0]] * 2, [0.3] * 2, list(speeds), [np.inf] * 2)
+    ep = _epoch(ctrl, st, movers)
+    if threat_time:  # no robot is within threat_time's reach of either mover: only a pincer is a threat
+        for k in range(2):
+            reach = 0.3 + speeds[k] * (threat_time + extra)
+            assert (np.linalg.norm(st.positions - movers.positions[k], axis=1) > reach).all()
+    assert ctrl._threat(ep) == ("r1 between c0 and c1" if pincered else None)
+    if late:
+        return  # (two decisions with late windows: the programs below are those of one)
+    solve, lmis = ctrl.formulation, []
+
+    def spy(prog):
+        lmis.append(tuple(lmi.name for lmi in prog.lmis))
+        return solve(prog)
+
+    ctrl.formulation = spy
+    r = ctrl.step(st, movers)
+    nominal = [names for names, a in zip(lmis, r.attempts) if a.kind == "nominal"]
+    assert nominal and all(("network" in names) != pincered for names in nominal), nominal
 
 
 def test_the_program_of_a_rung():

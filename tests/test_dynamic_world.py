@@ -300,7 +300,9 @@ def test_a_team_split_by_chasers_reconnects_instead_of_holding(mode):
     every few epochs, until a chaser came back), for the rest of the run. Now it takes
     reconnecting steps, each failing only the connectivity certificates with clearance
     certified, and never holds; no pair comes inside its tolerance at any substep (ground
-    truth). In lockstep the team is connected and certified again within 60 epochs."""
+    truth). In lockstep the team is connected and certified again within 70 epochs (it took
+    57 before the pincer rule, 65 since: while two chasers close in on a robot from opposite
+    sides, safety stays before connectivity, and reconnecting waits)."""
     sc = load(classes.chase(seed=107, n=5, chasers=3, ratio=0.8), MODES[mode])
     logs = inprocess.run(sc, keep_substeps=True)
     check(sc, logs, 0.2)
@@ -312,4 +314,4 @@ def test_a_team_split_by_chasers_reconnects_instead_of_holding(mode):
     assert not [e.k for e in logs if e.k >= rec[0].k and e.record["status"] == "uncertified_hold"]
     if mode == "lockstep":
         back = [e.k for e in logs if e.k > rec[-1].k and e.record["certified"]]
-        assert back and back[0] - rec[0].k <= 60, (rec[0].k, back[:1])
+        assert back and back[0] - rec[0].k <= 70, (rec[0].k, back[:1])
