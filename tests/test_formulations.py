@@ -585,6 +585,35 @@ def test_an_infeasible_restriction_proves_nothing_and_is_solved_exactly():
     assert abs(objective(prog, sol) - a) <= 1e-6 * max(1.0, abs(a))
 
 
+def _first_solved(text, marker, epochs=120):
+    """(program, solution) of the first solve whose message contains ``marker`` when the
+    scenario ``text`` runs closed loop in process (the default formulation), or None within
+    ``epochs`` epochs."""
+    import logging
+
+    from sdpteam import inprocess, scenario
+
+    seen = []
+
+    class Keep(ClarabelSparse):
+        def __call__(self, prog):
+            sol = super().__call__(prog)
+            if marker in sol.message:
+                seen.append((prog, sol))
+            return sol
+
+    logging.disable(logging.WARNING)
+    try:
+        team = inprocess.Team(scenario.loads(text), Keep())
+        for k in range(epochs):
+            team.epoch(k)
+            if seen:
+                break
+    finally:
+        logging.disable(logging.NOTSET)
+    return seen[0] if seen else None
+
+
 def test_a_lattice_held_together_by_light_pairs_is_restricted_in_small_blocks():
     """A 10 x 10 lattice (1.5 m apart) driving through obstacles (sdpteam.classes.lattice):
     its proximity deficits form one component over the whole team, held together by the
@@ -594,32 +623,13 @@ def test_a_lattice_held_together_by_light_pairs_is_restricted_in_small_blocks():
     restrict_cone_nodes nodes (largest=), where the plain SDD restriction writes it whole.
     Both points satisfy the linearized LMI (recomputed densely), and each cost is above the
     exact optimum by at most the gap its message reports, within inner_gap."""
-    import logging
     import re
 
-    from sdpteam import classes, inprocess, scenario
+    from sdpteam import classes
 
-    seen = []
-
-    class Keep(ClarabelSparse):
-        def __call__(self, prog):
-            sol = super().__call__(prog)
-            if "inner=" in sol.message:
-                seen.append(prog)
-            return sol
-
-    logging.disable(logging.WARNING)
-    try:
-        team = inprocess.Team(scenario.loads(classes.lattice(side=10, statics=14, crossers=6, seed=100,
-                                                             mode="lockstep")), Keep())
-        for k in range(120):
-            team.epoch(k)
-            if seen:
-                break
-    finally:
-        logging.disable(logging.NOTSET)
-    assert seen, "no proximity component was restricted"
-    prog = seen[0]
+    found = _first_solved(classes.lattice(side=10, statics=14, crossers=6, seed=100, mode="lockstep"), "inner=")
+    assert found, "no proximity component was restricted"
+    prog = found[0]
     a = objective(prog, ClarabelSparse(inner_gap=None)(prog))
 
     def field(sol, name):
@@ -803,31 +813,12 @@ def test_a_stretched_64_robot_network_is_solved_in_out_not_cut_to_the_round_limi
     linearized LMIs (recomputed densely), its proven gap is within inner_gap, and it takes
     fewer rounds than the cuts alone (the same formulation with the in-out switched off),
     whose cost it stays within that gap of."""
-    import logging
-
     from coordinator.formulations import clarabel_direct as cd
-    from sdpteam import classes, inprocess, scenario
+    from sdpteam import classes
 
-    seen = []
-
-    class Keep(ClarabelSparse):
-        def __call__(self, prog):
-            sol = super().__call__(prog)
-            if "inout=" in sol.message:
-                seen.append((prog, sol))
-            return sol
-
-    logging.disable(logging.WARNING)
-    try:
-        team = inprocess.Team(scenario.loads(classes.lattice(seed=77, mode="lockstep", chasers=2)), Keep())
-        for k in range(120):
-            team.epoch(k)
-            if seen:
-                break
-    finally:
-        logging.disable(logging.NOTSET)
-    assert seen, "the chasers never stretched the network past its cuts"
-    prog, _ = seen[0]
+    found = _first_solved(classes.lattice(seed=77, mode="lockstep", chasers=2), "inout=")
+    assert found, "the chasers never stretched the network past its cuts"
+    prog, _ = found
     sol = ClarabelSparse()(prog)
     assert "inout=" in sol.message and "over_gap" not in sol.message, sol.message
     lam, thr = _linearized_lambda2(prog, sol.x)
