@@ -85,6 +85,22 @@ def test_chasers_at_80_percent_of_the_robots_speed(mode, seed, n, chasers):
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
+def test_a_64_robot_lattice_with_two_chasers_never_lets_them_pincer_a_robot(mode):
+    """The 64-robot lattice with two chasers at 0.8 x the robots' speed
+    (classes.lattice(seed=5, chasers=2), 130 epochs): before the pincer rule, with the
+    50 ms latency model, both chasers closed on r43 from opposite sides while every rung
+    failed only the network certificate, and it had 12 contacts. Now no pair comes inside
+    its tolerance at any substep (ground truth), the world counts no contact, and safety
+    came before connectivity for a pincer at least once."""
+    sc = load(classes.lattice(seed=5, mode="lockstep", chasers=2, epochs=130), MODES[mode])
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, 0.9)
+    if mode == "latency":
+        assert any(e.result is not None and " between " in e.result.message
+                   and e.result.message.startswith("safety before connectivity") for e in logs)
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
 @pytest.mark.parametrize("seed, speed", [(3, 1.5), (11, 2.0)])
 def test_obstacles_crossing_the_formation_faster_than_the_robots(mode, seed, speed):
     sc = load(classes.cross(seed=seed, speed=speed, crossers=6), MODES[mode])
