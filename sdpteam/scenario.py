@@ -361,10 +361,15 @@ class Scenario:
         if len(chasers) < 2:
             return None
         half = math.degrees(math.acos(ratio))
+        pincer = self.controller_params().pincer_time
         return (f"note: {ids} chase the robots at up to {ratio:.3g} x the slowest robot's speed; a "
                 f"robot gains on a chaser only moving within {half:.0f} deg of directly away from "
                 f"it, so two closing in on one robot from more than {2 * half:.0f} deg apart can "
-                "capture it, which no per-epoch certificate prevents")
+                "capture it, which no per-epoch certificate prevents; "
+                + (f"the controller puts such a robot's safety before the radio network once the "
+                   f"chasers are within {pincer:g} s of it ([controller] pincer_time)" if pincer > 0 else
+                   "[controller] pincer_time = 0: the radio network is kept until a chaser is "
+                   "within threat_time"))
 
     def sensing_violations(self) -> list:
         """The sensing-horizon rule (DESIGN.md section 3): an obstacle first seen at the

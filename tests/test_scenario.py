@@ -87,6 +87,10 @@ def test_check_notes_what_chasers_can_do_that_no_certificate_prevents(tmp_path, 
     two = scenario.loads(classes.chase(seed=1, n=6, chasers=2, ratio=0.8))
     note = two.pincer_note()
     assert "c0, c1" in note and f"{2 * math.degrees(math.acos(0.8)):.0f} deg apart" in note
+    assert "once the chasers are within 1 s of it ([controller] pincer_time)" in note
+    off = scenario.loads(classes.chase(seed=1, n=6, chasers=2, ratio=0.8).replace(
+        "[controller]", "[controller]\npincer_time = 0.0", 1))
+    assert "pincer_time = 0: the radio network is kept" in off.pincer_note()
     half = scenario.loads(classes.chase(seed=1, n=6, chasers=3, ratio=0.5))
     assert "120 deg apart" in half.pincer_note()
     fast = scenario.loads(classes.chase(seed=1, n=6, chasers=1, ratio=1.0))
