@@ -489,18 +489,30 @@ class Controller:
             return None
         if T <= 0:
             return self._pincer(ep, moving)
-        reach = max(float(self.team.proximity.max()), float(o.proximity[moving].max())) \
-            + float(o.max_speed[moving].max()) * T
-        pr = cross_pairs_within(ep.start, o.positions[moving], reach)  # not n x m: large teams
-        if not len(pr):
+        i, k, slack = self._movers_within(ep, moving, T)
+        if not len(slack):
             return self._pincer(ep, moving)
-        i, k = pr[:, 0], moving[pr[:, 1]]
-        slack = (np.linalg.norm(ep.start[i] - o.positions[k], axis=1)
-                 - np.maximum(self.team.proximity[i], o.proximity[k]) - o.max_speed[k] * T)
         a = int(np.argmin(slack))
         if slack[a] < 0:  # pragma: no mutate (< vs <= at exactly 0 m)
             return f"{self.team.ids[i[a]]}-{o.ids[k[a]]}"
         return self._pincer(ep, moving)
+
+    def _movers_within(self, ep: _Epoch, moving: np.ndarray, T: float):
+        """(robot indices, obstacle indices, slack (m)) of the robot-mover pairs (movers among
+        ``moving``) whose centres are within the largest tolerance plus the fastest mover's
+        reach over T seconds: slack = distance - the pair's tolerance - the mover's
+        max_speed x T, negative where the mover can reach the robot's tolerance within T.
+        Found by a KD-tree, not n x m: large teams."""
+        o = ep.obstacles
+        reach = max(float(self.team.proximity.max()), float(o.proximity[moving].max())) \
+            + float(o.max_speed[moving].max()) * T
+        pr = cross_pairs_within(ep.start, o.positions[moving], reach)
+        if not len(pr):
+            return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
+        i, k = pr[:, 0], moving[pr[:, 1]]
+        slack = (np.linalg.norm(ep.start[i] - o.positions[k], axis=1)
+                 - np.maximum(self.team.proximity[i], o.proximity[k]) - o.max_speed[k] * T)
+        return i, k, slack
 
     def _pincer(self, ep: _Epoch, moving: np.ndarray) -> str | None:
         """'r0 between c1 and c2' when two of the obstacles ``moving`` (indices: movers that may
@@ -515,17 +527,11 @@ class Controller:
         if p.pincer_time <= 0 or len(moving) < 2:  # pragma: no mutate (one mover makes no pair: the same None)
             return None
         o = ep.obstacles
-        T = p.pincer_time + self.late_windows * (self.latency + self.dt)
-        reach = max(float(self.team.proximity.max()), float(o.proximity[moving].max())) \
-            + float(o.max_speed[moving].max()) * T
-        pr = cross_pairs_within(ep.start, o.positions[moving], reach)  # not n x m: large teams
-        if len(pr) < 2:
-            return None
-        i, k = pr[:, 0], moving[pr[:, 1]]
+        i, k, slack = self._movers_within(ep, moving, p.pincer_time + self.late_windows * (self.latency + self.dt))
+        near = slack < 0
+        i, k = i[near], k[near]
         d = o.positions[k] - ep.start[i]
         dist = np.linalg.norm(d, axis=1)
-        near = dist - np.maximum(self.team.proximity[i], o.proximity[k]) - o.max_speed[k] * T < 0
-        i, k, d, dist = i[near], k[near], d[near], dist[near]
         robots, count = np.unique(i, return_counts=True)
         for r in robots[count >= 2]:  # pragma: no mutate (a robot with one mover in reach has no pair: the same None)
             rows = np.flatnonzero(i == r)

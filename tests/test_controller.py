@@ -687,6 +687,9 @@ def test_under_a_threat_the_nominal_programs_leave_the_network_lmi_out(chaser_sp
     ((90.0, -90.0), (0.8, 0.8), (1.0, 0.25), 2, None, True),     # pincer_time 1 + 2 late windows' (latency + dt)
     # the slow mover inside the fast one's threat reach but outside its own: still a pincer
     ((90.0, -90.0), (0.8, 1.2), (1.0, 0.25), 0, (0.55, None), True),
+    # the slow mover just beyond its own pincer reach (0.3 + 0.8 x 1 = 1.1 m), within the
+    # fast one's (1.5 m): one mover near, not a pincer
+    ((90.0, -90.0), (0.8, 1.2), (1.0, 0.25), 0, (1.15, None), False),
 ])
 def test_two_movers_closing_in_from_opposite_sides_put_safety_before_connectivity(angles, speeds, times, late, near,
                                                                                   pincered):
