@@ -15,7 +15,9 @@ check covers every obstacle and target motion within its declared bounds over th
 The decision, in order (every candidate is checked by the same exact certificates):
 1. the paper's program at each rung of :meth:`Controller.ladder` (the full step, then with
    tightened LMIs, then smaller steps; all of them: the rungs' feasible sets need not be
-   nested), first certified wins: 'optimal' or 'reduced_step';
+   nested), first certified wins: 'optimal' or 'reduced_step'; past the deadline (real
+   time) the solver stops and its last iterate is checked like any step: 'deadline_step'
+   when it certifies;
 2. the safety program, which maximizes the smallest certified pairwise margin within the
    speed limits, keeping the LMIs where it can (all, then proximity only, then none), then
    re-linearized at its best step (sequential convex programming, the linearized LMIs
@@ -75,7 +77,7 @@ from sdpteam.protocol import STATUSES  # noqa: F401  (the protocol's list; docum
 
 log = logging.getLogger(__name__)
 
-CERTIFIED_STATUSES = ("optimal", "reduced_step", "escape", "fallback_hold")
+CERTIFIED_STATUSES = ("optimal", "reduced_step", "deadline_step", "escape", "fallback_hold")
 # the certificates that safety may give up when a mover threatens a robot (module docstring)
 CONNECTIVITY = ("network", "range_links")
 # the safety program's variants: which LMIs it keeps
@@ -682,6 +684,8 @@ class Controller:
         """(x, next positions, next headings, certificates, failed) of a solved program."""
         n = self.team.n
         x, broken = self._clip(prog, sol.x)
+        if sol.status == "deadline":
+            broken = ()  # a last iterate: moved inside the limits, then checked like any step
         pos_next = ep.start + x[: 2 * n].reshape(n, 2)
         th_next = (wrap_angle(ep.start_headings + x[2 * n:])
                    if ep.start_headings is not None else None)
@@ -776,6 +780,10 @@ class Controller:
                 if got is None:
                     continue
                 if not got[6]:
+                    if got[1].status == "deadline":
+                        return self._solved("deadline_step", ep, got, attempts, acc, t_start,
+                                            "the solve stopped at the deadline; its last iterate "
+                                            "is certified")
                     status = "optimal" if k == 0 else "reduced_step"
                     return self._solved(status, ep, got, attempts, acc, t_start)
                 if threat is not None and set(got[6]) <= set(CONNECTIVITY):
@@ -875,9 +883,10 @@ class Controller:
             # a recovery: the safety program's step with the best margin, preferring the
             # variant that keeps more LMIs unless that costs more than a centimetre
             pairs = ", ".join(f"{a} ({m:+.3f} m)" for a, m in inside[:4])
-            if escapes:
-                best = max(g[1].margin for g in escapes)
-                got = next(g for g in escapes if g[1].margin >= best - 0.01)  # pragma: no mutate (>= vs > only at exactly 1 cm)
+            solved = [g for g in escapes if g[1].margin is not None]  # (not a deadline's iterate)
+            if solved:
+                best = max(g[1].margin for g in solved)
+                got = next(g for g in solved if g[1].margin >= best - 0.01)  # pragma: no mutate (>= vs > only at exactly 1 cm)
                 msg = (f"recovering: inside the tolerance of {pairs}; the safety program "
                        f"raises the smallest margin to {got[1].margin:+.3f} m")
                 log.warning(msg)

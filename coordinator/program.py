@@ -127,10 +127,14 @@ class EpochProgram:
 
 @dataclass(frozen=True)
 class Solution:
-    """What a formulation returns. ``x`` is None unless status is 'optimal' or 'inaccurate'.
+    """What a formulation returns. ``x`` is None unless status is 'optimal', 'inaccurate'
+    or 'deadline'.
 
     status: 'optimal', 'inaccurate' (solved to reduced accuracy), 'infeasible', 'unbounded',
-    'error'. Terms: the objective's parts at the solution.
+    'error', or 'deadline' (stopped at the decision's deadline; ``x``, where the solver had
+    one, is its last iterate: it need satisfy no constraint of the program and has no
+    terms, only the exact check can certify its step). Terms: the objective's parts at the
+    solution.
     """
 
     status: str

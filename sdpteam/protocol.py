@@ -14,8 +14,8 @@ PROTOCOL_VERSION = 3
 TERM_WINDOW = 4
 #: The controller's epoch statuses (coordinator.controller), and those a Diagnostics record
 #: may carry (plus the coordinator's refusal of reports that make no sense together).
-STATUSES: tuple[str, ...] = ("optimal", "reduced_step", "escape", "fallback_hold", "recovering",
-                             "uncertified_step", "uncertified_hold")
+STATUSES: tuple[str, ...] = ("optimal", "reduced_step", "deadline_step", "escape", "fallback_hold",
+                             "recovering", "uncertified_step", "uncertified_hold")
 DIAGNOSTIC_STATUSES: tuple[str, ...] = STATUSES + ("invalid_input",)
 #: A run's outcome (summary.json ``outcome``) and the exit code of ``sdpteam world`` and
 #: ``sdpteam run`` for it (codes 1-3 are failures of the run itself: interrupted, a stalled

@@ -252,6 +252,53 @@ def test_a_deadline_passed_before_the_refinement_still_decides():
     assert [a.kind for a in r.attempts] == ["nominal", "hold"] and r.status == "fallback_hold"
 
 
+def _iterate(step):
+    """A formulation stopped at the deadline on every program: its last iterate moves r0 by
+    ``step`` (m, along x), the others not."""
+    def form(prog):
+        x = np.zeros(prog.nvar)
+        x[0] = step
+        return Solution("deadline", x, iterations=4, message="CallbackTerminated; past the deadline")
+    return form
+
+
+@pytest.mark.parametrize("step, certified", [(0.05, True), (-0.05, True), (-0.95, True), (0.95, False)])
+def test_a_solve_stopped_at_the_deadline_is_taken_only_where_its_last_iterate_certifies(step, certified):
+    """Past the deadline the solver's last iterate is checked like any step: moved inside the
+    speed limit (0.95 m becomes the 0.1 m limit: an iterate need satisfy no constraint; an
+    'optimal' answer beyond it is refused instead), then certified by the exact checks
+    ('deadline_step', never 'optimal'), or not (r0 driven 0.1 m toward r1, to 0.28 m of it:
+    proximity and clearance fail, and holding, certified, is the decision). Ground truth: r0 and r1 stay
+    0.3 m apart, and no robot moves farther than its limit."""
+    import time
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=_iterate(step))
+    start = TeamState([[0.0, 0.0], [0.38, 0.0], [1.3, 0.0]])
+    r = ctrl.step(start, deadline=time.perf_counter() - 1.0)
+    assert r.attempts[0].kind == "nominal" and r.attempts[0].solver_status == "deadline"
+    if certified:
+        assert r.status == "deadline_step" and r.certified and r.failed == ()
+        assert r.message == "the solve stopped at the deadline; its last iterate is certified"
+        assert r.positions[0, 0] == pytest.approx(np.sign(step) * min(abs(step), 0.1), abs=1e-3)
+    else:
+        assert set(r.attempts[0].failed) >= {"proximity", "clearance"}
+        assert r.status == "fallback_hold" and r.certified
+        np.testing.assert_array_equal(r.positions, start.positions)
+    assert pair_distances(r.positions, r.positions)[0, 1] >= 0.3
+    assert (np.linalg.norm(r.positions - start.positions, axis=1) <= 0.1 + 1e-9).all()
+    assert r.terms == {} or not certified
+
+
+def test_a_recovery_whose_safety_solves_stopped_at_the_deadline_holds():
+    """Inside a tolerance, with every safety program stopped at the deadline, no solved margin
+    ranks their last iterates: the recovery holds and says that no safety step solved."""
+    ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=_iterate(-0.05))
+    r = ctrl.step(line(2, spacing=0.25))
+    assert r.status == "recovering" and not r.certified
+    assert [a.solver_status for a in r.attempts if a.kind.startswith("escape")] == ["deadline"] * 3
+    assert r.message.endswith("no safety step solved, holding")
+    np.testing.assert_array_equal(r.positions, line(2, spacing=0.25).positions)
+
+
 def test_holding_is_judged_with_the_robots_headings_and_recorded_as_such():
     """Nothing solves: holding is judged where the robots are, facing where they face (a
     target behind them fails coverage, one ahead passes), and recorded as the 'hold'

@@ -101,6 +101,41 @@ def test_a_64_robot_lattice_with_two_chasers_never_lets_them_pincer_a_robot(mode
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
+def test_a_team_whose_every_solve_stops_at_its_deadline_steps_only_where_certified(mode, monkeypatch):
+    """Real time on a slow machine, made reproducible: every solve given a deadline stops
+    after 6 interior-point iterations (Clarabel's termination callback, counted instead of
+    timed), so no program is ever solved. Twelve robots with four chasers at 0.8 x their
+    speed: the decisions step on the solver's last iterates where the exact checks certify
+    them ('deadline_step'), and no pair comes inside its tolerance at any substep (ground
+    truth); the team moves (it does not just hold)."""
+    from coordinator.core import CoordinatorCore
+    from coordinator.formulations import clarabel_direct as cd
+
+    def stopped(solver, deadline):
+        if deadline is None:
+            return solver.solve()
+        count = [0]
+
+        def stop(info):
+            count[0] += 1
+            return count[0] > 6
+        solver.set_termination_callback(stop)
+        return solver.solve()
+
+    solve = CoordinatorCore.solve
+    monkeypatch.setattr(cd, "_run_solver", stopped)
+    monkeypatch.setattr(CoordinatorCore, "solve", lambda self, epoch, deadline=None: solve(self, epoch, 1e18))
+    sc = load(classes.chase(seed=0, n=12, chasers=4, ratio=0.8, epochs=120), MODES[mode])
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, 0.95)
+    steps = [e for e in logs if e.record["status"] == "deadline_step"]
+    assert len(steps) >= 100 and all(e.record["certified"] for e in steps)
+    assert all(a.solver_status == "deadline" for e in logs for a in e.result.attempts if a.kind != "hold")
+    start = np.array(sc.initial_state().positions).mean(axis=0)
+    assert np.linalg.norm(logs[-1].substep_truth[-1][0][:, :2].mean(axis=0) - start) > 1.0
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
 @pytest.mark.parametrize("seed, speed", [(3, 1.5), (11, 2.0)])
 def test_obstacles_crossing_the_formation_faster_than_the_robots(mode, seed, speed):
     sc = load(classes.cross(seed=seed, speed=speed, crossers=6), MODES[mode])

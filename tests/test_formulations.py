@@ -411,8 +411,8 @@ def test_a_cut_loop_past_its_deadline_returns_its_point_to_the_exact_check(monke
 
 def test_a_solve_past_its_deadline_is_stopped_and_its_solver_kept():
     """Clarabel's termination callback stops a solve once the decision's deadline has passed:
-    status 'deadline', no point, counted in deadline_hits, in well under the full solve's
-    time. The solver stays in the cache (the callback is not a setting): the same program
+    status 'deadline', counted in deadline_hits, in well under the full solve's time, with
+    the solver's last iterate as the point (for the exact check only: no terms). The solver stays in the cache (the callback is not a setting): the same program
     without a deadline is then solved by a data update to the same optimum as a fresh form."""
     import dataclasses
     import time
@@ -423,7 +423,8 @@ def test_a_solve_past_its_deadline_is_stopped_and_its_solver_kept():
     prog = ctrl.program(team.state, team.obstacles)
     form = ClarabelSparse()
     late = form(dataclasses.replace(prog, deadline=time.perf_counter() - 1.0))
-    assert late.status == "deadline" and late.x is None and form.deadline_hits == 1
+    assert late.status == "deadline" and form.deadline_hits == 1
+    assert late.x.shape == (prog.nvar,) and np.isfinite(late.x).all() and late.terms == {}
     assert late.iterations == 0 and "past the deadline" in late.message
     setups = form._solvers.setups
     sol = form(prog)
@@ -433,7 +434,52 @@ def test_a_solve_past_its_deadline_is_stopped_and_its_solver_kept():
     # through the controller: nothing solved in time, and the decision says so
     res = ctrl.step(team.state, team.obstacles, deadline=time.perf_counter() - 1.0)
     assert any(a.solver_status == "deadline" for a in res.attempts)
-    assert res.status in ("fallback_hold", "uncertified_hold", "escape", "uncertified_step")
+    assert res.status in ("deadline_step", "fallback_hold", "uncertified_hold", "escape", "uncertified_step")
+
+
+def test_a_solve_stopped_late_hands_on_an_iterate_near_the_optimum(monkeypatch):
+    """The last iterate of a solve stopped by the termination callback (here after a fixed
+    number of interior-point iterations, so that the test does not depend on the machine's
+    speed) is the solver's own: the later it is stopped, the nearer the optimum, and the
+    controller takes it as 'deadline_step' where its exact checks pass, never as 'optimal'."""
+    import dataclasses
+    import time
+
+    from coordinator.formulations import clarabel_direct as cd
+
+    team = random_team(30, 6, 2)
+    ctrl = Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal,
+                      formulation=ClarabelSparse())
+    prog = ctrl.program(team.state, team.obstacles)
+    full = ClarabelSparse()(prog)
+
+    def stop_after(k):
+        def run(solver, deadline):
+            if deadline is None:
+                return solver.solve()
+            count = [0]
+
+            def stop(info):
+                count[0] += 1
+                return count[0] > k
+            solver.set_termination_callback(stop)
+            return solver.solve()
+        return run
+
+    errors = []
+    for k in (2, 6, 11):
+        monkeypatch.setattr(cd, "_run_solver", stop_after(k))
+        sol = ClarabelSparse()(dataclasses.replace(prog, deadline=time.perf_counter() + 60.0))
+        assert sol.status == "deadline" and sol.iterations == k, (k, sol)
+        errors.append(np.abs(sol.x - full.x).max())
+    assert errors[0] > errors[1] > errors[2] and errors[2] < 1e-3, errors
+    monkeypatch.setattr(cd, "_run_solver", stop_after(11))
+    res = Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal,
+                     formulation=ClarabelSparse()).step(team.state, team.obstacles,
+                                                        deadline=time.perf_counter() + 60.0)
+    assert res.status == "deadline_step" and res.certified and res.attempts[0].solver_status == "deadline"
+    assert "last iterate" in res.message
+    np.testing.assert_allclose(res.positions, team.state.positions + full.x[: 2 * 30].reshape(30, 2), atol=2e-3)
 
 
 def _constant_graph(N, edges, weight):

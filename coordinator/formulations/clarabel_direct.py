@@ -431,6 +431,13 @@ def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="",
     status = STATUS_MAP.get(sol.status, "error")
     ok = status in ("optimal", "inaccurate")
     z = np.array(sol.x) if ok else None
+    if status == "deadline":
+        # stopped at the decision's deadline: the interior-point method's last iterate, a
+        # point that satisfies nothing in particular; only the exact check can certify it
+        last = np.asarray(sol.x, float)[: prog.nvar]
+        return Solution(status=status, x=last if len(last) == prog.nvar and np.isfinite(last).all() else None,
+                        iterations=iterations, build_ms=build_ms, solve_ms=solve_ms,
+                        message=message or str(sol.status))
     terms = {}
     if ok:
         for name in ("shape", "goal"):
