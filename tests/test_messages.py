@@ -59,12 +59,12 @@ def test_round_trip(name: str) -> None:
 def test_every_message_type_has_a_sample() -> None:
     assert {type(s) for s in SAMPLES.values()} == set(m.MESSAGE_TYPES.values())
     for cls in m.MESSAGE_TYPES.values():
-        assert cls.VERSION == m.PROTOCOL_VERSION == 3 and cls.SCHEMA.startswith("sdpteam/")
+        assert cls.VERSION == m.PROTOCOL_VERSION == 4 and cls.SCHEMA.startswith("sdpteam/")
 
 
 def test_wire_format_is_a_plain_map() -> None:
     wire = msgpack.unpackb(m.encode(SAMPLES["observation"]), raw=False)
-    assert wire["schema"] == "sdpteam/observation" and wire["v"] == 3
+    assert wire["schema"] == "sdpteam/observation" and wire["v"] == 4
     assert wire["pose"] == [1.0, 2.0, math.pi / 2]
     assert wire["obstacles"] == [
         {"id": "o1", "position": [1.5, -2.0], "velocity": [0.1, 0.0], "proximity": 0.4,
@@ -82,7 +82,7 @@ def test_every_other_version_is_refused(name) -> None:
         wire["v"] = v
         with pytest.raises(ProtocolError, match=f"field 'v'"):
             m.decode(msgpack.packb(wire))
-    for v in (3.0, "3", None, [3], True):
+    for v in (4.0, "4", None, [4], True):
         wire["v"] = v
         with pytest.raises(ProtocolError, match="field 'v'"):
             m.decode(msgpack.packb(wire))
@@ -129,7 +129,7 @@ MALFORMED = [
     ("unknown-schema", "control", lambda d: _set(d, ("schema",), "sdpteam/nope"), "sdpteam/nope"),
     ("schema-not-str", "control", lambda d: _set(d, ("schema",), 3), "schema"),
     ("no-schema", "control", lambda d: _delete(d, ("schema",)), "schema"),
-    ("wrong-version", "command", lambda d: _set(d, ("v",), 4), "sdpteam/command: field 'v'"),
+    ("wrong-version", "command", lambda d: _set(d, ("v",), 5), "sdpteam/command: field 'v'"),
     ("old-version", "command", lambda d: _set(d, ("v",), 1), "unsupported version 1"),
     ("version-zero", "report", lambda d: _set(d, ("v",), 0), "unsupported version 0"),
     ("version-bool", "command", lambda d: _set(d, ("v",), True), "field 'v'"),
