@@ -23,20 +23,25 @@ The decision, in order (every candidate is checked by the same exact certificate
    re-linearized at its best step (sequential convex programming, the linearized LMIs
    being wrong far from the start): 'escape' when its step is certified;
 3. holding, when that is certified: 'fallback_hold';
-4. a bounded search over steps near the candidates and at random, checked exactly
+4. each robot that a body can reach while holding moved straight away from it at full
+   speed (:meth:`Controller._straight_out`; no solver, so also past the deadline):
+   'escape' when that certifies;
+5. a bounded search over steps near the candidates and at random, checked exactly
    ('escape' when one certifies);
 Between 1 and 2, when no rung kept the network and the team is already below its network
 threshold at the window start (split or stretched: nothing can certify connectivity this
 epoch), without a threat, the paper's program without its network LMI pulls the team back
-together ('uncertified_step', 'reconnecting', failing only the connectivity certificates);
+together ('uncertified_step', 'reconnecting', failing only the connectivity certificates;
+under a deadline this program comes before step 1, whose network LMI cannot hold);
 when no rung kept the targets covered and holding is not certified either,
 the program with a soft coverage LMI moves the team to regain them ('uncertified_step',
 're-acquiring', failing only coverage; coordinator.liveness);
-5. nothing certified: the safest candidate (contact-free for every motion within the
+6. nothing certified: the safest candidate (contact-free for every motion within the
    bounds first, then the fewest failed certificates, then the largest clearance),
    reported as 'uncertified_step' or 'uncertified_hold' with the failing certificates.
 A state that is already inside a tolerance is a recovery: the safety program steers the
-margins back up and the status is 'recovering', naming the pairs. A step is reported
+margins back up and the status is 'recovering', naming the pairs (where none solved in
+time, the robots of those pairs move straight out, if that is safer than holding). A step is reported
 certified only when every exact check holds for every motion within the bounds.
 
 Safety before connectivity: when an obstacle that moves and may turn is at the window start within
@@ -93,7 +98,9 @@ _LIMIT_SHRINK = 1.0 - 1e-9  # solved steps are clipped this far inside the speed
 @dataclass(frozen=True)
 class Attempt:
     """One candidate of the decision: a rung of the ladder ('nominal'), a variant of the
-    safety program ('escape:all', 'escape:proximity', 'escape:clearance') or 'hold'."""
+    safety program ('escape:all', 'escape:proximity', 'escape:clearance'), 'hold', the
+    straight step away from the bodies that can reach a robot, or out of a tolerance
+    ('straight_out'), or the search ('search')."""
 
     kind: str
     step_scale: float
@@ -771,9 +778,19 @@ class Controller:
 
         threat = self._threat(ep)
         keep = None if threat is None else tuple(k for k in ep.graphs if k != "network")
+        keep_net = tuple(k for k in ep.graphs if k != "network")
+        split = pre = None  # the team below its network threshold at the start; its reconnection
+        if deadline is not None and not inside and threat is None and "network" in ep.graphs:
+            # real time: a split team's reconnection (below) comes first, as under a deadline
+            # the ladder, whose network LMI no step can meet, would leave it no time
+            split = self._start_fiedler(ep)
+            if split is not None:
+                pre = run("reconnect", self._program(ep, 1.0, self._lmis(ep, 0.0, keep_net)), 1.0, 0.0)
+                if pre is not None and not pre[6]:
+                    return self._reconnected(ep, pre, split, attempts, acc, t_start)
         if not inside:
             for k, (scale, margin) in enumerate(self.ladder()):
-                if k and expired():
+                if (k or split is not None) and expired():
                     break
                 got = run("nominal", self._program(ep, scale, self._lmis(ep, margin, keep, scale=scale)),
                           scale, margin)
@@ -794,20 +811,18 @@ class Controller:
                     log.info(msg)
                     return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
                 fallbacks.append(got)
-        if not inside and threat is None and "network" in ep.graphs and not expired() \
+        if not inside and threat is None and "network" in ep.graphs and (split is not None or not expired()) \
                 and all(set(g[6]) & set(CONNECTIVITY) for g in fallbacks):
             # no rung kept the network (each failed it or was infeasible): if the team is
             # already below its network threshold at the start, no step can certify it this
             # epoch; reconnect by the paper's program without its network LMI (its formation
             # and goal terms pull the team back together), everything else certified
-            lam = self._start_fiedler(ep)
+            lam = split if split is not None else self._start_fiedler(ep)
             if lam is not None:
-                keep_net = tuple(k for k in ep.graphs if k != "network")
-                got = run("reconnect", self._program(ep, 1.0, self._lmis(ep, 0.0, keep_net)), 1.0, 0.0)
+                got = pre if split is not None else \
+                    run("reconnect", self._program(ep, 1.0, self._lmis(ep, 0.0, keep_net)), 1.0, 0.0)
                 if got is not None and not got[6]:  # it reconnects within this step
-                    return self._solved("reduced_step", ep, got, attempts, acc, t_start,
-                                        f"reconnected: from lambda_2 = {lam:.3g} at the start, "
-                                        "by the paper's program without its network LMI")
+                    return self._reconnected(ep, got, lam, attempts, acc, t_start)
                 if got is not None and set(got[6]) <= set(CONNECTIVITY):
                     msg = (f"reconnecting: the network's lambda_2 is {lam:.3g} at the start, below "
                            f"{ep.thr['network']:.3g}; the step keeps every other certificate "
@@ -874,7 +889,17 @@ class Controller:
             return self._result("fallback_hold", True, ep, hold, hold_h, hold_certs, {}, (), (),
                                 attempts, acc, t_start, None,
                                 f"no step certified ({self._reasons(attempts)}); holding is certified")
-        if not inside:  # holding is not safe either: search for a certified step
+        if not inside:  # holding is not safe either: straight away from what can reach it
+            out = self._straight_out(ep, np.flatnonzero(ep.separation.h > 0))
+            if out is not None:
+                got, movers = out
+                attempts.append(Attempt("straight_out", 1.0, 0.0, "not_run", got[6], 0, 0.0, _clearance(got[5])))
+                if not got[6]:
+                    return self._solved("escape", ep, got, attempts, acc, t_start,
+                                        f"no program's step certified, nor holding; moving "
+                                        f"{', '.join(movers[:4])} straight away is")
+                fallbacks.append(got)
+        if not inside:  # then search for a certified step
             found = self._search(ep, fallbacks + escapes, attempts, deadline)
             if found is not None:
                 return self._solved("escape", ep, found, attempts, acc, t_start,
@@ -891,6 +916,18 @@ class Controller:
                        f"raises the smallest margin to {got[1].margin:+.3f} m")
                 log.warning(msg)
                 return self._solved("recovering", ep, got, attempts, acc, t_start, msg, inside)
+            # no safety step solved (past the deadline, or none feasible): straight out, if
+            # that is safer than holding (_safety), else hold
+            names = {label for label, _ in inside}
+            out = self._straight_out(ep, [k for k, label in enumerate(ep.separation.labels) if label in names])
+            if out is not None:
+                got, movers = out
+                attempts.append(Attempt("straight_out", 1.0, 0.0, "not_run", got[6], 0, 0.0, _clearance(got[5])))
+                if _safety(got[5], got[6]) > _safety(hold_certs, hold_failed):  # pragma: no mutate (> vs >= only at a tie)
+                    msg = (f"recovering: inside the tolerance of {pairs}; no safety step solved, "
+                           f"moving {', '.join(movers[:4])} straight out")
+                    log.warning(msg)
+                    return self._solved("recovering", ep, got, attempts, acc, t_start, msg, inside)
             msg = f"recovering: inside the tolerance of {pairs}; no safety step solved, holding"
             log.warning(msg)
             return self._result("recovering", False, ep, hold, hold_h, hold_certs, {}, (), hold_failed,
@@ -911,6 +948,39 @@ class Controller:
         log.warning(msg)
         return self._result("uncertified_hold", False, ep, hold, hold_h, hold_certs, {}, (),
                             hold_failed, attempts, acc, t_start, None, msg)
+
+    def _straight_out(self, ep: _Epoch, rows):
+        """The step that moves each robot of the given separation rows straight away from the
+        other body at its full speed (along the row's normal; a robot of several rows along
+        the sum of their normals), every other robot holding, as a candidate (no program),
+        with its exact certificates; None where no robot has a direction. Needs no solver:
+        the cheap candidate when no program solved in time (a recovery's rows: its pairs
+        inside; a hold's: the rows holding violates, the pairs a body can reach)."""
+        sep, n = ep.separation, self.team.n
+        if not len(rows):
+            return None
+        away = np.asarray(sep.G[np.asarray(rows)][:, : 2 * n].sum(axis=0)).reshape(n, 2)
+        norm = np.sqrt((away * away).sum(axis=1))
+        moving = norm > 1e-9  # pragma: no mutate (> vs >= at a 1e-9 guard)
+        if not moving.any():
+            return None
+        radius = self.team.max_speed * self.dt * _LIMIT_SHRINK
+        dq = np.zeros((n, 2))
+        dq[moving] = away[moving] / norm[moving, None] * radius[moving, None]
+        pos = ep.start + dq
+        heads = None if ep.start_headings is None else ep.start_headings.copy()
+        certs = self._exact(ep, pos, heads)
+        failed = tuple(k for k, c in certs.items() if not c.passed)
+        x = np.concatenate([dq.ravel(), np.zeros(n) if heads is not None else []])
+        movers = tuple(self.team.ids[i] for i in np.flatnonzero(moving))
+        return (None, Solution("not_run", x, message=f"straight out: {', '.join(movers)}"), x, pos,
+                heads, certs, failed), movers
+
+    def _reconnected(self, ep, got, lam, attempts, acc, t_start) -> EpochResult:
+        """The record of a certified reconnection (the program without its network LMI)."""
+        return self._solved("deadline_step" if got[1].status == "deadline" else "reduced_step", ep, got,
+                            attempts, acc, t_start, f"reconnected: from lambda_2 = {lam:.3g} at the start, "
+                            "by the paper's program without its network LMI")
 
     def search_candidates(self, ep: _Epoch, solved, seed: int):
         """The steps the search tries, (n, 2) each, in order: each program step scaled by
@@ -990,6 +1060,7 @@ class Controller:
     # pragma: no mutate end
 
     def _solved(self, status, ep, got, attempts, acc, t_start, msg="", inside=()) -> EpochResult:
+        """The record of a chosen candidate (prog None: a step no program produced)."""
         prog, sol, x, pos_next, th_next, certs, failed = got
         terms = dict(sol.terms)
         if sol.alpha is not None:
@@ -997,7 +1068,7 @@ class Controller:
         if sol.coverage_t is not None:
             terms["coverage_t"] = sol.coverage_t
         return self._result(status, not failed and status in CERTIFIED_STATUSES, ep, pos_next,
-                            th_next, certs, terms, _tight(prog, x, certs), failed, attempts, acc,
+                            th_next, certs, terms, () if prog is None else _tight(prog, x, certs), failed, attempts, acc,
                             t_start, sol.alpha, msg, inside, sol.margin)
 
     def _name_only(self, obstacles, targets) -> str:

@@ -288,15 +288,19 @@ def test_a_solve_stopped_at_the_deadline_is_taken_only_where_its_last_iterate_ce
     assert r.terms == {} or not certified
 
 
-def test_a_recovery_whose_safety_solves_stopped_at_the_deadline_holds():
+def test_a_recovery_whose_safety_solves_stopped_at_the_deadline_moves_straight_out():
     """Inside a tolerance, with every safety program stopped at the deadline, no solved margin
-    ranks their last iterates: the recovery holds and says that no safety step solved."""
+    ranks their last iterates: the recovery says that no safety step solved and moves both
+    robots of the pair straight apart at full speed (0.25 m becomes 0.45 m, out of the 0.3 m
+    tolerance), which is safer than holding inside it."""
     ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=_iterate(-0.05))
     r = ctrl.step(line(2, spacing=0.25))
     assert r.status == "recovering" and not r.certified
     assert [a.solver_status for a in r.attempts if a.kind.startswith("escape")] == ["deadline"] * 3
-    assert r.message.endswith("no safety step solved, holding")
-    np.testing.assert_array_equal(r.positions, line(2, spacing=0.25).positions)
+    assert r.message.endswith("no safety step solved, moving r0, r1 straight out")
+    np.testing.assert_allclose(r.positions, [[-0.1, 0.0], [0.35, 0.0]], atol=1e-9)
+    assert pair_distances(r.positions, r.positions)[0, 1] >= 0.3
+    assert r.attempts[-1].kind == "straight_out" and r.attempts[-1].failed == r.failed
 
 
 def test_holding_is_judged_with_the_robots_headings_and_recorded_as_such():
@@ -396,28 +400,43 @@ def test_no_rung_is_accepted_without_its_certificate():
     assert np.linalg.norm(r.positions[0] - r.positions[1]) >= 0.3
 
 
+def _no_straight_out(ctrl):
+    """The controller without its straight-out candidate (to reach what comes after it)."""
+    ctrl._straight_out = lambda ep, rows: None
+    return ctrl
+
+
 def test_a_certified_escape_is_taken_before_holding():
     """A chaser at 0.8 m/s (robots 1 m/s) is 0.35 m from r0; every nominal rung is
-    infeasible. Holding would let it in; the safety program's step away is certified."""
+    infeasible. Holding would let it in; the safety program's step away is certified. With
+    no program at all, r0 moving straight away from the chaser is certified (no solver,
+    also past the deadline); without that candidate the search finds a step, and past the
+    deadline the hold stands."""
+    import time
     chaser = Obstacles(("c",), [[-0.35, 0.0]], [[0.8, 0.0]], [0.3], [0.8], [np.inf])
     no_search = ControllerParams(network_offset=0.8, search_budget=0)
-    nothing = Controller(team(3), None, no_search, 0.1, goal=Goal([-5, 0]),
-                         formulation=lambda prog: Solution("infeasible", None))
+    for deadline in (None, time.perf_counter() - 1.0):
+        away = Controller(team(3), None, no_search, 0.1, goal=Goal([-5, 0]),
+                          formulation=lambda prog: Solution("infeasible", None)).step(line(3), chaser, deadline=deadline)
+        assert away.status == "escape" and away.certified and away.attempts[-1].kind == "straight_out"
+        assert away.message == "no program's step certified, nor holding; moving r0 straight away is"
+        np.testing.assert_allclose(away.velocities, [[1.0, 0.0], [0.0, 0.0], [0.0, 0.0]], atol=1e-8)
+    nothing = _no_straight_out(Controller(team(3), None, no_search, 0.1, goal=Goal([-5, 0]),
+                                          formulation=lambda prog: Solution("infeasible", None)))
     held = nothing.step(line(3), chaser)
     assert held.status == "uncertified_hold" and "clearance" in held.failed  # holding is not safe
     assert held.certified is False and len(held.failed) >= 2
     assert held.message.endswith("; holding fails " + ", ".join(
         f"{k} ({held.certificates[k].value:.4g} < {held.certificates[k].threshold:.4g})" for k in held.failed))
     # with no program at all, the search still finds a certified step away
-    searched = Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]),
-                          formulation=lambda prog: Solution("infeasible", None)).step(line(3), chaser)
+    searched = _no_straight_out(Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]),
+                                           formulation=lambda prog: Solution("infeasible", None))).step(line(3), chaser)
     assert searched.status == "escape" and searched.certified
     assert searched.attempts[-1].kind == "search" and searched.velocities[0, 0] > 0
     assert searched.message == "no program's step certified, nor holding; a searched step is"
     # past the deadline the search checks no candidate: the hold stands, uncertified
-    import time
-    late = Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]),
-                      formulation=lambda prog: Solution("infeasible", None))
+    late = _no_straight_out(Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]),
+                                       formulation=lambda prog: Solution("infeasible", None)))
     r = late.step(line(3), chaser, deadline=time.perf_counter() - 1.0)
     assert r.status == "uncertified_hold" and r.attempts[-1].kind == "search"
     assert (r.attempts[-1].solver_status, r.attempts[-1].iterations) == ("not_found", 0)
@@ -551,14 +570,15 @@ class FastOnly:
 
 
 def test_the_search_never_returns_a_step_beyond_the_limits(monkeypatch):
-    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]), formulation=FastOnly())
+    ctrl = _no_straight_out(Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]), formulation=FastOnly()))
     chaser = Obstacles(("c",), [[-0.35, 0.0]], [[0.8, 0.0]], [0.3], [0.8], [np.inf])
     too_far = lambda ep, solved, seed=0: iter([np.full((3, 2), 0.2)] * 5)  # 0.28 m > 0.1 m
     monkeypatch.setattr(ctrl, "search_candidates", too_far)
     r = ctrl.step(line(3), chaser)
     assert r.attempts[-1].kind == "search" and r.attempts[-1].solver_status == "not_found"
     assert r.status == "uncertified_hold"
-    found = Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]), formulation=FastOnly()).step(line(3), chaser)
+    found = _no_straight_out(Controller(team(3), None, PARAMS, 0.1, goal=Goal([-5, 0]),
+                                        formulation=FastOnly())).step(line(3), chaser)
     assert found.status == "escape" and (np.linalg.norm(found.velocities, axis=1) <= 1.0).all()
     # the largest clearance among the certified candidates is taken
     best = found.certificates["clearance"].value
@@ -1610,19 +1630,42 @@ def test_a_recovery_past_its_deadline_runs_no_program_and_says_so():
     r = ctrl.step(line(2, spacing=0.25), deadline=time.perf_counter() - 1.0)  # 0.25 m < 0.3 m: inside
     assert r.status == "recovering" and r.inside
     assert r.solver_status == "not_run" and r.iterations == 0 and r.solve_ms == 0.0
-    assert r.message == "recovering: inside the tolerance of r0-r1 (-0.050 m); no safety step solved, holding"
-    assert r.certified is False and r.terms == {} and r.tight == () and r.failed
+    # the pair moves straight apart at full speed, out of its tolerance (safer than holding)
+    assert r.message == ("recovering: inside the tolerance of r0-r1 (-0.050 m); no safety step solved, "
+                         "moving r0, r1 straight out")
+    np.testing.assert_allclose(r.positions, [[-0.1, 0.0], [0.35, 0.0]], atol=1e-9)
+    # (the swept clearance fails: the step starts inside; the end is clear)
+    assert [a.kind for a in r.attempts] == ["hold", "straight_out"] and r.attempts[1].failed == ("clearance",)
+    assert r.certified is False and r.terms == {} and r.tight == () and r.failed == ("clearance",)
     assert r.failed == tuple(k for k, c in r.certificates.items() if not c.passed)
-    # five pairs inside: the first four are named
+    # five pairs inside: the first four are named; the inner robots' pushes cancel, so the
+    # pairs between them stay as deep inside, no safer than holding, and the team holds
     r = Controller(team(6), None, PARAMS, 0.1).step(line(6, spacing=0.25), deadline=time.perf_counter() - 1.0)
     assert len(r.inside) == 5
     named = ", ".join(f"{a} (-0.050 m)" for a, _ in r.inside[:4])
     assert r.message == f"recovering: inside the tolerance of {named}; no safety step solved, holding"
+    np.testing.assert_array_equal(r.positions, line(6, spacing=0.25).positions)
+    assert r.attempts[-1].kind == "straight_out" and r.failed
     # robots with headings hold them
     r = _watchers().step(TeamState([[0.0, 0.0], [0.25, 0.0]], [0.2, -0.4]), None, Targets(("t",), [[3.0, 0.0]]),
                          deadline=time.perf_counter() - 1.0)
     assert r.status == "recovering"
     np.testing.assert_allclose(r.headings, [0.2, -0.4], atol=1e-12)
+
+
+def test_a_recovery_past_its_deadline_moves_a_robot_straight_out_of_a_static_obstacle():
+    """Ground truth: r1 is 0.25 m from a static obstacle (tolerance 0.3 m) and r0 1 m behind
+    it; past the deadline no program runs, and r1 moves straight away from the obstacle at
+    full speed (0.35 m from it, outside), r0 holding. Before, the team held inside for as
+    long as the decisions stayed late."""
+    import time
+    ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]))
+    obstacle = Obstacles(("s0",), [[1.0, 0.25]], [[0.0, 0.0]], [0.3], max_speed=[0.0])
+    r = ctrl.step(line(2), obstacle, deadline=time.perf_counter() - 1.0)
+    assert r.status == "recovering" and [a for a, _ in r.inside] == ["r1-s0"]
+    assert r.message.endswith("no safety step solved, moving r1 straight out")
+    np.testing.assert_allclose(r.positions, [[0.0, 0.0], [1.0, -0.1]], atol=1e-9)
+    assert np.linalg.norm(r.positions[1] - [1.0, 0.25]) >= 0.3
 
 
 def test_a_recovery_takes_the_first_safety_variant_within_a_centimetre_of_the_best_margin():
@@ -1748,6 +1791,35 @@ def test_a_split_team_reconnects_instead_of_holding():
     # a team whose start is connected never takes a reconnecting step
     ok = ctrl.step(line(4))
     assert ok.certified and not any(a.kind == "reconnect" for a in ok.attempts)
+
+
+def test_in_real_time_a_split_team_solves_its_reconnection_first():
+    """Under a deadline, a team below its network threshold at the start solves the
+    reconnecting program before the ladder, whose network LMI no step can meet: past the
+    deadline (the formulation here answers as if in time) the reconnection is still made,
+    and no rung is tried. A straggler near enough reconnects certified ('reduced_step',
+    or 'deadline_step' for an iterate the deadline stopped); in lockstep (no deadline) the
+    ladder still comes first."""
+    import time
+    ctrl = Controller(team(4), line(4).positions, PARAMS, 0.1, goal=Goal([5.0, 0.0]))
+    solve = ctrl.formulation
+    ctrl.formulation = lambda prog: solve(dataclasses.replace(prog, deadline=None))
+    far = TeamState([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [6.2, 0.0]])
+    r = ctrl.step(far, deadline=time.perf_counter() - 1.0)
+    assert [a.kind for a in r.attempts[:1]] == ["reconnect"] and "nominal" not in [a.kind for a in r.attempts]
+    assert r.status == "uncertified_step" and r.message.startswith("reconnecting: the network's lambda_2 is ")
+    assert set(r.failed) <= {"network", "range_links"} and r.certificates["clearance"].passed
+    assert r.positions[3, 0] - r.positions[2, 0] < 4.2 - 0.05  # the straggler and the team close in
+    near = ctrl.step(TeamState([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [4.7, 0.0]]), deadline=time.perf_counter() - 1.0)
+    assert [a.kind for a in near.attempts] == ["reconnect"]
+    assert near.status == "reduced_step" and near.certified and near.message.startswith("reconnected: from lambda_2 = ")
+    iterate = Controller(team(4), line(4).positions, PARAMS, 0.1, goal=Goal([5.0, 0.0]),
+                         formulation=lambda prog: dataclasses.replace(solve(dataclasses.replace(prog, deadline=None)),
+                                                                      status="deadline"))
+    late = iterate.step(TeamState([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0], [4.7, 0.0]]), deadline=time.perf_counter() - 1.0)
+    assert late.status == "deadline_step" and late.certified and late.message.startswith("reconnected")
+    lockstep = ctrl.step(far)
+    assert lockstep.attempts[0].kind == "nominal" and lockstep.message.startswith("reconnecting")
 
 
 def test_reconnecting_never_trades_a_safety_certificate():
