@@ -20,6 +20,23 @@ def pytest_collection_modifyitems(config, items):
             item.add_marker(pytest.mark.realtime)
 
 
+def stopped_after(k: int):
+    """A stand-in for clarabel_direct._run_solver: a solve given a deadline stops after ``k``
+    interior-point iterations (Clarabel's termination callback, counted instead of timed,
+    so that a test of what a deadline does does not depend on the machine's speed)."""
+    def run(solver, deadline):
+        if deadline is None:
+            return solver.solve()
+        count = [0]
+
+        def stop(info):
+            count[0] += 1
+            return count[0] > k
+        solver.set_termination_callback(stop)
+        return solver.solve()
+    return run
+
+
 def pair_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
 

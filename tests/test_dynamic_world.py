@@ -19,7 +19,7 @@ import pytest
 from sdpteam import classes, inprocess, scenario
 from sdpteam.inprocess import Fault
 
-from .conftest import pair_distances
+from .conftest import pair_distances, stopped_after
 
 MODES = {"lockstep": None, "latency": 0.05}
 
@@ -111,19 +111,8 @@ def test_a_team_whose_every_solve_stops_at_its_deadline_steps_only_where_certifi
     from coordinator.core import CoordinatorCore
     from coordinator.formulations import clarabel_direct as cd
 
-    def stopped(solver, deadline):
-        if deadline is None:
-            return solver.solve()
-        count = [0]
-
-        def stop(info):
-            count[0] += 1
-            return count[0] > 6
-        solver.set_termination_callback(stop)
-        return solver.solve()
-
     solve = CoordinatorCore.solve
-    monkeypatch.setattr(cd, "_run_solver", stopped)
+    monkeypatch.setattr(cd, "_run_solver", stopped_after(6))
     monkeypatch.setattr(CoordinatorCore, "solve", lambda self, epoch, deadline=None: solve(self, epoch, 1e18))
     sc = load(classes.chase(seed=0, n=12, chasers=4, ratio=0.8, epochs=120), MODES[mode])
     logs = inprocess.run(sc, keep_substeps=True)

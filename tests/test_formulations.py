@@ -447,33 +447,22 @@ def test_a_solve_stopped_late_hands_on_an_iterate_near_the_optimum(monkeypatch):
 
     from coordinator.formulations import clarabel_direct as cd
 
+    from .conftest import stopped_after
+
     team = random_team(30, 6, 2)
     ctrl = Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal,
                       formulation=ClarabelSparse())
     prog = ctrl.program(team.state, team.obstacles)
     full = ClarabelSparse()(prog)
 
-    def stop_after(k):
-        def run(solver, deadline):
-            if deadline is None:
-                return solver.solve()
-            count = [0]
-
-            def stop(info):
-                count[0] += 1
-                return count[0] > k
-            solver.set_termination_callback(stop)
-            return solver.solve()
-        return run
-
     errors = []
     for k in (2, 6, 11):
-        monkeypatch.setattr(cd, "_run_solver", stop_after(k))
+        monkeypatch.setattr(cd, "_run_solver", stopped_after(k))
         sol = ClarabelSparse()(dataclasses.replace(prog, deadline=time.perf_counter() + 60.0))
         assert sol.status == "deadline" and sol.iterations == k, (k, sol)
         errors.append(np.abs(sol.x - full.x).max())
     assert errors[0] > errors[1] > errors[2] and errors[2] < 1e-3, errors
-    monkeypatch.setattr(cd, "_run_solver", stop_after(11))
+    monkeypatch.setattr(cd, "_run_solver", stopped_after(11))
     res = Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal,
                      formulation=ClarabelSparse()).step(team.state, team.obstacles,
                                                         deadline=time.perf_counter() + 60.0)
