@@ -306,11 +306,18 @@ class Liveness:
         if not blocked:
             return formation
         target = slots.copy()
+        apart = self.robot_tol + SHRINK_SPACING
         for i in blocked:
-            # a metre along the way to the point of its route it sees (distinct robots keep
-            # distinct places)
+            # a metre along the way to the point of its route it sees; robots whose ways end
+            # at one point (within a metre of the same vertex) go half as far, or stay, so that
+            # no two places come within the tolerance of each other (nor coincide)
             way = route.waypoint(q[i], self.params.lookahead) - q[i]
-            target[i] = q[i] + way * min(1.0, STRAGGLER_PULL / max(float(np.linalg.norm(way)), 1e-9))
+            way = way * min(1.0, STRAGGLER_PULL / max(float(np.linalg.norm(way)), 1e-9))
+            others = np.delete(target, i, axis=0)
+            for f in (1.0, 0.5, 0.0):
+                target[i] = q[i] + f * way
+                if np.sqrt(((others - target[i]) ** 2).sum(axis=1)).min(initial=np.inf) >= apart:
+                    break
         self.stragglers = tuple(ids[i] for i in blocked)
         return ((target - target.mean(axis=0)) @ rot / scale, theta, scale, scale)
 

@@ -505,6 +505,31 @@ def test_a_robot_left_behind_a_wall_is_led_along_its_own_route():
     assert lv2.stragglers == ()
 
 
+def test_robots_left_behind_whose_routes_end_at_one_point_keep_distinct_places(monkeypatch):
+    """Two stragglers within a metre of the same point of their routes (here every route's
+    visible point is made that one point) used to be given that point as their place: the
+    formation had two coinciding points and the coordinator refused it (seen with 100
+    robots: 'shape: points 47 and 58 coincide'). Their places now stay apart by more than
+    the tolerance, and the formation is valid."""
+    from coordinator.model import Obstacles
+    from coordinator.route import Route
+    from coordinator.shape import validate_shape
+    lv, sc = _liveness(classes.gap(seed=0, width=0.8))
+    wall = np.array([o.position for o in sc.obstacles])
+    q = np.array(sc.shape) + [9.0, 0.0]
+    q[3] = [wall[0, 0] - 0.6, 0.0]
+    q[4] = [wall[0, 0] - 0.6, -0.7]
+    point = np.array([wall[0, 0] - 0.2, -0.35])  # within a metre of both
+    monkeypatch.setattr(Route, "waypoint", lambda self, p, lookahead, margin=0.0, keep=0.0: point.copy())
+    plan = lv.plan(sc.robot_ids, q, Obstacles())
+    assert set(lv.stragglers) == {sc.robot_ids[3], sc.robot_ids[4]}
+    shape, theta, cap, floor = plan.formation
+    validate_shape(shape, len(q))
+    rot = np.array([[np.cos(theta), -np.sin(theta)], [np.sin(theta), np.cos(theta)]])
+    places = shape @ rot.T * cap
+    assert np.linalg.norm(places[3] - places[4]) >= 0.3 + 0.2 - 1e-9
+
+
 def test_an_invalid_liveness_formation_never_stops_the_team(monkeypatch):
     """The coordinator uses the scenario's shape when the layer's formation is refused."""
     from coordinator.core import CoordinatorCore
