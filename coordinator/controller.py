@@ -777,8 +777,8 @@ class Controller:
             return prog, sol, x, pos_next, th_next, certs, failed
 
         threat = self._threat(ep)
-        keep = None if threat is None else tuple(k for k in ep.graphs if k != "network")
         keep_net = tuple(k for k in ep.graphs if k != "network")
+        keep = None if threat is None else keep_net
         split = pre = None  # the team below its network threshold at the start; its reconnection
         if deadline is not None and not inside and threat is None and "network" in ep.graphs:
             # real time: a split team's reconnection (below) comes first, as under a deadline
