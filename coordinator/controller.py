@@ -69,7 +69,7 @@ import scipy.sparse as sp
 
 from . import certificates as cert
 from .certificates import Certificate, TeamArrays, ValidationReport
-from .graphs import cross_pairs_within, wrap_angle
+from .graphs import cross_pairs_within, pairs_within, wrap_angle
 from .model import ControllerParams, Goal, Obstacles, RobotSpec, Targets, TeamState, as_array
 from .program import LMI, EpochProgram, ShapeTerm, Solution
 from .reach import discs
@@ -923,7 +923,9 @@ class Controller:
             if out is not None:
                 got, movers = out
                 attempts.append(Attempt("straight_out", 1.0, 0.0, "not_run", got[6], 0, 0.0, _clearance(got[5])))
-                if _safety(got[5], got[6]) > _safety(hold_certs, hold_failed):  # pragma: no mutate (> vs >= only at a tie)
+                # (the swept checks cannot rank steps from inside a tolerance: their minimum
+                # includes the start; the margins where the step ends can)
+                if self._end_margin(ep, got[3]) > self._end_margin(ep, hold):  # pragma: no mutate (> vs >= only at a tie)
                     msg = (f"recovering: inside the tolerance of {pairs}; no safety step solved, "
                            f"moving {', '.join(movers[:4])} straight out")
                     log.warning(msg)
@@ -975,6 +977,29 @@ class Controller:
         movers = tuple(self.team.ids[i] for i in np.flatnonzero(moving))
         return (None, Solution("not_run", x, message=f"straight out: {', '.join(movers)}"), x, pos,
                 heads, certs, failed), movers
+
+    def _end_margin(self, ep: _Epoch, pos: np.ndarray) -> float:
+        """The smallest margin (m) at the end of the window of the robots at ``pos``: each
+        robot-robot pair's distance less its tolerance, and each robot's distance to every
+        place an obstacle can then be (its reach disc) less their tolerance; +inf with none."""
+        team = self.team
+        worst = np.inf
+        p = team.proximity
+        reach = float(p.max(initial=0.0)) + 1.0
+        if team.n >= 2:
+            pr = pairs_within(pos, reach)
+            if len(pr):
+                i, j = pr[:, 0], pr[:, 1]
+                d = np.sqrt(((pos[i] - pos[j]) ** 2).sum(axis=1))
+                worst = min(worst, float((d - np.maximum(p[i], p[j])).min()))
+        if len(ep.obs_centre):
+            radius = reach + float(ep.obs_radius.max()) + float(ep.obstacles.proximity.max())
+            pr = cross_pairs_within(pos, ep.obs_centre, radius)
+            if len(pr):
+                i, k = pr[:, 0], pr[:, 1]
+                d = np.sqrt(((pos[i] - ep.obs_centre[k]) ** 2).sum(axis=1)) - ep.obs_radius[k]
+                worst = min(worst, float((d - np.maximum(p[i], ep.obstacles.proximity[k])).min()))
+        return worst
 
     def _reconnected(self, ep, got, lam, attempts, acc, t_start) -> EpochResult:
         """The record of a certified reconnection (the program without its network LMI)."""

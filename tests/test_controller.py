@@ -1668,6 +1668,32 @@ def test_a_recovery_past_its_deadline_moves_a_robot_straight_out_of_a_static_obs
     assert np.linalg.norm(r.positions[1] - [1.0, 0.25]) >= 0.3
 
 
+def test_a_late_recovery_ranks_its_steps_by_the_margins_where_they_end():
+    """The swept checks cannot rank steps from inside a tolerance (their minimum includes
+    the start), so a late recovery compares the smallest margin where a step ends: each
+    robot pair's distance less its tolerance, each robot's distance to an obstacle's reach
+    disc less theirs (recomputed here by hand). A chaser at 0.5 m/s, 0.2 s of reach."""
+    ctrl = Controller(team(3), None, PARAMS, 0.2, goal=Goal([3, 0]))
+    chaser = Obstacles(("c",), [[2.0, 1.0]], [[0.0, 0.0]], [0.3], max_speed=[0.5], max_accel=[np.inf])
+    ep = _epoch(ctrl, TeamState([[0.0, 0.0], [0.25, 0.0], [2.0, 0.0]]), chaser)
+    assert ctrl._end_margin(ep, ep.start) == pytest.approx(0.25 - 0.3)
+    apart = np.array([[-0.2, 0.0], [0.45, 0.0], [2.0, 0.5]])
+    # r0-r1 is out (0.65 m apart); r2 is now the closest: 0.5 m from the chaser, whose disc
+    # reaches 0.1 m
+    assert ctrl._end_margin(ep, apart) == pytest.approx(0.5 - 0.5 * 0.2 - 0.3)
+    assert ctrl._end_margin(ep, apart[[0, 1, 1]] + [[0, 0], [0, 0], [0, 5.0]]) == pytest.approx(0.65 - 0.3)
+    lone = Controller(team(1), None, PARAMS, 0.2, goal=Goal([3, 0]))
+    assert lone._end_margin(_epoch(lone, TeamState([[0.0, 0.0]])), np.zeros((1, 2))) == np.inf
+    # where every exact check ranks the hold and the step out alike (here made to return the
+    # same failing certificates for any step), the step out is taken for its end margins
+    import time
+    same = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]))
+    same._exact = lambda ep, pos, heads: {"clearance": Certificate("clearance", -0.05, 0.0),
+                                          "proximity": Certificate("proximity", 0.5, 1.0)}
+    r = same.step(line(2, spacing=0.25), deadline=time.perf_counter() - 1.0)
+    assert r.message.endswith("no safety step solved, moving r0, r1 straight out")
+
+
 def test_a_recovery_takes_the_first_safety_variant_within_a_centimetre_of_the_best_margin():
     """Recovering, the safety program's variants ('all', 'proximity', 'clearance') here
     reach margins 0.1, 0.5 and 0.505 m: the first within 1 cm of the best is taken (it
