@@ -890,10 +890,9 @@ class Controller:
                                 attempts, acc, t_start, None,
                                 f"no step certified ({self._reasons(attempts)}); holding is certified")
         if not inside:  # holding is not safe either: straight away from what can reach it
-            out = self._straight_out(ep, np.flatnonzero(ep.separation.h > 0))
+            out = self._straight_out(ep, np.flatnonzero(ep.separation.h > 0), attempts)
             if out is not None:
                 got, movers = out
-                attempts.append(Attempt("straight_out", 1.0, 0.0, "not_run", got[6], 0, 0.0, _clearance(got[5])))
                 if not got[6]:
                     return self._solved("escape", ep, got, attempts, acc, t_start,
                                         f"no program's step certified, nor holding; moving "
@@ -919,10 +918,10 @@ class Controller:
             # no safety step solved (past the deadline, or none feasible): straight out, if
             # that is safer than holding (_safety), else hold
             names = {label for label, _ in inside}
-            out = self._straight_out(ep, [k for k, label in enumerate(ep.separation.labels) if label in names])
+            out = self._straight_out(ep, [k for k, label in enumerate(ep.separation.labels) if label in names],
+                                     attempts)
             if out is not None:
                 got, movers = out
-                attempts.append(Attempt("straight_out", 1.0, 0.0, "not_run", got[6], 0, 0.0, _clearance(got[5])))
                 # (the swept checks cannot rank steps from inside a tolerance: their minimum
                 # includes the start; the margins where the step ends can)
                 if self._end_margin(ep, got[3]) > self._end_margin(ep, hold):  # pragma: no mutate (> vs >= only at a tie)
@@ -951,13 +950,14 @@ class Controller:
         return self._result("uncertified_hold", False, ep, hold, hold_h, hold_certs, {}, (),
                             hold_failed, attempts, acc, t_start, None, msg)
 
-    def _straight_out(self, ep: _Epoch, rows):
+    def _straight_out(self, ep: _Epoch, rows, attempts: list):
         """The step that moves each robot of the given separation rows straight away from the
         other body at its full speed (along the row's normal; a robot of several rows along
         the sum of their normals), every other robot holding, as a candidate (no program),
         with its exact certificates; None where no robot has a direction. Needs no solver:
         the cheap candidate when no program solved in time (a recovery's rows: its pairs
-        inside; a hold's: the rows holding violates, the pairs a body can reach)."""
+        inside; a hold's: the rows holding violates, the pairs a body can reach). Recorded
+        in ``attempts`` as 'straight_out'."""
         sep, n = ep.separation, self.team.n
         if not len(rows):
             return None
@@ -975,6 +975,7 @@ class Controller:
         failed = tuple(k for k, c in certs.items() if not c.passed)
         x = np.concatenate([dq.ravel(), np.zeros(n) if heads is not None else []])
         movers = tuple(self.team.ids[i] for i in np.flatnonzero(moving))
+        attempts.append(Attempt("straight_out", 1.0, 0.0, "not_run", failed, 0, 0.0, _clearance(certs)))
         return (None, Solution("not_run", x, message=f"straight out: {', '.join(movers)}"), x, pos,
                 heads, certs, failed), movers
 

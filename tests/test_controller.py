@@ -402,7 +402,7 @@ def test_no_rung_is_accepted_without_its_certificate():
 
 def _no_straight_out(ctrl):
     """The controller without its straight-out candidate (to reach what comes after it)."""
-    ctrl._straight_out = lambda ep, rows: None
+    ctrl._straight_out = lambda ep, rows, attempts: None
     return ctrl
 
 
