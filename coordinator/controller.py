@@ -788,10 +788,26 @@ class Controller:
                 pre = run("reconnect", self._program(ep, 1.0, self._lmis(ep, 0.0, keep_net)), 1.0, 0.0)
                 if pre is not None and not pre[6]:
                     return self._reconnected(ep, pre, split, attempts, acc, t_start)
+        escapes = []
+        early = None  # real time, under a threat: the safety program's variant run early
         if not inside:
             for k, (scale, margin) in enumerate(self.ladder()):
                 if (k or split is not None) and expired():
                     break
+                if k == 1 and deadline is not None and threat is not None:
+                    # the full step failed with an obstacle closing in: under a deadline the
+                    # further rungs could leave no time for the safety program, so it comes
+                    # first (lockstep keeps the ladder's order), as its variant without LMIs:
+                    # a crowd pressed by a chaser can make the linearized proximity LMI
+                    # infeasible, and this one always solves
+                    early = ESCAPE_VARIANTS[-1]
+                    got = run(f"escape:{early[0]}", self._escape_program(ep, early[1]), 1.0, 0.0)
+                    if got is not None:
+                        if not got[6]:
+                            return self._solved("escape", ep, got, attempts, acc, t_start)
+                        escapes.append(got)
+                    if expired():
+                        break
                 got = run("nominal", self._program(ep, scale, self._lmis(ep, margin, keep, scale=scale)),
                           scale, margin)
                 if got is None:
@@ -849,10 +865,11 @@ class Controller:
                     return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
                 if got is not None:
                     fallbacks.append(got)
-        escapes = []
         for name, keep in ESCAPE_VARIANTS:
             if keep is None and len(ep.graphs) <= 1 and "proximity" in ep.graphs:
                 continue  # 'all' would be 'proximity'
+            if (name, keep) == early:
+                continue  # (already solved, above)
             if expired():
                 break
             got = run(f"escape:{name}", self._escape_program(ep, keep), 1.0, 0.0)

@@ -37,6 +37,34 @@ def stopped_after(k: int):
     return run
 
 
+def time_for(monkeypatch, solves: int) -> None:
+    """Every decision the coordinator makes has time for ``solves`` programs, counted
+    instead of timed: the controller's clock (coordinator.controller.time) is made to
+    advance by one per formulation call and by nothing else, and each decision's deadline
+    is ``solves`` - 0.5 after it starts. The solves themselves run to the end (their own
+    deadline is dropped). A loaded machine in real time, made reproducible."""
+    import dataclasses
+    import types
+
+    import coordinator.controller as controller
+    from coordinator.core import CoordinatorCore
+
+    clock = [0.0]
+    monkeypatch.setattr(controller, "time", types.SimpleNamespace(perf_counter=lambda: clock[0]))
+    solve = CoordinatorCore.solve
+
+    def timed(self, epoch, deadline=None):
+        f = self.controller.formulation
+        if not getattr(f, "counted", False):
+            def counted(prog, f=f):
+                clock[0] += 1.0
+                return f(dataclasses.replace(prog, deadline=None))
+            counted.counted = True
+            self.controller.formulation = counted
+        return solve(self, epoch, clock[0] + solves - 0.5)
+    monkeypatch.setattr(CoordinatorCore, "solve", timed)
+
+
 def pair_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
 

@@ -1848,6 +1848,40 @@ def test_in_real_time_a_split_team_solves_its_reconnection_first():
     assert lockstep.attempts[0].kind == "nominal" and lockstep.message.startswith("reconnecting")
 
 
+@pytest.mark.parametrize("chaser_speed", [0.8, 0.0])
+def test_in_real_time_under_a_threat_the_safety_program_follows_the_full_step(chaser_speed):
+    """Under a deadline, once the full step fails with an obstacle closing in (a threat),
+    the safety program without LMIs ('escape:clearance', which always solves) is solved
+    before the ladder's further rungs, which could leave it no time; its certified step is
+    taken. Here every nominal program
+    is made infeasible and the deadline is far off. In lockstep (no deadline), or without
+    a threat (a mover that cannot turn), the ladder keeps its order."""
+    import time
+    ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 0]))
+    solve = ctrl.formulation
+    ctrl.formulation = lambda prog: (solve(prog) if prog.maximize_margin
+                                     else Solution("infeasible", None, message="made infeasible"))
+    chaser = Obstacles(("c",), [[1.0, 0.45]], [[0.0, 0.0]], [0.3], [chaser_speed],
+                       [np.inf if chaser_speed else 0.0])
+    rungs = len(ctrl.ladder())
+    r = ctrl.step(line(3), chaser, deadline=time.perf_counter() + 60.0)
+    kinds = [a.kind for a in r.attempts]
+    if chaser_speed:
+        assert kinds == ["nominal", "escape:clearance"], kinds
+        assert r.status == "escape" and r.certified
+    else:
+        assert kinds[:rungs] == ["nominal"] * rungs and kinds[rungs] == "escape:all", kinds
+    lockstep = ctrl.step(line(3), chaser)
+    kinds = [a.kind for a in lockstep.attempts]
+    assert kinds[:rungs] == ["nominal"] * rungs and kinds[rungs] == "escape:all", kinds
+    if chaser_speed:  # the variant solved early and failed is not solved again
+        ctrl.formulation = lambda prog: (solve(prog) if prog.maximize_margin and prog.lmis
+                                         else Solution("infeasible", None, message="made infeasible"))
+        kinds = [a.kind for a in ctrl.step(line(3), chaser, deadline=time.perf_counter() + 60.0).attempts]
+        assert kinds[:3] == ["nominal", "escape:clearance", "nominal"], kinds
+        assert kinds.count("escape:clearance") == 1 and "escape:all" in kinds, kinds
+
+
 def test_reconnecting_never_trades_a_safety_certificate():
     """A split team whose reconnecting step fails a safety certificate does not take it as
     'reconnecting': here the formulation is made to answer the reconnecting program (the

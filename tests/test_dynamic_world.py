@@ -19,7 +19,7 @@ import pytest
 from sdpteam import classes, inprocess, scenario
 from sdpteam.inprocess import Fault
 
-from .conftest import pair_distances, stopped_after
+from .conftest import pair_distances, stopped_after, time_for
 
 MODES = {"lockstep": None, "latency": 0.05}
 
@@ -122,6 +122,30 @@ def test_a_team_whose_every_solve_stops_at_its_deadline_steps_only_where_certifi
     assert all(a.solver_status == "deadline" for e in logs for a in e.result.attempts if a.kind != "hold")
     start = np.array(sc.initial_state().positions).mean(axis=0)
     assert np.linalg.norm(logs[-1].substep_truth[-1][0][:, :2].mean(axis=0) - start) > 1.0
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
+@pytest.mark.parametrize("which, seed, solves", [("chase", 5, 3), ("lattice", 1, 3)])
+def test_a_team_whose_decisions_have_time_for_few_programs_keeps_clear(mode, which, seed, solves, monkeypatch):
+    """Real time on a loaded machine, made reproducible (conftest.time_for): each decision
+    has time for three programs. Against obstacles that chase the robots at 0.8 x their
+    speed (12 robots with 4 chasers; 64 with 2), with the real-time scenarios' two late
+    windows, no pair comes inside its tolerance at any substep (ground truth), and no epoch
+    with a contact is certified. With the ladder's rungs first these had 76 contacts (the
+    chase, 80 ms latency) and 34 (the lattice, 50 ms): the full step failed with an obstacle
+    closing in, the further rungs were infeasible too, and the safety program never got its
+    turn."""
+    time_for(monkeypatch, solves)
+    if which == "chase":
+        text = classes.chase(seed=seed, n=12, chasers=4, epochs=200, mode="realtime")
+    else:
+        text = classes.lattice(seed=seed, chasers=2, epochs=130)
+    sc = load(text, MODES[mode])
+    logs = inprocess.run(sc, keep_substeps=True)
+    rr, ro, bad = ground_truth_margins(sc, logs)
+    assert not bad, (sorted(bad)[:5], rr, ro)
+    assert not any(e.record["certified"] and e.record["contacts"] for e in logs)
+    assert any(a.kind == "escape:clearance" for e in logs for a in e.result.attempts)
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
