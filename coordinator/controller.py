@@ -865,7 +865,12 @@ class Controller:
                     return self._solved("uncertified_step", ep, got, attempts, acc, t_start, msg)
                 if got is not None:
                     fallbacks.append(got)
-        for name, keep in ESCAPE_VARIANTS:
+        variants = ESCAPE_VARIANTS
+        if inside and deadline is not None:
+            # a recovery against a deadline: the variant without LMIs first, as it always
+            # solves (the choice below still prefers more LMIs within a centimetre)
+            variants = ESCAPE_VARIANTS[-1:] + ESCAPE_VARIANTS[:-1]
+        for name, keep in variants:
             if keep is None and len(ep.graphs) <= 1 and "proximity" in ep.graphs:
                 continue  # 'all' would be 'proximity'
             if (name, keep) == early:
@@ -924,7 +929,8 @@ class Controller:
             # a recovery: the safety program's step with the best margin, preferring the
             # variant that keeps more LMIs unless that costs more than a centimetre
             pairs = ", ".join(f"{a} ({m:+.3f} m)" for a, m in inside[:4])
-            solved = [g for g in escapes if g[1].margin is not None]  # (not a deadline's iterate)
+            solved = sorted((g for g in escapes if g[1].margin is not None),  # (not a deadline's iterate)
+                            key=lambda g: -len(g[0].lmis))  # pragma: no mutate (a stable sort: ties keep their order)
             if solved:
                 best = max(g[1].margin for g in solved)
                 got = next(g for g in solved if g[1].margin >= best - 0.01)  # pragma: no mutate (>= vs > only at exactly 1 cm)
@@ -1185,10 +1191,10 @@ class Controller:
 
 def _safety(certs: dict[str, Certificate], failed: tuple[str, ...]) -> tuple[bool, int, float]:
     """How safe a candidate is, as a key to maximize: contact-free for every motion within
-    the bounds (clearance >= 0) first, then the fewest failed certificates, then the
-    largest clearance."""
+    the bounds (clearance >= 0) first; among candidates that are not, the largest
+    clearance; then the fewest failed certificates, then the largest clearance."""
     c = _clearance(certs)
-    return (c >= 0, -len(failed), c)
+    return (c >= 0, min(c, 0.0), -len(failed), c)
 
 
 def _clearance(certs: dict[str, Certificate]) -> float:

@@ -186,7 +186,9 @@ def test_solver_error_falls_back_to_a_certified_hold():
 def test_the_safest_candidate_is_contact_free_first_then_fails_least_then_clears_most():
     """_safety, the key by which the refinement's base and the uncertified fallback are
     chosen: a clearance of exactly 0 m is contact-free; any contact-free candidate beats
-    one with a contact whatever they fail; then fewer failed certificates; then clearance."""
+    one with a contact whatever they fail; among those with a contact the larger clearance
+    wins (a hold 0.16 m inside beat a step 0.09 m inside for failing one certificate less);
+    then fewer failed certificates; then clearance."""
     from coordinator.controller import _safety
 
     def key(c, failed=()):
@@ -196,8 +198,9 @@ def test_the_safest_candidate_is_contact_free_first_then_fails_least_then_clears
     assert key(0.2, ("network", "range_links")) > key(-0.01, ("clearance",))
     assert key(0.2, ("network",)) > key(0.9, ("network", "range_links"))
     assert key(0.9, ("network",)) > key(0.2, ("network",))
-    assert key(-0.5, ("clearance",)) > key(-0.1, ("clearance", "proximity"))
-    assert _safety({}, ()) == (True, 0, np.inf)  # no pair to check
+    assert key(-0.1, ("clearance", "proximity", "range_links")) > key(-0.5, ("clearance",))
+    assert key(-0.1, ("clearance",)) > key(-0.1, ("clearance", "proximity"))
+    assert _safety({}, ()) == (True, 0.0, 0, np.inf)  # no pair to check
 
 
 def _failing_everywhere(inner):
@@ -1605,22 +1608,26 @@ def test_an_epochs_solver_accounting_adds_up_over_its_programs():
     import dataclasses
     inner, statuses = Scripted([None, None, "solve"]), []
 
-    counts = iter([None, 3, 7])
+    import time
+    counts, reported = iter([None, 3, 7]), []
 
-    def timed(prog):  # each program reported as taking 2.5 ms, with its own iteration count
+    def timed(prog):  # each program reported as taking the time it took (not more: the
+        t0 = time.perf_counter()  # build time is the rest), with its own iteration count
         sol = inner(prog)
         statuses.append(sol.status)
-        return dataclasses.replace(sol, solve_ms=2.5, iterations=next(counts))
+        reported.append((time.perf_counter() - t0) * 1e3)
+        return dataclasses.replace(sol, solve_ms=reported[-1], iterations=next(counts))
 
     ctrl = Controller(team(2), None, PARAMS, 0.1, goal=Goal([3, 0]), formulation=timed)
     r = ctrl.step(line(2))
     assert len(statuses) == 3 and r.status == "reduced_step"
-    assert r.iterations == 3 + 7 and r.solve_ms == pytest.approx(2.5 * 3)  # no count counts as 0
+    assert r.iterations == 3 + 7 and r.solve_ms == pytest.approx(sum(reported))  # no count counts as 0
     assert r.solver_status == statuses[-1] == "optimal"
     assert 0.0 <= r.build_ms <= r.epoch_ms
+    assert r.build_ms + r.solve_ms <= r.epoch_ms + 1e-9
     # each attempt under its rung (scale, margin), with its own count and time
     assert [(a.kind, a.step_scale, a.margin, a.iterations, a.solve_ms) for a in r.attempts] == [
-        ("nominal", s, m, i, 2.5) for (s, m), i in zip(ctrl.ladder(), [None, 3, 7])]
+        ("nominal", s, m, i, t) for (s, m), i, t in zip(ctrl.ladder(), [None, 3, 7], reported)]
     assert ctrl.ladder()[1] != ctrl.ladder()[2] and ctrl.ladder()[1][1] > 0  # distinct rungs
 
 
@@ -1696,8 +1703,8 @@ def test_a_late_recovery_ranks_its_steps_by_the_margins_where_they_end():
 
 def test_a_recovery_takes_the_first_safety_variant_within_a_centimetre_of_the_best_margin():
     """Recovering, the safety program's variants ('all', 'proximity', 'clearance') here
-    reach margins 0.1, 0.5 and 0.505 m: the first within 1 cm of the best is taken (it
-    keeps more LMIs)."""
+    reach margins 0.1, 0.5 and 0.505 m: the first within 1 cm of the best in that order is
+    taken (it keeps more LMIs), whatever order they were solved in."""
     margins = {2: 0.1, 1: 0.5, 0: 0.505}  # by the number of LMIs the variant keeps
 
     def form(prog):
@@ -1709,6 +1716,13 @@ def test_a_recovery_takes_the_first_safety_variant_within_a_centimetre_of_the_be
     r = ctrl.step(line(3, spacing=0.25))
     assert r.status == "recovering" and r.margin == 0.5
     assert r.message.endswith("the safety program raises the smallest margin to +0.500 m")
+    # against a deadline the variant without LMIs is solved first (it always solves); the
+    # choice is the same
+    import time
+    late = ctrl.step(line(3, spacing=0.25), deadline=time.perf_counter() + 60.0)
+    assert [a.kind for a in late.attempts if a.kind.startswith("escape")] == \
+        ["escape:clearance", "escape:all", "escape:proximity"]
+    assert late.status == "recovering" and late.margin == 0.5
 
 
 def test_the_nominal_programs_tight_separation_rows_are_named_and_a_robot_that_cannot_turn_is_not():
