@@ -930,7 +930,7 @@ class Controller:
             # variant that keeps more LMIs unless that costs more than a centimetre
             pairs = ", ".join(f"{a} ({m:+.3f} m)" for a, m in inside[:4])
             solved = sorted((g for g in escapes if g[1].margin is not None),  # (not a deadline's iterate)
-                            key=lambda g: -len(g[0].lmis))  # pragma: no mutate (a stable sort: ties keep their order)
+                            key=lambda g: -len(g[0].lmis))  # (stable: ties keep their order)
             if solved:
                 best = max(g[1].margin for g in solved)
                 got = next(g for g in solved if g[1].margin >= best - 0.01)  # pragma: no mutate (>= vs > only at exactly 1 cm)
@@ -1189,7 +1189,7 @@ class Controller:
                 {r: int(h) for r, h in zip(ids, out) if h})
 
 
-def _safety(certs: dict[str, Certificate], failed: tuple[str, ...]) -> tuple[bool, int, float]:
+def _safety(certs: dict[str, Certificate], failed: tuple[str, ...]) -> tuple[bool, float, int, float]:
     """How safe a candidate is, as a key to maximize: contact-free for every motion within
     the bounds (clearance >= 0) first; among candidates that are not, the largest
     clearance; then the fewest failed certificates, then the largest clearance."""
