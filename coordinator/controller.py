@@ -1189,12 +1189,12 @@ class Controller:
                 {r: int(h) for r, h in zip(ids, out) if h})
 
 
-def _safety(certs: dict[str, Certificate], failed: tuple[str, ...]) -> tuple[bool, float, int, float]:
+def _safety(certs: dict[str, Certificate], failed: tuple[str, ...]) -> tuple[bool, int, float]:
     """How safe a candidate is, as a key to maximize: contact-free for every motion within
-    the bounds (clearance >= 0) first; among candidates that are not, the largest
-    clearance; then the fewest failed certificates, then the largest clearance."""
+    the bounds (clearance >= 0) first, then the fewest failed certificates, then the
+    largest clearance."""
     c = _clearance(certs)
-    return (c >= 0, min(c, 0.0), -len(failed), c)
+    return (c >= 0, -len(failed), c)
 
 
 def _clearance(certs: dict[str, Certificate]) -> float:

@@ -186,9 +186,7 @@ def test_solver_error_falls_back_to_a_certified_hold():
 def test_the_safest_candidate_is_contact_free_first_then_fails_least_then_clears_most():
     """_safety, the key by which the refinement's base and the uncertified fallback are
     chosen: a clearance of exactly 0 m is contact-free; any contact-free candidate beats
-    one with a contact whatever they fail; among those with a contact the larger clearance
-    wins (a hold 0.16 m inside beat a step 0.09 m inside for failing one certificate less);
-    then fewer failed certificates; then clearance."""
+    one with a contact whatever they fail; then fewer failed certificates; then clearance."""
     from coordinator.controller import _safety
 
     def key(c, failed=()):
@@ -198,9 +196,8 @@ def test_the_safest_candidate_is_contact_free_first_then_fails_least_then_clears
     assert key(0.2, ("network", "range_links")) > key(-0.01, ("clearance",))
     assert key(0.2, ("network",)) > key(0.9, ("network", "range_links"))
     assert key(0.9, ("network",)) > key(0.2, ("network",))
-    assert key(-0.1, ("clearance", "proximity", "range_links")) > key(-0.5, ("clearance",))
-    assert key(-0.1, ("clearance",)) > key(-0.1, ("clearance", "proximity"))
-    assert _safety({}, ()) == (True, 0.0, 0, np.inf)  # no pair to check
+    assert key(-0.5, ("clearance",)) > key(-0.1, ("clearance", "proximity"))
+    assert _safety({}, ()) == (True, 0, np.inf)  # no pair to check
 
 
 def _failing_everywhere(inner):
