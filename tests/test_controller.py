@@ -1864,9 +1864,9 @@ def test_in_real_time_under_a_threat_the_safety_program_follows_the_full_step(ch
     """Under a deadline, once the full step fails with an obstacle closing in (a threat),
     the safety program without LMIs ('escape:clearance', which always solves) is solved
     before the ladder's further rungs, which could leave it no time; its certified step is
-    taken. Here every nominal program
-    is made infeasible and the deadline is far off. In lockstep (no deadline), or without
-    a threat (a mover that cannot turn), the ladder keeps its order."""
+    taken. Here every nominal program is made infeasible and the deadline is far off. In
+    lockstep (no deadline), or without a threat (a mover that cannot turn), the ladder
+    keeps its order."""
     import time
     ctrl = Controller(team(3), None, PARAMS, 0.1, goal=Goal([3, 0]))
     solve = ctrl.formulation

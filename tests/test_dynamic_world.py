@@ -125,8 +125,8 @@ def test_a_team_whose_every_solve_stops_at_its_deadline_steps_only_where_certifi
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
-@pytest.mark.parametrize("which, seed, solves", [("chase", 5, 3), ("lattice", 1, 3)])
-def test_a_team_whose_decisions_have_time_for_few_programs_keeps_clear(mode, which, seed, solves, monkeypatch):
+@pytest.mark.parametrize("which, seed", [("chase", 5), ("lattice", 1)])
+def test_a_team_whose_decisions_have_time_for_few_programs_keeps_clear(mode, which, seed, monkeypatch):
     """Real time on a loaded machine, made reproducible (conftest.time_for): each decision
     has time for three programs. Against obstacles that chase the robots at 0.8 x their
     speed (12 robots with 4 chasers; 64 with 2), with the real-time scenarios' two late
@@ -135,7 +135,7 @@ def test_a_team_whose_decisions_have_time_for_few_programs_keeps_clear(mode, whi
     chase, 80 ms latency) and 34 (the lattice, 50 ms): the full step failed with an obstacle
     closing in, the further rungs were infeasible too, and the safety program never got its
     turn."""
-    time_for(monkeypatch, solves)
+    time_for(monkeypatch, 3)
     if which == "chase":
         text = classes.chase(seed=seed, n=12, chasers=4, epochs=200, mode="realtime")
     else:
