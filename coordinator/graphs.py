@@ -367,7 +367,7 @@ def cross_index(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
     return i, j
 
 
-def _near(a: np.ndarray, b: np.ndarray | None, radius: float):
+def near_pairs(a: np.ndarray, b: np.ndarray | None, radius: float):
     """The pairs closer than ``radius`` as (i, j, diff): i < j within ``a`` when b is None,
     else a_i against b_j; diff (E, 2) = a_i - (a or b)_j. Every pair is tested for small
     sets, a KD-tree is used for large ones."""
@@ -398,13 +398,13 @@ def _near(a: np.ndarray, b: np.ndarray | None, radius: float):
 
 def pairs_within(points: np.ndarray, radius: float) -> np.ndarray:
     """All pairs (i, j), i < j, of rows of ``points`` (k, 2) closer than ``radius`` (m)."""
-    i, j, _ = _near(points, None, radius)
+    i, j, _ = near_pairs(points, None, radius)
     return np.column_stack([i, j]).astype(int)
 
 
 def cross_pairs_within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
     """All (i, j) with |a_i - b_j| < radius for a (n, 2), b (m, 2)."""
-    i, j, _ = _near(a, b, radius)
+    i, j, _ = near_pairs(a, b, radius)
     return np.column_stack([i, j]).astype(int)
 
 
@@ -441,8 +441,8 @@ def proximity_deficits(
     weights): the graph then has constant weights.
     """
     n, m = robots.shape[0], obstacles.shape[0]
-    ri, rj, drr = _near(robots, None, cutoff)
-    oi, oj, dro = _near(robots, obstacles, cutoff)
+    ri, rj, drr = near_pairs(robots, None, cutoff)
+    oi, oj, dro = near_pairs(robots, obstacles, cutoff)
     ia = np.concatenate([ri, oi])
     ja = np.concatenate([rj, n + oj])
     prox = np.concatenate([robot_prox, obstacle_prox]) if m else np.asarray(robot_prox)
@@ -493,7 +493,7 @@ def network_graph(
     closer than ``cutoff`` (m; dropping the others only lowers lambda_2: conservative).
     gradients=False: weights only (constant weights), as for proximity_deficits."""
     n = robots.shape[0]
-    i, j, diff = _near(robots, None, cutoff)
+    i, j, diff = near_pairs(robots, None, cutoff)
     d = np.sqrt((diff * diff).sum(axis=1))
     c = np.minimum(comm_range[i], comm_range[j]) - offset
     w = expit(gamma * (c - d))

@@ -21,11 +21,12 @@ swept clearance check (up to the solver's tolerance, ``TIGHTEN``). They are cons
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import scipy.sparse as sp
 
-from .graphs import cross_pairs_within, pairs_within
+from .graphs import near_pairs
 from .reach import discs, start_margin
 
 TIGHTEN = 1e-6  # m added to every row's requirement, against the solver's tolerance
@@ -41,12 +42,12 @@ def _directions(rel: np.ndarray, d: np.ndarray, salt: np.ndarray) -> np.ndarray:
 
 
 class _Rows:
-    """Accumulates half-plane rows n . (sum of sign * dq_robot) >= need, in COO form."""
+    """Accumulates half-plane rows n . (sum of sign * dq_robot) >= need, in CSR form (each
+    row's robots are distinct, so no entry repeats)."""
 
     def __init__(self, nvar: int) -> None:
         self.nvar = nvar
-        self.rows: list[np.ndarray] = []
-        self.cols: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []  # (k, 2 * terms) per block
         self.vals: list[np.ndarray] = []
         self.need: list[np.ndarray] = []
         self.labels: list[str] = []
@@ -55,11 +56,12 @@ class _Rows:
 
     def add(self, nv: np.ndarray, need: np.ndarray, labels: list[str], *terms) -> None:
         """One row per entry of ``need``; terms: (robot indices, sign) whose steps enter."""
-        r = self.count + np.arange(len(need))
+        cols, vals = [], []
         for robot, sign in terms:
-            self.rows += [r, r]
-            self.cols += [2 * robot, 2 * robot + 1]
-            self.vals += [sign * nv[:, 0], sign * nv[:, 1]]
+            cols += [2 * robot, 2 * robot + 1]
+            vals += [sign * nv[:, 0], sign * nv[:, 1]]
+        self.cols.append(np.column_stack(cols))
+        self.vals.append(np.column_stack(vals))
         self.need.append(need)
         self.labels += labels
         self.robots.append(np.asarray(terms[0][0], int))  # pragma: no mutate (indices are ints already)
@@ -68,10 +70,39 @@ class _Rows:
     def matrix(self) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
         """(G, h, the robot of each row)."""
         if not self.count:
-            return sp.csr_matrix((0, self.nvar)), np.zeros(0), np.zeros(0, int)
-        G = sp.csr_matrix((np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
+            return _empty_matrix(self.nvar), np.zeros(0), np.zeros(0, int)
+        per_row = np.concatenate([np.full(c.shape[0], c.shape[1]) for c in self.cols])
+        indptr = np.zeros(self.count + 1, np.int32)
+        np.cumsum(per_row, out=indptr[1:])
+        G = sp.csr_matrix((np.concatenate([v.ravel() for v in self.vals]),
+                           np.concatenate([c.ravel() for c in self.cols]).astype(np.int32), indptr),
                           shape=(self.count, self.nvar))
         return G, np.concatenate(self.need), np.concatenate(self.robots)
+
+
+@lru_cache(maxsize=64)
+def _empty_matrix(nvar: int) -> sp.csr_matrix:
+    G = sp.csr_matrix((0, nvar))
+    for a in (G.data, G.indices, G.indptr):
+        a.setflags(write=False)  # shared by every empty set of rows of this width
+    return G
+
+
+@lru_cache(maxsize=64)
+def empty(nvar: int) -> "Separation":
+    """No rows (shared: its arrays are read-only)."""
+    h, kinds, robots = np.zeros(0), np.zeros(0, bool), np.zeros(0, int)
+    for a in (h, kinds, robots):
+        a.setflags(write=False)
+    return Separation(_empty_matrix(nvar), h, (), obstacle=kinds, robots=robots)
+
+
+def triplets(G: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(rows, cols, values) of a sparse matrix's entries (without scipy's COO conversion for
+    a CSR one)."""
+    if G.format != "csr":
+        G = sp.csr_matrix(G)
+    return np.repeat(np.arange(G.shape[0]), np.diff(G.indptr)), G.indices, G.data
 
 
 @dataclass(frozen=True)
@@ -107,27 +138,26 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     n = start.shape[0]  # pragma: no mutate (shape[1] is 2: only n < 2 differs, and has no robot pair)
     out = _Rows(nvar)
     inside: list[tuple[str, float]] = []
-    robots_inside = False
     r_max = float(step_radius.max(initial=0.0))  # pragma: no mutate (never empty here; a larger r only adds candidates)
     if n >= 2:
         p_max = float(proximity.max())
-        pr = pairs_within(start, p_max + 2 * r_max + horizon + 1e-9)
-        i, j = pr[:, 0], pr[:, 1]
-        rel = start[i] - start[j]
-        d = np.sqrt((rel * rel).sum(axis=1))
-        p = np.maximum(proximity[i], proximity[j])
-        keep = d < p + step_radius[i] + step_radius[j] + horizon
-        i, j, rel, d, p = i[keep], j[keep], rel[keep], d[keep], p[keep]
-        for a, b, dist, pp in zip(i[d < p], j[d < p], d[d < p], p[d < p]):
-            inside.append((f"{ids[a]}-{ids[b]}", float(dist - pp)))
-        robots_inside = bool(inside)
-        nv = _directions(rel, d, i + j)
-        need = p + TIGHTEN - d
-        names = [f"{ids[a]}-{ids[b]}" for a, b in zip(i, j)]
-        out.add(nv, need, names, (i, 1.0), (j, -1.0))
-        if hold_robust:  # either robot holds instead of stepping
-            out.add(nv, need, [f"{x}|{ids[b]} holds" for x, b in zip(names, j)], (i, 1.0))
-            out.add(nv, need, [f"{x}|{ids[a]} holds" for x, a in zip(names, i)], (j, -1.0))
+        i, j, rel = near_pairs(start, None, p_max + 2 * r_max + horizon + 1e-9)
+        if len(i):
+            d = np.sqrt((rel * rel).sum(axis=1))
+            p = np.maximum(proximity[i], proximity[j])
+            keep = d < p + step_radius[i] + step_radius[j] + horizon
+            i, j, rel, d, p = i[keep], j[keep], rel[keep], d[keep], p[keep]
+        if len(i):
+            for a, b, dist, pp in zip(i[d < p], j[d < p], d[d < p], p[d < p]):
+                inside.append((f"{ids[a]}-{ids[b]}", float(dist - pp)))
+            nv = _directions(rel, d, i + j)
+            need = p + TIGHTEN - d
+            names = [f"{ids[a]}-{ids[b]}" for a, b in zip(i, j)]
+            out.add(nv, need, names, (i, 1.0), (j, -1.0))
+            if hold_robust:  # either robot holds instead of stepping
+                out.add(nv, need, [f"{x}|{ids[b]} holds" for x, b in zip(names, j)], (i, 1.0))
+                out.add(nv, need, [f"{x}|{ids[a]} holds" for x, a in zip(names, i)], (j, -1.0))
+    robots_inside = bool(inside)
     robot_rows = out.count
     m = len(obstacles)
     if n and m:
@@ -141,21 +171,23 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
         shift = np.sqrt(((centre_end - centre_start) ** 2).sum(axis=1))
         p_max = max(float(proximity.max()), float(obstacles.proximity.max()))
         radius = p_max + r_max + float((rad_end + shift).max()) + horizon + 1e-9
-        pr = cross_pairs_within(start, centre_start, radius)
-        i, k = pr[:, 0], pr[:, 1]
-        p = np.maximum(proximity[i], obstacles.proximity[k])
-        rel = start[i] - centre_start[k]
-        d = np.sqrt((rel * rel).sum(axis=1))
-        keep = d < p + rad_end[k] + step_radius[i] + shift[k] + horizon
-        i, k, p, rel, d = i[keep], k[keep], p[keep], rel[keep], d[keep]
-        m0 = start_margin(start[i], obstacles.positions[k], obstacles.velocities[k],
-                          obstacles.max_speed[k], obstacles.max_accel[k], obstacles.radius[k], p, lead)
-        for a, b, mm in zip(i[m0 < 0], k[m0 < 0], m0[m0 < 0]):
-            inside.append((f"{ids[a]}-{obstacles.ids[b]}", float(mm)))
-        nv = _directions(rel, d, i + k)
-        # n . (start + dq - centre_end) >= p + radius_end
-        need = p + rad_end[k] + TIGHTEN - (nv * (start[i] - centre_end[k])).sum(axis=1)
-        out.add(nv, need, [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)], (i, 1.0))
+        i, k, rel = near_pairs(start, centre_start, radius)
+        if len(i):
+            p = np.maximum(proximity[i], obstacles.proximity[k])
+            d = np.sqrt((rel * rel).sum(axis=1))
+            keep = d < p + rad_end[k] + step_radius[i] + shift[k] + horizon
+            i, k, p, rel, d = i[keep], k[keep], p[keep], rel[keep], d[keep]
+        if len(i):
+            m0 = start_margin(start[i], obstacles.positions[k], obstacles.velocities[k],
+                              obstacles.max_speed[k], obstacles.max_accel[k], obstacles.radius[k], p, lead)
+            for a, b, mm in zip(i[m0 < 0], k[m0 < 0], m0[m0 < 0]):
+                inside.append((f"{ids[a]}-{obstacles.ids[b]}", float(mm)))
+            nv = _directions(rel, d, i + k)
+            # n . (start + dq - centre_end) >= p + radius_end
+            need = p + rad_end[k] + TIGHTEN - (nv * (start[i] - centre_end[k])).sum(axis=1)
+            out.add(nv, need, [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)], (i, 1.0))
+    if not out.count:  # (no row, so no pair inside either)
+        return empty(nvar)
     G, hh, robots = out.matrix()
     is_obstacle = np.zeros(out.count, bool)
     is_obstacle[robot_rows:] = True
@@ -182,13 +214,11 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     corner it. A planning aid only: the hard rows of :func:`separation` and the exact checks
     are the certificate."""
     n = start.shape[0]  # pragma: no mutate (shape[1] is 2: only n = 0 differs, and finds no pair)
-    empty = Separation(sp.csr_matrix((0, nvar)), np.zeros(0), (), obstacle=np.zeros(0, bool),
-                       robots=np.zeros(0, int))
     if not len(obstacles):
-        return empty
+        return empty(nvar)
     moving = np.flatnonzero((obstacles.max_speed > 0) | (obstacles.radius > 0))
     if not (n and len(moving) and time > 0):
-        return empty
+        return empty(nvar)
     te, T = lead + dt, lead + dt + time
     # the disc chosen at the horizon, and its centre and radius at both ends of the horizon
     _, _, use_a = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
@@ -207,10 +237,10 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     length = np.sqrt(((c1 - c0) ** 2).sum(axis=1))
     mid = 0.5 * (c0 + c1)
     radius = p_max + float((0.5 * length + np.maximum(r0, r1))[moving].max()) + reach + 1e-9
-    pr = cross_pairs_within(start, mid[moving], radius)
-    i, k = pr[:, 0], moving[pr[:, 1]]
+    i, k, _ = near_pairs(start, mid[moving], radius)
     if not len(i):
-        return empty
+        return empty(nvar)
+    k = moving[k]
     p = np.maximum(proximity[i], obstacles.proximity[k])
     seg = c1[k] - c0[k]
     ll = (seg * seg).sum(axis=1)
@@ -220,6 +250,8 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     d = np.sqrt((rel * rel).sum(axis=1))
     keep = d < p + np.maximum(r0[k], r1[k]) + step_radius[i]
     i, k, p, rel, d = i[keep], k[keep], p[keep], rel[keep], d[keep]
+    if not len(i):
+        return empty(nvar)
     nv = _directions(rel, d, i + k)
     out = _Rows(nvar)
     names = [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)]

@@ -46,6 +46,7 @@ import scipy.sparse as sp
 from ..graphs import (LinearGraph, droppable_edges, edge_components, fiedler, fiedler_lower_bound, gershgorin, laplacian,
                       light_edges, sparse_laplacian)
 from ..program import MARGIN_CAP, EpochProgram, LMI, Solution
+from ..separation import triplets
 from .projection import projected_affine, projection_basis
 
 log = logging.getLogger(__name__)
@@ -233,8 +234,8 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
         B.block(clarabel.NonnegativeConeT(1), ([0], [sv], [1.0]), [MARGIN_CAP])
     if sep is not None and len(sep):
         # G x (- s) >= h:  slack = G x - s - h = b - A z  with A = [-G, +1], b = -h
-        G = sp.coo_matrix(sep.G)
-        r, c, v = [G.row], [G.col], [-G.data]
+        gr, gc, gv = triplets(sep.G)
+        r, c, v = [gr], [gc], [-gv]
         if prog.maximize_margin:
             k = len(sep)
             rows_s = (np.flatnonzero(sep.obstacle_rows) if prog.margin_obstacles_only
@@ -249,11 +250,11 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
         k = len(soft)
         sig = B.add_var(f"soft_{name}", k)
         out[f"soft_{name}"] = (sig, k)
-        G = sp.coo_matrix(soft.G)
+        gr, gc, gv = triplets(soft.G)
         idx_k = np.arange(k)
         B.block(clarabel.NonnegativeConeT(k),
-                (np.concatenate([G.row, idx_k]), np.concatenate([G.col, sig + idx_k]),
-                 np.concatenate([-G.data, -np.ones(k)])), -soft.h)
+                (np.concatenate([gr, idx_k]), np.concatenate([gc, sig + idx_k]),
+                 np.concatenate([-gv, -np.ones(k)])), -soft.h)
         B.block(clarabel.NonnegativeConeT(k), (idx_k, sig + idx_k, -np.ones(k)), np.zeros(k))
         for j in range(k):
             B.cost(sig + j, gain)
