@@ -483,9 +483,10 @@ def swept_certificates(
         (i, j), floor = _clearance_pairs(start, None, p_max + 2 * reach)
         r0, dr = start[i] - start[j], move[i] - move[j]
         p_ij = np.maximum(team.proximity[i], team.proximity[j])
+        if hold_robust:  # both move, j holds, i holds: one evaluation
+            r0, dr, p_ij = (np.concatenate([r0, r0, r0]), np.concatenate([dr, move[i], -move[j]]),
+                            np.concatenate([p_ij, p_ij, p_ij]))
         margins += [floor, reach_margin(r0, dr, p_ij)]
-        if hold_robust:
-            margins += [reach_margin(r0, move[i], p_ij), reach_margin(r0, -move[j], p_ij)]
     m = len(obstacles)
     if m and n:
         horizon = lead + dt

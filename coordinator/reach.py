@@ -44,27 +44,26 @@ def discs(positions: np.ndarray, velocities: np.ndarray, max_speed: np.ndarray,
 
 
 def min_norm_minus_linear(a: np.ndarray, b: np.ndarray, c: np.ndarray | float,
-                          lo: float, hi: float) -> np.ndarray:
-    """min over u in [lo, hi] of |a + b u| - c u, row by row: a, b (k, 2), c (k,) >= 0.
+                          lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
+    """min over u in [lo, hi] of |a + b u| - c u, row by row: a, b (k, 2), c (k,) >= 0;
+    lo, hi scalars or (k,) (one interval per row).
 
     The function is convex in u (a norm of an affine map minus a linear term), so the
     minimizer over the interval is the clipped stationary point: where (|b|^2 u + a.b) /
     |a + b u| = c, i.e. |b|^2 u + a.b = c sqrt(D / (|b|^2 - c^2)), D = (a x b)^2, when
     c < |b|; for c >= |b| the function does not increase and the minimum is at ``hi``."""
-    a = np.asarray(a, float)  # pragma: no mutate (callers pass floats)
-    b = np.asarray(b, float)  # pragma: no mutate (callers pass floats)
-    c = np.broadcast_to(np.asarray(c, float), a.shape[:1])  # pragma: no mutate (callers pass floats)
-    alpha = (b * b).sum(axis=1)
-    beta = (a * b).sum(axis=1)
-    cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    a0, a1, b0, b1 = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
+    alpha = b0 * b0 + b1 * b1
+    beta = a0 * b0 + a1 * b1
+    cross = a0 * b1 - a1 * b0
     gap = alpha - c * c
     moving = gap > 1e-300  # pragma: no mutate (> vs >= at a 1e-300 guard)
     with np.errstate(divide="ignore", invalid="ignore"):  # pragma: no mutate (warnings only)
         u = np.where(moving, (c * np.abs(cross) / np.sqrt(np.where(moving, gap, 1.0)) - beta)
                      / np.where(moving, alpha, 1.0), hi)
     u = np.clip(u, lo, hi)
-    r = a + u[:, None] * b
-    return np.sqrt((r * r).sum(axis=1)) - c * u
+    r0, r1 = a0 + u * b0, a1 + u * b1
+    return np.sqrt(r0 * r0 + r1 * r1) - c * u
 
 
 def segment_min_distance(r0: np.ndarray, dr: np.ndarray) -> np.ndarray:
@@ -86,23 +85,29 @@ def obstacle_clearance(start: np.ndarray, step: np.ndarray, lead: float, dt: flo
     if k == 0:
         return np.zeros(0)
     b = step / dt
-    # speed disc: |s - o + b u| - (r0 + V (lead + u))
-    best = (min_norm_minus_linear(start - positions, b, max_speed, 0.0, dt)
-            - radius - max_speed * lead - tolerance)
-    finite = np.isfinite(max_accel)
-    if finite.any():
-        A = np.where(finite, max_accel, 0.0)  # pragma: no mutate (the infinite entries are discarded below; only the piece count reads them)
-        rel0 = start - positions - lead * velocities  # relative to the A disc's centre at u = 0
-        rel_v = b - velocities
-        edges = np.linspace(0.0, dt, A_PIECES + 1) if (A > 0).any() else np.array([0.0, dt])  # pragma: no mutate (more pieces only tighten a sound bound)
-        acc = np.full(k, np.inf)
-        for u0, u1 in zip(edges[:-1], edges[1:]):
-            # A (lead + u)^2 / 2 <= chord on [u0, u1]: A (lead + u0)^2 / 2 + c (u - u0)
-            c = 0.5 * A * (2 * lead + u0 + u1)
-            piece = (min_norm_minus_linear(rel0, rel_v, c, u0, u1)
-                     - (0.5 * A * (lead + u0) ** 2 - c * u0))
-            acc = np.minimum(acc, piece)
-        best = np.where(finite, np.maximum(best, acc - radius - tolerance), best)
+    f = np.flatnonzero(np.isfinite(max_accel))
+    if not len(f):
+        # speed disc: |s - o + b u| - (r0 + V (lead + u))
+        return (min_norm_minus_linear(start - positions, b, max_speed, 0.0, dt)
+                - radius - max_speed * lead - tolerance)
+    # the speed disc's rows, then the acceleration disc's (finite rows only), one piece of
+    # the window at a time: A (lead + u)^2 / 2 <= its chord on [u0, u1],
+    # A (lead + u0)^2 / 2 + c (u - u0), so each piece is a norm minus a linear term again
+    A = max_accel[f]
+    edges = np.linspace(0.0, dt, A_PIECES + 1) if (A > 0).any() else np.array([0.0, dt])  # pragma: no mutate (more pieces only tighten a sound bound)
+    u0, u1 = np.repeat(edges[:-1], len(f)), np.repeat(edges[1:], len(f))
+    pieces = len(edges) - 1
+    A_rep = np.tile(A, pieces)
+    c = 0.5 * A_rep * (2 * lead + u0 + u1)
+    rel0 = np.tile(start[f] - positions[f] - lead * velocities[f], (pieces, 1))  # the A disc's centre at u = 0
+    rel_v = np.tile(b[f] - velocities[f], (pieces, 1))
+    values = min_norm_minus_linear(
+        np.concatenate([start - positions, rel0]), np.concatenate([b, rel_v]),
+        np.concatenate([max_speed, c]), np.concatenate([np.zeros(k), u0]),
+        np.concatenate([np.full(k, dt), u1]))
+    best = values[:k] - radius - max_speed * lead - tolerance
+    acc = (values[k:] - (0.5 * A_rep * (lead + u0) ** 2 - c * u0)).reshape(pieces, len(f)).min(axis=0)
+    best[f] = np.maximum(best[f], acc - radius[f] - tolerance[f])
     return best
 
 
