@@ -445,6 +445,33 @@ def _worst(values) -> float:
     return float(allv.min(initial=np.inf))  # pragma: no mutate (never empty: see above)
 
 
+def _obstacle_margins(team: TeamArrays, start: np.ndarray, move: np.ndarray | None, obstacles,
+                      lead: float, dt: float, i: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """reach.obstacle_clearance of the pairs (robot i, obstacle k), robots moving by ``move``
+    (None: holding) over [lead, lead + dt], exact where it is below CLEARANCE_HORIZON.
+
+    Every pair first gets the speed disc's bound for the robot anywhere within its step of
+    its start: |s - o| - |step| - r0 - V (lead + dt) - tolerance (the disc's largest radius
+    in the window), a lower bound on the exact one. Only the pairs where that is below
+    CLEARANCE_HORIZON are evaluated exactly; the others keep it (at least the horizon).
+    Pairs far apart, the usual case, cost a few array operations instead of the full bound."""
+    tol = np.maximum(team.proximity[i], obstacles.proximity[k])
+    rel = start[i] - obstacles.positions[k]
+    out = (np.sqrt((rel * rel).sum(axis=1)) - obstacles.radius[k]
+           - obstacles.max_speed[k] * (lead + dt) - tol)
+    if move is not None:
+        out -= np.sqrt((move * move).sum(axis=1))[i]
+    # (NaN compares False: it stays, and counts as contact)
+    close = np.flatnonzero(out < CLEARANCE_HORIZON)  # pragma: no mutate (< vs <= at the horizon: both exact below it)
+    if len(close):
+        ic, kc = i[close], k[close]
+        out[close] = obstacle_clearance(
+            start[ic], np.zeros((len(ic), 2)) if move is None else move[ic], lead, dt,
+            obstacles.positions[kc], obstacles.velocities[kc], obstacles.max_speed[kc],
+            obstacles.max_accel[kc], obstacles.radius[kc], tol[close])
+    return out
+
+
 def swept_certificates(
     team: TeamArrays,
     start: np.ndarray,
@@ -471,7 +498,9 @@ def swept_certificates(
     Up to 4096 pairs of a kind every pair is evaluated. Beyond, only pairs that start
     closer than max p + both bodies' largest moves + CLEARANCE_HORIZON (KD-tree): every
     other pair keeps at least CLEARANCE_HORIZON of margin throughout, so the clearance is
-    exact below CLEARANCE_HORIZON and reported as that lower bound above it.
+    exact below CLEARANCE_HORIZON and reported as that lower bound above it. A
+    robot-obstacle pair whose cheap bound (_obstacle_margins) already clears the horizon
+    is not evaluated further either: above the horizon the value is a lower bound.
     """
     n = start.shape[0]
     out = {}
@@ -492,10 +521,7 @@ def swept_certificates(
         horizon = lead + dt
         obs_reach = float((obstacles.radius + obstacles.max_speed * horizon).max())
         (i, k), floor = _clearance_pairs(start, obstacles.positions, p_max + reach + obs_reach)
-        margins += [floor, obstacle_clearance(
-            start[i], move[i], lead, dt, obstacles.positions[k], obstacles.velocities[k],
-            obstacles.max_speed[k], obstacles.max_accel[k], obstacles.radius[k],
-            np.maximum(team.proximity[i], obstacles.proximity[k]))]
+        margins += [floor, _obstacle_margins(team, start, move, obstacles, lead, dt, i, k)]
     if n + m >= 2:
         out["clearance"] = Certificate("clearance", _worst(margins), 0.0)
     if n >= 2:
@@ -518,10 +544,7 @@ def hold_clearance(team: TeamArrays, start: np.ndarray, obstacles, lead: float,
     reach = float((obstacles.radius + obstacles.max_speed * (lead + dt)).max())
     (i, k), _ = _clearance_pairs(start, obstacles.positions, p_max + reach)
     if len(i):
-        c = obstacle_clearance(start[i], np.zeros((len(i), 2)), lead, dt, obstacles.positions[k],
-                               obstacles.velocities[k], obstacles.max_speed[k],
-                               obstacles.max_accel[k], obstacles.radius[k],
-                               np.maximum(team.proximity[i], obstacles.proximity[k]))
+        c = _obstacle_margins(team, start, None, obstacles, lead, dt, i, k)
         # a NaN (no valid bound gives one: Obstacles refuses infinite speeds) counts as contact
         np.minimum.at(out, i, np.where(np.isnan(c), -np.inf, c))  # pragma: no mutate (a guard no valid input reaches)
     return out

@@ -415,12 +415,10 @@ class Controller:
         if grow is not None:
             obstacles = replace(obstacles, radius=obstacles.radius + grow)
         end = self.latency + dt
-        oc, orad, _ = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
-                            obstacles.max_accel, obstacles.radius, end)
+        oc, orad, use_a = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
+                                obstacles.max_accel, obstacles.radius, end)
         tc, trad, _ = discs(targets.positions, targets.velocities, targets.max_speed,
                             targets.max_accel, np.zeros(len(targets)), end)
-        _, _, use_a = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
-                            obstacles.max_accel, obstacles.radius, end)
         # how far each disc's centre moves over the window (the speed disc's does not)
         obs_sweep = np.where(use_a, np.sqrt((obstacles.velocities ** 2).sum(axis=1)) * dt, 0.0)
         graphs = self._graphs(team, start, heads, oc, obstacles.proximity, tc, orad, trad,
@@ -675,11 +673,13 @@ class Controller:
         x = np.array(x, float)
         dq = x[: 2 * n].reshape(n, 2)
         norm = np.sqrt((dq * dq).sum(axis=1))
-        slack = 1e-3 * prog.step_radius + 1e-6
-        broken = ["speed_limit"] if (~np.isfinite(norm) | (norm > prog.step_radius + slack)).any() else []
-        cap = prog.step_radius * _LIMIT_SHRINK
-        over = norm > cap  # pragma: no mutate (at norm == cap the scale is 1)
-        dq[over] *= (cap[over] / norm[over])[:, None]
+        r = prog.step_radius
+        within = (norm <= r + (1e-3 * r + 1e-6)).all() and np.isfinite(norm).all()
+        broken = [] if within else ["speed_limit"]
+        cap = r * _LIMIT_SHRINK
+        if (norm > cap).any():  # pragma: no mutate (at norm == cap the scale is 1)
+            over = norm > cap
+            dq[over] *= (cap[over] / norm[over])[:, None]
         if prog.turn_radius is not None:
             th = x[2 * n:]
             if (~np.isfinite(th) | (np.abs(th) > prog.turn_radius * (1 + 1e-3) + 1e-6)).any():

@@ -35,9 +35,10 @@ def discs(positions: np.ndarray, velocities: np.ndarray, max_speed: np.ndarray,
     Both discs contain the body; the acceleration disc is taken where its radius is not
     larger (always for a constant-velocity body, A = 0)."""
     r_s = radius + max_speed * t
-    with np.errstate(invalid="ignore"):  # pragma: no mutate (warnings only: inf * 0 at t = 0)
+    if t > 0:  # an infinite bound's radius is +inf, with no warning (inf * t)
         r_a = radius + 0.5 * max_accel * t * t
-    r_a = np.where(np.isfinite(max_accel), r_a, np.inf)
+    else:
+        r_a = np.where(np.isfinite(max_accel), radius, np.inf)
     use_a = r_a <= r_s
     centres = np.where(use_a[:, None], positions + t * velocities, positions)
     return centres, np.where(use_a, r_a, r_s), use_a

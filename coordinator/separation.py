@@ -224,11 +224,11 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     _, _, use_a = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
                         obstacles.max_accel, obstacles.radius, T)
     ends = []
+    accel = np.where(use_a, obstacles.max_accel, 0.0)
     for t in (te, T):
         c = np.where(use_a[:, None], obstacles.positions + t * obstacles.velocities, obstacles.positions)
-        with np.errstate(invalid="ignore"):  # pragma: no mutate (warnings only)
-            r = np.where(use_a, obstacles.radius + 0.5 * np.where(use_a, obstacles.max_accel, 0.0) * t * t,
-                         obstacles.radius + obstacles.max_speed * t)
+        r = np.where(use_a, obstacles.radius + 0.5 * accel * t * t,
+                     obstacles.radius + obstacles.max_speed * t)
         ends.append((c, r))
     (c0, r0), (c1, r1) = ends
     p_max = max(float(proximity.max()), float(obstacles.proximity.max()))
