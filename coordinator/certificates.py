@@ -54,7 +54,9 @@ from sdpteam.errors import InvalidInput
 @dataclass(frozen=True)
 class Certificate:
     """One certificate's exact value at a state. ``linearized`` is the value the solver's
-    first-order model predicted for the same state (None where no solve took place)."""
+    first-order model predicted for the same state (None where no solve took place), or a
+    proven lower bound on it, clear of what counts as active, where the formulation proved
+    it instead (an LMI left out as redundant, or a large slack network LMI)."""
 
     name: str
     value: float

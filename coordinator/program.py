@@ -146,8 +146,9 @@ class Solution:
     build_ms: float = 0.0
     solve_ms: float = 0.0
     message: str = ""
-    # lambda_2 of linearized Laplacians at x that the formulation computed anyway (by LMI
-    # name); the controller computes the others
+    # lambda_2 of linearized Laplacians at x that the formulation computed anyway, or a
+    # lower bound it proved, clear of the active tolerance (by LMI name); the controller
+    # computes the others
     linearized: dict = field(default_factory=dict)
     margin: float | None = None  # the safety program's s at the solution
     # (metres) by which the standoff rows are violated at the solution, summed

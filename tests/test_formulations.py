@@ -256,7 +256,7 @@ def test_solver_reuse_keys_on_settings_and_structure():
 
 @pytest.mark.parametrize("n, m", [(12, 4), (400, 40)])  # dense eigenvalues; Lanczos
 def test_reported_linearized_values_are_the_linearized_fiedler_values(n, m):
-    """What the sparse formulation reports as linearized lambda_2 (from its own cut checks)
+    """What the sparse formulation reports as linearized lambda_2 from its own cut checks
     is lambda_2 of the linearized Laplacian at its solution, recomputed here densely."""
     from coordinator.graphs import fiedler
     team = random_team(n, m, 5)
@@ -264,11 +264,56 @@ def test_reported_linearized_values_are_the_linearized_fiedler_values(n, m):
                       formulation=ClarabelSparse())
     prog = ctrl.program(team.state, team.obstacles)
     sol = ctrl.formulation(prog)
-    assert sol.linearized  # the network LMI is handled by cuts at this size
-    for lmi in prog.lmis:
-        if lmi.name in sol.linearized:
-            want = fiedler(lmi.graph.laplacian(lmi.graph.weights_at(sol.x)))
-            assert sol.linearized[lmi.name] == pytest.approx(want, abs=1e-10)
+    assert "network" in sol.linearized  # the network LMI is handled by cuts at this size
+    lmi = next(l for l in prog.lmis if l.name == "network")
+    want = fiedler(lmi.graph.laplacian(lmi.graph.weights_at(sol.x)))
+    assert sol.linearized["network"] == pytest.approx(want, abs=1e-10)
+
+
+@pytest.mark.parametrize("n, m", [(10, 5), (30, 10)])
+def test_an_lmi_left_out_as_redundant_reports_a_proven_lower_bound(n, m):
+    """An LMI the sparse formulation leaves out because it holds for every step within the
+    speed limits reports the bound that proved it as its linearized lambda_2: never above
+    the value recomputed at the solution (certificates.graph_value: for proximity N - the
+    deficit lambda_max), and CLEAR of what _tight counts as active. Over closed-loop epochs
+    of several teams; the proximity LMI is left out in most of them."""
+    from coordinator.certificates import graph_value
+    from coordinator.formulations.clarabel_direct import CLEAR
+    reported = 0
+    for seed in range(3):
+        team = random_team(n, m, seed)
+        form = ClarabelSparse()
+        ctrl = Controller(team.robots, team.shape, team.params, 0.1, goal=team.goal, formulation=form)
+        state, obs = team.state, team.obstacles
+        for _ in range(15):
+            prog = ctrl.program(state, obs)
+            sol = form(prog)
+            for lmi in prog.lmis:
+                if lmi.name in sol.linearized and lmi.name != "network":
+                    true = graph_value(lmi.name, lmi.graph, lmi.graph.weights_at(sol.x))
+                    assert sol.linearized[lmi.name] <= true + 1e-12, (seed, lmi.name)
+                    assert sol.linearized[lmi.name] >= lmi.threshold + CLEAR * max(1.0, lmi.threshold)
+                    assert "redundant" in sol.message
+                    reported += 1
+            r = ctrl.step(state, obs)
+            state = TeamState(r.positions)
+            obs = Obstacles(obs.ids, obs.predicted(0.1), obs.velocities, obs.proximity)
+    assert reported >= 20  # the proximity LMI was left out, and its bound reported, often
+
+
+def test_a_redundant_lmi_bound_within_the_active_tolerance_is_not_reported():
+    """A proven bound that is not CLEAR of the threshold is not reported (the controller
+    then computes the linearized value itself): _proven, directly."""
+    from coordinator.formulations.clarabel_direct import CLEAR, _proven
+    from coordinator.program import LMI
+    lmi = LMI("network", None, 0.1)
+    out = {}
+    _proven(lmi, 0.1 + 0.5 * CLEAR, out)
+    assert out == {}
+    _proven(lmi, None, out)
+    assert out == {}
+    _proven(lmi, 0.1 + 2 * CLEAR, out)
+    assert out == {"network": pytest.approx(0.1 + 2 * CLEAR)}
 
 
 def test_a_large_slack_network_lmi_is_proven_by_a_factorization(monkeypatch):

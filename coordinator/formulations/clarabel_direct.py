@@ -45,6 +45,7 @@ import scipy.sparse as sp
 
 from ..graphs import (LinearGraph, droppable_edges, edge_components, fiedler, fiedler_lower_bound, gershgorin, laplacian,
                       light_edges, sparse_laplacian)
+from ..certificates import TRUNCATION
 from ..program import MARGIN_CAP, EpochProgram, LMI, Solution
 from ..separation import triplets
 from .projection import projected_affine, projection_basis
@@ -464,15 +465,25 @@ def _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, message="",
     )
 
 
-def _redundant_laplacian(lmi: LMI, prog: EpochProgram) -> bool:
-    """True when lambda_2(L(x)) >= threshold holds for every step within the speed limits
-    (Weyl: lambda_2(L0 + dL) >= lambda_2(L0) - ||dL||, ||dL|| <= Gershgorin of the worst
-    weight changes), so the LMI can be left out without changing the optimum."""
+def _redundant_laplacian(lmi: LMI, prog: EpochProgram) -> float | None:
+    """A lower bound on lambda_2(L(x)) for every step within the speed limits (Weyl:
+    lambda_2(L0 + dL) >= lambda_2(L0) - ||dL||, ||dL|| <= Gershgorin of the worst weight
+    changes) when it meets the threshold, so that the LMI can be left out without changing
+    the optimum; else None."""
     if lmi.variable:
-        return False
+        return None
     g = lmi.graph
     change = g.worst_change(prog.step_radius, prog.turn_radius)
-    return fiedler(g.laplacian()) - gershgorin(g.n_nodes, g.edges, change) >= lmi.threshold
+    bound = fiedler(g.laplacian()) - gershgorin(g.n_nodes, g.edges, change)
+    return bound if bound >= lmi.threshold else None
+
+
+def _proven(lmi: LMI, bound: float | None, out: dict) -> None:
+    """Report a left-out LMI's proven bound as its linearized lambda_2 (as the proven
+    Laplacian LMIs past PROVEN_NODES are) when it is CLEAR of what counts as active; the
+    controller computes the value itself otherwise."""
+    if bound is not None and bound >= lmi.threshold + CLEAR * max(1.0, abs(lmi.threshold)):
+        out[lmi.name] = float(bound)
 
 
 def _coverage_var(prog: EpochProgram, B: Builder) -> int | None:
@@ -699,7 +710,8 @@ class ClarabelSparse:
         self.pruned = 0  # cuts dropped for not binding (_prune), over all calls
 
     # -------------------------------------------------------------- proximity
-    def _proximity(self, B: Builder, prog: EpochProgram, lmi: LMI, cut_lmis: list) -> dict:
+    def _proximity(self, B: Builder, prog: EpochProgram, lmi: LMI, cut_lmis: list,
+                   proven: dict) -> dict:
         g = lmi.graph
         N = g.n_nodes
         cap = N - lmi.threshold
@@ -708,8 +720,11 @@ class ClarabelSparse:
             return info
         # worst case of each linearized deficit over the step set: d0 + sum |g_i| r_i
         worst = g.weight + g.worst_change(prog.step_radius, None)
-        if gershgorin(N, g.edges, worst) <= cap:
+        bound = gershgorin(N, g.edges, worst)
+        if bound <= cap:
             info["redundant"] = 1  # the whole LMI holds for every step: exact to omit
+            # lambda_2 = N - lambda_max(D) - the truncation charge (certificates.graph_value)
+            _proven(lmi, N - bound - 2.0 * N * TRUNCATION, proven)
             return info
         degree = np.bincount(g.edges.ravel(), minlength=N).max()
         tau = self.truncation_budget / (2.0 * max(degree, 1))
@@ -1134,11 +1149,13 @@ class ClarabelSparse:
         B, extras, t = _start(prog)
         cut_lmis: list[_CutLMI] = []
         info: dict = {}
+        proven: dict[str, float] = {}  # lower bounds of the LMIs left out as redundant
         for lmi in prog.lmis:
             if lmi.name == "proximity":
-                info.update(self._proximity(B, prog, lmi, cut_lmis))
-            elif lmi.graph.n_nodes <= 400 and _redundant_laplacian(lmi, prog):
+                info.update(self._proximity(B, prog, lmi, cut_lmis, proven))
+            elif lmi.graph.n_nodes <= 400 and (bound := _redundant_laplacian(lmi, prog)) is not None:
                 info[f"{lmi.name}_redundant"] = True
+                _proven(lmi, bound, proven)
             elif lmi.graph.n_nodes - 1 <= self.dense_limit or lmi.name in self._as_cone:
                 _dense_lmi(B, lmi, t if lmi.variable else None)
             else:
@@ -1305,4 +1322,4 @@ class ClarabelSparse:
         if info:
             msg += "; " + " ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
                                    for k, v in info.items())
-        return _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, msg, linearized)
+        return _solution(prog, B, sol, extras, build_ms, solve_ms, iterations, msg, {**proven, **linearized})
