@@ -160,26 +160,53 @@ class Builder:
 
     def matrices(self):
         # CSC assembled directly (sum of duplicates, sorted indices): scipy's COO path costs
-        # more than the solve itself for small teams
+        # more than the solve itself for small teams. The sort depends on the entries'
+        # positions only, which repeat from epoch to epoch: it is kept (_pattern).
         v = np.concatenate(self.vals) if self.vals else np.zeros(0)
         r = np.concatenate(self.rows).astype(np.int64) if self.rows else np.zeros(0, np.int64)
         c = np.concatenate(self.cols).astype(np.int64) if self.cols else np.zeros(0, np.int64)
-        key = c * max(self.m, 1) + r
-        order = np.argsort(key, kind="stable")
-        key, v = key[order], v[order]
-        first = np.ones(len(key), bool)
-        first[1:] = key[1:] != key[:-1]
-        v = np.add.reduceat(v, np.flatnonzero(first)) if len(v) else v
-        key = key[first]
-        cols, rows = np.divmod(key, max(self.m, 1))
-        indptr = np.zeros(self.n_total + 1, np.int64)
-        np.cumsum(np.bincount(cols, minlength=self.n_total), out=indptr[1:])
-        index = np.int32 if max(self.m, len(v)) < 2**31 - 1 else np.int64
-        A = sp.csc_matrix((v, rows.astype(index), indptr.astype(index)), shape=(self.m, self.n_total))
+        order, starts, rows, indptr = _pattern(self.m, self.n_total, r, c)
+        v = v[order]
+        if starts is not None:
+            v = np.add.reduceat(v, starts)
+        A = sp.csc_matrix((v, rows, indptr), shape=(self.m, self.n_total))
         q = np.zeros(self.n_total)
-        for k, v in self.c.items():
-            q[k] = v
+        for k, val in self.c.items():
+            q[k] = val
         return _zero_P(self.n_total), q, A, np.concatenate(self.b) if self.b else np.zeros(0)
+
+
+_PATTERNS: dict = {}  # (m, columns, row and column bytes) -> _pattern's result, newest last
+_PATTERNS_KEPT = 16
+
+
+def _pattern(m: int, n_total: int, r: np.ndarray, c: np.ndarray):
+    """How COO entries at rows r, columns c (int64) become CSC: (the order that sorts them by
+    column then row, where runs of a repeated position start (None: no repeats), the row of
+    each stored entry, the column pointers), the index arrays read-only (shared by every
+    matrix with this pattern)."""
+    key = (m, n_total, r.tobytes(), c.tobytes())
+    got = _PATTERNS.pop(key, None)
+    if got is None:
+        pos = c * max(m, 1) + r
+        order = np.argsort(pos, kind="stable")
+        pos = pos[order]
+        first = np.ones(len(pos), bool)
+        first[1:] = pos[1:] != pos[:-1]
+        starts = None if first.all() else np.flatnonzero(first)
+        pos = pos[first]
+        cols, rows = np.divmod(pos, max(m, 1))
+        indptr = np.zeros(n_total + 1, np.int64)
+        np.cumsum(np.bincount(cols, minlength=n_total), out=indptr[1:])
+        index = np.int32 if max(m, len(pos)) < 2**31 - 1 else np.int64
+        got = (order, starts, rows.astype(index), indptr.astype(index))
+        for a in got:
+            if a is not None:
+                a.setflags(write=False)
+    _PATTERNS[key] = got
+    while len(_PATTERNS) > _PATTERNS_KEPT:
+        _PATTERNS.pop(next(iter(_PATTERNS)))
+    return got
 
 
 @lru_cache(maxsize=64)
