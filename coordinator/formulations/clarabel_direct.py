@@ -218,6 +218,28 @@ def _zero_P(n: int) -> sp.csc_matrix:
     return P
 
 
+@lru_cache(maxsize=64)
+def _speed_rows(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The speed limits' entries (rows, columns, values) without smoothing: one SOC(3) per
+    robot, (r_i, c_i + dq_i), rows 3 i .. 3 i + 2 (read-only, shared)."""
+    idx = np.arange(n)
+    out = (np.concatenate([3 * idx + 1, 3 * idx + 2]), np.concatenate([2 * idx, 2 * idx + 1]),
+           -np.ones(2 * n))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
+@lru_cache(maxsize=64)
+def _goal_rows(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The goal cone's rows and the columns after its variable's (read-only, shared)."""
+    idx = np.arange(n)
+    out = (np.concatenate([[0], np.ones(n, int), np.full(n, 2)]), np.concatenate([2 * idx, 2 * idx + 1]))
+    for a in out:
+        a.setflags(write=False)
+    return out
+
+
 def _base(prog: EpochProgram, B: Builder) -> dict:
     """Everything but the LMIs: speed and turn limits, shape, goal, scale, smoothing."""
     n = prog.n
@@ -240,12 +262,10 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
         for i in range(n):
             B.cost(u + i, prog.smoothing_gain)
     else:
-        r = np.concatenate([3 * idx + 1, 3 * idx + 2])
-        c = np.concatenate([2 * idx, 2 * idx + 1])
-        b = np.zeros(3 * n)
-        b[3 * idx] = prog.step_radius
-        b[3 * idx + 1], b[3 * idx + 2] = centre[:, 0], centre[:, 1]
-        B.block(None, (r, c, -np.ones(2 * n)), b)
+        r, c, v = _speed_rows(n)
+        # (t_i, c_i + dq_i) per robot: b = (r_i, c_i) interleaved
+        b = np.column_stack([prog.step_radius, centre]).ravel()
+        B.block(None, (r, c, v), b)
         B.cones[-1] = [clarabel.SecondOrderConeT(3)] * n
     if prog.headings is not None:
         th = 2 * n + idx
@@ -326,10 +346,9 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
         zg = B.add_var("z_g")
         B.cost(zg, prog.goal_gain)
         w = prog.goal_weights
-        rows = np.concatenate([[0], np.ones(n), 2 * np.ones(n)])
-        cols = np.concatenate([[zg], 2 * idx, 2 * idx + 1])
-        vals = np.concatenate([[-1.0], -w, -w])
-        B.block(clarabel.SecondOrderConeT(3), (rows, cols, vals),
+        rows, cols = _goal_rows(n)
+        B.block(clarabel.SecondOrderConeT(3), (rows, np.concatenate([[zg], cols]),
+                                                np.concatenate([[-1.0], -w, -w])),
                 np.concatenate([[0.0], w @ prog.positions - prog.goal]))
         out["goal"] = zg
     if prog.objective == "max_scale" and "alpha" in out:
