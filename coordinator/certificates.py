@@ -143,6 +143,9 @@ class TeamArrays:
         ).reshape(self.n, 3)
         # any robot with a cone, whatever its range (an unlimited range is a cone too)
         self.directional = any(r.fov is not None for r in robots)
+        # each pair's squared radio range, min(b_i, b_j)^2 (n, n), for small teams' link checks
+        self.range2 = (np.minimum(self.comm_range[:, None], self.comm_range[None]) ** 2
+                       if self.n <= 64 else None)
 
 
 def build_graphs(
@@ -426,7 +429,7 @@ def _link_components(team: TeamArrays, start: np.ndarray, end: np.ndarray) -> in
     """Connected components of the links in range at both ``start`` and ``end``."""
     n = start.shape[0]
     if n <= 64:  # pragma: no mutate (either side of the switch is exact)
-        b2 = np.minimum(team.comm_range[:, None], team.comm_range[None]) ** 2
+        b2 = team.range2
         d0 = start[:, None] - start[None]
         d1 = end[:, None] - end[None]
         return count_components(((d0 * d0).sum(-1) <= b2) & ((d1 * d1).sum(-1) <= b2))

@@ -519,8 +519,14 @@ def _redundant_laplacian(lmi: LMI, prog: EpochProgram) -> float | None:
     if lmi.variable:
         return None
     g = lmi.graph
-    change = g.worst_change(prog.step_radius, prog.turn_radius)
-    bound = fiedler(g.laplacian()) - gershgorin(g.n_nodes, g.edges, change)
+    change = gershgorin(g.n_nodes, g.edges, g.worst_change(prog.step_radius, prog.turn_radius))
+    if len(g.weight) and (g.weight >= 0).all():
+        # lambda_2 <= N / (N - 1) x the smallest weighted degree (Fiedler; nonnegative
+        # weights): when even that bound falls short, no eigenvalue is needed to say no
+        degree = np.bincount(g.edges.ravel(), np.repeat(g.weight, 2), minlength=g.n_nodes)
+        if g.n_nodes / (g.n_nodes - 1) * float(degree.min()) - change < lmi.threshold:
+            return None
+    bound = fiedler(g.laplacian()) - change
     return bound if bound >= lmi.threshold else None
 
 
@@ -999,6 +1005,14 @@ class ClarabelSparse:
             clear = cl.level + CLEAR * max(1.0, abs(cl.level))
             if fiedler_lower_bound(g.n_nodes, g.edges, g.weights_at(x), clear) is not None:
                 return [], clear
+        if cl.kind == "laplacian" and cl.tvar is None and g.n_nodes <= 300:
+            # the eigenvalues first, the vectors only when a cut is needed (rarely, once the
+            # pool's cuts are in). The ones vector's eigenvalue is 0 to rounding: with every
+            # other eigenvalue at least the level, above that rounding, it is the smallest,
+            # and lambda_2 on the complement is the second
+            vals = np.linalg.eigvalsh(g.laplacian(g.weights_at(x)))
+            if vals[1] >= cl.level - tol > 1e-9 * max(1.0, abs(vals[-1])):
+                return [], float(vals[1])
         vals, vecs = self._extreme(cl, x)
         if cl.kind == "laplacian":
             level = cl.level if cl.tvar is None else t_val
