@@ -685,7 +685,7 @@ class Controller:
             if (~np.isfinite(th) | (np.abs(th) > prog.turn_radius * (1 + 1e-3) + 1e-6)).any():
                 broken.append("turn_limit")
             x[2 * n:] = np.clip(th, -prog.turn_radius * _LIMIT_SHRINK, prog.turn_radius * _LIMIT_SHRINK)
-        return np.nan_to_num(x), tuple(broken)
+        return (x if np.isfinite(x).all() else np.nan_to_num(x)), tuple(broken)
 
     def _candidate(self, ep: _Epoch, prog: EpochProgram, sol: Solution):
         """(x, next positions, next headings, certificates, failed) of a solved program."""
