@@ -1105,3 +1105,33 @@ def test_a_cut_is_dropped_after_prune_after_rounds_in_a_row_without_binding():
     assert round_with([1, 1, 1, 1]) == 0 and round_with([1, 1, 1, 1]) == 0  # at most cuts_per_round
     _, _, A, b = B.matrices()
     assert A.shape[0] == len(b) == B.m
+
+
+@pytest.mark.parametrize("limit", [None, 5])  # kept patterns; a limit below these programs
+def test_a_kept_csc_pattern_assembles_the_matrix_scipy_does(monkeypatch, limit):
+    """Builder.matrices keeps the sort of each pattern of positions (_pattern) for the next
+    program with the same pattern: with repeated positions (summed), built twice with the
+    same pattern and new values, and once more with another pattern, the matrix equals
+    scipy's own COO to CSC conversion, its indices sorted, and a pattern too large to keep
+    is not kept."""
+    import clarabel
+    import scipy.sparse as sp
+    from coordinator.formulations import clarabel_direct as cd
+
+    if limit is not None:
+        monkeypatch.setattr(cd, "_PATTERN_ENTRIES", limit)
+    monkeypatch.setattr(cd, "_PATTERNS", {})
+    rng = np.random.default_rng(11)
+    rows = np.array([0, 2, 1, 0, 2, 3, 1, 0])
+    cols = np.array([1, 0, 3, 1, 0, 2, 2, 4])  # (0, 1) and (2, 0) twice
+    for rows_, cols_ in ((rows, cols), (rows, cols), (rows[::-1], cols)):
+        vals = rng.normal(size=len(rows_))
+        B = cd.Builder(5)
+        B.block(clarabel.NonnegativeConeT(4), (rows_, cols_, vals), np.zeros(4))
+        _, _, A, _ = B.matrices()
+        ref = sp.coo_matrix((vals, (rows_, cols_)), shape=(4, 5)).tocsc()
+        ref.sort_indices()
+        assert A.has_sorted_indices or np.array_equal(A.indices, np.sort(A.indices))
+        assert np.array_equal(A.indptr, ref.indptr) and np.array_equal(A.indices, ref.indices)
+        assert np.allclose(A.data, ref.data, rtol=0, atol=1e-15)
+    assert len(cd._PATTERNS) == (2 if limit is None else 0)

@@ -552,3 +552,40 @@ def test_build_graphs_shrinks_the_cones_by_the_targets_disc_radii():
     want = directional_graph(*args, rad)
     assert np.allclose(g["coverage"].weight, want.weight)
     assert (g["coverage"].weight < directional_graph(*args).weight - 1e-6).any()
+
+
+@pytest.mark.parametrize("hold", [False, True])
+def test_robot_obstacle_margins_are_exact_below_the_horizon_and_a_lower_bound_above(hold):
+    """The swept and hold checks evaluate a robot-obstacle pair exactly only where a cheap
+    speed-disc bound is below CLEARANCE_HORIZON (certificates._obstacle_margins). Against
+    reach.obstacle_clearance on random pairs near and far (chasers, cruisers, constant
+    velocity, lost robots' discs): never above it, equal to it wherever it is below the
+    horizon, and at least the horizon elsewhere."""
+    from coordinator.certificates import CLEARANCE_HORIZON, _obstacle_margins
+    rng = np.random.default_rng(4)
+    near = far = 0
+    for _ in range(300):
+        n, m = int(rng.integers(1, 7)), int(rng.integers(1, 6))
+        team = _team(n, prox=float(rng.uniform(0.1, 0.5)))
+        start = rng.uniform(-3, 3, (n, 2))
+        move = None if hold else rng.normal(0, 0.15, (n, 2))
+        heading = rng.uniform(0, 2 * np.pi, m)
+        speed = rng.uniform(0.0, 0.6, m)  # within the declared bound below
+        obs = Obstacles(tuple(f"o{k}" for k in range(m)), rng.uniform(-3, 3, (m, 2)),
+                        np.column_stack([np.cos(heading), np.sin(heading)]) * speed[:, None],
+                        rng.uniform(0.1, 0.5, m), rng.uniform(0.6, 1.5, m),
+                        rng.choice([math.inf, 0.0, 2.0], m), rng.choice([0.0, 0.2], m))
+        lead, dt = float(rng.choice([0.0, 0.05])), 0.1
+        i, k = np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
+        got = _obstacle_margins(team, start, move, obs, lead, dt, i, k)
+        exact = obstacle_clearance(
+            start[i], np.zeros((len(i), 2)) if move is None else move[i], lead, dt,
+            obs.positions[k], obs.velocities[k], obs.max_speed[k], obs.max_accel[k],
+            obs.radius[k], np.maximum(team.proximity[i], obs.proximity[k]))
+        below = exact < CLEARANCE_HORIZON
+        assert (got <= exact + 1e-12).all()
+        assert np.array_equal(got[below], exact[below])
+        assert (got[~below] >= CLEARANCE_HORIZON).all()
+        near += int(below.sum())
+        far += int((~below).sum())
+    assert near > 200 and far > 1000  # both kinds of pair were drawn

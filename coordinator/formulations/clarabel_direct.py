@@ -178,6 +178,7 @@ class Builder:
 
 _PATTERNS: dict = {}  # (m, columns, row and column bytes) -> _pattern's result, newest last
 _PATTERNS_KEPT = 16
+_PATTERN_ENTRIES = 20_000  # larger programs change pattern every epoch: theirs are not kept
 
 
 def _pattern(m: int, n_total: int, r: np.ndarray, c: np.ndarray):
@@ -185,8 +186,9 @@ def _pattern(m: int, n_total: int, r: np.ndarray, c: np.ndarray):
     column then row, where runs of a repeated position start (None: no repeats), the row of
     each stored entry, the column pointers), the index arrays read-only (shared by every
     matrix with this pattern)."""
-    key = (m, n_total, r.tobytes(), c.tobytes())
-    got = _PATTERNS.pop(key, None)
+    keep = len(r) <= _PATTERN_ENTRIES
+    key = (m, n_total, r.tobytes(), c.tobytes()) if keep else None
+    got = _PATTERNS.pop(key, None) if keep else None
     if got is None:
         pos = c * max(m, 1) + r
         order = np.argsort(pos, kind="stable")
@@ -203,6 +205,8 @@ def _pattern(m: int, n_total: int, r: np.ndarray, c: np.ndarray):
         for a in got:
             if a is not None:
                 a.setflags(write=False)
+    if not keep:
+        return got
     _PATTERNS[key] = got
     while len(_PATTERNS) > _PATTERNS_KEPT:
         _PATTERNS.pop(next(iter(_PATTERNS)))
