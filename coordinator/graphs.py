@@ -74,9 +74,8 @@ class LinearGraph:
         col[:, 1] = 2 * r + 1
         if k == 3:
             col[:, 2] = 2 * self.n + r
-        ok = (r >= 0)[:, None] & (g != 0)
-        edge = np.broadcast_to(np.tile(np.arange(E), 2)[:, None], (2 * E, k))
-        return edge[ok], col[ok], g[ok]
+        at, j = np.nonzero((r >= 0)[:, None] & (g != 0))  # (row-major: the order of a mask)
+        return at % E if E else at, col[at, j], g[at, j]
 
     @cached_property
     def jacobian(self):

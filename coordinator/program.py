@@ -63,6 +63,11 @@ class ShapeTerm:
         A = sp.coo_matrix(self.A)
         return A.row, A.col, A.data
 
+    def disparity(self, q: np.ndarray) -> np.ndarray:
+        """A q (free orientation) from the triplets: scipy's product costs more at small sizes."""
+        r, c, v = self.triplets
+        return np.bincount(r, v * q[c], minlength=self.A.shape[0])
+
 
 @dataclass(frozen=True)
 class EpochProgram:

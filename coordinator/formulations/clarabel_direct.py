@@ -321,7 +321,7 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
                 cols = np.concatenate([[zs], ac])
                 vals = np.concatenate([[-1.0], -av])
                 B.block(clarabel.SecondOrderConeT(k + 1), (rows, cols, vals),
-                        np.concatenate([[0.0], prog.shape.A @ q0]))
+                        np.concatenate([[0.0], prog.shape.disparity(q0)]))
             else:
                 B.block(clarabel.NonnegativeConeT(1), ([0], [zs], [-1.0]), [0.0])
         else:
