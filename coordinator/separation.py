@@ -68,9 +68,7 @@ class _Rows:
         self.count += len(need)
 
     def matrix(self) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
-        """(G, h, the robot of each row)."""
-        if not self.count:
-            return _empty_matrix(self.nvar), np.zeros(0), np.zeros(0, int)
+        """(G, h, the robot of each row), of at least one row (no rows: see empty)."""
         per_row = np.concatenate([np.full(c.shape[0], c.shape[1]) for c in self.cols])
         indptr = np.zeros(self.count + 1, np.int32)
         np.cumsum(per_row, out=indptr[1:])
