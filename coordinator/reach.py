@@ -35,7 +35,7 @@ def discs(positions: np.ndarray, velocities: np.ndarray, max_speed: np.ndarray,
     Both discs contain the body; the acceleration disc is taken where its radius is not
     larger (always for a constant-velocity body, A = 0)."""
     r_s = radius + max_speed * t
-    if t > 0:  # an infinite bound's radius is +inf, with no warning (inf * t)
+    if t > 0:  # an infinite bound's radius is +inf, with no warning (inf * t)  # pragma: no mutate (>= at t = 0 gives the same radii, with a warning)
         r_a = radius + 0.5 * max_accel * t * t
     else:
         r_a = np.where(np.isfinite(max_accel), radius, np.inf)
@@ -60,8 +60,9 @@ def min_norm_minus_linear(a: np.ndarray, b: np.ndarray, c: np.ndarray | float,
     gap = alpha - c * c
     moving = gap > 1e-300  # pragma: no mutate (> vs >= at a 1e-300 guard)
     with np.errstate(divide="ignore", invalid="ignore"):  # pragma: no mutate (warnings only)
-        u = np.where(moving, (c * np.abs(cross) / np.sqrt(np.where(moving, gap, 1.0)) - beta)
-                     / np.where(moving, alpha, 1.0), hi)
+        # (the 1.0s are safe denominators where the value is replaced by hi)
+        u = np.where(moving, (c * np.abs(cross) / np.sqrt(np.where(moving, gap, 1.0)) - beta)  # pragma: no mutate (a safe denominator)
+                     / np.where(moving, alpha, 1.0), hi)  # pragma: no mutate (a safe denominator)
     u = np.clip(u, lo, hi)
     r0, r1 = a0 + u * b0, a1 + u * b1
     return np.sqrt(r0 * r0 + r1 * r1) - c * u

@@ -70,10 +70,10 @@ class _Rows:
     def matrix(self) -> tuple[sp.csr_matrix, np.ndarray, np.ndarray]:
         """(G, h, the robot of each row), of at least one row (no rows: see empty)."""
         per_row = np.concatenate([np.full(c.shape[0], c.shape[1]) for c in self.cols])
-        indptr = np.zeros(self.count + 1, np.int32)
+        indptr = np.zeros(self.count + 1, np.int32)  # pragma: no mutate (dtype: scipy casts index arrays)
         np.cumsum(per_row, out=indptr[1:])
         G = sp.csr_matrix((np.concatenate([v.ravel() for v in self.vals]),
-                           np.concatenate([c.ravel() for c in self.cols]).astype(np.int32), indptr),
+                           np.concatenate([c.ravel() for c in self.cols]).astype(np.int32), indptr),  # pragma: no mutate (dtype: scipy casts index arrays)
                           shape=(self.count, self.nvar))
         return G, np.concatenate(self.need), np.concatenate(self.robots)
 

@@ -113,6 +113,37 @@ def test_discs_contain_the_body_and_pick_the_smaller_one():
     assert not use_a2[0] and r2[0] == pytest.approx(0.2)
 
 
+def test_discs_at_the_observation_are_the_initial_radii_without_a_warning():
+    """At t = 0 every disc is the body's initial radius around its position: the
+    acceleration disc where its bound is finite, the speed disc (the same radius) where it
+    is not (inf * 0 would be NaN); no floating-point warning is raised."""
+    import warnings
+    pos = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    vel = np.array([[1.0, 0.0], [0.0, 0.5], [0.0, 0.0]])
+    radius = np.array([0.1, 0.2, 0.3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        c, r, use_a = discs(pos, vel, np.array([1.0, 0.5, 0.0]), np.array([math.inf, 0.2, 0.0]),
+                            radius, 0.0)
+    assert use_a.tolist() == [False, True, True]
+    assert r.tolist() == radius.tolist()
+    assert np.array_equal(c, pos)
+
+
+def test_triplets_are_the_entries_of_csr_and_other_sparse_matrices():
+    """separation.triplets reads (rows, columns, values) off a CSR matrix's arrays (rows
+    with no entry included) and converts any other sparse matrix first."""
+    import scipy.sparse as sp
+    from coordinator.separation import triplets
+    dense = np.array([[0.0, 2.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, -3.0]])
+    for G in (sp.csr_matrix(dense), sp.coo_matrix(dense), sp.csc_matrix(dense)):
+        r, c, v = triplets(G)
+        back = np.zeros_like(dense)
+        np.add.at(back, (r, c), v)
+        assert np.array_equal(back, dense), G.format
+        assert len(v) == 3
+
+
 def test_start_margin_is_the_larger_of_the_two_disc_margins():
     m = start_margin(np.array([[2.0, 0.0]]), np.array([[0.0, 0.0]]), np.array([[1.0, 0.0]]),
                      np.array([1.0]), np.array([0.0]), np.zeros(1), np.array([0.3]), 0.5)
