@@ -98,7 +98,7 @@ def empty(nvar: int) -> "Separation":
 def triplets(G: sp.csr_matrix) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rows, cols, values) of a sparse matrix's entries (without scipy's COO conversion for
     a CSR one)."""
-    if G.format != "csr":
+    if G.format != "csr":  # pragma: no mutate (converting a CSR matrix again changes nothing)
         G = sp.csr_matrix(G)
     return np.repeat(np.arange(G.shape[0]), np.diff(G.indptr)), G.indices, G.data
 
@@ -222,7 +222,7 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     _, _, use_a = discs(obstacles.positions, obstacles.velocities, obstacles.max_speed,
                         obstacles.max_accel, obstacles.radius, T)
     ends = []
-    accel = np.where(use_a, obstacles.max_accel, 0.0)
+    accel = np.where(use_a, obstacles.max_accel, 0.0)  # pragma: no mutate (read only where use_a)
     for t in (te, T):
         c = np.where(use_a[:, None], obstacles.positions + t * obstacles.velocities, obstacles.positions)
         r = np.where(use_a, obstacles.radius + 0.5 * accel * t * t,
@@ -242,7 +242,7 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     p = np.maximum(proximity[i], obstacles.proximity[k])
     seg = c1[k] - c0[k]
     ll = (seg * seg).sum(axis=1)
-    s_par = np.clip(((start[i] - c0[k]) * seg).sum(axis=1) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
+    s_par = np.clip(((start[i] - c0[k]) * seg).sum(axis=1) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)  # pragma: no mutate (a safe denominator: 0 / anything where ll = 0)
     near = c0[k] + s_par[:, None] * seg
     rel = start[i] - near
     d = np.sqrt((rel * rel).sum(axis=1))

@@ -312,6 +312,24 @@ def test_standoff_rows_cover_a_predictable_path_and_a_circle_around_a_chaser():
     assert set(soft.labels) == {"r0-c", "r1-c"}  # a circle of 2.1 m around a chaser
 
 
+def test_standoff_rows_reach_the_far_end_of_a_short_path():
+    """A cruiser's path over the standoff horizon shorter than a metre (0.4 m/s for 2 s): a
+    robot just beyond its far end, within the tolerance plus its step of it, gets the rows,
+    and one 2 cm further does not (the candidate pre-filter around the path's midpoint must
+    reach half the path's length, whatever its direction)."""
+    team = _team(2)
+    for sign in (1.0, -1.0):
+        cruiser = Obstacles(("x",), [[0.0, 0.0]], [[0.4 * sign, 0.0]], [0.4], [0.4], [0.0])
+        end = 0.4 * 2.1 * sign  # where the path ends, at lead + dt + time = 2.1 s
+        reach = 0.4 + 0.1  # the pair's tolerance and the robot's step
+        start = np.array([[end + sign * (reach - 0.01), 0.0], [end + sign * (reach + 0.01), 5.0]])
+        soft = standoff(team.ids, team.proximity, start, team.max_speed * 0.1, cruiser, 0.0, 0.1, 4, 2.0)
+        assert set(soft.labels) == {"r0-x"}, sign
+        start[0, 0] = end + sign * (reach + 0.01)
+        soft = standoff(team.ids, team.proximity, start, team.max_speed * 0.1, cruiser, 0.0, 0.1, 4, 2.0)
+        assert len(soft) == 0, sign
+
+
 def _bound_by_grid(start, step, lead, dt, o, v, vmax, amax, r0, tol, grid=20001):
     """The same two discs' margins evaluated on a fine grid of the window (the functions'
     closed forms must match it)."""
