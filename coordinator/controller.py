@@ -35,7 +35,8 @@ together ('uncertified_step', 'reconnecting', failing only the connectivity cert
 under a deadline this program comes before step 1, whose network LMI cannot hold);
 when no rung kept the targets covered and holding is not certified either,
 the program with a soft coverage LMI moves the team to regain them ('uncertified_step',
-'re-acquiring', failing only coverage; coordinator.liveness);
+'re-acquiring', failing only coverage; 'escape' where its step certifies after all;
+coordinator.liveness);
 6. nothing certified: the safest candidate (contact-free for every motion within the
    bounds first, then the fewest failed certificates, then the largest clearance),
    reported as 'uncertified_step' or 'uncertified_hold' with the failing certificates.
@@ -858,6 +859,13 @@ class Controller:
             if not all(c.passed for c in early_hold.values()):
                 got = run("reacquire", self._reacquire_program(ep, threat), 1.0, 0.0)
                 allowed = {"coverage"} | (set(CONNECTIVITY) if threat is not None else set())
+                if got is not None and not got[6]:
+                    # its step keeps the targets certifiably covered after all (the soft LMI
+                    # maximizes coverage, where the ladder's hard one was infeasible): taken,
+                    # rather than a safety program's, which does not look at the targets
+                    return self._solved("escape", ep, got, attempts, acc, t_start,
+                                        "re-acquiring: the step regaining the targets' coverage "
+                                        "is certified")
                 if got is not None and got[6] and set(got[6]) <= allowed:
                     msg = (f"re-acquiring: no step keeps {', '.join(ep.targets.ids)} covered; moving "
                            f"to regain it (the step fails {', '.join(got[6])})")

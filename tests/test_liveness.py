@@ -449,6 +449,28 @@ def test_a_target_faster_than_the_robots_that_turns_and_stops_stays_covered(mode
             assert e.result.message.startswith("re-acquiring") and set(e.result.failed) <= {"coverage"}
 
 
+def test_a_certified_re_acquiring_step_is_taken():
+    """When every rung of the ladder is infeasible and holding is not certified, the program
+    with a soft coverage LMI re-acquires the target; where its step passes every exact
+    check it is taken at once ('escape', 're-acquiring'), not passed over for a safety
+    program that does not look at the targets. Measured on track(seed=10, legs=4,
+    speed=1.45) with the 50 ms latency model: the safety program's step taken at epoch 59
+    left no certified step in the six epochs after it (4,000 random steps checked at each);
+    taking this one, the run is certified throughout, and over seeds 0-11 2,397 of 2,400
+    epochs were certified instead of 2,391."""
+    sc = load(classes.track(seed=10, legs=4, speed=1.45), MODES["latency"])
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, min_certified=1.0)
+    taken = 0
+    for e in logs:
+        kinds = [a.kind for a in e.result.attempts]
+        if "reacquire" in kinds and not e.result.attempts[kinds.index("reacquire")].failed:
+            assert kinds[-1] == "reacquire" and e.result.status == "escape" and e.result.certified
+            assert e.result.message.startswith("re-acquiring")
+            taken += 1
+    assert taken  # the case arose
+
+
 @pytest.mark.parametrize("args", [dict(seed=0, speed=1.45, turn=0.025), dict(seed=4, speed=3.0)],
                          ids=["slow-turning-robots", "3-m-per-s"])
 def test_a_lost_target_is_re_acquired_and_the_loss_reported(args):
