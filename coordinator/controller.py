@@ -35,7 +35,8 @@ together ('uncertified_step', 'reconnecting', failing only the connectivity cert
 under a deadline this program comes before step 1, whose network LMI cannot hold);
 when no rung kept the targets covered and holding is not certified either,
 the program with a soft coverage LMI moves the team to regain them ('uncertified_step',
-'re-acquiring', failing only coverage; 'escape' where its step certifies after all;
+'re-acquiring', failing only coverage; 'escape' where its step certifies after all, or
+where the search, turning the robots as it does, finds a certified step;
 coordinator.liveness);
 6. nothing certified: the safest candidate (contact-free for every motion within the
    bounds first, then the fewest failed certificates, then the largest clearance),
@@ -867,6 +868,15 @@ class Controller:
                                         "re-acquiring: the step regaining the targets' coverage "
                                         "is certified")
                 if got is not None and got[6] and set(got[6]) <= allowed:
+                    # a certified step may still lie outside every program's feasible set
+                    # (the linearized coverage LMI is conservative): the bounded search first,
+                    # its own candidates led by this step scaled down
+                    found = self._search(ep, [got] + fallbacks, attempts, deadline,
+                                         None if ep.start_headings is None else got[2][2 * self.team.n:])
+                    if found is not None:
+                        return self._solved("escape", ep, found, attempts, acc, t_start,
+                                            "re-acquiring: no program's step keeps the targets "
+                                            "covered; a searched step does")
                     msg = (f"re-acquiring: no step keeps {', '.join(ep.targets.ids)} covered; moving "
                            f"to regain it (the step fails {', '.join(got[6])})")
                     log.info(msg)
@@ -1072,12 +1082,15 @@ class Controller:
             r = radius * np.sqrt(rng.uniform(0, 1, n))
             yield np.column_stack([r * np.cos(a), r * np.sin(a)])
 
-    def _search(self, ep: _Epoch, solved, attempts: list, deadline: float | None = None):
+    def _search(self, ep: _Epoch, solved, attempts: list, deadline: float | None = None,
+                turn: np.ndarray | None = None):
         """When no program's step certifies (the linearized LMIs and the half-plane rows are
         conservative, so a certified step can lie outside every program's feasible set),
         check up to ``params.search_budget`` steps of :meth:`search_candidates` exactly;
         a step beyond the speed limits is never one of them. The certified one with the
-        largest clearance wins; None if none certifies (or past the deadline)."""
+        largest clearance wins; None if none certifies (or past the deadline). turn (n,):
+        every candidate turns the robots by it (a re-acquisition's turn toward the targets;
+        default: no turn)."""
         budget = self.params.search_budget
         if budget <= 0:
             return None
@@ -1085,6 +1098,8 @@ class Controller:
         n = self.team.n
         limit = self.team.max_speed * self.dt
         heads = ep.start_headings
+        if turn is not None and heads is not None:
+            heads = wrap_angle(heads + turn)
         best = None
         tried = 0
         for dq in self.search_candidates(ep, solved, seed=len(attempts) + n):
@@ -1106,7 +1121,8 @@ class Controller:
         _, pos, certs = best
         attempts.append(Attempt("search", 1.0, 0.0, "found", (), tried, ms,
                                 certs["clearance"].value if "clearance" in certs else None))
-        x = np.concatenate([(pos - ep.start).ravel(), np.zeros(n) if heads is not None else []])
+        turned = np.zeros(n) if turn is None else np.asarray(turn, float)
+        x = np.concatenate([(pos - ep.start).ravel(), turned if heads is not None else []])
         return (self._program(ep, 1.0, self._lmis(ep, 0.0)), Solution("optimal", x), x, pos, heads, certs, ())
 
     # pragma: no mutate start (reporting: the record's serialization)

@@ -887,8 +887,9 @@ class Spy:
 def test_a_target_no_rung_keeps_covered_is_re_acquired_at_full_step(rungs, chaser):
     """A target behind both robots, out of reach of a turn in one epoch: every rung is
     infeasible, or solved with coverage failing, and holding fails it too, so the
-    re-acquisition program is solved (full step, no margin) and its step taken, failing
-    coverage alone. Under a threat it is solved without the network LMI too."""
+    re-acquisition program is solved (full step, no margin) and, the bounded search (with
+    its turn) finding no certified step either, its step is taken, failing coverage alone.
+    Under a threat it is solved without the network LMI too."""
     script = [None] * 5 if rungs == "infeasible" else [lambda p: np.zeros(p.nvar)] * 5
     spy = Spy(Scripted(script))
     ctrl = _watchers(spy)
@@ -898,10 +899,11 @@ def test_a_target_no_rung_keeps_covered_is_re_acquired_at_full_step(rungs, chase
     assert r.status == "uncertified_step" and not r.certified and r.failed == ("coverage",)
     assert r.message == "re-acquiring: no step keeps t covered; moving to regain it (the step fails coverage)"
     kinds = [a.kind for a in r.attempts]
-    assert kinds == ["nominal"] * len(ctrl.ladder()) + ["reacquire"]
-    a = r.attempts[-1]
+    assert kinds == ["nominal"] * len(ctrl.ladder()) + ["reacquire", "search"]
+    assert r.attempts[-1].solver_status == "not_found"
+    a = r.attempts[-2]
     assert (a.step_scale, a.margin, a.solver_status, a.failed) == (1.0, 0.0, "optimal", ("coverage",))
-    nominal = r.attempts[:-1]
+    nominal = r.attempts[:-2]
     assert all(x.solver_status == "infeasible" if rungs == "infeasible" else "coverage" in x.failed
                for x in nominal)
     want = ("proximity", "coverage") if chaser else ("proximity", "network", "coverage")
@@ -938,9 +940,8 @@ def test_a_re_acquiring_step_may_give_up_connectivity_only_under_a_threat(chaser
 
 @pytest.mark.parametrize("answer, want", [(_into_r1, "proximity"), ("turn", None)])
 def test_a_re_acquiring_step_is_taken_only_when_it_fails_coverage_and_nothing_unsafe(answer, want):
-    """A re-acquisition step that fails proximity is not taken as one; nor is one that
-    passes every check (it is a candidate like any other, and here a certified step is
-    found)."""
+    """A re-acquisition step that fails proximity is not taken as one; one that passes
+    every check is taken at once, certified ('escape'), ending the decision."""
     import math
     if answer == "turn":  # the target just outside r0's cone: a full turn brings it in
         state = TeamState([[0.0, 0.0], [0.0, -1.0]], [0.0, 0.0])
@@ -956,9 +957,11 @@ def test_a_re_acquiring_step_is_taken_only_when_it_fails_coverage_and_nothing_un
     r = ctrl.step(state, None, target)
     a = [x for x in r.attempts if x.kind == "reacquire"]
     assert len(a) == 1 and (want in a[0].failed if want else a[0].failed == ()), r.attempts
-    assert not r.message.startswith("re-acquiring")
     if want is None:
-        assert r.certified and r.status == "escape"
+        assert r.certified and r.status == "escape" and r.attempts[-1].kind == "reacquire"
+        assert r.message == "re-acquiring: the step regaining the targets' coverage is certified"
+    else:
+        assert not r.message.startswith("re-acquiring")
 
 
 def test_no_re_acquisition_where_a_rung_keeps_the_target_covered_or_inside_a_tolerance():

@@ -435,10 +435,12 @@ def test_a_target_faster_than_the_robots_that_turns_and_stops_stays_covered(mode
     (coverage 0.86-0.89): the target ran past the one robot covering it (0.3 m off) while
     the others, 3-5 m away, were not turning toward it (coordinator.aim). Without the
     near rows (a robot so close that the target's reach disc fills 3/4 of its cone backs
-    off) seed 10 had 7 % of its epochs uncertified; with them each case here has >= 98.5 %."""
+    off) seed 10 had 7 % of its epochs uncertified; with them each case here had >= 98.5 %,
+    and since re-acquisition takes a certified step where one is found (its own, or the
+    search's with its turn), every epoch is certified."""
     sc = load(classes.track(**args), MODES[mode])
     logs = inprocess.run(sc, keep_substeps=True)
-    check(sc, logs, min_certified=0.97)
+    check(sc, logs, min_certified=1.0)
     covered = _coverage(sc, logs)
     assert covered.mean() >= 0.95 and covered[-20:].all(), covered.mean()
     s = _summary(sc, logs)
@@ -447,6 +449,28 @@ def test_a_target_faster_than_the_robots_that_turns_and_stops_stays_covered(mode
     for e in logs:
         if not e.record["certified"] and e.result is not None and e.result.status == "uncertified_step":
             assert e.result.message.startswith("re-acquiring") and set(e.result.failed) <= {"coverage"}
+
+
+@pytest.mark.parametrize("seed, mode", [(4, "lockstep"), (0, "latency")])
+def test_a_re_acquisition_turns_the_search_toward_the_targets(seed, mode):
+    """A re-acquisition step that fails coverage alone is not taken at once: the bounded
+    search runs first with the re-acquisition's turn (the search alone never turns a
+    robot), and its certified step is taken ('escape'). On track(legs=4, speed=1.45),
+    seed 4 in lockstep had 4 epochs uncertified before (196 of 200; 4,000 random steps
+    and turns found certified ones at each) and seed 0 with the latency model 3: now every
+    epoch is certified, 0 contacts, the target covered throughout."""
+    sc = load(classes.track(seed=seed, legs=4, speed=1.45), MODES[mode])
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, min_certified=1.0)
+    assert _coverage(sc, logs).all()
+    searched = [e for e in logs if e.result.message == "re-acquiring: no program's step keeps "
+                "the targets covered; a searched step does"]
+    assert searched
+    for e in searched:
+        kinds = [a.kind for a in e.result.attempts]
+        assert kinds[-2:] == ["reacquire", "search"] and e.result.attempts[-1].solver_status == "found"
+        assert e.result.status == "escape" and e.result.certified
+        assert "coverage" in e.result.attempts[-2].failed
 
 
 def test_a_certified_re_acquiring_step_is_taken():
