@@ -473,7 +473,8 @@ def test_a_re_acquisition_turns_the_search_toward_the_targets(seed, mode):
         assert "coverage" in e.result.attempts[-2].failed
 
 
-def test_a_certified_re_acquiring_step_is_taken():
+@pytest.mark.parametrize("seed, mode", [(10, "latency"), (0, "lockstep")])
+def test_a_certified_re_acquiring_step_is_taken(seed, mode):
     """When every rung of the ladder is infeasible and holding is not certified, the program
     with a soft coverage LMI re-acquires the target; where its step passes every exact
     check it is taken at once ('escape', 're-acquiring'), not passed over for a safety
@@ -481,8 +482,8 @@ def test_a_certified_re_acquiring_step_is_taken():
     speed=1.45) with the 50 ms latency model: the safety program's step taken at epoch 59
     left no certified step in the six epochs after it (4,000 random steps checked at each);
     taking this one, the run is certified throughout, and over seeds 0-11 2,397 of 2,400
-    epochs were certified instead of 2,391."""
-    sc = load(classes.track(seed=10, legs=4, speed=1.45), MODES["latency"])
+    epochs were certified instead of 2,391. Seed 0 in lockstep meets the case too."""
+    sc = load(classes.track(seed=seed, legs=4, speed=1.45), MODES[mode])
     logs = inprocess.run(sc, keep_substeps=True)
     check(sc, logs, min_certified=1.0)
     taken = 0
