@@ -534,11 +534,16 @@ def _redundant_laplacian(lmi: LMI, prog: EpochProgram) -> float | None:
     return bound if bound >= lmi.threshold else None
 
 
+def _clear_of(level: float) -> float:
+    """The value a proven lower bound must reach to be CLEAR of what _tight counts as active."""
+    return level + CLEAR * max(1.0, abs(level))
+
+
 def _proven(lmi: LMI, bound: float | None, out: dict) -> None:
     """Report a left-out LMI's proven bound as its linearized lambda_2 (as the proven
     Laplacian LMIs past PROVEN_NODES are) when it is CLEAR of what counts as active; the
     controller computes the value itself otherwise."""
-    if bound is not None and bound >= lmi.threshold + CLEAR * max(1.0, abs(lmi.threshold)):
+    if bound is not None and bound >= _clear_of(lmi.threshold):
         out[lmi.name] = float(bound)
 
 
@@ -1006,7 +1011,7 @@ class ClarabelSparse:
         some fifty solves)."""
         g = cl.graph
         if cl.kind == "laplacian" and cl.tvar is None and g.n_nodes > PROVEN_NODES:
-            clear = cl.level + CLEAR * max(1.0, abs(cl.level))
+            clear = _clear_of(cl.level)
             if fiedler_lower_bound(g.n_nodes, g.edges, g.weights_at(x), clear) is not None:
                 return [], clear
         if cl.kind == "laplacian" and cl.tvar is None and g.n_nodes <= 300:
