@@ -31,7 +31,7 @@ from sdpteam.protocol import TERM_WINDOW
 
 @dataclass(frozen=True)
 class AppliedCommand:
-    """What the agent hands the drive: velocity (vx, vy) m/s and turn rate rad/s over the
+    """What the agent hands the drive: velocity (vx, vy[, vz]) m/s and turn rate rad/s over the
     world-time window [window_start, window_end) s, and why: 'command' (as commanded),
     'limit' (clipped to the robot's limits), 'late' (refused: the drive runs the previous
     command's contingency for the window) or 'watchdog' (stopped: no fresh command).
@@ -39,7 +39,7 @@ class AppliedCommand:
     clock. then, then_windows: the command's contingency for the next windows ('hold' or
     'continue', and for how many windows: messages.Command.then and then_windows)."""
 
-    velocity: tuple[float, float]
+    velocity: tuple[float, ...]
     turn_rate: float
     reason: str
     epoch: int
@@ -58,13 +58,17 @@ class AgentCore:
     and stops the robot when commands go stale.
 
     max_speed m/s, max_turn_rate rad/s, watchdog seconds; realtime: estimate world time
-    from the own clock (module docstring) instead of taking the latest observation's.
+    from the own clock (module docstring) instead of taking the latest observation's. dim:
+    the team's dimension (2, or 3: velocities (vx, vy, vz)); a command of another is invalid.
     """
 
     def __init__(self, robot_id: str, max_speed: float, max_turn_rate: float, watchdog: float,
-                 realtime: bool = False) -> None:
+                 realtime: bool = False, dim: int = 2) -> None:
         if not watchdog > 0:
             raise ValueError("watchdog must be > 0 seconds")
+        if dim not in (2, 3):
+            raise ValueError(f"dim must be 2 or 3, got {dim!r}")
+        self.dim = dim
         self.robot_id = robot_id
         self.max_speed = float(max_speed)
         self.max_turn_rate = float(max_turn_rate)
@@ -117,10 +121,13 @@ class AgentCore:
         if term < self.term or (term == self.term and (epoch, seq) <= (self.last_epoch, self.last_seq)):
             self.dropped["stale"] += 1
             return "stale", None
-        vx, vy = float(velocity[0]), float(velocity[1])
+        if len(velocity) != self.dim:
+            self.dropped["invalid"] += 1
+            return "invalid", None
+        vel = tuple(float(v) for v in velocity)
         w = float(turn_rate)
         start, end = float(window[0]), float(window[1])
-        if (not all(math.isfinite(v) for v in (vx, vy, w, t, start, end))
+        if (not all(math.isfinite(v) for v in (*vel, w, t, start, end))
                 or not t <= start < end):
             self.dropped["invalid"] += 1
             return "invalid", None
@@ -131,10 +138,10 @@ class AgentCore:
         late = self.realtime and (world_now is None or world_now > start + 1e-12)  # pragma: no mutate (> vs >= at a 1e-12 s tolerance)
         if late:
             self.dropped["late"] += 1
-            return "late", AppliedCommand((0.0, 0.0), 0.0, "late", epoch, seq, start, end, latency)
+            return "late", AppliedCommand((0.0,) * self.dim, 0.0, "late", epoch, seq, start, end, latency)
         self.last_time = now
         self.latencies.append(latency)
-        v = np.array([vx, vy])
+        v = np.array(vel)
         reason = "command"
         speed = float(np.linalg.norm(v))
         if speed > self.max_speed:
@@ -143,7 +150,7 @@ class AgentCore:
         if abs(w) > self.max_turn_rate:
             w = math.copysign(self.max_turn_rate, w)
             reason = "limit"
-        return "accepted", AppliedCommand((float(v[0]), float(v[1])), float(w), reason, epoch, seq,
+        return "accepted", AppliedCommand(tuple(float(x) for x in v), float(w), reason, epoch, seq,
                                           start, end, latency, then,
                                           then_windows if then == "continue" else 0)
 
@@ -156,5 +163,5 @@ class AgentCore:
             return None
         self._stopped_for = self.last_seq
         t = self.world_time(now) or 0.0
-        return AppliedCommand((0.0, 0.0), 0.0, "watchdog", max(self.last_epoch, 0),
+        return AppliedCommand((0.0,) * self.dim, 0.0, "watchdog", max(self.last_epoch, 0),
                               max(self.last_seq, 0), t, t + self.watchdog, 0.0)

@@ -40,7 +40,7 @@ class RobotAgent:
         cfg = scenario.robot(robot_id)
         self.id = robot_id
         self.core = AgentCore(robot_id, *cfg.command_limits, scenario.agent.watchdog,
-                              realtime=scenario.world.mode == "realtime")
+                              realtime=scenario.world.mode == "realtime", dim=scenario.dim)
         self.session = session
         self.prefix = prefix
         self.inbox = Inbox(f"agent {robot_id}", [robot_id])
@@ -117,7 +117,7 @@ class RobotAgent:
         with self._lock:
             t = self.core.world_time(time.monotonic()) or 0.0
             epoch, seq = max(self.core.last_epoch, 0), max(self.core.last_seq, 0)
-        self._publish(AppliedCommand((0.0, 0.0), 0.0, "watchdog", epoch, seq, t, t + self.core.watchdog, 0.0))
+        self._publish(AppliedCommand((0.0,) * self.core.dim, 0.0, "watchdog", epoch, seq, t, t + self.core.watchdog, 0.0))
 
     def close(self) -> None:
         self._token.undeclare()

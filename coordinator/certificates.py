@@ -148,6 +148,12 @@ class TeamArrays:
                        if self.n <= 64 else None)
 
 
+def decision_size(n: int, dim: int, headings: bool) -> int:
+    """The length of the decision vector x = (dq_1, ..., dq_n, [dtheta_1..n]) of n robots
+    in ``dim`` dimensions (2 or 3), with or without headings."""
+    return dim * n + (n if headings else 0)
+
+
 def build_graphs(
     team: TeamArrays,
     params: ControllerParams,
@@ -176,7 +182,7 @@ def build_graphs(
     certificates, which use the true tolerances. gradients=False skips the first-order
     models of the proximity and network weights (exact evaluation only)."""
     n = positions.shape[0]
-    nvar = 3 * n if headings is not None else 2 * n
+    nvar = decision_size(n, positions.shape[1], headings is not None)
     out = {}
     if n + obstacles.shape[0] >= 2:
         p_max = max(team.proximity.max(), obstacle_prox.max() if len(obstacle_prox) else 0.0)
@@ -471,7 +477,7 @@ def _obstacle_margins(team: TeamArrays, start: np.ndarray, move: np.ndarray | No
     if len(close):
         ic, kc = i[close], k[close]
         out[close] = obstacle_clearance(
-            start[ic], np.zeros((len(ic), 2)) if move is None else move[ic], lead, dt,
+            start[ic], np.zeros((len(ic), start.shape[1])) if move is None else move[ic], lead, dt,
             obstacles.positions[kc], obstacles.velocities[kc], obstacles.max_speed[kc],
             obstacles.max_accel[kc], obstacles.radius[kc], tol[close])
     return out
@@ -487,7 +493,7 @@ def swept_certificates(
     hold_robust: bool = True,
 ) -> dict[str, Certificate]:
     """Checks over the whole window of the step, not only at its end. Robots move in
-    straight lines from ``start`` to ``end`` (n, 2) over [lead, lead + dt] after the
+    straight lines from ``start`` to ``end`` (n, dim) over [lead, lead + dt] after the
     observation; ``obstacles`` (coordinator.model.Obstacles, as observed) may move in any
     way within their declared bounds (coordinator.reach):
 
@@ -582,7 +588,7 @@ def extension_clearance(team: TeamArrays, start: np.ndarray, end: np.ndarray, ob
         keep = i != j
         i, j = i[keep], j[keep]
         if len(i):
-            still = np.zeros((len(i), 2))  # pragma: no mutate (a velocity read only with a finite max_accel; these are inf)
+            still = np.zeros((len(i), start.shape[1]))  # pragma: no mutate (a velocity read only with a finite max_accel; these are inf)
             c = obstacle_clearance(end[i], path[i], 0.0, span, start[j],
                                    still,  # pragma: no mutate (read only with a finite max_accel)
                                    v[j], np.full(len(i), np.inf), v[j] * dt,

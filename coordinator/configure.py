@@ -41,12 +41,15 @@ def body_allowance(scenario) -> float:
 
 
 def control_points(scenario, ids, poses) -> np.ndarray:
-    """The controlled points (n, 2) of the robots ``ids`` at ``poses`` (n, 3: the axle centre
-    and heading): the position itself for a holonomic robot, axle_offset ahead of the axle
-    for a unicycle."""
-    poses = np.asarray(poses, float).reshape(-1, 3)
+    """The controlled points (n, dim) of the robots ``ids`` at ``poses`` (n, dim + 1: the
+    position, for a unicycle its axle's centre, and the heading): the position itself for a
+    holonomic robot, axle_offset ahead of the axle for a unicycle (planar teams only)."""
+    D = scenario.dim
+    poses = np.asarray(poses, float).reshape(-1, D + 1)
     ahead = np.array([scenario.robot(r).axle_offset for r in ids], float)
-    return poses[:, :2] + ahead[:, None] * np.column_stack([np.cos(poses[:, 2]), np.sin(poses[:, 2])])
+    if not ahead.any():
+        return poses[:, :D].copy()
+    return poses[:, :D] + ahead[:, None] * np.column_stack([np.cos(poses[:, D]), np.sin(poses[:, D])])
 
 
 def robot_specs(scenario, robot_ids=None) -> tuple[RobotSpec, ...]:
@@ -80,7 +83,7 @@ def make_controller(scenario, formulation=None, robot_ids=None) -> Controller:
     shape = None if scenario.shape is None else np.array(scenario.shape, float)[keep]
     return Controller(robot_specs(scenario, robot_ids), shape, scenario.controller_params(),
                       scenario.dt, goal=goal, formulation=formulation, latency=scenario.latency,
-                      late_windows=scenario.late_windows)
+                      late_windows=scenario.late_windows, dim=scenario.dim)
 
 
 def initial_state(scenario) -> TeamState:
@@ -97,7 +100,7 @@ def observed_obstacles(scenario) -> Obstacles:
     proximity and the declared bounds (and, with unicycles, the body allowance as radius)."""
     obs = scenario.obstacles
     return Obstacles(tuple(o.id for o in obs),
-                     np.array([o.position for o in obs], float).reshape(-1, 2), None,
+                     np.array([o.position for o in obs], float).reshape(-1, scenario.dim), None,
                      [o.proximity for o in obs], [o.max_speed for o in obs],
                      [o.max_accel for o in obs], radius=np.full(len(obs), body_allowance(scenario)))
 
@@ -110,7 +113,7 @@ def validate(scenario) -> ValidationReport:
     positions) with the sensing-horizon violations added."""
     ctrl = make_controller(scenario)
     tg = Targets(tuple(t.id for t in scenario.targets),
-                 np.array([t.position for t in scenario.targets], float).reshape(-1, 2))
+                 np.array([t.position for t in scenario.targets], float).reshape(-1, scenario.dim))
     report = ctrl.validate(initial_state(scenario), observed_obstacles(scenario), tg)
     violations = report.violations
     grow = body_allowance(scenario)

@@ -94,6 +94,25 @@ ESCAPE_HORIZON = 0.5  # m: pairs within this much more than their reach enter th
 REFINE_ROUNDS = 2  # re-linearizations of the safety program at its best uncertified step
 _NO_OBSTACLES = Obstacles()  # read-only arrays: safe to share
 _NO_TARGETS = Targets()
+
+
+def _no_obstacles(dim: int) -> Obstacles:
+    return _NO_OBSTACLES if dim == 2 else Obstacles(positions=np.zeros((0, dim)))
+
+
+def _no_targets(dim: int) -> Targets:
+    return _NO_TARGETS if dim == 2 else Targets(positions=np.zeros((0, dim)))
+
+
+def _search_directions(dim: int) -> np.ndarray:
+    """The unit directions the search moves a robot in: 16 around the circle in 2-D, the 26
+    of a cube's faces, edges and corners in 3-D."""
+    if dim == 2:
+        ang = 2 * np.pi * np.arange(16) / 16
+        return np.column_stack([np.cos(ang), np.sin(ang)])
+    g = np.array(np.meshgrid(*[(-1.0, 0.0, 1.0)] * dim, indexing="ij")).reshape(dim, -1).T
+    g = g[(g != 0).any(axis=1)]
+    return g / np.sqrt((g * g).sum(axis=1))[:, None]
 _LIMIT_SHRINK = 1.0 - 1e-9  # solved steps are clipped this far inside the speed limits
 
 
@@ -128,8 +147,8 @@ class EpochResult:
 
     status: one of STATUSES (module docstring); certified: True exactly for the statuses
     of CERTIFIED_STATUSES, when every exact check of the chosen step passed.
-    start: (n, 2) the poses the step starts from (the window start, see the module);
-    positions/headings: the commanded next state; velocities (n, 2) m/s and turn_rates (n,)
+    start: (n, dim) the positions the step starts from (the window start, see the module);
+    positions/headings: the commanded next state; velocities (n, dim) m/s and turn_rates (n,)
     rad/s are the commands that reach it over the window of dt seconds.
     failed: the certificates the chosen step fails (empty when certified). inside: for a
     recovery, the pairs already within their tolerance and by how much (m, negative).
@@ -226,9 +245,9 @@ class _Epoch:
     state: TeamState
     obstacles: Obstacles
     targets: Targets
-    start: np.ndarray  # (n, 2) poses at the window start
+    start: np.ndarray  # (n, dim) positions at the window start
     start_headings: np.ndarray | None
-    obs_centre: np.ndarray  # (m, 2) centres of the obstacles' discs at the window end
+    obs_centre: np.ndarray  # (m, dim) centres of the obstacles' discs at the window end
     obs_radius: np.ndarray  # (m,) their radii
     tgt_centre: np.ndarray
     tgt_radius: np.ndarray
@@ -249,8 +268,13 @@ class Controller:
     """The coordinator's per-epoch SDP controller for a fixed team.
 
     robots: the team, in the order of the rows of every state array.
-    shape: desired shape (n, 2) in the shape frame (any units; only the shape matters, and
+    shape: desired shape (n, dim) in the shape frame (any units; only the shape matters, and
     for a fixed orientation alpha = 1 is the shape as written).
+    dim: the team's dimension, 2 (the paper's planar team) or 3 (a team in space: positions,
+    obstacles and the waypoint have three coordinates; the certificates are the same with
+    3-D distances; no headings, hence no directional sensing; a free-orientation shape term
+    keeps the shape up to translation, rotation about the vertical axis and the scales of
+    coordinator.shape.shape_operator, a fixed orientation up to translation and scale).
     dt: epoch length, seconds. goal: waypoint for the virtual leader, or None.
     formulation: a callable EpochProgram -> Solution (default: params.formulation).
     latency: seconds from the observation to the start of the window the step is executed
@@ -276,10 +300,19 @@ class Controller:
         latency: float = 0.0,
         hold_robust: bool = True,
         late_windows: int = 0,
+        dim: int = 2,
     ) -> None:
         self.robots = tuple(robots)
         if not self.robots:
             raise InvalidInput("the team needs at least one robot")
+        if isinstance(dim, bool) or dim not in (2, 3):
+            raise InvalidInput(f"dim must be 2 or 3, got {dim!r}")
+        self.dim = dim
+        if dim == 3:
+            cones = [r.id for r in self.robots if r.fov is not None]
+            if cones:
+                raise InvalidInput(f"robot {cones[0]}: a directional sensor (fov) needs a heading in "
+                                   "the plane; a 3-D team has none (directional coverage is planar)")
         self.team = TeamArrays(self.robots)
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0) or limits.beyond(dt, "time"):
             raise InvalidInput(f"dt must be a positive number of seconds, got {dt!r}")
@@ -293,11 +326,13 @@ class Controller:
         self.late_windows = late_windows
         self.params = params
         n = self.team.n
-        self.shape = None if shape is None else validate_shape(shape, n)
+        self.shape = None if shape is None else validate_shape(shape, n, dim=dim)
         # the free-orientation shape term does not change from epoch to epoch
         self._free_shape = (ShapeTerm(free=True, A=shape_operator_sparse(self.shape))
                             if self.shape is not None and params.orientation == "free" else None)
         self.goal = goal
+        if goal is not None and len(goal.waypoint) != dim:
+            raise InvalidInput(f"goal.waypoint: {len(goal.waypoint)} coordinates, the team is {dim}-D")
         if goal is not None and goal.weights is not None and goal.weights.shape != (n,):
             raise InvalidInput(f"goal.weights: need {n} weights, got {goal.weights.shape[0]}")
         if params.orientation == "toward_goal" and goal is None:
@@ -321,10 +356,29 @@ class Controller:
             raise InvalidInput("state must be a TeamState")
         if state.n != self.team.n:
             raise InvalidInput(f"state has {state.n} robots, the team has {self.team.n}")
+        D = self.dim
+        if state.positions.shape[1] != D:
+            raise InvalidInput(f"state.positions: {state.positions.shape[1]} coordinates per robot, "
+                               f"the team is {D}-D")
+        if D == 3 and state.headings is not None:
+            raise InvalidInput("state.headings: a 3-D team has no headings")
         obstacles = obstacles if obstacles is not None else _NO_OBSTACLES
         targets = targets if targets is not None else _NO_TARGETS
         if not isinstance(obstacles, Obstacles) or not isinstance(targets, Targets):
             raise InvalidInput("obstacles and targets must be Obstacles and Targets")
+        if obstacles.positions.shape[1] != D:
+            if len(obstacles):
+                raise InvalidInput(f"obstacles.positions: {obstacles.positions.shape[1]} coordinates "
+                                   f"per obstacle, the team is {D}-D")
+            obstacles = _no_obstacles(D)
+        if targets.positions.shape[1] != D:
+            if len(targets):
+                raise InvalidInput(f"targets.positions: {targets.positions.shape[1]} coordinates "
+                                   f"per target, the team is {D}-D")
+            targets = _no_targets(D)
+        if D == 3 and len(targets):
+            raise InvalidInput("targets: directional coverage is planar; a 3-D team cannot cover "
+                               f"targets ({', '.join(targets.ids[:3])})")
         if len(targets) and state.headings is None:
             raise InvalidInput("targets need robot headings (state.headings) for directional coverage")
         speed = np.sqrt((state.velocities ** 2).sum(axis=1))
@@ -336,6 +390,10 @@ class Controller:
                                f"{speed[i]:.6g} m/s, above its max_speed {self.team.max_speed[i]:g}")
         return obstacles, targets
 
+    def _nvar(self, headings) -> int:
+        """The decision vector's length with (or without: None) headings."""
+        return cert.decision_size(self.team.n, self.dim, headings is not None)
+
     def _weights(self) -> np.ndarray:
         n = self.team.n
         w = self.goal.weights if self.goal is not None and self.goal.weights is not None else np.ones(n)
@@ -345,7 +403,7 @@ class Controller:
         if waypoint is not None:
             if self.goal is None:
                 raise InvalidInput("a waypoint override needs a controller built with a goal")
-            return as_array(waypoint, (2,), "waypoint", "coordinate")
+            return as_array(waypoint, (self.dim,), "waypoint", "coordinate")
         return None if self.goal is None else self.goal.waypoint
 
     def orientation_at(self, positions: np.ndarray, waypoint=None) -> float | None:
@@ -356,7 +414,8 @@ class Controller:
         if o == "toward_goal":
             leader = self._weights() @ positions
             delta = self._waypoint(waypoint) - leader
-            if np.linalg.norm(delta) > self.params.orientation_hold_radius or self._theta is None:  # pragma: no mutate (> vs >= at exactly the radius)
+            # (the horizontal distance: in 3-D the orientation is a yaw)
+            if np.linalg.norm(delta[:2]) > self.params.orientation_hold_radius or self._theta is None:  # pragma: no mutate (> vs >= at exactly the radius)
                 self._theta = float(math.atan2(delta[1], delta[0]))
             return self._theta
         return float(o)
@@ -389,7 +448,7 @@ class Controller:
     # ------------------------------------------------------------------ one epoch
     def window_start(self, state: TeamState) -> tuple[np.ndarray, np.ndarray | None]:
         """The poses each robot reaches at the window start: its observed pose moved by its
-        committed motion for ``latency`` seconds. Positions (n, 2), headings (n,) or None."""
+        committed motion for ``latency`` seconds. Positions (n, dim), headings (n,) or None."""
         start = state.positions + self.latency * state.velocities
         heads = (None if state.headings is None
                  else wrap_angle(state.headings + self.latency * state.turn_rates))
@@ -400,7 +459,7 @@ class Controller:
         p, team, dt = self.params, self.team, self.dt
         if formation is not None:
             pts, theta, cap, floor = (tuple(formation) + (None, None))[:4]
-            pts = validate_shape(pts, team.n)
+            pts = validate_shape(pts, team.n, dim=self.dim)
             if theta is None:
                 theta = self.orientation_at(state.positions + self.latency * state.velocities, waypoint)
             if theta is None or not math.isfinite(theta):
@@ -426,11 +485,9 @@ class Controller:
         graphs = self._graphs(team, start, heads, oc, obstacles.proximity, tc, orad, trad,
                               obs_sweep, 1.0)
         sep = separation(team.ids, team.proximity, start, team.max_speed * dt, obstacles,
-                         self.latency, dt, 3 * team.n if heads is not None else 2 * team.n,
-                         self.hold_robust)
+                         self.latency, dt, self._nvar(heads), self.hold_robust)
         soft = standoff(team.ids, team.proximity, start, team.max_speed * dt, obstacles,  # pragma: no mutate (the step only pre-filters pairs; a larger one adds rows no step can reach)
-                        self.latency, dt, 3 * team.n if heads is not None else 2 * team.n,
-                        p.standoff_time) if p.standoff_gain > 0 else None
+                        self.latency, dt, self._nvar(heads), p.standoff_time) if p.standoff_gain > 0 else None
         aiming = (aim(team.ids, start, heads, team.fov, team.max_speed, team.max_turn, tc, trad,
                       targets.ids, p.coverage_offset_range, p.coverage_offset_angle, 3 * team.n)
                   if p.aim_gain > 0 and heads is not None else None)
@@ -617,8 +674,8 @@ class Controller:
         involve still give way to movers; a small smoothing term keeps the others still."""
         team, dt, p = self.team, self.dt, self.params
         sep = separation(team.ids, team.proximity, ep.start, team.max_speed * dt, ep.obstacles,
-                         self.latency, dt, 3 * team.n if ep.start_headings is not None else 2 * team.n,
-                         self.hold_robust, horizon=ESCAPE_HORIZON)
+                         self.latency, dt, self._nvar(ep.start_headings), self.hold_robust,
+                         horizon=ESCAPE_HORIZON)
         base = self._program(ep, 1.0, self._lmis(ep, 0.0, keep, variable=False))
         return replace(base, shape=None, shape_gain=0.0, goal=None, goal_weights=None,
                        goal_gain=0.0, objective="none", smoothing_gain=1e-3, separation=sep, aim=None,
@@ -639,9 +696,9 @@ class Controller:
         decision the change from x0 (the speed and turn limits still bound the whole step,
         the separation rows still hold for it). Returns (program, the safety program from
         the start, which judges the combined step)."""
-        team, n = self.team, self.team.n
-        centre = x0[: 2 * n].reshape(n, 2)
-        turn = x0[2 * n:] if ep.start_headings is not None else None
+        team, n, D = self.team, self.team.n, self.dim
+        centre = x0[: D * n].reshape(n, D)
+        turn = x0[D * n:] if ep.start_headings is not None else None
         at = ep.start + centre
         heads = None if turn is None else wrap_angle(ep.start_headings + turn)
         graphs = self._graphs(team, at, heads, ep.obs_centre, ep.obstacles.proximity, ep.tgt_centre,
@@ -671,9 +728,9 @@ class Controller:
         """The solved step moved just inside the speed and turn limits (a solver meets them
         to its tolerance only; the agent would clip what the certificate did not see), and
         the limits it exceeded by more than that tolerance (such a step is refused)."""
-        n = prog.n
+        n, D = prog.n, prog.dim
         x = np.array(x, float)
-        dq = x[: 2 * n].reshape(n, 2)
+        dq = x[: D * n].reshape(n, D)
         norm = np.sqrt((dq * dq).sum(axis=1))
         r = prog.step_radius
         within = (norm <= r + (1e-3 * r + 1e-6)).all() and np.isfinite(norm).all()
@@ -683,20 +740,20 @@ class Controller:
             over = norm > cap
             dq[over] *= (cap[over] / norm[over])[:, None]
         if prog.turn_radius is not None:
-            th = x[2 * n:]
+            th = x[D * n:]
             if (~np.isfinite(th) | (np.abs(th) > prog.turn_radius * (1 + 1e-3) + 1e-6)).any():
                 broken.append("turn_limit")
-            x[2 * n:] = np.clip(th, -prog.turn_radius * _LIMIT_SHRINK, prog.turn_radius * _LIMIT_SHRINK)
+            x[D * n:] = np.clip(th, -prog.turn_radius * _LIMIT_SHRINK, prog.turn_radius * _LIMIT_SHRINK)
         return (x if np.isfinite(x).all() else np.nan_to_num(x)), tuple(broken)
 
     def _candidate(self, ep: _Epoch, prog: EpochProgram, sol: Solution):
         """(x, next positions, next headings, certificates, failed) of a solved program."""
-        n = self.team.n
+        n, D = self.team.n, self.dim
         x, broken = self._clip(prog, sol.x)
         if sol.status == "deadline":
             broken = ()  # a last iterate: moved inside the limits, then checked like any step
-        pos_next = ep.start + x[: 2 * n].reshape(n, 2)
-        th_next = (wrap_angle(ep.start_headings + x[2 * n:])
+        pos_next = ep.start + x[: D * n].reshape(n, D)
+        th_next = (wrap_angle(ep.start_headings + x[D * n:])
                    if ep.start_headings is not None else None)
         certs = self._exact(ep, pos_next, th_next)
         lin = {lmi.name: sol.linearized[lmi.name] if lmi.name in sol.linearized
@@ -714,7 +771,7 @@ class Controller:
         deadline: a time.perf_counter() value (real time: when the commands must leave to
         reach the robots before their window starts). Past it no further candidate is
         tried beyond the first rung; the decision is made among those tried and holding
-        (a late command would make the robots hold anyway). formation: (shape (n, 2),
+        (a late command would make the robots hold anyway). formation: (shape (n, dim),
         orientation rad or None for the controller's own, optionally a cap and a floor on
         the scale alpha) replacing the shape term for this epoch at that fixed orientation
         (coordinator.liveness: a shrunk formation or a column through a narrow passage);
@@ -872,7 +929,7 @@ class Controller:
                     # (the linearized coverage LMI is conservative): the bounded search first,
                     # its own candidates led by this step scaled down
                     found = self._search(ep, [got] + fallbacks, attempts, deadline,
-                                         None if ep.start_headings is None else got[2][2 * self.team.n:])
+                                         None if ep.start_headings is None else got[2][self.dim * self.team.n:])
                     if found is not None:
                         return self._solved("escape", ep, found, attempts, acc, t_start,
                                             "re-acquiring: no program's step keeps the targets "
@@ -999,16 +1056,16 @@ class Controller:
         the cheap candidate when no program solved in time (a recovery's rows: its pairs
         inside; a hold's: the rows holding violates, the pairs a body can reach). Recorded
         in ``attempts`` as 'straight_out'."""
-        sep, n = ep.separation, self.team.n
+        sep, n, D = ep.separation, self.team.n, self.dim
         if not len(rows):
             return None
-        away = np.asarray(sep.G[np.asarray(rows)][:, : 2 * n].sum(axis=0)).reshape(n, 2)
+        away = np.asarray(sep.G[np.asarray(rows)][:, : D * n].sum(axis=0)).reshape(n, D)
         norm = np.sqrt((away * away).sum(axis=1))
         moving = norm > 1e-9  # pragma: no mutate (> vs >= at a 1e-9 guard)
         if not moving.any():
             return None
         radius = self.team.max_speed * self.dt * _LIMIT_SHRINK
-        dq = np.zeros((n, 2))
+        dq = np.zeros((n, D))
         dq[moving] = away[moving] / norm[moving, None] * radius[moving, None]
         pos = ep.start + dq
         heads = None if ep.start_headings is None else ep.start_headings.copy()
@@ -1050,25 +1107,25 @@ class Controller:
                             "by the paper's program without its network LMI")
 
     def search_candidates(self, ep: _Epoch, solved, seed: int):
-        """The steps the search tries, (n, 2) each, in order: each program step scaled by
+        """The steps the search tries, (n, dim) each, in order: each program step scaled by
         0.75, 0.5 and 0.25; each robot of a separation row (one that could meet another body)
-        moved alone in 16 directions at the full and at half its step, first with the
+        moved alone in 16 directions (in 3-D, 26: those of a cube's faces, edges and corners)
+        at the full and at half its step, first with the
         others as in the program step of the largest clearance, then with them holding;
         then random team steps inside the speed limits (seeded: decisions are
         reproducible), for ever."""
-        n, team = self.team.n, self.team
+        n, team, D = self.team.n, self.team, self.dim
         radius = team.max_speed * self.dt * _LIMIT_SHRINK
         for g in solved:
             for f in (0.75, 0.5, 0.25):
                 yield f * (g[3] - ep.start)
-        bases = [np.zeros((n, 2))]
+        bases = [np.zeros((n, D))]
         best = max(solved, key=lambda g: _clearance(g[5]), default=None)
         if best is not None:
             bases.insert(0, best[3] - ep.start)
         sep = ep.separation
         threatened = sorted(set(sep.robots.tolist())) if len(sep) else list(range(n))
-        ang = 2 * np.pi * np.arange(16) / 16
-        dirs = np.column_stack([np.cos(ang), np.sin(ang)])
+        dirs = _search_directions(D)
         for base in bases:
             for i in threatened:
                 for frac in (1.0, 0.5):
@@ -1078,9 +1135,10 @@ class Controller:
                         yield dq
         rng = np.random.default_rng(seed)
         while True:
-            a = rng.uniform(0, 2 * np.pi, n)
-            r = radius * np.sqrt(rng.uniform(0, 1, n))
-            yield np.column_stack([r * np.cos(a), r * np.sin(a)])
+            # uniform in each robot's ball: a uniform direction, a radius of density ~ r^(D-1)
+            u = rng.standard_normal((n, D))
+            u /= np.maximum(np.sqrt((u * u).sum(axis=1)), 1e-300)[:, None]
+            yield u * (radius * rng.uniform(0, 1, n) ** (1.0 / D))[:, None]
 
     def _search(self, ep: _Epoch, solved, attempts: list, deadline: float | None = None,
                 turn: np.ndarray | None = None):
@@ -1233,13 +1291,13 @@ def _lin_fiedler(lmi: LMI, x: np.ndarray) -> float:
 
 def _tight(prog: EpochProgram, x: np.ndarray, certs: dict[str, Certificate]) -> tuple[str, ...]:
     """Names of the constraints active at the solution (relative slack below 1e-4)."""
-    n = prog.n
-    dq = x[: 2 * n].reshape(n, 2)
+    n, D = prog.n, prog.dim
+    dq = x[: D * n].reshape(n, D)
     steps = np.sqrt((dq * dq).sum(axis=1))
     at_limit = np.flatnonzero(steps >= prog.step_radius * (1 - 1e-4) - 1e-9)
     out = [f"speed[{i}]" for i in at_limit.tolist()]
     if prog.turn_radius is not None:
-        dth = np.abs(x[2 * n:])
+        dth = np.abs(x[D * n:])
         for i in np.flatnonzero((dth >= prog.turn_radius * (1 - 1e-4) - 1e-9) & (prog.turn_radius > 0)):
             out.append(f"turn[{i}]")
     for lmi in prog.lmis:

@@ -70,11 +70,11 @@ class Reported:
     seq: int
     tick: int
     t: float
-    pose: tuple[float, float, float]
+    pose: tuple[float, ...]  # (x, y[, z], theta)
     obstacles: tuple[SensedItem, ...]
     targets: tuple[SensedItem, ...]
     drive_epoch: int = -1
-    drive_velocity: tuple[float, float] = (0.0, 0.0)
+    drive_velocity: tuple[float, ...] = (0.0, 0.0)
     drive_turn_rate: float = 0.0
     term: int = 0
 
@@ -91,7 +91,7 @@ class Order:
     epoch: int
     seq: int
     t: float
-    velocity: tuple[float, float]
+    velocity: tuple[float, ...]
     turn_rate: float
     certified: bool
     status: str
@@ -153,7 +153,8 @@ class CoordinatorCore:
         announced: held, one per robot, until it is announced; messages on different keys
         may overtake each other), 'ahead' (of the tick the world announced, by more), 'time'
         (its time is not its tick's), 'implausible' (its pose is farther from the robot's last
-        report than it can drive: the robot is then lost, see :meth:`_distrust`)."""
+        report than it can drive: the robot is then lost, see :meth:`_distrust`; or its pose,
+        drive or sensed objects are not of the team's dimension)."""
         if abs(rep.t - rep.tick * self.scenario.dt) > 1e-6 * max(1.0, rep.t):  # pragma: no mutate (> vs >= at the tolerance)
             return "time"
         if self.world_tick is not None and rep.tick > self.world_tick:
@@ -169,7 +170,8 @@ class CoordinatorCore:
         why = self._implausible(rep, old)
         if why is not None:
             self.implausible = why
-            self._distrust(rep.robot, old.tick, why)
+            if old is not None:  # (with none, the robot waits for a report that makes sense)
+                self._distrust(rep.robot, old.tick, why)
             return "implausible"
         self.reports[rep.robot] = rep
         return None
@@ -177,10 +179,15 @@ class CoordinatorCore:
     def _implausible(self, rep: Reported, old: Reported | None) -> str | None:
         """Why ``rep``'s pose cannot follow ``old``'s (None if it can): no robot moves faster
         than its max_speed (the world executes nothing beyond it), whatever its agent says."""
+        D = self.scenario.dim
+        if len(rep.pose) != D + 1 or len(rep.drive_velocity) != D or any(
+                len(s.position) != D for s in rep.obstacles + rep.targets):
+            return (f"{rep.robot} reported a pose, drive or sensed object of other than {D} "
+                    f"coordinates in a {D}-D team (pose {len(rep.pose) - 1} + heading)")
         if old is None:
             return None
         v = self._max_speed[rep.robot]
-        moved = math.hypot(rep.pose[0] - old.pose[0], rep.pose[1] - old.pose[1])
+        moved = math.dist(rep.pose[:D], old.pose[:D])
         elapsed = max(rep.t - old.t, 0.0)  # a second report of the same tick must agree
         if moved > v * elapsed * (1 + 1e-6) + 1e-6:  # pragma: no mutate (a 1e-6 rounding allowance)
             return (f"{rep.robot} reported a move of {moved:.4g} m in {elapsed:.4g} s (ticks {old.tick} to "
@@ -329,7 +336,7 @@ class CoordinatorCore:
             rad.append(0.5 * float(np.linalg.norm(hi - lo)) + arc_allowance(r))
             prox.append(r.proximity)
         # static (no velocity, speed or acceleration): the disc already covers every stop
-        return Obstacles(tuple(ids), np.reshape(pos, (len(ids), 2)), proximity=prox, radius=rad)  # pragma: no mutate (Obstacles shapes an empty list)
+        return Obstacles(tuple(ids), np.reshape(pos, (len(ids), self.scenario.dim)), proximity=prox, radius=rad)  # pragma: no mutate (Obstacles shapes an empty list)
 
     def _unknown_windows(self, window: int) -> int:
         """The most windows of continuation a command this coordinator has no record of
@@ -352,7 +359,8 @@ class CoordinatorCore:
             for rid in team
         }
         state, obstacles, targets = fuse(team, reports, self.scenario.directional,
-                                         [self.scenario.robot(r).axle_offset for r in team])
+                                         [self.scenario.robot(r).axle_offset for r in team],
+                                         self.scenario.dim)
         if lost:
             obstacles = obstacles.joined(self.lost_obstacles(lost))
         if self._grow > 0:  # unicycles: every obstacle E farther from the controlled points
@@ -401,7 +409,7 @@ class CoordinatorCore:
             log.error("coordinator: epoch %d refused: %s; commanding a hold", epoch, exc)
             record = {"status": "invalid_input", "certified": False, "message": str(exc),
                       "lambda2": {"proximity": None, "network": None, "coverage": None}, **base}
-            orders = [self._order(rid, epoch, t, (0.0, 0.0), 0.0, False, "invalid_input", window)
+            orders = [self._order(rid, epoch, t, (0.0,) * self.scenario.dim, 0.0, False, "invalid_input", window)
                       for rid in self.active]
             self.epoch = epoch
             self.last_result = None
@@ -417,7 +425,7 @@ class CoordinatorCore:
         for i, rid in enumerate(self.active):
             turn = float(res.turn_rates[i]) if res.turn_rates is not None else 0.0
             v = res.velocities[i]
-            orders.append(self._order(rid, epoch, t, (float(v[0]), float(v[1])), turn,
+            orders.append(self._order(rid, epoch, t, tuple(float(x) for x in v), turn,
                                       res.certified, res.status, window, windows.get(rid, 0)))
         self.epoch = epoch
         self.last_result = res

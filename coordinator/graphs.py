@@ -11,7 +11,9 @@ Edge weights (DESIGN.md section 1.2), sigma(x) = 1 / (1 + exp(-x)):
 
 Each builder returns a :class:`LinearGraph`: the weights at the linearization point and
 their gradient with respect to the decision vector x = (dq_1x, dq_1y, ..., dq_nx, dq_ny,
-[dtheta_1, ..., dtheta_n]). Obstacles and targets enter at their *predicted* positions
+[dtheta_1, ..., dtheta_n]); for a 3-D team x = (dq_1x, dq_1y, dq_1z, ..., dq_nz), without
+headings. The proximity and network graphs take positions of either dimension (their
+weights depend on distances only); directional sensing is planar. Obstacles and targets enter at their *predicted* positions
 (current + velocity * dt), so their known motion is exact and only the robots' own step is
 linearized. Gradients are the true derivatives (eq. 8 as printed divides by d^2; it should
 divide by d once).
@@ -47,9 +49,11 @@ class LinearGraph:
     edges (E, 2) int node pairs; weight (E,) at the linearization point. The gradient of
     each weight involves at most two robots: ``ri``/``rj`` (E,) are the robots at the two
     ends (-1 where the end is an obstacle or target, or the weight is constant), and
-    ``gi``/``gj`` (E, 3) the derivatives with respect to that robot's (x, y, theta).
-    ``n`` is the number of robots and ``nvar`` the length of the decision vector
-    x = (dq_1, ..., dq_n, [dtheta_1..n]). Node order: robots first, then obstacles/targets.
+    ``gi``/``gj`` (E, dim + 1) the derivatives with respect to that robot's position
+    (x, y[, z]) and heading theta (0 in 3-D, which has no headings). ``n`` is the number of
+    robots, ``dim`` the team's dimension (2 or 3) and ``nvar`` the length of the decision
+    vector x = (dq_1, ..., dq_n, [dtheta_1..n]), dq_i of length dim. Node order: robots
+    first, then obstacles/targets.
     """
 
     n_nodes: int
@@ -62,18 +66,24 @@ class LinearGraph:
     n: int
     nvar: int
     model: bool = True  # False: weights only (no first-order model; see _constant)
+    dim: int = 2
+
+    @property
+    def headings(self) -> bool:
+        """Whether the decision vector carries headings after the positions."""
+        return self.nvar > self.dim * self.n
 
     def _cols(self):
         """(edge index, column, value) triplets of d weight / d x (nonzeros only)."""
-        E = len(self.weight)
-        k = 3 if self.nvar > 2 * self.n else 2
+        E, D = len(self.weight), self.dim
+        k = D + 1 if self.headings else D
         r = np.concatenate([self.ri, self.rj])
         g = np.concatenate([self.gi[:, :k], self.gj[:, :k]])
         col = np.empty((2 * E, k), int)
-        col[:, 0] = 2 * r
-        col[:, 1] = 2 * r + 1
-        if k == 3:
-            col[:, 2] = 2 * self.n + r
+        for a in range(D):
+            col[:, a] = D * r + a
+        if k > D:
+            col[:, D] = D * self.n + r
         at, j = np.nonzero((r >= 0)[:, None] & (g != 0))  # (row-major: the order of a mask)
         return at % E if E else at, col[at, j], g[at, j]
 
@@ -120,9 +130,9 @@ class LinearGraph:
         out = np.zeros(len(self.weight))
         for r, g in ((self.ri, self.gi), (self.rj, self.gj)):
             ok = r >= 0
-            out[ok] += np.hypot(g[ok, 0], g[ok, 1]) * step_radius[r[ok]]
+            out[ok] += np.sqrt((g[ok, : self.dim] ** 2).sum(axis=1)) * step_radius[r[ok]]
             if turn_radius is not None:
-                out[ok] += np.abs(g[ok, 2]) * turn_radius[r[ok]]
+                out[ok] += np.abs(g[ok, self.dim]) * turn_radius[r[ok]]
         return out
 
     def subgraph(self, sel: np.ndarray) -> "LinearGraph":
@@ -130,7 +140,7 @@ class LinearGraph:
         nodes = np.unique(self.edges[sel].ravel())
         local = np.searchsorted(nodes, self.edges[sel])
         return LinearGraph(len(nodes), local, self.weight[sel], self.ri[sel], self.gi[sel],
-                           self.rj[sel], self.gj[sel], self.n, self.nvar, self.model)
+                           self.rj[sel], self.gj[sel], self.n, self.nvar, self.model, self.dim)
 
     def laplacian(self, weights: np.ndarray | None = None) -> np.ndarray:
         """Dense Laplacian (N, N) for the given (default: current) edge weights."""
@@ -138,27 +148,30 @@ class LinearGraph:
         return laplacian(self.n_nodes, self.edges, w)
 
 
-def _graph(n_nodes, edges, weight, ri, gi, rj, gj, n, nvar) -> LinearGraph:
+def _graph(n_nodes, edges, weight, ri, gi, rj, gj, n, nvar, dim=2) -> LinearGraph:
     E = len(weight)
     return LinearGraph(n_nodes, np.asarray(edges, int).reshape(E, 2), np.asarray(weight, float),
-                       np.asarray(ri, int), np.asarray(gi, float).reshape(E, 3),
-                       np.asarray(rj, int), np.asarray(gj, float).reshape(E, 3), n, nvar)
+                       np.asarray(ri, int), np.asarray(gi, float).reshape(E, dim + 1),
+                       np.asarray(rj, int), np.asarray(gj, float).reshape(E, dim + 1), n, nvar,
+                       dim=dim)
 
 
-def _constant(n_nodes: int, edges: np.ndarray, weight: np.ndarray, n: int, nvar: int) -> LinearGraph:
+def _constant(n_nodes: int, edges: np.ndarray, weight: np.ndarray, n: int, nvar: int,
+              dim: int = 2) -> LinearGraph:
     """A graph whose weights do not depend on x."""
-    none, zero = np.full(len(weight), -1), np.zeros((len(weight), 3))
-    return LinearGraph(n_nodes, edges, weight, none, zero, none, zero, n, nvar, model=False)
+    none, zero = np.full(len(weight), -1), np.zeros((len(weight), dim + 1))
+    return LinearGraph(n_nodes, edges, weight, none, zero, none, zero, n, nvar, model=False, dim=dim)
 
 
 def _pair_gradient(w: np.ndarray, gamma: float, diff: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """(E, 3) gradient of sigma(gamma (c - d_ij)) with respect to robot i's (x, y, theta),
-    for weights w of pairs at offsets diff = q_i - q_j, distances d (0 for coincident)."""
-    g = np.zeros((len(w), 3))
+    """(E, dim + 1) gradient of sigma(gamma (c - d_ij)) with respect to robot i's position
+    and heading, for weights w of pairs at offsets diff = q_i - q_j (E, dim), distances d
+    (0 for coincident)."""
+    D = diff.shape[1]
+    g = np.zeros((len(w), D + 1))
     dw_dd = -gamma * w * (1.0 - w)
     safe = np.where(d > 0, d, 1.0)  # d/dq_i of d_ij = diff / d (0 where the pair coincides)
-    g[:, 0] = dw_dd * (diff[:, 0] / safe)
-    g[:, 1] = dw_dd * (diff[:, 1] / safe)
+    g[:, :D] = (dw_dd / safe)[:, None] * diff
     return g
 
 
@@ -368,13 +381,13 @@ def cross_index(n: int, m: int) -> tuple[np.ndarray, np.ndarray]:
 
 def near_pairs(a: np.ndarray, b: np.ndarray | None, radius: float):
     """The pairs closer than ``radius`` as (i, j, diff): i < j within ``a`` when b is None,
-    else a_i against b_j; diff (E, 2) = a_i - (a or b)_j. Every pair is tested for small
+    else a_i against b_j; diff (E, dim) = a_i - (a or b)_j (points of 2 or 3 coordinates). Every pair is tested for small
     sets, a KD-tree is used for large ones."""
     k = a.shape[0]
     other = a if b is None else b
     kb = other.shape[0]
     if k == 0 or kb == 0 or (b is None and k < 2):
-        return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2))
+        return np.zeros(0, int), np.zeros(0, int), np.zeros((0, a.shape[1]))
     if not np.isfinite(radius) or k * kb <= 4096:
         i, j = pair_index(k) if b is None else cross_index(k, kb)
         diff = a[i] - other[j]
@@ -386,7 +399,7 @@ def near_pairs(a: np.ndarray, b: np.ndarray | None, radius: float):
     if b is None:
         p = cKDTree(a).query_pairs(radius, output_type="ndarray")
         if not len(p):
-            return np.zeros(0, int), np.zeros(0, int), np.zeros((0, 2))
+            return np.zeros(0, int), np.zeros(0, int), np.zeros((0, a.shape[1]))
         p = np.sort(p, axis=1).astype(int)
         i, j = p[:, 0], p[:, 1]
     else:
@@ -396,13 +409,13 @@ def near_pairs(a: np.ndarray, b: np.ndarray | None, radius: float):
 
 
 def pairs_within(points: np.ndarray, radius: float) -> np.ndarray:
-    """All pairs (i, j), i < j, of rows of ``points`` (k, 2) closer than ``radius`` (m)."""
+    """All pairs (i, j), i < j, of rows of ``points`` (k, dim) closer than ``radius`` (m)."""
     i, j, _ = near_pairs(points, None, radius)
     return np.column_stack([i, j]).astype(int)
 
 
 def cross_pairs_within(a: np.ndarray, b: np.ndarray, radius: float) -> np.ndarray:
-    """All (i, j) with |a_i - b_j| < radius for a (n, 2), b (m, 2)."""
+    """All (i, j) with |a_i - b_j| < radius for a (n, dim), b (m, dim)."""
     i, j, _ = near_pairs(a, b, radius)
     return np.column_stack([i, j]).astype(int)
 
@@ -455,11 +468,12 @@ def proximity_deficits(
         p = np.sqrt(p * p + 0.25 * L * L)
     deficit = expit(gamma * (p - d))
     edges = np.column_stack([ia, ja])
+    dim = robots.shape[1]
     if not gradients:
-        return _constant(n + m, edges, deficit, n, nvar)
+        return _constant(n + m, edges, deficit, n, nvar, dim)
     # deficit = 1 - f_P = sigma(gamma (p - d)): the same derivative form as f_N
     g = _pair_gradient(deficit, gamma, diff, d)
-    return LinearGraph(n + m, edges, deficit, ia, g, np.where(ja < n, ja, -1), -g, n, nvar)
+    return LinearGraph(n + m, edges, deficit, ia, g, np.where(ja < n, ja, -1), -g, n, nvar, dim=dim)
 
 
 def proximity_graph(
@@ -470,25 +484,25 @@ def proximity_graph(
     gamma: float,
     nvar: int,
 ) -> LinearGraph:
-    """G_P itself over robots (n, 2) and obstacles (m, 2), every pair: weights f_P = 1 -
+    """G_P itself over robots (n, dim) and obstacles (m, dim), every pair: weights f_P = 1 -
     deficit for robot-robot and robot-obstacle pairs, 1 for obstacle-obstacle pairs (14).
     The controller works with :func:`proximity_deficits`; this full graph is for checks."""
     d = proximity_deficits(robots, robot_prox, obstacles, obstacle_prox, gamma, nvar)
     n, m = robots.shape[0], obstacles.shape[0]
     oi, oj = pair_index(m) if m >= 2 else (np.zeros(0, int), np.zeros(0, int))
-    k = len(oi)
+    k, D = len(oi), d.dim
     edges = np.vstack([d.edges, np.column_stack([n + oi, n + oj])])
     none = np.full(k, -1)
     return _graph(n + m, edges, np.concatenate([1.0 - d.weight, np.ones(k)]),
-                  np.concatenate([d.ri, none]), np.vstack([-d.gi, np.zeros((k, 3))]),
-                  np.concatenate([d.rj, none]), np.vstack([-d.gj, np.zeros((k, 3))]), n, nvar)
+                  np.concatenate([d.ri, none]), np.vstack([-d.gi, np.zeros((k, D + 1))]),
+                  np.concatenate([d.rj, none]), np.vstack([-d.gj, np.zeros((k, D + 1))]), n, nvar, D)
 
 
 def network_graph(
     robots: np.ndarray, comm_range: np.ndarray, gamma: float, offset: float, nvar: int,
     cutoff: float = np.inf, gradients: bool = True,
 ) -> LinearGraph:
-    """G_N over robots (n, 2); weight sigma(gamma (min(b_i, b_j) - offset - d)), for pairs
+    """G_N over robots (n, dim); weight sigma(gamma (min(b_i, b_j) - offset - d)), for pairs
     closer than ``cutoff`` (m; dropping the others only lowers lambda_2: conservative).
     gradients=False: weights only (constant weights), as for proximity_deficits."""
     n = robots.shape[0]
@@ -496,10 +510,11 @@ def network_graph(
     d = np.sqrt((diff * diff).sum(axis=1))
     c = np.minimum(comm_range[i], comm_range[j]) - offset
     w = expit(gamma * (c - d))
+    dim = robots.shape[1]
     if not gradients:
-        return _constant(n, np.column_stack([i, j]), w, n, nvar)
+        return _constant(n, np.column_stack([i, j]), w, n, nvar, dim)
     g = _pair_gradient(w, gamma, diff, d)
-    return LinearGraph(n, np.column_stack([i, j]), w, i, g, j, -g, n, nvar)
+    return LinearGraph(n, np.column_stack([i, j]), w, i, g, j, -g, n, nvar, dim=dim)
 
 
 def directional_weights(

@@ -1,9 +1,11 @@
 """Inputs of the controller core: robots, environment, goal and gains.
 
 Conventions (as python-control writes them down):
-- positions are metres in the world frame, arrays of shape (n, 2) for n robots;
-- headings are radians, shape (n,), wrapped to (-pi, pi];
-- velocities are metres per second, shape (m, 2);
+- positions are metres in the world frame, arrays of shape (n, 2) for n robots of a planar
+  team, (n, 3) for a team in space (x, y, z; z up); every array of one team has the same
+  number of coordinates (``dim``);
+- headings are radians, shape (n,), wrapped to (-pi, pi] (planar teams only);
+- velocities are metres per second, shape (m, dim);
 - ``dt`` is seconds; speeds m/s; turn rates rad/s.
 
 All dataclasses are frozen; array fields are converted to read-only float arrays and
@@ -55,6 +57,22 @@ def as_array(value, shape: tuple[int | None, ...], name: str, kind: str | None =
             raise InvalidInput(f"{name}: entry {idx} is {arr[idx]:g}, beyond the physical "
                                f"bound of {bound:g} {unit}")
     arr.setflags(write=False)
+    return arr
+
+
+DIMS = (2, 3)
+
+
+def as_points(value, rows: int | None, name: str, kind: str = "coordinate", dim: int | None = None) -> np.ndarray:
+    """``value`` as a read-only array of ``rows`` points (None: any number) of 2 or 3
+    coordinates (``dim``: exactly that many), checked as :func:`as_array` checks. An empty
+    list is (0, dim or 2)."""
+    arr = as_array(value, (rows, dim), name, kind)
+    if arr.size == 0 and arr.shape[0] == 0 and arr.shape[1] not in DIMS:
+        arr = np.zeros((0, 2 if dim is None else dim))
+        arr.setflags(write=False)
+    if arr.shape[1] not in DIMS:
+        raise InvalidInput(f"{name}: points need 2 or 3 coordinates (x, y[, z]), got {arr.shape[1]}")
     return arr
 
 
@@ -139,7 +157,7 @@ def _bounds(ids, velocities, max_speed, max_accel, what: str):
 class Obstacles:
     """Sensed obstacles, observed at the epoch's observation time.
 
-    ids; positions (m, 2) m; estimated velocities (m, 2) m/s; proximity tolerances p_j (m,) m.
+    ids; positions (m, dim) m; estimated velocities (m, dim) m/s; proximity tolerances p_j (m,) m.
     The declared motion bounds say where each obstacle can be later (DESIGN.md section 3):
     max_speed (m,) m/s (default: the speed of its velocity estimate) and max_accel (m,)
     m/s^2, +inf for none (default 0: constant velocity). radius (m,) m: how far from its
@@ -160,10 +178,10 @@ class Obstacles:
     def __post_init__(self) -> None:
         m = len(self.ids)
         object.__setattr__(self, "ids", tuple(self.ids))
-        object.__setattr__(self, "positions",
-                           as_array(self.positions, (m, 2), "obstacles.positions", "coordinate"))
-        vel = np.zeros((m, 2)) if self.velocities is None else self.velocities
-        object.__setattr__(self, "velocities", as_array(vel, (m, 2), "obstacles.velocities", "speed"))
+        object.__setattr__(self, "positions", as_points(self.positions, m, "obstacles.positions"))
+        D = self.positions.shape[1]
+        vel = np.zeros((m, D)) if self.velocities is None else self.velocities
+        object.__setattr__(self, "velocities", as_array(vel, (m, D), "obstacles.velocities", "speed"))
         prox = as_array(self.proximity, (m,), "obstacles.proximity", "distance")
         for oid, p in zip(self.ids, prox):
             if p <= 0:
@@ -182,7 +200,7 @@ class Obstacles:
         return len(self.ids)
 
     def predicted(self, dt: float) -> np.ndarray:
-        """Positions after ``dt`` seconds at the estimated velocities, (m, 2)."""
+        """Positions after ``dt`` seconds at the estimated velocities, (m, dim)."""
         return self.positions + dt * self.velocities
 
     def joined(self, other: "Obstacles") -> "Obstacles":
@@ -199,7 +217,7 @@ class Obstacles:
 
 @dataclass(frozen=True)
 class Targets:
-    """Sensed targets to keep covered: ids, positions (u, 2), estimated velocities (u, 2),
+    """Sensed targets to keep covered: ids, positions (u, dim), estimated velocities (u, dim),
     and declared motion bounds max_speed (u,) m/s, max_accel (u,) m/s^2 as for Obstacles."""
 
     ids: tuple[str, ...] = ()
@@ -211,10 +229,10 @@ class Targets:
     def __post_init__(self) -> None:
         u = len(self.ids)
         object.__setattr__(self, "ids", tuple(self.ids))
-        object.__setattr__(self, "positions",
-                           as_array(self.positions, (u, 2), "targets.positions", "coordinate"))
-        vel = np.zeros((u, 2)) if self.velocities is None else self.velocities
-        object.__setattr__(self, "velocities", as_array(vel, (u, 2), "targets.velocities", "speed"))
+        object.__setattr__(self, "positions", as_points(self.positions, u, "targets.positions"))
+        D = self.positions.shape[1]
+        vel = np.zeros((u, D)) if self.velocities is None else self.velocities
+        object.__setattr__(self, "velocities", as_array(vel, (u, D), "targets.velocities", "speed"))
         vmax, amax = _bounds(self.ids, self.velocities, self.max_speed, self.max_accel, "targets")
         object.__setattr__(self, "max_speed", vmax)
         object.__setattr__(self, "max_accel", amax)
@@ -228,8 +246,8 @@ class Targets:
 
 @dataclass(frozen=True)
 class TeamState:
-    """The team as observed: robot positions (n, 2) m and, where directional sensing is
-    used, headings (n,) rad. velocities (n, 2) m/s and turn_rates (n,) rad/s: what each
+    """The team as observed: robot positions (n, dim) m and, where directional sensing is
+    used, headings (n,) rad. velocities (n, dim) m/s and turn_rates (n,) rad/s: what each
     robot's drive is committed to from the observation until the epoch's window starts (the
     previous command still in flight; default: holding). The controller plans from the
     poses this motion reaches (see Controller, ``latency``)."""
@@ -240,13 +258,13 @@ class TeamState:
     turn_rates: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        pos = as_array(self.positions, (None, 2), "state.positions", "coordinate")
+        pos = as_points(self.positions, None, "state.positions")
         object.__setattr__(self, "positions", pos)
-        n = pos.shape[0]
+        n, D = pos.shape
         if self.headings is not None:
             object.__setattr__(self, "headings", as_array(self.headings, (n,), "state.headings", "angle"))
-        vel = np.zeros((n, 2)) if self.velocities is None else self.velocities
-        object.__setattr__(self, "velocities", as_array(vel, (n, 2), "state.velocities", "speed"))
+        vel = np.zeros((n, D)) if self.velocities is None else self.velocities
+        object.__setattr__(self, "velocities", as_array(vel, (n, D), "state.velocities", "speed"))
         turn = np.zeros(n) if self.turn_rates is None else self.turn_rates
         object.__setattr__(self, "turn_rates", as_array(turn, (n,), "state.turn_rates", "turn_rate"))
 
@@ -254,10 +272,15 @@ class TeamState:
     def n(self) -> int:
         return self.positions.shape[0]
 
+    @property
+    def dim(self) -> int:
+        return self.positions.shape[1]
+
 
 @dataclass(frozen=True)
 class Goal:
-    """A waypoint for the virtual leader q_mu = w.q / (1.w) (eq. 20), in metres.
+    """A waypoint for the virtual leader q_mu = w.q / (1.w) (eq. 20), in metres: (x, y) or
+    (x, y, z) for a 3-D team.
 
     weights: w (n,), default uniform (the centroid).
     """
@@ -266,7 +289,10 @@ class Goal:
     weights: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "waypoint", as_array(self.waypoint, (2,), "goal.waypoint"))
+        wp = as_array(self.waypoint, (None,), "goal.waypoint", "coordinate")
+        if len(wp) not in DIMS:
+            raise InvalidInput(f"goal.waypoint: expected (x, y) or (x, y, z), got {len(wp)} coordinates")
+        object.__setattr__(self, "waypoint", wp)
         if self.weights is not None:
             w = as_array(self.weights, (None,), "goal.weights")
             if (w < 0).any() or w.sum() <= 0:

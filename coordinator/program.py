@@ -6,7 +6,8 @@ the goal term, the objective and the linear matrix inequalities as :class:`Linea
 models with their thresholds. A formulation (see ``coordinator.formulations``) turns it into
 a solver call; the reference one writes it in cvxpy as the paper does.
 
-Decision vector x = (dq_1x, dq_1y, ..., dq_nx, dq_ny, [dtheta_1..dtheta_n]).
+Decision vector x = (dq_1x, dq_1y, ..., dq_nx, dq_ny, [dtheta_1..dtheta_n]); for a 3-D team
+(positions of three coordinates) x = (dq_1x, dq_1y, dq_1z, ..., dq_nz), without headings.
 
 Besides the paper's LMIs a program may carry half-plane rows G x >= h (coordinator.separation)
 that certify pairwise clearance over the step for every obstacle motion within its bounds,
@@ -74,14 +75,14 @@ class EpochProgram:
     """The linearized program of one epoch (all arrays read as described in the module)."""
 
     name: str
-    positions: np.ndarray  # (n, 2) current
+    positions: np.ndarray  # (n, dim) current, dim 2 or 3
     headings: np.ndarray | None  # (n,) current or None
     step_radius: np.ndarray  # (n,) metres: max ||dq_i||
     turn_radius: np.ndarray | None  # (n,) radians: max |dtheta_i|
     shape: ShapeTerm | None
     shape_gain: float
     goal_weights: np.ndarray | None  # (n,) normalized to sum 1
-    goal: np.ndarray | None  # (2,)
+    goal: np.ndarray | None  # (dim,)
     goal_gain: float
     objective: str | Callable
     scale_gain: float
@@ -108,7 +109,7 @@ class EpochProgram:
     # a re-linearization (sequential convex programming): ``positions`` is then the point
     # start + c the graphs were linearized at, the decision is the change from it, and the
     # speed and turn limits bound the whole step, |c_i + dq_i| <= step_radius_i
-    step_centre: np.ndarray | None = None  # (n, 2) m
+    step_centre: np.ndarray | None = None  # (n, dim) m
     turn_centre: np.ndarray | None = None  # (n,) rad
     # a time.perf_counter() value (real time: when the decision must be made): a formulation
     # that iterates (the cutting planes) returns its current point once it is past, and the
@@ -120,8 +121,12 @@ class EpochProgram:
         return self.positions.shape[0]
 
     @property
+    def dim(self) -> int:
+        return self.positions.shape[1]
+
+    @property
     def nvar(self) -> int:
-        return 3 * self.n if self.headings is not None else 2 * self.n
+        return (self.dim + (1 if self.headings is not None else 0)) * self.n
 
     def soft_rows(self) -> tuple[tuple[str, Separation, float], ...]:
         """(term name, rows, gain) of every soft row set in the objective: G x + slack >= h,
@@ -164,7 +169,7 @@ class Solution:
 class DecisionVariables:
     """Handed to a user-supplied objective: cvxpy expressions of the next state.
 
-    positions: (n, 2) expression of q(k+1); headings: (n,) or None; alpha: the formation
+    positions: (n, dim) expression of q(k+1); headings: (n,) or None; alpha: the formation
     scale (fixed orientation) or None; coverage: t (when maximizing lambda_2(G_D)) or None.
     """
 

@@ -28,7 +28,8 @@ A_PIECES = 4  # sub-intervals of the window for the acceleration disc's chord bo
 def discs(positions: np.ndarray, velocities: np.ndarray, max_speed: np.ndarray,
           max_accel: np.ndarray, radius: np.ndarray,
           t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The smaller valid disc of each body at time ``t`` >= 0: centres (m, 2), radii (m,),
+    """The smaller valid disc (a ball in 3-D) of each body at time ``t`` >= 0: centres
+    (m, dim), radii (m,),
     and which disc it is (m,) bool: True for the acceleration disc, whose centre moves with
     the velocity estimate, False for the speed disc, whose centre stays at the position.
 
@@ -46,17 +47,20 @@ def discs(positions: np.ndarray, velocities: np.ndarray, max_speed: np.ndarray,
 
 def min_norm_minus_linear(a: np.ndarray, b: np.ndarray, c: np.ndarray | float,
                           lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
-    """min over u in [lo, hi] of |a + b u| - c u, row by row: a, b (k, 2), c (k,) >= 0;
-    lo, hi scalars or (k,) (one interval per row).
+    """min over u in [lo, hi] of |a + b u| - c u, row by row: a, b (k, dim), dim 2 or 3,
+    c (k,) >= 0; lo, hi scalars or (k,) (one interval per row).
 
     The function is convex in u (a norm of an affine map minus a linear term), so the
     minimizer over the interval is the clipped stationary point: where (|b|^2 u + a.b) /
-    |a + b u| = c, i.e. |b|^2 u + a.b = c sqrt(D / (|b|^2 - c^2)), D = (a x b)^2, when
-    c < |b|; for c >= |b| the function does not increase and the minimum is at ``hi``."""
-    a0, a1, b0, b1 = a[:, 0], a[:, 1], b[:, 0], b[:, 1]
-    alpha = b0 * b0 + b1 * b1
-    beta = a0 * b0 + a1 * b1
-    cross = a0 * b1 - a1 * b0
+    |a + b u| = c, i.e. |b|^2 u + a.b = c sqrt(D / (|b|^2 - c^2)), D = |a x b|^2 =
+    |a|^2 |b|^2 - (a.b)^2 (in any dimension), when c < |b|; for c >= |b| the function does
+    not increase and the minimum is at ``hi``."""
+    alpha = (b * b).sum(axis=1)
+    beta = (a * b).sum(axis=1)
+    if a.shape[1] == 2:  # the planar cross product: exact, where the identity cancels
+        cross = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    else:
+        cross = np.sqrt((np.cross(a, b) ** 2).sum(axis=1))
     gap = alpha - c * c
     moving = gap > 1e-300  # pragma: no mutate (> vs >= at a 1e-300 guard)
     with np.errstate(divide="ignore", invalid="ignore"):  # pragma: no mutate (warnings only)
@@ -64,12 +68,12 @@ def min_norm_minus_linear(a: np.ndarray, b: np.ndarray, c: np.ndarray | float,
         u = np.where(moving, (c * np.abs(cross) / np.sqrt(np.where(moving, gap, 1.0)) - beta)  # pragma: no mutate (a safe denominator)
                      / np.where(moving, alpha, 1.0), hi)  # pragma: no mutate (a safe denominator)
     u = np.clip(u, lo, hi)
-    r0, r1 = a0 + u * b0, a1 + u * b1
-    return np.sqrt(r0 * r0 + r1 * r1) - c * u
+    r = a + u[:, None] * b
+    return np.sqrt((r * r).sum(axis=1)) - c * u
 
 
 def segment_min_distance(r0: np.ndarray, dr: np.ndarray) -> np.ndarray:
-    """min over s in [0, 1] of |r0 + s dr| for arrays of relative positions (k, 2)."""
+    """min over s in [0, 1] of |r0 + s dr| for arrays of relative positions (k, dim)."""
     return min_norm_minus_linear(r0, dr, 0.0, 0.0, 1.0)
 
 
@@ -80,8 +84,8 @@ def obstacle_clearance(start: np.ndarray, step: np.ndarray, lead: float, dt: flo
     """A lower bound, exact for straight robot motion, on min over the window of
     distance(robot, body) - tolerance, for every body motion within the declared bounds.
 
-    start, step (k, 2): each robot's position at the window start and its step over the
-    window; positions, velocities (k, 2), max_speed, max_accel, radius, tolerance (k,): the
+    start, step (k, dim): each robot's position at the window start and its step over the
+    window; positions, velocities (k, dim), max_speed, max_accel, radius, tolerance (k,): the
     body of each row at the observation. Rows are pairs (robot, body)."""
     k = start.shape[0]
     if k == 0:

@@ -33,10 +33,12 @@ TIGHTEN = 1e-6  # m added to every row's requirement, against the solver's toler
 
 
 def _directions(rel: np.ndarray, d: np.ndarray, salt: np.ndarray) -> np.ndarray:
-    """Unit vectors along ``rel`` (k, 2); a coincident pair gets a fixed direction of its
-    own (any unit vector gives a valid row; the golden angle spreads them apart)."""
+    """Unit vectors along ``rel`` (k, dim); a coincident pair gets a fixed horizontal
+    direction of its own (any unit vector gives a valid row; the golden angle spreads them
+    apart)."""
     angle = 2.399963229728653 * salt  # pragma: no mutate (any angle gives a valid row)
-    fixed = np.column_stack([np.cos(angle), np.sin(angle)])
+    fixed = np.zeros(rel.shape)
+    fixed[:, 0], fixed[:, 1] = np.cos(angle), np.sin(angle)
     safe = np.where(d > 1e-12, d, 1.0)[:, None]  # pragma: no mutate (the value is replaced where d <= 1e-12)
     return np.where((d > 1e-12)[:, None], rel / safe, fixed)  # pragma: no mutate (> vs >= at a 1e-12 guard)
 
@@ -45,9 +47,10 @@ class _Rows:
     """Accumulates half-plane rows n . (sum of sign * dq_robot) >= need, in CSR form (each
     row's robots are distinct, so no entry repeats)."""
 
-    def __init__(self, nvar: int) -> None:
+    def __init__(self, nvar: int, dim: int = 2) -> None:
         self.nvar = nvar
-        self.cols: list[np.ndarray] = []  # (k, 2 * terms) per block
+        self.dim = dim
+        self.cols: list[np.ndarray] = []  # (k, dim * terms) per block
         self.vals: list[np.ndarray] = []
         self.need: list[np.ndarray] = []
         self.labels: list[str] = []
@@ -56,10 +59,10 @@ class _Rows:
 
     def add(self, nv: np.ndarray, need: np.ndarray, labels: list[str], *terms) -> None:
         """One row per entry of ``need``; terms: (robot indices, sign) whose steps enter."""
-        cols, vals = [], []
+        cols, vals, D = [], [], self.dim
         for robot, sign in terms:
-            cols += [2 * robot, 2 * robot + 1]
-            vals += [sign * nv[:, 0], sign * nv[:, 1]]
+            cols += [D * robot + a for a in range(D)]
+            vals += [sign * nv[:, a] for a in range(D)]
         self.cols.append(np.column_stack(cols))
         self.vals.append(np.column_stack(vals))
         self.need.append(need)
@@ -134,7 +137,7 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     step (robots within ``step_radius`` of ``start``), plus those within ``horizon`` metres
     more. obstacles: coordinator.model.Obstacles as observed."""
     n = start.shape[0]  # pragma: no mutate (shape[1] is 2: only n < 2 differs, and has no robot pair)
-    out = _Rows(nvar)
+    out = _Rows(nvar, start.shape[1])
     inside: list[tuple[str, float]] = []
     r_max = float(step_radius.max(initial=0.0))  # pragma: no mutate (never empty here; a larger r only adds candidates)
     if n >= 2:
@@ -251,7 +254,7 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     if not len(i):
         return empty(nvar)
     nv = _directions(rel, d, i + k)
-    out = _Rows(nvar)
+    out = _Rows(nvar, start.shape[1])
     names = [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)]
     for c, r in ends:
         # n . (start + dq - c(t)) >= p + r(t)

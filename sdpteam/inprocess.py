@@ -78,7 +78,7 @@ class Team:
 
     def _agent(self, rid: str) -> AgentCore:
         r = self.scenario.robot(rid)
-        return AgentCore(r.id, *r.command_limits, self.scenario.agent.watchdog)
+        return AgentCore(r.id, *r.command_limits, self.scenario.agent.watchdog, dim=self.scenario.dim)
 
     def kill(self, rid: str) -> None:
         """The agent of ``rid`` dies (its liveliness token goes at once)."""
@@ -111,7 +111,7 @@ class Team:
             self._seq += 1
             self.coordinator.offer(Reported(
                 rid, self._seq, k, t, pose, tuple(_item(s) for s in obs), tuple(_item(s) for s in tgs),
-                drive.epoch if drive else -1, drive.velocity if drive else (0.0, 0.0),
+                drive.epoch if drive else -1, drive.velocity if drive else (0.0,) * self.scenario.dim,
                 drive.turn_rate if drive else 0.0))
         diag, result, inputs = None, None, None
         if self.coordinator.ready_tick() == k:
@@ -123,7 +123,8 @@ class Team:
                 if o.robot not in self.alive:
                     continue
                 if (o.robot, o.epoch) in late:  # arrives after its window started: refused, hold
-                    w.schedule(o.robot, o.epoch, (0.0, 0.0), 0.0, "late", o.window, self.scenario.latency)
+                    w.schedule(o.robot, o.epoch, (0.0,) * self.scenario.dim, 0.0, "late", o.window,
+                               self.scenario.latency)
                     continue
                 verdict, applied = self.agents[o.robot].on_command(
                     o.robot, o.epoch, o.seq, o.velocity, o.turn_rate, o.t, o.window, t, self.coordinator.term,

@@ -5,7 +5,10 @@ wire it is a msgpack map ``{"schema": SCHEMA, "v": VERSION, <field>: <value>, ..
 travel as msgpack arrays (``[x, y]`` pairs, lists of maps for :class:`Sensed`).
 
 Conventions: positions in metres in the world frame, angles in radians, linear velocities in
-m/s, turn rates in rad/s, times in seconds since the world started. ``tick``, ``seq`` and
+m/s, turn rates in rad/s, times in seconds since the world started. A planar team's positions
+and velocities have two coordinates, a 3-D team's three (x, y, z; z up); a pose is the
+position followed by the heading, (x, y, theta) or (x, y, z, theta). Within one message every
+vector has the team's dimension. ``tick``, ``seq`` and
 ``epoch`` are non-negative counters.
 
 Constructing a message checks and normalises its fields (lists become tuples, ints in float
@@ -307,6 +310,18 @@ def _rule_then(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
                                "more, 'hold' takes 0")
 
 
+DIMS = (2, 3)
+
+
+def _rule_vector(values: dict[str, Any], name: str, dim: int | None = None) -> Iterable[tuple[str, str]]:
+    """A position or velocity of 2 or 3 components (``dim``: exactly that many)."""
+    k = len(values[name])
+    if dim is None and k not in DIMS:
+        yield name, f"expected 2 or 3 components (x, y[, z]), got {k}"
+    elif dim is not None and k != dim:
+        yield name, f"expected {dim} components as the rest of the message, got {k}"
+
+
 def _rule_robot(values: dict[str, Any]) -> Iterable[tuple[str, str]]:
     try:
         validate_robot_id(values["robot"])
@@ -351,16 +366,16 @@ class Sensed:
 
     Attributes:
         id: obstacle or target id (non-empty).
-        position: (x, y) in metres, RELATIVE to the sensing robot, world axes.
-        velocity: estimated (vx, vy) in m/s, world axes.
+        position: (x, y) or (x, y, z) in metres, RELATIVE to the sensing robot, world axes.
+        velocity: estimated (vx, vy[, vz]) in m/s, world axes.
         proximity: proximity radius p_j in metres (0.0 for targets).
         max_speed: its declared speed bound, m/s (at least the speed of ``velocity``).
         max_accel: its declared acceleration bound, m/s^2, or None for none.
     """
 
     id: str
-    position: tuple[float, float]
-    velocity: tuple[float, float]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
     proximity: float
     max_speed: float
     max_accel: float | None
@@ -371,6 +386,8 @@ class Sensed:
     def _rules(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
         if not v["id"]:
             yield "id", "must be non-empty"
+        yield from _rule_vector(v, "position")
+        yield from _rule_vector(v, "velocity", len(v["position"]))
         yield from _rule_nonneg(v, "proximity", "max_speed", "max_accel")
         yield from _rule_bounds(v, position="coordinate", velocity="speed", proximity="distance",
                                 max_speed="speed", max_accel="accel")
@@ -381,11 +398,22 @@ class Sensed:
 
 
 def _rule_pose_and_drive(v: dict[str, Any]) -> Iterable[tuple[str, str]]:
-    x, y, theta = v["pose"]
-    yield from _rule_bounds({"pose": (x, y)}, pose="coordinate")
+    pose = v["pose"]
+    if len(pose) not in (3, 4):
+        yield "pose", f"expected (x, y, theta) or (x, y, z, theta), got {len(pose)} components"
+        return
+    *xyz, theta = pose
+    yield from _rule_bounds({"pose": tuple(xyz)}, pose="coordinate")
     why = limits.beyond(theta, "angle")
     if why:
-        yield "pose[2]", why
+        yield f"pose[{len(xyz)}]", why
+    dim = len(xyz)
+    yield from _rule_vector(v, "drive_velocity", dim)
+    for kind in ("obstacles", "targets"):
+        for k, s in enumerate(v[kind]):
+            if len(s.position) != dim:
+                yield f"{kind}[{k}].position", (f"{len(s.position)} components, the pose's position "
+                                                f"has {dim}")
     if v["drive_epoch"] < -1:
         yield "drive_epoch", f"must be >= -1 (-1: holding), got {v['drive_epoch']}"
     yield from _rule_bounds(v, drive_velocity="speed", drive_turn_rate="turn_rate")
@@ -400,12 +428,13 @@ class Observation:
         robot: robot id.
         tick: world tick counter.
         t: world time in seconds of the tick.
-        pose: true (x, y, theta) of the robot, metres and radians, world frame.
+        pose: true (x, y[, z], theta) of the robot, metres and radians, world frame.
         obstacles: obstacles within sensing range, positions relative to the robot.
         targets: targets within sensing range, positions relative to the robot.
         drive_epoch: the epoch of the command window the drive executes at ``t`` (it runs
             until the window of this tick's command starts), -1 when it is holding.
-        drive_velocity: that window's (vx, vy), m/s ((0, 0) when holding).
+        drive_velocity: that window's (vx, vy[, vz]), m/s (zeros when holding; as many
+            components as the pose's position).
         drive_turn_rate: that window's turn rate, rad/s.
     """
 
@@ -415,11 +444,11 @@ class Observation:
     robot: str
     tick: int
     t: float
-    pose: tuple[float, float, float]
+    pose: tuple[float, ...]
     obstacles: tuple[Sensed, ...]
     targets: tuple[Sensed, ...]
     drive_epoch: int = -1
-    drive_velocity: tuple[float, float] = (0.0, 0.0)
+    drive_velocity: tuple[float, ...] = (0.0, 0.0)
     drive_turn_rate: float = 0.0
 
     __post_init__ = _post_init
@@ -441,7 +470,7 @@ class Report:
         seq: the agent's report counter.
         tick: world tick of the observation this report is based on.
         t: world time in seconds of that observation.
-        pose: (x, y, theta), metres and radians, world frame.
+        pose: (x, y[, z], theta), metres and radians, world frame.
         obstacles: sensed obstacles, positions relative to the robot (as sensed).
         targets: sensed targets, positions relative to the robot (as sensed).
         drive_epoch, drive_velocity, drive_turn_rate: as in the Observation.
@@ -455,11 +484,11 @@ class Report:
     seq: int
     tick: int
     t: float
-    pose: tuple[float, float, float]
+    pose: tuple[float, ...]
     obstacles: tuple[Sensed, ...]
     targets: tuple[Sensed, ...]
     drive_epoch: int = -1
-    drive_velocity: tuple[float, float] = (0.0, 0.0)
+    drive_velocity: tuple[float, ...] = (0.0, 0.0)
     drive_turn_rate: float = 0.0
     term: int = 0
 
@@ -482,7 +511,7 @@ class Command:
         epoch: the epoch (the world tick whose observations it was computed from).
         seq: the coordinator's command counter for this robot.
         t: world time in seconds of that tick.
-        velocity: (vx, vy) in m/s, world frame.
+        velocity: (vx, vy[, vz]) in m/s, world frame.
         turn_rate: heading rate in rad/s.
         certified: whether the step passed the exact certificates (DESIGN.md §1.6).
         status: controller status, e.g. ``"optimal"`` or ``"fallback_hold"``.
@@ -504,7 +533,7 @@ class Command:
     epoch: int
     seq: int
     t: float
-    velocity: tuple[float, float]
+    velocity: tuple[float, ...]
     turn_rate: float
     certified: bool
     status: str
@@ -522,6 +551,7 @@ class Command:
         yield from _rule_counters(v, "epoch", "seq", "term")
         yield from _rule_then(v)
         yield from _rule_time(v)
+        yield from _rule_vector(v, "velocity")
         yield from _rule_bounds(v, t="time", velocity="speed", turn_rate="turn_rate")
         yield from _rule_window(v)
 
@@ -534,7 +564,7 @@ class Applied:
         robot: robot id.
         epoch: epoch of the command (of the last command for a watchdog stop).
         seq: seq of that command.
-        velocity: (vx, vy) in m/s, world frame, over the window.
+        velocity: (vx, vy[, vz]) in m/s, world frame, over the window.
         turn_rate: heading rate in rad/s over the window.
         reason: ``"command"`` (as commanded), ``"limit"`` (clipped to the robot's own
             limits), ``"late"`` (the command arrived after its window started: the robot
@@ -554,7 +584,7 @@ class Applied:
     robot: str
     epoch: int
     seq: int
-    velocity: tuple[float, float]
+    velocity: tuple[float, ...]
     turn_rate: float
     reason: str
     window_start: float
@@ -572,6 +602,7 @@ class Applied:
         yield from _rule_then(v)
         if v["reason"] not in APPLIED_REASONS:
             yield "reason", f"expected one of {APPLIED_REASONS}, got {v['reason']!r}"
+        yield from _rule_vector(v, "velocity")
         yield from _rule_bounds(v, velocity="speed", turn_rate="turn_rate", latency="time")
         yield from _rule_window(v)
 

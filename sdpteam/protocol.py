@@ -7,7 +7,8 @@ __all__ = ["PROTOCOL_VERSION", "TERM_WINDOW", "STATUSES", "DIAGNOSTIC_STATUSES",
 
 #: The wire protocol's version, carried by every message as ``v``; a decoder refuses any other.
 #: 3: coordinator terms (Command, Report, Diagnostics). 4: the 'deadline_step' status.
-PROTOCOL_VERSION = 4
+#: 5: positions and velocities of two or three components (3-D teams).
+PROTOCOL_VERSION = 5
 #: How far above the coordinator term a receiver follows a newer term may be (a newer
 #: coordinator takes the term after the highest it has heard of; a counter far ahead cannot
 #: lock anyone out).

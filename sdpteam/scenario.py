@@ -10,6 +10,10 @@ documented in docs/scenario-format.md; in short::
     [liveness]   any field of sdpteam.params.LivenessParams (stall_time, route, relax, ...)
     [shape]      points = [[x, y], ...]     (one per robot, shape frame)
     [goal]       waypoint = [x, y] | follow = "target id", weights = [...]
+
+A team is planar or 3-D throughout: when its robots' positions have three coordinates
+[x, y, z] (z up), every position, velocity, path point, shape point and waypoint has three
+(docs/scenario-format.md, "3-D teams").
     [robot_defaults] any robot field, applied to every [[robots]] entry
     [[robots]]   id, position, heading, max_speed, max_turn_rate, proximity, comm_range,
                  sensing_radius, fov = {range, theta_min, theta_max}
@@ -46,13 +50,18 @@ REALTIME_LATE_WINDOWS = 2
 REALTIME_LATENCY_SHARE = 0.8
 
 
-def _pt(value: Any, where: str, kind: str = "coordinate") -> tuple[float, float]:
-    """[x, y] from the file, each within the physical bound of ``kind``."""
-    if (not isinstance(value, (list, tuple)) or len(value) != 2
+def _pt(value: Any, where: str, kind: str = "coordinate", dim: int = 2) -> tuple[float, ...]:
+    """[x, y] (dim 2) or [x, y, z] (dim 3) from the file, each within the physical bound of
+    ``kind``."""
+    want = "[x, y]" if dim == 2 else "[x, y, z]"
+    if (not isinstance(value, (list, tuple))
             or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
-        raise ScenarioError(f"{where}: expected [x, y], got {value!r}")
-    x, y = (_num(v, where, kind=kind) for v in value)
-    return (x, y)
+        raise ScenarioError(f"{where}: expected {want}, got {value!r}")
+    if len(value) != dim:
+        team = "a planar team's" if dim == 2 else "a 3-D team's"
+        raise ScenarioError(f"{where}: expected {want} ({team} points have {dim} coordinates), "
+                            f"got {value!r}")
+    return tuple(_num(v, where, kind=kind) for v in value)
 
 
 def _num(value: Any, where: str, *, positive: bool = False, nonneg: bool = False,
@@ -148,7 +157,7 @@ class RobotConfig:
     """
 
     id: str
-    position: tuple[float, float]
+    position: tuple[float, ...]  # (x, y) or, in a 3-D team, (x, y, z)
     heading: float = 0.0
     max_speed: float = 1.0
     max_turn_rate: float = math.inf
@@ -219,10 +228,10 @@ class MoverConfig:
     """
 
     id: str
-    position: tuple[float, float]
+    position: tuple[float, ...]  # (x, y) or (x, y, z), as the team's
     motion: str = "static"
-    velocity: tuple[float, float] = (0.0, 0.0)
-    path: tuple[tuple[float, float], ...] = ()
+    velocity: tuple[float, ...] = (0.0, 0.0)
+    path: tuple[tuple[float, ...], ...] = ()
     speed: float = 0.0
     loop: bool = False
     proximity: float = 0.0
@@ -232,7 +241,7 @@ class MoverConfig:
 
 @dataclass(frozen=True)
 class GoalConfig:
-    waypoint: tuple[float, float] | None = None
+    waypoint: tuple[float, ...] | None = None
     follow: str | None = None
     weights: tuple[float, ...] | None = None
 
@@ -271,7 +280,7 @@ class Scenario:
     robots: tuple[RobotConfig, ...]
     obstacles: tuple[MoverConfig, ...]
     targets: tuple[MoverConfig, ...]
-    shape: tuple[tuple[float, float], ...] | None
+    shape: tuple[tuple[float, ...], ...] | None
     goal: GoalConfig | None
     controller: dict
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -280,6 +289,11 @@ class Scenario:
     liveness: dict = field(default_factory=dict)  # sdpteam.params.LivenessParams fields
 
     # ------------------------------------------------------------------ derived
+    @property
+    def dim(self) -> int:
+        """The team's dimension: 2 (planar) or 3 (positions (x, y, z), z up)."""
+        return len(self.robots[0].position)
+
     @property
     def directional(self) -> bool:
         """True when robots carry headings (some robot has a directional sensor)."""
@@ -308,6 +322,10 @@ class Scenario:
         return [k for k, rid in enumerate(self.robot_ids) if rid in set(robot_ids)]
 
     def liveness_params(self) -> LivenessParams:
+        """The [liveness] parameters; a 3-D team has no route layer and no relaxation (both
+        are planar: docs/liveness.md), so their defaults are off there."""
+        if self.dim == 3:
+            return LivenessParams(**{"route": False, "relax": "none", **self.liveness})
         return LivenessParams(**self.liveness)
 
     def controller_params(self) -> ControllerParams:
@@ -330,7 +348,7 @@ class Scenario:
         """The run directory's header record (docs/run-directory.md)."""
         return {
             "scenario": self.name, "source": self.source, "dt": self.dt, "epochs": self.epochs,
-            "seed": self.seed,
+            "seed": self.seed, "dim": self.dim,
             "robots": [
                 {"id": r.id, "proximity": r.proximity, "comm_range": r.comm_range,
                  "max_speed": r.max_speed,
@@ -408,6 +426,22 @@ class Scenario:
 
 
 
+def _dimension(robots_raw: list) -> int:
+    """The team's dimension from its robots' positions: 2 or 3 coordinates, the same for
+    every robot (the first robot's count decides; a robot that differs is named)."""
+    dims = []
+    for k, r in enumerate(robots_raw):
+        pos = r.get("position") if isinstance(r, dict) else None
+        dims.append(len(pos) if isinstance(pos, (list, tuple)) and len(pos) in (2, 3) else None)
+    first = next((d for d in dims if d is not None), 2)
+    for k, d in enumerate(dims):
+        if d is not None and d != first:
+            rid = robots_raw[k].get("id", "?")
+            raise ScenarioError(f"robots[{k}] ({rid}).position: {d} coordinates, the team's first "
+                                f"robot has {first}: a team is planar or 3-D throughout")
+    return first
+
+
 def _check_id(value: Any, where: str) -> None:
     if not isinstance(value, str) or not _ID_RE.fullmatch(value):
         raise ScenarioError(f"{where}.id: {value!r} must be a non-empty string of letters, "
@@ -418,7 +452,7 @@ _ROBOT_KEYS = {f.name for f in dataclasses.fields(RobotConfig)}
 _MOVER_KEYS = {f.name for f in dataclasses.fields(MoverConfig)}
 
 
-def _robot(table: dict, defaults: dict, where: str) -> RobotConfig:
+def _robot(table: dict, defaults: dict, where: str, dim: int = 2) -> RobotConfig:
     _keys(table, _ROBOT_KEYS, where)
     merged = {**defaults, **table}
     for r in ("id", "position"):
@@ -437,7 +471,7 @@ def _robot(table: dict, defaults: dict, where: str) -> RobotConfig:
             raise ScenarioError(f"{w}.fov: need -pi <= theta_min < theta_max <= pi")
     r = RobotConfig(
         id=merged["id"],
-        position=_pt(merged["position"], f"{w}.position"),
+        position=_pt(merged["position"], f"{w}.position", dim=dim),
         heading=_num(merged.get("heading", 0.0), f"{w}.heading", kind="angle"),
         max_speed=_num(merged.get("max_speed", 1.0), f"{w}.max_speed", nonneg=True, kind="speed"),
         max_turn_rate=_num(merged.get("max_turn_rate", math.inf), f"{w}.max_turn_rate",
@@ -481,10 +515,16 @@ def _robot(table: dict, defaults: dict, where: str) -> RobotConfig:
     if r.proximity >= min(r.comm_range, r.sensing_radius):
         raise ScenarioError(f"{w}.proximity: {r.proximity} must be below comm_range and "
                             "sensing_radius (assumption A3)")
+    if dim == 3 and r.unicycle:
+        raise ScenarioError(f"{w}.kinematics: a unicycle drives on the ground; a 3-D team's robots "
+                            "are holonomic (kinematics = \"holonomic\")")
+    if dim == 3 and r.fov is not None:
+        raise ScenarioError(f"{w}.fov: directional sensing is planar (a cone about the robot's "
+                            "heading in the plane); a 3-D team has none")
     return r
 
 
-def _mover(table: dict, where: str, obstacle: bool) -> MoverConfig:
+def _mover(table: dict, where: str, obstacle: bool, dim: int = 2) -> MoverConfig:
     allowed = _MOVER_KEYS if obstacle else _MOVER_KEYS - {"proximity"}
     _keys(table, allowed, where, ("id", "position") + (("proximity",) if obstacle else ()))
     _check_id(table["id"], where)
@@ -492,7 +532,7 @@ def _mover(table: dict, where: str, obstacle: bool) -> MoverConfig:
     motion = table.get("motion", "static")
     if motion not in MOTIONS:
         raise ScenarioError(f"{w}.motion: unknown {motion!r}; use one of {', '.join(MOTIONS)}")
-    path = tuple(_pt(p, f"{w}.path[{k}]") for k, p in enumerate(table.get("path", [])))
+    path = tuple(_pt(p, f"{w}.path[{k}]", dim=dim) for k, p in enumerate(table.get("path", [])))
     speed = _num(table.get("speed", 0.0), f"{w}.speed", nonneg=True, kind="speed")
     if motion == "waypoints" and (not path or speed <= 0):
         raise ScenarioError(f"{w}: motion 'waypoints' needs a non-empty path and speed > 0")
@@ -501,7 +541,7 @@ def _mover(table: dict, where: str, obstacle: bool) -> MoverConfig:
     loop = table.get("loop", False)
     if not isinstance(loop, bool):
         raise ScenarioError(f"{w}.loop: expected true or false")
-    velocity = _pt(table.get("velocity", [0.0, 0.0]), f"{w}.velocity", kind="speed")
+    velocity = _pt(table.get("velocity", [0.0] * dim), f"{w}.velocity", kind="speed", dim=dim)
     # the motion's own speed, and the declared bounds (defaults: what the motion needs)
     own = {"static": 0.0, "constant": math.hypot(*velocity)}.get(motion, speed)
     max_speed = _num(table.get("max_speed", own), f"{w}.max_speed", nonneg=True, kind="speed")
@@ -514,7 +554,7 @@ def _mover(table: dict, where: str, obstacle: bool) -> MoverConfig:
             f"{w}: its {motion} motion moves at {own:g} m/s ({what}), above its declared "
             f"max_speed {max_speed:g} m/s; raise max_speed to at least {own:g} or slow the motion")
     return MoverConfig(
-        id=table["id"], position=_pt(table["position"], f"{w}.position"), motion=motion,
+        id=table["id"], position=_pt(table["position"], f"{w}.position", dim=dim), motion=motion,
         velocity=velocity, path=path, speed=speed, loop=loop,
         proximity=(_num(table["proximity"], f"{w}.proximity", positive=True, kind="distance")
                    if obstacle else 0.0),
@@ -579,20 +619,24 @@ def _build(data: dict, source: str) -> Scenario:
     robots_raw = data["robots"]
     if not isinstance(robots_raw, list) or not robots_raw:
         raise ScenarioError("[[robots]]: need at least one robot")
-    robots = tuple(_robot(r, defaults, f"robots[{k}]") for k, r in enumerate(robots_raw))
+    dim = _dimension(robots_raw)
+    robots = tuple(_robot(r, defaults, f"robots[{k}]", dim) for k, r in enumerate(robots_raw))
     uni = [r.id for r in robots if r.unicycle]
     aimed = [r.id for r in robots if r.fov is not None]
     if uni and aimed:
         raise ScenarioError(f"[[robots]]: unicycles ({', '.join(uni[:4])}) and robots with directional "
                             f"sensors ({', '.join(aimed[:4])}) in one team are not supported: the "
                             "controller turns sensors, and a unicycle's heading follows its motion")
-    obstacles = tuple(_mover(o, f"obstacles[{k}]", True) for k, o in enumerate(data.get("obstacles", [])))
-    targets = tuple(_mover(t, f"targets[{k}]", False) for k, t in enumerate(data.get("targets", [])))
+    obstacles = tuple(_mover(o, f"obstacles[{k}]", True, dim) for k, o in enumerate(data.get("obstacles", [])))
+    targets = tuple(_mover(t, f"targets[{k}]", False, dim) for k, t in enumerate(data.get("targets", [])))
     ids = [r.id for r in robots] + [o.id for o in obstacles] + [t.id for t in targets]
     dup = sorted({i for i in ids if ids.count(i) > 1})
     if dup:
         raise ScenarioError(f"ids must be unique across robots, obstacles and targets: {', '.join(dup)}")
     directional = any(r.fov is not None for r in robots)
+    if targets and dim == 3:
+        raise ScenarioError("[[targets]]: directional coverage is planar (a cone about a heading "
+                            "in the plane); a 3-D team cannot cover targets")
     if targets and not directional:
         raise ScenarioError("[[targets]]: targets need robots with a fov")
     shape = None
@@ -601,7 +645,7 @@ def _build(data: dict, source: str) -> Scenario:
         pts = data["shape"]["points"]
         if not isinstance(pts, list) or len(pts) != len(robots):
             raise ScenarioError(f"[shape].points: need one point per robot ({len(robots)})")
-        shape = tuple(_pt(p, f"[shape].points[{k}]") for k, p in enumerate(pts))
+        shape = tuple(_pt(p, f"[shape].points[{k}]", dim=dim) for k, p in enumerate(pts))
     goal = None
     if "goal" in data:
         g = data["goal"]
@@ -616,7 +660,7 @@ def _build(data: dict, source: str) -> Scenario:
             if not isinstance(w, list) or len(w) != len(robots):
                 raise ScenarioError(f"[goal].weights: need one weight per robot ({len(robots)})")
             weights = tuple(_num(v, f"[goal].weights[{k}]", nonneg=True) for k, v in enumerate(w))
-        goal = GoalConfig(_pt(g["waypoint"], "[goal].waypoint") if "waypoint" in g else None,
+        goal = GoalConfig(_pt(g["waypoint"], "[goal].waypoint", dim=dim) if "waypoint" in g else None,
                           g.get("follow"), weights)
     ctrl = dict(data.get("controller", {}))
     allowed = {f.name for f in dataclasses.fields(ControllerParams)}
@@ -635,6 +679,13 @@ def _build(data: dict, source: str) -> Scenario:
         LivenessParams(**live)
     except InvalidInput as exc:
         raise ScenarioError(f"[liveness]: {exc}") from None
+    if dim == 3:
+        if live.get("route") is True:
+            raise ScenarioError("[liveness].route: the route layer plans in the plane; a 3-D team "
+                                "has none (leave route out or set it false)")
+        if live.get("relax", "none") != "none":
+            raise ScenarioError(f"[liveness].relax: {live['relax']!r} (the column and lanes) is "
+                                "planar; a 3-D team keeps its shape (relax = \"none\")")
     world = data.get("world", {})
     _keys(world, {"substeps", "mode", "audit_margin", "latency", "late_windows"}, "[world]")
     subs = world.get("substeps", 5)

@@ -41,6 +41,15 @@ SAMPLES: dict[str, Any] = {
         "note": None, "rounds": 3,
     }),
     "control": m.Control(action="tick", epoch=4, t=0.8),
+    # a 3-D team's messages: positions and velocities of three components
+    "observation-3d": m.Observation(robot="d1", tick=7, t=0.7, pose=(1.0, 2.0, 3.5, 0.0),
+                                    obstacles=(m.Sensed(id="o1", position=(1.5, -2.0, -0.5),
+                                                        velocity=(0.1, 0.0, 0.2), proximity=0.4,
+                                                        max_speed=0.5, max_accel=None),),
+                                    targets=(), drive_epoch=6, drive_velocity=(0.5, -0.25, 0.1)),
+    "command-3d": m.Command(robot="d1", epoch=4, seq=4, t=0.8, velocity=(0.2, -0.1, 0.3),
+                            turn_rate=0.0, certified=True, status="optimal", window_start=0.85,
+                            window_end=0.95),
 }
 
 
@@ -59,12 +68,12 @@ def test_round_trip(name: str) -> None:
 def test_every_message_type_has_a_sample() -> None:
     assert {type(s) for s in SAMPLES.values()} == set(m.MESSAGE_TYPES.values())
     for cls in m.MESSAGE_TYPES.values():
-        assert cls.VERSION == m.PROTOCOL_VERSION == 4 and cls.SCHEMA.startswith("sdpteam/")
+        assert cls.VERSION == m.PROTOCOL_VERSION == 5 and cls.SCHEMA.startswith("sdpteam/")
 
 
 def test_wire_format_is_a_plain_map() -> None:
     wire = msgpack.unpackb(m.encode(SAMPLES["observation"]), raw=False)
-    assert wire["schema"] == "sdpteam/observation" and wire["v"] == 4
+    assert wire["schema"] == "sdpteam/observation" and wire["v"] == 5
     assert wire["pose"] == [1.0, 2.0, math.pi / 2]
     assert wire["obstacles"] == [
         {"id": "o1", "position": [1.5, -2.0], "velocity": [0.1, 0.0], "proximity": 0.4,
@@ -129,7 +138,8 @@ MALFORMED = [
     ("unknown-schema", "control", lambda d: _set(d, ("schema",), "sdpteam/nope"), "sdpteam/nope"),
     ("schema-not-str", "control", lambda d: _set(d, ("schema",), 3), "schema"),
     ("no-schema", "control", lambda d: _delete(d, ("schema",)), "schema"),
-    ("wrong-version", "command", lambda d: _set(d, ("v",), 5), "sdpteam/command: field 'v'"),
+    ("wrong-version", "command", lambda d: _set(d, ("v",), 6), "sdpteam/command: field 'v'"),
+    ("previous-version", "command", lambda d: _set(d, ("v",), 4), "unsupported version 4"),
     ("old-version", "command", lambda d: _set(d, ("v",), 1), "unsupported version 1"),
     ("version-zero", "report", lambda d: _set(d, ("v",), 0), "unsupported version 0"),
     ("version-bool", "command", lambda d: _set(d, ("v",), True), "field 'v'"),
@@ -158,8 +168,13 @@ MALFORMED = [
     ("record-bytes", "diagnostics", lambda d: _set(d, ("record", "blob"), b"\x00"), "record.blob"),
     ("record-not-map", "diagnostics", lambda d: _set(d, ("record",), [1, 2]), "record"),
     ("pose-short", "report", lambda d: _set(d, ("pose",), [1.0, 2.0]), "pose"),
-    ("pose-long", "report", lambda d: _set(d, ("pose",), [1.0, 2.0, 3.0, 4.0]), "pose"),
-    ("vec-long", "applied", lambda d: _set(d, ("velocity",), [0.0, 0.0, 0.0]), "velocity"),
+    ("pose-long", "report", lambda d: _set(d, ("pose",), [1.0, 2.0, 3.0, 4.0, 5.0]), "pose"),
+    # a 3-D pose with a planar drive velocity and planar sensed obstacles: dimensions disagree
+    ("pose-3d-drive-2d", "report", lambda d: _set(d, ("pose",), [1.0, 2.0, 3.0, 0.0]), "drive_velocity"),
+    ("vec-long", "applied", lambda d: _set(d, ("velocity",), [0.0, 0.0, 0.0, 0.0]), "velocity"),
+    ("vec-short", "command", lambda d: _set(d, ("velocity",), [0.5]), "velocity"),
+    ("sensed-velocity-3d", "observation", lambda d: _set(d, ("obstacles", 0, "velocity"), [0.1, 0.0, 0.0]),
+     "obstacles[0].velocity"),
     ("vec-not-array", "applied", lambda d: _set(d, ("velocity",), 0.0), "velocity"),
     ("sensed-not-map", "observation", lambda d: _set(d, ("obstacles", 0), [1, 2]), "obstacles[0]"),
     ("sensed-list-not-array", "observation", lambda d: _set(d, ("targets",), {}), "targets"),
@@ -283,3 +298,18 @@ def test_codec_and_keys_do_not_import_zenoh() -> None:
             "sys.exit('zenoh' in sys.modules or 'zenoh._ext' in sys.modules)")
     root = Path(__file__).resolve().parents[1]
     assert subprocess.run([sys.executable, "-c", code], cwd=root).returncode == 0
+
+
+def test_a_message_mixing_dimensions_is_refused_naming_the_field() -> None:
+    """A 3-D pose with a planar sensed obstacle (or the other way round) is refused by
+    construction and on the wire, naming the obstacle."""
+    flat = m.Sensed(id="o1", position=(1.5, -2.0), velocity=(0.1, 0.0), proximity=0.4,
+                    max_speed=0.5, max_accel=None)
+    with pytest.raises(InvalidInput, match=r"obstacles\[0\]\.position"):
+        m.Report(robot="d1", seq=1, tick=1, t=0.1, pose=(0.0, 0.0, 1.0, 0.0), obstacles=(flat,),
+                 targets=(), drive_velocity=(0.0, 0.0, 0.0))
+    wire = msgpack.unpackb(m.encode(SAMPLES["observation-3d"]), raw=False)
+    wire["obstacles"][0]["position"] = [1.5, -2.0]
+    wire["obstacles"][0]["velocity"] = [0.1, 0.0]
+    with pytest.raises(ProtocolError, match=r"obstacles\[0\]\.position"):
+        m.decode(msgpack.packb(wire))

@@ -15,7 +15,8 @@ How fcl computes it
 Spheres cannot express max(p_i, p_j) directly (two spheres touch at r_i + r_j), so fcl does
 the broad phase and the exact predicate is evaluated on the pairs it returns:
 
-1. Every object is an ``fcl.Sphere`` of one common radius R, centred at (x, y, 0), with
+1. Every object is an ``fcl.Sphere`` of one common radius R, centred at (x, y, z) (z = 0 for
+   a planar team), with
    2R = P - margin (plus a relative slack of 1e-9 against rounding), P = the largest
    tolerance that enters any pair. A contact pair has d < p_ij - margin <= 2R, so its
    spheres overlap: ``DynamicAABBTreeCollisionManager.collide`` (robots with themselves,
@@ -106,7 +107,7 @@ class _Pass:
 
     def __init__(self, auditor: CollisionAuditor, pos: np.ndarray) -> None:
         self.aud = auditor
-        self.pos = pos  # (n + m, 2) robots then obstacles
+        self.pos = pos  # (n + m, dim) robots then obstacles
         self.contacts: dict[tuple[int, int], Contact] = {}
         self.best_rr = math.inf
         self.best_ro = math.inf
@@ -125,7 +126,7 @@ class _Pass:
         # only ever queried against the robots): a guard, not observable
         if i >= n or i == j:  # pragma: no mutate (see above)
             return
-        d = math.hypot(self.pos[i, 0] - self.pos[j, 0], self.pos[i, 1] - self.pos[j, 1])
+        d = math.dist(self.pos[i], self.pos[j])
         tol = max(self.aud._tol[i], self.aud._tol[j])
         if j < n:
             self.best_rr = min(self.best_rr, d)
@@ -218,12 +219,14 @@ class CollisionAuditor:
         """Robot ids then obstacle ids, in construction order."""
         return tuple(self._ids)
 
-    def _positions(self, value: np.ndarray, rows: int, what: str) -> np.ndarray:
+    def _positions(self, value: np.ndarray, rows: int, what: str, dim: int | None = None) -> np.ndarray:
         arr = np.asarray(value, dtype=float)
         if rows == 0 and arr.size == 0:
-            return np.zeros((0, 2))  # pragma: no mutate (extra rows past n + m are never read)
-        if arr.shape != (rows, 2):
-            raise InvalidInput(f"{what}: expected shape ({rows}, 2), got {arr.shape}")
+            return np.zeros((0, dim or 2))  # pragma: no mutate (extra rows past n + m are never read)
+        cols = arr.shape[1] if arr.ndim == 2 else None
+        if arr.ndim != 2 or arr.shape[0] != rows or cols not in ((dim,) if dim else (2, 3)):
+            want = f"({rows}, {dim})" if dim else f"({rows}, 2) or ({rows}, 3)"
+            raise InvalidInput(f"{what}: expected shape {want}, got {arr.shape}")
         if not np.all(np.isfinite(arr)):
             raise InvalidInput(f"{what}: positions must be finite")
         return arr
@@ -232,15 +235,19 @@ class CollisionAuditor:
               obstacle_positions: np.ndarray | None = None) -> AuditResult:
         """Audit one configuration.
 
-        robot_positions: (n, 2) metres, in construction order; obstacle_positions: (m, 2)
-        metres (may be omitted when m = 0). Headings play no part.
+        robot_positions: (n, 2) metres (a planar team) or (n, 3) (a 3-D team), in
+        construction order; obstacle_positions: (m, 2) or (m, 3), as the robots' (may be
+        omitted when m = 0). Headings play no part.
         """
         q = self._positions(robot_positions, self.n_robots, "robot_positions")
-        o = self._positions(np.zeros((0, 2)) if obstacle_positions is None else obstacle_positions,  # pragma: no mutate (any empty array)
-                            self.n_obstacles, "obstacle_positions")
-        pos = np.concatenate([q, o])
-        for obj, (x, y) in zip(self._objs, pos):
-            obj.setTranslation(np.array([x, y, 0.0]))  # pragma: no mutate (every object at one z)
+        D = q.shape[1] if self.n_robots else None
+        o = self._positions(np.zeros((0, D or 2)) if obstacle_positions is None else obstacle_positions,  # pragma: no mutate (any empty array)
+                            self.n_obstacles, "obstacle_positions", D)
+        pos = np.concatenate([q, o]) if len(o) or not len(q) else q
+        centres = np.zeros((len(pos), 3))
+        centres[:, : pos.shape[1]] = pos  # a planar team's objects at z = 0
+        for obj, c in zip(self._objs, centres):
+            obj.setTranslation(c)
         for manager in (self._robots, self._obstacles):
             if manager is not None:
                 manager.update()

@@ -142,6 +142,14 @@ class WorldCore:
         if reason == "watchdog":
             self.world.drives[i] = [w for w in self.world.drives[i] if w.start <= self.world.t]
             return None
+        if len(velocity) != self.world.dim:
+            # the world trusts physics: a velocity of another dimension moves nothing
+            self.refused[robot] += 1
+            if self._throttle(("dimension", robot)) is not None:  # pragma: no mutate (a log throttle key)
+                log.warning("world: refused %s's window of epoch %d: a velocity of %d components in a "
+                            "%d-D world (%d refused)", robot, epoch, len(velocity), self.world.dim,
+                            self.refused[robot])
+            return None
         if reason in ("command", "limit") and float(window[0]) < self.world.t - 1e-9:  # pragma: no mutate (> vs >= at a 1e-9 rounding guard)
             reason = "late"  # it arrived after its window started (by the world's clock)
         if reason == "late":
@@ -150,7 +158,7 @@ class WorldCore:
                 self.latencies.append(float(latency))
                 self._late_on.add((robot, epoch))
                 return kept
-            velocity, turn_rate, then, then_windows = (0.0, 0.0), 0.0, "hold", 0  # pragma: no mutate (any value but 'continue' is a hold)
+            velocity, turn_rate, then, then_windows = (0.0,) * self.world.dim, 0.0, "hold", 0  # pragma: no mutate (any value but 'continue' is a hold)
         # the world trusts physics, not agents: a window for an epoch that is not near, or
         # one that starts far ahead, is refused; one longer than an epoch ends after dt
         current, dt = len(self.epochs), self.scenario.dt
@@ -169,8 +177,7 @@ class WorldCore:
                 log.warning("world: %s's window of epoch %d lasts %.3g s, longer than an epoch: it "
                             "ends after dt = %.3f s", robot, epoch, end - start, dt)
             end = start + dt
-        win = self.world.schedule(i, Window(epoch, start, end,
-                                            (float(velocity[0]), float(velocity[1])),
+        win = self.world.schedule(i, Window(epoch, start, end, tuple(float(v) for v in velocity),
                                             float(turn_rate), reason))
         if win.reason == "limit" and reason == "command":
             self.clamped[robot] += 1
@@ -200,7 +207,7 @@ class WorldCore:
 
     # ------------------------------------------------------------------ outputs
     def observation(self, i: int):
-        """What robot i senses now: (pose (x, y, theta), obstacles, targets, drive), drive
+        """What robot i senses now: (pose (x, y[, z], theta), obstacles, targets, drive), drive
         being the window its drive executes now (until the next epoch's window starts) or
         None when it holds."""
         obs, tgs = self.world.sense(i)
@@ -208,7 +215,7 @@ class WorldCore:
         return pose, obs, tgs, self.world.drive_at(i, self.world.t)
 
     def _audit(self, w: World) -> None:
-        res = self.auditor.audit(w.poses[:, :2], w.obstacles.positions)
+        res = self.auditor.audit(w.positions, w.obstacles.positions)
         self.contacts += len(res.contacts)
         for c in res.contacts[:5]:
             if len(self.contact_log) < 100:

@@ -49,7 +49,7 @@ def _observation(core: WorldCore, i: int, tick: int) -> Observation:
     return Observation(robot=core.world.robot_ids[i], tick=tick, t=core.world.t, pose=pose,
                        obstacles=tuple(conv(s) for s in obs), targets=tuple(conv(s) for s in tgs),
                        drive_epoch=drive.epoch if drive else -1,
-                       drive_velocity=drive.velocity if drive else (0.0, 0.0),
+                       drive_velocity=drive.velocity if drive else (0.0,) * core.world.dim,
                        drive_turn_rate=drive.turn_rate if drive else 0.0)
 
 

@@ -286,22 +286,23 @@ def _points(value: Any, what: str, cols: int = 2) -> np.ndarray:
     return arr
 
 
-def _pair_distances(a: np.ndarray, b: np.ndarray | None = None) -> np.ndarray:
-    """Centre distances (m): all i<j pairs of ``a``, or all of ``a`` x ``b``; flat."""
+def _pair_distances(a: np.ndarray, b: np.ndarray | None = None, dim: int = 2) -> np.ndarray:
+    """Centre distances (m) over the first ``dim`` coordinates: all i<j pairs of ``a``, or
+    all of ``a`` x ``b``; flat."""
     if b is None:
-        d = np.linalg.norm(a[:, None, :2] - a[None, :, :2], axis=-1)
+        d = np.linalg.norm(a[:, None, :dim] - a[None, :, :dim], axis=-1)
         return d[np.triu_indices(len(a), 1)]
-    return np.linalg.norm(a[:, None, :2] - b[None, :, :2], axis=-1).ravel()
+    return np.linalg.norm(a[:, None, :dim] - b[None, :, :dim], axis=-1).ravel()
 
 
 def range_connected(positions: np.ndarray, comm_range: np.ndarray) -> bool:
-    """True when the radio range graph over robots is connected: positions (n, 2) m,
-    comm_range (n,) m, edge iff d_ij <= min(b_i, b_j). Breadth-first search from robot 0;
-    a team of 0 or 1 robots is connected."""
+    """True when the radio range graph over robots is connected: positions (n, 2) or (n, 3)
+    m, comm_range (n,) m, edge iff d_ij <= min(b_i, b_j). Breadth-first search from robot
+    0; a team of 0 or 1 robots is connected."""
     n = len(positions)
     if n <= 1:
         return True
-    d = np.linalg.norm(positions[:, None, :2] - positions[None, :, :2], axis=-1)
+    d = np.linalg.norm(positions[:, None, :] - positions[None, :, :], axis=-1)
     adj = d <= np.minimum(comm_range[:, None], comm_range[None, :])
     seen = np.zeros(n, dtype=bool)
     seen[0] = True
@@ -319,7 +320,10 @@ def shape_error(positions: np.ndarray, shape: np.ndarray) -> float | None:
     (n, 2), both m: with z and w the centred points as complex numbers, a = w^H z / w^H w
     (rotation and positive scale, no reflection) and the error is ||z - a w|| / ||z|| (the
     RMS residual over the RMS radius; dimensionless, in [0, 1]). None for a collapsed team
-    (all robots at one point)."""
+    (all robots at one point). For (n, 3) points (a 3-D team) the fit is a rotation about
+    the vertical axis and one positive scale for all three axes (:func:`_shape_error_3d`)."""
+    if positions.shape[1] == 3:
+        return _shape_error_3d(positions, shape)
     z = positions[:, 0] + 1j * positions[:, 1]
     w = shape[:, 0] + 1j * shape[:, 1]
     z = z - z.mean()
@@ -330,6 +334,25 @@ def shape_error(positions: np.ndarray, shape: np.ndarray) -> float | None:
     ww = float(np.vdot(w, w).real)
     a = np.vdot(w, z) / ww if ww > 0.0 else 0.0
     return float(np.linalg.norm(z - a * w) / math.sqrt(zz))
+
+
+def _shape_error_3d(positions: np.ndarray, shape: np.ndarray) -> float | None:
+    """shape_error for 3-D points: the best fit s R_z(phi) w of the centred shape w onto the
+    centred positions p over yaw phi and scale s >= 0, residual over ||p||. The xy parts as
+    complex numbers give the yaw's inner product |sum conj(w_xy) p_xy| at the best phi, the
+    z parts add sum w_z p_z, and s = max(0, that sum / ||w||^2)."""
+    p = positions - positions.mean(axis=0)
+    w = shape - shape.mean(axis=0)
+    pp = float((p * p).sum())
+    if pp <= 0.0:
+        return None
+    ww = float((w * w).sum())
+    a = np.vdot(w[:, 0] + 1j * w[:, 1], p[:, 0] + 1j * p[:, 1])
+    scale = max(0.0, (abs(a) + float(w[:, 2] @ p[:, 2])) / ww) if ww > 0.0 else 0.0
+    rot = a / abs(a) if abs(a) > 0.0 else 1.0
+    xy = (w[:, 0] + 1j * w[:, 1]) * rot * scale
+    fit = np.column_stack([xy.real, xy.imag, scale * w[:, 2]])
+    return float(np.linalg.norm(p - fit) / math.sqrt(pp))
 
 
 def targets_covered(poses: np.ndarray, fovs: Sequence[Mapping[str, float] | None],
@@ -403,6 +426,7 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
     Fractions are null for a run of 0 epochs.
     """
     robots = list(header.get("robots") or [])
+    D = int(header.get("dim") or 2)  # each robot row is (*position, heading)
     comm = np.array([float(r["comm_range"]) for r in robots], dtype=float)
     fovs = [r.get("fov") for r in robots]
     has_targets = bool(header.get("targets"))
@@ -424,13 +448,13 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
         if len(robots) and len(q) != len(robots):
             raise InvalidInput(f"{where}: {len(q)} robots recorded, header has {len(robots)}")
         if len(q) >= 2:
-            rr.append(float(_pair_distances(q).min()))
+            rr.append(float(_pair_distances(q, dim=D).min()))
         if len(q) and len(o):
-            ro.append(float(_pair_distances(q, o).min()))
+            ro.append(float(_pair_distances(q, o, D).min()))
         if e.get("status") != NO_PLAN:
             certified.append(e.get("certified") is True)
         on = _controlled(e, len(q))
-        connected.append(range_connected(q[on, :2], comm[on]) if len(robots) else True)
+        connected.append(range_connected(q[on, :D], comm[on]) if len(robots) else True)
         if has_targets and has_fov:
             if q.shape[1] < 3:
                 raise InvalidInput(f"{where}: robots need [x, y, theta] for coverage")
@@ -444,13 +468,13 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
     on = _controlled(epochs[-1], len(last)) if epochs else None
     goal_error = None
     if goal is not None and last is not None and on.any():
-        goal_error = float(np.linalg.norm(last[on, :2].mean(axis=0) - np.asarray(goal, float)))
+        goal_error = float(np.linalg.norm(last[on, :D].mean(axis=0) - np.asarray(goal, float)))
     shape_err = None
     if shape is not None and last is not None and len(last):
         s = _points(shape, "header: shape")
         if len(s) != len(last):
             raise InvalidInput(f"header: shape has {len(s)} points for {len(last)} robots")
-        shape_err = shape_error(last[on, :2], s[on, :2]) if on.sum() >= 2 else None
+        shape_err = shape_error(last[on, :D], s[on, :D]) if on.sum() >= 2 else None
 
     reached, stalled = _progress(header, epochs, goal_error, shape_err)
     lost_spans: list[list[float]] = []
@@ -519,6 +543,7 @@ def _progress(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
         reached = (goal_error is None or goal_error <= tol) and (shape_err is None or shape_err <= shape_tol)
     if reached or not epochs:
         return reached, None
+    D = int(header.get("dim") or 2)
     stall_time = float(live.get("stall_time", 5.0))
     step = float(live.get("min_progress", 0.25))
     g_arr = None if goal is None else np.asarray(goal, float)
@@ -530,11 +555,11 @@ def _progress(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
         on = _controlled(e, len(q))
         if not on.any():
             continue
-        p = q[on, :2]
+        p = q[on, :D]
         g = float(np.linalg.norm(p.mean(axis=0) - g_arr)) if g_arr is not None else math.inf
         r = math.inf
         if s_arr is not None and on.sum() >= 2:
-            err = shape_error(p, s_arr[on, :2])
+            err = shape_error(p, s_arr[on, :D])
             if err is not None:
                 r = err * float(np.sqrt(((p - p.mean(axis=0)) ** 2).sum(axis=1).mean()))
         t = float(e.get("t", 0.0))

@@ -2,7 +2,9 @@
 
 Pure (no transport, no controller code). Positions in metres, headings in radians, time in
 seconds. Holonomic robots are single integrators: q' = v, theta' = omega; unicycles drive
-forward along their heading: q' = v e(theta), theta' = omega (World.wheels).
+forward along their heading: q' = v e(theta), theta' = omega (World.wheels). A 3-D team's
+positions are (x, y, z), z up; its robots are holonomic (q' = v in space). A pose is the
+position followed by the heading: (x, y, theta) or (x, y, z, theta).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from sdpteam.errors import InvalidInput
 from sdpteam.scenario import MoverConfig, Scenario
 
 
@@ -22,8 +25,8 @@ class SensedObject:
     its declared motion bounds max_speed (m/s) and max_accel (m/s^2, inf: none)."""
 
     id: str
-    position: tuple[float, float]
-    velocity: tuple[float, float]
+    position: tuple[float, ...]
+    velocity: tuple[float, ...]
     proximity: float
     max_speed: float
     max_accel: float
@@ -44,11 +47,12 @@ class Movers:
     the true current velocities, which sensing reports.
     """
 
-    def __init__(self, configs: tuple[MoverConfig, ...]) -> None:
+    def __init__(self, configs: tuple[MoverConfig, ...], dim: int = 2) -> None:
         self.configs = configs
         self.ids = tuple(c.id for c in configs)
+        self.dim = dim
         # pragma: no mutate start (the configs hold floats; start() sets the velocities first)
-        self.positions = np.array([c.position for c in configs], float).reshape(-1, 2)
+        self.positions = np.array([c.position for c in configs], float).reshape(-1, dim)
         self.velocities = np.zeros_like(self.positions)
         self.proximity = np.array([c.proximity for c in configs], float)
         self.max_speed = np.array([c.max_speed for c in configs], float)
@@ -111,7 +115,7 @@ class Movers:
             self._leg[k] += 1
             if self._leg[k] == len(c.path) and c.loop:
                 self._leg[k] = 0
-        return np.zeros(2)
+        return np.zeros(self.dim)
 
     def advance(self, h: float, robots: np.ndarray) -> None:
         """Move every mover by one substep of h seconds within its bounds."""
@@ -142,7 +146,7 @@ class Window:
     epoch: int
     start: float
     end: float
-    velocity: tuple[float, float]
+    velocity: tuple[float, ...]  # (vx, vy) or, in a 3-D world, (vx, vy, vz)
     turn_rate: float
     reason: str
 
@@ -162,6 +166,7 @@ class World:
     def __init__(self, scenario: Scenario) -> None:
         self.scenario = scenario  # pragma: no mutate (kept for callers; the world reads its fields)
         self.robot_ids = scenario.robot_ids
+        self.dim = scenario.dim  # 2 or 3: each pose is (*position, heading)
         self.poses = np.array([[*r.position, r.heading] for r in scenario.robots], float)  # pragma: no mutate (floats)
         # pragma: no mutate start (the scenario holds floats)
         self.sensing_radius = np.array([r.sensing_radius for r in scenario.robots], float)
@@ -174,13 +179,18 @@ class World:
         self.ahead = np.array([r.axle_offset for r in scenario.robots], float)
         self.point_speed = np.array([r.point_speed for r in scenario.robots], float)
         self.drives: list[list[Window]] = [[] for _ in self.robot_ids]
-        self.obstacles = Movers(scenario.obstacles)
-        self.targets = Movers(scenario.targets)
+        self.obstacles = Movers(scenario.obstacles, self.dim)
+        self.targets = Movers(scenario.targets, self.dim)
         self.t = 0.0
         self.tick = 0
         self.substeps = scenario.world.substeps
         for movers in (self.obstacles, self.targets):  # adversaries aim at the robots from t = 0
-            movers.start(self.poses[:, :2], scenario.dt / self.substeps)
+            movers.start(self.positions, scenario.dt / self.substeps)
+
+    @property
+    def positions(self) -> np.ndarray:
+        """The robots' positions (n, dim), a view of the poses."""
+        return self.poses[:, : self.dim]
 
     def index(self, robot_id: str) -> int:
         return self.robot_ids.index(robot_id)
@@ -189,17 +199,21 @@ class World:
         """Give robot i's drive a command window (replacing one of the same epoch); returns
         the window as the drive will execute it (clipped to the robot's limits, and started
         no earlier than now: a window that arrives after its start runs only from now and
-        counts as 'late')."""
-        vx, vy = window.velocity
+        counts as 'late'). A velocity of another dimension than the world's is refused
+        (InvalidInput), nothing scheduled."""
+        if len(window.velocity) != self.dim:
+            raise InvalidInput(f"robot {self.robot_ids[i]}: a velocity of {len(window.velocity)} "
+                               f"components for a {self.dim}-D world")
+        vel = np.array(window.velocity, float)
         w = window.turn_rate
         reason = window.reason
-        speed = float(np.hypot(vx, vy))
+        speed = float(np.sqrt(vel @ vel))
         # a unicycle's window gives its controlled point's velocity, within the speed its
         # wheels can give that point in every direction; its turn rate follows from it
         top, turn = ((self.point_speed[i], 0.0) if self.unicycle[i]
                      else (self.max_speed[i], self.max_turn[i]))
         if speed > top:
-            vx, vy = vx * top / speed, vy * top / speed
+            vel *= top / speed
             reason = "limit" if reason == "command" else reason
         if abs(w) > turn:
             w = float(np.copysign(turn, w))
@@ -207,7 +221,7 @@ class World:
         start = window.start
         if start < self.t - 1e-9 and reason != "late":  # pragma: no mutate (> vs >= at a 1e-9 rounding guard)
             start, reason = self.t, "late"
-        win = Window(window.epoch, start, window.end, (float(vx), float(vy)), float(w), reason)
+        win = Window(window.epoch, start, window.end, tuple(float(v) for v in vel), float(w), reason)
         keep = [x for x in self.drives[i] if x.epoch != win.epoch and x.end > self.t - 1e-9]  # pragma: no mutate (> vs >= at a 1e-9 rounding guard)
         keep.append(win)
         keep.sort(key=lambda x: x.start)
@@ -276,9 +290,9 @@ class World:
         self.poses[i] = (x, y, (th + math.pi) % (2 * math.pi) - math.pi)
 
     def _displacement(self, a: float, b: float) -> tuple[np.ndarray, np.ndarray]:
-        """Every holonomic robot's displacement (n, 2) and heading change (n,) over [a, b)
+        """Every holonomic robot's displacement (n, dim) and heading change (n,) over [a, b)
         (0 for unicycles, which _drive_unicycle integrates)."""
-        dq = np.zeros((len(self.robot_ids), 2))
+        dq = np.zeros((len(self.robot_ids), self.dim))
         dth = np.zeros(len(self.robot_ids))
         for i in range(len(self.drives)):
             if self.unicycle[i]:
@@ -286,8 +300,7 @@ class World:
             for lo, hi, w in self.segments(i, a, b):
                 overlap = hi - lo
                 if overlap > 0:  # pragma: no mutate (a zero overlap adds zero)
-                    dq[i, 0] += w.velocity[0] * overlap
-                    dq[i, 1] += w.velocity[1] * overlap
+                    dq[i] += np.asarray(w.velocity) * overlap
                     dth[i] += w.turn_rate * overlap
         return dq, dth
 
@@ -299,12 +312,13 @@ class World:
         for m in range(self.substeps):
             a, b = t0 + m * h, t0 + (m + 1) * h
             dq, dth = self._displacement(a, b)
-            self.poses[:, :2] += dq
-            self.poses[:, 2] = (self.poses[:, 2] + dth + np.pi) % (2 * np.pi) - np.pi  # pragma: no mutate (+pi and -pi wrap alike)
+            D = self.dim
+            self.poses[:, :D] += dq
+            self.poses[:, D] = (self.poses[:, D] + dth + np.pi) % (2 * np.pi) - np.pi  # pragma: no mutate (+pi and -pi wrap alike)
             for i in np.flatnonzero(self.unicycle):
                 self._drive_unicycle(int(i), a, b)
-            self.obstacles.advance(h, self.poses[:, :2])
-            self.targets.advance(h, self.poses[:, :2])
+            self.obstacles.advance(h, self.positions)
+            self.targets.advance(h, self.positions)
             self.t = b  # pragma: no mutate (set exactly from the tick after the loop)
             if on_substep is not None:
                 on_substep(self)
@@ -314,7 +328,7 @@ class World:
     def sense(self, i: int) -> tuple[list[SensedObject], list[SensedObject]]:
         """Obstacles and targets within robot i's sensing radius (A2), relative to it, with
         their declared motion bounds."""
-        here = self.poses[i, :2]
+        here = self.positions[i]
         out = []
         for movers in (self.obstacles, self.targets):
             found = []
@@ -323,8 +337,8 @@ class World:
                 d = np.linalg.norm(rel, axis=1)
                 for k in np.flatnonzero(d <= self.sensing_radius[i]):
                     found.append(SensedObject(
-                        movers.ids[k], (float(rel[k, 0]), float(rel[k, 1])),
-                        (float(movers.velocities[k, 0]), float(movers.velocities[k, 1])),
+                        movers.ids[k], tuple(float(v) for v in rel[k]),
+                        tuple(float(v) for v in movers.velocities[k]),
                         float(movers.proximity[k]), float(movers.max_speed[k]),
                         float(movers.max_accel[k]),
                     ))

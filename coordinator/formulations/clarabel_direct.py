@@ -223,22 +223,23 @@ def _zero_P(n: int) -> sp.csc_matrix:
 
 
 @lru_cache(maxsize=64)
-def _speed_rows(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The speed limits' entries (rows, columns, values) without smoothing: one SOC(3) per
-    robot, (r_i, c_i + dq_i), rows 3 i .. 3 i + 2 (read-only, shared)."""
-    idx = np.arange(n)
-    out = (np.concatenate([3 * idx + 1, 3 * idx + 2]), np.concatenate([2 * idx, 2 * idx + 1]),
-           -np.ones(2 * n))
+def _speed_rows(n: int, dim: int = 2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The speed limits' entries (rows, columns, values) without smoothing: one SOC(dim + 1)
+    per robot, (r_i, c_i + dq_i), rows (dim + 1) i .. (dim + 1) i + dim (read-only, shared)."""
+    idx, w = np.arange(n), dim + 1
+    out = (np.concatenate([w * idx + 1 + a for a in range(dim)]),
+           np.concatenate([dim * idx + a for a in range(dim)]), -np.ones(dim * n))
     for a in out:
         a.setflags(write=False)
     return out
 
 
 @lru_cache(maxsize=64)
-def _goal_rows(n: int) -> tuple[np.ndarray, np.ndarray]:
+def _goal_rows(n: int, dim: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """The goal cone's rows and the columns after its variable's (read-only, shared)."""
     idx = np.arange(n)
-    out = (np.concatenate([[0], np.ones(n, int), np.full(n, 2)]), np.concatenate([2 * idx, 2 * idx + 1]))
+    out = (np.concatenate([[0]] + [np.full(n, 1 + a) for a in range(dim)]),
+           np.concatenate([dim * idx + a for a in range(dim)]))
     for a in out:
         a.setflags(write=False)
     return out
@@ -246,33 +247,32 @@ def _goal_rows(n: int) -> tuple[np.ndarray, np.ndarray]:
 
 def _base(prog: EpochProgram, B: Builder) -> dict:
     """Everything but the LMIs: speed and turn limits, shape, goal, scale, smoothing."""
-    n = prog.n
+    n, D = prog.n, prog.dim
     q0 = prog.positions.reshape(-1)
     idx = np.arange(n)
     smoothing = prog.smoothing_gain > 0
     # the step is centre + dq (centre 0 unless the program is a re-linearization)
-    centre = np.zeros((n, 2)) if prog.step_centre is None else prog.step_centre
+    centre = np.zeros((n, D)) if prog.step_centre is None else prog.step_centre
     if smoothing:
         u = B.add_var("u", n)
         # ||c_i + dq_i|| <= u_i  (SOC (u_i, c_i + dq_i)),  u_i <= r_i
-        r = np.repeat(3 * idx, 3) + np.tile([0, 1, 2], n)
-        c = np.column_stack([u + idx, 2 * idx, 2 * idx + 1]).ravel()
-        v = np.tile([-1.0, -1.0, -1.0], n)
-        b = np.zeros(3 * n)
-        b[3 * idx + 1], b[3 * idx + 2] = centre[:, 0], centre[:, 1]
+        r = np.repeat((D + 1) * idx, D + 1) + np.tile(np.arange(D + 1), n)
+        c = np.column_stack([u + idx] + [D * idx + a for a in range(D)]).ravel()
+        v = -np.ones((D + 1) * n)
+        b = np.column_stack([np.zeros(n), centre]).ravel()
         B.block(None, (r, c, v), b)
-        B.cones[-1] = [clarabel.SecondOrderConeT(3)] * n
+        B.cones[-1] = [clarabel.SecondOrderConeT(D + 1)] * n
         B.block(clarabel.NonnegativeConeT(n), (idx, u + idx, np.ones(n)), prog.step_radius)
         for i in range(n):
             B.cost(u + i, prog.smoothing_gain)
     else:
-        r, c, v = _speed_rows(n)
+        r, c, v = _speed_rows(n, D)
         # (t_i, c_i + dq_i) per robot: b = (r_i, c_i) interleaved
         b = np.column_stack([prog.step_radius, centre]).ravel()
         B.block(None, (r, c, v), b)
-        B.cones[-1] = [clarabel.SecondOrderConeT(3)] * n
+        B.cones[-1] = [clarabel.SecondOrderConeT(D + 1)] * n
     if prog.headings is not None:
-        th = 2 * n + idx
+        th = D * n + idx
         tc = np.zeros(n) if prog.turn_centre is None else prog.turn_centre
         B.block(clarabel.NonnegativeConeT(2 * n),
                 (np.arange(2 * n), np.concatenate([th, th]), np.concatenate([np.ones(n), -np.ones(n)])),
@@ -326,18 +326,18 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
                 B.block(clarabel.NonnegativeConeT(1), ([0], [zs], [-1.0]), [0.0])
         else:
             # centroid m = mean(q0 + dq) as a variable; disparity q0_i + dq_i - m - alpha c_i
-            mvar = B.add_var("m", 2)
+            mvar = B.add_var("m", D)
             al = B.add_var("alpha")
             out["alpha"] = al
-            rows_z = np.concatenate([np.zeros(n), np.ones(n), [0, 1]])
-            cols_z = np.concatenate([2 * idx, 2 * idx + 1, [mvar, mvar + 1]])
-            vals_z = np.concatenate([np.full(2 * n, 1.0 / n), [-1.0, -1.0]])
+            rows_z = np.concatenate([np.full(n, a) for a in range(D)] + [np.arange(D)])
+            cols_z = np.concatenate([D * idx + a for a in range(D)] + [mvar + np.arange(D)])
+            vals_z = np.concatenate([np.full(D * n, 1.0 / n), -np.ones(D)])
             mean0 = prog.positions.mean(axis=0)
-            B.block(clarabel.ZeroConeT(2), (rows_z, cols_z, vals_z), -mean0)
+            B.block(clarabel.ZeroConeT(D), (rows_z, cols_z, vals_z), -mean0)
             c = prog.shape.c
-            k = 2 * n
+            k = D * n
             rows = np.concatenate([[0], 1 + np.arange(k), 1 + np.arange(k), 1 + np.arange(k)])
-            cols = np.concatenate([[zs], np.arange(k), mvar + np.tile([0, 1], n), np.full(k, al)])
+            cols = np.concatenate([[zs], np.arange(k), mvar + np.tile(np.arange(D), n), np.full(k, al)])
             vals = np.concatenate([[-1.0], -np.ones(k), np.ones(k), c])
             B.block(clarabel.SecondOrderConeT(k + 1), (rows, cols, vals), np.concatenate([[0.0], q0]))
             hi, lo = prog.shape.max_scale, prog.shape.min_scale
@@ -350,9 +350,9 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
         zg = B.add_var("z_g")
         B.cost(zg, prog.goal_gain)
         w = prog.goal_weights
-        rows, cols = _goal_rows(n)
-        B.block(clarabel.SecondOrderConeT(3), (rows, np.concatenate([[zg], cols]),
-                                                np.concatenate([[-1.0], -w, -w])),
+        rows, cols = _goal_rows(n, D)
+        B.block(clarabel.SecondOrderConeT(D + 1), (rows, np.concatenate([[zg], cols]),
+                                                    np.concatenate([[-1.0]] + [-w] * D)),
                 np.concatenate([[0.0], w @ prog.positions - prog.goal]))
         out["goal"] = zg
     if prog.objective == "max_scale" and "alpha" in out:

@@ -42,18 +42,18 @@ class CvxpyDense:
 
     def __call__(self, prog: EpochProgram) -> Solution:
         t0 = time.perf_counter()
-        n, nvar = prog.n, prog.nvar
+        n, nvar, D = prog.n, prog.nvar, prog.dim
         x = cp.Variable(nvar, name="x")
-        q_next = prog.positions.reshape(-1) + x[: 2 * n]
+        q_next = prog.positions.reshape(-1) + x[: D * n]
         cons = []
-        steps = cp.reshape(x[: 2 * n], (n, 2), order="C")
+        steps = cp.reshape(x[: D * n], (n, D), order="C")
         if prog.step_centre is not None:  # a re-linearization: the step is centre + dq
             steps = steps + prog.step_centre
         step_norms = cp.norm(steps, 2, axis=1)
         cons.append(step_norms <= prog.step_radius)
         th_next = None
         if prog.headings is not None:
-            dth = x[2 * n:]
+            dth = x[D * n:]
             turn = dth if prog.turn_centre is None else dth + prog.turn_centre
             cons.append(cp.abs(turn) <= prog.turn_radius)
             th_next = prog.headings + dth
@@ -93,7 +93,7 @@ class CvxpyDense:
                     cons.append(z_s >= 0)
             else:
                 alpha = cp.Variable(name="alpha", nonneg=True)
-                Q = cp.reshape(q_next, (n, 2), order="C")
+                Q = cp.reshape(q_next, (n, D), order="C")
                 centred = Q - np.ones((n, 1)) @ (cp.sum(Q, axis=0, keepdims=True) / n)
                 cons.append(cp.norm(cp.vec(centred, order="C") - alpha * prog.shape.c) <= z_s)
                 if np.isfinite(prog.shape.max_scale):
@@ -104,7 +104,7 @@ class CvxpyDense:
             terms["shape"] = z_s
         if prog.goal is not None and prog.goal_gain > 0:
             z_g = cp.Variable(name="z_g")
-            leader = cp.reshape(q_next, (n, 2), order="C").T @ prog.goal_weights
+            leader = cp.reshape(q_next, (n, D), order="C").T @ prog.goal_weights
             cons.append(cp.norm(leader - prog.goal) <= z_g)
             obj = obj + prog.goal_gain * z_g
             terms["goal"] = z_g
@@ -127,7 +127,7 @@ class CvxpyDense:
                 gamma = -prog.coverage_objective_gain * t_cov
         elif callable(prog.objective):
             dv = DecisionVariables(
-                positions=cp.reshape(q_next, (n, 2), order="C"), headings=th_next,
+                positions=cp.reshape(q_next, (n, D), order="C"), headings=th_next,
                 alpha=alpha, coverage=t_cov, step=x,
             )
             gamma = prog.objective(dv)
