@@ -125,9 +125,14 @@ class ValidationReport:
 
 
 class TeamArrays:
-    """Per-robot parameters as arrays, built once from the RobotSpecs."""
+    """Per-robot parameters as arrays, built once from the RobotSpecs.
 
-    def __init__(self, robots: tuple[RobotSpec, ...]) -> None:
+    floor: for a 3-D team, the height (m) of the ground it flies above, or None for none:
+    each robot's centre must stay floor_tolerance = p_i / 2 above it (its body: the sphere
+    of half its proximity tolerance, which two robots' bodies keep apart at their tolerance).
+    """
+
+    def __init__(self, robots: tuple[RobotSpec, ...], floor: float | None = None) -> None:
         self.ids = tuple(r.id for r in robots)
         if len(set(self.ids)) != len(self.ids):
             dup = next(i for i in self.ids if self.ids.count(i) > 1)
@@ -146,6 +151,17 @@ class TeamArrays:
         # each pair's squared radio range, min(b_i, b_j)^2 (n, n), for small teams' link checks
         self.range2 = (np.minimum(self.comm_range[:, None], self.comm_range[None]) ** 2
                        if self.n <= 64 else None)
+        if floor is not None and not (isinstance(floor, (int, float)) and math.isfinite(floor)):
+            raise InvalidInput(f"floor must be a finite height in metres or None, got {floor!r}")
+        self.floor = None if floor is None else float(floor)
+        self.floor_tolerance = 0.5 * self.proximity
+
+    def floor_margin(self, positions: np.ndarray) -> np.ndarray:
+        """Each robot's height above its floor tolerance (n,) m at ``positions`` (n, 3); +inf
+        with no floor."""
+        if self.floor is None:
+            return np.full(len(positions), np.inf)
+        return positions[:, 2] - self.floor - self.floor_tolerance
 
 
 def decision_size(n: int, dim: int, headings: bool) -> int:
@@ -372,6 +388,9 @@ def configuration_violations(
             if d < p:
                 out.append(Violation("proximity", f"{ids[i]}-{oid}",
                                      f"robot and obstacle {d:.3f} m apart, below tolerance {p:.3f} m"))
+    for i in np.flatnonzero(team.floor_margin(positions) < 0):
+        out.append(Violation("floor", ids[i], f"robot {positions[i, 2]:.3f} m high, below the floor "
+                             f"{team.floor:g} m plus its body {team.floor_tolerance[i]:.3f} m (p/2)"))
     c = certs.get("proximity")
     if c is not None and not c.passed and not any(v.kind == "proximity" for v in out):
         g = graphs["proximity"]
@@ -499,7 +518,8 @@ def swept_certificates(
 
     - 'clearance': a lower bound, exact for every such motion, on min over the window and
       over every robot-robot and robot-obstacle pair of distance - max(p_i, p_j), in
-      metres; threshold 0. With ``hold_robust`` each robot-robot pair is also checked with
+      metres, and (with a floor) of each robot's height above its floor tolerance;
+      threshold 0. With ``hold_robust`` each robot-robot pair is also checked with
       either robot holding instead of moving (a robot whose command comes late, or whose
       agent dies mid-epoch, holds: the others' step must be safe either way);
     - 'range_links': 0 when the radio links in range at both ends of the step (hence, by
@@ -533,7 +553,10 @@ def swept_certificates(
         obs_reach = float((obstacles.radius + obstacles.max_speed * horizon).max())
         (i, k), floor = _clearance_pairs(start, obstacles.positions, p_max + reach + obs_reach)
         margins += [floor, _obstacle_margins(team, start, move, obstacles, lead, dt, i, k)]
-    if n + m >= 2:
+    with_floor = team.floor is not None and n
+    if with_floor:  # a straight path is lowest at one of its ends
+        margins += [team.floor_margin(start), team.floor_margin(end)]
+    if n + m >= 2 or with_floor:
         out["clearance"] = Certificate("clearance", _worst(margins), 0.0)
     if n >= 2:
         count = _link_components(team, start, end)
@@ -544,11 +567,11 @@ def swept_certificates(
 def hold_clearance(team: TeamArrays, start: np.ndarray, obstacles, lead: float,
                    dt: float) -> np.ndarray:
     """Each robot's clearance (n,) m from every obstacle, for every motion within the bounds,
-    if it holds at ``start`` over the window instead of stepping (+inf where no obstacle can
-    come within CLEARANCE_HORIZON). With the hold-robust robot-robot checks this says whether
+    and from the floor (TeamArrays.floor_margin), if it holds at ``start`` over the window
+    instead of stepping (+inf where no obstacle can come within CLEARANCE_HORIZON). With the hold-robust robot-robot checks this says whether
     an unplanned hold (a late command, an agent dying mid-epoch) is covered too."""
     n, m = start.shape[0], len(obstacles)
-    out = np.full(n, np.inf)
+    out = team.floor_margin(start) if n else np.full(n, np.inf)
     if not (n and m):
         return out
     p_max = max(team.proximity.max(initial=0.0), obstacles.proximity.max(initial=0.0))  # pragma: no mutate (both non-empty here; a larger p only adds candidates)
@@ -569,8 +592,9 @@ def extension_clearance(team: TeamArrays, start: np.ndarray, end: np.ndarray, ob
     every obstacle for every motion within the bounds, and against every other robot j
     anywhere within max_speed_j (dt + u) of its window ``start`` (u: time into the windows
     after it): j's next window starts within its reach of this one's start, whatever it does
-    (steps, holds or continues), so the bound holds for every other robot's choice. +inf
-    where no body can come within CLEARANCE_HORIZON."""
+    (steps, holds or continues), so the bound holds for every other robot's choice; and
+    above the floor all along (TeamArrays.floor_margin). +inf where no body can come within
+    CLEARANCE_HORIZON."""
     n = start.shape[0]
     out = np.full(n, np.inf)
     if not n:
@@ -580,6 +604,7 @@ def extension_clearance(team: TeamArrays, start: np.ndarray, end: np.ndarray, ob
     span = windows * dt
     move = end - start
     path = windows * move
+    out = np.minimum(team.floor_margin(end), team.floor_margin(end + path))
     p_max = float(np.concatenate([team.proximity, obstacles.proximity]).max())
     reach = float(np.linalg.norm(path, axis=1).max())  # pragma: no mutate (a pre-filter radius: the whole array's norm only widens it)
     if n >= 2:

@@ -83,7 +83,7 @@ def make_controller(scenario, formulation=None, robot_ids=None) -> Controller:
     shape = None if scenario.shape is None else np.array(scenario.shape, float)[keep]
     return Controller(robot_specs(scenario, robot_ids), shape, scenario.controller_params(),
                       scenario.dt, goal=goal, formulation=formulation, latency=scenario.latency,
-                      late_windows=scenario.late_windows, dim=scenario.dim)
+                      late_windows=scenario.late_windows, dim=scenario.dim, floor=scenario.world.floor)
 
 
 def initial_state(scenario) -> TeamState:

@@ -275,6 +275,9 @@ class Controller:
     3-D distances; no headings, hence no directional sensing; a free-orientation shape term
     keeps the shape up to translation, rotation about the vertical axis and the scales of
     coordinator.shape.shape_operator, a fixed orientation up to translation and scale).
+    floor: for a 3-D team, the ground's height (m), or None: every robot's centre stays half
+    its proximity tolerance above it, a constraint of every program (separation rows) and
+    part of the clearance certificate (TeamArrays.floor_margin).
     dt: epoch length, seconds. goal: waypoint for the virtual leader, or None.
     formulation: a callable EpochProgram -> Solution (default: params.formulation).
     latency: seconds from the observation to the start of the window the step is executed
@@ -301,19 +304,22 @@ class Controller:
         hold_robust: bool = True,
         late_windows: int = 0,
         dim: int = 2,
+        floor: float | None = None,
     ) -> None:
         self.robots = tuple(robots)
         if not self.robots:
             raise InvalidInput("the team needs at least one robot")
         if isinstance(dim, bool) or dim not in (2, 3):
             raise InvalidInput(f"dim must be 2 or 3, got {dim!r}")
+        if floor is not None and dim != 3:
+            raise InvalidInput("floor: a floor is for a 3-D team (the planar team moves on it)")
         self.dim = dim
         if dim == 3:
             cones = [r.id for r in self.robots if r.fov is not None]
             if cones:
                 raise InvalidInput(f"robot {cones[0]}: a directional sensor (fov) needs a heading in "
                                    "the plane; a 3-D team has none (directional coverage is planar)")
-        self.team = TeamArrays(self.robots)
+        self.team = TeamArrays(self.robots, floor)
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0) or limits.beyond(dt, "time"):
             raise InvalidInput(f"dt must be a positive number of seconds, got {dt!r}")
         if not (isinstance(latency, (int, float)) and math.isfinite(latency) and 0 <= latency < dt):
@@ -407,7 +413,10 @@ class Controller:
         return None if self.goal is None else self.goal.waypoint
 
     def orientation_at(self, positions: np.ndarray, waypoint=None) -> float | None:
-        """The fixed shape orientation this epoch (rad), or None for a free orientation."""
+        """The fixed shape orientation this epoch (rad), or None for a free orientation;
+        with a finite orientation_rate, the team's best-fit orientation at ``positions``
+        turned toward it by at most orientation_rate dt (a function of the positions only,
+        so every call of one epoch agrees)."""
         o = self.params.orientation
         if o == "free":
             return None
@@ -417,8 +426,26 @@ class Controller:
             # (the horizontal distance: in 3-D the orientation is a yaw)
             if np.linalg.norm(delta[:2]) > self.params.orientation_hold_radius or self._theta is None:  # pragma: no mutate (> vs >= at exactly the radius)
                 self._theta = float(math.atan2(delta[1], delta[0]))
-            return self._theta
-        return float(o)
+            want = self._theta
+        else:
+            want = float(o)
+        limit = self.params.orientation_rate * self.dt
+        if not math.isfinite(limit) or self.shape is None or self.team.n < 2:
+            return want
+        now = self._fit_orientation(positions)
+        if now is None:
+            return want
+        turn = float(wrap_angle(want - now))
+        return float(wrap_angle(now + max(-limit, min(limit, turn))))
+
+    def _fit_orientation(self, positions: np.ndarray) -> float | None:
+        """The yaw (rad) of the shape's best fit to ``positions`` (rotation about the vertical
+        axis and scale: the angle of sum conj(s_xy) q_xy over the centred x-y parts), None
+        where it is undefined (a team or shape with no horizontal extent)."""
+        s = self.shape - self.shape.mean(axis=0)
+        q = positions - positions.mean(axis=0)
+        a = np.vdot(s[:, 0] + 1j * s[:, 1], q[:, 0] + 1j * q[:, 1])
+        return float(np.angle(a)) if abs(a) > 1e-12 else None
 
     def _shape_norm(self) -> float | None:
         if self.shape is None:
@@ -485,7 +512,8 @@ class Controller:
         graphs = self._graphs(team, start, heads, oc, obstacles.proximity, tc, orad, trad,
                               obs_sweep, 1.0)
         sep = separation(team.ids, team.proximity, start, team.max_speed * dt, obstacles,
-                         self.latency, dt, self._nvar(heads), self.hold_robust)
+                         self.latency, dt, self._nvar(heads), self.hold_robust,
+                         floor=team.floor)
         soft = standoff(team.ids, team.proximity, start, team.max_speed * dt, obstacles,  # pragma: no mutate (the step only pre-filters pairs; a larger one adds rows no step can reach)
                         self.latency, dt, self._nvar(heads), p.standoff_time) if p.standoff_gain > 0 else None
         aiming = (aim(team.ids, start, heads, team.fov, team.max_speed, team.max_turn, tc, trad,
@@ -675,7 +703,7 @@ class Controller:
         team, dt, p = self.team, self.dt, self.params
         sep = separation(team.ids, team.proximity, ep.start, team.max_speed * dt, ep.obstacles,
                          self.latency, dt, self._nvar(ep.start_headings), self.hold_robust,
-                         horizon=ESCAPE_HORIZON)
+                         horizon=ESCAPE_HORIZON, floor=team.floor)
         base = self._program(ep, 1.0, self._lmis(ep, 0.0, keep, variable=False))
         return replace(base, shape=None, shape_gain=0.0, goal=None, goal_weights=None,
                        goal_gain=0.0, objective="none", smoothing_gain=1e-3, separation=sep, aim=None,
@@ -1079,10 +1107,11 @@ class Controller:
 
     def _end_margin(self, ep: _Epoch, pos: np.ndarray) -> float:
         """The smallest margin (m) at the end of the window of the robots at ``pos``: each
-        robot-robot pair's distance less its tolerance, and each robot's distance to every
-        place an obstacle can then be (its reach disc) less their tolerance; +inf with none."""
+        robot-robot pair's distance less its tolerance, each robot's distance to every
+        place an obstacle can then be (its reach disc) less their tolerance, and its height
+        above its floor tolerance; +inf with none."""
         team = self.team
-        worst = np.inf
+        worst = float(team.floor_margin(pos).min(initial=np.inf))
         p = team.proximity
         reach = float(p.max(initial=0.0)) + 1.0
         if team.n >= 2:

@@ -132,10 +132,13 @@ class Separation:
 
 def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
                step_radius: np.ndarray, obstacles, lead: float, dt: float, nvar: int,
-               hold_robust: bool = True, horizon: float = 0.0) -> Separation:
+               hold_robust: bool = True, horizon: float = 0.0,
+               floor: float | None = None) -> Separation:
     """The half-plane rows of every pair that could come within its tolerance during the
     step (robots within ``step_radius`` of ``start``), plus those within ``horizon`` metres
-    more. obstacles: coordinator.model.Obstacles as observed."""
+    more. obstacles: coordinator.model.Obstacles as observed. floor (3-D teams): the ground's
+    height; each robot within reach of it gets the row z_i + dz_i >= floor + p_i / 2 (label
+    'r0-floor'; a straight step above it at both ends is above it throughout)."""
     n = start.shape[0]  # pragma: no mutate (shape[1] is 2: only n < 2 differs, and has no robot pair)
     out = _Rows(nvar, start.shape[1])
     inside: list[tuple[str, float]] = []
@@ -187,6 +190,15 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
             # n . (start + dq - centre_end) >= p + radius_end
             need = p + rad_end[k] + TIGHTEN - (nv * (start[i] - centre_end[k])).sum(axis=1)
             out.add(nv, need, [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)], (i, 1.0))
+    if floor is not None and n:
+        height = start[:, 2] - floor - 0.5 * proximity
+        i = np.flatnonzero(height < step_radius + horizon + 1e-9)
+        for a in i[height[i] < 0]:
+            inside.append((f"{ids[a]}-floor", float(height[a])))
+        if len(i):
+            up = np.zeros((len(i), start.shape[1]))
+            up[:, 2] = 1.0
+            out.add(up, TIGHTEN - height[i], [f"{ids[a]}-floor" for a in i], (i, 1.0))
     if not out.count:  # (no row, so no pair inside either)
         return empty(nvar)
     G, hh, robots = out.matrix()

@@ -15,7 +15,10 @@ Each function returns the TOML text of a valid scenario (``sdpteam check`` accep
 - :func:`cup`: a cup of static obstacles opens toward the team, the waypoint behind it;
 - :func:`enclosed`: the waypoint inside a closed ring of obstacles (truly blocked);
 - :func:`track`: four robots with directional sensors cage a target faster than they are
-  that turns, then stops.
+  that turns, then stops;
+- :func:`flight`: a 3-D team in layers flies to a waypoint at another height above a floor,
+  through static obstacles at random heights and movers in random 3-D directions (issue
+  13: 3-D teams).
 
 ``mode`` is "lockstep" or "realtime"; the same classes are used by the tests, by
 ``scenarios/generate_classes.py`` for the bundled examples, and can be used by anyone who
@@ -430,6 +433,111 @@ def track(seed: int = 0, speed: float = 1.45, legs: int = 3, turn: float = 0.5,
     return "\n".join(text)
 
 
+_FLIGHT = """# {title}
+# Written by sdpteam.classes.flight({args}).
+[scenario]
+name = "flight_{seed}"
+dt = 0.1
+epochs = {epochs}
+seed = {seed}
+goal_tolerance = 1.0
+
+[controller]
+objective = "none"
+orientation = "toward_goal"
+shape_gain = 1.0
+goal_gain = 2.0
+smoothing_gain = 0.01
+proximity_gain = 10.0
+network_gain = 6.0
+network_offset = 0.8
+network_epsilon = {network_epsilon}
+
+[world]
+mode = "{mode}"
+substeps = 4
+floor = 0.0
+
+[agent]
+watchdog = 1.0
+
+[goal]
+waypoint = [{goal}]
+
+[robot_defaults]
+max_speed = 1.0
+proximity = 0.3
+comm_range = 3.0
+sensing_radius = 6.0
+"""
+
+
+def _xyz(p) -> str:
+    return ", ".join(f"{v:.4f}" for v in p)
+
+
+def flight(seed: int = 0, n: int = 8, statics: int = 4, movers: int = 3, speed: float = 0.9,
+           mode: str = "lockstep", epochs: int = 300) -> str:
+    """A 3-D team: ``n`` robots in two layers (three from 9 robots) 1.2 m apart fly 14-18 m
+    to a waypoint up to 3 m higher or 0.5 m lower, above a floor at z = 0, in their shape
+    turned toward the goal. ``statics`` static obstacles stand near the route at random
+    heights; ``movers`` obstacles move in random 3-D directions at ``speed`` m/s, timed to
+    meet the team on its way (every third a patrol that turns back and forth across the
+    route instead of a constant velocity)."""
+    rng = np.random.default_rng(seed)
+    layers = 2 if n <= 8 else 3
+    per = int(math.ceil(n / layers))
+    pts = np.vstack([np.column_stack([_grid(per, 1.1, rng, 0.05), np.full(per, 1.2 * k)])
+                     for k in range(layers)])[:n]
+    pts -= pts.mean(axis=0)
+    start = pts + [0.0, 0.0, 1.2 * (layers - 1) / 2 + 1.0] + rng.uniform(-0.05, 0.05, pts.shape)
+    ang = rng.uniform(-math.pi, math.pi)
+    dist = rng.uniform(14.0, 18.0)
+    centre = start.mean(axis=0)
+    goal = centre + [dist * math.cos(ang), dist * math.sin(ang), rng.uniform(-0.5, 3.0)]
+    args = f"seed={seed}, n={n}, statics={statics}, movers={movers}, speed={speed}, mode={mode!r}"
+    eps = round(max(0.02, 2.0 * n / (1.0 + math.exp(6.0 * 0.8))), 4)
+    text = [_FLIGHT.format(title=f"{n} robots in 3-D, {statics} static obstacles and {movers} "
+                                 f"movers at {speed:g} m/s", args=args, seed=seed, epochs=epochs,
+                           network_epsilon=eps, mode=mode, goal=_xyz(goal))]
+    text.append("[shape]\npoints = [" + ", ".join(f"[{_xyz(p)}]" for p in pts) + "]\n")
+    text += [f'[[robots]]\nid = "r{k:02d}"\nposition = [{_xyz(p)}]\n' for k, p in enumerate(start)]
+    route = goal - centre
+    side = np.array([-route[1], route[0], 0.0]) / np.linalg.norm(route[:2])
+    placed: list[np.ndarray] = []
+    for k in range(statics):
+        for _ in range(100):  # clear of the start, the goal and each other
+            c = centre + rng.uniform(0.25, 0.8) * route + rng.uniform(-1.5, 1.5) * side
+            c[2] = max(0.8, c[2] + rng.uniform(-1.5, 1.5))
+            if (np.linalg.norm(start - c, axis=1).min() > 2.5 and np.linalg.norm(goal - c) > 2.5
+                    and all(np.linalg.norm(c - q) > 1.5 for q in placed)):
+                placed.append(c)
+                text.append(f'[[obstacles]]\nid = "s{k}"\nposition = [{_xyz(c)}]\nproximity = 0.5\n')
+                break
+    for k in range(movers):
+        f = rng.uniform(0.3, 0.8)
+        meet = centre + f * route + [0.0, 0.0, rng.uniform(-0.5, 0.5)]
+        d = rng.normal(size=3)
+        d[2] *= 0.5
+        d /= np.linalg.norm(d)
+        t = f * dist + rng.uniform(-2.0, 2.0)  # when the team passes there, at about 1 m/s
+        p0 = meet - d * speed * max(t, 4.0)
+        if p0[2] < 0.5:  # from above rather than out of the ground
+            d[2] = -d[2]
+            p0 = meet - d * speed * max(t, 4.0)
+        if k % 3 == 2:
+            ends = [meet + 4.0 * d, meet - 4.0 * d]
+            for e in ends:
+                e[2] = max(e[2], 0.5)
+            text.append(f'[[obstacles]]\nid = "m{k}"\nposition = [{_xyz(ends[1])}]\nproximity = 0.4\n'
+                        f'motion = "waypoints"\npath = [' + ", ".join(f"[{_xyz(e)}]" for e in ends)
+                        + f"]\nspeed = {speed}\nloop = true\n")
+        else:
+            text.append(f'[[obstacles]]\nid = "m{k}"\nposition = [{_xyz(p0)}]\nproximity = 0.4\n'
+                        f'motion = "constant"\nvelocity = [{_xyz(d * speed)}]\n')
+    return "\n".join(text)
+
+
 def seed_range(text: str) -> list[int]:
     """Seeds written as a command line gives them: "0-29", "3", "0-2,7,10-12"."""
     out = []
@@ -445,4 +553,4 @@ def seed_range(text: str) -> list[int]:
 
 CLASSES = {"chase": chase, "cross": cross, "head_on": head_on, "irregular": irregular,
            "patrol": patrol, "lattice": lattice, "gap": gap, "cup": cup,
-           "enclosed": enclosed, "track": track}
+           "enclosed": enclosed, "track": track, "flight": flight}

@@ -69,6 +69,11 @@ class ControllerParams:
     toward the waypoint, paper section VII), or a fixed angle in radians. Within
     ``orientation_hold_radius`` metres of the waypoint the toward-goal orientation is held
     at its last value (the direction to the goal is undefined at the goal).
+    orientation_rate (rad/s): with a fixed orientation, how fast the shape's orientation may
+    turn: each epoch it is the team's present best-fit orientation turned toward the one
+    asked for by at most orientation_rate dt, so a team that must turn far turns as a body
+    (robots on arcs around its centre) instead of robots crossing each other to their new
+    places. inf (the default, the paper's): the orientation asked for at once.
     """
 
     shape_gain: float = 1.0
@@ -79,6 +84,7 @@ class ControllerParams:
     objective: Objective | Callable = "none"
     orientation: str | float = "free"
     orientation_hold_radius: float = 1.0
+    orientation_rate: float = math.inf
     proximity_gain: float = 10.0
     network_gain: float = 6.0
     network_offset: float = 1.0
@@ -117,7 +123,7 @@ class ControllerParams:
         ):
             positive(getattr(self, name), f"controller.{name}", allow_zero=True)
         for name in ("proximity_gain", "network_gain", "network_epsilon", "coverage_gain",
-                     "coverage_epsilon", "max_scale"):
+                     "coverage_epsilon", "max_scale", "orientation_rate"):
             positive(getattr(self, name), f"controller.{name}")
         if not callable(self.objective) and self.objective not in ("none", "max_scale", "max_coverage"):
             raise InvalidInput(

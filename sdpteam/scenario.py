@@ -48,6 +48,10 @@ REALTIME_LATE_WINDOWS = 2
 #: latency median 40-45 ms, p90 56-62 ms, and p90 76-94 ms in slow phases of the VM; with an
 #: allowance of dt/2 a quarter to a half of the windows were late (docs/safety.md, "Late commands")
 REALTIME_LATENCY_SHARE = 0.8
+#: [controller] orientation_rate (rad/s) by default for a 3-D team: a formation that must
+#: turn far turns as a body; at once (the paper's), robots of its layers crossed each other
+#: to their new places and knotted (2 of 10 seeded flights stalled; none at 0.3-1.0 rad/s)
+THREE_D_TURN_RATE = 0.5
 
 
 def _pt(value: Any, where: str, kind: str = "coordinate", dim: int = 2) -> tuple[float, ...]:
@@ -256,13 +260,16 @@ class WorldConfig:
     and the robot holds for that window. late_windows: how many windows in a row a robot may
     hold (late commands, a lost agent) with the team still certified against obstacles; the
     controller keeps each step's end clear of every mover's reach over that many more
-    windows. None: 2 in real time, 0 in lockstep (Scenario.late_windows)."""
+    windows. None: 2 in real time, 0 in lockstep (Scenario.late_windows). floor: a 3-D
+    team's ground, its height z (m), or None for none: every robot's centre keeps half its
+    proximity tolerance above it (certified like a pair's clearance, audited by the world)."""
 
     substeps: int = 5
     mode: str = "lockstep"
     audit_margin: float = 1e-6
     latency: float | None = None
     late_windows: int | None = None
+    floor: float | None = None
 
 
 @dataclass(frozen=True)
@@ -329,6 +336,11 @@ class Scenario:
         return LivenessParams(**self.liveness)
 
     def controller_params(self) -> ControllerParams:
+        """The [controller] parameters; a 3-D team's formation turns at THREE_D_TURN_RATE
+        rad/s unless the file says otherwise (orientation_rate: it has no lanes to pass
+        through itself, docs/three-d.md)."""
+        if self.dim == 3:
+            return ControllerParams(**{"orientation_rate": THREE_D_TURN_RATE, **self.controller})
         return ControllerParams(**self.controller)
 
     def follow_waypoint(self, targets) -> np.ndarray | None:
@@ -368,6 +380,7 @@ class Scenario:
                          "max_accel": None if math.isinf(t.max_accel) else t.max_accel}
                         for t in self.targets],
             "mode": self.world.mode, "latency": self.latency, "late_windows": self.late_windows,
+            "floor": self.world.floor,
             "shape": None if self.shape is None else [list(p) for p in self.shape],
             "goal": (list(self.goal.waypoint) if self.goal and self.goal.waypoint else None),
             "follow": self.goal.follow if self.goal else None,
@@ -687,7 +700,7 @@ def _build(data: dict, source: str) -> Scenario:
             raise ScenarioError(f"[liveness].relax: {live['relax']!r} (the column and lanes) is "
                                 "planar; a 3-D team keeps its shape (relax = \"none\")")
     world = data.get("world", {})
-    _keys(world, {"substeps", "mode", "audit_margin", "latency", "late_windows"}, "[world]")
+    _keys(world, {"substeps", "mode", "audit_margin", "latency", "late_windows", "floor"}, "[world]")
     subs = world.get("substeps", 5)
     if isinstance(subs, bool) or not isinstance(subs, int) or subs < 1:
         raise ScenarioError("[world].substeps: expected a positive integer")
@@ -705,8 +718,19 @@ def _build(data: dict, source: str) -> Scenario:
         if isinstance(late, bool) or not isinstance(late, int) or not 0 <= late <= MAX_LATE_WINDOWS:
             raise ScenarioError(f"[world].late_windows: expected an integer in [0, {MAX_LATE_WINDOWS}] "
                                 f"(windows in a row a robot may hold), got {late!r}")
+    floor = world.get("floor")
+    if floor is not None:
+        floor = _num(floor, "[world].floor", kind="coordinate")
+        if dim != 3:
+            raise ScenarioError("[world].floor: a floor is for a 3-D team (its robots' positions "
+                                "[x, y, z]); a planar team moves on the ground")
+        low = [r for r in robots if r.position[2] < floor + r.proximity / 2]
+        if low:
+            raise ScenarioError(f"[world].floor: robot {low[0].id} starts at z = {low[0].position[2]:g} m, "
+                                f"below the floor {floor:g} m plus half its proximity "
+                                f"({low[0].proximity / 2:g} m)")
     wc = WorldConfig(subs, mode, _num(world.get("audit_margin", 1e-6), "[world].audit_margin",
-                                      nonneg=True, kind="distance"), latency, late)
+                                      nonneg=True, kind="distance"), latency, late, floor)
     agent = data.get("agent", {})
     _keys(agent, {"watchdog"}, "[agent]")
     ac = AgentConfig(_num(agent.get("watchdog", 0.5), "[agent].watchdog", positive=True, kind="time"))

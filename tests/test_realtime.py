@@ -50,11 +50,14 @@ def check_ground_truth(header, recs, summary):
     p_o = np.array([o["proximity"] for o in header["obstacles"]])
     iu = np.triu_indices(len(p_r), 1)
     need = np.maximum(p_r[:, None], p_r[None])[iu]
+    D = header.get("dim", 2)  # a pose is (*position, heading)
     for e in recs:
-        q = np.array(e["robots"])[:, :2]
+        q = np.array(e["robots"])[:, :D]
         assert (pair_distances(q, q)[iu] >= need - 1e-9).all(), e["k"]
         if len(p_o):
             assert (pair_distances(q, np.array(e["obstacles"])) >= np.maximum(p_r[:, None], p_o[None]) - 1e-9).all()
+        if header.get("floor") is not None:
+            assert (q[:, 2] >= header["floor"] + p_r / 2 - 1e-9).all(), e["k"]
         assert not (e["contacts"] and e["certified"]), e["k"]
         # the diagnostics of an epoch are its own, never another epoch's
         assert e["diagnostics_epoch"] in (e["k"], None), e["k"]
@@ -332,3 +335,26 @@ def test_a_differential_drive_team_does_the_formation_task_over_zenoh(tmp_path, 
           f"{summary['outcome']}, closest axles {gap:.3f} m beyond their tolerance")
     assert summary["outcome"] == "reached" and len(recs) == 500
     assert certified == 1.0 if mode == "lockstep" else certified >= 0.97
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_3d_team_flies_through_obstacles_at_different_heights_over_zenoh(tmp_path, mode):
+    """``sdpteam run flight_3d``: eight robots in space, obstacles at three heights and two
+    movers, above a floor, in both modes; checked from the world's poses in 3-D
+    (tests/test_three_d.ground_truth)."""
+    from .test_three_d import ground_truth
+    text = (REPO / "scenarios" / "flight_3d.toml").read_text().replace(
+        'mode = "lockstep"', f'mode = "{mode}"')
+    assert f'mode = "{mode}"' in text
+    path = tmp_path / "flight.toml"
+    path.write_text(text)
+    _, header, recs, summary = run(path, tmp_path / "run")
+    assert header["dim"] == 3 and len(recs[0]["robots"][0]) == 4
+    certified = check_ground_truth(header, recs, summary)
+    gap, obs_gap, connected, speed = ground_truth(header, recs)
+    assert gap > 0 and obs_gap > 0 and connected and speed <= 1.0 + 1e-4
+    print(f"flight_3d over zenoh ({mode}): certified {certified:.3f}, outcome {summary['outcome']}, "
+          f"closest pair {gap:.3f} m and obstacle {obs_gap:.3f} m beyond their tolerance")
+    assert summary["outcome"] == "reached" and len(recs) == 300
+    assert certified == 1.0 if mode == "lockstep" else certified >= 0.97
+    assert (tmp_path / "run" / "trajectories.png").is_file()

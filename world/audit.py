@@ -8,7 +8,9 @@ here imports ``coordinator``). The audited predicate is exactly
 for every robot-robot and every robot-obstacle pair (obstacle-obstacle pairs never count),
 where p are the proximity tolerances (metres) and ``margin`` (metres, default 1e-6) keeps a
 pair that exactly touches its tolerance from counting. The predicate is symmetric and each
-pair is reported once.
+pair is reported once. A 3-D team's world may have a floor at height f: a robot whose centre
+is below f + p_i / 2 - margin (its body, the sphere of half its tolerance, in the ground)
+is in contact with it, reported as the pair (robot, "floor").
 
 How fcl computes it
 -------------------
@@ -70,11 +72,13 @@ class AuditResult:
     """The audit of one configuration.
 
     contacts: every contact pair, robot-robot first, then robot-obstacle, each in
-        construction order.
+        construction order, then robot-floor (``b`` "floor", ``distance`` the robot's height
+        above it, ``tolerance`` p / 2).
     min_robot_robot / min_robot_obstacle: smallest centre distance (m) over all such pairs,
         ``None`` when there is no such pair.
-    min_margin: smallest distance - max(p_i, p_j) (m) over all audited pairs (negative
-        means inside a tolerance), ``None`` when there is no pair at all.
+    min_margin: smallest distance - max(p_i, p_j) (m) over all audited pairs, and height -
+        p_i / 2 over the robots with a floor (negative means inside a tolerance), ``None``
+        when there is no pair at all.
     """
 
     contacts: list[Contact]
@@ -171,7 +175,7 @@ class CollisionAuditor:
 
     def __init__(self, robot_ids: Sequence[str], robot_radius: float | Sequence[float],
                  obstacle_ids: Sequence[str] = (), obstacle_radius: float | Sequence[float] = (),
-                 *, margin: float = 1e-6) -> None:
+                 *, margin: float = 1e-6, floor: float | None = None) -> None:
         robot_ids = [str(r) for r in robot_ids]
         obstacle_ids = [str(o) for o in obstacle_ids]
         ids = robot_ids + obstacle_ids
@@ -180,6 +184,9 @@ class CollisionAuditor:
             raise InvalidInput(f"ids must be unique over robots and obstacles; repeated: {dup}")
         if not math.isfinite(margin):
             raise InvalidInput(f"margin must be finite, got {margin}")
+        if floor is not None and not math.isfinite(floor):
+            raise InvalidInput(f"floor must be finite, got {floor}")
+        self.floor = None if floor is None else float(floor)
         p_r = _tolerances(robot_ids, robot_radius, "robot_radius")
         p_o = _tolerances(obstacle_ids, obstacle_radius, "obstacle_radius")
         self.n_robots = len(robot_ids)
@@ -265,6 +272,14 @@ class CollisionAuditor:
 
         order = sorted(acc.contacts, key=lambda ij: (ij[1] >= self.n_robots, ij))
         contacts = [acc.contacts[k] for k in order]
+        if self.floor is not None and self.n_robots:
+            if q.shape[1] != 3:
+                raise InvalidInput("robot_positions: a floor needs positions (x, y, z)")
+            for i in range(self.n_robots):
+                height, body = float(q[i, 2]) - self.floor, self._tol[i] / 2.0
+                acc.best_g = min(acc.best_g, height - body)
+                if height < body - self.margin:
+                    contacts.append(Contact(self._ids[i], "floor", height, body))
         if contacts:
             log.debug("audit: %d contacts, min margin %.3g m", len(contacts), acc.best_g)
         return AuditResult(

@@ -114,7 +114,7 @@ class WorldCore:
         self.auditor = CollisionAuditor(
             scenario.robot_ids, [r.proximity for r in scenario.robots],
             [o.id for o in scenario.obstacles], [o.proximity for o in scenario.obstacles],
-            margin=scenario.world.audit_margin)
+            margin=scenario.world.audit_margin, floor=scenario.world.floor)
         self.contacts = 0
         self.contact_log: list[dict] = []
         self.min_sep = {"robot_robot": None, "robot_obstacle": None}

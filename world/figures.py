@@ -7,11 +7,18 @@
   discs overlap exactly when the pair is inside its tolerance), radio links within range
   (d_ij <= min(b_i, b_j)) as thin lines, sensor cones as wedges, obstacles as discs of
   radius p_j (the keep-out zone of robot centres when p_j >= p_i), targets as crosses.
+  A 3-D run (header ``dim`` 3) gets two panels drawn by the same code, each a projection:
+  a top view (x-y) above a side view (x-z); a sphere of radius r projects to a disc of
+  radius r, and the links are those within range in 3-D, drawn projected.
 - ``timeseries.png``: the objective terms and the Fiedler values lambda2 of the proximity,
   network and coverage graphs against time, in stacked panels, with the thresholds
   (proximity: n + m - 1; network / coverage: the header's ``controller`` epsilons), and
   with a goal or shape a progress panel: the goal distance and shape error from ground
-  truth, the coordinator's relaxed modes (shrunk, column, lanes) and its stalls.
+  truth (in 3-D from the 3-D positions), the coordinator's relaxed modes (shrunk, column,
+  lanes) and its stalls.
+
+:func:`trajectory_figure` and :func:`timeseries_figure` build the figures without writing
+them.
 
 Matplotlib is used through :class:`matplotlib.figure.Figure` and the Agg canvas only, so no
 global state (pyplot, the backend) is touched.
@@ -35,7 +42,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Wedge
 
-from sdpteam.world.record import TIMESERIES_FILE, TRAJECTORIES_FILE, read_run
+from sdpteam.errors import InvalidInput
+from sdpteam.world.record import TIMESERIES_FILE, TRAJECTORIES_FILE, read_run, shape_error
 
 log = logging.getLogger(__name__)
 
@@ -44,6 +52,40 @@ LAMBDA2_KEYS = ("proximity", "network", "coverage")
 
 # m around the team's paths, targets and goal that a trajectory figure shows
 VIEW_ROOM = 3.0
+
+
+def run_dim(header: Mapping[str, Any]) -> int:
+    """The dimension of a run's positions: the header's ``dim``, 2 (planar) where absent."""
+    dim = int(header.get("dim") or 2)
+    if dim not in (2, 3):
+        raise InvalidInput(f"run header: dim must be 2 or 3, got {dim}")
+    return dim
+
+
+@dataclass(frozen=True)
+class View:
+    """A panel's projection: the coordinates (0: x, 1: y, 2: z) along its horizontal and
+    vertical axes."""
+
+    name: str
+    axes: tuple[int, int]
+
+    @property
+    def labels(self) -> tuple[str, str]:
+        return f"{'xyz'[self.axes[0]]} [m]", f"{'xyz'[self.axes[1]]} [m]"
+
+    @property
+    def title(self) -> str:
+        return f"{self.name} view ({'xyz'[self.axes[0]]}-{'xyz'[self.axes[1]]})"
+
+
+TOP = View("top", (0, 1))
+SIDE = View("side", (0, 2))
+
+
+def views(dim: int) -> tuple[View, ...]:
+    """The panels of a run of dimension ``dim``: the plane, or a top and a side view."""
+    return (TOP,) if dim == 2 else (TOP, SIDE)
 
 
 def _stack(epochs: Sequence[Mapping[str, Any]], key: str, cols: int) -> np.ndarray:
@@ -85,17 +127,17 @@ def _snapshots(n_epochs: int, count: int = 5) -> list[int]:
 LARGE_TEAM = 30
 
 
-def _apart(poses: np.ndarray, snaps: list[int]) -> list[int]:
+def _apart(poses: np.ndarray, snaps: list[int], dim: int = 2) -> list[int]:
     """Of the snapshots ``snaps`` (first and last kept), those whose team centroid is at least
     the team's diameter from the last one kept, so that the snapshots of a large team do not
-    overlap into one mesh."""
+    overlap into one mesh (poses (K, n, dim + 1), positions first)."""
     if len(snaps) <= 2:
         return snaps
     def centre(k):
-        q = poses[k, :, :2]
+        q = poses[k, :, :dim]
         return np.nanmean(q, axis=0)
     def size(k):
-        q = poses[k, :, :2]
+        q = poses[k, :, :dim]
         ok = np.all(np.isfinite(q), axis=1)
         return float(np.ptp(q[ok], axis=0).max()) if ok.sum() > 1 else 0.0
     kept = [snaps[0]]
@@ -122,9 +164,10 @@ def _per_robot(robots_h: Sequence[Mapping[str, Any]], key: str, n: int) -> np.nd
 
 @dataclass(frozen=True)
 class RunArrays:
-    """A run's bodies as arrays, for drawing: poses (K, n, 3), obstacles (K, m, 2) and
-    targets (K, l, 2) per epoch (NaN where absent), and per robot its colour, proximity,
-    radio range and field of view; each obstacle's proximity."""
+    """A run's bodies as arrays, for drawing: poses (K, n, dim + 1) (the position, then the
+    heading: x, y, theta or x, y, z, theta), obstacles (K, m, dim) and targets (K, l, dim)
+    per epoch (NaN where absent), and per robot its colour, proximity, radio range and field
+    of view; each obstacle's proximity; ``dim`` the run's (2 or 3)."""
 
     poses: np.ndarray
     obstacles: np.ndarray
@@ -135,6 +178,7 @@ class RunArrays:
     fovs: list
     obstacle_proximity: list
     ahead: np.ndarray  # a unicycle's axle_offset (0: holonomic)
+    dim: int = 2
 
     @property
     def n(self) -> int:
@@ -142,101 +186,124 @@ class RunArrays:
 
 
 def heading_ticks(q: np.ndarray, ahead: np.ndarray, ok: np.ndarray) -> list:
-    """Segments from each unicycle's axle centre to the point the controller moves (poses
-    ``q`` (n, 3), axle offsets ``ahead`` (n,), 0 for holonomic robots; ``ok``: drawable)."""
-    return [[q[i, :2], q[i, :2] + ahead[i] * np.array([math.cos(q[i, 2]), math.sin(q[i, 2])])]
-            for i in range(len(q)) if ok[i] and ahead[i] > 0 and math.isfinite(q[i, 2])]
+    """Segments in the x-y plane from each unicycle's axle centre to the point the controller
+    moves (poses ``q`` (n, 3) or (n, 4), the heading last; axle offsets ``ahead`` (n,), 0 for
+    holonomic robots; ``ok``: drawable)."""
+    return [[q[i, :2], q[i, :2] + ahead[i] * np.array([math.cos(q[i, -1]), math.sin(q[i, -1])])]
+            for i in range(len(q)) if ok[i] and ahead[i] > 0 and math.isfinite(q[i, -1])]
+
+
+def links_in_range(q: np.ndarray, comm: np.ndarray, ok: np.ndarray, dim: int) -> list[tuple[int, int]]:
+    """The pairs (a, b), a < b, of drawable (``ok``) robots within radio range: the distance
+    of their positions (the first ``dim`` columns of the poses ``q``, m) at most
+    min(comm_a, comm_b). A 3-D pair is judged in 3-D, whatever view draws it."""
+    n = len(q)
+    # hypot.reduce: hypot(dx, dy) for a planar pair, hypot(hypot(dx, dy), dz) for a 3-D one
+    return [(a, b) for a in range(n) for b in range(a + 1, n)
+            if ok[a] and ok[b] and np.hypot.reduce(q[a, :dim] - q[b, :dim]) <= min(comm[a], comm[b])]
 
 
 def run_arrays(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]]) -> RunArrays:
     robots_h = list(header.get("robots") or [])
-    poses = _stack(epochs, "robots", 3)
+    dim = run_dim(header)
+    poses = _stack(epochs, "robots", dim + 1)
     n = poses.shape[1]
     return RunArrays(
-        poses=poses, obstacles=_stack(epochs, "obstacles", 2), targets=_stack(epochs, "targets", 2),
+        poses=poses, obstacles=_stack(epochs, "obstacles", dim), targets=_stack(epochs, "targets", dim),
         colors=_colors(n), proximity=_per_robot(robots_h, "proximity", n),
         comm_range=_per_robot(robots_h, "comm_range", n),
         fovs=[r.get("fov") for r in robots_h] + [None] * max(0, n - len(robots_h)),
         obstacle_proximity=[float(o.get("proximity", 0.0)) for o in header.get("obstacles") or []],
         ahead=np.array([float(r.get("axle_offset") or 0.0) if r.get("kinematics") == "unicycle" else 0.0
-                        for r in robots_h] + [0.0] * max(0, n - len(robots_h))))
+                        for r in robots_h] + [0.0] * max(0, n - len(robots_h))),
+        dim=dim)
+
+
+def _run_title(header: Mapping[str, Any], a: RunArrays, n_epochs: int) -> str:
+    return (f"{header.get('scenario') or 'run'}: {a.n} robots, {a.obstacles.shape[1]} obstacles, "
+            f"{a.targets.shape[1]} targets, {n_epochs} epochs")
 
 
 def _draw_trajectories(ax: Axes, header: Mapping[str, Any],
-                       epochs: Sequence[Mapping[str, Any]]) -> None:
-    a = run_arrays(header, epochs)
-    poses, obst, targ, n, colors = a.poses, a.obstacles, a.targets, a.n, a.colors
-    prox, comm, fovs, p_obs, ahead = a.proximity, a.comm_range, a.fovs, a.obstacle_proximity, a.ahead
+                       epochs: Sequence[Mapping[str, Any]], view: View = TOP) -> None:
+    """Draw the run (module docstring) projected onto ``view``: the planar figure's one
+    panel, or one of a 3-D run's. Sensor cones and unicycle headings (yaws) are drawn in the
+    top view only, the legend too."""
+    arr = run_arrays(header, epochs)
+    poses, obst, targ, n, colors = arr.poses, arr.obstacles, arr.targets, arr.n, arr.colors
+    prox, comm, fovs, p_obs, ahead = arr.proximity, arr.comm_range, arr.fovs, arr.obstacle_proximity, arr.ahead
+    dim = arr.dim
+    h, v = view.axes  # the coordinates along the panel's horizontal and vertical axes
+    hv = list(view.axes)
+    top = view == TOP
     large = n >= LARGE_TEAM
     snaps = _snapshots(len(epochs), 9 if large else 5)
     if large:
-        snaps = _apart(poses, snaps)
+        snaps = _apart(poses, snaps, dim)
     handles: list = []
 
     for i in range(n):
-        ax.plot(poses[:, i, 0], poses[:, i, 1], color=colors[i], lw=0.6 if large else 1.2, zorder=2)
+        ax.plot(poses[:, i, h], poses[:, i, v], color=colors[i], lw=0.6 if large else 1.2, zorder=2)
     if n:
         handles.append(Line2D([], [], color="0.3", lw=1.2, label="robot paths"))
     for j in range(obst.shape[1]):
-        ax.plot(obst[:, j, 0], obst[:, j, 1], color="0.35", ls="--", lw=1.0, zorder=1)
+        ax.plot(obst[:, j, h], obst[:, j, v], color="0.35", ls="--", lw=1.0, zorder=1)
     if obst.shape[1]:
         handles.append(Line2D([], [], color="0.35", ls="--", lw=1.0, label="obstacle paths"))
     for j in range(targ.shape[1]):
-        ax.plot(targ[:, j, 0], targ[:, j, 1], color="tab:red", ls=":", lw=0.9, zorder=1)
+        ax.plot(targ[:, j, h], targ[:, j, v], color="tab:red", ls=":", lw=0.9, zorder=1)
 
     for s_i, k in enumerate(snaps):
         fade = 0.35 + 0.65 * (s_i + 1) / len(snaps)
         q = poses[k]
-        ok = np.all(np.isfinite(q[:, :2]), axis=1)
-        # radio links within range (a large team: in the last snapshot only)
-        segs = []
-        for a in range(n if not large or k == snaps[-1] else 0):
-            for b in range(a + 1, n):
-                if ok[a] and ok[b] and np.hypot(*(q[a, :2] - q[b, :2])) <= min(comm[a], comm[b]):
-                    segs.append([q[a, :2], q[b, :2]])
+        ok = np.all(np.isfinite(q[:, :dim]), axis=1)
+        # radio links within range in the run's space, drawn projected (a large team: in the
+        # last snapshot only)
+        pairs = links_in_range(q, comm, ok, dim) if not large or k == snaps[-1] else []
+        segs = [[q[a, hv], q[b, hv]] for a, b in pairs]
         if segs:
             ax.add_collection(LineCollection(segs, colors="tab:blue", linewidths=0.6,
                                              alpha=0.45 * fade, zorder=2))
         # sensor cones
         wedges, wcolors = [], []
-        for i in range(n):
+        for i in range(n if top else 0):
             f = fovs[i]
-            if f is None or not ok[i] or not math.isfinite(q[i, 2]):
+            if f is None or not ok[i] or not math.isfinite(q[i, -1]):
                 continue
             wedges.append(Wedge((q[i, 0], q[i, 1]), f["range"],
-                                math.degrees(q[i, 2] + f["theta_min"]),
-                                math.degrees(q[i, 2] + f["theta_max"])))
+                                math.degrees(q[i, -1] + f["theta_min"]),
+                                math.degrees(q[i, -1] + f["theta_max"])))
             wcolors.append(colors[i])
         if wedges:
             ax.add_collection(PatchCollection(wedges, facecolor=wcolors, edgecolor=wcolors,
                                               linewidths=0.5, alpha=0.10 * fade, zorder=1))
         # robots: proximity discs and centres
-        discs = [Circle((q[i, 0], q[i, 1]), prox[i] / 2.0)
+        discs = [Circle((q[i, h], q[i, v]), prox[i] / 2.0)
                  for i in range(n) if ok[i] and prox[i] > 0]
         if discs:
             ax.add_collection(PatchCollection(discs, facecolor="none", edgecolor="0.2",
                                               linewidths=0.6, alpha=fade, zorder=3))
-        ax.scatter(q[ok, 0], q[ok, 1], s=14, c=[colors[i] for i in np.flatnonzero(ok)],
+        ax.scatter(q[ok, h], q[ok, v], s=14, c=[colors[i] for i in np.flatnonzero(ok)],
                    edgecolors="k", linewidths=0.4, alpha=fade, zorder=4)
-        ticks = heading_ticks(q, ahead, ok)
+        ticks = heading_ticks(q, ahead, ok) if top else []
         if ticks:
             ax.add_collection(LineCollection(ticks, colors="k", linewidths=1.0, alpha=fade, zorder=5))
         # obstacles: keep-out discs
         o = obst[k]
         for j in range(o.shape[0]):
             if np.all(np.isfinite(o[j])):
-                ax.add_patch(Circle(o[j], p_obs[j] if j < len(p_obs) else 0.0, facecolor="0.6",
+                ax.add_patch(Circle(o[j, hv], p_obs[j] if j < len(p_obs) else 0.0, facecolor="0.6",
                                     edgecolor="0.2", lw=0.6, alpha=0.5 * fade, zorder=2))
         # targets
         t = targ[k]
         fin = np.all(np.isfinite(t), axis=1)
         if fin.any():
-            ax.scatter(t[fin, 0], t[fin, 1], marker="x", s=30, c="tab:red", linewidths=1.2,
+            ax.scatter(t[fin, h], t[fin, v], marker="x", s=30, c="tab:red", linewidths=1.2,
                        alpha=fade, zorder=5)
         if n and ok.any():
-            c = q[ok, :2].mean(axis=0)
-            top = q[ok, 1].max() + (prox.max() if len(prox) else 0.0)
-            ax.annotate(f"t={epochs[k].get('t', float('nan')):.3g}s", (c[0], top),
+            c = q[ok][:, hv].mean(axis=0)
+            above = q[ok, v].max() + (prox.max() if len(prox) else 0.0)
+            ax.annotate(f"t={epochs[k].get('t', float('nan')):.3g}s", (c[0], above),
                         xytext=(0, 4), textcoords="offset points", ha="center", fontsize=7,
                         color="0.2", zorder=6,
                         bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none",
@@ -249,7 +316,7 @@ def _draw_trajectories(ax: Axes, header: Mapping[str, Any],
             if a == "lost" and i < n and i not in lost_at:
                 lost_at[i] = k
     for i, k in lost_at.items():
-        ax.plot([poses[k, i, 0]], [poses[k, i, 1]], marker="X", ms=11, color=colors[i],
+        ax.plot([poses[k, i, h]], [poses[k, i, v]], marker="X", ms=11, color=colors[i],
                 markeredgecolor="k", ls="none", zorder=6)
     if n:
         handles.append(Line2D([], [], marker="o", ls="none", color="0.5", markeredgecolor="k",
@@ -270,7 +337,7 @@ def _draw_trajectories(ax: Axes, header: Mapping[str, Any],
         handles.append(Line2D([], [], marker="x", ls="none", color="tab:red", label="targets"))
     goal = header.get("goal")
     if goal is not None:
-        ax.plot([goal[0]], [goal[1]], marker="*", ms=14, color="gold", markeredgecolor="k",
+        ax.plot([goal[h]], [goal[v]], marker="*", ms=14, color="gold", markeredgecolor="k",
                 ls="none", zorder=2.5)
         handles.append(Line2D([], [], marker="*", ls="none", ms=10, color="gold",
                               markeredgecolor="k", label="goal"))
@@ -280,9 +347,9 @@ def _draw_trajectories(ax: Axes, header: Mapping[str, Any],
     ax.margins(0.05)
     # the view is the team's: its paths, the targets and the goal, with room for the
     # obstacles near them (an obstacle that drives far off leaves the view, its path clipped)
-    pts = [poses[:, :, :2].reshape(-1, 2), targ.reshape(-1, 2)]
+    pts = [poses[:, :, hv].reshape(-1, 2), targ[:, :, hv].reshape(-1, 2)]
     if goal is not None:
-        pts.append(np.array([goal[:2]], float))
+        pts.append(np.array([[goal[h], goal[v]]], float))
     pts = np.concatenate(pts)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     if len(pts):
@@ -294,14 +361,33 @@ def _draw_trajectories(ax: Axes, header: Mapping[str, Any],
             ax.set_aspect("equal", adjustable="box")  # the limits are kept, the box follows
             ax.set_xlim(max(x0, lo[0]), min(x1, hi[0]))
             ax.set_ylim(max(y0, lo[1]), min(y1, hi[1]))
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
+    floor = header.get("floor")
+    if floor is not None and view == SIDE:  # the ground: the robots' centres stay p/2 above it
+        y0, _ = ax.get_ylim()
+        ax.axhspan(min(y0, float(floor) - 0.5), float(floor), color="tab:brown", alpha=0.15, lw=0, zorder=0)
+        ax.axhline(float(floor), color="tab:brown", lw=1.2, zorder=1)
+        ax.set_ylim(bottom=float(floor) - 0.5)
+    ax.set_xlabel(view.labels[0])
+    ax.set_ylabel(view.labels[1])
     ax.grid(True, lw=0.3, alpha=0.5)
-    title = header.get("scenario") or "run"
-    ax.set_title(f"{title}: {n} robots, {obst.shape[1]} obstacles, {targ.shape[1]} targets, "
-                 f"{len(epochs)} epochs", fontsize=10)
-    if handles:
+    ax.set_title(_run_title(header, arr, len(epochs)) if dim == 2 else
+                 view.title + (f", the floor at z = {float(floor):g} m" if floor is not None and view == SIDE else ""),
+                 fontsize=10)
+    if handles and top:
         ax.legend(handles=handles, loc="best", fontsize=7, framealpha=0.8)
+
+
+def trajectory_figure(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]]) -> Figure:
+    """The trajectory figure (module docstring) on an Agg canvas: one panel for a planar run;
+    for a 3-D run a top view (x-y) above a side view (x-z), titled with the run."""
+    vs = views(run_dim(header))
+    fig = Figure(figsize=(8.0, 7.0 if len(vs) == 1 else 10.0), dpi=120, layout="constrained")
+    FigureCanvasAgg(fig)
+    for i, view in enumerate(vs):
+        _draw_trajectories(fig.add_subplot(len(vs), 1, i + 1), header, epochs, view)
+    if len(vs) > 1:
+        fig.suptitle(_run_title(header, run_arrays(header, epochs), len(epochs)), fontsize=10)
+    return fig
 
 
 def _uncertified_spans(ax: Axes, t: np.ndarray, epochs: Sequence[Mapping[str, Any]],
@@ -326,15 +412,17 @@ _MODE_COLOURS = {"shrunk": "tab:olive", "column": "tab:green", "lanes": "tab:pur
 
 def _progress_series(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]]) -> dict:
     """The ground truth's distance of the centroid from the goal (m) and shape error per
-    epoch, where the header has a goal or a shape; {} otherwise."""
-    from sdpteam.world.record import shape_error
+    epoch, where the header has a goal or a shape; {} otherwise. Both from the run's
+    positions: x-y, or x-y-z for a 3-D run."""
     out: dict[str, np.ndarray] = {}
     goal, shape = header.get("goal"), header.get("shape")
-    poses = _stack(epochs, "robots", 3)[:, :, :2]
+    dim = run_dim(header)
+    poses = _stack(epochs, "robots", dim + 1)[:, :, :dim]
     if goal is not None and poses.shape[1]:
-        out["goal distance [m]"] = np.linalg.norm(np.nanmean(poses, axis=1) - np.asarray(goal, float), axis=1)
+        centroid = np.nanmean(poses, axis=1)
+        out["goal distance [m]"] = np.linalg.norm(centroid - np.asarray(goal, float)[:dim], axis=1)
     if shape is not None and poses.shape[1] >= 2 and len(shape) == poses.shape[1]:
-        s = np.asarray(shape, float)
+        s = np.asarray(shape, float)[:, :dim]
         out["shape error"] = np.array([np.nan if not np.isfinite(q).all() else (shape_error(q, s) or 0.0)
                                        for q in poses])
     return out
@@ -430,26 +518,24 @@ def _draw_timeseries(fig: Figure, header: Mapping[str, Any],
     fig.suptitle(f"{header.get('scenario') or 'run'}: objective and Fiedler values", fontsize=10)
 
 
-def plot_run(dir: str | Path) -> list[Path]:
-    """Write ``trajectories.png`` and ``timeseries.png`` into the run directory ``dir`` and
-    return their paths. Works for runs without obstacles, targets, goal or diagnostics and
-    for a single epoch; a run of 0 epochs gives empty axes."""
-    dir = Path(dir)
-    header, epochs = read_run(dir)
-    out: list[Path] = []
-
-    fig = Figure(figsize=(8.0, 7.0), dpi=120, layout="constrained")
-    FigureCanvasAgg(fig)
-    _draw_trajectories(fig.add_subplot(1, 1, 1), header, epochs)
-    path = dir / TRAJECTORIES_FILE
-    fig.savefig(path)
-    out.append(path)
-
+def timeseries_figure(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]]) -> Figure:
+    """The time-series figure (module docstring) on an Agg canvas."""
     fig = Figure(figsize=(8.0, 4.0), dpi=120, layout="constrained")
     FigureCanvasAgg(fig)
     _draw_timeseries(fig, header, epochs)
-    path = dir / TIMESERIES_FILE
-    fig.savefig(path)
-    out.append(path)
+    return fig
+
+
+def plot_run(dir: str | Path) -> list[Path]:
+    """Write ``trajectories.png`` and ``timeseries.png`` into the run directory ``dir`` and
+    return their paths. Works for planar and 3-D runs, runs without obstacles, targets, goal
+    or diagnostics and a single epoch; a run of 0 epochs gives empty axes."""
+    dir = Path(dir)
+    header, epochs = read_run(dir)
+    out: list[Path] = []
+    for name, figure in ((TRAJECTORIES_FILE, trajectory_figure), (TIMESERIES_FILE, timeseries_figure)):
+        path = dir / name
+        figure(header, epochs).savefig(path)
+        out.append(path)
     log.info("wrote %s", ", ".join(str(p) for p in out))
     return out

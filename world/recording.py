@@ -10,7 +10,9 @@ logged at the epoch's simulated time ``t``:
   proximity tolerances (flat discs), their sensor cones (triangle fans, where a robot has a
   field of view), the links in radio range (lines), the step each robot takes in the epoch
   (an arrow to its pose at the next epoch), the obstacles and their tolerances, the targets
-  and the waypoint the coordinator steered for.
+  and the waypoint the coordinator steered for. A 3-D run (header ``dim`` 3) places every
+  body at its height: the tolerances are translucent spheres (of the discs' radius), the
+  links those within range in 3-D, the step arrows along the 3-D step.
 - ``/certificates`` (JSON): ``k``, ``t``, ``status`` and its ``status_code`` (an index of
   STATUSES, for plots), ``certified``, ``lambda2`` (proximity, network, coverage),
   ``threshold`` and ``margin`` per certificate, ``solve_ms``, ``contacts``, and per robot
@@ -92,18 +94,31 @@ def _pose(x: float, y: float, z: float = 0.0, yaw: float = 0.0) -> Pose:
                 orientation=Quaternion(z=math.sin(yaw / 2), w=math.cos(yaw / 2)))
 
 
+def _toward(d: Sequence[float]) -> tuple[float, float, float, float]:
+    """The unit quaternion (x, y, z, w) that turns the +x axis along ``d`` (3 components,
+    not all 0): a yaw about z, then a pitch about the turned y axis (negative turns +x up)."""
+    yaw = math.atan2(d[1], d[0])
+    pitch = -math.atan2(d[2], math.hypot(d[0], d[1]))
+    cy, sy, cp, sp = math.cos(yaw / 2), math.sin(yaw / 2), math.cos(pitch / 2), math.sin(pitch / 2)
+    return -sy * sp, cy * sp, sy * cp, cy * cp
+
+
 def _disc(x: float, y: float, radius: float, color: Color) -> CylinderPrimitive:
     d = 2.0 * float(radius)
     return CylinderPrimitive(pose=_pose(x, y, -_FLAT / 2), size=Vector3(x=d, y=d, z=_FLAT),
                              bottom_scale=1.0, top_scale=1.0, color=color)
 
 
-def _ball(x: float, y: float, color: Color, radius: float = _BODY) -> SpherePrimitive:
+def _ball(x: float, y: float, color: Color, radius: float = _BODY,
+          z: float | None = None) -> SpherePrimitive:
+    """A sphere centred at height ``z``; without one (a planar run) resting on the ground."""
     d = 2.0 * radius
-    return SpherePrimitive(pose=_pose(x, y, radius), size=Vector3(x=d, y=d, z=d), color=color)
+    return SpherePrimitive(pose=_pose(x, y, radius if z is None else z), size=Vector3(x=d, y=d, z=d),
+                           color=color)
 
 
-def _cone(x: float, y: float, heading: float, fov: Mapping[str, float]) -> TriangleListPrimitive:
+def _cone(x: float, y: float, heading: float, fov: Mapping[str, float],
+          z: float = 0.01) -> TriangleListPrimitive:
     """The sensor cone as a fan of triangles (an unlimited range is drawn 10 m long)."""
     r = float(fov["range"]) if math.isfinite(float(fov["range"])) else 10.0
     a0, a1 = heading + float(fov["theta_min"]), heading + float(fov["theta_max"])
@@ -111,9 +126,9 @@ def _cone(x: float, y: float, heading: float, fov: Mapping[str, float]) -> Trian
     pts = []
     for i in range(steps):
         b0, b1 = a0 + (a1 - a0) * i / steps, a0 + (a1 - a0) * (i + 1) / steps
-        pts += [Point3(x=x, y=y, z=0.01),
-                Point3(x=x + r * math.cos(b0), y=y + r * math.sin(b0), z=0.01),
-                Point3(x=x + r * math.cos(b1), y=y + r * math.sin(b1), z=0.01)]
+        pts += [Point3(x=x, y=y, z=z),
+                Point3(x=x + r * math.cos(b0), y=y + r * math.sin(b0), z=z),
+                Point3(x=x + r * math.cos(b1), y=y + r * math.sin(b1), z=z)]
     return TriangleListPrimitive(pose=_pose(0, 0), points=pts, color=_CONE)
 
 
@@ -122,6 +137,8 @@ def scene(header: Mapping[str, Any], epoch: Mapping[str, Any],
     """The scene of one epoch (module docstring); ``after``: the next epoch's record, whose
     robot poses end the step arrows (none without it)."""
     stamp = _stamp(epoch["t"])
+    dim = int(header.get("dim") or 2)
+    flat = dim == 2  # a planar run's bodies rest on the ground, its tolerances are discs
     robots = header.get("robots") or []
     obstacles = header.get("obstacles") or []
     targets = header.get("targets") or []
@@ -132,46 +149,62 @@ def scene(header: Mapping[str, Any], epoch: Mapping[str, Any],
     def entity(eid: str, **prims) -> None:
         entities.append(SceneEntity(timestamp=stamp, frame_id=FRAME, id=eid, **prims))
 
+    def body(p: Sequence[float], color: Color, tolerance: float, tol_color: Color) -> dict[str, list]:
+        """A body and its tolerance of radius ``tolerance``: a disc on the ground, or in 3-D
+        a translucent sphere around it."""
+        if flat:
+            return {"spheres": [_ball(p[0], p[1], color)],
+                    "cylinders": [_disc(p[0], p[1], tolerance, tol_color)]}
+        return {"spheres": [_ball(p[0], p[1], color, z=p[2]),
+                            _ball(p[0], p[1], tol_color, float(tolerance), z=p[2])]}
+
     links = []
     for i, (spec, p) in enumerate(zip(robots, q)):
-        heading = p[2] if len(p) > 2 else 0.0
+        heading = p[dim] if len(p) > dim else 0.0
+        z = 0.0 if flat else p[2]
         prims: dict[str, list] = {
-            "spheres": [_ball(p[0], p[1], _ROBOT)],
-            "cylinders": [_disc(p[0], p[1], spec["proximity"], _TOLERANCE)],
-            "texts": [TextPrimitive(pose=_pose(p[0], p[1], 0.5), billboard=True, font_size=14.0,
+            **body(p, _ROBOT, spec["proximity"], _TOLERANCE),
+            "texts": [TextPrimitive(pose=_pose(p[0], p[1], z + 0.5), billboard=True, font_size=14.0,
                                     scale_invariant=True, color=_ROBOT, text=spec["id"])],
         }
         if spec.get("fov"):
-            prims["triangles"] = [_cone(p[0], p[1], heading, spec["fov"])]
+            prims["triangles"] = [_cone(p[0], p[1], heading, spec["fov"], z + 0.01)]
         if spec.get("kinematics") == "unicycle":  # its heading, to the point the controller moves
             ahead = float(spec.get("axle_offset") or 0.0)
             prims["lines"] = [LinePrimitive(
                 type=LinePrimitiveLineType.LineList, pose=_pose(0, 0), thickness=0.04, color=_ROBOT,
-                points=[Point3(x=p[0], y=p[1], z=0.1),
-                        Point3(x=p[0] + ahead * math.cos(heading), y=p[1] + ahead * math.sin(heading), z=0.1)])]
+                points=[Point3(x=p[0], y=p[1], z=z + 0.1),
+                        Point3(x=p[0] + ahead * math.cos(heading), y=p[1] + ahead * math.sin(heading),
+                               z=z + 0.1)])]
         if i < len(nxt):
-            dx, dy = nxt[i][0] - p[0], nxt[i][1] - p[1]
-            length = math.hypot(dx, dy)
+            step = [nxt[i][c] - p[c] for c in range(dim)]
+            length = math.hypot(*step)
             if length > 1e-6:
-                prims["arrows"] = [ArrowPrimitive(pose=_pose(p[0], p[1], 0.05, math.atan2(dy, dx)),
+                if flat:
+                    pose = _pose(p[0], p[1], 0.05, math.atan2(step[1], step[0]))
+                else:
+                    ox, oy, oz, ow = _toward(step)
+                    pose = Pose(position=Vector3(x=p[0], y=p[1], z=p[2]),
+                                orientation=Quaternion(x=ox, y=oy, z=oz, w=ow))
+                prims["arrows"] = [ArrowPrimitive(pose=pose,
                                                   shaft_length=0.7 * length, shaft_diameter=0.03,
                                                   head_length=0.3 * length, head_diameter=0.08,
                                                   color=_STEP)]
         entity(f"robot/{spec['id']}", **prims)
         for j in range(i + 1, min(len(robots), len(q))):
             reach = min(float(spec["comm_range"]), float(robots[j]["comm_range"]))
-            if math.hypot(q[j][0] - p[0], q[j][1] - p[1]) <= reach:
-                links += [Point3(x=p[0], y=p[1], z=0.03), Point3(x=q[j][0], y=q[j][1], z=0.03)]
+            if math.hypot(*(q[j][c] - p[c] for c in range(dim))) <= reach:
+                links += [Point3(x=p[0], y=p[1], z=0.03 if flat else p[2]),
+                          Point3(x=q[j][0], y=q[j][1], z=0.03 if flat else q[j][2])]
     entity("links", lines=[LinePrimitive(type=LinePrimitiveLineType.LineList, pose=_pose(0, 0),
                                          thickness=0.03, points=links, color=_LINK)])
     for spec, o in zip(obstacles, epoch.get("obstacles") or []):
-        entity(f"obstacle/{spec['id']}", spheres=[_ball(o[0], o[1], _OBSTACLE)],
-               cylinders=[_disc(o[0], o[1], spec["proximity"], _OBSTACLE_TOL)])
+        entity(f"obstacle/{spec['id']}", **body(o, _OBSTACLE, spec["proximity"], _OBSTACLE_TOL))
     for spec, g in zip(targets, epoch.get("targets") or []):
-        entity(f"target/{spec['id']}", spheres=[_ball(g[0], g[1], _TARGET, 0.15)])
+        entity(f"target/{spec['id']}", spheres=[_ball(g[0], g[1], _TARGET, 0.15, None if flat else g[2])])
     wp = epoch.get("waypoint")
     if wp is not None:
-        entity("waypoint", spheres=[_ball(wp[0], wp[1], _WAYPOINT, 0.08)])
+        entity("waypoint", spheres=[_ball(wp[0], wp[1], _WAYPOINT, 0.08, None if flat else wp[2])])
     return SceneUpdate(entities=entities)
 
 
@@ -264,8 +297,9 @@ class Recorder:
 
 
 def layout(header: Mapping[str, Any]) -> fl.Layout:
-    """The run's Foxglove layout: the scene in 3D (top-down, following nothing), and plots
-    of lambda2 against its thresholds, of the margins, of the solve time, and of the status."""
+    """The run's Foxglove layout: the scene in 3D (top-down for a planar run, looking
+    obliquely down for a 3-D one; following nothing), and plots of lambda2 against its
+    thresholds, of the margins, of the solve time, and of the status."""
     def plot(title: str, paths: Sequence[tuple[str, str]]) -> fl.PlotPanel:
         return fl.PlotPanel(title=title, config=fl.PlotConfig(
             paths=[fl.PlotSeries(value=f"{SERIES_TOPIC}.{p}", label=label) for p, label in paths],
@@ -274,7 +308,9 @@ def layout(header: Mapping[str, Any]) -> fl.Layout:
     three = fl.ThreeDeePanel(title="team", config=fl.ThreeDeeConfig(
         follow_mode="follow-none", follow_tf=FRAME, fixed_frame=FRAME,
         topics={SCENE_TOPIC: fl.BaseRendererSceneUpdateTopicSettings(visible=True)},
-        camera_state=fl.ThreeDeeCameraState(perspective=False, phi=0.0, distance=40.0)))
+        camera_state=fl.ThreeDeeCameraState(perspective=False, phi=0.0, distance=40.0)
+        if int(header.get("dim") or 2) == 2 else
+        fl.ThreeDeeCameraState(perspective=True, phi=60.0, theta_offset=45.0, distance=40.0)))
     lam = plot("Fiedler values and thresholds", [
         (f"lambda2.{k}", f"lambda2 {k}") for k in ("proximity", "network", "coverage")]
         + [(f"threshold.{k}", f"threshold {k}") for k in ("proximity", "network", "coverage")])

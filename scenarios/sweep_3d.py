@@ -1,0 +1,89 @@
+"""Runs seeded 3-D flights (sdpteam.classes.flight) closed loop without transport, in both
+modes, and checks each from the world's ground truth in 3-D.
+
+    python scenarios/sweep_3d.py                        # docs/three-d.md
+    python scenarios/sweep_3d.py --seeds 0-29 --n 12 --speed 1.2 --modes realtime
+
+Each row: the epochs logged certified, the world's FCL contacts (robot pairs, obstacles and
+the floor), the smallest margins over their tolerances from the world's positions (robot
+pairs, robots and obstacles, robots and the floor), whether the radio range graph was
+connected in every epoch, and the outcome.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import time
+
+import numpy as np
+
+from sdpteam import classes, inprocess, scenario
+from sdpteam.classes import seed_range
+from sdpteam.coordinator import validate
+
+
+def margins(sc, records) -> tuple[float, float, float, bool]:
+    """From the recorded positions (m): the smallest robot-pair and robot-obstacle distance
+    less their tolerance, the lowest height above floor + p / 2, and whether the range graph
+    was connected in every epoch."""
+    p_r = np.array([r.proximity for r in sc.robots])
+    p_o = np.array([o.proximity for o in sc.obstacles])
+    comm = np.array([r.comm_range for r in sc.robots])
+    iu = np.triu_indices(len(p_r), 1)
+    rr = ro = fl = np.inf
+    connected = True
+    for e in records:
+        q = np.array(e["robots"])[:, :3]
+        d = np.linalg.norm(q[:, None] - q[None], axis=2)
+        rr = min(rr, float((d[iu] - np.maximum(p_r[:, None], p_r[None])[iu]).min(initial=np.inf)))
+        if len(p_o):
+            o = np.array(e["obstacles"]).reshape(-1, 3)
+            do = np.linalg.norm(q[:, None] - o[None], axis=2)
+            ro = min(ro, float((do - np.maximum(p_r[:, None], p_o[None])).min()))
+        if sc.world.floor is not None:
+            fl = min(fl, float((q[:, 2] - sc.world.floor - p_r / 2).min()))
+        adj = (d <= np.minimum(comm[:, None], comm[None])).astype(int)
+        reach = np.linalg.matrix_power(adj + np.eye(len(adj), dtype=int), len(adj))
+        connected &= bool((reach[0] > 0).all())
+    return rr, ro, fl, connected
+
+
+def run(text: str) -> str:
+    sc = scenario.loads(text)
+    report = validate(sc)
+    if not report.ok:
+        return "refused: " + "; ".join(f"{v.kind} [{v.subject}]" for v in report.violations)
+    team = inprocess.Team(sc)
+    t0 = time.perf_counter()
+    records = [team.epoch(k).record for k in range(sc.epochs)]
+    wall = time.perf_counter() - t0
+    rr, ro, fl, conn = margins(sc, records)
+    s = team.world.summary()
+    return (f"certified {sum(r['certified'] for r in records)}/{len(records)}, "
+            f"contacts {sum(r['contacts'] for r in records)}, margins {rr:.3f} / {ro:.3f} / {fl:.3f} m, "
+            f"connected {conn}, {s['outcome']} (goal error {s['goal_error']:.2f} m, shape error "
+            f"{s['shape_error']:.3f}), {1e3 * wall / len(records):.1f} ms/epoch")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=seed_range, default=list(range(10)), help="e.g. 0-9 (default)")
+    ap.add_argument("--n", type=int, default=8, help="robots (default 8)")
+    ap.add_argument("--statics", type=int, default=4)
+    ap.add_argument("--movers", type=int, default=3)
+    ap.add_argument("--speed", type=float, default=0.9, help="the movers' speed, m/s (default 0.9)")
+    ap.add_argument("--modes", default="lockstep,realtime")
+    args = ap.parse_args(argv)
+    logging.disable(logging.WARNING)
+    for mode in args.modes.split(","):
+        for seed in args.seeds:
+            text = classes.flight(seed=seed, n=args.n, statics=args.statics, movers=args.movers,
+                                  speed=args.speed, mode=mode)
+            print(f"{mode:8s} flight(seed={seed}, n={args.n}): {run(text)}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

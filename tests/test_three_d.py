@@ -1,0 +1,392 @@
+"""3-D teams (docs/three-d.md): the scenario, the certificates with 3-D distances, the world,
+the agent and the coordinator's checks of dimension, and the bundled flight_3d closed loop,
+judged from the world's ground truth. The shape operator's kernels: tests/test_shape3d.py."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from sdpteam import inprocess, scenario
+from sdpteam.agents.core import AgentCore
+from sdpteam.coordinator import initial_state, make_controller, validate
+from sdpteam.coordinator.certificates import TeamArrays, swept_certificates
+from sdpteam.coordinator.controller import Controller
+from sdpteam.coordinator.core import CoordinatorCore, Reported
+from sdpteam.coordinator.graphs import network_graph, proximity_deficits
+from sdpteam.coordinator.model import ControllerParams, Goal, Obstacles, RobotSpec, TeamState
+from sdpteam.coordinator.reach import min_norm_minus_linear, obstacle_clearance
+from sdpteam.coordinator.separation import separation
+from sdpteam.errors import InvalidInput, ScenarioError
+from sdpteam.world.core import WorldCore
+from sdpteam.world.record import summarize
+from sdpteam.world.sim import Window, World
+
+FLIGHT = scenario.resolve("flight_3d").read_text()
+
+SMALL = """
+[scenario]
+name = "small3d"
+dt = 0.1
+epochs = 60
+[world]
+mode = "lockstep"
+floor = 0.0
+[goal]
+waypoint = [3.0, 0.0, 2.0]
+[robot_defaults]
+max_speed = 1.0
+proximity = 0.3
+comm_range = 3.0
+sensing_radius = 6.0
+[[robots]]
+id = "a"
+position = [0.0, 0.0, 1.0]
+[[robots]]
+id = "b"
+position = [0.0, 0.0, 2.0]
+"""
+
+
+def _with(text: str, old: str, new: str) -> str:
+    assert old in text, old
+    return text.replace(old, new, 1)
+
+
+# ---------------------------------------------------------------------------- scenario
+
+def test_a_3d_scenario_loads_with_its_dimension_and_planar_layers_off():
+    sc = scenario.loads(FLIGHT)
+    assert sc.dim == 3 and all(len(r.position) == 3 for r in sc.robots)
+    assert all(len(o.position) == 3 and len(o.velocity) == 3 for o in sc.obstacles)
+    assert len(sc.shape[0]) == 3 and len(sc.goal.waypoint) == 3
+    assert sc.header()["dim"] == 3
+    live = sc.liveness_params()  # the route and the relaxation are planar: off
+    assert live.route is False and live.relax == "none"
+    assert scenario.load("paper_formation").dim == 2
+    assert scenario.load("paper_formation").liveness_params().route is True
+
+
+@pytest.mark.parametrize("old, new, match", [
+    # a robot of the other dimension is named
+    ('position = [-1.0, 0.0, 1.0]', 'position = [-1.0, 0.0]', r"robots\[1\] \(a1\)\.position: 2 coordinates"),
+    ('position = [4.5, -2.0, 1.6]', 'position = [4.5, -2.0]', r"obstacles\[0\] \(low\)\.position: expected \[x, y, z\]"),
+    ('velocity = [0.0, 0.9, 0.0]', 'velocity = [0.0, 0.9]', r"obstacles\[3\] \(cross\)\.velocity"),
+    ('[0.0, 0.0, 0.0], [-1.0, 0.8, 0.0]', '[0.0, 0.0], [-1.0, 0.8, 0.0]', r"\[shape\]\.points\[0\]"),
+    ('waypoint = [14.0, -6.0, 4.5]', 'waypoint = [14.0, -6.0]', r"\[goal\]\.waypoint"),
+    ('position = [0.0, 0.0, 1.0]', 'position = [0.0, 0.0, 1.0]\nfov = {range = 4.0, theta_min = -0.5, theta_max = 0.5}',
+     r"a0.*fov: directional sensing is planar"),
+    ('position = [0.0, 0.0, 1.0]', 'position = [0.0, 0.0, 1.0]\nkinematics = "unicycle"\naxle_offset = 0.1\nmax_turn_rate = 2.0',
+     r"a0.*unicycle drives on the ground"),
+    ('[world]', '[liveness]\nroute = true\n[world]', r"\[liveness\]\.route"),
+    ('[world]', '[liveness]\nrelax = "shape"\n[world]', r"\[liveness\]\.relax"),
+    ('[world]', '[[targets]]\nid = "t0"\nposition = [1.0, 1.0, 1.0]\n[world]', r"\[\[targets\]\]: directional coverage is planar"),
+])
+def test_a_3d_scenario_refuses_what_does_not_fit_naming_it(old, new, match):
+    with pytest.raises(ScenarioError, match=match):
+        scenario.loads(_with(FLIGHT, old, new))
+
+
+def test_a_planar_scenario_refuses_a_3d_point():
+    text = scenario.resolve("paper_formation").read_text()
+    with pytest.raises(ScenarioError, match=r"obstacles\[0\] \(s0\)\.position: expected \[x, y\]"):
+        scenario.loads(_with(text, "position = [4.0, -2.2]", "position = [4.0, -2.2, 1.0]"))
+
+
+# ---------------------------------------------------------------------------- reach, graphs, rows
+
+def test_the_closed_form_window_minimum_in_3d_matches_a_dense_search():
+    rng = np.random.default_rng(3)
+    k = 200
+    a, b = rng.normal(size=(k, 3)) * 2, rng.normal(size=(k, 3))
+    c = rng.uniform(0, 1.5, k)
+    got = min_norm_minus_linear(a, b, c, 0.0, 1.0)
+    u = np.linspace(0, 1, 20001)
+    dense = (np.linalg.norm(a[:, None] + u[None, :, None] * b[:, None], axis=2) - c[:, None] * u).min(axis=1)
+    assert (got <= dense + 1e-9).all()  # the closed form is the minimum: never above a sample
+    assert np.abs(got - dense).max() < 1e-6
+    # the planar rows give the planar formula's values (the third coordinate 0)
+    flat = min_norm_minus_linear(a[:, :2], b[:, :2], c, 0.0, 1.0)
+    a0, b0 = a.copy(), b.copy()
+    a0[:, 2] = b0[:, 2] = 0.0
+    assert np.allclose(flat, min_norm_minus_linear(a0, b0, c, 0.0, 1.0), atol=1e-12)
+
+
+def test_the_obstacle_clearance_in_3d_bounds_every_sampled_motion_within_the_bounds():
+    """Robots on straight 3-D segments against obstacles moving any way within max_speed
+    and max_accel (constant accelerations that keep within max_speed): the clearance bound
+    is never above a sampled motion's distance minus the tolerance, and is tight for some."""
+    rng = np.random.default_rng(11)
+    k, lead, dt = 300, 0.05, 0.1
+    start = rng.normal(size=(k, 3)) * 1.5
+    step = rng.normal(size=(k, 3)) * 0.1
+    pos = rng.normal(size=(k, 3)) * 1.5
+    vel = rng.normal(size=(k, 3)) * 0.4
+    vmax = np.linalg.norm(vel, axis=1) + rng.uniform(0, 0.5, k)
+    amax = rng.uniform(0, 3.0, k)
+    radius, tol = rng.uniform(0, 0.1, k), np.full(k, 0.3)
+    bound = obstacle_clearance(start, step, lead, dt, pos, vel, vmax, amax, radius, tol)
+    t = np.linspace(lead, lead + dt, 61)  # the window the bound covers
+    worst_gap = np.inf
+    for _ in range(40):
+        acc = rng.normal(size=(k, 3))
+        acc *= (amax * rng.uniform(0, 1, k) / np.linalg.norm(acc, axis=1))[:, None]
+        body = pos[:, None] + vel[:, None] * t[None, :, None] + 0.5 * acc[:, None] * t[None, :, None] ** 2
+        speed = np.linalg.norm(vel[:, None] + acc[:, None] * t[None, :, None], axis=2)
+        ok = (speed <= vmax[:, None] + 1e-12).all(axis=1)
+        off = rng.normal(size=(k, 3))  # anywhere within the initial uncertainty
+        off *= (radius * rng.uniform(0, 1, k) / np.linalg.norm(off, axis=1))[:, None]
+        u = (t - lead) / dt
+        robot = start[:, None] + u[None, :, None] * step[:, None]
+        d = (np.linalg.norm(robot - body - off[:, None], axis=2) - tol[:, None]).min(axis=1)
+        assert (bound[ok] <= d[ok] + 1e-9).all()
+        worst_gap = min(worst_gap, float(np.median(d[ok] - bound[ok])))
+    assert worst_gap < 0.5  # the bound is not vacuous: it tracks the motions it covers
+
+
+@pytest.mark.parametrize("graph", ["proximity", "network"])
+def test_3d_graph_gradients_are_the_true_derivatives(graph):
+    rng = np.random.default_rng(5)
+    n = 5
+    q = rng.uniform(-1.2, 1.2, (n, 3))
+    obs = rng.uniform(-1.5, 1.5, (2, 3))
+    prox = np.full(n, 0.3)
+
+    def build(points):
+        if graph == "proximity":
+            return proximity_deficits(points, prox, obs, np.full(2, 0.4), 4.0, 3 * n)
+        return network_graph(points, np.full(n, 2.5), 3.0, 0.5, 3 * n)
+    g = build(q)
+    assert g.dim == 3 and not g.headings and g.jacobian.shape == (len(g.weight), 3 * n)
+    x = rng.normal(size=3 * n) * 1e-6
+    fd = build(q + x.reshape(n, 3)).weight - g.weight
+    assert np.allclose(g.jacobian @ x, fd, rtol=1e-4, atol=1e-12)
+    assert np.abs(fd).max() > 1e-9  # the weights do move with the step
+
+
+def test_3d_separation_rows_imply_the_swept_clearance():
+    """Every step within the speed limits that satisfies the half-space rows passes the swept
+    clearance check, for robots and obstacles at different heights."""
+    rng = np.random.default_rng(2)
+    n, m, dt, lead = 6, 3, 0.1, 0.05
+    specs = [RobotSpec(f"r{i}", 1.0, 0.3, 3.0) for i in range(n)]
+    team = TeamArrays(tuple(specs))
+    # robots on two layers 0.42 m apart, within a step of their tolerance; obstacles between
+    start = np.array([[0, 0, 0], [0.42, 0, 0], [0, 0.42, 0], [0, 0, 0.42], [0.42, 0, 0.42],
+                      [0, 0.42, 0.42]], float) + rng.normal(size=(n, 3)) * 0.01
+    obs = Obstacles(("o0", "o1", "o2"), [[0.42, 0.45, 0.0], [0.45, 0.42, 0.45], [-0.4, 0.2, 0.25]],
+                    rng.normal(size=(m, 3)) * 0.2, [0.3] * m, max_accel=[0.0, 2.0, np.inf])
+    sep = separation(team.ids, team.proximity, start, team.max_speed * dt, obs, lead, dt, 3 * n)
+    assert len(sep) and sep.G.shape[1] == 3 * n and not sep.inside
+    kept = 0
+    for _ in range(3000):
+        dq = rng.normal(size=(n, 3))
+        dq *= (rng.uniform(0, 1, n) * dt / np.linalg.norm(dq, axis=1))[:, None]
+        if (sep.G @ dq.ravel() >= sep.h).all():
+            kept += 1
+            c = swept_certificates(team, start, start + dq, obs, lead, dt)["clearance"]
+            assert c.value >= -1e-6
+    assert kept >= 5
+
+
+# ---------------------------------------------------------------------------- controller
+
+def _pair(z_gap: float, **kw):
+    specs = [RobotSpec("a", 1.0, 0.3, 3.0), RobotSpec("b", 1.0, 0.3, 3.0)]
+    return Controller(specs, None, ControllerParams(), 0.1, dim=3, **kw)
+
+
+def test_robots_stacked_above_each_other_are_apart_in_3d():
+    """Two robots at the same x-y, 0.8 m apart in height: apart in 3-D (in the plane they
+    would coincide), so the configuration is valid and a step is certified."""
+    ctrl = _pair(0.8, goal=Goal(np.array([1.0, 0.0, 1.4])))
+    state = TeamState(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.8]]))
+    assert ctrl.validate(state).ok
+    res = ctrl.step(state)
+    assert res.certified and res.positions.shape == (2, 3)
+    assert np.linalg.norm(res.positions[0] - res.positions[1]) >= 0.3
+    close = TeamState(np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.2]]))  # 0.2 m apart vertically
+    report = ctrl.validate(close)
+    assert not report.ok and any(v.subject == "a-b" for v in report.violations)
+
+
+def test_a_3d_controller_refuses_input_of_the_other_dimension_naming_it():
+    ctrl = _pair(1.0)
+    with pytest.raises(InvalidInput, match="state.positions: 2 coordinates per robot, the team is 3-D"):
+        ctrl.step(TeamState(np.zeros((2, 2))))
+    state = TeamState(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
+    with pytest.raises(InvalidInput, match="obstacles.positions: 2 coordinates per obstacle"):
+        ctrl.step(state, Obstacles(("o",), [[3.0, 0.0]], proximity=[0.3]))
+    with pytest.raises(InvalidInput, match="headings"):
+        ctrl.step(TeamState(state.positions, headings=np.zeros(2)))
+    with pytest.raises(InvalidInput, match="goal.waypoint: 2 coordinates, the team is 3-D"):
+        _pair(1.0, goal=Goal(np.array([1.0, 0.0])))
+    with pytest.raises(InvalidInput, match="dim must be 2 or 3"):
+        Controller([RobotSpec("a", 1.0, 0.3, 3.0)], None, ControllerParams(), 0.1, dim=4)
+    with pytest.raises(InvalidInput, match="fov"):
+        from sdpteam.coordinator.model import FieldOfView
+        Controller([RobotSpec("a", 1.0, 0.3, 3.0, fov=FieldOfView(3.0, -0.5, 0.5))], None,
+                   ControllerParams(), 0.1, dim=3)
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_an_obstacle_dropping_onto_hovering_robots_is_escaped_above_the_floor(mode):
+    """Two robots hold at their goal, one above the other; an obstacle falls onto them from
+    straight above at 0.8 m/s. They cannot outrun it downward: the floor is 1 m below. They
+    must leave sideways (a planar controller would not see it coming), every epoch
+    certified, and the ground truth keeps them apart from it and above the floor."""
+    text = _with(SMALL, 'waypoint = [3.0, 0.0, 2.0]', 'waypoint = [0.0, 0.0, 1.5]')
+    text += """
+[[obstacles]]
+id = "drop"
+position = [0.0, 0.0, 5.5]
+motion = "constant"
+velocity = [0.0, 0.0, -0.8]
+proximity = 0.5
+"""
+    sc = scenario.loads(_with(text, 'mode = "lockstep"', f'mode = "{mode}"'))
+    logs = inprocess.run(sc, 100)
+    assert all(e.record["certified"] for e in logs)
+    q = np.array([e.record["robots"] for e in logs])[:, :, :3]
+    o = np.array([e.record["obstacles"] for e in logs])[:, 0, :3]
+    gap = (np.linalg.norm(q - o[:, None], axis=2) - 0.5).min()
+    assert gap >= 0 and sum(e.record["contacts"] for e in logs) == 0
+    assert (q[:, :, 2] >= 0.15 - 1e-6).all()  # above the floor plus p / 2, all along
+    # it fell past the robots' heights and into the floor's level: they stepped aside
+    assert o[-1, 2] < q[:, :, 2].min() and np.linalg.norm(q[-1, :, :2], axis=1).max() > 0.5
+    if mode == "lockstep":  # without the floor the same team flees downward, through it
+        free = scenario.loads(_with(text, "floor = 0.0\n", ""))
+        z = np.array([e.record["robots"] for e in inprocess.run(free, 100)])[:, :, 2]
+        assert z.min() < 0.0
+
+
+def test_the_floor_is_validated_and_audited():
+    sc = scenario.loads(SMALL)
+    assert sc.world.floor == 0.0 and sc.header()["floor"] == 0.0
+    with pytest.raises(ScenarioError, match=r"robot a starts at z = 0.1 m, below the floor 0 m"):
+        scenario.loads(_with(SMALL, "position = [0.0, 0.0, 1.0]", "position = [0.0, 0.0, 0.1]"))
+    planar = scenario.resolve("paper_formation").read_text()
+    with pytest.raises(ScenarioError, match=r"\[world\]\.floor: a floor is for a 3-D team"):
+        scenario.loads(_with(planar, 'mode = "lockstep"', 'mode = "lockstep"\nfloor = 0.0'))
+    # the controller names a robot below it
+    ctrl = make_controller(sc)
+    low = TeamState(np.array([[0.0, 0.0, 0.1], [0.0, 0.0, 2.0]]))
+    report = ctrl.validate(low)
+    assert [v.subject for v in report.violations if v.kind == "floor"] == ["a"]
+    # the audit counts a body in the ground, and nothing above it
+    from sdpteam.world.audit import CollisionAuditor
+    aud = CollisionAuditor(["a", "b"], [0.3, 0.3], floor=0.0)
+    res = aud.audit(np.array([[0.0, 0.0, 0.1], [3.0, 0.0, 0.16]]))
+    assert [(c.a, c.b) for c in res.contacts] == [("a", "floor")]
+    assert math.isclose(res.min_margin, 0.1 - 0.15)
+    assert not aud.audit(np.array([[0.0, 0.0, 0.2], [3.0, 0.0, 0.16]])).contacts
+
+
+# ---------------------------------------------------------------------------- world, agent, coordinator
+
+def test_the_world_moves_senses_and_clips_in_3d():
+    sc = scenario.loads(SMALL + """
+[[obstacles]]
+id = "o"
+position = [2.0, 0.0, 4.0]
+proximity = 0.3
+""")
+    w = World(sc)
+    assert w.poses.shape == (2, 4) and w.dim == 3
+    # a command above max_speed is clipped by its 3-D norm
+    win = w.schedule(0, Window(0, 0.0, 0.1, (0.0, 0.6, 0.8 * 2), 0.0, "command"))
+    assert win.reason == "limit" and math.isclose(np.linalg.norm(win.velocity), 1.0)
+    w.advance(0.1)
+    assert np.allclose(w.positions[0], [0.0, 0.06 / math.hypot(0.6, 1.6) * 1.0 / 0.6 * 0.6, 1.0 + 0.1 * 1.6 / math.hypot(0.6, 1.6)])
+    obs, _ = w.sense(1)
+    assert obs and np.allclose(obs[0].position, np.array([2.0, 0.0, 4.0]) - w.positions[1])
+    with pytest.raises(InvalidInput, match="robot a: a velocity of 2 components for a 3-D world"):
+        w.schedule(0, Window(1, 0.1, 0.2, (0.1, 0.0), 0.0, "command"))
+    core = WorldCore(sc)
+    assert core.schedule("a", 0, (0.5, 0.0), 0.0, "command", (0.0, 0.1), 0.0) is None
+    assert core.refused["a"] == 1 and not core.world.drives[0]
+
+
+def test_a_3d_agent_refuses_a_planar_command_and_holds_in_3d():
+    a = AgentCore("a", 1.0, math.inf, watchdog=0.5, dim=3)
+    a.on_observation(0.0, 0.0, 0)
+    verdict, applied = a.on_command("a", 0, 1, (0.5, 0.0), 0.0, 0.0, (0.0, 0.1), 0.0)
+    assert verdict == "invalid" and applied is None
+    verdict, applied = a.on_command("a", 0, 2, (0.0, 0.0, 2.0), 0.0, 0.0, (0.0, 0.1), 0.0)
+    assert verdict == "accepted" and applied.reason == "limit" and applied.velocity == (0.0, 0.0, 1.0)
+    stop = a.watchdog_stop(10.0)
+    assert stop.velocity == (0.0, 0.0, 0.0)
+
+
+def test_the_coordinator_refuses_a_report_of_the_other_dimension():
+    sc = scenario.loads(SMALL)
+    core = CoordinatorCore(sc)
+    flat = Reported("a", 1, 0, 0.0, (0.0, 0.0, 0.0), (), (), -1, (0.0, 0.0))
+    assert core.offer(flat) == "implausible" and "a" not in core.reports
+    assert "3-D team" in core.implausible
+    good = Reported("a", 2, 0, 0.0, (0.0, 0.0, 1.0, 0.0), (), (), -1, (0.0, 0.0, 0.0))
+    assert core.offer(good) is None
+
+
+def test_the_summary_measures_3d_distances_and_connectivity():
+    """Two robots 0.05 m apart in x-y but 2 m apart in height: the summary's separation is
+    the 3-D distance, and with radio range 1.5 m the team is not connected."""
+    header = {"dim": 3, "dt": 0.1, "robots": [{"id": "a", "comm_range": 1.5, "proximity": 0.3},
+                                              {"id": "b", "comm_range": 1.5, "proximity": 0.3}],
+              "obstacles": [{"id": "o", "proximity": 0.3}], "goal": [0.0, 0.0, 1.0]}
+    epochs = [{"k": 0, "t": 0.0, "robots": [[0.0, 0.0, 0.0, 0.0], [0.05, 0.0, 2.0, 0.0]],
+               "obstacles": [[0.0, 0.0, 3.0]], "targets": [], "status": "optimal", "certified": True}]
+    s = summarize(header, epochs, 0, {})
+    assert math.isclose(s["min_separation"]["robot_robot"], math.hypot(0.05, 2.0))
+    assert math.isclose(s["min_separation"]["robot_obstacle"], math.hypot(0.05, 1.0))
+    assert s["range_connected_fraction"] == 0.0
+    assert math.isclose(s["goal_error"], math.hypot(0.025, 0.0))
+
+
+# ---------------------------------------------------------------------------- the bundled flight
+
+def ground_truth(header, recs):
+    """From the world's poses alone: the closest robot pair's and robot-obstacle margin over
+    their tolerance (3-D distances), whether the radio range graph was connected in every
+    epoch, and the largest speed any robot showed between epochs."""
+    D = header["dim"]
+    q = np.array([e["robots"] for e in recs])[:, :, :D]
+    prox = np.array([r["proximity"] for r in header["robots"]])
+    comm = np.array([r["comm_range"] for r in header["robots"]])
+    oprox = np.array([o["proximity"] for o in header["obstacles"]])
+    d = np.linalg.norm(q[:, :, None] - q[:, None], axis=3)
+    iu = np.triu_indices(q.shape[1], 1)
+    gap = float((d[:, iu[0], iu[1]] - np.maximum(prox[iu[0]], prox[iu[1]])).min())
+    o = np.array([e["obstacles"] for e in recs])[:, :, :D]
+    do = np.linalg.norm(q[:, :, None] - o[:, None], axis=3)
+    obs_gap = float((do - np.maximum(prox[:, None], oprox[None])).min())
+    connected = True
+    for k in range(len(recs)):
+        adj = d[k] <= np.minimum(comm[:, None], comm[None])
+        reach = np.linalg.matrix_power(adj.astype(int) + np.eye(len(adj), dtype=int), len(adj))
+        connected &= bool((reach[0] > 0).all())
+    speed = float((np.linalg.norm(np.diff(q, axis=0), axis=2) / header["dt"]).max())
+    return gap, obs_gap, connected, speed
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_the_3d_team_flies_its_formation_through_obstacles_at_different_heights(mode):
+    sc = scenario.loads(_with(FLIGHT, 'mode = "lockstep"', f'mode = "{mode}"'))
+    assert validate(sc).ok
+    logs = inprocess.run(sc)
+    recs = [e.record for e in logs]
+    assert all(r["certified"] for r in recs), [r["k"] for r in recs if not r["certified"]][:5]
+    assert sum(r["contacts"] for r in recs) == 0
+    gap, obs_gap, connected, speed = ground_truth(sc.header(), recs)
+    assert gap > 0 and obs_gap > 0 and connected
+    assert speed <= 1.0 + 1e-4  # the log rounds positions to 1e-6 m
+    z = np.array([r["robots"] for r in recs])[:, :, 2]
+    assert z.max() - z.min() > 3.0  # it climbed: a truly 3-D flight
+    # the obstacles at the team's heights were met: within 1 m of their tolerance
+    assert obs_gap < 1.0
+    last = recs[-1]["progress"]
+    assert last["reached"] and last["shape_error"] < 1e-3
+    start = initial_state(sc)
+    assert start.positions.shape == (8, 3) and make_controller(sc).dim == 3
