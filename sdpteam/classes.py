@@ -515,20 +515,24 @@ def flight(seed: int = 0, n: int = 8, statics: int = 4, movers: int = 3, speed: 
                 text.append(f'[[obstacles]]\nid = "s{k}"\nposition = [{_xyz(c)}]\nproximity = 0.5\n')
                 break
     for k in range(movers):
-        f = rng.uniform(0.3, 0.8)
-        meet = centre + f * route + [0.0, 0.0, rng.uniform(-0.5, 0.5)]
-        d = rng.normal(size=3)
-        d[2] *= 0.5
-        d /= np.linalg.norm(d)
-        t = f * dist + rng.uniform(-2.0, 2.0)  # when the team passes there, at about 1 m/s
-        p0 = meet - d * speed * max(t, 4.0)
-        if p0[2] < 0.5:  # from above rather than out of the ground
-            d[2] = -d[2]
+        for _ in range(100):  # a start clear of the robots' (2.5 m)
+            f = rng.uniform(0.3, 0.8)
+            meet = centre + f * route + [0.0, 0.0, rng.uniform(-0.5, 0.5)]
+            d = rng.normal(size=3)
+            d[2] *= 0.5
+            d /= np.linalg.norm(d)
+            t = f * dist + rng.uniform(-2.0, 2.0)  # when the team passes there, at about 1 m/s
             p0 = meet - d * speed * max(t, 4.0)
-        if k % 3 == 2:
+            if p0[2] < 0.5:  # from above rather than out of the ground
+                d[2] = -d[2]
+                p0 = meet - d * speed * max(t, 4.0)
             ends = [meet + 4.0 * d, meet - 4.0 * d]
             for e in ends:
                 e[2] = max(e[2], 0.5)
+            first = ends[1] if k % 3 == 2 else p0
+            if np.linalg.norm(start - first, axis=1).min() > 2.5:
+                break
+        if k % 3 == 2:
             text.append(f'[[obstacles]]\nid = "m{k}"\nposition = [{_xyz(ends[1])}]\nproximity = 0.4\n'
                         f'motion = "waypoints"\npath = [' + ", ".join(f"[{_xyz(e)}]" for e in ends)
                         + f"]\nspeed = {speed}\nloop = true\n")

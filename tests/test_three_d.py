@@ -390,3 +390,37 @@ def test_the_3d_team_flies_its_formation_through_obstacles_at_different_heights(
     assert last["reached"] and last["shape_error"] < 1e-3
     start = initial_state(sc)
     assert start.positions.shape == (8, 3) and make_controller(sc).dim == 3
+
+
+# ---------------------------------------------------------------------------- orientation_rate
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_formation_turns_at_most_orientation_rate_per_epoch(dim):
+    """The fixed orientation asked for is the team's best-fit yaw turned toward the goal's
+    direction by at most orientation_rate dt, the same on every call of an epoch; with the
+    default (inf) it is the goal's direction at once."""
+    n = 4
+    shape = np.array([[0, 0, 0], [1, 0, 0.5], [0, 1, 0], [1, 1, 0.5]], float)[:, :dim]
+    specs = [RobotSpec(f"r{i}", 1.0, 0.3, 3.0) for i in range(n)]
+    goal = Goal(shape.mean(axis=0) + np.array([-10.0, 0.0, 0.0][:dim]))  # behind: a turn of pi
+    at = shape.copy()  # the shape as written: its best-fit yaw is 0
+    slow = Controller(specs, shape, ControllerParams(orientation="toward_goal", orientation_rate=0.5),
+                      0.1, goal=goal, dim=dim)
+    first = slow.orientation_at(at)
+    assert math.isclose(abs(first), 0.05, rel_tol=1e-9)  # 0.5 rad/s x 0.1 s toward pi
+    assert slow.orientation_at(at) == first  # a function of the positions: calls agree
+    turned = at @ np.array([[math.cos(0.3), math.sin(0.3), 0], [-math.sin(0.3), math.cos(0.3), 0],
+                            [0, 0, 1]])[:dim, :dim]  # the team already turned by 0.3 rad
+    assert math.isclose(slow.orientation_at(turned), 0.35, rel_tol=1e-9)
+    fast = Controller(specs, shape, ControllerParams(orientation="toward_goal"), 0.1, goal=goal, dim=dim)
+    assert math.isclose(abs(fast.orientation_at(at)), math.pi)
+    with pytest.raises(InvalidInput, match="orientation_rate"):
+        ControllerParams(orientation_rate=0.0)
+
+
+def test_a_3d_scenario_turns_at_the_3d_default_rate_unless_told():
+    from sdpteam.scenario import THREE_D_TURN_RATE
+    assert scenario.loads(FLIGHT).controller_params().orientation_rate == THREE_D_TURN_RATE
+    told = scenario.loads(_with(FLIGHT, "[controller]\n", "[controller]\norientation_rate = 2.0\n"))
+    assert told.controller_params().orientation_rate == 2.0
+    assert math.isinf(scenario.load("paper_formation").controller_params().orientation_rate)

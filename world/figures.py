@@ -342,6 +342,10 @@ def _draw_trajectories(ax: Axes, header: Mapping[str, Any],
         handles.append(Line2D([], [], marker="*", ls="none", ms=10, color="gold",
                               markeredgecolor="k", label="goal"))
 
+    floor = header.get("floor")
+    if floor is not None and view == SIDE:  # the ground (the robots' centres stay p/2 above it)
+        ax.axhspan(float(floor) - 0.5, float(floor), color="tab:brown", alpha=0.2, lw=0, zorder=0)
+        ax.axhline(float(floor), color="tab:brown", lw=1.2, zorder=1)
     ax.set_aspect("equal", adjustable="datalim")
     ax.autoscale_view()
     ax.margins(0.05)
@@ -361,12 +365,6 @@ def _draw_trajectories(ax: Axes, header: Mapping[str, Any],
             ax.set_aspect("equal", adjustable="box")  # the limits are kept, the box follows
             ax.set_xlim(max(x0, lo[0]), min(x1, hi[0]))
             ax.set_ylim(max(y0, lo[1]), min(y1, hi[1]))
-    floor = header.get("floor")
-    if floor is not None and view == SIDE:  # the ground: the robots' centres stay p/2 above it
-        y0, _ = ax.get_ylim()
-        ax.axhspan(min(y0, float(floor) - 0.5), float(floor), color="tab:brown", alpha=0.15, lw=0, zorder=0)
-        ax.axhline(float(floor), color="tab:brown", lw=1.2, zorder=1)
-        ax.set_ylim(bottom=float(floor) - 0.5)
     ax.set_xlabel(view.labels[0])
     ax.set_ylabel(view.labels[1])
     ax.grid(True, lw=0.3, alpha=0.5)
