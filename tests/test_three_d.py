@@ -424,3 +424,31 @@ def test_a_3d_scenario_turns_at_the_3d_default_rate_unless_told():
     told = scenario.loads(_with(FLIGHT, "[controller]\n", "[controller]\norientation_rate = 2.0\n"))
     assert told.controller_params().orientation_rate == 2.0
     assert math.isinf(scenario.load("paper_formation").controller_params().orientation_rate)
+
+
+def test_the_ros2_bag_of_a_3d_run_holds_the_heights(tmp_path):
+    """export_rosbag2 of a 3-D run: every robot and obstacle pose at its recorded (x, y, z),
+    the robot's heading (the last column of its row) as the yaw."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from sdpteam.world.record import read_run
+    from sdpteam.world.rosbag import export_rosbag2
+    from .test_recording import _run_dir
+    d = _run_dir(tmp_path, "flight_3d", 12)
+    header, epochs = read_run(d)
+    assert header["dim"] == 3
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    got: dict[str, list] = {}
+    with Reader(export_rosbag2(d)) as r:
+        for c, _, raw in r.messages():
+            got.setdefault(c.topic, []).append(ts.deserialize_cdr(raw, c.msgtype))
+    heights = []
+    for e, rob, obs in zip(epochs, got["/robots"], got["/obstacles"], strict=True):
+        for pose, q in zip(rob.poses, e["robots"], strict=True):
+            assert (pose.position.x, pose.position.y, pose.position.z) == pytest.approx(tuple(q[:3]))
+            assert 2 * math.atan2(pose.orientation.z, pose.orientation.w) == pytest.approx(q[3], abs=1e-9)
+            heights.append(pose.position.z)
+        for pose, o in zip(obs.poses, e["obstacles"], strict=True):
+            assert (pose.position.x, pose.position.y, pose.position.z) == pytest.approx(tuple(o))
+    assert min(heights) >= 0.9 and max(heights) > 1.9  # the two layers' heights, not z = 0

@@ -8,6 +8,8 @@ Topics, one message per epoch, stamped (and logged) at the epoch's simulated tim
 - ``/robots`` (``geometry_msgs/msg/PoseArray``): each robot's position, its heading as a yaw
   quaternion, in the header's robot order;
 - ``/obstacles`` and ``/targets`` (``geometry_msgs/msg/PoseArray``): positions;
+
+A planar run's positions are at z = 0; a 3-D run's (header ``dim`` 3) at their heights.
 - ``/certificates`` (``std_msgs/msg/String``): the JSON of world.recording.series (status,
   certified, Fiedler values, thresholds and margins, solve time, contacts).
 """
@@ -42,11 +44,14 @@ def export_rosbag2(dir: str | Path, path: str | Path | None = None) -> Path:
     PoseArray, Pose = T["geometry_msgs/msg/PoseArray"], T["geometry_msgs/msg/Pose"]
     Point, Quaternion, String = T["geometry_msgs/msg/Point"], T["geometry_msgs/msg/Quaternion"], T["std_msgs/msg/String"]
 
+    D = int(header.get("dim") or 2)  # a robot's row is (*position, heading)
+
     def poses(rows, with_heading: bool) -> list:
         out = []
         for r in rows or []:
-            yaw = float(r[2]) if with_heading and len(r) > 2 and r[2] is not None else 0.0
-            out.append(Pose(position=Point(x=float(r[0]), y=float(r[1]), z=0.0),
+            yaw = float(r[D]) if with_heading and len(r) > D and r[D] is not None else 0.0
+            z = float(r[2]) if D == 3 else 0.0
+            out.append(Pose(position=Point(x=float(r[0]), y=float(r[1]), z=z),
                             orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))))
         return out
 
