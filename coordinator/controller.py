@@ -515,7 +515,7 @@ class Controller:
                          self.latency, dt, self._nvar(heads), self.hold_robust,
                          floor=team.floor)
         soft = standoff(team.ids, team.proximity, start, team.max_speed * dt, obstacles,  # pragma: no mutate (the step only pre-filters pairs; a larger one adds rows no step can reach)
-                        self.latency, dt, self._nvar(heads), p.standoff_time) if p.standoff_gain > 0 else None
+                        self.latency, dt, self._nvar(heads), p.standoff_time, team.floor) if p.standoff_gain > 0 else None
         aiming = (aim(team.ids, start, heads, team.fov, team.max_speed, team.max_turn, tc, trad,
                       targets.ids, p.coverage_offset_range, p.coverage_offset_angle, 3 * team.n)
                   if p.aim_gain > 0 and heads is not None else None)
@@ -1164,6 +1164,11 @@ class Controller:
                         yield dq
         rng = np.random.default_rng(seed)
         while True:
+            if D == 2:
+                a = rng.uniform(0, 2 * np.pi, n)
+                r = radius * np.sqrt(rng.uniform(0, 1, n))
+                yield np.column_stack([r * np.cos(a), r * np.sin(a)])
+                continue
             # uniform in each robot's ball: a uniform direction, a radius of density ~ r^(D-1)
             u = rng.standard_normal((n, D))
             u /= np.maximum(np.sqrt((u * u).sum(axis=1)), 1e-300)[:, None]

@@ -152,11 +152,18 @@ class CoordinatorCore:
         (not newer than the one held), 'early' (of the tick after the one the world
         announced: held, one per robot, until it is announced; messages on different keys
         may overtake each other), 'ahead' (of the tick the world announced, by more), 'time'
-        (its time is not its tick's), 'implausible' (its pose is farther from the robot's last
-        report than it can drive: the robot is then lost, see :meth:`_distrust`; or its pose,
-        drive or sensed objects are not of the team's dimension)."""
+        (its time is not its tick's), 'dimension' (its pose, drive or sensed objects are not of
+        the team's dimension: dropped, the robot keeps its last report), 'implausible' (its
+        pose is farther from the robot's last report than it can drive: the robot is then
+        lost, see :meth:`_distrust`)."""
         if abs(rep.t - rep.tick * self.scenario.dt) > 1e-6 * max(1.0, rep.t):  # pragma: no mutate (> vs >= at the tolerance)
             return "time"
+        D = self.scenario.dim
+        if len(rep.pose) != D + 1 or len(rep.drive_velocity) != D or any(
+                len(s.position) != D or len(s.velocity) != D for s in rep.obstacles + rep.targets):
+            self.implausible = (f"{rep.robot} reported a pose, drive or sensed object of other than "
+                                f"{D} coordinates in a {D}-D team (pose {len(rep.pose) - 1} + heading)")
+            return "dimension"
         if self.world_tick is not None and rep.tick > self.world_tick:
             if rep.tick > self.world_tick + 1:
                 return "ahead"
@@ -179,14 +186,10 @@ class CoordinatorCore:
     def _implausible(self, rep: Reported, old: Reported | None) -> str | None:
         """Why ``rep``'s pose cannot follow ``old``'s (None if it can): no robot moves faster
         than its max_speed (the world executes nothing beyond it), whatever its agent says."""
-        D = self.scenario.dim
-        if len(rep.pose) != D + 1 or len(rep.drive_velocity) != D or any(
-                len(s.position) != D for s in rep.obstacles + rep.targets):
-            return (f"{rep.robot} reported a pose, drive or sensed object of other than {D} "
-                    f"coordinates in a {D}-D team (pose {len(rep.pose) - 1} + heading)")
         if old is None:
             return None
         v = self._max_speed[rep.robot]
+        D = self.scenario.dim
         moved = math.dist(rep.pose[:D], old.pose[:D])
         elapsed = max(rep.t - old.t, 0.0)  # a second report of the same tick must agree
         if moved > v * elapsed * (1 + 1e-6) + 1e-6:  # pragma: no mutate (a 1e-6 rounding allowance)

@@ -197,8 +197,8 @@ def main(config: zenoh.Config, scenario: Scenario, prefix: str = keys.DEFAULT_PR
             clock.observe(rep.t, now)
             if not realtime and rep.tick == core.epoch:  # lockstep: the world said the solved tick again
                 repeat.set()
-        if why == "implausible":
-            inbox.drop("report implausible", key, core.implausible)
+        if why in ("implausible", "dimension"):
+            inbox.drop(f"report {why}", key, core.implausible)
         elif why in ("ahead", "time"):
             inbox.drop(f"report {why}", key, f"{rep.robot}: tick {rep.tick} at t={rep.t:.6g} s "
                        f"({'ahead of the world tick ' + str(core.world_tick) if why == 'ahead' else 'not its tick time'})")

@@ -43,6 +43,25 @@ def _directions(rel: np.ndarray, d: np.ndarray, salt: np.ndarray) -> np.ndarray:
     return np.where((d > 1e-12)[:, None], rel / safe, fixed)  # pragma: no mutate (> vs >= at a 1e-12 guard)
 
 
+def floor_normals(nv: np.ndarray, height: np.ndarray, d: np.ndarray, salt: np.ndarray) -> np.ndarray:
+    """Robot-obstacle row normals (k, 3) with their downward part removed for the rows whose
+    robot is nearer its floor tolerance (``height``, m) than the obstacle (``d``, m): a row
+    along the line of centres from a mover above would push the robot straight down, where
+    the floor stops it, trapped under the mover. Any unit normal gives a valid row; a
+    vertical one becomes a fixed horizontal direction of its own (the golden angle)."""
+    bend = (nv[:, 2] < 0) & (height < d)
+    if not bend.any():
+        return nv
+    out = nv.copy()
+    out[bend, 2] = 0.0
+    flat = np.sqrt((out[bend, :2] ** 2).sum(axis=1))
+    angle = 2.399963229728653 * salt[bend]  # pragma: no mutate (any angle gives a valid row)
+    horizontal = np.column_stack([np.cos(angle), np.sin(angle), np.zeros(int(bend.sum()))])
+    safe = np.where(flat > 1e-9, flat, 1.0)[:, None]  # pragma: no mutate (replaced where flat <= 1e-9)
+    out[bend] = np.where((flat > 1e-9)[:, None], out[bend] / safe, horizontal)
+    return out
+
+
 class _Rows:
     """Accumulates half-plane rows n . (sum of sign * dq_robot) >= need, in CSR form (each
     row's robots are distinct, so no entry repeats)."""
@@ -121,6 +140,7 @@ class Separation:
     obstacle: np.ndarray | None = None  # (k,) bool: the row is a robot-obstacle pair's
     robots: np.ndarray | None = None
     robots_inside: bool = False
+    floor: np.ndarray | None = None  # (k,) bool: the row is a robot's floor row
 
     def __len__(self) -> int:
         return len(self.h)
@@ -128,6 +148,16 @@ class Separation:
     @property
     def obstacle_rows(self) -> np.ndarray:
         return np.zeros(len(self.h), bool) if self.obstacle is None else self.obstacle
+
+    def margin_rows(self, obstacles_only: bool) -> np.ndarray:
+        """The rows (indices) whose margin the safety program maximizes: every row, or the
+        robot-obstacle rows only, but never a floor row. The floor is a hard limit: traded
+        against a mover's reach ball in one margin, a robot pressed by a mover from above
+        was driven into the ground."""
+        rows = self.obstacle_rows if obstacles_only else np.ones(len(self.h), bool)
+        if self.floor is not None:
+            rows = rows & ~self.floor
+        return np.flatnonzero(rows)
 
 
 def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
@@ -138,7 +168,10 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     step (robots within ``step_radius`` of ``start``), plus those within ``horizon`` metres
     more. obstacles: coordinator.model.Obstacles as observed. floor (3-D teams): the ground's
     height; each robot within reach of it gets the row z_i + dz_i >= floor + p_i / 2 (label
-    'r0-floor'; a straight step above it at both ends is above it throughout)."""
+    'r0-floor'; a straight step above it at both ends is above it throughout). A robot
+    already below that rises as far as it must, at most nine tenths of its step. And a
+    robot nearer the floor than an obstacle gets that obstacle's row with its normal's
+    downward part removed (floor_normals): escaping down would end at the floor."""
     n = start.shape[0]  # pragma: no mutate (shape[1] is 2: only n < 2 differs, and has no robot pair)
     out = _Rows(nvar, start.shape[1])
     inside: list[tuple[str, float]] = []
@@ -187,9 +220,12 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
             for a, b, mm in zip(i[m0 < 0], k[m0 < 0], m0[m0 < 0]):
                 inside.append((f"{ids[a]}-{obstacles.ids[b]}", float(mm)))
             nv = _directions(rel, d, i + k)
+            if floor is not None:
+                nv = floor_normals(nv, start[i, 2] - floor - 0.5 * proximity[i], d, i + k)
             # n . (start + dq - centre_end) >= p + radius_end
             need = p + rad_end[k] + TIGHTEN - (nv * (start[i] - centre_end[k])).sum(axis=1)
             out.add(nv, need, [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)], (i, 1.0))
+    floor_from = out.count  # the floor rows come last
     if floor is not None and n:
         height = start[:, 2] - floor - 0.5 * proximity
         i = np.flatnonzero(height < step_radius + horizon + 1e-9)
@@ -198,19 +234,24 @@ def separation(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
         if len(i):
             up = np.zeros((len(i), start.shape[1]))
             up[:, 2] = 1.0
-            out.add(up, TIGHTEN - height[i], [f"{ids[a]}-floor" for a in i], (i, 1.0))
+            need = np.minimum(TIGHTEN - height[i], 0.9 * step_radius[i])
+            out.add(up, need, [f"{ids[a]}-floor" for a in i], (i, 1.0))
     if not out.count:  # (no row, so no pair inside either)
         return empty(nvar)
     G, hh, robots = out.matrix()
     is_obstacle = np.zeros(out.count, bool)
     is_obstacle[robot_rows:] = True
+    is_floor = None
+    if floor is not None:
+        is_floor = np.zeros(out.count, bool)
+        is_floor[floor_from:] = True
     return Separation(G, hh, tuple(out.labels), tuple(sorted(set(inside), key=lambda x: x[1])),
-                      is_obstacle, robots, robots_inside)
+                      is_obstacle, robots, robots_inside, is_floor)
 
 
 def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
              step_radius: np.ndarray, obstacles, lead: float, dt: float, nvar: int,
-             time: float) -> Separation:
+             time: float, floor: float | None = None) -> Separation:
     """Soft rows that keep robots off where moving obstacles can be over the next ``time``
     seconds after the window (a horizon T = lead + dt + time). For each moving obstacle the
     smaller of its two reachable discs at T is used (coordinator.reach): the speed disc
@@ -225,7 +266,8 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     the team gives way to a mover while it still can, instead of letting it come to the edge
     of its tolerance, where a mover that follows a robot, or movers on two sides, could
     corner it. A planning aid only: the hard rows of :func:`separation` and the exact checks
-    are the certificate."""
+    are the certificate. floor (3-D teams): near it the normals do not point down
+    (floor_normals), so a mover from above pushes robots aside, not into the ground."""
     n = start.shape[0]  # pragma: no mutate (shape[1] is 2: only n = 0 differs, and finds no pair)
     if not len(obstacles):
         return empty(nvar)
@@ -266,6 +308,8 @@ def standoff(ids: tuple[str, ...], proximity: np.ndarray, start: np.ndarray,
     if not len(i):
         return empty(nvar)
     nv = _directions(rel, d, i + k)
+    if floor is not None:
+        nv = floor_normals(nv, start[i, 2] - floor - 0.5 * proximity[i], d, i + k)
     out = _Rows(nvar, start.shape[1])
     names = [f"{ids[a]}-{obstacles.ids[b]}" for a, b in zip(i, k)]
     for c, r in ends:

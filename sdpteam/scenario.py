@@ -729,6 +729,11 @@ def _build(data: dict, source: str) -> Scenario:
             raise ScenarioError(f"[world].floor: robot {low[0].id} starts at z = {low[0].position[2]:g} m, "
                                 f"below the floor {floor:g} m plus half its proximity "
                                 f"({low[0].proximity / 2:g} m)")
+        top = max(r.proximity for r in robots) / 2
+        if goal is not None and goal.waypoint is not None and goal.waypoint[2] < floor + top:
+            raise ScenarioError(f"[goal].waypoint: z = {goal.waypoint[2]:g} m is below the floor "
+                                f"{floor:g} m plus half the largest proximity ({top:g} m): the team "
+                                "could never arrive")
     wc = WorldConfig(subs, mode, _num(world.get("audit_margin", 1e-6), "[world].audit_margin",
                                       nonneg=True, kind="distance"), latency, late, floor)
     agent = data.get("agent", {})

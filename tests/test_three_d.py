@@ -178,9 +178,15 @@ def test_3d_separation_rows_imply_the_swept_clearance():
                       [0, 0.42, 0.42]], float) + rng.normal(size=(n, 3)) * 0.01
     obs = Obstacles(("o0", "o1", "o2"), [[0.42, 0.45, 0.0], [0.45, 0.42, 0.45], [-0.4, 0.2, 0.25]],
                     rng.normal(size=(m, 3)) * 0.2, [0.3] * m, max_accel=[0.0, 2.0, np.inf])
-    sep = separation(team.ids, team.proximity, start, team.max_speed * dt, obs, lead, dt, 3 * n)
+    # a floor just below the lower layer: its robots are within a step of it
+    floor = float(start[:3, 2].min()) - 0.15 - 0.05
+    team = TeamArrays(tuple(specs), floor)
+    sep = separation(team.ids, team.proximity, start, team.max_speed * dt, obs, lead, dt, 3 * n,
+                     floor=floor)
     assert len(sep) and sep.G.shape[1] == 3 * n and not sep.inside
-    kept = 0
+    assert {lab for lab in sep.labels if lab.endswith("-floor")} == {"r0-floor", "r1-floor", "r2-floor"}
+    assert sep.floor.sum() == 3 and not sep.floor[sep.margin_rows(True)].any()
+    kept = low = 0
     for _ in range(3000):
         dq = rng.normal(size=(n, 3))
         dq *= (rng.uniform(0, 1, n) * dt / np.linalg.norm(dq, axis=1))[:, None]
@@ -188,7 +194,9 @@ def test_3d_separation_rows_imply_the_swept_clearance():
             kept += 1
             c = swept_certificates(team, start, start + dq, obs, lead, dt)["clearance"]
             assert c.value >= -1e-6
-    assert kept >= 5
+        elif (team.floor_margin(start + dq) < 0).any():
+            low += 1  # a step into the floor is never among those the rows allow
+    assert kept >= 5 and low > 0
 
 
 # ---------------------------------------------------------------------------- controller
@@ -231,19 +239,25 @@ def test_a_3d_controller_refuses_input_of_the_other_dimension_naming_it():
                    ControllerParams(), 0.1, dim=3)
 
 
+@pytest.mark.parametrize("accel", ["0.0", "2.0", "inf"])
 @pytest.mark.parametrize("mode", ["lockstep", "realtime"])
-def test_an_obstacle_dropping_onto_hovering_robots_is_escaped_above_the_floor(mode):
+def test_an_obstacle_dropping_onto_hovering_robots_is_escaped_above_the_floor(mode, accel):
     """Two robots hold at their goal, one above the other; an obstacle falls onto them from
-    straight above at 0.8 m/s. They cannot outrun it downward: the floor is 1 m below. They
-    must leave sideways (a planar controller would not see it coming), every epoch
-    certified, and the ground truth keeps them apart from it and above the floor."""
+    straight above at 0.8 m/s, declaring it may accelerate at up to ``accel`` (inf: it may
+    turn at once, so its reach is a ball growing at its speed). They cannot outrun it
+    downward: the floor is 1 m below. They must leave sideways (a planar controller would
+    not see it coming), every epoch certified, and the ground truth keeps them apart from it
+    and above the floor. (With no acceleration bound the rows along the line of centres
+    pushed the lower robot straight down onto the floor, and the safety program then traded
+    the floor against the mover: 608 contacts, the robots 2.9 m under ground.)"""
     text = _with(SMALL, 'waypoint = [3.0, 0.0, 2.0]', 'waypoint = [0.0, 0.0, 1.5]')
-    text += """
+    text += f"""
 [[obstacles]]
 id = "drop"
 position = [0.0, 0.0, 5.5]
 motion = "constant"
 velocity = [0.0, 0.0, -0.8]
+max_accel = {accel}
 proximity = 0.5
 """
     sc = scenario.loads(_with(text, 'mode = "lockstep"', f'mode = "{mode}"'))
@@ -256,14 +270,28 @@ proximity = 0.5
     assert (q[:, :, 2] >= 0.15 - 1e-6).all()  # above the floor plus p / 2, all along
     # it fell past the robots' heights and into the floor's level: they stepped aside
     assert o[-1, 2] < q[:, :, 2].min() and np.linalg.norm(q[-1, :, :2], axis=1).max() > 0.5
-    if mode == "lockstep":  # without the floor the same team flees downward, through it
+    if mode == "lockstep" and accel == "0.0":  # without the floor the team flees down, through it
         free = scenario.loads(_with(text, "floor = 0.0\n", ""))
         z = np.array([e.record["robots"] for e in inprocess.run(free, 100)])[:, :, 2]
         assert z.min() < 0.0
 
 
+def test_a_robot_inside_its_floor_tolerance_rises_even_under_a_mover():
+    """A robot found below floor + p/2 (pushed there: no plan puts it there) is recovered
+    upward, by as much as it must within nine tenths of its step, a mover above it or not."""
+    specs = [RobotSpec("a", 1.0, 0.3, 3.0)]
+    ctrl = Controller(specs, None, ControllerParams(), 0.1, dim=3, floor=0.0)
+    for obstacles in (None, Obstacles(("o",), [[0.0, 0.0, 1.2]], [[0.0, 0.0, -0.5]], [0.5],
+                                      max_accel=[np.inf])):
+        res = ctrl.step(TeamState(np.array([[0.0, 0.0, 0.05]])), obstacles)
+        assert res.status == "recovering" and any(lab == "a-floor" for lab, _ in res.inside)
+        assert res.positions[0, 2] >= 0.05 + 0.09 - 1e-6, res.positions
+
+
 def test_the_floor_is_validated_and_audited():
     sc = scenario.loads(SMALL)
+    with pytest.raises(ScenarioError, match=r"\[goal\]\.waypoint: z = 0.1 m is below the floor"):
+        scenario.loads(_with(SMALL, "waypoint = [3.0, 0.0, 2.0]", "waypoint = [3.0, 0.0, 0.1]"))
     assert sc.world.floor == 0.0 and sc.header()["floor"] == 0.0
     with pytest.raises(ScenarioError, match=r"robot a starts at z = 0.1 m, below the floor 0 m"):
         scenario.loads(_with(SMALL, "position = [0.0, 0.0, 1.0]", "position = [0.0, 0.0, 0.1]"))
@@ -299,7 +327,10 @@ proximity = 0.3
     win = w.schedule(0, Window(0, 0.0, 0.1, (0.0, 0.6, 0.8 * 2), 0.0, "command"))
     assert win.reason == "limit" and math.isclose(np.linalg.norm(win.velocity), 1.0)
     w.advance(0.1)
-    assert np.allclose(w.positions[0], [0.0, 0.06 / math.hypot(0.6, 1.6) * 1.0 / 0.6 * 0.6, 1.0 + 0.1 * 1.6 / math.hypot(0.6, 1.6)])
+    assert np.allclose(w.positions[0], [0.0, 0.1 * 0.6 / math.hypot(0.6, 1.6), 1.0 + 0.1 * 1.6 / math.hypot(0.6, 1.6)])
+    # a huge (finite) velocity is clipped along its direction, not lost to an overflow
+    big = w.schedule(1, Window(1, 0.1, 0.2, (1e200, 0.0, 1e200), 0.0, "command"))
+    assert np.allclose(big.velocity, [math.sqrt(0.5), 0.0, math.sqrt(0.5)])
     obs, _ = w.sense(1)
     assert obs and np.allclose(obs[0].position, np.array([2.0, 0.0, 4.0]) - w.positions[1])
     with pytest.raises(InvalidInput, match="robot a: a velocity of 2 components for a 3-D world"):
@@ -320,14 +351,22 @@ def test_a_3d_agent_refuses_a_planar_command_and_holds_in_3d():
     assert stop.velocity == (0.0, 0.0, 0.0)
 
 
-def test_the_coordinator_refuses_a_report_of_the_other_dimension():
+def test_the_coordinator_drops_a_report_of_the_other_dimension_and_keeps_the_robot():
+    """Before and after a good report: the report is dropped ('dimension'), the robot is not
+    lost for it, and its last good report stays; a planar team alike."""
     sc = scenario.loads(SMALL)
     core = CoordinatorCore(sc)
     flat = Reported("a", 1, 0, 0.0, (0.0, 0.0, 0.0), (), (), -1, (0.0, 0.0))
-    assert core.offer(flat) == "implausible" and "a" not in core.reports
+    assert core.offer(flat) == "dimension" and "a" not in core.reports
     assert "3-D team" in core.implausible
     good = Reported("a", 2, 0, 0.0, (0.0, 0.0, 1.0, 0.0), (), (), -1, (0.0, 0.0, 0.0))
     assert core.offer(good) is None
+    again = Reported("a", 3, 0, 0.0, (0.0, 0.0, 0.0), (), (), -1, (0.0, 0.0))
+    assert core.offer(again) == "dimension" and core.reports["a"] == good and not core.lost
+    planar = CoordinatorCore(scenario.load("paper_formation"))
+    assert planar.offer(Reported("r0", 1, 0, 0.0, (0.0, 0.0, 0.0), (), (), -1, (0.0, 0.0))) is None
+    assert planar.offer(Reported("r0", 2, 0, 0.0, (0.0, 0.0, 1.0, 0.0), (), (), -1, (0.0, 0.0, 0.0))) == "dimension"
+    assert not planar.lost
 
 
 def test_the_summary_measures_3d_distances_and_connectivity():
@@ -452,3 +491,49 @@ def test_the_ros2_bag_of_a_3d_run_holds_the_heights(tmp_path):
         for pose, o in zip(obs.poses, e["obstacles"], strict=True):
             assert (pose.position.x, pose.position.y, pose.position.z) == pytest.approx(tuple(o))
     assert min(heights) >= 0.9 and max(heights) > 1.9  # the two layers' heights, not z = 0
+
+
+@pytest.mark.parametrize("phase", ["before_report", "before_command", "after_command"])
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_3d_robot_lost_mid_flight_is_kept_clear_of_in_space(mode, phase):
+    """flight_3d with robot a5 (upper layer) lost at epoch 70 in each phase of the epoch: it
+    holds where its drive leaves it (a static ball over every place it can stop at), the rest
+    fly on; the ground truth, at every substep, keeps every pair apart and above the floor."""
+    sc = scenario.loads(_with(FLIGHT, 'mode = "lockstep"', f'mode = "{mode}"'))
+    logs = inprocess.run(sc, 160, faults=[inprocess.Fault("a5", 70, phase)], keep_substeps=True)
+    assert sum(e.record["contacts"] for e in logs) == 0
+    prox = np.array([r.proximity for r in sc.robots])
+    oprox = np.array([o.proximity for o in sc.obstacles])
+    iu = np.triu_indices(len(prox), 1)
+    for e in logs:
+        for robots, obstacles, _ in e.substep_truth:
+            q, o = np.asarray(robots)[:, :3], np.asarray(obstacles)[:, :3]
+            d = np.linalg.norm(q[:, None] - q[None], axis=2)[iu]
+            assert (d >= np.maximum(prox[iu[0]], prox[iu[1]]) - 1e-9).all(), e.k
+            do = np.linalg.norm(q[:, None] - o[None], axis=2)
+            assert (do >= np.maximum(prox[:, None], oprox[None]) - 1e-9).all(), e.k
+            assert (q[:, 2] >= sc.world.floor + prox / 2 - 1e-9).all(), e.k
+    after = [e.record for e in logs[71:]]
+    assert np.mean([r["certified"] for r in after]) >= 0.9
+    # once its drive's contingency has run out (late_windows windows in real time) it is
+    # lost, and stays where it stopped
+    gone = after[sc.late_windows + 2:]
+    assert all(r["applied"][sc.robot_ids.index("a5")] == "lost" for r in gone)
+    held = np.array([r["robots"][sc.robot_ids.index("a5")][:3] for r in gone])
+    assert np.ptp(held, axis=0).max() < 1e-9
+
+
+def test_contingencies_with_a_floor_count_its_height():
+    """hold_clearance and extension_clearance (a late command's contingency) of robots above
+    a floor: holding above it is clear; continuing a descent for more windows is clear only
+    while the path stays above floor + p/2."""
+    from sdpteam.coordinator.certificates import extension_clearance, hold_clearance
+    team = TeamArrays((RobotSpec("a", 1.0, 0.3, 3.0), RobotSpec("b", 1.0, 0.3, 3.0)), floor=0.0)
+    none = Obstacles(positions=np.zeros((0, 3)))
+    start = np.array([[0.0, 0.0, 0.5], [5.0, 0.0, 0.3]])
+    assert np.allclose(hold_clearance(team, start, none, 0.0, 0.1), [0.35, 0.15])
+    end = start + [[0.0, 0.0, -0.1], [0.0, 0.0, 0.0]]  # a descends 0.1 m per window
+    one = extension_clearance(team, start, end, none, 0.0, 0.1, 1)
+    three = extension_clearance(team, start, end, none, 0.0, 0.1, 3)
+    assert math.isclose(one[0], 0.5 - 0.2 - 0.15) and math.isclose(three[0], 0.5 - 0.4 - 0.15)
+    assert extension_clearance(team, start, end, none, 0.0, 0.1, 4)[0] < 0  # below it by then

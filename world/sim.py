@@ -207,7 +207,7 @@ class World:
         vel = np.array(window.velocity, float)
         w = window.turn_rate
         reason = window.reason
-        speed = float(np.sqrt(vel @ vel))
+        speed = math.hypot(*vel)  # (no overflow for a huge finite velocity)
         # a unicycle's window gives its controlled point's velocity, within the speed its
         # wheels can give that point in every direction; its turn rate follows from it
         top, turn = ((self.point_speed[i], 0.0) if self.unicycle[i]

@@ -289,9 +289,7 @@ def _base(prog: EpochProgram, B: Builder) -> dict:
         gr, gc, gv = triplets(sep.G)
         r, c, v = [gr], [gc], [-gv]
         if prog.maximize_margin:
-            k = len(sep)
-            rows_s = (np.flatnonzero(sep.obstacle_rows) if prog.margin_obstacles_only
-                      else np.arange(k))
+            rows_s = sep.margin_rows(prog.margin_obstacles_only)
             r.append(rows_s)
             c.append(np.full(len(rows_s), out["s"]))
             v.append(np.ones(len(rows_s)))

@@ -68,8 +68,8 @@ class CvxpyDense:
         if sep is not None and len(sep):
             lhs = sep.G @ x
             if margin is not None:
-                mask = (sep.obstacle_rows if prog.margin_obstacles_only
-                        else np.ones(len(sep), bool)).astype(float)
+                mask = np.zeros(len(sep))
+                mask[sep.margin_rows(prog.margin_obstacles_only)] = 1.0
                 lhs = lhs - margin * mask
             cons.append(lhs >= sep.h)
         slack = {}
