@@ -19,6 +19,8 @@ import time
 
 import numpy as np
 
+from sweep_unicycles import margins as pair_margins  # (beside this script)
+
 from sdpteam import classes, inprocess, scenario
 from sdpteam.classes import seed_range
 from sdpteam.coordinator import validate
@@ -28,20 +30,14 @@ def margins(sc, records) -> tuple[float, float, float, bool]:
     """From the recorded positions (m): the smallest robot-pair and robot-obstacle distance
     less their tolerance, the lowest height above floor + p / 2, and whether the range graph
     was connected in every epoch."""
+    rr, ro = pair_margins(sc, records)
     p_r = np.array([r.proximity for r in sc.robots])
-    p_o = np.array([o.proximity for o in sc.obstacles])
     comm = np.array([r.comm_range for r in sc.robots])
-    iu = np.triu_indices(len(p_r), 1)
-    rr = ro = fl = np.inf
+    fl = np.inf
     connected = True
     for e in records:
         q = np.array(e["robots"])[:, :3]
         d = np.linalg.norm(q[:, None] - q[None], axis=2)
-        rr = min(rr, float((d[iu] - np.maximum(p_r[:, None], p_r[None])[iu]).min(initial=np.inf)))
-        if len(p_o):
-            o = np.array(e["obstacles"]).reshape(-1, 3)
-            do = np.linalg.norm(q[:, None] - o[None], axis=2)
-            ro = min(ro, float((do - np.maximum(p_r[:, None], p_o[None])).min()))
         if sc.world.floor is not None:
             fl = min(fl, float((q[:, 2] - sc.world.floor - p_r / 2).min()))
         adj = (d <= np.minimum(comm[:, None], comm[None])).astype(int)

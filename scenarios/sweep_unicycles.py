@@ -35,17 +35,19 @@ def unicycles(text: str, offset: float, turn: float) -> str:
 
 def margins(sc, records) -> tuple[float, float]:
     """The smallest distance between axle centres less their tolerance, and between an axle
-    and an obstacle less theirs, over the epochs (m)."""
+    and an obstacle less theirs, over the epochs (m), in the team's dimension (also used by
+    scenarios/sweep_3d.py)."""
+    D = sc.dim
     p_r = np.array([r.proximity for r in sc.robots])
     p_o = np.array([o.proximity for o in sc.obstacles])
     iu = np.triu_indices(len(p_r), 1)
     rr = ro = np.inf
     for e in records:
-        q = np.array(e["robots"])[:, :2]
+        q = np.array(e["robots"])[:, :D]
         d = np.linalg.norm(q[:, None] - q[None], axis=2)
         rr = min(rr, float((d[iu] - np.maximum(p_r[:, None], p_r[None])[iu]).min(initial=np.inf)))
         if len(p_o):
-            o = np.array(e["obstacles"]).reshape(-1, 2)
+            o = np.array(e["obstacles"]).reshape(-1, D)
             do = np.linalg.norm(q[:, None] - o[None], axis=2)
             ro = min(ro, float((do - np.maximum(p_r[:, None], p_o[None])).min()))
     return rr, ro

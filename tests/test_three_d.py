@@ -537,3 +537,21 @@ def test_contingencies_with_a_floor_count_its_height():
     three = extension_clearance(team, start, end, none, 0.0, 0.1, 3)
     assert math.isclose(one[0], 0.5 - 0.2 - 0.15) and math.isclose(three[0], 0.5 - 0.4 - 0.15)
     assert extension_clearance(team, start, end, none, 0.0, 0.1, 4)[0] < 0  # below it by then
+
+
+def test_the_3d_sweep_script_runs_a_flight_from_ground_truth():
+    """scenarios/sweep_3d.py (the measurements of docs/three-d.md): one instance, its row
+    with the ground-truth margins (pairs, obstacles, floor) and connectivity."""
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+    repo = Path(__file__).resolve().parent.parent
+    r = subprocess.run([sys.executable, "scenarios/sweep_3d.py", "--seeds", "1", "--modes", "lockstep"],
+                       capture_output=True, text=True, timeout=300, cwd=repo)
+    assert r.returncode == 0, r.stderr[-2000:]
+    m = re.fullmatch(r"lockstep flight\(seed=1, n=8\): certified (\d+)/300, contacts (\d+), margins ([-\d.]+) / "
+                     r"([-\d.]+) / ([-\d.]+) m, connected (\w+), (\w+) \(.*\n", r.stdout)
+    assert m, r.stdout
+    assert int(m.group(1)) == 300 and m.group(2) == "0" and m.group(6) == "True" and m.group(7) == "reached"
+    assert min(float(m.group(k)) for k in (3, 4, 5)) >= 0
