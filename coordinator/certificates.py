@@ -142,10 +142,11 @@ class TeamArrays:
         self.comm_range = np.array([r.comm_range for r in robots])
         self.max_speed = np.array([r.max_speed for r in robots])
         self.max_turn = np.array([r.max_turn_rate for r in robots])
+        # (range, theta_min, theta_max, phi_min, phi_max) per robot, NaN rows without a sensor
         self.fov = np.array(
-            [[r.fov.range, r.fov.theta_min, r.fov.theta_max] if r.fov else [np.nan] * 3
-             for r in robots]
-        ).reshape(self.n, 3)
+            [[r.fov.range, r.fov.theta_min, r.fov.theta_max, r.fov.phi_min, r.fov.phi_max]
+             if r.fov else [np.nan] * 5 for r in robots]
+        ).reshape(self.n, 5)
         # any robot with a cone, whatever its range (an unlimited range is a cone too)
         self.directional = any(r.fov is not None for r in robots)
         # each pair's squared radio range, min(b_i, b_j)^2 (n, n), for small teams' link checks
@@ -426,6 +427,9 @@ def configuration_violations(
             dist = np.linalg.norm(rel, axis=1)
             bearing = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - headings)
             inside = (dist <= team.fov[:, 0]) & (bearing >= team.fov[:, 1]) & (bearing <= team.fov[:, 2])
+            if rel.shape[1] == 3:  # and within the elevation band
+                elev = np.arctan2(rel[:, 2], np.hypot(rel[:, 0], rel[:, 1]))
+                inside &= (elev >= team.fov[:, 3]) & (elev <= team.fov[:, 4])
             if not inside.any():
                 out.append(Violation("coverage", tid, "target lies in no robot's sensing cone"))
         if not c.passed and not any(v.kind == "coverage" for v in out):

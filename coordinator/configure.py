@@ -60,7 +60,8 @@ def robot_specs(scenario, robot_ids=None) -> tuple[RobotSpec, ...]:
     return tuple(
         RobotSpec(id=r.id, max_speed=r.point_speed, proximity=r.proximity + 2 * grow,
                   comm_range=r.comm_range - 2 * grow, max_turn_rate=r.max_turn_rate,
-                  fov=FieldOfView(r.fov.range, r.fov.theta_min, r.fov.theta_max) if r.fov else None)
+                  fov=FieldOfView(r.fov.range, r.fov.theta_min, r.fov.theta_max, r.fov.phi_min,
+                                  r.fov.phi_max) if r.fov else None)
         for k, r in enumerate(scenario.robots) if k in keep
     )
 

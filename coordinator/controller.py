@@ -271,10 +271,11 @@ class Controller:
     shape: desired shape (n, dim) in the shape frame (any units; only the shape matters, and
     for a fixed orientation alpha = 1 is the shape as written).
     dim: the team's dimension, 2 (the paper's planar team) or 3 (a team in space: positions,
-    obstacles and the waypoint have three coordinates; the certificates are the same with
-    3-D distances; no headings, hence no directional sensing; a free-orientation shape term
-    keeps the shape up to translation, rotation about the vertical axis and the scales of
-    coordinator.shape.shape_operator, a fixed orientation up to translation and scale).
+    obstacles, targets and the waypoint have three coordinates; the certificates are the
+    same with 3-D distances; a heading is a yaw, and a directional sensor sees an azimuth
+    sector and an elevation band (graphs.directional_weights_3d); a free-orientation shape
+    term keeps the shape up to translation, rotation about the vertical axis and the scales
+    of coordinator.shape.shape_operator, a fixed orientation up to translation and scale).
     floor: for a 3-D team, the ground's height (m), or None: every robot's centre stays half
     its proximity tolerance above it, a constraint of every program (separation rows) and
     part of the clearance certificate (TeamArrays.floor_margin).
@@ -314,11 +315,6 @@ class Controller:
         if floor is not None and dim != 3:
             raise InvalidInput("floor: a floor is for a 3-D team (the planar team moves on it)")
         self.dim = dim
-        if dim == 3:
-            cones = [r.id for r in self.robots if r.fov is not None]
-            if cones:
-                raise InvalidInput(f"robot {cones[0]}: a directional sensor (fov) needs a heading in "
-                                   "the plane; a 3-D team has none (directional coverage is planar)")
         self.team = TeamArrays(self.robots, floor)
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0) or limits.beyond(dt, "time"):
             raise InvalidInput(f"dt must be a positive number of seconds, got {dt!r}")
@@ -366,8 +362,6 @@ class Controller:
         if state.positions.shape[1] != D:
             raise InvalidInput(f"state.positions: {state.positions.shape[1]} coordinates per robot, "
                                f"the team is {D}-D")
-        if D == 3 and state.headings is not None:
-            raise InvalidInput("state.headings: a 3-D team has no headings")
         obstacles = obstacles if obstacles is not None else _NO_OBSTACLES
         targets = targets if targets is not None else _NO_TARGETS
         if not isinstance(obstacles, Obstacles) or not isinstance(targets, Targets):
@@ -382,9 +376,7 @@ class Controller:
                 raise InvalidInput(f"targets.positions: {targets.positions.shape[1]} coordinates "
                                    f"per target, the team is {D}-D")
             targets = _no_targets(D)
-        if D == 3 and len(targets):
-            raise InvalidInput("targets: directional coverage is planar; a 3-D team cannot cover "
-                               f"targets ({', '.join(targets.ids[:3])})")
+
         if len(targets) and state.headings is None:
             raise InvalidInput("targets need robot headings (state.headings) for directional coverage")
         speed = np.sqrt((state.velocities ** 2).sum(axis=1))
@@ -518,7 +510,7 @@ class Controller:
                         self.latency, dt, self._nvar(heads), p.standoff_time, team.floor) if p.standoff_gain > 0 else None
         aiming = (aim(team.ids, start, heads, team.fov, team.max_speed, team.max_turn, tc, trad,
                       targets.ids, p.coverage_offset_range, p.coverage_offset_angle, 3 * team.n)
-                  if p.aim_gain > 0 and heads is not None else None)
+                  if p.aim_gain > 0 and heads is not None and self.dim == 2 else None)
         committed = None
         if self.latency > 0:
             # the motion the drives are committed to until the window starts: decided by the

@@ -577,6 +577,86 @@ def directional_weights(
     return w, gx, gy, gth
 
 
+def _shrink(dist: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """asin(rho / dist), the half-angle a ball (disc) of radius rho at distance dist subtends
+    (pi / 2 from inside it), and its derivative in dist (0 inside)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = dist > rho
+        delta = np.where(out, np.arcsin(np.clip(rho / np.where(dist > 0, dist, 1.0), 0, 1)), 0.5 * np.pi)
+        ddelta = np.where(out & (rho > 0),
+                          -rho / (dist * np.sqrt(np.maximum(dist * dist - rho * rho, 1e-300))), 0.0)
+    return delta, ddelta
+
+
+def directional_weights_3d(
+    robots: np.ndarray,
+    headings: np.ndarray,
+    fov: np.ndarray,
+    targets: np.ndarray,
+    gamma: float,
+    off_r: float,
+    off_a: float,
+    target_radius: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """f_D in space for every robot-target pair and its gradient: robots (n, 3), targets
+    (u, 3), headings the robots' yaws (n,), fov (n, 5) as TeamArrays.fov.
+
+    The sensor sees a target within ``range`` (the distance in space), at an azimuth
+    (bearing from the heading, in the horizontal plane) in [theta_min, theta_max] and an
+    elevation (above the horizontal) in [phi_min, phi_max]: f_D is the product of the
+    planar factors and, where the elevation is limited, two more,
+    sigma(-gamma D4) sigma(-gamma D5), D4 = elev - (phi_max - off_a - delta_e),
+    D5 = (phi_min + off_a + delta_e) - elev. A target anywhere in a ball of radius rho:
+    the range shrinks by rho, the azimuth bounds by asin(rho / h) (h the horizontal
+    distance: the ball's shadow on the plane is a disc of radius rho) and the elevation
+    bounds by asin(rho / d) (the ball's angular radius bounds any angle's change). Returns
+    (w (n, u), dw/dq_i (n, u, 3), dw/dtheta_i (n, u))."""
+    rel = targets[None, :, :] - robots[:, None, :]  # (n, u, 3)
+    d = np.linalg.norm(rel, axis=2)
+    h = np.hypot(rel[..., 0], rel[..., 1])
+    bearing = wrap_angle(np.arctan2(rel[..., 1], rel[..., 0]) - headings[:, None])
+    elev = np.arctan2(rel[..., 2], h)
+    has = ~np.isnan(fov[:, 0:1])
+    rng, tmin, tmax, pmin, pmax = (np.where(has, fov[:, k:k + 1], 0.0) for k in range(5))
+    limited = has & ((pmin > -0.5 * np.pi) | (pmax < 0.5 * np.pi))  # (n, 1)
+    rho = (np.zeros(targets.shape[0]) if target_radius is None
+           else np.asarray(target_radius, float))[None, :]
+    db, ddb = _shrink(h, rho)  # azimuth shrink, in h
+    de, dde = _shrink(d, rho)  # elevation shrink, in d
+    D1 = d - (rng - off_r - rho)
+    D2 = bearing - (tmax - off_a - db)
+    D3 = (tmin + off_a + db) - bearing
+    D4 = elev - (pmax - off_a - de)
+    D5 = (pmin + off_a + de) - elev
+    s = [sigmoid(-gamma * Dk) for Dk in (D1, D2, D3, D4, D5)]
+    s[3] = np.where(limited, s[3], 1.0)
+    s[4] = np.where(limited, s[4], 1.0)
+    w = s[0] * s[1] * s[2] * s[3] * s[4]
+    a = [-gamma * (1 - sk) for sk in s]  # d log s_k / d D_k (0 for an unlimited elevation)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dd = np.where(d[..., None] > 0, -rel / d[..., None], 0.0)  # d d / d q_i
+        flat = np.concatenate([rel[..., :2], np.zeros_like(rel[..., :1])], axis=2)
+        dh = np.where(h[..., None] > 0, -flat / h[..., None], 0.0)  # d h / d q_i
+        h2 = np.where(h > 0, h * h, np.inf)
+        d2 = np.where(d > 0, d * d, np.inf)
+        hh = np.where(h > 0, h, np.inf)
+    # bearing = atan2(ry, rx) - theta: d/dq = (ry, -rx, 0) / h^2
+    dbear = np.stack([rel[..., 1] / h2, -rel[..., 0] / h2, np.zeros_like(h)], axis=2)
+    # elev = atan2(rz, h): d/dq = (h d rz - rz d h) / d^2, d rz / d q = (0, 0, -1)
+    delev = np.stack([rel[..., 2] * rel[..., 0] / (hh * d2), rel[..., 2] * rel[..., 1] / (hh * d2),
+                      -h / d2], axis=2)
+    # D2 = bearing + db(h) - c, D3 = c + db(h) - bearing; D4 = elev + de(d) - c', D5 = c' + de(d) - elev
+    coef_d = a[0] + (a[3] + a[4]) * dde
+    coef_h = (a[1] + a[2]) * ddb
+    grad = w[..., None] * (coef_d[..., None] * dd + coef_h[..., None] * dh
+                           + (a[1] - a[2])[..., None] * dbear + (a[3] - a[4])[..., None] * delev)
+    gth = w * -(a[1] - a[2])
+    zero = np.broadcast_to(~has, w.shape)
+    w, gth = np.where(zero, 0.0, w), np.where(zero, 0.0, gth)
+    grad = np.where(zero[..., None], 0.0, np.nan_to_num(grad))
+    return w, grad, gth
+
+
 def directional_graph(
     robots: np.ndarray,
     headings: np.ndarray,
@@ -589,17 +669,24 @@ def directional_graph(
     target_radius: np.ndarray | None = None,
 ) -> LinearGraph:
     """G_D over robots then targets (at predicted positions; target_radius as in
-    directional_weights). x must include headings."""
+    directional_weights; 3-D positions: directional_weights_3d). x must include headings."""
     n, u = robots.shape[0], targets.shape[0]
-    w, gx, gy, gth = directional_weights(robots, headings, fov, targets, gamma, off_r, off_a,
-                                         target_radius)
+    D = robots.shape[1]
+    if D == 3:
+        w, grad, gth = directional_weights_3d(robots, headings, fov, targets, gamma, off_r, off_a,
+                                              target_radius)
+        cols = [grad[..., 0].ravel(), grad[..., 1].ravel(), grad[..., 2].ravel(), gth.ravel()]
+    else:
+        w, gx, gy, gth = directional_weights(robots, headings, fov, targets, gamma, off_r, off_a,
+                                             target_radius)
+        cols = [gx.ravel(), gy.ravel(), gth.ravel()]
     ri, rj = pair_index(n)
     ti, tj = np.meshgrid(np.arange(n), np.arange(u), indexing="ij")
     ti, tj = ti.ravel(), tj.ravel()
     n_rr = len(ri)
     edges = np.column_stack([np.concatenate([ri, ti]), np.concatenate([rj, n + tj])])
     weight = np.concatenate([np.ones(n_rr), w.ravel()])
-    gi = np.vstack([np.zeros((n_rr, 3)), np.column_stack([gx.ravel(), gy.ravel(), gth.ravel()])])
+    gi = np.vstack([np.zeros((n_rr, D + 1)), np.column_stack(cols)])
     r_i = np.concatenate([np.full(n_rr, -1), ti])
     none = np.full(len(weight), -1)
-    return _graph(n + u, edges, weight, r_i, gi, none, np.zeros((len(weight), 3)), n, nvar)
+    return _graph(n + u, edges, weight, r_i, gi, none, np.zeros((len(weight), D + 1)), n, nvar, D)

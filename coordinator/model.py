@@ -79,11 +79,16 @@ def as_points(value, rows: int | None, name: str, kind: str = "coordinate", dim:
 @dataclass(frozen=True)
 class FieldOfView:
     """A directional sensing cone (A7): range ``range`` (m), bearing in [theta_min, theta_max]
-    (rad, relative to the robot's heading)."""
+    (rad, relative to the robot's heading). In a 3-D team the heading is a yaw, the bearing
+    the azimuth, the range the distance in space, and the sensor also sees only elevations
+    (above the horizontal, rad) in [phi_min, phi_max]; the default [-pi/2, pi/2] is every
+    elevation."""
 
     range: float
     theta_min: float
     theta_max: float
+    phi_min: float = -math.pi / 2
+    phi_max: float = math.pi / 2
 
     def __post_init__(self) -> None:
         _positive(self.range, "fov.range")
@@ -92,6 +97,13 @@ class FieldOfView:
                 f"fov: need -pi <= theta_min < theta_max <= pi, got "
                 f"[{self.theta_min}, {self.theta_max}]"
             )
+        if not (-math.pi / 2 <= self.phi_min < self.phi_max <= math.pi / 2):
+            raise InvalidInput(
+                f"fov: need -pi/2 <= phi_min < phi_max <= pi/2, got [{self.phi_min}, {self.phi_max}]")
+
+    @property
+    def elevation_limited(self) -> bool:
+        return self.phi_min > -math.pi / 2 or self.phi_max < math.pi / 2
 
 
 @dataclass(frozen=True)

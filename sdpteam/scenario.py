@@ -16,7 +16,7 @@ A team is planar or 3-D throughout: when its robots' positions have three coordi
 (docs/scenario-format.md, "3-D teams").
     [robot_defaults] any robot field, applied to every [[robots]] entry
     [[robots]]   id, position, heading, max_speed, max_turn_rate, proximity, comm_range,
-                 sensing_radius, fov = {range, theta_min, theta_max}
+                 sensing_radius, fov = {range, theta_min, theta_max[, phi_min, phi_max]}
     [[obstacles]] id, position, proximity, motion, velocity, path, speed, loop
     [[targets]]  id, position, motion, velocity, path, speed, loop
 """
@@ -143,9 +143,15 @@ def _keys(table: dict, allowed: set[str], where: str, required: tuple[str, ...] 
 
 @dataclass(frozen=True)
 class Fov:
+    """A directional sensor: range (m), bearing (azimuth in 3-D) in [theta_min, theta_max]
+    about the heading (rad); in a 3-D team also the elevation band [phi_min, phi_max] (rad
+    above the horizontal; default every elevation)."""
+
     range: float
     theta_min: float
     theta_max: float
+    phi_min: float = -math.pi / 2
+    phi_max: float = math.pi / 2
 
 
 @dataclass(frozen=True)
@@ -366,7 +372,9 @@ class Scenario:
                  "max_speed": r.max_speed,
                  "max_turn_rate": None if math.isinf(r.max_turn_rate) else r.max_turn_rate,
                  "sensing_radius": r.sensing_radius,
-                 "fov": None if r.fov is None else dataclasses.asdict(r.fov),
+                 "fov": None if r.fov is None else {
+                     k: v for k, v in dataclasses.asdict(r.fov).items()
+                     if self.dim == 3 or not k.startswith("phi_")},
                  "kinematics": r.kinematics, "axle_offset": r.axle_offset,
                  "wheel_base": r.wheel_base, "max_wheel_speed": r.max_wheel_speed,
                  "body_radius": r.body_radius if r.body_radius is not None else r.proximity / 2}
@@ -476,12 +484,20 @@ def _robot(table: dict, defaults: dict, where: str, dim: int = 2) -> RobotConfig
     fov = None
     if merged.get("fov") is not None:
         f = merged["fov"]
-        _keys(f, {"range", "theta_min", "theta_max"}, f"{w}.fov", ("range", "theta_min", "theta_max"))
+        _keys(f, {"range", "theta_min", "theta_max", "phi_min", "phi_max"}, f"{w}.fov",
+              ("range", "theta_min", "theta_max"))
+        if dim == 2 and ("phi_min" in f or "phi_max" in f):
+            raise ScenarioError(f"{w}.fov: phi_min and phi_max (the elevation band) are for a 3-D "
+                                "team's sensors")
         fov = Fov(_num(f["range"], f"{w}.fov.range", positive=True, kind="distance"),
                   _num(f["theta_min"], f"{w}.fov.theta_min", kind="angle"),
-                  _num(f["theta_max"], f"{w}.fov.theta_max", kind="angle"))
+                  _num(f["theta_max"], f"{w}.fov.theta_max", kind="angle"),
+                  _num(f.get("phi_min", -math.pi / 2), f"{w}.fov.phi_min", kind="angle"),
+                  _num(f.get("phi_max", math.pi / 2), f"{w}.fov.phi_max", kind="angle"))
         if not -math.pi <= fov.theta_min < fov.theta_max <= math.pi:
             raise ScenarioError(f"{w}.fov: need -pi <= theta_min < theta_max <= pi")
+        if not -math.pi / 2 <= fov.phi_min < fov.phi_max <= math.pi / 2:
+            raise ScenarioError(f"{w}.fov: need -pi/2 <= phi_min < phi_max <= pi/2 (elevations)")
     r = RobotConfig(
         id=merged["id"],
         position=_pt(merged["position"], f"{w}.position", dim=dim),
@@ -531,9 +547,6 @@ def _robot(table: dict, defaults: dict, where: str, dim: int = 2) -> RobotConfig
     if dim == 3 and r.unicycle:
         raise ScenarioError(f"{w}.kinematics: a unicycle drives on the ground; a 3-D team's robots "
                             "are holonomic (kinematics = \"holonomic\")")
-    if dim == 3 and r.fov is not None:
-        raise ScenarioError(f"{w}.fov: directional sensing is planar (a cone about the robot's "
-                            "heading in the plane); a 3-D team has none")
     return r
 
 
@@ -647,9 +660,6 @@ def _build(data: dict, source: str) -> Scenario:
     if dup:
         raise ScenarioError(f"ids must be unique across robots, obstacles and targets: {', '.join(dup)}")
     directional = any(r.fov is not None for r in robots)
-    if targets and dim == 3:
-        raise ScenarioError("[[targets]]: directional coverage is planar (a cone about a heading "
-                            "in the plane); a 3-D team cannot cover targets")
     if targets and not directional:
         raise ScenarioError("[[targets]]: targets need robots with a fov")
     shape = None

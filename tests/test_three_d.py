@@ -76,23 +76,28 @@ def test_a_3d_scenario_loads_with_its_dimension_and_planar_layers_off():
     ('velocity = [0.0, 0.9, 0.0]', 'velocity = [0.0, 0.9]', r"obstacles\[3\] \(cross\)\.velocity"),
     ('[0.0, 0.0, 0.0], [-1.0, 0.8, 0.0]', '[0.0, 0.0], [-1.0, 0.8, 0.0]', r"\[shape\]\.points\[0\]"),
     ('waypoint = [14.0, -6.0, 4.5]', 'waypoint = [14.0, -6.0]', r"\[goal\]\.waypoint"),
-    ('position = [0.0, 0.0, 1.0]', 'position = [0.0, 0.0, 1.0]\nfov = {range = 4.0, theta_min = -0.5, theta_max = 0.5}',
-     r"a0.*fov: directional sensing is planar"),
+    ('position = [0.0, 0.0, 1.0]', 'position = [0.0, 0.0, 1.0]\nfov = {range = 4.0, theta_min = -0.5, theta_max = 0.5, phi_min = 0.3, phi_max = -0.3}',
+     r"a0.*fov: need -pi/2 <= phi_min < phi_max <= pi/2"),
     ('position = [0.0, 0.0, 1.0]', 'position = [0.0, 0.0, 1.0]\nkinematics = "unicycle"\naxle_offset = 0.1\nmax_turn_rate = 2.0',
      r"a0.*unicycle drives on the ground"),
     ('[world]', '[liveness]\nroute = true\n[world]', r"\[liveness\]\.route"),
     ('[world]', '[liveness]\nrelax = "shape"\n[world]', r"\[liveness\]\.relax"),
-    ('[world]', '[[targets]]\nid = "t0"\nposition = [1.0, 1.0, 1.0]\n[world]', r"\[\[targets\]\]: directional coverage is planar"),
+    ('[world]', '[[targets]]\nid = "t0"\nposition = [1.0, 1.0]\n[world]', r"targets\[0\] \(t0\)\.position: expected \[x, y, z\]"),
+    ('[world]', '[[targets]]\nid = "t0"\nposition = [1.0, 1.0, 1.0]\n[world]', r"targets need robots with a fov"),
 ])
 def test_a_3d_scenario_refuses_what_does_not_fit_naming_it(old, new, match):
     with pytest.raises(ScenarioError, match=match):
         scenario.loads(_with(FLIGHT, old, new))
 
 
-def test_a_planar_scenario_refuses_a_3d_point():
+def test_a_planar_scenario_refuses_a_3d_point_and_an_elevation_band():
     text = scenario.resolve("paper_formation").read_text()
     with pytest.raises(ScenarioError, match=r"obstacles\[0\] \(s0\)\.position: expected \[x, y\]"):
         scenario.loads(_with(text, "position = [4.0, -2.2]", "position = [4.0, -2.2, 1.0]"))
+    track = scenario.resolve("paper_tracking").read_text()
+    assert "theta_max" in track
+    with pytest.raises(ScenarioError, match=r"phi_min and phi_max \(the elevation band\) are for a 3-D"):
+        scenario.loads(track.replace("theta_max =", "phi_min = -0.5, theta_max =", 1))
 
 
 # ---------------------------------------------------------------------------- reach, graphs, rows
@@ -227,16 +232,17 @@ def test_a_3d_controller_refuses_input_of_the_other_dimension_naming_it():
     state = TeamState(np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
     with pytest.raises(InvalidInput, match="obstacles.positions: 2 coordinates per obstacle"):
         ctrl.step(state, Obstacles(("o",), [[3.0, 0.0]], proximity=[0.3]))
-    with pytest.raises(InvalidInput, match="headings"):
-        ctrl.step(TeamState(state.positions, headings=np.zeros(2)))
     with pytest.raises(InvalidInput, match="goal.waypoint: 2 coordinates, the team is 3-D"):
         _pair(1.0, goal=Goal(np.array([1.0, 0.0])))
     with pytest.raises(InvalidInput, match="dim must be 2 or 3"):
         Controller([RobotSpec("a", 1.0, 0.3, 3.0)], None, ControllerParams(), 0.1, dim=4)
-    with pytest.raises(InvalidInput, match="fov"):
-        from sdpteam.coordinator.model import FieldOfView
-        Controller([RobotSpec("a", 1.0, 0.3, 3.0, fov=FieldOfView(3.0, -0.5, 0.5))], None,
-                   ControllerParams(), 0.1, dim=3)
+    from sdpteam.coordinator.model import FieldOfView, Targets
+    with pytest.raises(InvalidInput, match="phi_min < phi_max"):
+        FieldOfView(3.0, -0.5, 0.5, 0.4, 0.2)
+    seeing = Controller([RobotSpec("a", 1.0, 0.3, 3.0, fov=FieldOfView(3.0, -0.5, 0.5))], None,
+                        ControllerParams(), 0.1, dim=3)
+    with pytest.raises(InvalidInput, match="targets.positions: 2 coordinates per target"):
+        seeing.step(TeamState(np.zeros((1, 3)), headings=np.zeros(1)), None, Targets(("t",), [[1.0, 0.0]]))
 
 
 @pytest.mark.parametrize("accel", ["0.0", "2.0", "inf"])
@@ -555,3 +561,96 @@ def test_the_3d_sweep_script_runs_a_flight_from_ground_truth():
     assert m, r.stdout
     assert int(m.group(1)) == 300 and m.group(2) == "0" and m.group(6) == "True" and m.group(7) == "reached"
     assert min(float(m.group(k)) for k in (3, 4, 5)) >= 0
+
+
+# ---------------------------------------------------------------------------- coverage in space
+
+def test_3d_directional_weights_are_the_planar_ones_in_the_plane_and_their_gradient_true():
+    from sdpteam.coordinator.graphs import directional_weights, directional_weights_3d
+    rng = np.random.default_rng(1)
+    n, u = 4, 3
+    q, th, t = rng.uniform(-2, 2, (n, 3)), rng.uniform(-3, 3, n), rng.uniform(-2, 2, (u, 3))
+    fov = np.array([[4.0, -0.8, 0.8, -0.6, 0.4]] * n)
+    fov[1, 3:] = [-math.pi / 2, math.pi / 2]  # every elevation
+    fov[2] = np.nan  # no sensor
+    rho = np.array([0.1, 0.0, 0.2])
+    w, grad, gth = directional_weights_3d(q, th, fov, t, 4.0, 0.2, 0.1, rho)
+    assert (w[2] == 0).all() and (w > 0.01).sum() >= 4
+    eps = 1e-6
+    for i in range(n):
+        for a in range(3):
+            moved = q.copy()
+            moved[i, a] += eps
+            fd = (directional_weights_3d(moved, th, fov, t, 4.0, 0.2, 0.1, rho)[0][i] - w[i]) / eps
+            assert np.allclose(fd, grad[i, :, a], atol=2e-6)
+        turned = th.copy()
+        turned[i] += eps
+        fd = (directional_weights_3d(q, turned, fov, t, 4.0, 0.2, 0.1, rho)[0][i] - w[i]) / eps
+        assert np.allclose(fd, gth[i], atol=2e-6)
+    # in the plane z = 0 with every elevation: the planar weights exactly
+    flat_q, flat_t = q.copy(), t.copy()
+    flat_q[:, 2] = flat_t[:, 2] = 0.0
+    every = fov.copy()
+    every[:, 3:] = [-math.pi / 2, math.pi / 2]
+    w3 = directional_weights_3d(flat_q, th, every, flat_t, 4.0, 0.2, 0.1, rho)[0]
+    w2 = directional_weights(flat_q[:, :2], th, every[:, :3], flat_t[:, :2], 4.0, 0.2, 0.1, rho)[0]
+    assert np.array_equal(w3, w2)
+
+
+def test_a_target_below_the_elevation_band_is_not_covered_and_is_named():
+    """A camera looking ahead and down to 0.5 rad below the horizontal: a target ahead at
+    that depression is in view; straight below the robot it is out of the band, named by
+    the validation, and its weight is near 0."""
+    from sdpteam.coordinator.model import FieldOfView, Targets
+    from sdpteam.coordinator.graphs import directional_weights_3d
+    cam = FieldOfView(6.0, -0.6, 0.6, -0.5, 0.3)
+    ctrl = Controller([RobotSpec("a", 1.0, 0.3, 8.0, fov=cam)], None,
+                      ControllerParams(coverage_gain=40.0, coverage_offset_range=0.5,
+                                       coverage_offset_angle=0.1, coverage_epsilon=0.15), 0.1, dim=3)
+    state = TeamState(np.array([[0.0, 0.0, 2.0]]), headings=np.zeros(1))
+    ahead = Targets(("t",), [[4.0, 0.0, 2.0 - 4.0 * math.tan(0.3)]])
+    assert ctrl.validate(state, None, ahead).ok
+    below = Targets(("t",), [[0.5, 0.0, 0.0]])
+    report = ctrl.validate(state, None, below)
+    assert any(v.kind == "coverage" and v.subject == "t" for v in report.violations)
+    fov = np.array([[6.0, -0.6, 0.6, -0.5, 0.3]])
+    w_in = directional_weights_3d(state.positions, state.headings, fov, ahead.positions, 40.0, 0.5, 0.1)[0]
+    w_out = directional_weights_3d(state.positions, state.headings, fov, below.positions, 40.0, 0.5, 0.1)[0]
+    assert w_in[0, 0] > 0.5 and w_out[0, 0] < 1e-6
+
+
+def _covered_truth(header, recs) -> float:
+    """The fraction of epochs with every target in some robot's sensor, from the recorded
+    poses alone: distance in space, azimuth about the yaw, elevation within the band."""
+    fovs = [r["fov"] for r in header["robots"]]
+    hits = []
+    for e in recs:
+        q, tg = np.array(e["robots"]), np.array(e["targets"])
+        ok = np.zeros(len(tg), bool)
+        for p, f in zip(q, fovs):
+            rel = tg - p[:3]
+            az = (np.arctan2(rel[:, 1], rel[:, 0]) - p[3] + math.pi) % (2 * math.pi) - math.pi
+            el = np.arctan2(rel[:, 2], np.hypot(rel[:, 0], rel[:, 1]))
+            ok |= ((np.linalg.norm(rel, axis=1) <= f["range"]) & (az >= f["theta_min"]) & (az <= f["theta_max"])
+                   & (el >= f["phi_min"]) & (el <= f["phi_max"]))
+        hits.append(ok.all())
+    return float(np.mean(hits))
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_3d_team_keeps_a_ground_target_in_its_downward_cameras(mode):
+    """track_3d: four aerial robots with cameras limited in azimuth and elevation follow a
+    ground target on a turning path, every epoch certified, the target in view throughout
+    by the recorded poses, 0 contacts, above the floor."""
+    text = scenario.resolve("track_3d").read_text()
+    sc = scenario.loads(_with(text, 'mode = "lockstep"', f'mode = "{mode}"'))
+    assert sc.dim == 3 and sc.directional and validate(sc).ok
+    logs = inprocess.run(sc)
+    recs = [e.record for e in logs]
+    assert all(r["certified"] for r in recs), [r["k"] for r in recs if not r["certified"]][:5]
+    assert sum(r["contacts"] for r in recs) == 0
+    assert _covered_truth(sc.header(), recs) == 1.0
+    z = np.array([r["robots"] for r in recs])[:, :, 2]
+    assert z.min() >= sc.world.floor + 0.15 - 1e-9
+    t = np.array([r["targets"] for r in recs])[:, 0]
+    assert np.linalg.norm(t[-1, :2] - t[0, :2]) > 8.0  # it did drive its path

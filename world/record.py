@@ -356,21 +356,28 @@ def _shape_error_3d(positions: np.ndarray, shape: np.ndarray) -> float | None:
 
 
 def targets_covered(poses: np.ndarray, fovs: Sequence[Mapping[str, float] | None],
-                    targets: np.ndarray) -> bool:
+                    targets: np.ndarray, dim: int = 2) -> bool:
     """True when every target (m, 2) lies in some robot's cone: poses (n, 3) [x, y, theta]
     (m, rad); robot i sees x when ||x - q_i|| <= range_i and the bearing
-    atan2(dy, dx) - theta_i wrapped to (-pi, pi] is within [theta_min_i, theta_max_i]."""
+    atan2(dy, dx) - theta_i wrapped to (-pi, pi] is within [theta_min_i, theta_max_i]. With
+    dim 3: targets (m, 3), poses [x, y, z, theta], the distance in space, the bearing in the
+    horizontal plane, and the elevation atan2(dz, horizontal distance) within the fov's
+    [phi_min, phi_max] (default every elevation)."""
     if len(targets) == 0:
         return True
     covered = np.zeros(len(targets), dtype=bool)
     for pose, fov in zip(poses, fovs):
         if fov is None:
             continue
-        rel = targets - pose[:2]
-        dist = np.hypot(rel[:, 0], rel[:, 1])
-        bearing = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - pose[2])
-        covered |= ((dist <= fov["range"]) & (bearing >= fov["theta_min"])
-                    & (bearing <= fov["theta_max"]))
+        rel = targets[:, :dim] - pose[:dim]
+        flat = np.hypot(rel[:, 0], rel[:, 1])
+        dist = np.sqrt((rel * rel).sum(axis=1))
+        bearing = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - pose[dim])
+        seen = (dist <= fov["range"]) & (bearing >= fov["theta_min"]) & (bearing <= fov["theta_max"])
+        if dim == 3:
+            elev = np.arctan2(rel[:, 2], flat)
+            seen &= (elev >= fov.get("phi_min", -math.pi / 2)) & (elev <= fov.get("phi_max", math.pi / 2))
+        covered |= seen
     return bool(covered.all())
 
 
@@ -456,9 +463,9 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
         on = _controlled(e, len(q))
         connected.append(range_connected(q[on, :D], comm[on]) if len(robots) else True)
         if has_targets and has_fov:
-            if q.shape[1] < 3:
-                raise InvalidInput(f"{where}: robots need [x, y, theta] for coverage")
-            covered.append(targets_covered(q, fovs, _points(e.get("targets"), f"{where}: targets")))
+            if q.shape[1] < D + 1:
+                raise InvalidInput(f"{where}: robots need their headings for coverage")
+            covered.append(targets_covered(q, fovs, _points(e.get("targets"), f"{where}: targets", D), D))
         ms = e.get("solve_ms")
         if isinstance(ms, (int, float)) and not isinstance(ms, bool) and math.isfinite(ms):
             solve.append(float(ms))
