@@ -76,7 +76,8 @@ def make_controller(scenario, formulation=None, robot_ids=None) -> Controller:
     if scenario.goal is not None:
         wp = scenario.goal.waypoint
         if wp is None:  # follow a target: the waypoint is updated every epoch
-            wp = next(t for t in scenario.targets if t.id == scenario.goal.follow).position
+            wp = (np.array(next(t for t in scenario.targets if t.id == scenario.goal.follow).position)
+                  + scenario.follow_offset)
         w = None if scenario.goal.weights is None else np.array(scenario.goal.weights, float)[keep]
         if w is not None and not w.sum() > 0:
             w = None  # the leader's weight was all on lost robots: the centroid leads

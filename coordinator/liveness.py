@@ -387,7 +387,7 @@ class Liveness:
             return None
         t0, p, v = self._sighting
         ahead = min(t - t0 + self.scenario.latency + self.scenario.dt, PREDICT_S)
-        return p + ahead * v
+        return p + ahead * v + self.scenario.follow_offset
 
     def _switch(self, mode: str, why: str) -> None:
         log.info("liveness: %s -> %s: %s", self.mode, mode, why)

@@ -9,7 +9,7 @@ documented in docs/scenario-format.md; in short::
     [agent]      watchdog (s)
     [liveness]   any field of sdpteam.params.LivenessParams (stall_time, route, relax, ...)
     [shape]      points = [[x, y], ...]     (one per robot, shape frame)
-    [goal]       waypoint = [x, y] | follow = "target id", weights = [...]
+    [goal]       waypoint = [x, y] | follow = "target id" (and offset = [dx, dy]), weights = [...]
 
 A team is planar or 3-D throughout: when its robots' positions have three coordinates
 [x, y, z] (z up), every position, velocity, path point, shape point and waypoint has three
@@ -254,6 +254,7 @@ class GoalConfig:
     waypoint: tuple[float, ...] | None = None
     follow: str | None = None
     weights: tuple[float, ...] | None = None
+    offset: tuple[float, ...] | None = None  # with follow: the waypoint is the target plus it (m)
 
 
 @dataclass(frozen=True)
@@ -357,7 +358,14 @@ class Scenario:
         if self.goal is None or self.goal.follow is None or self.goal.follow not in targets.ids:
             return None
         k = targets.ids.index(self.goal.follow)
-        return targets.positions[k] + (self.latency + self.dt) * targets.velocities[k]
+        return targets.positions[k] + (self.latency + self.dt) * targets.velocities[k] + self.follow_offset
+
+    @property
+    def follow_offset(self) -> np.ndarray:
+        """Where the followed target's waypoint lies from the target ([goal] offset, m: an
+        aerial team keeps above a ground target at its height); zeros by default."""
+        off = None if self.goal is None else self.goal.offset
+        return np.zeros(self.dim) if off is None else np.array(off, float)
 
     def obstacle_proximity(self) -> dict[str, float]:
         return {o.id: o.proximity for o in self.obstacles}
@@ -392,6 +400,7 @@ class Scenario:
             "shape": None if self.shape is None else [list(p) for p in self.shape],
             "goal": (list(self.goal.waypoint) if self.goal and self.goal.waypoint else None),
             "follow": self.goal.follow if self.goal else None,
+            **({"follow_offset": list(self.goal.offset)} if self.goal and self.goal.offset else {}),
             "goal_tolerance": self.goal_tolerance,
             "liveness": dataclasses.asdict(self.liveness_params()),
             "controller": {k: (v if not isinstance(v, float) or math.isfinite(v) else None)
@@ -672,7 +681,9 @@ def _build(data: dict, source: str) -> Scenario:
     goal = None
     if "goal" in data:
         g = data["goal"]
-        _keys(g, {"waypoint", "follow", "weights"}, "[goal]")
+        _keys(g, {"waypoint", "follow", "weights", "offset"}, "[goal]")
+        if "offset" in g and "follow" not in g:
+            raise ScenarioError("[goal].offset: an offset is from a followed target (give follow)")
         if ("waypoint" in g) == ("follow" in g):
             raise ScenarioError("[goal]: give exactly one of waypoint or follow")
         if "follow" in g and g["follow"] not in {t.id for t in targets}:
@@ -684,7 +695,8 @@ def _build(data: dict, source: str) -> Scenario:
                 raise ScenarioError(f"[goal].weights: need one weight per robot ({len(robots)})")
             weights = tuple(_num(v, f"[goal].weights[{k}]", nonneg=True) for k, v in enumerate(w))
         goal = GoalConfig(_pt(g["waypoint"], "[goal].waypoint", dim=dim) if "waypoint" in g else None,
-                          g.get("follow"), weights)
+                          g.get("follow"), weights,
+                          _pt(g["offset"], "[goal].offset", dim=dim) if "offset" in g else None)
     ctrl = dict(data.get("controller", {}))
     allowed = {f.name for f in dataclasses.fields(ControllerParams)}
     _keys(ctrl, allowed, "[controller]")

@@ -358,3 +358,22 @@ def test_a_3d_team_flies_through_obstacles_at_different_heights_over_zenoh(tmp_p
     assert summary["outcome"] == "reached" and len(recs) == 300
     assert certified == 1.0 if mode == "lockstep" else certified >= 0.97
     assert (tmp_path / "run" / "trajectories.png").is_file()
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_3d_team_keeps_a_ground_target_in_view_over_zenoh(tmp_path, mode):
+    """``sdpteam run track_3d``: four aerial robots follow a ground target 2 m above it and
+    keep it in their cameras' azimuth and elevation limits, in both modes; coverage from the
+    world's poses (tests/test_three_d._covered_truth)."""
+    from .test_three_d import _covered_truth
+    text = (REPO / "scenarios" / "track_3d.toml").read_text().replace('mode = "lockstep"', f'mode = "{mode}"')
+    assert f'mode = "{mode}"' in text
+    path = tmp_path / "track.toml"
+    path.write_text(text)
+    _, header, recs, summary = run(path, tmp_path / "run")
+    certified = check_ground_truth(header, recs, summary)
+    covered = _covered_truth(header, recs)
+    print(f"track_3d over zenoh ({mode}): certified {certified:.3f}, covered {covered:.3f}, "
+          f"outcome {summary['outcome']}")
+    assert summary["outcome"] == "reached" and len(recs) == 150 and covered >= 0.95
+    assert certified == 1.0 if mode == "lockstep" else certified >= 0.97

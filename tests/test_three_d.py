@@ -654,3 +654,19 @@ def test_a_3d_team_keeps_a_ground_target_in_its_downward_cameras(mode):
     assert z.min() >= sc.world.floor + 0.15 - 1e-9
     t = np.array([r["targets"] for r in recs])[:, 0]
     assert np.linalg.norm(t[-1, :2] - t[0, :2]) > 8.0  # it did drive its path
+    # the leader follows 2 m above it ([goal] offset): the team keeps its altitude
+    assert (z.mean(axis=1)[20:] - t[20:, 2]).min() > 1.5
+
+
+def test_a_follow_offset_places_the_waypoint_from_the_target():
+    text = scenario.resolve("track_3d").read_text()
+    sc = scenario.loads(text)
+    assert list(sc.follow_offset) == [0.0, 0.0, 2.0] and sc.header()["follow_offset"] == [0.0, 0.0, 2.0]
+    from sdpteam.coordinator.model import Targets
+    tg = Targets(("t0",), [[1.0, 2.0, 0.3]], [[0.5, 0.0, 0.0]])
+    assert np.allclose(sc.follow_waypoint(tg), [1.0 + 0.5 * sc.dt, 2.0, 2.3])
+    assert np.allclose(make_controller(sc).goal.waypoint, [0.0, 0.0, 2.3])
+    with pytest.raises(ScenarioError, match=r"\[goal\]\.offset: an offset is from a followed target"):
+        scenario.loads(_with(FLIGHT, "waypoint = [14.0, -6.0, 4.5]", "waypoint = [14.0, -6.0, 4.5]\noffset = [0.0, 0.0, 1.0]"))
+    with pytest.raises(ScenarioError, match=r"\[goal\]\.offset: expected \[x, y, z\]"):
+        scenario.loads(_with(text, "offset = [0.0, 0.0, 2.0]", "offset = [0.0, 2.0]"))

@@ -46,10 +46,10 @@ def _finite_number(x: object) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and x == x and abs(x) != float("inf")  # pragma: no mutate (float("INF") is inf)
 
 
-def diagnostics_problem(record: dict, robot_ids) -> str | None:
+def diagnostics_problem(record: dict, robot_ids, dim: int = 2) -> str | None:
     """What is wrong with a coordinator's diagnostics record for the world's bookkeeping
     (None if nothing): the fields the world acts on must have their types and name known
-    robots; everything else is only logged."""
+    robots, a waypoint the world's dimension ``dim``; everything else is only logged."""
     ids = set(robot_ids)
     for name in ("lost", "active", "hold_covered", "continues"):
         v = record.get(name)
@@ -91,9 +91,9 @@ def diagnostics_problem(record: dict, robot_ids) -> str | None:
                                      and isinstance(progress.get("stalled", False), bool)):
         return "field 'progress' must be a map with a boolean 'stalled'"
     waypoint = record.get("waypoint")
-    if waypoint is not None and not (isinstance(waypoint, list) and len(waypoint) == 2
+    if waypoint is not None and not (isinstance(waypoint, list) and len(waypoint) == dim
                                      and all(_finite_number(v) for v in waypoint)):
-        return "field 'waypoint' must be [x, y] of finite numbers or null"
+        return (f"field 'waypoint' must be [{', '.join('xyz'[:dim])}] of finite numbers or null")
     return None
 
 

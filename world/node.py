@@ -136,7 +136,7 @@ def main(config: zenoh.Config, scenario: Scenario, out: str | Path, prefix: str 
         subs = [
             session.declare_subscriber(keys.applied_all(prefix), inbox.handler(Applied, on_applied, check_key=True)),
             session.declare_subscriber(keys.diagnostics(prefix), diag_inbox.handler(
-                Diagnostics, on_diag, check=lambda d: diagnostics_problem(d.record, ids))),
+                Diagnostics, on_diag, check=lambda d: diagnostics_problem(d.record, ids, scenario.dim))),
         ]
         agents = Liveliness(session, "agent", prefix, notify)
         coord = Liveliness(session, "coordinator", prefix, notify)
