@@ -69,7 +69,7 @@ def aim(ids: tuple[str, ...], positions: np.ndarray, headings: np.ndarray, fov: 
     """The aiming rows G x >= h (module docstring), labelled 'r0>t1 turn', 'r0>t1 range'
     and 'r0>t1 near'.
 
-    positions (n, 2), headings (n,): the window's start; fov (n, 3) as TeamArrays.fov
+    positions (n, 2), headings (n,): the window's start; fov (n, 5) as TeamArrays.fov
     (NaN rows: no sensor); targets (u, 2), target_radius (u,): the targets' reach discs
     at the window's end; nvar: the program's decision length (3 n, headings included).
     None when no robot has a sensor or there is no target."""
@@ -139,3 +139,22 @@ def aim(ids: tuple[str, ...], positions: np.ndarray, headings: np.ndarray, fov: 
     robots = np.concatenate([np.repeat(sel, 2), rsel, csel]).astype(int)
     G = sp.csr_matrix((vals, (rows, cols)), shape=(len(h), nvar))
     return Separation(G, h, labels, robots=robots)
+
+
+def aim_3d(ids: tuple[str, ...], positions: np.ndarray, headings: np.ndarray, fov: np.ndarray,
+           max_speed: np.ndarray, max_turn: np.ndarray, targets: np.ndarray,
+           target_radius: np.ndarray, target_ids: tuple[str, ...], off_r: float, off_a: float) -> Separation | None:
+    """The aiming rows of a 3-D team (positions, targets (., 3); the decision vector
+    (dq_1x, dq_1y, dq_1z, ..., dq_nz, dtheta_1..n)): :func:`aim`'s rows in the horizontal
+    plane, where the azimuth about the yaw and the horizontal distance are what they are in
+    the plane, their columns moved to the 3-D layout. The elevation band has no row: it is
+    aimed at by the coverage terms alone."""
+    n = positions.shape[0]
+    flat = aim(ids, positions[:, :2], headings, fov, max_speed, max_turn, targets[:, :2],
+               target_radius, target_ids, off_r, off_a, 3 * n)
+    if flat is None:
+        return None
+    G = sp.coo_matrix(flat.G)
+    cols = np.where(G.col < 2 * n, 3 * (G.col // 2) + G.col % 2, 3 * n + (G.col - 2 * n))
+    lifted = sp.csr_matrix((G.data, (G.row, cols)), shape=(G.shape[0], 4 * n))
+    return Separation(lifted, flat.h, flat.labels, robots=flat.robots)

@@ -75,7 +75,7 @@ from .graphs import cross_pairs_within, pairs_within, wrap_angle
 from .model import ControllerParams, Goal, Obstacles, RobotSpec, Targets, TeamState, as_array
 from .program import LMI, EpochProgram, ShapeTerm, Solution
 from .reach import discs
-from .aim import aim
+from .aim import aim, aim_3d
 from .separation import Separation, separation, standoff
 from .shape import fixed_orientation_target, shape_operator_sparse, validate_shape
 from sdpteam import limits
@@ -314,6 +314,10 @@ class Controller:
             raise InvalidInput(f"dim must be 2 or 3, got {dim!r}")
         if floor is not None and dim != 3:
             raise InvalidInput("floor: a floor is for a 3-D team (the planar team moves on it)")
+        banded = [r.id for r in self.robots if r.fov is not None and r.fov.elevation_limited]
+        if dim == 2 and banded:
+            raise InvalidInput(f"robot {banded[0]}: fov phi_min/phi_max (an elevation band) are for "
+                               "a 3-D team; a planar team's sensor sees in its plane")
         self.dim = dim
         self.team = TeamArrays(self.robots, floor)
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0) or limits.beyond(dt, "time"):
@@ -508,9 +512,14 @@ class Controller:
                          floor=team.floor)
         soft = standoff(team.ids, team.proximity, start, team.max_speed * dt, obstacles,  # pragma: no mutate (the step only pre-filters pairs; a larger one adds rows no step can reach)
                         self.latency, dt, self._nvar(heads), p.standoff_time, team.floor) if p.standoff_gain > 0 else None
-        aiming = (aim(team.ids, start, heads, team.fov, team.max_speed, team.max_turn, tc, trad,
-                      targets.ids, p.coverage_offset_range, p.coverage_offset_angle, 3 * team.n)
-                  if p.aim_gain > 0 and heads is not None and self.dim == 2 else None)
+        aiming = None
+        if p.aim_gain > 0 and heads is not None:
+            if self.dim == 2:
+                aiming = aim(team.ids, start, heads, team.fov, team.max_speed, team.max_turn, tc, trad,
+                             targets.ids, p.coverage_offset_range, p.coverage_offset_angle, 3 * team.n)
+            else:
+                aiming = aim_3d(team.ids, start, heads, team.fov, team.max_speed, team.max_turn, tc, trad,
+                                targets.ids, p.coverage_offset_range, p.coverage_offset_angle)
         committed = None
         if self.latency > 0:
             # the motion the drives are committed to until the window starts: decided by the

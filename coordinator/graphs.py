@@ -50,7 +50,7 @@ class LinearGraph:
     each weight involves at most two robots: ``ri``/``rj`` (E,) are the robots at the two
     ends (-1 where the end is an obstacle or target, or the weight is constant), and
     ``gi``/``gj`` (E, dim + 1) the derivatives with respect to that robot's position
-    (x, y[, z]) and heading theta (0 in 3-D, which has no headings). ``n`` is the number of
+    (x, y[, z]) and heading theta (a yaw in 3-D). ``n`` is the number of
     robots, ``dim`` the team's dimension (2 or 3) and ``nvar`` the length of the decision
     vector x = (dq_1, ..., dq_n, [dtheta_1..n]), dq_i of length dim. Node order: robots
     first, then obstacles/targets.
@@ -529,8 +529,9 @@ def directional_weights(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """f_D for every robot-target pair and its gradient.
 
-    fov (n, 3): (range, theta_min, theta_max) per robot, NaN rows for robots without a
-    directional sensor (their weight is 0). target_radius (u,) m: each target may be
+    fov (n, 3 or 5): (range, theta_min, theta_max[, phi_min, phi_max]) per robot, NaN rows
+    for robots without a directional sensor (their weight is 0; the elevation band is for
+    3-D teams, directional_weights_3d). target_radius (u,) m: each target may be
     anywhere in a disc of this radius around its position (coordinator.reach); the cone is
     then shrunk by the radius in range and by asin(radius / d) in bearing on both sides, so
     that a target counted inside is inside with its whole disc. Returns (w, dw/dx_i,
@@ -547,9 +548,11 @@ def directional_weights(
     rho = np.zeros(targets.shape[0]) if target_radius is None else np.asarray(target_radius, float)
     with np.errstate(divide="ignore", invalid="ignore"):
         inside = d > rho[None, :]
+        # inside the disc the target may be at any bearing: shrunk by pi, no cone of at most
+        # 2 pi keeps it (D2 + D3 >= 2 off_a)
         delta = np.where(inside, np.arcsin(np.clip(rho[None, :] / np.where(d > 0, d, 1.0), 0, 1)),
-                         0.5 * np.pi)
-        # d delta / d d = -rho / (d sqrt(d^2 - rho^2)) outside the disc, 0 inside (delta = pi/2)
+                         np.pi)
+        # d delta / d d = -rho / (d sqrt(d^2 - rho^2)) outside the disc, 0 inside (delta = pi)
         ddelta = np.where(inside & (rho[None, :] > 0),
                           -rho[None, :] / (d * np.sqrt(np.maximum(d * d - rho[None, :] ** 2, 1e-300))), 0.0)
     D1 = d - (rng - off_r - rho[None, :])
@@ -577,12 +580,12 @@ def directional_weights(
     return w, gx, gy, gth
 
 
-def _shrink(dist: np.ndarray, rho: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """asin(rho / dist), the half-angle a ball (disc) of radius rho at distance dist subtends
-    (pi / 2 from inside it), and its derivative in dist (0 inside)."""
+def _shrink(dist: np.ndarray, rho: np.ndarray, inside: float) -> tuple[np.ndarray, np.ndarray]:
+    """asin(rho / dist), the half-angle a ball (disc) of radius rho at distance dist subtends,
+    ``inside`` from inside it, and its derivative in dist (0 inside)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         out = dist > rho
-        delta = np.where(out, np.arcsin(np.clip(rho / np.where(dist > 0, dist, 1.0), 0, 1)), 0.5 * np.pi)
+        delta = np.where(out, np.arcsin(np.clip(rho / np.where(dist > 0, dist, 1.0), 0, 1)), inside)
         ddelta = np.where(out & (rho > 0),
                           -rho / (dist * np.sqrt(np.maximum(dist * dist - rho * rho, 1e-300))), 0.0)
     return delta, ddelta
@@ -618,19 +621,22 @@ def directional_weights_3d(
     elev = np.arctan2(rel[..., 2], h)
     has = ~np.isnan(fov[:, 0:1])
     rng, tmin, tmax, pmin, pmax = (np.where(has, fov[:, k:k + 1], 0.0) for k in range(5))
-    limited = has & ((pmin > -0.5 * np.pi) | (pmax < 0.5 * np.pi))  # (n, 1)
+    # each elevation bound counts only where it limits (a bound at +-pi/2 sees up or down)
+    below, above = has & (pmin > -0.5 * np.pi), has & (pmax < 0.5 * np.pi)  # (n, 1)
     rho = (np.zeros(targets.shape[0]) if target_radius is None
            else np.asarray(target_radius, float))[None, :]
-    db, ddb = _shrink(h, rho)  # azimuth shrink, in h
-    de, dde = _shrink(d, rho)  # elevation shrink, in d
+    # a ball over the robot's vertical axis may be at any azimuth: shrunk by pi, no sector of
+    # at most 2 pi keeps it (D2 + D3 >= 2 off); any elevation: pi / 2, a band is at most pi
+    db, ddb = _shrink(h, rho, np.pi)  # azimuth shrink, in h
+    de, dde = _shrink(d, rho, 0.5 * np.pi)  # elevation shrink, in d
     D1 = d - (rng - off_r - rho)
     D2 = bearing - (tmax - off_a - db)
     D3 = (tmin + off_a + db) - bearing
     D4 = elev - (pmax - off_a - de)
     D5 = (pmin + off_a + de) - elev
     s = [sigmoid(-gamma * Dk) for Dk in (D1, D2, D3, D4, D5)]
-    s[3] = np.where(limited, s[3], 1.0)
-    s[4] = np.where(limited, s[4], 1.0)
+    s[3] = np.where(above, s[3], 1.0)
+    s[4] = np.where(below, s[4], 1.0)
     w = s[0] * s[1] * s[2] * s[3] * s[4]
     a = [-gamma * (1 - sk) for sk in s]  # d log s_k / d D_k (0 for an unlimited elevation)
     with np.errstate(divide="ignore", invalid="ignore"):

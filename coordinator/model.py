@@ -92,6 +92,11 @@ class FieldOfView:
 
     def __post_init__(self) -> None:
         _positive(self.range, "fov.range")
+        # an elevation within 1e-5 of straight up or down is that (-1.5708 for -pi/2)
+        for name in ("phi_min", "phi_max"):
+            v = getattr(self, name)
+            if isinstance(v, (int, float)) and abs(abs(v) - math.pi / 2) <= 1e-5:
+                object.__setattr__(self, name, math.copysign(math.pi / 2, v))
         if not (-math.pi <= self.theta_min < self.theta_max <= math.pi):
             raise InvalidInput(
                 f"fov: need -pi <= theta_min < theta_max <= pi, got "

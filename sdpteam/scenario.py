@@ -505,6 +505,10 @@ def _robot(table: dict, defaults: dict, where: str, dim: int = 2) -> RobotConfig
                   _num(f.get("phi_max", math.pi / 2), f"{w}.fov.phi_max", kind="angle"))
         if not -math.pi <= fov.theta_min < fov.theta_max <= math.pi:
             raise ScenarioError(f"{w}.fov: need -pi <= theta_min < theta_max <= pi")
+        # (an elevation within 1e-5 of straight up or down is that: -1.5708 for -pi/2)
+        fov = dataclasses.replace(fov, **{k: math.copysign(math.pi / 2, v) for k, v in
+                                          (("phi_min", fov.phi_min), ("phi_max", fov.phi_max))
+                                          if abs(abs(v) - math.pi / 2) <= 1e-5})
         if not -math.pi / 2 <= fov.phi_min < fov.phi_max <= math.pi / 2:
             raise ScenarioError(f"{w}.fov: need -pi/2 <= phi_min < phi_max <= pi/2 (elevations)")
     r = RobotConfig(

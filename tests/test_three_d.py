@@ -670,3 +670,85 @@ def test_a_follow_offset_places_the_waypoint_from_the_target():
         scenario.loads(_with(FLIGHT, "waypoint = [14.0, -6.0, 4.5]", "waypoint = [14.0, -6.0, 4.5]\noffset = [0.0, 0.0, 1.0]"))
     with pytest.raises(ScenarioError, match=r"\[goal\]\.offset: expected \[x, y, z\]"):
         scenario.loads(_with(text, "offset = [0.0, 0.0, 2.0]", "offset = [0.0, 2.0]"))
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_a_target_counted_in_view_is_in_view_with_its_whole_ball(dim):
+    """The coverage weight of a target whose reach is a ball (disc) of radius rho exceeds the
+    gain rule's bound f_D(out) only where every point of the ball is inside the sensor,
+    sampled over random sensors (wide and narrow sectors, limited and unlimited elevation
+    bands), including balls over the robot's vertical axis (in the plane: robots inside the
+    disc), where the target may be at any azimuth. (Shrinking the azimuth there by pi / 2
+    only, as at first, certified a target behind a wide sector's camera.)"""
+    from sdpteam.coordinator.graphs import directional_weights, directional_weights_3d, wrap_angle
+    rng = np.random.default_rng(5)
+    gamma, off_r, off_a = 20.0, 0.3, 0.1
+    f_out = 1.0 / (1.0 + math.exp(gamma * min(off_r, off_a)))
+    counted = near_axis = 0
+    for trial in range(3000):
+        q, th = rng.uniform(-1, 1, dim), rng.uniform(-math.pi, math.pi)
+        half = rng.uniform(0.1, math.pi if trial % 3 == 0 else 1.5)
+        centre = rng.uniform(-math.pi + half, math.pi - half) if rng.random() < 0.5 else 0.0
+        band = (-math.pi / 2, math.pi / 2) if rng.random() < 0.3 else tuple(sorted(rng.uniform(-1.5, 1.5, 2)))
+        f = np.array([rng.uniform(1, 4), max(-math.pi, centre - half), min(math.pi, centre + half), *band])
+        rho = rng.uniform(0.0, 0.8)
+        t = q + rng.normal(0, 1.5, dim)
+        if trial % 4 == 1:  # over (in the plane: around) the robot
+            t[:2] = q[:2] + rng.normal(0, rho, 2)
+        if dim == 3:
+            w = directional_weights_3d(q[None], np.array([th]), f[None], t[None], gamma, off_r, off_a,
+                                       np.array([rho]))[0][0, 0]
+        else:
+            w = directional_weights(q[None], np.array([th]), f[None, :3], t[None], gamma, off_r, off_a,
+                                    np.array([rho]))[0][0, 0]
+        if w <= f_out * (1 + 1e-9):
+            continue
+        counted += 1
+        u = rng.normal(size=(300, dim))
+        u /= np.linalg.norm(u, axis=1)[:, None]
+        p = np.vstack([t + u * rho * rng.uniform(0, 1, (300, 1)) ** (1 / dim), t + u * rho])
+        rel = p - q
+        flat = np.hypot(rel[:, 0], rel[:, 1])
+        near_axis += bool(flat.min() <= rho)
+        az = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - th)
+        seen = (np.linalg.norm(rel, axis=1) <= f[0]) & (az >= f[1]) & (az <= f[2])
+        if dim == 3:
+            el = np.arctan2(rel[:, 2], flat)
+            seen &= (el >= f[3]) & (el <= f[4])
+        assert seen.all(), (trial, w, rho, f)
+    assert counted > (300 if dim == 2 else 60) and near_axis > 0
+
+
+def test_the_ground_truths_coverage_counts_the_elevation_band():
+    from sdpteam.world.record import targets_covered
+    cam = {"range": 6.0, "theta_min": -0.6, "theta_max": 0.6, "phi_min": -0.5, "phi_max": 0.3}
+    pose = np.array([[0.0, 0.0, 2.0, 0.0]])
+    assert targets_covered(pose, [cam], np.array([[4.0, 0.0, 2.0 - 4.0 * math.tan(0.3)]]), 3)
+    assert not targets_covered(pose, [cam], np.array([[0.5, 0.0, 0.0]]), 3)  # below the band
+    assert targets_covered(pose, [dict(cam, phi_min=-math.pi / 2)], np.array([[0.5, 0.0, 0.0]]), 3)
+    assert not targets_covered(pose, [cam], np.array([[7.0, 0.0, 2.0]]), 3)  # beyond its range
+
+
+def test_an_elevation_band_is_refused_in_a_planar_team_and_a_rounded_right_angle_taken():
+    from sdpteam.coordinator.model import FieldOfView
+    with pytest.raises(InvalidInput, match="robot a: fov phi_min/phi_max"):
+        Controller([RobotSpec("a", 1.0, 0.3, 3.0, fov=FieldOfView(5.0, -0.6, 0.6, 0.3, 0.5))], None,
+                   ControllerParams(), 0.1)
+    assert FieldOfView(5.0, -0.6, 0.6, -1.5708, 0.2).phi_min == -math.pi / 2
+    sc = scenario.loads(scenario.resolve("track_3d").read_text().replace("phi_min = -1.3", "phi_min = -1.5708"))
+    assert sc.robots[0].fov.phi_min == -math.pi / 2
+
+
+def test_a_3d_team_turned_away_from_its_target_turns_back_to_it():
+    """track_3d with every camera turned 1.6 rad off: the aiming rows in the horizontal plane
+    turn them back (without them the headings did not move and the target stayed lost)."""
+    text = scenario.resolve("track_3d").read_text()
+    for old, new in (("heading = 0.0", "heading = 1.6"), ("heading = 3.14159", "heading = -1.54159"),
+                     ("heading = 1.5708", "heading = 3.1708"), ("heading = -1.5708", "heading = 0.0292")):
+        text = _with(text, old, new)
+    sc = scenario.loads(text)
+    recs = [e.record for e in inprocess.run(sc, 40)]
+    assert not recs[0]["certified"]  # lost at the start, and said so
+    first = next(k for k, r in enumerate(recs) if r["certified"])
+    assert first <= 10 and all(r["certified"] for r in recs[first:])
+    assert sum(r["contacts"] for r in recs) == 0
