@@ -360,11 +360,13 @@ def test_a_3d_team_flies_through_obstacles_at_different_heights_over_zenoh(tmp_p
     assert (tmp_path / "run" / "trajectories.png").is_file()
 
 
-@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+@pytest.mark.parametrize("mode", ["lockstep"])
 def test_a_3d_team_keeps_a_ground_target_in_view_over_zenoh(tmp_path, mode):
     """``sdpteam run track_3d``: four aerial robots follow a ground target 2 m above it and
-    keep it in their cameras' azimuth and elevation limits, in both modes; coverage from the
-    world's poses (tests/test_three_d._covered_truth)."""
+    keep it in their cameras' azimuth and elevation limits; coverage from the world's poses
+    (tests/test_three_d._covered_truth). Its real time runs in process
+    (tests/test_three_d.py, the latency model exact); over zenoh in real time flight_3d
+    covers the 3-D transport path (the suite's serial part is kept short)."""
     from .test_three_d import _covered_truth
     text = (REPO / "scenarios" / "track_3d.toml").read_text().replace('mode = "lockstep"', f'mode = "{mode}"')
     assert f'mode = "{mode}"' in text
