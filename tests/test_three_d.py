@@ -752,3 +752,57 @@ def test_a_3d_team_turned_away_from_its_target_turns_back_to_it():
     first = next(k for k, r in enumerate(recs) if r["certified"])
     assert first <= 10 and all(r["certified"] for r in recs[first:])
     assert sum(r["contacts"] for r in recs) == 0
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "realtime"])
+def test_a_3d_team_at_tight_spacing_lets_a_mover_through_at_every_substep(mode):
+    """Eight robots in a cube 0.32 m apart (their tolerance 0.3 m), holding their place
+    above a floor, and a mover declaring it may turn at once driving through the cube's
+    middle: every pair, every robot and the mover, and every robot and the floor stay apart
+    at every substep of the world's ground truth, 0 contacts."""
+    cube = [(x, y, z) for x in (0.0, 0.32) for y in (0.0, 0.32) for z in (0.6, 0.92)]
+    robots = "".join(f'[[robots]]\nid = "c{k}"\nposition = [{x}, {y}, {z}]\n' for k, (x, y, z) in enumerate(cube))
+    text = f"""
+[scenario]
+name = "cube"
+dt = 0.1
+epochs = 80
+[controller]
+proximity_gain = 60.0
+[world]
+mode = "{mode}"
+floor = 0.0
+[goal]
+waypoint = [0.16, 0.16, 0.76]
+[shape]
+points = [{", ".join(f"[{x}, {y}, {z}]" for x, y, z in cube)}]
+[robot_defaults]
+max_speed = 1.0
+proximity = 0.3
+comm_range = 3.0
+sensing_radius = 6.0
+{robots}
+[[obstacles]]
+id = "through"
+position = [-3.0, 0.16, 0.76]
+motion = "constant"
+velocity = [0.6, 0.0, 0.0]
+max_accel = inf
+proximity = 0.3
+"""
+    sc = scenario.loads(text)
+    logs = inprocess.run(sc, keep_substeps=True)
+    assert sum(e.record["contacts"] for e in logs) == 0
+    iu = np.triu_indices(8, 1)
+    closest = np.inf
+    for e in logs:
+        for robots_, obstacles, _ in e.substep_truth:
+            q, o = np.asarray(robots_)[:, :3], np.asarray(obstacles)[:, :3]
+            gap = float((np.linalg.norm(q[:, None] - q[None], axis=2)[iu] - 0.3).min())
+            assert gap >= -1e-9 and (np.linalg.norm(q - o, axis=1) >= 0.3 - 1e-9).all(), e.k
+            assert (q[:, 2] >= 0.15 - 1e-9).all(), e.k
+            closest = min(closest, gap)
+    assert closest < 0.03  # the robots were at tight spacing
+    o_end = np.array(logs[-1].record["obstacles"])[0]
+    assert o_end[0] > 1.0  # the mover went through
+    assert np.mean([e.record["certified"] for e in logs]) >= 0.9
