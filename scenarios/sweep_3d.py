@@ -15,15 +15,13 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
-import time
 
 import numpy as np
 
-from sweep_unicycles import margins as pair_margins  # (beside this script)
+from sweep_unicycles import margins as pair_margins, simulate  # (beside this script)
 
-from sdpteam import classes, inprocess, scenario
+from sdpteam import classes
 from sdpteam.classes import seed_range
-from sdpteam.coordinator import validate
 
 
 def margins(sc, records) -> tuple[float, float, float, bool]:
@@ -47,14 +45,10 @@ def margins(sc, records) -> tuple[float, float, float, bool]:
 
 
 def run(text: str) -> str:
-    sc = scenario.loads(text)
-    report = validate(sc)
-    if not report.ok:
-        return "refused: " + "; ".join(f"{v.kind} [{v.subject}]" for v in report.violations)
-    team = inprocess.Team(sc)
-    t0 = time.perf_counter()
-    records = [team.epoch(k).record for k in range(sc.epochs)]
-    wall = time.perf_counter() - t0
+    got = simulate(text)
+    if isinstance(got, str):
+        return got
+    sc, team, records, wall = got
     rr, ro, fl, conn = margins(sc, records)
     s = team.world.summary()
     return (f"certified {sum(r['certified'] for r in records)}/{len(records)}, "

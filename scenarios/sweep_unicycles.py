@@ -16,6 +16,7 @@ import argparse
 import logging
 import re
 import sys
+import time
 
 import numpy as np
 
@@ -53,13 +54,24 @@ def margins(sc, records) -> tuple[float, float]:
     return rr, ro
 
 
-def run(text: str) -> str:
+def simulate(text: str):
+    """(scenario, team, epoch records, wall seconds) of the scenario run closed loop, or the
+    line saying why validation refused it (also used by scenarios/sweep_3d.py)."""
     sc = scenario.loads(text)
     report = validate(sc)
     if not report.ok:
         return "refused: " + "; ".join(f"{v.kind} [{v.subject}]" for v in report.violations)
     team = inprocess.Team(sc)
+    t0 = time.perf_counter()
     records = [team.epoch(k).record for k in range(sc.epochs)]
+    return sc, team, records, time.perf_counter() - t0
+
+
+def run(text: str) -> str:
+    got = simulate(text)
+    if isinstance(got, str):
+        return got
+    sc, team, records, _ = got
     rr, ro = margins(sc, records)
     return (f"certified {sum(r['certified'] for r in records)}/{len(records)}, "
             f"contacts {sum(r['contacts'] for r in records)}, margins {rr:.3f} / {ro:.3f} m, "
