@@ -6,6 +6,8 @@ transport, in lockstep and with a 50 ms latency allowance, and checks each from 
     python scenarios/sweep_classes.py --chase 200  # only chases: seeds 0-199, 5-9 robots, 1-4 chasers
     python scenarios/sweep_classes.py --liveness 10  # gaps, cups, head-on rows, fast targets,
                                                      # enclosed goals: 10 seeds of each
+    python scenarios/sweep_classes.py --zenoh 3  # the first 3 of each liveness class, each
+        # run by `sdpteam run` over zenoh in real time (one after another; --dt 0.2 s)
     python scenarios/sweep_classes.py --chase 40 --late 0.1  # and, with the latency, every
         # robot's command late with probability 0.1 each epoch (never twice in a row; the
         # contingency of one late window covered: [world] late_windows = 1; --late-windows 0
@@ -13,7 +15,8 @@ transport, in lockstep and with a 50 ms latency allowance, and checks each from 
         # --late-team: the whole team's commands late in the same epochs)
 
 Every row is recomputed from the world's ground truth at every integration substep (pairs
-inside their tolerance), with the world's FCL count and the epochs logged certified. The
+inside their tolerance; over zenoh, at every epoch, next to the world's FCL audit of every
+substep), with the world's FCL count and the epochs logged certified. The
 instances are drawn from a fixed seed, so the sweep is reproducible; none of them is in the
 test suite.
 """
@@ -25,10 +28,14 @@ import dataclasses
 import json
 import math
 import random
+import re
+import subprocess
 import sys
+import tempfile
 import time
 from collections import Counter
 from multiprocessing import Pool
+from pathlib import Path
 
 import numpy as np
 
@@ -79,14 +86,13 @@ def liveness_instances(count: int) -> list[tuple[str, dict, float | None]]:
     return [(c, kw, lat) for c, kw, _ in out for lat in (None, 0.05)]
 
 
-def _outcome(sc, logs) -> tuple[str, float | None]:
-    """The world's outcome of an in-process run, and its coverage fraction."""
+def _summary(sc, logs) -> dict:
+    """The world's summary of an in-process run."""
     from sdpteam.world.core import WorldCore
     core = WorldCore(sc)
     core.epochs = [e.record for e in logs]
     core.contacts = sum(e.record["contacts"] for e in logs)
-    s = core.summary()
-    return s["outcome"], s["coverage_fraction"]
+    return core.summary()
 
 
 def run_one(job) -> dict:
@@ -123,8 +129,9 @@ def run_one(job) -> dict:
             bad |= m < -1e-9
         inside += bad
     statuses = Counter(e.record["status"] for e in logs)
-    outcome, coverage = _outcome(sc, logs)
-    return {**row, "epochs": len(logs), "outcome": outcome, "coverage": coverage, "seconds": round(time.time() - t0, 1),
+    summary = _summary(sc, logs)
+    return {**row, "epochs": len(logs), "outcome": summary["outcome"], "coverage": summary["coverage_fraction"],
+            "uncertified": summary["uncertified"], "seconds": round(time.time() - t0, 1),
             "fcl_contacts": int(sum(e.record["contacts"] for e in logs)),
             "epochs_inside": int(inside), "min_margin": float(worst),
             "certified": float(np.mean([e.record["certified"] for e in logs])),
@@ -132,6 +139,56 @@ def run_one(job) -> dict:
             "statuses": dict(statuses), "late_commands": len(late),
             "uncovered": sum(len(e.record.get("uncovered") or ()) for e in logs),
             "epoch_ms_median": float(np.median([e.result.epoch_ms for e in logs if e.result]))}
+
+
+def run_zenoh(cls: str, kw: dict, dt: float, workdir: Path) -> dict:
+    """One instance as a distributed team (`sdpteam run`) in real time at epochs of ``dt``
+    (the simulated time of the class kept; the allowance the default 0.8 dt), checked from
+    the recorded ground truth at every epoch."""
+    from sdpteam.world.record import read_run
+    text = classes.CLASSES[cls](**kw, mode="realtime")
+    sc = scenario.loads(text, f"{cls}{kw}")
+    epochs = max(1, round(sc.epochs * sc.dt / dt))
+    text = re.sub(r"^dt = .*$", f"dt = {dt}", text, count=1, flags=re.M)
+    text = re.sub(r"^epochs = .*$", f"epochs = {epochs}", text, count=1, flags=re.M)
+    name = f"{cls}_{kw['seed']}"
+    path, out = workdir / f"{name}.toml", workdir / name
+    path.write_text(text)
+    t0 = time.time()
+    r = subprocess.run([sys.executable, "-m", "sdpteam", "run", str(path), "--out", str(out)],
+                       capture_output=True, text=True, timeout=60 + 4 * epochs * dt)
+    row = {"class": cls, "args": kw, "latency": "realtime", "exit": r.returncode,
+           "seconds": round(time.time() - t0, 1)}
+    if not (out / "summary.json").is_file():
+        return {**row, "invalid": f"no summary (exit {r.returncode}): {r.stderr[-500:]}"}
+    s = json.loads((out / "summary.json").read_text())
+    header, recs = read_run(out)
+    p_r = np.array([x["proximity"] for x in header["robots"]])
+    p_o = np.array([o["proximity"] for o in header["obstacles"]])
+    iu = np.triu_indices(len(p_r), 1)
+    need_rr = np.maximum(p_r[:, None], p_r[None])[iu]
+    inside, worst = 0, np.inf
+    for e in recs:
+        q, o = np.array(e["robots"])[:, :2], np.array(e["obstacles"]).reshape(-1, 2)
+        m = (np.linalg.norm(q[:, None] - q[None], axis=2)[iu] - need_rr).min(initial=np.inf)
+        if len(o):
+            m = min(m, (np.linalg.norm(q[:, None] - o[None], axis=2) - np.maximum(p_r[:, None], p_o[None])).min())
+        worst = min(worst, m)
+        inside += bool(m < -1e-9)
+    return {**row, "epochs": len(recs), "outcome": s["outcome"], "coverage": s["coverage_fraction"],
+            "uncertified": s.get("uncertified") or {}, "fcl_contacts": s["collisions"],
+            "epochs_inside": inside, "min_margin": float(worst), "certified": s["certified_fraction"] or 0.0,
+            "contact_logged_certified": sum(1 for e in recs if e["contacts"] and e["certified"]),
+            "late_fraction": s.get("late_fraction"), "unplanned": s.get("unplanned_epochs"),
+            "statuses": s["statuses"]}
+
+
+def _causes(rs) -> str:
+    """The uncertified epochs of some rows, by cause."""
+    total = Counter()
+    for r in rs:
+        total.update(r.get("uncertified") or {})
+    return " ".join(f"{c}:{n}" for c, n in sorted(total.items())) or "-"
 
 
 def main(argv=None) -> int:
@@ -151,6 +208,9 @@ def main(argv=None) -> int:
     ap.add_argument("--late-team", action="store_true",
                     help="with --late: the runs are the whole team's (every robot late in the same "
                          "epochs, as on a loaded machine), not each robot's own")
+    ap.add_argument("--zenoh", type=int, metavar="N",
+                    help="the first N instances of each liveness class over zenoh in real time")
+    ap.add_argument("--dt", type=float, default=0.2, help="with --zenoh: the epoch (s)")
     ap.add_argument("--processes", type=int, default=2)
     args = ap.parse_args(argv)
     if not 0 <= args.late < 1:
@@ -159,7 +219,7 @@ def main(argv=None) -> int:
         ap.error(f"--late-run must be at least 1, got {args.late_run}")
     if not 0 <= args.late_windows <= 20:
         ap.error(f"--late-windows must be in [0, 20], got {args.late_windows}")
-    for name in ("chase", "liveness"):
+    for name in ("chase", "liveness", "zenoh"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             ap.error(f"--{name} must be at least 1, got {getattr(args, name)}")
     jobs = (chase_instances(args.chase) if args.chase else
@@ -167,32 +227,46 @@ def main(argv=None) -> int:
     if args.late:  # the late commands are injected where there is a latency allowance
         jobs = [(c, kw, lat, args.late if lat else 0.0, args.late_windows, args.late_run, args.late_team)
                 for c, kw, lat in jobs]
+    if args.zenoh:
+        if not 0.02 <= args.dt <= 1.0:
+            ap.error(f"--dt must be in [0.02, 1] s, got {args.dt}")
+        jobs = [(c, kw, "realtime") for c, kw, lat in liveness_instances(args.zenoh) if lat is None]
     rows = []
-    with Pool(args.processes) as pool:
-        for k, row in enumerate(pool.imap_unordered(run_one, jobs), 1):
-            rows.append(row)
-            print(f"  {k}/{len(jobs)} {row['class']} {row['args']} latency {row['latency']}: "
-                  + (row.get("invalid") or f"{row['fcl_contacts']} contacts, certified {row['certified']:.3f}, "
-                     f"{row['outcome']}"), file=sys.stderr, flush=True)
+
+    def show(k, row):
+        rows.append(row)
+        print(f"  {k}/{len(jobs)} {row['class']} {row['args']} latency {row['latency']}: "
+              + (row.get("invalid") or f"{row['fcl_contacts']} contacts, certified {row['certified']:.3f} "
+                 f"(uncertified {_causes([row])}), {row['outcome']}"), file=sys.stderr, flush=True)
+
+    if args.zenoh:  # one team at a time: two on two cores would make each other late
+        with tempfile.TemporaryDirectory(prefix="sweep-zenoh-") as tmp:
+            for k, (c, kw, _) in enumerate(jobs, 1):
+                show(k, run_zenoh(c, kw, args.dt, Path(tmp)))
+    else:
+        with Pool(args.processes) as pool:
+            for k, row in enumerate(pool.imap_unordered(run_one, jobs), 1):
+                show(k, row)
     if args.json:
         print(json.dumps(rows, indent=1))
         return 0
     print(f"{'class':10} {'mode':9} {'runs':>4} {'epochs':>6} {'FCL contacts':>12} {'runs w/ contact':>15} "
-          f"{'epochs inside':>13} {'certified':>9} {'contact+certified':>17}  outcomes")
+          f"{'epochs inside':>13} {'certified':>9} {'contact+certified':>17}  uncertified; outcomes")
     for cls in dict.fromkeys(r["class"] for r in rows):
-        for lat in (0.0, 0.05):
+        for lat in (0.0, 0.05, "realtime"):
             rs = [r for r in rows if r["class"] == cls and r["latency"] == lat and "invalid" not in r]
             if not rs:
                 continue
-            mode = ("lockstep" if lat == 0 else f"L=50ms, {args.late:g} late x{args.late_run}"
+            mode = ("lockstep" if lat == 0 else "realtime" if lat == "realtime" else f"L=50ms, {args.late:g} late x{args.late_run}"
                     f"{' (team)' if args.late_team else ''}, K={args.late_windows}"
                     if args.late else "L=50ms")
             print(f"{cls:10} {mode:9} {len(rs):4d} {sum(r['epochs'] for r in rs):6d} "
                   f"{sum(r['fcl_contacts'] for r in rs):12d} {sum(1 for r in rs if r['fcl_contacts']):15d} "
                   f"{sum(r['epochs_inside'] for r in rs):13d} "
                   f"{np.mean([r['certified'] for r in rs]):9.3f} {sum(r['contact_logged_certified'] for r in rs):17d}  "
+                  + f"{_causes(rs)}; "
                   + (f"{sum(r['late_commands'] for r in rs)} late commands, {sum(r['uncovered'] for r in rs)} "
-                     "uncovered; " if args.late and lat else "")
+                     "uncovered; " if args.late and lat and lat != "realtime" else "")
                   + ", ".join(f"{o} {c}" for o, c in sorted(Counter(r["outcome"] for r in rs).items())))
     invalid = [r for r in rows if "invalid" in r]
     if invalid:

@@ -192,9 +192,10 @@ def _check_run(path) -> int:
         detail = f" ({stall_detail(s)})"
     elif outcome == "unsafe":
         detail = f": {s.get('collisions')} FCL contact(s), {s.get('wrong_certificates')} wrong certificate(s)"
+    from .launch import uncertified_detail
     print(f"{path}: {outcome}{detail} (goal error {s.get('goal_error')}, shape error "
           f"{s.get('shape_error')}, coverage {s.get('coverage_fraction')}, certified "
-          f"{s.get('certified_fraction')})")
+          f"{s.get('certified_fraction')}{uncertified_detail(s)})")
     return code
 
 

@@ -158,7 +158,8 @@ def summary_line(s: dict) -> str:
              f"{s['collisions']} FCL contact(s)",
              f"certified {pct(s.get('certified_fraction'))}"
              + (f" (of {s['epochs'] - s['unplanned_epochs']} epochs with a plan; "
-                f"{s['unplanned_epochs']} without)" if s.get("unplanned_epochs") else ""),
+                f"{s['unplanned_epochs']} without)" if s.get("unplanned_epochs") else "")
+             + uncertified_detail(s),
              f"range graph connected {pct(s.get('range_connected_fraction'))}"]
     if s.get("goal_error") is not None:
         parts.append(f"goal error {_num(s['goal_error'], 'm')}")
@@ -171,6 +172,18 @@ def summary_line(s: dict) -> str:
     outcome = s.get("outcome")
     return (f"{outcome}" + (f" ({stall_detail(s)})" if s.get("stalled") else "") + ": "
             + ", ".join(parts) + _timing(s))
+
+
+def uncertified_detail(s: dict) -> str:
+    """The causes of a run's uncertified epochs, in words (empty without any): " (not
+    certified: 7 coverage only, 1 execution)" (sdpteam.world.record.UNCERTIFIED_CAUSES)."""
+    causes = s.get("uncertified") or {}
+    if not causes:
+        return ""
+    words = {"coverage": "coverage only", "connectivity": "connectivity only",
+             "connectivity+coverage": "connectivity and coverage only"}
+    return " (not certified: " + ", ".join(
+        f"{n} {words.get(c, c)}" for c, n in sorted(causes.items(), key=lambda x: -x[1])) + ")"
 
 
 def _timing(s: dict) -> str:

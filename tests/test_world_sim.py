@@ -308,6 +308,52 @@ def test_an_epoch_is_certified_only_as_executed():
                               "p90": pytest.approx(np.percentile(lat, 90)), "max": pytest.approx(0.2)}
     assert s["late_fraction"] == pytest.approx(1 / (4 * 2))
     assert s["wrong_certificates"] == 0 and s["contacts"] == [] and s["collisions"] == 0
+
+
+def _certs(**passed):
+    return {name: {"value": 1.0, "threshold": 0.0, "margin": 1.0, "linearized": 1.0, "passed": ok}
+            for name, ok in passed.items()}
+
+
+@pytest.mark.parametrize("certificates, cause", [
+    (_certs(proximity=True, clearance=True, network=True, coverage=False), "coverage"),
+    (_certs(proximity=True, network=False, range_links=False), "connectivity"),
+    (_certs(proximity=True, network=False, coverage=False), "connectivity+coverage"),
+    (_certs(proximity=False, coverage=False), "safety"),
+    (_certs(clearance=False), "safety"),
+    ({}, "safety"),  # nothing named: nothing said the step was safe
+    ("garbage", "safety"),
+])
+def test_failed_certificates_are_grouped_by_what_they_certify(certificates, cause):
+    from sdpteam.world.record import failed_kind
+    assert failed_kind(certificates) == cause
+
+
+def test_each_uncertified_epoch_is_recorded_with_its_cause_and_counted_in_the_summary():
+    """Window 0 fails coverage alone; window 1 is certified, but its head runs window 0's
+    step (the latency allowance), so it inherits the cause; window 2 is certified but one
+    command came late (execution); window 3 fails a collision certificate; window 4's
+    certified step runs as planned, but its head (window 3) was not: safety."""
+    sc = scenario.loads(CONTACT.replace("substeps = 5", "substeps = 5\nlatency = 0.1"))
+    core = WorldCore(sc)
+    ok = {"certified": True, "active": ["a", "b"], "status": "optimal", "committed": {"passed": True},
+          "certificates": _certs(proximity=True, coverage=True)}
+    coverage = {**ok, "certified": False, "status": "uncertified_step",
+                "certificates": _certs(proximity=True, coverage=False)}
+    unsafe = {**ok, "certified": False, "status": "uncertified_step",
+              "certificates": _certs(proximity=False, coverage=True)}
+    for k, diag in enumerate([coverage, ok, ok, unsafe, ok, ok]):
+        for rid in ("a", "b"):
+            reason = "late" if (k, rid) == (2, "b") else "command"
+            core.schedule(rid, k, (0.0, 0.0), 0.0, reason, (0.1 + 0.5 * k, 0.6 + 0.5 * k), 0.01)
+        core.step(k, diag)
+    assert [e["uncertified"] for e in core.epochs] == [
+        "coverage", "coverage", "execution", "safety", "safety", None]
+    assert [e["certified"] for e in core.epochs] == [False] * 5 + [True]
+    s = core.summary()
+    assert s["uncertified"] == {"coverage": 2, "execution": 1, "safety": 2}
+    from sdpteam.launch import summary_line
+    assert "(not certified: 2 coverage only, 2 safety, 1 execution)" in summary_line(s)
     empty = WorldCore(sc).summary()
     assert empty["latency_s"] == {"allowance": 0.1, "median": None, "p90": None, "max": None}
     assert empty["late_fraction"] == 0.0
@@ -497,8 +543,8 @@ def test_the_epoch_record_is_the_run_directorys_contract():
     rec = core.step(0, diag)
     assert rec == {
         "k": 0, **truth, "lambda2": diag["lambda2"], "status": "optimal", "certified": True,
-        "claimed_certified": True, "solve_ms": 1.5, "epoch_ms": 2.5, "terms": {"goal": 3.0},
-        "certificates": diag["certificates"], "contacts": 0, "applied": ["command", "none"],
+        "claimed_certified": True, "uncertified": None, "solve_ms": 1.5, "epoch_ms": 2.5,
+        "terms": {"goal": 3.0}, "certificates": diag["certificates"], "contacts": 0, "applied": ["command", "none"],
         "executed": [[[0, "command"]], []], "late": [], "uncovered": [], "commanded": ["a", "b"],
         "diagnostics_epoch": 0, "progress": diag["progress"], "waypoint": [3.0, 4.0],
     }  # b held without a command, and holding b was covered: still certified

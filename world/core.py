@@ -30,7 +30,7 @@ from sdpteam.protocol import DIAGNOSTIC_STATUSES
 from sdpteam.scenario import Scenario
 
 from .audit import CollisionAuditor
-from .record import LATE_ADVICE, NO_PLAN, outcome, summarize
+from .record import LATE_ADVICE, NO_PLAN, failed_kind, outcome, summarize
 from .sim import Window, World
 
 log = logging.getLogger(__name__)
@@ -120,6 +120,7 @@ class WorldCore:
         self.min_sep = {"robot_robot": None, "robot_obstacle": None}
         self.epochs: list[dict] = []
         self._window_ok: dict[int, bool] = {}  # epoch -> its window executed as certified
+        self._cause: dict[int, str | None] = {}  # epoch -> why it was not (record.UNCERTIFIED_CAUSES)
         self.late: Counter = Counter()  # robot -> windows whose command came late (held, or continued)
         self._late_on: set[tuple[str, int]] = set()  # (robot, epoch): late, the contingency ran on
         self.latencies: list[float] = []  # of every command delivered (late ones too), s
@@ -308,10 +309,20 @@ class WorldCore:
             head_ok = (d.get("committed") or {}).get("passed") is True
         else:
             head_ok = self._window_ok.get(k - 1) is True
+        certified = ok and head_ok
+        if certified:
+            cause = None
+        elif diag is not None and not claimed:
+            cause = failed_kind(d.get("certificates"))
+        elif not ok:
+            cause = "execution"
+        else:  # the window's head runs the window before it, or at k = 0 the motion committed before
+            cause = self._cause.get(k - 1) or ("execution" if k else "safety")
+        self._cause[k] = None if ok else cause
         self._late_on = {x for x in self._late_on if x[1] > k}  # pragma: no mutate (memory only)
         self._window_ok.pop(k - 2, None)  # pragma: no mutate (memory only: k - 1 is all a later epoch reads)
+        self._cause.pop(k - 2, None)  # pragma: no mutate (memory only)
         contacts = self.contacts - before
-        certified = ok and head_ok
         if contacts and certified:
             self.wrong_certificates += 1
             log.error("world: epoch %d had %d contact(s) although it was executed as "
@@ -322,6 +333,7 @@ class WorldCore:
             "status": d.get("status", NO_PLAN),
             "certified": certified,
             "claimed_certified": claimed,
+            "uncertified": cause,
             "solve_ms": d.get("solve_ms"),
             "epoch_ms": d.get("epoch_ms"),
             "terms": d.get("terms", {}),

@@ -48,6 +48,30 @@ SUMMARY_FILE = "summary.json"
 HEADER_KEYS = ("dt", "robots", "obstacles", "targets", "shape", "goal")
 EPOCH_KEYS = ("k", "t", "robots", "obstacles", "targets", "lambda2", "status", "solve_ms")
 
+#: why an epoch with a plan was not executed as certified (the epoch's ``uncertified``, the
+#: summary's counts): ``safety`` a collision certificate failed (or none was named: nothing
+#: said the step was safe); ``connectivity`` only the network certificates failed;
+#: ``coverage`` only the coverage certificate; ``connectivity+coverage`` only those two;
+#: ``execution`` the step was certified but not executed as such (a late command, or a
+#: hold or contingency no certificate covered). An epoch whose first part runs the
+#: window before it (the latency allowance) inherits that window's cause.
+UNCERTIFIED_CAUSES = ("safety", "connectivity", "coverage", "connectivity+coverage", "execution")
+COVERAGE_CERTIFICATES = frozenset({"coverage"})
+CONNECTIVITY_CERTIFICATES = frozenset({"network", "range_links"})
+
+
+def failed_kind(certificates: Any) -> str:
+    """The cause (UNCERTIFIED_CAUSES) of a step the coordinator did not certify, from its
+    record's ``certificates`` (name -> {..., ``passed``}): what the failed ones certify."""
+    failed = {str(k) for k, c in certificates.items()
+              if isinstance(c, Mapping) and c.get("passed") is False} if isinstance(certificates, Mapping) else set()
+    other = failed - COVERAGE_CERTIFICATES - CONNECTIVITY_CERTIFICATES
+    if other or not failed:
+        return "safety"
+    kinds = [name for name, group in (("connectivity", CONNECTIVITY_CERTIFICATES),
+                                      ("coverage", COVERAGE_CERTIFICATES)) if failed & group]
+    return "+".join(kinds)
+
 
 def to_json_value(value: Any) -> Any:
     """A strict-JSON copy of ``value``: non-finite floats become None, numpy scalars and
@@ -413,6 +437,8 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
       ``no_diagnostics``: in real time, an epoch whose diagnostics never reached the world)
       whose ``certified`` is true (the only controller claim used); ``unplanned_epochs``:
       the number of epochs without a plan (their robots held or continued; never certified);
+      ``uncertified``: the epochs with a plan that were not certified, counted by their
+      ``uncertified`` cause (UNCERTIFIED_CAUSES; ``unknown`` in a record without one);
     - ``range_connected_fraction``: fraction of epochs whose radio range graph (edge iff
       d_ij <= min(b_i, b_j)) over the robots under control is connected;
     - ``goal_error``: distance (m) of the centroid of the robots under control from ``goal``
@@ -444,6 +470,7 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
     rr: list[float] = []
     ro: list[float] = []
     certified: list[bool] = []
+    causes: Counter[str] = Counter()
     connected: list[bool] = []
     covered: list[bool] = []
     solve: list[float] = []
@@ -460,6 +487,8 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
             ro.append(float(_pair_distances(q, o, D).min()))
         if e.get("status") != NO_PLAN:
             certified.append(e.get("certified") is True)
+            if not certified[-1]:
+                causes[str(e.get("uncertified") or "unknown")] += 1
         on = _controlled(e, len(q))
         connected.append(range_connected(q[on, :D], comm[on]) if len(robots) else True)
         if has_targets and has_fov:
@@ -505,6 +534,7 @@ def summarize(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]],
         },
         "certified_fraction": _fraction(certified),
         "unplanned_epochs": len(epochs) - len(certified),
+        "uncertified": dict(sorted(causes.items())),
         "range_connected_fraction": _fraction(connected),
         "goal_error": goal_error,
         "shape_error": shape_err,
