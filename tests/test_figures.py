@@ -180,6 +180,36 @@ def test_the_progress_panel_marks_the_relaxed_modes_and_stalls(tmp_path):
     check_figures(plot_run(run), run)
 
 
+def test_the_scale_panel_shows_alpha_its_caps_and_the_team_size_from_ground_truth(tmp_path):
+    """A free scale gets its own panel (the paper's Fig. 2(c)-(d)): the controller's alpha,
+    max_scale, the liveness cap where it shrinks the formation, and the team's size from the
+    recorded positions, which the hand-made run squeezes to 0.6 of the shape in the gap."""
+    from matplotlib.figure import Figure
+
+    from sdpteam.world.figures import _draw_timeseries
+    from sdpteam.world.record import read_run
+    run = tracking_run(tmp_path / "run", epochs=90, obstacles=False, targets=False, fov=False, goal=True)
+    header, epochs = read_run(run)
+    header["controller"]["max_scale"] = 1.6
+    corners = np.array(header["shape"])
+    for k, e in enumerate(epochs):
+        q = np.array(e["robots"])[:, :2]
+        e["terms"]["scale"] = float(np.sqrt(((q - q.mean(axis=0)) ** 2).sum(axis=1).mean())
+                                    / np.sqrt((corners ** 2).sum(axis=1).mean()))
+        e["progress"] = {"mode": "formation", "shrunk": 0.8 if 60 <= k < 70 else None, "stalled": False}
+    fig = Figure()
+    _draw_timeseries(fig, header, epochs)
+    ax = next(a for a in fig.axes if a.get_ylabel() == "formation\nscale")
+    lines = {ln.get_label(): ln for ln in ax.lines}
+    assert {"scale alpha", "team size / shape size (ground truth)", "max_scale 1.6",
+            "shrunk to pass (liveness cap)"} <= set(lines)
+    size = lines["team size / shape size (ground truth)"].get_ydata()
+    assert size.max() == pytest.approx(1.0, abs=1e-3) and size.min() == pytest.approx(0.6, abs=0.02)
+    assert np.allclose(size, lines["scale alpha"].get_ydata())
+    terms = next(a for a in fig.axes if a.get_ylabel() == "objective\nterms")
+    assert "scale" not in terms.get_legend_handles_labels()[1]  # a variable, not a cost
+
+
 def test_a_large_team_is_drawn_readably():
     """From LARGE_TEAM robots on, the trajectory figure keeps only snapshots whose team has
     moved clear of the one before (first and last kept) and draws the links in range once,

@@ -10,8 +10,9 @@
   A 3-D run (header ``dim`` 3) gets two panels drawn by the same code, each a projection:
   a top view (x-y) above a side view (x-z); a sphere of radius r projects to a disc of
   radius r, and the links are those within range in 3-D, drawn projected.
-- ``timeseries.png``: the objective terms and the Fiedler values lambda2 of the proximity,
-  network and coverage graphs against time, in stacked panels, with the thresholds
+- ``timeseries.png``: the objective terms, the formation's scale (alpha, its caps and the
+  team's size from ground truth) where it is free, and the Fiedler values lambda2 of the
+  proximity, network and coverage graphs against time, in stacked panels, with the thresholds
   (proximity: n + m - 1; network / coverage: the header's ``controller`` epsilons), and
   with a goal or shape a progress panel: the goal distance and shape error from ground
   truth (in 3-D from the 3-D positions), the coordinator's relaxed modes (shrunk, column,
@@ -456,6 +457,43 @@ def _draw_progress(ax: Axes, t: np.ndarray, dt: float, epochs: Sequence[Mapping[
         ax.legend(loc="upper right", fontsize=7, ncol=4)
 
 
+def _team_scale(header: Mapping[str, Any], epochs: Sequence[Mapping[str, Any]]) -> np.ndarray | None:
+    """The formation's size from ground truth per epoch: the RMS distance of the robots from
+    their centroid over that of the shape's points from theirs (the scale alpha the team
+    would have if it were exactly in shape); None without a shape."""
+    shape = header.get("shape")
+    dim = run_dim(header)
+    poses = _stack(epochs, "robots", dim + 1)[:, :, :dim]
+    if shape is None or poses.shape[1] < 2 or len(shape) != poses.shape[1]:
+        return None
+    s = np.asarray(shape, float)[:, :dim]
+    ref = float(np.sqrt(((s - s.mean(axis=0)) ** 2).sum(axis=1).mean()))
+    if not ref > 0:
+        return None
+    return np.sqrt(((poses - np.nanmean(poses, axis=1, keepdims=True)) ** 2).sum(axis=2).mean(axis=1)) / ref
+
+
+def _draw_scale(ax: Axes, t: np.ndarray, dt: float, header: Mapping[str, Any],
+                epochs: Sequence[Mapping[str, Any]], style: Mapping[str, Any]) -> None:
+    """The formation's scale (the paper's Fig. 2(c)-(d)): the controller's alpha, its cap
+    (``max_scale``), the liveness layer's cap where it shrinks the formation, and the
+    team's size from ground truth in the same units."""
+    ax.plot(t, _series(epochs, "terms", "scale"), lw=1.4, color="tab:red", label="scale alpha", **style)
+    size = _team_scale(header, epochs)
+    if size is not None:
+        ax.plot(t, size, lw=1.0, color="tab:gray", ls="--", label="team size / shape size (ground truth)")
+    cap = (header.get("controller") or {}).get("max_scale")
+    if isinstance(cap, (int, float)) and math.isfinite(cap):
+        ax.axhline(cap, color="black", ls=":", lw=1.0, label=f"max_scale {cap:g}")
+    shrunk = np.array([p.get("shrunk") if isinstance(p, Mapping) and isinstance(p.get("shrunk"), (int, float))
+                       else np.nan for p in (e.get("progress") for e in epochs)], dtype=float)
+    if np.isfinite(shrunk).any():
+        ax.step(t, shrunk, where="post", color="tab:olive", lw=1.2, label="shrunk to pass (liveness cap)")
+    ax.set_ylabel("formation\nscale")
+    ax.set_ylim(bottom=0)
+    ax.legend(loc="best", fontsize=7, ncol=2)
+
+
 def _draw_timeseries(fig: Figure, header: Mapping[str, Any],
                      epochs: Sequence[Mapping[str, Any]]) -> None:
     t = _series(epochs, "t")
@@ -476,7 +514,10 @@ def _draw_timeseries(fig: Figure, header: Mapping[str, Any],
                   "coverage": controller.get("coverage_epsilon")}
 
     progress = _progress_series(header, epochs)
-    panels = (["terms"] if terms else []) + list(lam) + (["progress"] if progress else [])
+    scale = "scale" in terms  # a variable, not a cost: its own panel, with its caps
+    terms = [k for k in terms if k != "scale"]
+    panels = ((["terms"] if terms else []) + (["scale"] if scale else []) + list(lam)
+              + (["progress"] if progress else []))
     if not panels:
         ax = fig.add_subplot(1, 1, 1)
         ax.text(0.5, 0.5, "no objective terms or lambda2 recorded", ha="center", va="center",
@@ -490,6 +531,8 @@ def _draw_timeseries(fig: Figure, header: Mapping[str, Any],
     for ax, panel in zip(axes, panels):
         if panel == "progress":
             _draw_progress(ax, t, dt, epochs, progress)
+        elif panel == "scale":
+            _draw_scale(ax, t, dt, header, epochs, style)
         elif panel == "terms":
             for key in terms:
                 ax.plot(t, _series(epochs, "terms", key), lw=1.2, label=key, **style)
