@@ -32,6 +32,8 @@ from scipy.spatial import cKDTree
 
 MAX_CELLS = 250_000  # the resolution is coarsened to stay below this
 PENALTY = 1.0  # extra cost per metre at zero clearance inside the footprint band
+#: m beyond the formation's radius a route point beside a wall is moved off it (Route.relieved)
+RELIEF_MARGIN = 0.5
 _NEIGHBOURS = ((1, 0), (0, 1), (1, 1), (1, -1))  # half of the 8-neighbourhood (edges are symmetric)
 
 
@@ -67,8 +69,36 @@ class Route:
         band = np.clip((footprint - self.clearance) / max(footprint, 1e-9), 0.0, 1.0)
         cost = np.where(self.free, 1.0 + PENALTY * band, np.inf)
         self.cost_to_go, self._next = self._solve(cost)
+        self.extent = self._extents()
 
     # ------------------------------------------------------------------ building
+    def _extents(self) -> np.ndarray:
+        """Each obstacle's wall: the size (m) of the group of obstacles no robot passes
+        between (tolerance discs closer than two grid cells, chained), the largest distance
+        between their centres plus the largest tolerance twice; a lone disc's diameter."""
+        m = len(self.centres)
+        if m == 0:
+            return np.zeros(0)
+        parent = np.arange(m)
+
+        def root(i):
+            while parent[i] != i:
+                parent[i] = parent[parent[i]]
+                i = parent[i]
+            return i
+        reach = 2.0 * float(self.tolerances.max()) + 2.0 * self.h
+        for i, j in cKDTree(self.centres).query_pairs(reach):
+            if np.linalg.norm(self.centres[i] - self.centres[j]) <= self.tolerances[i] + self.tolerances[j] + 2.0 * self.h:
+                parent[root(i)] = root(j)
+        roots = np.array([root(i) for i in range(m)])
+        out = np.empty(m)
+        for r in np.unique(roots):
+            members = np.flatnonzero(roots == r)
+            c = self.centres[members]
+            lo, hi = c.min(axis=0), c.max(axis=0)
+            out[members] = float(np.linalg.norm(hi - lo)) + 2.0 * float(self.tolerances[members].max())
+        return out
+
     def clearance_at(self, points, exact: bool = True) -> np.ndarray:
         """Clearance (m) of a robot centred at each of ``points`` (k, 2) from the static
         obstacles: min_j |p - o_j| - tol_j (+inf with none). exact=False reads the grid's
@@ -229,11 +259,55 @@ class Route:
             for k in range(len(path) - 1, -1, -1):
                 need = min(keep, float(ends[0]), float(ends[k + 1])) - self.h
                 if need > 0.0 and self.visible(p, path[k], need):
-                    return path[k]
+                    return self.relieved(p, path[k], keep + RELIEF_MARGIN)
         for q in path[::-1]:
             if self.visible(p, q):
-                return q
+                return self.relieved(p, q, keep + RELIEF_MARGIN) if keep > 0.0 else q
         return path[min(1, len(path) - 1)]
+
+    def walls_between(self, a, b, size: float) -> np.ndarray:
+        """For each pair of rows of ``a`` and ``b`` (k, 2): whether the straight segment
+        between them crosses an obstacle (inside its tolerance) of a group at least
+        ``size`` metres across (``extent``): a wall, not a pillar a formation flows round."""
+        a, b = np.asarray(a, float).reshape(-1, 2), np.asarray(b, float).reshape(-1, 2)
+        out = np.zeros(len(a), bool)
+        if not len(self.centres) or not len(a):
+            return out
+        k = max(2, int(math.ceil(float(np.linalg.norm(b - a, axis=1).max()) / (0.5 * self.h))) + 1)
+        f = np.linspace(0.0, 1.0, k)
+        pts = (a[:, None, :] + f[None, :, None] * (b - a)[:, None, :]).reshape(-1, 2)
+        dist, idx = cKDTree(self.centres).query(pts, k=min(len(self.centres), 4))
+        dist, idx = dist.reshape(len(pts), -1), idx.reshape(len(pts), -1)
+        inside = (dist <= self.tolerances[idx]) & (self.extent[idx] >= size)
+        return inside.any(axis=1).reshape(len(a), k).any(axis=1)
+
+    def relieved(self, p, w, keep: float) -> np.ndarray:
+        """The route point ``w`` moved straight away from its nearest obstacle toward
+        ``keep`` metres of clearance, as far as the clearance keeps growing and ``p`` sees
+        the point. A shortest route hugs every corner it turns round: a formation centred
+        on such a point straddles the obstacle, its robots on both sides of a wall's end. In
+        a gap the clearance grows in neither direction across it, and the point stays. So
+        does a point beside an obstacle smaller than the formation (``extent`` below twice
+        ``keep``): the formation flows round it, as the paper's does, shrinking."""
+        w = np.asarray(w, float)
+        c = float(self._clearance(w[None])[0])
+        if not len(self.centres) or c >= keep:
+            return w
+        d = w - self.centres
+        j = int(np.argmin(np.linalg.norm(d, axis=1) - self.tolerances))
+        if self.extent[j] < 2.0 * keep:
+            return w
+        norm = float(np.linalg.norm(d[j]))
+        if norm < 1e-9:
+            return w
+        steps = np.linspace(0.0, keep - c, 9)[1:]
+        pts = w + steps[:, None] * (d[j] / norm)
+        best, best_c = w, c
+        for q, cq in zip(pts, self._clearance(pts)):
+            if cq <= best_c + 1e-6 or not self.visible(p, q):
+                break
+            best, best_c = q, cq
+        return best
 
     def width_ahead(self, p, length: float, cap: float = 5.0) -> float:
         """The half-width (m) of the narrowest passage along the route from ``p`` over

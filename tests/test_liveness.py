@@ -81,6 +81,52 @@ def test_the_waypoint_cuts_no_corner_the_formation_would_sweep_into():
     assert min(grazing) < 0.3  # without keep the chord grazes the corner
 
 
+def test_a_waypoint_at_a_walls_end_is_moved_off_the_corner():
+    """A shortest route hugs the end of a wall it turns round; a formation centred there
+    straddles the wall. The leader's waypoint is moved straight away from the wall's end
+    toward the formation's radius of clearance (recomputed here from the obstacles), and
+    the leader still sees it in a straight line."""
+    ys = np.arange(-6.0, 0.0 + 1e-9, 0.4)
+    centres, tol = np.column_stack([np.full(len(ys), 5.0), ys]), np.full(len(ys), 0.3)
+    # a narrow footprint, as when the route is planned for a formation smaller than the
+    # one the team spreads to: the route keeps only that much from the wall
+    r = Route(centres, tol, (10.0, -3.0), [(0.0, -3.0)], footprint=0.1)
+    assert r.extent == pytest.approx(np.full(len(ys), 6.0 + 0.6))  # one wall
+    path = r.path((0.0, -3.0))
+    corner = path[np.argmin(_clearance(path, centres, tol))]
+    assert _clearance(corner[None], centres, tol)[0] < 0.2  # the route hugs the end
+    moved = 0
+    for p in path[::3]:
+        for keep in (1.0, 1.5):
+            hugging = r.waypoint(p, 4.0)  # keep = 0: a point of the route itself
+            wp = r.waypoint(p, 4.0, keep=keep)
+            if np.allclose(wp, r.goal):
+                continue
+            assert _clearance(np.linspace(p, wp, 200), centres, tol).min() > 0, (p, wp)
+            c_wp = _clearance(wp[None], centres, tol)[0]
+            if _clearance(hugging[None], centres, tol)[0] < 0.2:
+                moved += c_wp >= 0.9 * keep
+    assert moved >= 4
+
+
+def test_a_waypoint_stays_in_a_gap_and_beside_an_obstacle_smaller_than_the_formation():
+    """The relief moves a waypoint only off a wall: in a gap the clearance grows across it in
+    neither direction, and a lone pillar smaller than the formation is one the team flows
+    round (shrinking, like the paper's), so those points stay where they are."""
+    centres, tol = _wall_with_gap(1.0)  # a 0.4 m opening at y = 0
+    r = Route(centres, tol, (10.0, 0.0), [(0.0, 2.0)], footprint=0.5)
+    in_gap = np.array([5.0, 0.0])
+    assert np.allclose(r.relieved((3.0, 0.0), in_gap, 2.0), in_gap)
+    beside_wall = np.array([4.5, 3.0])  # 0.2 m clear of the wall, 3 m off the opening
+    moved = r.relieved((2.0, 3.0), beside_wall, 1.5)
+    assert moved[0] < beside_wall[0] - 1.0 and _clearance(moved[None], centres, tol)[0] >= 1.4
+    pillar = Route(np.array([[5.0, 0.0]]), np.array([0.9]), (10.0, 0.0), [(0.0, 0.0)])
+    assert pillar.extent == pytest.approx([1.8])
+    near = np.array([5.0, 1.0])
+    assert np.allclose(pillar.relieved((2.0, 1.0), near, 1.5), near)  # 1.8 m < 2 x 1.5 m
+    assert not np.allclose(pillar.relieved((2.0, 1.0), near, 0.8), near)  # a pillar wider than it
+
+
 def test_the_waypoint_is_the_goal_when_the_straight_line_is_clear():
     centres, tol = _wall_with_gap(1.2)
     r = Route(centres, tol, (10.0, 0.0), [(0.0, 0.0)])
@@ -274,6 +320,26 @@ def test_without_relaxation_the_rows_knot_and_the_stall_is_reported():
     stalled = [e for e in logs if e.record["progress"]["stalled"]]
     assert stalled and any("-" in b["pair"] and b["pair"].count("r") == 2
                            for b in stalled[0].record["progress"]["blocking"])  # robot-robot
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
+def test_a_wide_block_rounds_a_walls_end_without_straddling_it(mode, monkeypatch):
+    """gap(seed=605, width=0.1) at 5 Hz: the 0.1 m opening is too narrow for the route's
+    grid, so the route goes round the wall's end, hugging it. Over zenoh in real time the
+    leader headed for the end itself, the block straddled the wall, and the robots on the
+    wrong side were dragged up along it by their links: stalled 5 m short, every epoch
+    certified. With the waypoint moved off the corner it is reached; without, it stalls."""
+    text = (classes.gap(seed=605, rows=2, cols=3, width=0.1, epochs=150)
+            .replace("dt = 0.1", "dt = 0.2"))
+    sc = load(text, MODES[mode])
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, min_certified=1.0)
+    dist, err = _truth_progress(sc, logs)
+    assert dist <= sc.goal_tolerance and err <= 0.1, (dist, err)
+    assert _summary(sc, logs)["outcome"] == "reached"
+    monkeypatch.setattr(Route, "relieved", lambda self, p, w, keep: np.asarray(w, float))
+    logs = inprocess.run(sc)
+    assert _summary(sc, logs)["outcome"] == "stalled"
 
 
 def test_the_column_is_used_only_through_the_gap_and_the_shape_restored():
