@@ -686,10 +686,14 @@ def test_over_zenoh_in_real_time_a_fast_target_stays_covered(tmp_path):
     path.write_text(classes.track(seed=2, legs=4, speed=1.45, mode="realtime", epochs=150))
     err, header, recs, summary = run(path, tmp_path / "run")
     print(f"track 1.45 m/s over zenoh: coverage {summary['coverage_fraction']:.3f}, certified "
-          f"{summary['certified_fraction']:.3f}, late windows {summary.get('late_fraction')}")
-    # certified 0.83-0.92 in three runs (the rest re-acquiring: a target that outruns the
-    # cones cannot be certified covered for every motion within its bound); coverage 1.0
+          f"{summary['certified_fraction']:.3f} (not: {summary['uncertified']}), late windows "
+          f"{summary.get('late_fraction')}")
+    # certified 0.83-0.92 in three runs before 2026-12-24's re-acquisition changes, 0.96 and
+    # 1.0 after (the rest re-acquiring: a target that outruns the cones cannot be certified
+    # covered for every motion within its bound); coverage 1.0
     assert check_ground_truth(header, recs, summary) >= 0.75
+    # what was not certified was the coverage, or a late command: never a collision certificate
+    assert set(summary["uncertified"]) <= {"coverage", "execution"}, summary["uncertified"]
     assert summary["coverage_fraction"] >= 0.95 and summary["outcome"] == "reached"
     assert summary["coverage_lost"] is not None
 
