@@ -14,6 +14,10 @@ Each function returns the TOML text of a valid scenario (``sdpteam check`` accep
 - :func:`gap`: a block of robots meets a wall with one gap (issue 10: liveness);
 - :func:`cup`: a cup of static obstacles opens toward the team, the waypoint behind it;
 - :func:`enclosed`: the waypoint inside a closed ring of obstacles (truly blocked);
+- :func:`corridor`: a block of robots must enter a long narrow corridor through a wall,
+  or go round the wall's end;
+- :func:`ring_swap`: robots on a circle each drive to the point opposite, all meeting in
+  the middle;
 - :func:`track`: four robots with directional sensors cage a target faster than they are
   that turns, then stops;
 - :func:`flight`: a 3-D team in layers flies to a waypoint at another height above a floor,
@@ -349,6 +353,50 @@ def enclosed(seed: int = 0, n: int = 4, radius: float = 2.5, mode: str = "lockst
     return "\n".join(text)
 
 
+def corridor(seed: int = 0, rows: int = 2, cols: int = 3, width: float = 0.5, length: float = 6.0,
+             wall_x: float = 4.0, span: float = 8.0, mode: str = "lockstep", epochs: int = 500) -> str:
+    """A rows x cols block of robots (1 m apart) drives along +x toward a waypoint beyond a
+    wall across x = ``wall_x`` (``span`` metres each way, from a seeded offset) pierced by
+    a corridor ``length`` metres long whose clear width for robot centres is ``width``
+    (walls of static obstacles, tolerance 0.3 m, centres 0.4 m apart). Going round the
+    wall's end and through the corridor in single file are both ways to the waypoint."""
+    rng = np.random.default_rng(seed)
+    pts = np.array([(r, c) for r in range(rows) for c in range(cols)], float)
+    pts -= pts.mean(axis=0)
+    start = pts + rng.uniform(-0.05, 0.05, pts.shape)
+    prox = 0.3
+    y0 = rng.uniform(-1.0, 1.0)
+    half = width / 2 + prox  # from the corridor's centre line to its walls' centres
+    wall = []
+    for side in (-1, 1):
+        wall += [(x, y0 + side * half) for x in np.arange(wall_x, wall_x + length + 1e-9, 0.4)]
+        wall += [(wall_x, y0 + side * y) for y in np.arange(half + 0.4, span + 1e-9, 0.4)]
+    goal = (wall_x + length + 5.0, y0)
+    n = len(start)
+    text = [_head("corridor", f"seed={seed}, rows={rows}, cols={cols}, width={width}, length={length}, "
+                  f"mode={mode!r}", f"corridor_{seed}",
+                  f"a {rows} x {cols} block, a {length:g} m corridor {width:g} m wide through a wall",
+                  mode=mode, seed=seed, goal=goal, epochs=epochs, n=n, orientation='"free"'),
+            _shape(pts), _robots(start)]
+    text += _wall(wall, "w", prox)
+    return "\n".join(text)
+
+
+def ring_swap(seed: int = 0, n: int = 8, radius: float = 3.0, mode: str = "lockstep",
+              epochs: int = 300) -> str:
+    """``n`` robots on a circle of ``radius`` metres each drive to the point opposite: the
+    shape is the start turned by half a turn at a fixed orientation, so every robot's
+    straight way crosses every other's at the centre."""
+    rng = np.random.default_rng(seed)
+    a = np.linspace(0.0, 2 * math.pi, n, endpoint=False) + rng.uniform(-0.05, 0.05)
+    start = radius * np.column_stack([np.cos(a), np.sin(a)])
+    text = [_head("ring_swap", f"seed={seed}, n={n}, radius={radius}, mode={mode!r}", f"ring_swap_{seed}",
+                  f"{n} robots on a circle each drive to the point opposite", mode=mode, seed=seed,
+                  goal=(0.0, 0.0), epochs=epochs, orientation="0.0", shape_gain=2.0, n=n,
+                  network_gain=6.0, network_offset=1.0), _shape(-start), _robots(start)]
+    return "\n".join(text)
+
+
 _TRACK = """# {title}
 # Written by sdpteam.classes.track({args}).
 [scenario]
@@ -557,4 +605,5 @@ def seed_range(text: str) -> list[int]:
 
 CLASSES = {"chase": chase, "cross": cross, "head_on": head_on, "irregular": irregular,
            "patrol": patrol, "lattice": lattice, "gap": gap, "cup": cup,
-           "enclosed": enclosed, "track": track, "flight": flight}
+           "enclosed": enclosed, "corridor": corridor, "ring_swap": ring_swap, "track": track,
+           "flight": flight}

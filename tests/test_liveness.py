@@ -337,9 +337,48 @@ def test_a_wide_block_rounds_a_walls_end_without_straddling_it(mode, monkeypatch
     dist, err = _truth_progress(sc, logs)
     assert dist <= sc.goal_tolerance and err <= 0.1, (dist, err)
     assert _summary(sc, logs)["outcome"] == "reached"
-    monkeypatch.setattr(Route, "relieved", lambda self, p, w, keep: np.asarray(w, float))
+    if mode == "lockstep":  # the control, once: the suite's time
+        monkeypatch.setattr(Route, "relieved", lambda self, p, w, keep: np.asarray(w, float))
+        logs = inprocess.run(sc)
+        assert _summary(sc, logs)["outcome"] == "stalled"
+
+
+@pytest.mark.parametrize("mode", sorted(MODES))
+@pytest.mark.parametrize("text", [
+    pytest.param(classes.corridor(seed=1), id="corridor"),
+    pytest.param(classes.ring_swap(seed=0), id="ring-8"),
+    pytest.param(classes.ring_swap(seed=1, n=10, radius=3.5), id="ring-10"),
+])
+def test_a_corridor_and_a_ring_swap_reach_their_goals(mode, text):
+    """Two classes written after the layer (2026-12-24), and passed by it unchanged: a block
+    enters a 6 m corridor 0.5 m wide through a wall in single file; robots on a circle
+    each drive to the point opposite, all their ways crossing at the centre."""
+    sc = load(text, MODES[mode])
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, min_certified=1.0)
+    dist, err = _truth_progress(sc, logs)
+    assert dist <= sc.goal_tolerance and err <= 0.1, (dist, err)
+    assert _summary(sc, logs)["outcome"] == "reached"
+
+
+def test_a_corridor_the_proximity_certificate_crowds_shut_is_stalled_and_says_why():
+    """0.2 m clear in a corridor of obstacles 0.4 m apart: inside it a robot is within
+    0.15 m of four obstacles at once. lambda2 >= N - 1 bounds the sum of a robot's deficits
+    (DESIGN.md 1.3), and at proximity_gain 10 four such deficits exceed it, so no step in is
+    certified: the run is stalled, the proximity certificate named, and the advice given.
+    At proximity_gain 20 the same robot goes through."""
+    from sdpteam.world.record import stall_detail
+    text = classes.corridor(seed=6, rows=1, cols=1, width=0.2, length=4.0, epochs=150)
+    sc = load(text)
     logs = inprocess.run(sc)
-    assert _summary(sc, logs)["outcome"] == "stalled"
+    s = _summary(sc, logs)
+    assert s["outcome"] == "stalled" and "proximity" in s["stalled"]["tight"], s["stalled"]
+    assert "proximity certificate tight" in stall_detail(s) and "proximity_gain" in stall_detail(s)
+    assert s["certified_fraction"] == 1.0 and s["collisions"] == 0
+    sharper = load(text.replace("proximity_gain = 10.0", "proximity_gain = 20.0"))
+    logs = inprocess.run(sharper, keep_substeps=True)
+    check(sharper, logs, min_certified=1.0)
+    assert _summary(sharper, logs)["outcome"] == "reached"
 
 
 def test_the_column_is_used_only_through_the_gap_and_the_shape_restored():

@@ -640,7 +640,13 @@ def stall_detail(summary: Mapping[str, Any]) -> str:
             f"{1e3 * lat['allowance']:.0f} ms; raise [world] latency or lighten the machine")
         return out + f", {100 * float(st.get('late_fraction') or 0.0):.0f}% of the windows since late{measured}"
     pairs = ", ".join(str(b.get("pair", "?")) for b in (st.get("blocking") or [])[:3])
-    return out + (f", blocking {pairs}" if pairs else "")
+    out += f", blocking {pairs}" if pairs else ""
+    if "proximity" in (st.get("tight") or ()):
+        # DESIGN.md 1.3: lambda2 >= N - 1 bounds the sum of a robot's deficits, not each pair
+        out += (", the proximity certificate tight: a robot near several obstacles at once "
+                "is crowded though each pair is apart; a larger [controller] proximity_gain "
+                "lets it closer")
+    return out
 
 
 #: a run in which at least this fraction of the windows was late is told its timing is off
