@@ -273,6 +273,19 @@ def _summary(sc, logs):
     return core.summary()
 
 
+def _reaches(sc):
+    """Runs ``sc`` closed loop and asserts, from ground truth at every substep, no pair
+    inside its tolerance and every epoch certified, and the goal reached in shape (from
+    the recorded positions and as the world's outcome); returns the logs."""
+    logs = inprocess.run(sc, keep_substeps=True)
+    check(sc, logs, min_certified=1.0)
+    dist, err = _truth_progress(sc, logs)
+    assert dist <= sc.goal_tolerance and err <= 0.1, (dist, err)
+    s = _summary(sc, logs)
+    assert s["outcome"] == "reached" and s["stalled"] is None
+    return logs
+
+
 @pytest.mark.parametrize("mode", sorted(MODES))
 @pytest.mark.parametrize("text", [
     pytest.param(classes.gap(seed=0, width=0.2), id="gap-single-file"),
@@ -286,12 +299,7 @@ def _summary(sc, logs):
 ])
 def test_the_team_reaches_its_goal_past_walls_and_cups(mode, text):
     sc = load(text, MODES[mode])
-    logs = inprocess.run(sc, keep_substeps=True)
-    check(sc, logs, min_certified=1.0)
-    dist, err = _truth_progress(sc, logs)
-    assert dist <= sc.goal_tolerance and err <= 0.1, (dist, err)
-    s = _summary(sc, logs)
-    assert s["outcome"] == "reached" and s["stalled"] is None
+    _reaches(sc)
 
 
 @pytest.mark.parametrize("mode", sorted(MODES))
@@ -332,11 +340,7 @@ def test_a_wide_block_rounds_a_walls_end_without_straddling_it(mode, monkeypatch
     text = (classes.gap(seed=605, rows=2, cols=3, width=0.1, epochs=150)
             .replace("dt = 0.1", "dt = 0.2"))
     sc = load(text, MODES[mode])
-    logs = inprocess.run(sc, keep_substeps=True)
-    check(sc, logs, min_certified=1.0)
-    dist, err = _truth_progress(sc, logs)
-    assert dist <= sc.goal_tolerance and err <= 0.1, (dist, err)
-    assert _summary(sc, logs)["outcome"] == "reached"
+    _reaches(sc)
     if mode == "lockstep":  # the control, once: the suite's time
         monkeypatch.setattr(Route, "relieved", lambda self, p, w, keep: np.asarray(w, float))
         logs = inprocess.run(sc)
@@ -354,11 +358,7 @@ def test_a_corridor_and_a_ring_swap_reach_their_goals(mode, text):
     enters a 6 m corridor 0.5 m wide through a wall in single file; robots on a circle
     each drive to the point opposite, all their ways crossing at the centre."""
     sc = load(text, MODES[mode])
-    logs = inprocess.run(sc, keep_substeps=True)
-    check(sc, logs, min_certified=1.0)
-    dist, err = _truth_progress(sc, logs)
-    assert dist <= sc.goal_tolerance and err <= 0.1, (dist, err)
-    assert _summary(sc, logs)["outcome"] == "reached"
+    _reaches(sc)
 
 
 def test_a_corridor_the_proximity_certificate_crowds_shut_is_stalled_and_says_why():
@@ -376,9 +376,7 @@ def test_a_corridor_the_proximity_certificate_crowds_shut_is_stalled_and_says_wh
     assert "proximity certificate tight" in stall_detail(s) and "proximity_gain" in stall_detail(s)
     assert s["certified_fraction"] == 1.0 and s["collisions"] == 0
     sharper = load(text.replace("proximity_gain = 10.0", "proximity_gain = 20.0"))
-    logs = inprocess.run(sharper, keep_substeps=True)
-    check(sharper, logs, min_certified=1.0)
-    assert _summary(sharper, logs)["outcome"] == "reached"
+    _reaches(sharper)
 
 
 def test_the_column_is_used_only_through_the_gap_and_the_shape_restored():
