@@ -265,22 +265,6 @@ class Route:
                 return self.relieved(p, q, keep + RELIEF_MARGIN) if keep > 0.0 else q
         return path[min(1, len(path) - 1)]
 
-    def walls_between(self, a, b, size: float) -> np.ndarray:
-        """For each pair of rows of ``a`` and ``b`` (k, 2): whether the straight segment
-        between them crosses an obstacle (inside its tolerance) of a group at least
-        ``size`` metres across (``extent``): a wall, not a pillar a formation flows round."""
-        a, b = np.asarray(a, float).reshape(-1, 2), np.asarray(b, float).reshape(-1, 2)
-        out = np.zeros(len(a), bool)
-        if not len(self.centres) or not len(a):
-            return out
-        k = max(2, int(math.ceil(float(np.linalg.norm(b - a, axis=1).max()) / (0.5 * self.h))) + 1)
-        f = np.linspace(0.0, 1.0, k)
-        pts = (a[:, None, :] + f[None, :, None] * (b - a)[:, None, :]).reshape(-1, 2)
-        dist, idx = cKDTree(self.centres).query(pts, k=min(len(self.centres), 4))
-        dist, idx = dist.reshape(len(pts), -1), idx.reshape(len(pts), -1)
-        inside = (dist <= self.tolerances[idx]) & (self.extent[idx] >= size)
-        return inside.any(axis=1).reshape(len(a), k).any(axis=1)
-
     def relieved(self, p, w, keep: float) -> np.ndarray:
         """The route point ``w`` moved straight away from its nearest obstacle toward
         ``keep`` metres of clearance, as far as the clearance keeps growing and ``p`` sees
