@@ -27,7 +27,7 @@ import math
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import dijkstra
+from scipy.sparse.csgraph import connected_components, dijkstra
 from scipy.spatial import cKDTree
 
 MAX_CELLS = 250_000  # the resolution is coarsened to stay below this
@@ -69,34 +69,33 @@ class Route:
         band = np.clip((footprint - self.clearance) / max(footprint, 1e-9), 0.0, 1.0)
         cost = np.where(self.free, 1.0 + PENALTY * band, np.inf)
         self.cost_to_go, self._next = self._solve(cost)
-        self.extent = self._extents()
+        self.group_size = self._group_sizes()
 
     # ------------------------------------------------------------------ building
-    def _extents(self) -> np.ndarray:
-        """Each obstacle's wall: the size (m) of the group of obstacles no robot passes
-        between (tolerance discs closer than two grid cells, chained), the largest distance
-        between their centres plus the largest tolerance twice; a lone disc's diameter."""
+    def _group_sizes(self) -> np.ndarray:
+        """Each obstacle's group size (m): the group of obstacles no robot passes between
+        (tolerance discs closer than two grid cells, chained), measured as the diagonal of
+        its centres' bounding box plus its largest tolerance twice; a lone disc's diameter."""
         m = len(self.centres)
         if m == 0:
             return np.zeros(0)
-        parent = np.arange(m)
-
-        def root(i):
-            while parent[i] != i:
-                parent[i] = parent[parent[i]]
-                i = parent[i]
-            return i
         reach = 2.0 * float(self.tolerances.max()) + 2.0 * self.h
-        for i, j in cKDTree(self.centres).query_pairs(reach):
-            if np.linalg.norm(self.centres[i] - self.centres[j]) <= self.tolerances[i] + self.tolerances[j] + 2.0 * self.h:
-                parent[root(i)] = root(j)
-        roots = np.array([root(i) for i in range(m)])
+        pairs = cKDTree(self.centres).query_pairs(reach, output_type="ndarray")
+        if len(pairs):
+            i, j = pairs[:, 0], pairs[:, 1]
+            near = (np.linalg.norm(self.centres[i] - self.centres[j], axis=1)
+                    <= self.tolerances[i] + self.tolerances[j] + 2.0 * self.h)
+            i, j = i[near], j[near]
+        else:
+            i = j = np.zeros(0, int)
+        _, label = connected_components(sp.coo_matrix((np.ones(len(i)), (i, j)), shape=(m, m)),
+                                        directed=False)
         out = np.empty(m)
-        for r in np.unique(roots):
-            members = np.flatnonzero(roots == r)
+        for g in np.unique(label):
+            members = np.flatnonzero(label == g)
             c = self.centres[members]
-            lo, hi = c.min(axis=0), c.max(axis=0)
-            out[members] = float(np.linalg.norm(hi - lo)) + 2.0 * float(self.tolerances[members].max())
+            out[members] = float(np.linalg.norm(c.max(axis=0) - c.min(axis=0))) + 2.0 * float(
+                self.tolerances[members].max())
         return out
 
     def clearance_at(self, points, exact: bool = True) -> np.ndarray:
@@ -259,27 +258,29 @@ class Route:
             for k in range(len(path) - 1, -1, -1):
                 need = min(keep, float(ends[0]), float(ends[k + 1])) - self.h
                 if need > 0.0 and self.visible(p, path[k], need):
-                    return self.relieved(p, path[k], keep + RELIEF_MARGIN)
+                    return self.relieved(p, path[k], keep + RELIEF_MARGIN, need)
         for q in path[::-1]:
             if self.visible(p, q):
                 return self.relieved(p, q, keep + RELIEF_MARGIN) if keep > 0.0 else q
         return path[min(1, len(path) - 1)]
 
-    def relieved(self, p, w, keep: float) -> np.ndarray:
+    def relieved(self, p, w, keep: float, margin: float = 0.0) -> np.ndarray:
         """The route point ``w`` moved straight away from its nearest obstacle toward
-        ``keep`` metres of clearance, as far as the clearance keeps growing and ``p`` sees
-        the point. A shortest route hugs every corner it turns round: a formation centred
+        ``keep`` metres of clearance, as far as the clearance keeps growing, ``p`` sees the
+        point keeping ``margin`` metres clear (the chord's own), and the point stays ahead
+        of ``p`` on the route (a route turning round a wall's end would otherwise send the
+        leader back). A shortest route hugs every corner it turns round: a formation centred
         on such a point straddles the obstacle, its robots on both sides of a wall's end. In
         a gap the clearance grows in neither direction across it, and the point stays. So
-        does a point beside an obstacle smaller than the formation (``extent`` below twice
-        ``keep``): the formation flows round it, as the paper's does, shrinking."""
+        does a point beside an obstacle group smaller than twice ``keep`` (``group_size``):
+        the formation flows round it, as the paper's does, shrinking."""
         w = np.asarray(w, float)
         c = float(self._clearance(w[None])[0])
         if not len(self.centres) or c >= keep:
             return w
         d = w - self.centres
         j = int(np.argmin(np.linalg.norm(d, axis=1) - self.tolerances))
-        if self.extent[j] < 2.0 * keep:
+        if self.group_size[j] < 2.0 * keep:
             return w
         norm = float(np.linalg.norm(d[j]))
         if norm < 1e-9:
@@ -287,8 +288,9 @@ class Route:
         steps = np.linspace(0.0, keep - c, 9)[1:]
         pts = w + steps[:, None] * (d[j] / norm)
         best, best_c = w, c
+        ahead = self.cost(p)
         for q, cq in zip(pts, self._clearance(pts)):
-            if cq <= best_c + 1e-6 or not self.visible(p, q):
+            if cq <= best_c + 1e-6 or not self.visible(p, q, margin) or not self.cost(q) < ahead:
                 break
             best, best_c = q, cq
         return best

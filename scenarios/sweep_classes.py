@@ -27,8 +27,10 @@ import argparse
 import dataclasses
 import json
 import math
+import os
 import random
 import re
+import signal
 import subprocess
 import sys
 import tempfile
@@ -155,12 +157,24 @@ def run_zenoh(cls: str, kw: dict, dt: float, workdir: Path) -> dict:
     path, out = workdir / f"{name}.toml", workdir / name
     path.write_text(text)
     t0 = time.time()
-    r = subprocess.run([sys.executable, "-m", "sdpteam", "run", str(path), "--out", str(out)],
-                       capture_output=True, text=True, timeout=60 + 4 * epochs * dt)
-    row = {"class": cls, "args": kw, "latency": "realtime", "exit": r.returncode,
+    # its own session: on a timeout the whole team (router, world, agents) is ended
+    proc = subprocess.Popen([sys.executable, "-m", "sdpteam", "run", str(path), "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        _, err = proc.communicate(timeout=60 + 4 * epochs * dt)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            _, err = proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            _, err = proc.communicate()
+        err = f"timed out after {time.time() - t0:.0f} s; " + (err or "")
+    row = {"class": cls, "args": kw, "latency": "realtime", "exit": proc.returncode,
            "seconds": round(time.time() - t0, 1)}
     if not (out / "summary.json").is_file():
-        return {**row, "invalid": f"no summary (exit {r.returncode}): {r.stderr[-500:]}"}
+        return {**row, "invalid": f"no summary (exit {proc.returncode}): {err[-500:]}"}
     s = json.loads((out / "summary.json").read_text())
     header, recs = read_run(out)
     p_r = np.array([x["proximity"] for x in header["robots"]])
@@ -228,6 +242,8 @@ def main(argv=None) -> int:
         jobs = [(c, kw, lat, args.late if lat else 0.0, args.late_windows, args.late_run, args.late_team)
                 for c, kw, lat in jobs]
     if args.zenoh:
+        if args.chase or args.liveness or args.late or args.quick:
+            ap.error("--zenoh runs the liveness classes on its own: drop --chase, --liveness, --late and --quick")
         if not 0.02 <= args.dt <= 1.0:
             ap.error(f"--dt must be in [0.02, 1] s, got {args.dt}")
         jobs = [(c, kw, "realtime") for c, kw, lat in liveness_instances(args.zenoh) if lat is None]

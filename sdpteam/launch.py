@@ -177,9 +177,10 @@ def summary_line(s: dict) -> str:
 def uncertified_detail(s: dict) -> str:
     """The causes of a run's uncertified epochs, in words (empty without any): " (not
     certified: 7 coverage only, 1 execution)" (sdpteam.world.record.UNCERTIFIED_CAUSES)."""
-    causes = s.get("uncertified") or {}
-    if not causes:
-        return ""
+    causes = s.get("uncertified")
+    if not isinstance(causes, dict) or not causes or not all(
+            isinstance(n, int) and not isinstance(n, bool) for n in causes.values()):
+        return ""  # none, or a summary this version did not write
     words = {"coverage": "coverage only", "connectivity": "connectivity only",
              "connectivity+coverage": "connectivity and coverage only"}
     return " (not certified: " + ", ".join(

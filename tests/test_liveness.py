@@ -91,7 +91,7 @@ def test_a_waypoint_at_a_walls_end_is_moved_off_the_corner():
     # a narrow footprint, as when the route is planned for a formation smaller than the
     # one the team spreads to: the route keeps only that much from the wall
     r = Route(centres, tol, (10.0, -3.0), [(0.0, -3.0)], footprint=0.1)
-    assert r.extent == pytest.approx(np.full(len(ys), 6.0 + 0.6))  # one wall
+    assert r.group_size == pytest.approx(np.full(len(ys), 6.0 + 0.6))  # one wall
     path = r.path((0.0, -3.0))
     corner = path[np.argmin(_clearance(path, centres, tol))]
     assert _clearance(corner[None], centres, tol)[0] < 0.2  # the route hugs the end
@@ -109,6 +109,38 @@ def test_a_waypoint_at_a_walls_end_is_moved_off_the_corner():
     assert moved >= 4
 
 
+def test_a_relieved_waypoint_stays_ahead_of_the_leader_and_keeps_the_chords_margin():
+    """Out of a cup and round its rim the route turns by half a turn: straight off the
+    rim's end points back the way the leader came (60 of 212 waypoints went backward so). The relieved waypoint is still ahead of
+    the leader on the route, and its chord keeps what the chord rule asked of the route
+    point it replaced (recomputed here from the obstacles)."""
+    x0, half, depth = 8.0, 2.5, 3.0
+    wall = [(x0, y) for y in np.arange(-half, half + 1e-9, 0.4)]
+    for side in (-1, 1):
+        wall += [(x, side * half) for x in np.arange(x0 - 0.4, x0 - depth - 1e-9, -0.4)]
+    centres, tol = np.array(wall), np.full(len(wall), 0.3)
+    r = Route(centres, tol, (18.0, 0.0), [(6.0, 0.0)], footprint=0.1)
+
+    class Unrelieved(Route):
+        def relieved(self, p, w, keep, margin=0.0):
+            return np.asarray(w, float)
+    r0 = Unrelieved(centres, tol, (18.0, 0.0), [(6.0, 0.0)], footprint=0.1)
+    checked = 0
+    for p in r.path((6.0, 0.0)):
+        for keep in (1.0, 1.5, 2.0):
+            wp, w0 = r.waypoint(p, 4.0, keep=keep), r0.waypoint(p, 4.0, keep=keep)
+            if np.allclose(wp, r.goal):
+                continue
+            assert r.cost(wp) < r.cost(p), (p, keep, wp)
+            # the chord rule's margin for the route point (route.waypoint), where it held
+            need = min(keep, *_clearance(np.array([p, w0]), centres, tol)) - r.h
+            if need > 0 and _clearance(np.linspace(p, w0, 300), centres, tol).min() >= need:
+                chord = _clearance(np.linspace(p, wp, 300), centres, tol).min()
+                assert chord >= need - r.h, (p, keep, wp, chord, need)
+                checked += 1
+    assert checked >= 20
+
+
 def test_a_waypoint_stays_in_a_gap_and_beside_an_obstacle_smaller_than_the_formation():
     """The relief moves a waypoint only off a wall: in a gap the clearance grows across it in
     neither direction, and a lone pillar smaller than the formation is one the team flows
@@ -121,7 +153,7 @@ def test_a_waypoint_stays_in_a_gap_and_beside_an_obstacle_smaller_than_the_forma
     moved = r.relieved((2.0, 3.0), beside_wall, 1.5)
     assert moved[0] < beside_wall[0] - 1.0 and _clearance(moved[None], centres, tol)[0] >= 1.4
     pillar = Route(np.array([[5.0, 0.0]]), np.array([0.9]), (10.0, 0.0), [(0.0, 0.0)])
-    assert pillar.extent == pytest.approx([1.8])
+    assert pillar.group_size == pytest.approx([1.8])
     near = np.array([5.0, 1.0])
     assert np.allclose(pillar.relieved((2.0, 1.0), near, 1.5), near)  # 1.8 m < 2 x 1.5 m
     assert not np.allclose(pillar.relieved((2.0, 1.0), near, 0.8), near)  # a pillar wider than it
@@ -342,7 +374,7 @@ def test_a_wide_block_rounds_a_walls_end_without_straddling_it(mode, monkeypatch
     sc = load(text, MODES[mode])
     _reaches(sc)
     if mode == "lockstep":  # the control, once: the suite's time
-        monkeypatch.setattr(Route, "relieved", lambda self, p, w, keep: np.asarray(w, float))
+        monkeypatch.setattr(Route, "relieved", lambda self, p, w, keep, margin=0.0: np.asarray(w, float))
         logs = inprocess.run(sc)
         assert _summary(sc, logs)["outcome"] == "stalled"
 

@@ -308,6 +308,9 @@ def test_an_epoch_is_certified_only_as_executed():
                               "p90": pytest.approx(np.percentile(lat, 90)), "max": pytest.approx(0.2)}
     assert s["late_fraction"] == pytest.approx(1 / (4 * 2))
     assert s["wrong_certificates"] == 0 and s["contacts"] == [] and s["collisions"] == 0
+    empty = WorldCore(sc).summary()
+    assert empty["latency_s"] == {"allowance": 0.1, "median": None, "p90": None, "max": None}
+    assert empty["late_fraction"] == 0.0
 
 
 def _certs(**passed):
@@ -354,9 +357,32 @@ def test_each_uncertified_epoch_is_recorded_with_its_cause_and_counted_in_the_su
     assert s["uncertified"] == {"coverage": 2, "execution": 1, "safety": 2}
     from sdpteam.launch import summary_line
     assert "(not certified: 2 coverage only, 2 safety, 1 execution)" in summary_line(s)
-    empty = WorldCore(sc).summary()
-    assert empty["latency_s"] == {"allowance": 0.1, "median": None, "p90": None, "max": None}
-    assert empty["late_fraction"] == 0.0
+
+
+def test_a_window_whose_head_ran_an_unsafe_step_is_unsafe_whatever_its_own_cause():
+    """Window 0 fails a collision certificate; window 1 fails only coverage, but its head
+    runs window 0's step: safety, not coverage. Window 2 fails connectivity, its head ran a
+    coverage-only step: both. Window 3's own step is fine, its head failed connectivity."""
+    sc = scenario.loads(CONTACT.replace("substeps = 5", "substeps = 5\nlatency = 0.1"))
+    core = WorldCore(sc)
+    base = {"certified": False, "active": ["a", "b"], "status": "uncertified_step", "committed": {"passed": True}}
+    steps = [{**base, "certificates": _certs(proximity=False, coverage=True)},
+             {**base, "certificates": _certs(proximity=True, coverage=False)},
+             {**base, "certificates": _certs(proximity=True, network=False, coverage=True)},
+             {**base, "certified": True, "status": "optimal", "certificates": _certs(proximity=True)}]
+    for k, diag in enumerate(steps):
+        for rid in ("a", "b"):
+            core.schedule(rid, k, (0.0, 0.0), 0.0, "command", (0.1 + 0.5 * k, 0.6 + 0.5 * k), 0.01)
+        core.step(k, diag)
+    assert [e["uncertified"] for e in core.epochs] == [
+        "safety", "safety", "connectivity+coverage", "connectivity"]
+
+
+@pytest.mark.parametrize("summary", [{"uncertified": ["safety"]}, {"uncertified": {"safety": "x"}},
+                                     {"uncertified": "coverage"}])
+def test_a_malformed_uncertified_count_prints_nothing_and_never_raises(summary):
+    from sdpteam.launch import uncertified_detail
+    assert uncertified_detail(summary) == ""
 
 
 def test_latency_percentiles_of_the_summary():
@@ -757,6 +783,10 @@ def test_the_audit_log_keeps_the_first_contacts_and_the_smallest_separations():
     ({"epoch_ms": True}, "field 'epoch_ms'"),
     ({"progress": "stalled"}, "field 'progress' must be a map with a boolean 'stalled'"),
     ({"progress": {"stalled": 1}}, "field 'progress'"),
+    # a forged stall account would crash the outcome line at the end of the run
+    ({"progress": {"stalled": True, "tight": 5}}, "field 'progress.tight' must be a list of constraint names"),
+    ({"progress": {"stalled": True, "tight": "proximity"}}, "field 'progress.tight'"),
+    ({"progress": {"stalled": True, "blocking": [3]}}, "field 'progress.blocking' must be a list of maps"),
     ({"waypoint": [1.0]}, "field 'waypoint' must be [x, y] of finite numbers or null"),
     ({"waypoint": [1.0, float("nan")]}, "field 'waypoint'"),
 ])
@@ -770,7 +800,8 @@ def test_a_sound_diagnostics_record_passes():
     rec = {"lost": ["b"], "active": ["a"], "hold_covered": [], "certified": True, "status": "optimal",
            "committed": {"passed": True}, "lambda2": {"proximity": 2.0, "network": None}, "solve_ms": 1.5,
            "epoch_ms": None, "terms": {"anything": "logged only"},
-           "progress": {"stalled": True, "since": 2.0}, "waypoint": [1.0, -2.0]}
+           "progress": {"stalled": True, "since": 2.0, "tight": ["proximity"],
+                        "blocking": [{"pair": "a-b", "slack": 0.1}]}, "waypoint": [1.0, -2.0]}
     assert diagnostics_problem(rec, ["a", "b"]) is None
     assert diagnostics_problem({}, ["a"]) is None
 

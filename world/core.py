@@ -30,7 +30,7 @@ from sdpteam.protocol import DIAGNOSTIC_STATUSES
 from sdpteam.scenario import Scenario
 
 from .audit import CollisionAuditor
-from .record import LATE_ADVICE, NO_PLAN, failed_kind, outcome, summarize
+from .record import LATE_ADVICE, NO_PLAN, failed_kind, merged_cause, outcome, summarize
 from .sim import Window, World
 
 log = logging.getLogger(__name__)
@@ -90,6 +90,13 @@ def diagnostics_problem(record: dict, robot_ids, dim: int = 2) -> str | None:
     if progress is not None and not (isinstance(progress, dict)
                                      and isinstance(progress.get("stalled", False), bool)):
         return "field 'progress' must be a map with a boolean 'stalled'"
+    if progress is not None:
+        tight, blocking = progress.get("tight"), progress.get("blocking")
+        if tight is not None and not (isinstance(tight, list) and all(isinstance(t, str) for t in tight)):
+            return "field 'progress.tight' must be a list of constraint names"
+        if blocking is not None and not (isinstance(blocking, list) and all(
+                isinstance(b, dict) and isinstance(b.get("pair"), str) for b in blocking)):
+            return "field 'progress.blocking' must be a list of maps with a 'pair'"
     waypoint = record.get("waypoint")
     if waypoint is not None and not (isinstance(waypoint, list) and len(waypoint) == dim
                                      and all(_finite_number(v) for v in waypoint)):
@@ -310,15 +317,13 @@ class WorldCore:
         else:
             head_ok = self._window_ok.get(k - 1) is True
         certified = ok and head_ok
-        if certified:
-            cause = None
-        elif diag is not None and not claimed:
-            cause = failed_kind(d.get("certificates"))
-        elif not ok:
-            cause = "execution"
-        else:  # the window's head runs the window before it, or at k = 0 the motion committed before
-            cause = self._cause.get(k - 1) or ("execution" if k else "safety")
-        self._cause[k] = None if ok else cause
+        # why not: this window's own step, and its head (the window before it, or at k = 0
+        # the motion committed before), whichever is worse
+        own = None if ok else (failed_kind(d.get("certificates")) if diag is not None and not claimed
+                               else "execution")
+        head = None if head_ok else (self._cause.get(k - 1) or ("execution" if k else "safety"))
+        cause = merged_cause(own, head)
+        self._cause[k] = own
         self._late_on = {x for x in self._late_on if x[1] > k}  # pragma: no mutate (memory only)
         self._window_ok.pop(k - 2, None)  # pragma: no mutate (memory only: k - 1 is all a later epoch reads)
         self._cause.pop(k - 2, None)  # pragma: no mutate (memory only)

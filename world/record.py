@@ -54,7 +54,8 @@ EPOCH_KEYS = ("k", "t", "robots", "obstacles", "targets", "lambda2", "status", "
 #: ``coverage`` only the coverage certificate; ``connectivity+coverage`` only those two;
 #: ``execution`` the step was certified but not executed as such (a late command, or a
 #: hold or contingency no certificate covered). An epoch whose first part runs the
-#: window before it (the latency allowance) inherits that window's cause.
+#: window before it (the latency allowance) takes the worse of its own cause and that
+#: window's (merged_cause).
 UNCERTIFIED_CAUSES = ("safety", "connectivity", "coverage", "connectivity+coverage", "execution")
 COVERAGE_CERTIFICATES = frozenset({"coverage"})
 CONNECTIVITY_CERTIFICATES = frozenset({"network", "range_links"})
@@ -71,6 +72,19 @@ def failed_kind(certificates: Any) -> str:
     kinds = [name for name, group in (("connectivity", CONNECTIVITY_CERTIFICATES),
                                       ("coverage", COVERAGE_CERTIFICATES)) if failed & group]
     return "+".join(kinds)
+
+
+def merged_cause(*causes: str | None) -> str | None:
+    """The cause of an epoch whose parts failed for ``causes`` (None: that part was
+    certified): safety before execution before the certificates that failed, joined."""
+    got = {c for c in causes if c}
+    if not got:
+        return None
+    for worst in ("safety", "execution"):
+        if worst in got:
+            return worst
+    kinds = {k for c in got for k in c.split("+")}
+    return "+".join(k for k in ("connectivity", "coverage") if k in kinds)
 
 
 def to_json_value(value: Any) -> Any:
@@ -639,9 +653,11 @@ def stall_detail(summary: Mapping[str, Any]) -> str:
             f": command latency p90 {1e3 * lat['p90']:.0f} ms against an allowance of "
             f"{1e3 * lat['allowance']:.0f} ms; raise [world] latency or lighten the machine")
         return out + f", {100 * float(st.get('late_fraction') or 0.0):.0f}% of the windows since late{measured}"
-    pairs = ", ".join(str(b.get("pair", "?")) for b in (st.get("blocking") or [])[:3])
+    blocking = st.get("blocking") if isinstance(st.get("blocking"), list) else []
+    pairs = ", ".join(str(b.get("pair", "?")) for b in blocking[:3] if isinstance(b, Mapping))
     out += f", blocking {pairs}" if pairs else ""
-    if "proximity" in (st.get("tight") or ()):
+    tight = st.get("tight") if isinstance(st.get("tight"), list) else []
+    if "proximity" in tight:
         # DESIGN.md 1.3: lambda2 >= N - 1 bounds the sum of a robot's deficits, not each pair
         out += (", the proximity certificate tight: a robot near several obstacles at once "
                 "is crowded though each pair is apart; a larger [controller] proximity_gain "
