@@ -90,13 +90,13 @@ class Route:
             i = j = np.zeros(0, int)
         _, label = connected_components(sp.coo_matrix((np.ones(len(i)), (i, j)), shape=(m, m)),
                                         directed=False)
-        out = np.empty(m)
-        for g in np.unique(label):
-            members = np.flatnonzero(label == g)
-            c = self.centres[members]
-            out[members] = float(np.linalg.norm(c.max(axis=0) - c.min(axis=0))) + 2.0 * float(
-                self.tolerances[members].max())
-        return out
+        groups = int(label.max()) + 1
+        lo, hi = np.full((groups, 2), np.inf), np.full((groups, 2), -np.inf)
+        widest = np.zeros(groups)
+        np.minimum.at(lo, label, self.centres)
+        np.maximum.at(hi, label, self.centres)
+        np.maximum.at(widest, label, self.tolerances)
+        return (np.linalg.norm(hi - lo, axis=1) + 2.0 * widest)[label]
 
     def clearance_at(self, points, exact: bool = True) -> np.ndarray:
         """Clearance (m) of a robot centred at each of ``points`` (k, 2) from the static
